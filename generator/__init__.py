@@ -1,0 +1,27 @@
+"""SymPy models of controlled mechanisms -> FMI 2.0 Model Exchange FMUs with
+forward sensitivity states.
+
+Pipeline (one module per step):
+  model.py / controllers.py    what the user describes
+  lagrange.py, closed_loop.py  -> equations (equations.FirstOrderSystem)
+  sensitivity.py               -> forward sensitivity equations
+  codegen_c.py                 -> C code of the model
+  model_description.py         -> modelDescription.xml
+  build.py                     -> compiled, zipped FMU
+  cli.py                       generate-fmu
+"""
+from .errors import BuildError, GeneratorError, ModelDefinitionError, SelectionError
+from .model import LagrangianModel, Model, Parameter, quintic_blend
+from .controllers import PDController, StateSpaceController
+
+__all__ = [
+    "BuildError", "GeneratorError", "ModelDefinitionError", "SelectionError",
+    "LagrangianModel", "Model", "Parameter", "quintic_blend",
+    "PDController", "StateSpaceController", "generate_fmu",
+]
+
+
+def generate_fmu(model, sensitivities="all", output_dir="build", **kwargs):
+    """Generate, compile and zip one FMU; returns the path of the .fmu."""
+    from .build import generate_fmu as _generate
+    return _generate(model, sensitivities=sensitivities, output_dir=output_dir, **kwargs)

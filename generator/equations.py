@@ -1,0 +1,95 @@
+"""The closed-loop equations every formulation is reduced to.
+
+A `FirstOrderSystem` is an ODE in a linearly implicit form that the C code
+evaluates without ever inverting a matrix symbolically:
+
+    A(x, t, p) z = b(x, t, p)          solved numerically each evaluation
+    dx/dt      = g(x, z, t, p)
+
+where z are the "solved unknowns": the accelerations of the Lagrangian form
+(A = M, the mass matrix) or accelerations and multipliers of the multibody
+form (A = the KKT matrix).  Outputs are h(x, z, t, p).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Optional
+
+import sympy as sp
+
+from .errors import ModelDefinitionError
+from .model import Parameter
+
+
+@dataclass
+class State:
+    name: str
+    symbol: sp.Symbol
+    initial: sp.Expr          # of parameters and the start time
+    derivative: sp.Expr       # of states, solved unknowns, time, parameters
+    nominal: float
+    unit: Optional[str] = None
+    description: str = ""
+    is_output: bool = True
+
+
+@dataclass
+class OutputVariable:
+    name: str
+    expr: sp.Expr             # of states, solved unknowns, time, parameters
+    nominal: float = 1.0
+    unit: Optional[str] = None
+    description: str = ""
+
+
+@dataclass
+class FirstOrderSystem:
+    name: str
+    description: str
+    formulation: str
+    time: sp.Symbol
+    parameters: list[Parameter]
+    states: list[State]
+    unknowns: list[sp.Symbol]          # z
+    unknown_names: list[str]           # for messages ("ddtheta", "lambda_3")
+    system_matrix: sp.Matrix           # A
+    system_rhs: sp.Matrix              # b
+    system_matrix_name: str            # "mass matrix", "KKT matrix"
+    outputs: list[OutputVariable]
+    start_time: float
+    stop_time: float
+    tolerance: float
+
+    @property
+    def state_symbols(self):
+        return [s.symbol for s in self.states]
+
+    @property
+    def parameter_symbols(self):
+        return [p.symbol for p in self.parameters]
+
+    def check_symbols(self):
+        """Every expression may only use known symbols: gather all offenders."""
+        params = set(self.parameter_symbols)
+        states = set(self.state_symbols)
+        z = set(self.unknowns)
+        t = {self.time}
+        problems = []
+
+        def check(expr, allowed, where):
+            unknown = sorted((s.name for s in sp.sympify(expr).free_symbols - allowed))
+            if unknown:
+                problems.append(f"{where} uses undefined symbol(s) {', '.join(unknown)}")
+
+        for s in self.states:
+            check(s.initial, params | t, f"the initial value of state {s.name!r}")
+            check(s.derivative, params | states | z | t, f"the derivative of state {s.name!r}")
+        for i, e in enumerate(self.system_matrix):
+            check(e, params | states | t, f"the {self.system_matrix_name}")
+        for e in self.system_rhs:
+            check(e, params | states | t, "the equations of motion")
+        for o in self.outputs:
+            check(o.expr, params | states | z | t, f"output {o.name!r}")
+        if problems:
+            # one message per offending place, all at once
+            raise ModelDefinitionError(sorted(set(problems), key=problems.index))

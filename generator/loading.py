@@ -1,0 +1,48 @@
+"""Load a model file (a Python file defining VARIANTS) and pick a variant."""
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+from .errors import ModelDefinitionError, SelectionError
+
+SHIPPED_MODELS = Path(__file__).resolve().parent.parent / "fmus"
+
+
+def resolve_model_path(path_or_name) -> Path:
+    """A path to a model file, or the name of a shipped model ('double_slider')."""
+    path = Path(path_or_name)
+    if path.is_file():
+        return path
+    shipped = SHIPPED_MODELS / f"{path.stem}.py"
+    if path.suffix in ("", ".py") and len(path.parts) == 1 and shipped.is_file():
+        return shipped
+    raise SelectionError(f"model file {str(path_or_name)!r} does not exist")
+
+
+def load_variants(path_or_name) -> dict:
+    """Import a model file and return its VARIANTS dict (name -> function)."""
+    path = resolve_model_path(path_or_name)
+    module_name = f"_codesign_model_{path.stem}"
+    spec = importlib.util.spec_from_file_location(module_name, path)
+    module = importlib.util.module_from_spec(spec)
+    # the model file imports the generator; make the project root importable
+    sys.modules[module_name] = module
+    spec.loader.exec_module(module)
+    variants = getattr(module, "VARIANTS", None)
+    if not isinstance(variants, dict) or not variants:
+        raise ModelDefinitionError(
+            f"model file {path} must define VARIANTS = {{'name': function_returning_a_model, ...}}")
+    return variants
+
+
+def load_model(path_or_name, variant=None):
+    variants = load_variants(path_or_name)
+    if variant is None:
+        variant = next(iter(variants))
+    if variant not in variants:
+        raise SelectionError(
+            f"variant {variant!r} is not defined in {path_or_name}; "
+            f"variants: {', '.join(variants)}")
+    return variants[variant]()

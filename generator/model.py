@@ -1,0 +1,311 @@
+"""Model description API: what a user writes to describe a mechanism.
+
+A model is a set of named parameters (some of them design variables), a
+mechanical part (here: Lagrangian, with generalized coordinates and energies;
+the multibody layer adds bodies and joints), controller blocks, outputs and
+cost integrals.  Everything is a SymPy expression; nothing is evaluated or
+simplified here.  `generator.closed_loop` turns a model into equations.
+"""
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass, field
+from typing import Optional
+
+import sympy as sp
+
+from .errors import ModelDefinitionError
+
+_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
+
+
+def _check_name(name, what):
+    if not isinstance(name, str) or not _NAME.match(name):
+        raise ModelDefinitionError(
+            f"{what} name {name!r} is not allowed: use a letter followed by letters, digits or '_'")
+
+
+def _as_expr(value, what):
+    try:
+        return sp.sympify(value)
+    except (sp.SympifyError, TypeError) as exc:
+        raise ModelDefinitionError(f"{what} is not a SymPy expression: {value!r} ({exc})") from None
+
+
+@dataclass
+class Parameter:
+    """A named model constant; an FMU parameter of the same name."""
+
+    name: str
+    symbol: sp.Symbol
+    value: float
+    unit: Optional[str] = None
+    description: str = ""
+    positive: bool = False       # physically meaningful only if > 0 (masses, lengths)
+    nonnegative: bool = False    # physically meaningful only if >= 0
+    display_unit: Optional[str] = None
+    # design variables only
+    is_design_variable: bool = False
+    bounds: Optional[tuple] = None
+    nominal: Optional[float] = None
+
+    @property
+    def scale(self):
+        """Typical magnitude, used to scale sensitivities and their nominals."""
+        if self.nominal:
+            return abs(self.nominal)
+        if self.value:
+            return abs(self.value)
+        if self.bounds:
+            return max(abs(self.bounds[0]), abs(self.bounds[1])) or 1.0
+        return 1.0
+
+
+@dataclass
+class Output:
+    name: str
+    expr: sp.Expr
+    unit: Optional[str] = None
+    description: str = ""
+    nominal: float = 1.0
+
+
+@dataclass
+class CostIntegral:
+    """J = integral of `integrand` dt from the start time; J is a state."""
+
+    name: str
+    integrand: sp.Expr
+    unit: Optional[str] = None
+    description: str = ""
+    nominal: float = 1.0
+
+
+@dataclass
+class Coordinate:
+    """A generalized coordinate q with its velocity dq/dt, both states."""
+
+    name: str
+    symbol: sp.Symbol
+    velocity_name: str
+    velocity: sp.Symbol
+    initial: sp.Expr
+    initial_velocity: sp.Expr
+    unit: Optional[str] = None
+    velocity_unit: Optional[str] = None
+    description: str = ""
+    nominal: float = 1.0
+    velocity_nominal: float = 1.0
+
+
+class Model:
+    """What every formulation shares: parameters, time, controllers, outputs, costs."""
+
+    formulation = "abstract"
+
+    def __init__(self, name: str, description: str = "", *, start_time: float = 0.0,
+                 stop_time: float = 1.0, tolerance: float = 1e-8):
+        _check_name(name, "model")
+        self.name = name
+        self.description = description
+        self.time = sp.Symbol("t", real=True)
+        self.start_time = float(start_time)
+        self.stop_time = stop_time  # a number or a Parameter (e.g. tf)
+        self.tolerance = float(tolerance)
+        self.parameters: dict[str, Parameter] = {}
+        self.outputs: list[Output] = []
+        self.costs: list[CostIntegral] = []
+        self.controllers: list = []
+        self._names: dict[str, str] = {}   # every name in the FMU -> what it is
+
+    # ---- names ---------------------------------------------------------
+    def _claim(self, name, what):
+        _check_name(name, what)
+        if name in self._names:
+            raise ModelDefinitionError(
+                f"{what} name {name!r} is already used by a {self._names[name]}")
+        self._names[name] = what
+
+    # ---- parameters ----------------------------------------------------
+    def parameter(self, name: str, value: float, *, unit=None, description="",
+                  positive=False, nonnegative=False, display_unit=None) -> sp.Symbol:
+        """Declare a fixed parameter and return its symbol."""
+        self._claim(name, "parameter")
+        try:
+            value = float(value)
+        except (TypeError, ValueError):
+            raise ModelDefinitionError(
+                f"parameter {name!r}: value {value!r} is not a number") from None
+        if not math.isfinite(value):
+            raise ModelDefinitionError(f"parameter {name!r}: value {value} is not finite")
+        if positive and value <= 0:
+            raise ModelDefinitionError(
+                f"parameter {name!r}: value {value} is not allowed, it must be positive")
+        if nonnegative and value < 0:
+            raise ModelDefinitionError(
+                f"parameter {name!r}: value {value} is not allowed, it must be >= 0")
+        symbol = sp.Symbol(name, real=True)
+        self.parameters[name] = Parameter(name, symbol, value, unit, description,
+                                          positive, nonnegative, display_unit)
+        return symbol
+
+    def design_variable(self, name, nominal=None, bounds=None, *, unit=None,
+                        description="", positive=False, nonnegative=False,
+                        display_unit=None) -> sp.Symbol:
+        """Declare a design variable (a parameter with bounds and a nominal).
+
+        `name` is a new name, or the symbol/name of a parameter declared
+        before, which is then promoted to a design variable.
+        """
+        existing = None
+        if isinstance(name, sp.Symbol):
+            existing = self.parameters.get(name.name)
+            if existing is None or existing.symbol != name:
+                kind = self._names.get(name.name, "undeclared symbol")
+                raise ModelDefinitionError(
+                    f"design variable {name.name!r} is not a parameter (it is a {kind}); "
+                    f"declare it with Model.parameter first or pass a new name")
+        elif name in self.parameters:
+            existing = self.parameters[name]
+        if bounds is None or len(bounds) != 2:
+            raise ModelDefinitionError(
+                f"design variable {getattr(name, 'name', name)!r}: bounds must be (lower, upper), got {bounds!r}")
+        lower, upper = (float(b) for b in bounds)
+        label = existing.name if existing else name
+        if not lower < upper:
+            raise ModelDefinitionError(
+                f"design variable {label!r}: bounds ({lower}, {upper}) are not in increasing order")
+        if existing is None:
+            if nominal is None:
+                raise ModelDefinitionError(f"design variable {label!r} needs a nominal value")
+            symbol = self.parameter(name, nominal, unit=unit, description=description,
+                                    positive=positive, nonnegative=nonnegative,
+                                    display_unit=display_unit)
+            existing = self.parameters[name]
+        else:
+            symbol = existing.symbol
+            if nominal is not None:
+                existing.value = float(nominal)
+        nominal = existing.value
+        if not lower <= nominal <= upper:
+            raise ModelDefinitionError(
+                f"design variable {label!r}: nominal {nominal} is outside its bounds [{lower}, {upper}]")
+        existing.is_design_variable = True
+        existing.bounds = (lower, upper)
+        existing.nominal = nominal
+        self._names[existing.name] = "design variable"
+        return symbol
+
+    @property
+    def design_variables(self) -> list[Parameter]:
+        return [p for p in self.parameters.values() if p.is_design_variable]
+
+    # ---- outputs and costs ---------------------------------------------
+    def output(self, name, expr, *, unit=None, description="", nominal=1.0):
+        """Declare an output: an expression of states, parameters and time."""
+        self._claim(name, "output")
+        self.outputs.append(Output(name, _as_expr(expr, f"output {name!r}"), unit,
+                                   description, float(nominal)))
+
+    def cost(self, name, integrand, *, unit=None, description="", nominal=1.0):
+        """Declare a cost integral J = int integrand dt; J becomes a state."""
+        self._claim(name, "cost")
+        if isinstance(integrand, (sp.MatrixBase, list, tuple)):
+            shape = getattr(integrand, "shape", (len(integrand),))
+            if shape not in ((1, 1), (1,)):
+                raise ModelDefinitionError(
+                    f"cost {name!r}: the integrand must be a scalar expression, got shape {shape}")
+            integrand = sp.Matrix(integrand)[0]
+        self.costs.append(CostIntegral(name, _as_expr(integrand, f"cost {name!r}"), unit,
+                                       description, float(nominal)))
+
+    def add_controller(self, controller):
+        """Attach a controller block; its states join the FMU state."""
+        for state in controller.states:
+            self._claim(state.name, "controller state")
+        self.controllers.append(controller)
+        return controller
+
+    # ---- helpers for the formulations ----------------------------------
+    def state_symbols(self) -> list:
+        raise NotImplementedError
+
+    def stop_time_value(self) -> float:
+        if isinstance(self.stop_time, sp.Symbol):
+            return self.parameters[self.stop_time.name].value
+        return float(self.stop_time)
+
+
+class LagrangianModel(Model):
+    """A mechanism in generalized coordinates: T(q, dq), V(q), Q_nc(q, dq, t).
+
+    Equations follow from Lagrange's equations (thesis eq. 2.19):
+    d/dt(dL/d dq) - dL/dq = Q_nc, assembled to M(q) ddq = f(q, dq, t).
+    """
+
+    formulation = "lagrange"
+
+    def __init__(self, name, description="", **kwargs):
+        super().__init__(name, description, **kwargs)
+        self.coordinates: list[Coordinate] = []
+        self.kinetic_energy = sp.Integer(0)
+        self.potential_energy = sp.Integer(0)
+        self.generalized_forces: dict = {}
+
+    def coordinate(self, name, *, velocity=None, initial=0, initial_velocity=0, unit=None,
+                   velocity_unit=None, description="", nominal=1.0, velocity_nominal=1.0):
+        """Declare a generalized coordinate; returns (q, dq) symbols."""
+        velocity = velocity or f"d{name}"
+        self._claim(name, "coordinate")
+        self._claim(velocity, "velocity")
+        q = sp.Symbol(name, real=True)
+        dq = sp.Symbol(velocity, real=True)
+        if velocity_unit is None and unit is not None:
+            velocity_unit = f"{unit}/s"
+        self.coordinates.append(Coordinate(
+            name, q, velocity, dq, _as_expr(initial, f"initial value of {name!r}"),
+            _as_expr(initial_velocity, f"initial velocity of {name!r}"), unit, velocity_unit,
+            description, float(nominal), float(velocity_nominal)))
+        return q, dq
+
+    def set_kinetic_energy(self, T):
+        self.kinetic_energy = _as_expr(T, "kinetic energy")
+
+    def set_potential_energy(self, V):
+        self.potential_energy = _as_expr(V, "potential energy")
+
+    def add_generalized_force(self, coordinate, Q):
+        """Add a non-conservative generalized force acting on `coordinate`."""
+        names = {c.symbol: c for c in self.coordinates}
+        if coordinate not in names:
+            raise ModelDefinitionError(
+                f"generalized force on {coordinate!r}: not a coordinate of the model "
+                f"(coordinates: {', '.join(c.name for c in self.coordinates)})")
+        self.generalized_forces[coordinate] = (
+            self.generalized_forces.get(coordinate, 0) + _as_expr(Q, f"force on {coordinate}"))
+
+    def add_force(self, force, point):
+        """Virtual work of a force: `force` acts along the scalar position
+        expression `point` (e.g. x1 = L sin theta); adds F * d point/dq to Q."""
+        force = _as_expr(force, "force")
+        point = _as_expr(point, "point of application")
+        for c in self.coordinates:
+            self.add_generalized_force(c.symbol, force * sp.diff(point, c.symbol))
+
+    def velocity_of(self, expr):
+        """Total time derivative of a position expression along the motion."""
+        expr = _as_expr(expr, "position")
+        return sum((sp.diff(expr, c.symbol) * c.velocity for c in self.coordinates),
+                   sp.diff(expr, self.time))
+
+    def state_symbols(self):
+        return [c.symbol for c in self.coordinates] + [c.velocity for c in self.coordinates]
+
+
+def quintic_blend(t, t0, t1, y0, y1):
+    """Rest-to-rest quintic from y0 at t0 to y1 at t1 (zero velocity and
+    acceleration at both ends), held constant outside [t0, t1]."""
+    s = (t - t0) / (t1 - t0)
+    poly = y0 + (y1 - y0) * (10 * s**3 - 15 * s**4 + 6 * s**5)
+    return sp.Piecewise((y0, t <= t0), (poly, t < t1), (y1, True))

@@ -1,0 +1,219 @@
+"""modelDescription.xml of a generated FMU (FMI 2.0, Model Exchange).
+
+Variables are listed in value-reference order (runtime/model_interface.h):
+parameters, states, derivatives, computed outputs.  ModelStructure is
+computed from the expressions themselves: an unknown depends on exactly the
+states whose symbols reach it, directly or through the solved unknowns z
+(every entry of z depends on everything in A and b, since it comes from a
+linear solve).  Initial unknowns depend on the parameters that reach them
+through the initial state.
+"""
+from __future__ import annotations
+
+from xml.sax.saxutils import quoteattr
+
+import sympy as sp
+
+from . import units as unitlib
+from .sensitivity import SensitivitySystem
+
+GENERATION_TOOL = "codesign-fmi"
+LOG_CATEGORIES = [
+    ("logStatusError", "errors (always reported)"),
+    ("logStatusWarning", "warnings"),
+    ("logSingularLinearSystems", "singular mass or KKT matrices"),
+    ("logNonlinearSystems", "Newton iterations of the initial assembly"),
+    ("logCalls", "every FMI call"),
+    ("logAll", "everything"),
+]
+
+
+def _num(v):
+    return repr(float(v))
+
+
+class _Dependencies:
+    """Which states and parameters each expression depends on."""
+
+    def __init__(self, sens: SensitivitySystem):
+        base = sens.base
+        self.state_index = {s.symbol: i for i, s in enumerate(sens.states)}
+        self.param_index = {p.symbol: i for i, p in enumerate(base.parameters)}
+        self.init_params = [self._params(s.initial) for s in sens.states]
+        system_symbols = set()
+        for e in list(base.system_matrix) + list(base.system_rhs):
+            system_symbols |= e.free_symbols
+        self.expand = {z: system_symbols for z in base.unknowns}
+        for j, dz in enumerate(sens.unknown_sensitivities):
+            rhs_symbols = set(system_symbols)
+            for e in sens.unknown_sensitivity_rhs[j]:
+                rhs_symbols |= e.free_symbols
+            rhs_symbols -= set(base.unknowns)
+            for d in dz:
+                self.expand[d] = rhs_symbols | system_symbols
+
+    def _params(self, expr):
+        return {self.param_index[s] for s in sp.sympify(expr).free_symbols if s in self.param_index}
+
+    def symbols(self, expr):
+        out = set()
+        for s in sp.sympify(expr).free_symbols:
+            out |= self.expand.get(s, {s})
+        return out
+
+    def states(self, expr):
+        return sorted({self.state_index[s] for s in self.symbols(expr) if s in self.state_index})
+
+    def initial_params(self, expr):
+        syms = self.symbols(expr)
+        params = {self.param_index[s] for s in syms if s in self.param_index}
+        for s in syms:
+            if s in self.state_index:
+                params |= self.init_params[self.state_index[s]]
+        return sorted(params)
+
+
+def write_model_description(sens: SensitivitySystem, model_identifier: str, guid: str,
+                            source_files, version: str) -> str:
+    base = sens.base
+    nP, nX, nY = len(base.parameters), len(sens.states), len(sens.outputs)
+    deps = _Dependencies(sens)
+    units: dict[str, dict] = {}
+
+    def unit_attr(unit, display=None):
+        name = unitlib.normalize(unit)
+        if name is None:
+            return ""
+        factor, exps = unitlib.parse(name)
+        entry = units.setdefault(name, {"factor": factor, "exps": exps, "display": set()})
+        attr = f" unit={quoteattr(name)}"
+        if display:
+            entry["display"].add(display)
+            attr += f" displayUnit={quoteattr(display)}"
+        return attr
+
+    variables = []   # (xml text); index = position + 1
+    vr = 0
+    for p in base.parameters:
+        attrs = unit_attr(p.unit, p.display_unit)
+        attrs += f" start={quoteattr(_num(p.value))}"
+        if p.is_design_variable:
+            attrs += (f" min={quoteattr(_num(p.bounds[0]))} max={quoteattr(_num(p.bounds[1]))}"
+                      f" nominal={quoteattr(_num(p.scale))}")
+        desc = p.description + (" (design variable)" if p.is_design_variable else "")
+        variables.append(
+            f'    <ScalarVariable name={quoteattr(p.name)} valueReference="{vr}" '
+            f'description={quoteattr(desc)} causality="parameter" variability="fixed" '
+            f'initial="exact">\n      <Real{attrs}/>\n    </ScalarVariable>')
+        vr += 1
+    state_index0 = len(variables) + 1
+    for s in sens.states:
+        causality = "output" if s.is_output else "local"
+        variables.append(
+            f'    <ScalarVariable name={quoteattr(s.name)} valueReference="{vr}" '
+            f'description={quoteattr(s.description)} causality="{causality}" '
+            f'variability="continuous" initial="calculated">\n'
+            f'      <Real{unit_attr(s.unit)} nominal={quoteattr(_num(s.nominal))}/>\n'
+            f'    </ScalarVariable>')
+        vr += 1
+    deriv_index0 = len(variables) + 1
+    for i, s in enumerate(sens.states):
+        du = None if s.unit is None else f"({s.unit})/(s)"
+        variables.append(
+            f'    <ScalarVariable name={quoteattr("der(" + s.name + ")")} valueReference="{vr}" '
+            f'description={quoteattr("time derivative of " + s.name)} causality="local" '
+            f'variability="continuous" initial="calculated">\n'
+            f'      <Real{unit_attr(du)} derivative="{state_index0 + i}"/>\n'
+            f'    </ScalarVariable>')
+        vr += 1
+    output_index0 = len(variables) + 1
+    for o in sens.outputs:
+        variables.append(
+            f'    <ScalarVariable name={quoteattr(o.name)} valueReference="{vr}" '
+            f'description={quoteattr(o.description)} causality="output" '
+            f'variability="continuous" initial="calculated">\n'
+            f'      <Real{unit_attr(o.unit)}/>\n    </ScalarVariable>')
+        vr += 1
+
+    def dep_attr(indices):
+        return f' dependencies="{" ".join(str(i) for i in indices)}"'
+
+    def state_deps(expr):
+        return [state_index0 + i for i in deps.states(expr)]
+
+    def init_deps(expr):
+        return [1 + i for i in deps.initial_params(expr)]
+
+    outputs_xml, derivs_xml, init_xml = [], [], []
+    for i, s in enumerate(sens.states):
+        if s.is_output:
+            outputs_xml.append(f'      <Unknown index="{state_index0 + i}"{dep_attr([state_index0 + i])}/>')
+    for i, o in enumerate(sens.outputs):
+        outputs_xml.append(f'      <Unknown index="{output_index0 + i}"{dep_attr(state_deps(o.expr))}/>')
+    for i, s in enumerate(sens.states):
+        derivs_xml.append(f'      <Unknown index="{deriv_index0 + i}"{dep_attr(state_deps(s.derivative))}/>')
+    # InitialUnknowns in index order: states, derivatives, outputs
+    for i, s in enumerate(sens.states):
+        init_xml.append(f'      <Unknown index="{state_index0 + i}"{dep_attr(init_deps(s.initial))}/>')
+    for i, s in enumerate(sens.states):
+        init_xml.append(f'      <Unknown index="{deriv_index0 + i}"{dep_attr(init_deps(s.derivative))}/>')
+    for i, o in enumerate(sens.outputs):
+        init_xml.append(f'      <Unknown index="{output_index0 + i}"{dep_attr(init_deps(o.expr))}/>')
+
+    unit_xml = []
+    for name in sorted(units):
+        u = units[name]
+        base_attrs = "".join(f' {k}="{v}"' for k, v in sorted(u["exps"].items(), key=lambda kv: unitlib.BASE.index(kv[0])))
+        if u["factor"] != 1.0:
+            base_attrs += f' factor="{_num(u["factor"])}"'
+        inner = f"      <BaseUnit{base_attrs}/>\n"
+        for d in sorted(u["display"]):
+            dfactor, _ = unitlib.parse(d)
+            inner += f'      <DisplayUnit name={quoteattr(d)} factor="{_num(u["factor"] / dfactor)}"/>\n'
+        unit_xml.append(f"    <Unit name={quoteattr(name)}>\n{inner}    </Unit>")
+
+    files = "\n".join(f'        <File name={quoteattr(f)}/>' for f in source_files)
+    cats = "\n".join(f'    <Category name="{n}" description={quoteattr(d)}/>' for n, d in LOG_CATEGORIES)
+    stop = base.stop_time
+    unit_block = ("  <UnitDefinitions>\n" + "\n".join(unit_xml) + "\n  </UnitDefinitions>\n"
+                  if unit_xml else "")
+    outputs_block = ("    <Outputs>\n" + "\n".join(outputs_xml) + "\n    </Outputs>\n"
+                     if outputs_xml else "")
+    xml = f"""<?xml version="1.0" encoding="UTF-8"?>
+<fmiModelDescription
+  fmiVersion="2.0"
+  modelName={quoteattr(base.name)}
+  guid={quoteattr(guid)}
+  description={quoteattr(base.description)}
+  generationTool={quoteattr(GENERATION_TOOL + " " + version)}
+  variableNamingConvention="flat"
+  numberOfEventIndicators="0">
+  <ModelExchange
+    modelIdentifier={quoteattr(model_identifier)}
+    completedIntegratorStepNotNeeded="true"
+    canNotUseMemoryManagementFunctions="false"
+    canGetAndSetFMUstate="true"
+    canSerializeFMUstate="true"
+    providesDirectionalDerivative="false">
+    <SourceFiles>
+{files}
+    </SourceFiles>
+  </ModelExchange>
+{unit_block}  <LogCategories>
+{cats}
+  </LogCategories>
+  <DefaultExperiment startTime={quoteattr(_num(base.start_time))} stopTime={quoteattr(_num(stop))} tolerance={quoteattr(_num(base.tolerance))}/>
+  <ModelVariables>
+{chr(10).join(variables)}
+  </ModelVariables>
+  <ModelStructure>
+{outputs_block}    <Derivatives>
+{chr(10).join(derivs_xml)}
+    </Derivatives>
+    <InitialUnknowns>
+{chr(10).join(init_xml)}
+    </InitialUnknowns>
+  </ModelStructure>
+</fmiModelDescription>
+"""
+    return xml

@@ -1,0 +1,86 @@
+/*
+ * model_interface.h -- the contract between the hand-written FMI 2.0 layer
+ * (fmi2_model_exchange.c, shared by every model) and the code the generator
+ * emits for one model (model.c).
+ *
+ * Value references are laid out in one contiguous block of reals:
+ *
+ *   [0, n_parameters)                          parameters (causality="parameter")
+ *   [vr_states, vr_states + n_states)          continuous states x
+ *   [vr_derivatives, vr_derivatives + n_states) state derivatives der(x)
+ *   [vr_outputs, vr_outputs + n_outputs)       computed outputs y (not states)
+ *
+ * with vr_states = n_parameters, vr_derivatives = vr_states + n_states,
+ * vr_outputs = vr_derivatives + n_states.  The FMI layer owns the storage;
+ * the model only computes into the arrays it is handed.
+ */
+#ifndef MODEL_INTERFACE_H
+#define MODEL_INTERFACE_H
+
+#include <stddef.h>
+
+/* Status codes returned by the generated functions. */
+#define MODEL_OK 0
+#define MODEL_ERROR 1 /* the model has logged why through ctx->log_error */
+
+typedef struct ModelContext {
+    const double *p;  /* parameter values, n_parameters of them            */
+    double *work;     /* n_work doubles of scratch, owned by the instance   */
+    int *iwork;       /* n_iwork ints of scratch (pivots), owned likewise   */
+    void *instance;   /* opaque: handed back to log_error                   */
+    /* printf-style error message through the importer's logger
+     * (category logStatusError).  The model calls it before returning
+     * MODEL_ERROR; it never aborts. */
+    void (*log_error)(void *instance, const char *fmt, ...);
+} ModelContext;
+
+typedef struct ModelInfo {
+    const char *model_identifier;
+    const char *guid;
+
+    size_t n_parameters;
+    size_t n_states;
+    size_t n_outputs;   /* computed outputs, excluding states */
+    size_t n_work;      /* doubles of scratch for model_evaluate */
+    size_t n_iwork;     /* ints of scratch */
+
+    const char *const *parameter_names; /* n_parameters */
+    const double *parameter_start;      /* n_parameters */
+    const char *const *state_names;     /* n_states */
+    const double *state_nominals;       /* n_states, all > 0 */
+    const char *const *output_names;    /* n_outputs */
+
+    /* Check parameter values for physical validity (positive masses, finite
+     * numbers, ...).  Logs one message per bad parameter, naming it, its
+     * value and what is allowed; returns MODEL_ERROR if any is bad. */
+    int (*check_parameters)(const ModelContext *ctx);
+
+    /* Initial values of all states (including sensitivity states) at t0
+     * from the parameters.  May fail (e.g. an assembly that does not
+     * converge), then logs why and returns MODEL_ERROR. */
+    int (*initial_state)(const ModelContext *ctx, double t0, double *x);
+
+    /* Right-hand side: dx = f(t, x, p).  If y is not NULL, also computes
+     * the n_outputs outputs (which may need the same intermediate solution).
+     * Returns MODEL_ERROR (after logging) on a singular system matrix or a
+     * non-finite result. */
+    int (*evaluate)(const ModelContext *ctx, double t, const double *x,
+                    double *dx, double *y);
+} ModelInfo;
+
+/* Defined once by the generated model.c. */
+extern const ModelInfo model_info;
+
+/* ---- numerical helpers the FMI runtime provides to generated code ---- */
+
+/* In-place LU factorization with partial pivoting of the n x n row-major
+ * matrix A; piv receives n pivot indices.  Returns -1 on success, otherwise
+ * the index of the first column whose pivot is zero or not finite, or
+ * below rel_tol times the largest entry of A in magnitude. */
+int dense_lu_factor(int n, double *A, int *piv, double rel_tol);
+
+/* Solve A z = b in place (b becomes z) with the factors from
+ * dense_lu_factor. */
+void dense_lu_solve(int n, const double *LU, const int *piv, double *b);
+
+#endif /* MODEL_INTERFACE_H */

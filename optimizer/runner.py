@@ -1,0 +1,137 @@
+"""Run one FMU many times through fmpy, cheaply.
+
+The FMU is unzipped, its modelDescription parsed and one instance created
+once; each `simulate` call then resets the instance, sets the design, and
+integrates.  A failed simulation raises `SimulationError`, a recoverable
+error that carries the FMU's own log messages, so an optimiser can treat
+the design as a bad point and go on.
+"""
+from __future__ import annotations
+
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+
+class SimulationError(RuntimeError):
+    """The FMU could not simulate this design (its log says why)."""
+
+    def __init__(self, message, log=()):
+        self.log = list(log)
+        detail = "; ".join(m for _, m in self.log if m)
+        super().__init__(f"{message}: {detail}" if detail else message)
+
+
+class FMURunner:
+    """One FMU instance, reused for every simulation.
+
+    Parameters:
+        fmu_path: the .fmu file
+        solver: 'CVode' (default) or 'Euler' (fmpy's solvers)
+        relative_tolerance: default for every run (None: the FMU's DefaultExperiment)
+        output_interval: default output interval (None: stop time / 500)
+    """
+
+    def __init__(self, fmu_path, *, solver="CVode", relative_tolerance=None,
+                 output_interval=None):
+        import fmpy
+        self.path = Path(fmu_path)
+        if not self.path.is_file():
+            raise FileNotFoundError(f"FMU {self.path} does not exist")
+        self._tmp = tempfile.mkdtemp(prefix="fmurunner_")
+        self.unzipdir = fmpy.extract(str(self.path), unzipdir=self._tmp)
+        self.model_description = fmpy.read_model_description(self.unzipdir)
+        self.variables = {v.name: v for v in self.model_description.modelVariables}
+        self.parameters = {v.name: v for v in self.model_description.modelVariables
+                           if v.causality == "parameter"}
+        self.design_variables = {n: v for n, v in self.parameters.items()
+                                 if v.min is not None and v.max is not None
+                                 and v.nominal is not None}
+        self.solver = solver
+        self.relative_tolerance = relative_tolerance
+        self.output_interval = output_interval
+        self._log = []
+        self._logger = self._make_logger()
+        self.fmu = fmpy.instantiate_fmu(self.unzipdir, self.model_description,
+                                        fmi_type="ModelExchange", logger=self._logger)
+        self._fresh = True
+        self.simulations = 0
+
+    def _make_logger(self):
+        log = self._log
+
+        def logger(component, instance_name, status, category, message):
+            text = message.decode("utf-8", "replace") if isinstance(message, bytes) else str(message)
+            log.append((int(status), text))
+        return logger
+
+    @property
+    def default_experiment(self):
+        return self.model_description.defaultExperiment
+
+    def sensitivity_names(self, variable, design_variables=None):
+        names = design_variables or list(self.design_variables)
+        return [f"d({variable})/d({p})" for p in names]
+
+    def check_variables(self, names):
+        unknown = [n for n in names if n not in self.variables]
+        if unknown:
+            raise KeyError(f"the FMU {self.path.name} has no variable(s) {', '.join(unknown)}")
+
+    def simulate(self, parameters=None, outputs=None, *, relative_tolerance=None,
+                 stop_time=None, output_interval=None, solver=None, step_size=None):
+        """Simulate once; returns fmpy's structured array (field 'time' + outputs)."""
+        import fmpy
+        parameters = dict(parameters or {})
+        unknown = [n for n in parameters if n not in self.parameters]
+        if unknown:
+            raise KeyError(f"{', '.join(unknown)} {'is not a parameter' if len(unknown) == 1 else 'are not parameters'} "
+                           f"of {self.path.name}; parameters: {', '.join(self.parameters)}")
+        if outputs is not None:
+            self.check_variables(outputs)
+        de = self.default_experiment
+        stop = float(stop_time if stop_time is not None else de.stopTime)
+        rtol = relative_tolerance or self.relative_tolerance or (de.tolerance if de else None)
+        interval = output_interval or self.output_interval or stop / 500
+        if not self._fresh:
+            self.fmu.reset()
+        self._fresh = False
+        self._log.clear()
+        self.simulations += 1
+        try:
+            result = fmpy.simulate_fmu(
+                self.unzipdir, model_description=self.model_description, fmu_instance=self.fmu,
+                solver=solver or self.solver, relative_tolerance=rtol, stop_time=stop,
+                output_interval=interval, step_size=step_size, start_values=parameters,
+                output=outputs, validate=False, terminate=True)
+        except Exception as exc:   # fmpy raises bare Exceptions for failed FMI calls
+            raise SimulationError(f"simulation of {self.path.name} failed ({exc})",
+                                  [m for m in self._log if m[0] >= 3]) from None
+        return result
+
+    def close(self):
+        if self.fmu is not None:
+            try:
+                self.fmu.freeInstance()
+            finally:
+                self.fmu = None
+                shutil.rmtree(self._tmp, ignore_errors=True)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:
+            pass
+
+
+def as_array(result, names):
+    """Columns of a structured result as a 2-D float array (time x names)."""
+    return np.column_stack([result[n] for n in names])
