@@ -5,7 +5,7 @@ import importlib.util
 import sys
 from pathlib import Path
 
-from .errors import ModelDefinitionError, SelectionError
+from .errors import GeneratorError, ModelDefinitionError, SelectionError
 
 SHIPPED_MODELS = Path(__file__).resolve().parent.parent / "fmus"
 
@@ -29,7 +29,12 @@ def load_variants(path_or_name) -> dict:
     module = importlib.util.module_from_spec(spec)
     # the model file imports the generator; make the project root importable
     sys.modules[module_name] = module
-    spec.loader.exec_module(module)
+    try:
+        spec.loader.exec_module(module)
+    except GeneratorError:
+        raise
+    except Exception as exc:   # a user's Python error: report it as one line, with where
+        raise ModelDefinitionError(f"model file {path}: {_describe(exc)}") from exc
     variants = getattr(module, "VARIANTS", None)
     if not isinstance(variants, dict) or not variants:
         raise ModelDefinitionError(
@@ -45,4 +50,17 @@ def load_model(path_or_name, variant=None):
         raise SelectionError(
             f"variant {variant!r} is not defined in {path_or_name}; "
             f"variants: {', '.join(variants)}")
-    return variants[variant]()
+    try:
+        return variants[variant]()
+    except GeneratorError:
+        raise
+    except Exception as exc:
+        raise ModelDefinitionError(
+            f"variant {variant!r} of {path_or_name}: {_describe(exc)}") from exc
+
+
+def _describe(exc):
+    import traceback
+    frames = traceback.extract_tb(exc.__traceback__)
+    where = f" (line {frames[-1].lineno} of {frames[-1].filename})" if frames else ""
+    return f"{type(exc).__name__}: {exc}{where}"

@@ -93,7 +93,8 @@ class FMURunner:
             self.check_variables(outputs)
         de = self.default_experiment
         stop = float(stop_time if stop_time is not None else de.stopTime)
-        rtol = relative_tolerance or self.relative_tolerance or (de.tolerance if de else None)
+        rtol = relative_tolerance or self.relative_tolerance or (
+            float(de.tolerance) if de and de.tolerance else None)
         interval = output_interval or self.output_interval or stop / 500
         if not self._fresh:
             self.fmu.reset()

@@ -1,0 +1,109 @@
+"""Pipeline benchmark: generation, compile, FMU size and simulation time per
+--sensitivities choice, for the double slider variants.
+
+Simulation time is measured two ways, side by side in one run:
+  runner    FMU unzipped and instantiated once, reset between runs (FMURunner)
+  file      fmpy.simulate_fmu on the .fmu file (unzip + parse + instantiate each run)
+
+    python benchmarks/pipeline.py [--quick] [--output-dir DIR]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+import fmpy  # noqa: E402
+
+from generator.build import generate_fmu  # noqa: E402
+from generator.loading import load_model  # noqa: E402
+from optimizer import FMURunner  # noqa: E402
+
+MODEL = ROOT / "fmus" / "double_slider.py"
+
+
+def median_time(fn, repeats):
+    fn()  # warm
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--quick", action="store_true", help="smoke run (fewer repeats)")
+    parser.add_argument("--output-dir", default="results/benchmarks/pipeline")
+    parser.add_argument("--tolerance", type=float, default=1e-8)
+    args = parser.parse_args(argv)
+    out = Path(args.output_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    repeats = 3 if args.quick else 15
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for variant in ["lagrange-pd", "lagrange-generic"]:
+            for selection in ["none", "L", "all"]:
+                t0 = time.perf_counter()
+                model = load_model(MODEL, variant)
+                built = generate_fmu(model, sensitivities=selection, output_dir=tmp)
+                total = time.perf_counter() - t0
+                gen = total - built.timings["compile_s"]
+                path = str(built.path)
+                with FMURunner(path) as runner:
+                    t_runner = median_time(
+                        lambda: runner.simulate(relative_tolerance=args.tolerance), repeats)
+                t_file = median_time(
+                    lambda: fmpy.simulate_fmu(path, relative_tolerance=args.tolerance), repeats)
+                rows.append(dict(variant=variant, sensitivities=selection,
+                                 states=built.n_states, generation_s=gen,
+                                 compile_s=built.timings["compile_s"],
+                                 fmu_kib=built.size_bytes / 1024,
+                                 model_c_kib=built.c_source_bytes / 1024,
+                                 sim_runner_ms=t_runner * 1e3, sim_file_ms=t_file * 1e3,
+                                 file_over_runner=t_file / t_runner))
+                print(f"  {variant} / {selection}: done", file=sys.stderr)
+
+    header = (f"{'variant':18s} {'sens':5s} {'states':>6s} {'gen s':>7s} {'cc s':>6s} "
+              f"{'FMU KiB':>8s} {'C KiB':>6s} {'runner ms':>10s} {'file ms':>8s} {'file/runner':>11s}")
+    print(f"simulation: fmpy CVode, rtol {args.tolerance:g}, median of {repeats} warm runs")
+    print(header)
+    print("-" * len(header))
+    for r in rows:
+        print(f"{r['variant']:18s} {r['sensitivities']:5s} {r['states']:6d} {r['generation_s']:7.2f} "
+              f"{r['compile_s']:6.2f} {r['fmu_kib']:8.1f} {r['model_c_kib']:6.1f} "
+              f"{r['sim_runner_ms']:10.2f} {r['sim_file_ms']:8.2f} {r['file_over_runner']:11.2f}")
+    (out / "results.json").write_text(json.dumps(
+        {"tolerance": args.tolerance, "repeats": repeats, "rows": rows}, indent=2))
+    _plot(rows, out / "pipeline.png")
+    print(f"wrote {out / 'results.json'} and {out / 'pipeline.png'}")
+    return 0
+
+
+def _plot(rows, path):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(7, 4), constrained_layout=True)
+    for variant in sorted({r["variant"] for r in rows}):
+        rs = [r for r in rows if r["variant"] == variant]
+        x = [r["states"] for r in rs]
+        ax.plot(x, [r["sim_runner_ms"] for r in rs], "o-", label=f"{variant}, runner")
+        ax.plot(x, [r["sim_file_ms"] for r in rs], "s--", label=f"{variant}, simulate_fmu")
+    ax.set(xlabel="states", ylabel="ms per simulation", title="simulation time vs state count")
+    ax.legend(fontsize=8)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
