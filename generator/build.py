@@ -148,7 +148,7 @@ def generate_fmu(model, sensitivities="all", output_dir="build", *, compile=True
 
 def compile_library(include_dir, sources, library, extra_cflags=None):
     cc = find_c_compiler()
-    cmd = [cc, "-std=c99", "-O2", "-fPIC", "-shared", "-fvisibility=default",
+    cmd = [cc, "-std=c99", "-O2", "-fPIC", "-shared", "-fvisibility=hidden",
            f"-I{include_dir}", *map(str, sources), "-o", str(library), "-lm"]
     cmd[1:1] = list(extra_cflags or [])
     proc = subprocess.run(cmd, capture_output=True, text=True)

@@ -1,0 +1,163 @@
+/*
+ * fmi2_instance.h -- the FMI 2.0 instance shared by the hand-written
+ * Model Exchange layer (fmi2_model_exchange.c) and a future Co-Simulation
+ * layer (fmi2_co_simulation.c).  Internal to the FMU: nothing declared here
+ * is part of the FMI API, and the functions below should not be exported
+ * from the shared library (build with -fvisibility=hidden; the fmi2*
+ * functions carry their own export attribute).
+ *
+ * A Co-Simulation build defines FMI2_RUNTIME_CO_SIMULATION: then
+ * fmi2Instantiate also accepts fmi2CoSimulation, fmi2ExitInitializationMode
+ * enters STATE_STEP_COMPLETE for such instances, and fmi2_model_exchange.c
+ * omits its Co-Simulation stubs so that fmi2_co_simulation.c can define
+ * fmi2DoStep & co.
+ */
+#ifndef FMI2_INSTANCE_H
+#define FMI2_INSTANCE_H
+
+#include <stddef.h>
+
+#include "fmi2Functions.h"
+#include "model_interface.h"
+
+/* ---- log categories ------------------------------------------------------
+ * The categories this FMU declares in <LogCategories> of
+ * modelDescription.xml, in this order.  The XML writer mirrors this list
+ * (one X(enum constant, "name", "description") per line, so that it can
+ * also be read mechanically; tests/runtime checks the test XML against it). */
+/* clang-format off */
+#define FMI2_LOG_CATEGORIES(X) \
+    X(LOG_STATUS_ERROR, "logStatusError", "Errors: why a call returned fmi2Error (always logged)") \
+    X(LOG_STATUS_WARNING, "logStatusWarning", "Warnings") \
+    X(LOG_SINGULAR_LINEAR_SYSTEMS, "logSingularLinearSystems", "Singular or ill-conditioned linear systems") \
+    X(LOG_NONLINEAR_SYSTEMS, "logNonlinearSystems", "Iterations of nonlinear systems") \
+    X(LOG_CALLS, "logCalls", "Calls of FMI functions and their arguments") \
+    X(LOG_ALL, "logAll", "All of the above")
+/* clang-format on */
+
+#define FMI2_LOG_CATEGORY_ENUM_(id, name, description) id,
+typedef enum { FMI2_LOG_CATEGORIES(FMI2_LOG_CATEGORY_ENUM_) LOG_N_CATEGORIES } LogCategory;
+#undef FMI2_LOG_CATEGORY_ENUM_
+
+/* Indexed by LogCategory; defined in fmi2_model_exchange.c. */
+extern const char *const fmi2_log_category_names[LOG_N_CATEGORIES];
+extern const char *const fmi2_log_category_descriptions[LOG_N_CATEGORIES];
+
+/* ---- states of the FMI 2.0 calling sequence ------------------------------
+ * One bit each, so that every function can state the set of states it may
+ * be called in as a bitmask.  The Co-Simulation states are here so that
+ * the common functions' masks already cover them. */
+typedef enum {
+    STATE_INSTANTIATED = 1 << 0,
+    STATE_INITIALIZATION_MODE = 1 << 1,
+    STATE_EVENT_MODE = 1 << 2,           /* ME */
+    STATE_CONTINUOUS_TIME_MODE = 1 << 3, /* ME */
+    STATE_STEP_COMPLETE = 1 << 4,        /* CS */
+    STATE_STEP_IN_PROGRESS = 1 << 5,     /* CS */
+    STATE_STEP_FAILED = 1 << 6,          /* CS */
+    STATE_STEP_CANCELED = 1 << 7,        /* CS */
+    STATE_TERMINATED = 1 << 8,
+    STATE_ERROR = 1 << 9,
+    STATE_FATAL = 1 << 10
+} InstanceState;
+
+#define FMI2_LOG_BUFFER_SIZE 1024
+
+typedef struct Fmi2Instance {
+    /* From fmi2Instantiate; copied so that the FMU does not depend on the
+     * importer keeping its struct alive. */
+    fmi2CallbackFunctions functions;
+    char *instance_name; /* own copy, allocated with functions.allocateMemory */
+    fmi2Type type;
+
+    InstanceState state;
+
+    /* fmi2SetupExperiment */
+    fmi2Boolean tolerance_defined;
+    fmi2Real tolerance;
+    fmi2Real start_time;
+    fmi2Boolean stop_time_defined;
+    fmi2Real stop_time;
+
+    fmi2Real time;
+
+    /* All reals, indexed by value reference (see model_interface.h):
+     * p = r, x = r + vr_states, dx = r + vr_derivatives, y = r + vr_outputs. */
+    double *r;
+    size_t n_reals;
+    size_t vr_states, vr_derivatives, vr_outputs;
+
+    double *work; /* model_info.n_work doubles of model scratch */
+    int *iwork;   /* model_info.n_iwork ints of model scratch */
+
+    /* Handed to every model function: p = r, work, iwork, this instance. */
+    ModelContext ctx;
+
+    /* Caches.  initial_state_valid: the states in r are the model's
+     * initial_state for the current parameters (only meaningful up to
+     * fmi2ExitInitializationMode).  derivatives_valid / outputs_valid: the
+     * dx / y blocks of r belong to the current (time, x, p). */
+    int initial_state_valid;
+    int derivatives_valid;
+    int outputs_valid;
+
+    int log_enabled[LOG_N_CATEGORIES];
+    char log_buffer[FMI2_LOG_BUFFER_SIZE];  /* vsnprintf target */
+    char log_escaped[FMI2_LOG_BUFFER_SIZE]; /* '%' doubled: importers printf it */
+} Fmi2Instance;
+
+/* ---- internal API shared with fmi2_co_simulation.c ---------------------- */
+
+/* Format a message and pass it to the importer's logger.  Error and fatal
+ * messages always go through; others only if `category` (or logAll) is
+ * enabled. */
+void log_message(Fmi2Instance *inst, fmi2Status status, LogCategory category,
+                 const char *fmt, ...)
+#if defined(__GNUC__)
+    __attribute__((format(printf, 4, 5)))
+#endif
+    ;
+
+/* Logs "function(...)" in category logCalls if that is enabled. */
+void log_call(Fmi2Instance *inst, const char *fmt, ...)
+#if defined(__GNUC__)
+    __attribute__((format(printf, 2, 3)))
+#endif
+    ;
+
+/* 1 if inst is in one of the states of `allowed`; otherwise logs
+ * "<function>: illegal call in state <state>", enters STATE_ERROR and
+ * returns 0. */
+int fmi2_check_state(Fmi2Instance *inst, unsigned allowed, const char *function);
+
+/* Name of a state for messages. */
+const char *fmi2_state_name(InstanceState state);
+
+/* Every fmi2 function returns through this: a status of fmi2Error or worse
+ * puts the instance into STATE_ERROR / STATE_FATAL. */
+fmi2Status fmi2_finish(Fmi2Instance *inst, fmi2Status status);
+
+/* The worse of two statuses. */
+fmi2Status fmi2_worst(fmi2Status a, fmi2Status b);
+
+/* Drop the cached derivatives and outputs (after a change of t or x). */
+void fmi2_invalidate_results(Fmi2Instance *inst);
+
+/* Make the states in r the model's initial state for the current
+ * parameters at inst->time (check_parameters + initial_state), unless they
+ * already are.  fmi2Error after logging on failure. */
+fmi2Status fmi2_ensure_initial_state(Fmi2Instance *inst, const char *function);
+
+/* Make the derivative block (with_outputs: and the output block) of r valid
+ * for (inst->time, x in r, p in r), evaluating the model if needed and
+ * checking that the results are finite.  fmi2Error after logging on
+ * failure. */
+fmi2Status fmi2_ensure_results(Fmi2Instance *inst, int with_outputs,
+                               const char *function);
+
+/* Name of the variable with value reference vr (e.g. "m", "x", "der(x)");
+ * NULL if vr is out of range. der() names are formatted into buf. */
+const char *fmi2_variable_name(const Fmi2Instance *inst, fmi2ValueReference vr,
+                               char *buf, size_t size);
+
+#endif /* FMI2_INSTANCE_H */
