@@ -1,0 +1,420 @@
+"""Declared design problems in the thesis's unified form (eq. 4.1):
+minimise f(x) subject to lower <= g(x) <= upper and bounds on x.
+
+    p = DesignProblem("build/double_slider_lagrange_pd.fmu", name="popt")
+    for n in ("L", "k", "c", "Kp", "Kd"):
+        p.add_design_var(n)                   # bounds from the FMU's min/max
+    p.add_objective("J", FinalValue("J"))
+    p.setup()
+
+Design variables are FMU parameters, or auxiliary variables (the bound beta
+of a min-max problem, a tolerance offset) that enter the simulations through
+*cases*: each case is one simulation whose FMU parameters are an affine
+function of the design vector (`add_case`).  The default case "nominal" sets
+every parameter design variable to its value.
+
+The optimiser works in scaled variables z = (x - ref0) / (ref - ref0)
+(default ref0, ref = the bounds), objectives divided by `ref` (default: the
+objective's value at the start) and constraints by their `ref`.
+
+Gradients: responses with an exact gradient use the FMU's sensitivity outputs
+and the chain rule through the case's affine map.  Responses built from
+sensitivities (`second_order`) are differentiated by central finite
+differences of their value in the FMU parameters (step `fd_step` times the
+design variable's scale), because the FMU carries first-order sensitivities
+only.  All simulations go through one cached `Evaluator`: objective,
+constraints and gradients at one design share one simulation.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .evaluation import Evaluator
+from .objectives import Response
+from .runner import FMURunner, SimulationError
+
+
+class ProblemError(ValueError):
+    """A design problem is declared wrongly (the message names what and why)."""
+
+
+@dataclass
+class DesignVariable:
+    name: str
+    lower: float
+    upper: float
+    ref0: float
+    ref: float
+    parameter: bool            # True: an FMU parameter of the same name
+
+    @property
+    def span(self):
+        return self.ref - self.ref0
+
+    def scale(self, x):
+        return (x - self.ref0) / self.span
+
+    def unscale(self, z):
+        return self.ref0 + z * self.span
+
+
+@dataclass
+class Case:
+    """One simulation: FMU parameters = base + sum(coefficient * design variable)."""
+    name: str
+    base: dict
+    terms: dict                 # parameter -> {design variable: coefficient}
+
+    def parameters(self, x):
+        params = dict(self.base)
+        for p, t in self.terms.items():
+            params[p] = self.base.get(p, 0.0) + sum(c * x[v] for v, c in t.items())
+        return params
+
+    @property
+    def varied(self):
+        return list(self.terms)
+
+
+@dataclass
+class Objective:
+    name: str
+    response: Response
+    ref: float | None
+
+
+@dataclass
+class Constraint:
+    name: str
+    response: Response
+    lower: float | None
+    upper: float | None
+    ref: float
+
+
+@dataclass
+class Point:
+    """Everything computed at one design: values (and lazily Jacobians)."""
+    x: np.ndarray
+    values: dict
+    trajectories: dict
+    jacobians: dict = field(default_factory=dict)
+
+
+class DesignProblem:
+    """A declared design problem on one FMU (see the module docstring).
+
+    Parameters:
+        fmu: path of the .fmu or an `FMURunner` (shared, not closed by the problem)
+        name: a label for reports
+        fixed: FMU parameter values set in every simulation
+        relative_tolerance, output_interval, stop_time: simulation settings
+        fd_step: relative step of the finite differences of second-order responses
+        enforce_fmu_bounds: refuse bounds outside the FMU's min/max
+    """
+
+    def __init__(self, fmu, *, name="problem", fixed=None, relative_tolerance=1e-10,
+                 output_interval=None, stop_time=None, fd_step=1e-4,
+                 enforce_fmu_bounds=True):
+        self.runner = fmu if isinstance(fmu, FMURunner) else FMURunner(fmu)
+        self.name = name
+        self.fixed = dict(fixed or {})
+        self.relative_tolerance = relative_tolerance
+        self.output_interval = output_interval
+        self.stop_time = stop_time
+        self.fd_step = fd_step
+        self.enforce_fmu_bounds = enforce_fmu_bounds
+        self.variables: list[DesignVariable] = []
+        self.cases: dict[str, Case] = {}
+        self.objective: Objective | None = None
+        self.constraints: list[Constraint] = []
+        self.evaluator: Evaluator | None = None
+        self._point: Point | None = None
+
+    # ---- declaration ---------------------------------------------------------------
+    def _check_new_name(self, name):
+        if name in self.names:
+            raise ProblemError(f"design variable {name!r} is declared twice")
+
+    def add_design_var(self, name, lower=None, upper=None, *, ref=None, ref0=None):
+        """An FMU parameter to optimise.  Bounds default to the FMU's min/max."""
+        self._check_new_name(name)
+        params = self.runner.parameters
+        if name not in params:
+            dv = ", ".join(self.runner.design_variables) or "none"
+            raise ProblemError(f"unknown design variable {name!r}: {self.runner.path.name} "
+                               f"has no parameter of that name (its design variables: {dv})")
+        v = params[name]
+        fmin = float(v.min) if v.min is not None else -math.inf
+        fmax = float(v.max) if v.max is not None else math.inf
+        lower = fmin if lower is None else float(lower)
+        upper = fmax if upper is None else float(upper)
+        self._check_bounds(name, lower, upper)
+        if self.enforce_fmu_bounds and (lower < fmin or upper > fmax):
+            raise ProblemError(f"bounds [{lower:g}, {upper:g}] of {name!r} leave the FMU's "
+                               f"range [{fmin:g}, {fmax:g}]")
+        nominal = float(v.nominal) if v.nominal is not None else None
+        self.variables.append(self._variable(name, lower, upper, ref, ref0, nominal, True))
+        return self
+
+    def add_auxiliary_var(self, name, lower=-math.inf, upper=math.inf, *, ref=None, ref0=None):
+        """A design variable that is not an FMU parameter (a bound, an offset)."""
+        self._check_new_name(name)
+        if name in self.runner.parameters:
+            raise ProblemError(f"auxiliary variable {name!r} clashes with an FMU parameter")
+        self._check_bounds(name, float(lower), float(upper))
+        self.variables.append(self._variable(name, float(lower), float(upper), ref, ref0,
+                                             None, False))
+        return self
+
+    @staticmethod
+    def _check_bounds(name, lower, upper):
+        if math.isnan(lower) or math.isnan(upper):
+            raise ProblemError(f"bounds of {name!r} are not numbers")
+        if lower > upper:
+            raise ProblemError(f"bounds of {name!r} are in the wrong order: lower {lower:g} > "
+                               f"upper {upper:g}")
+
+    @staticmethod
+    def _variable(name, lower, upper, ref, ref0, nominal, parameter):
+        if ref is None or ref0 is None:
+            if math.isfinite(lower) and math.isfinite(upper) and upper > lower:
+                ref0 = lower if ref0 is None else ref0
+                ref = upper if ref is None else ref
+            else:
+                ref0 = 0.0 if ref0 is None else ref0
+                ref = ref0 + (abs(nominal) if nominal else 1.0) if ref is None else ref
+        if ref == ref0:
+            raise ProblemError(f"scaling of {name!r}: ref and ref0 must differ")
+        return DesignVariable(name, lower, upper, float(ref0), float(ref), parameter)
+
+    def add_case(self, name, *, base=None, terms=None):
+        """A simulation whose parameters are base + sum(coeff * x[var]) per parameter."""
+        if name in self.cases:
+            raise ProblemError(f"case {name!r} is declared twice")
+        self.cases[name] = Case(name, dict(base or {}), {p: dict(t) for p, t in (terms or {}).items()})
+        return self
+
+    def add_objective(self, name, response, *, ref=None):
+        if self.objective is not None:
+            raise ProblemError(f"{self.name}: one objective only ({self.objective.name!r} exists)")
+        self.objective = Objective(name, response, ref)
+        return self
+
+    def add_constraint(self, name, response, *, lower=None, upper=None, ref=1.0):
+        if lower is None and upper is None:
+            raise ProblemError(f"constraint {name!r} needs a lower or an upper bound")
+        if lower is not None and upper is not None and lower > upper:
+            raise ProblemError(f"constraint {name!r}: lower {lower:g} > upper {upper:g}")
+        if not ref or not math.isfinite(ref):
+            raise ProblemError(f"constraint {name!r}: ref must be finite and non-zero")
+        self.constraints.append(Constraint(name, response, lower, upper, abs(float(ref))))
+        return self
+
+    @property
+    def names(self):
+        return [v.name for v in self.variables]
+
+    @property
+    def responses(self):
+        items = [(self.objective.name, self.objective.response)] if self.objective else []
+        return items + [(c.name, c.response) for c in self.constraints]
+
+    # ---- setup: validate everything before the first simulation ----------------------
+    def setup(self):
+        if not self.variables:
+            raise ProblemError(f"{self.name}: no design variables")
+        if self.objective is None:
+            raise ProblemError(f"{self.name}: no objective")
+        if "nominal" not in self.cases:
+            self.cases["nominal"] = Case("nominal", {}, {v.name: {v.name: 1.0}
+                                                         for v in self.variables if v.parameter})
+        for case in self.cases.values():
+            for p, t in case.terms.items():
+                if p not in self.runner.parameters:
+                    raise ProblemError(f"case {case.name!r} sets {p!r}, which is not a "
+                                       f"parameter of {self.runner.path.name}")
+                for v in t:
+                    if v not in self.names:
+                        raise ProblemError(f"case {case.name!r} uses {v!r}, which is not a "
+                                           f"design variable")
+        outputs = []
+        for name, r in self.responses:
+            if r.case is None:
+                continue
+            if r.case not in self.cases:
+                raise ProblemError(f"{name!r} reads case {r.case!r}, which is not declared")
+            varied = [] if r.second_order else self.cases[r.case].varied
+            outputs += r.outputs(varied)
+        missing = [o for o in dict.fromkeys(outputs) if o not in self.runner.variables]
+        if missing:
+            sens = [o for o in missing if o.startswith("d(")]
+            hint = (" (it was built without these sensitivities: generate it with "
+                    "sensitivities='all' or a selection that includes them)" if sens else "")
+            raise ProblemError(f"{self.name}: {self.runner.path.name} lacks the output(s) "
+                               f"{', '.join(missing)} needed by the problem{hint}")
+        self.evaluator = Evaluator(self.runner, outputs,
+                                   fixed=self.fixed, relative_tolerance=self.relative_tolerance,
+                                   stop_time=self.stop_time, output_interval=self.output_interval)
+        return self
+
+    # ---- vectors -------------------------------------------------------------------
+    def vector(self, design):
+        """Physical design vector from a {name: value} mapping (all names required)."""
+        unknown = [n for n in design if n not in self.names]
+        if unknown:
+            raise ProblemError(f"{self.name}: unknown design variable(s) {', '.join(unknown)}; "
+                               f"declared: {', '.join(self.names)}")
+        missing = [n for n in self.names if n not in design]
+        if missing:
+            raise ProblemError(f"{self.name}: no start value for {', '.join(missing)}")
+        return np.array([float(design[n]) for n in self.names])
+
+    def check_start(self, x):
+        for v, xi in zip(self.variables, x):
+            if not (v.lower <= xi <= v.upper):
+                raise ProblemError(f"start value {v.name} = {xi:g} is outside its bounds "
+                                   f"[{v.lower:g}, {v.upper:g}]")
+
+    def as_dict(self, x):
+        return dict(zip(self.names, map(float, x)))
+
+    def scale(self, x):
+        return np.array([v.scale(xi) for v, xi in zip(self.variables, x)])
+
+    def unscale(self, z):
+        return np.array([v.unscale(zi) for v, zi in zip(self.variables, z)])
+
+    @property
+    def spans(self):
+        return np.array([v.span for v in self.variables])
+
+    def case_matrix(self, case):
+        """d(parameters)/d(x) of a case: (len(case.varied), n)."""
+        A = np.zeros((len(case.varied), len(self.variables)))
+        for i, p in enumerate(case.varied):
+            for v, c in case.terms[p].items():
+                A[i, self.names.index(v)] = c
+        return A
+
+    # ---- evaluation ----------------------------------------------------------------
+    def evaluate(self, x):
+        """Values of every response at x (one simulation per case); cached."""
+        if self.evaluator is None:
+            self.setup()
+        x = np.asarray(x, dtype=float)
+        if self._point is not None and np.array_equal(self._point.x, x):
+            return self._point
+        xd = self.as_dict(x)
+        trajs = {}
+        for name, r in self.responses:
+            if r.case is not None and r.case not in trajs:
+                trajs[r.case] = self.evaluator.trajectory(self.cases[r.case].parameters(xd))
+        values = {name: np.atleast_1d(np.asarray(r.value(trajs.get(r.case), xd), dtype=float))
+                  for name, r in self.responses}
+        self._point = Point(x.copy(), values, trajs)
+        return self._point
+
+    def jacobian(self, x, name):
+        """d(response)/d(x) (physical units), exact or by FD of the sensitivities."""
+        point = self.evaluate(x)
+        if name in point.jacobians:
+            return point.jacobians[name]
+        r = dict(self.responses)[name]
+        xd = self.as_dict(point.x)
+        m = point.values[name].size
+        jac = np.zeros((m, len(self.variables)))
+        if r.case is not None:
+            case = self.cases[r.case]
+            A = self.case_matrix(case)
+            traj = point.trajectories[r.case]
+            jp = None if r.second_order else r.param_jacobian(traj, xd, case.varied)
+            if jp is None:
+                jp = self._fd_param_jacobian(r, case, A, xd, m)
+            jac += jp @ A
+        jx = r.x_jacobian(xd, self.names, m)
+        if jx is not None:
+            jac += jx
+        point.jacobians[name] = jac
+        return jac
+
+    def _fd_param_jacobian(self, r, case, A, xd, m):
+        """Central differences of a second-order response in each varied parameter.
+
+        The step is fd_step times the scale of the design variables that move
+        that parameter.  Perturbed simulations are cached and counted too."""
+        params = case.parameters(xd)
+        jp = np.zeros((m, len(case.varied)))
+        for i, p in enumerate(case.varied):
+            if not A[i].any():
+                continue
+            h = self.fd_step * float(np.max(np.abs(A[i]) * np.abs(self.spans)))
+            vals = []
+            for sign in (1.0, -1.0):
+                trial = dict(params)
+                trial[p] = params[p] + sign * h
+                traj = self.evaluator.trajectory(trial)
+                vals.append(np.asarray(r.value(traj, xd), dtype=float))
+            jp[:, i] = (vals[0] - vals[1]) / (2 * h)
+        return jp
+
+    # ---- scaled interface for the solvers -------------------------------------------
+    def objective_ref(self, x0):
+        ref = self.objective.ref
+        if ref is None:
+            f0 = float(self.evaluate(x0).values[self.objective.name][0])
+            ref = abs(f0) if f0 != 0 and math.isfinite(f0) else 1.0
+        return ref
+
+    def constraint_rows(self, point):
+        """Scaled constraints c >= 0 (scipy's convention), one block per bound."""
+        out = []
+        for c in self.constraints:
+            g = point.values[c.name]
+            if c.upper is not None:
+                out.append((c.upper - g) / c.ref)
+            if c.lower is not None:
+                out.append((g - c.lower) / c.ref)
+        return np.concatenate(out) if out else np.zeros(0)
+
+    def constraint_jacobian_rows(self, x):
+        out = []
+        spans = self.spans
+        for c in self.constraints:
+            j = self.jacobian(x, c.name) * spans / c.ref
+            if c.upper is not None:
+                out.append(-j)
+            if c.lower is not None:
+                out.append(j)
+        return np.vstack(out) if out else np.zeros((0, len(self.variables)))
+
+    def violation(self, point):
+        """Largest constraint violation (physical units / ref), 0 if feasible."""
+        rows = self.constraint_rows(point)
+        return float(max(0.0, -rows.min())) if rows.size else 0.0
+
+    def constraint_report(self, point):
+        """{name: max(g - upper, lower - g)} per constraint, <= 0 when satisfied."""
+        out = {}
+        for c in self.constraints:
+            g = point.values[c.name]
+            parts = []
+            if c.upper is not None:
+                parts.append(np.max(g - c.upper))
+            if c.lower is not None:
+                parts.append(np.max(c.lower - g))
+            out[c.name] = float(max(parts))
+        return out
+
+    @property
+    def simulations(self):
+        return self.evaluator.simulations if self.evaluator else 0
+
+    def close(self):
+        self.runner.close()
+
+
+__all__ = ["DesignProblem", "DesignVariable", "ProblemError", "SimulationError"]
