@@ -12,11 +12,12 @@ Pipeline (one module per step):
 """
 from .errors import BuildError, GeneratorError, ModelDefinitionError, SelectionError
 from .model import LagrangianModel, Model, Parameter, quintic_blend
+from .multibody import MultibodyModel
 from .controllers import PDController, StateSpaceController
 
 __all__ = [
     "BuildError", "GeneratorError", "ModelDefinitionError", "SelectionError",
-    "LagrangianModel", "Model", "Parameter", "quintic_blend",
+    "LagrangianModel", "Model", "MultibodyModel", "Parameter", "quintic_blend",
     "PDController", "StateSpaceController", "generate_fmu",
 ]
 

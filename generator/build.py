@@ -26,7 +26,7 @@ from .sensitivity import add_sensitivities, select_design_variables
 
 VERSION = "0.1.0"
 RUNTIME_DIR = Path(__file__).parent / "runtime"
-RUNTIME_SOURCES = ["fmi2_model_exchange.c", "dense_lu.c"]
+RUNTIME_SOURCES = ["fmi2_model_exchange.c", "dense_lu.c", "assembly.c"]
 RUNTIME_HEADERS = ["model_interface.h", "fmi2_instance.h"]
 FMI2_HEADERS = ["fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h"]
 GUID_PLACEHOLDER = "{00000000-0000-0000-0000-000000000000}"

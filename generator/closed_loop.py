@@ -1,6 +1,6 @@
 """Close the loop: mechanics + controller states + cost integrals + outputs.
 
-The formulation-specific part (Lagrangian here, multibody later) supplies the
+The formulation-specific part (Lagrangian or multibody) supplies the
 mechanical states and the linear system A z = b; this module adds what every
 formulation shares and returns one `FirstOrderSystem`.
 """
@@ -8,11 +8,11 @@ from __future__ import annotations
 
 import sympy as sp
 
+from . import lagrange, multibody
 from .equations import FirstOrderSystem, OutputVariable, State
 from .errors import ModelDefinitionError
-from . import lagrange
 
-FORMULATIONS = {"lagrange": lagrange.mechanical_part}
+FORMULATIONS = {"lagrange": lagrange.mechanical_part, "multibody": multibody.mechanical_part}
 
 
 def build_system(model) -> FirstOrderSystem:
@@ -23,23 +23,32 @@ def build_system(model) -> FirstOrderSystem:
             f"model {model.name!r}: formulation {model.formulation!r} is unknown; "
             f"known: {', '.join(FORMULATIONS)}") from None
     states, unknowns, unknown_names, A, b, matrix_name = mechanical_part(model)
+    # coordinates a formulation eliminated (fixed by trivial constraints) become constants
+    elim = getattr(model, "_elimination", {})
+
+    def sub(expr):
+        return sp.sympify(expr).xreplace(elim) if elim else sp.sympify(expr)
 
     for ctrl in model.controllers:
         for s in ctrl.states:
-            states.append(State(s.name, s.symbol, s.initial, s.derivative, s.nominal,
+            states.append(State(s.name, s.symbol, sub(s.initial), sub(s.derivative), s.nominal,
                                 s.unit, s.description))
     for c in model.costs:
-        states.append(State(c.name, sp.Symbol(c.name, real=True), 0,
-                            c.integrand, c.nominal, c.unit,
-                            c.description or f"cost integral {c.name}"))
+        states.append(State(c.name, sp.Symbol(c.name, real=True), 0, sub(c.integrand),
+                            c.nominal, c.unit, c.description or f"cost integral {c.name}"))
 
-    outputs = [OutputVariable(o.name, o.expr, o.nominal, o.unit, o.description)
-               for o in model.outputs]
+    outputs = [OutputVariable(o.name, sub(o.expr), o.nominal, o.unit, o.description,
+                              o.differentiate) for o in model.outputs]
+    constraints = None
+    if model.formulation == "multibody":
+        outputs += [OutputVariable(o.name, o.expr, o.nominal, o.unit, o.description,
+                                   o.differentiate) for o in multibody.multibody_outputs(model)]
+        constraints = model._constraint_info
     system = FirstOrderSystem(
         name=model.name, description=model.description, formulation=model.formulation,
         time=model.time, parameters=list(model.parameters.values()), states=states,
         unknowns=unknowns, unknown_names=unknown_names, system_matrix=A, system_rhs=b,
         system_matrix_name=matrix_name, outputs=outputs, start_time=model.start_time,
-        stop_time=model.stop_time_value(), tolerance=model.tolerance)
+        stop_time=model.stop_time_value(), tolerance=model.tolerance, constraints=constraints)
     system.check_symbols()
     return system

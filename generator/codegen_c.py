@@ -164,6 +164,11 @@ def generate_model_c(sens: SensitivitySystem, model_identifier: str, guid: str) 
     L.append("")
 
     # ---- initial state -------------------------------------------------
+    cons = base.constraints
+    if cons is not None:
+        assembly_work, assembly_iwork = _emit_constraint_functions(L, sens, smap)
+    else:
+        assembly_work = assembly_iwork = 0
     t0 = sp.Symbol("t0", real=True)
     init = [smap(sp.sympify(s.initial).xreplace({base.time: t0})) for s in sens.states]
     init = [e.xreplace({sp.Symbol("t", real=True): t0}) for e in init]
@@ -171,10 +176,16 @@ def generate_model_c(sens: SensitivitySystem, model_identifier: str, guid: str) 
     L.append("static int initial_state(const ModelContext *ctx, double t0, double *x) {")
     L.append("    const double *p = ctx->p;")
     L.append("    (void)p; (void)t0;")
+    if cons is not None:
+        L.append("    /* a guess from the model's initial-value expressions ... */")
     _emit_assignments(L, rep)
     for i, e in enumerate(red):
         L.append(f"    x[{i}] = {ccode(e)};")
-    L.append("    return MODEL_OK;")
+    if cons is not None:
+        L.append("    /* ... made consistent with the constraints */")
+        L.append("    return assemble_initial_state(ctx, &constraint_system, t0, x);")
+    else:
+        L.append("    return MODEL_OK;")
     L.append("}")
     L.append("")
 
@@ -244,8 +255,74 @@ def generate_model_c(sens: SensitivitySystem, model_identifier: str, guid: str) 
     L.append("const ModelInfo model_info = {")
     L.append(f"    {_c_string(model_identifier)},")
     L.append(f"    {_c_string(guid)},")
-    L.append(f"    {len(base.parameters)}, {nx}, {ny}, {max(n_work, 1)}, {max(nz, 1)},")
+    n_work = max(n_work, assembly_work, 1)
+    n_iwork = max(nz, assembly_iwork, 1)
+    L.append(f"    {len(base.parameters)}, {nx}, {ny}, {n_work}, {n_iwork},")
     L.append("    parameter_names, parameter_start, state_names, state_nominals, output_names,")
     L.append("    check_parameters, initial_state, evaluate")
     L.append("};")
     return "\n".join(L) + "\n"
+
+
+def _emit_constraint_functions(L, sens: SensitivitySystem, smap):
+    """Phi, Phi_q, the velocity constraints and their sensitivities, for
+    assemble_initial_state (runtime/assembly.c).  Returns the scratch sizes."""
+    base = sens.base
+    cons = base.constraints
+    t = base.time
+    q = sp.Matrix(cons.coordinates)
+    dq = sp.Matrix(cons.velocities)
+    n, m, ns, nb = len(q), len(cons.phi), len(sens.design_variables), len(base.states)
+    phi = cons.phi
+    phi_q = phi.jacobian(q)
+    psi = phi_q * dq + phi.diff(t)
+
+    def block(j, offset):
+        return sp.Matrix([sens.states[nb * (j + 1) + offset + i].symbol for i in range(n)])
+
+    pos_sens, vel_sens = [], []
+    psi_q = psi.jacobian(q)
+    for j, p in enumerate(sens.design_variables):
+        Sq, Sdq = block(j, 0), block(j, n)
+        pos_sens.extend(phi.diff(p.symbol) + phi_q * Sq)
+        vel_sens.extend(psi.diff(p.symbol) + psi_q * Sq + phi_q * Sdq)
+
+    def function(name, signature, targets):
+        rep, red = _cse([smap(e) for _, e in targets], "w")
+        L.append(f"static void {name}({signature}) {{")
+        L.append("    (void)p; (void)t; (void)x;")
+        _emit_assignments(L, rep)
+        for (target, _), e in zip(targets, red):
+            L.append(f"    {target} = {ccode(e)};")
+        L.append("}")
+        L.append("")
+
+    sig = "const double *p, double t, const double *x, double *"
+    function("constraint_phi", sig + "phi, double *phi_q",
+             [(f"phi[{i}]", phi[i]) for i in range(m)]
+             + [(f"phi_q[{i * n + k}]", phi_q[i, k]) for i in range(m) for k in range(n)])
+    function("constraint_velocity", sig + "psi", [(f"psi[{i}]", psi[i]) for i in range(m)])
+    function("constraint_position_sensitivity", sig + "out",
+             [(f"out[{k}]", e) for k, e in enumerate(pos_sens)])
+    function("constraint_velocity_sensitivity", sig + "out",
+             [(f"out[{k}]", e) for k, e in enumerate(vel_sens)])
+    labels = cons.row_labels or ["(none)"]
+    L.append(f"static const char *const constraint_row_labels[{len(labels)}] = {{")
+    for lab in labels:
+        L.append(f"    {_c_string(lab)},")
+    L.append("};")
+    if cons.independent is not None:
+        ind = cons.independent or [0]
+        L.append(f"static const int independent_coordinates[{len(ind)}] = "
+                 f"{{{', '.join(str(i) for i in ind)}}};")
+    L.append("static const ConstraintSystem constraint_system = {")
+    L.append(f"    {n}, {m}, {nb}, {ns}, constraint_row_labels,")
+    L.append(f"    {'independent_coordinates' if cons.independent is not None else 'NULL'},")
+    L.append(f"    {cons.tolerance!r}, {cons.max_iterations},")
+    L.append("    constraint_phi, constraint_velocity, constraint_position_sensitivity,")
+    L.append("    constraint_velocity_sensitivity")
+    L.append("};")
+    L.append("")
+    work = m * (2 + n + m + max(ns, 1)) + n
+    iwork = n + 2 * m
+    return work, iwork

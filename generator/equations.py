@@ -40,6 +40,7 @@ class OutputVariable:
     nominal: float = 1.0
     unit: Optional[str] = None
     description: str = ""
+    differentiate: bool = True
 
 
 @dataclass
@@ -59,6 +60,7 @@ class FirstOrderSystem:
     start_time: float
     stop_time: float
     tolerance: float
+    constraints: Optional[object] = None   # multibody: what consistent initialisation needs
 
     @property
     def state_symbols(self):

@@ -69,6 +69,7 @@ class Output:
     unit: Optional[str] = None
     description: str = ""
     nominal: float = 1.0
+    differentiate: bool = True   # False: no d(y)/d(p) (e.g. norms, not differentiable at 0)
 
 
 @dataclass
@@ -202,11 +203,11 @@ class Model:
         return [p for p in self.parameters.values() if p.is_design_variable]
 
     # ---- outputs and costs ---------------------------------------------
-    def output(self, name, expr, *, unit=None, description="", nominal=1.0):
+    def output(self, name, expr, *, unit=None, description="", nominal=1.0, differentiate=True):
         """Declare an output: an expression of states, parameters and time."""
         self._claim(name, "output")
         self.outputs.append(Output(name, _as_expr(expr, f"output {name!r}"), unit,
-                                   description, float(nominal)))
+                                   description, float(nominal), differentiate))
 
     def cost(self, name, integrand, *, unit=None, description="", nominal=1.0):
         """Declare a cost integral J = int integrand dt; J becomes a state."""

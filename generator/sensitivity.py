@@ -76,7 +76,8 @@ def add_sensitivities(system: FirstOrderSystem, design_variables) -> Sensitivity
     x = sp.Matrix(system.state_symbols)
     z = sp.Matrix(system.unknowns)
     g = sp.Matrix([s.derivative for s in system.states])
-    h = sp.Matrix([o.expr for o in system.outputs])
+    differentiable = [o for o in system.outputs if o.differentiate]
+    h = sp.Matrix([o.expr for o in differentiable])
     residual = system.system_matrix * z - system.system_rhs
     nz = len(system.unknowns)
 
@@ -103,7 +104,7 @@ def add_sensitivities(system: FirstOrderSystem, design_variables) -> Sensitivity
                 f"sensitivity of {s.name} to design variable {p.name}"))
         if len(h):
             dh = H_x * S + H_z * sp.Matrix(dz) + h.diff(p.symbol)
-            for i, o in enumerate(system.outputs):
+            for i, o in enumerate(differentiable):
                 sens_outputs.append(OutputVariable(
                     sensitivity_name(o.name, p.name), dh[i], o.nominal / p.scale,
                     divide_units(o.unit, p.unit),

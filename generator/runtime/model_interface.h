@@ -83,4 +83,46 @@ int dense_lu_factor(int n, double *A, int *piv, double rel_tol);
  * dense_lu_factor. */
 void dense_lu_solve(int n, const double *LU, const int *piv, double *b);
 
+/* ---- consistent initialisation of constrained (multibody) models ---- */
+
+/* The generated part of a constrained model, for assemble_initial_state.
+ * The state vector starts with the n coordinates q, then their n
+ * velocities dq; after the n_model_states model states follow n_sens
+ * sensitivity blocks of n_model_states each, in the same order. */
+typedef struct ConstraintSystem {
+    int n;                          /* moving coordinates */
+    int m;                          /* constraint rows Phi */
+    int n_model_states;
+    int n_sens;
+    const char *const *row_labels;  /* m labels naming the joint of each row */
+    const int *independent;         /* n - m coordinate indices held, or NULL */
+    double tolerance;               /* on max |Phi_i| */
+    int max_iterations;
+    /* Phi (m) and Phi_q (m x n, row-major) at (t, x) */
+    void (*phi)(const double *p, double t, const double *x, double *phi, double *phi_q);
+    /* Phi_q dq + Phi_t (m) at (t, x) */
+    void (*velocity)(const double *p, double t, const double *x, double *psi);
+    /* per design variable j, out[j*m + i]: d Phi_i / d p_j along the sensitivity
+     * block j of x (Phi_p + Phi_q q_p), and the same for the velocity
+     * constraints (psi_p + psi_q q_p + Phi_q dq_p) */
+    void (*position_sensitivity)(const double *p, double t, const double *x, double *out);
+    void (*velocity_sensitivity)(const double *p, double t, const double *x, double *out);
+} ConstraintSystem;
+
+/* Doubles and ints of scratch that assemble_initial_state needs. */
+#define ASSEMBLY_WORK(n, m, ns) ((size_t)(m) * (2 + (n) + (m) + ((ns) > 0 ? (ns) : 1)) + (n))
+#define ASSEMBLY_IWORK(n, m) ((size_t)(n) + 2 * (size_t)(m))
+
+/* Given a guess x (coordinates, velocities and their sensitivities from the
+ * model's initial-value expressions), make it consistent: Newton on
+ * Phi(q, t0) = 0 for the dependent coordinates (independent ones held at
+ * their given values), then Phi_q dq = -Phi_t for the dependent velocities,
+ * then the sensitivities from the differentiated constraints (thesis
+ * 3.1.3).  The independent coordinates are those declared, or chosen by
+ * Gaussian elimination with full pivoting of Phi_q.  On failure (no
+ * convergence, rank-deficient Phi_q) logs the worst row and its joint and
+ * returns MODEL_ERROR. */
+int assemble_initial_state(const ModelContext *ctx, const ConstraintSystem *cs, double t0,
+                           double *x);
+
 #endif /* MODEL_INTERFACE_H */

@@ -1,0 +1,476 @@
+"""Planar multibody layer (thesis 2.2-2.3, 2.7, 3.3): bodies, joints, forces.
+
+The user describes bodies (mass, inertia about the centre of mass, initial
+pose), joints (ground/fix, revolute, translational, drivers, coordinate
+constraints) and forces; the constraint rows Phi(q, t, p) come from the joint
+library and Phi_q, gamma follow by symbolic differentiation.  Maximal
+coordinates (x, y, phi) per body; coordinates fixed by trivial constraints
+(the ground, phi = 0 of a slider, ...) are substituted away before the KKT
+system is formed, so only what moves is integrated.
+
+Dynamics in the index-1 form with Baumgarte stabilisation:
+
+    [M  Phi_q^T] [ ddq ]   [ Q                                   ]
+    [Phi_q  0  ] [ -lam] = [ gamma - 2 alpha dPhi - beta^2 Phi    ]
+
+with gamma = -(Phi_q dq)_q dq - 2 Phi_qt dq - Phi_tt, dPhi = Phi_q dq + Phi_t.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Optional
+
+import sympy as sp
+
+from .equations import State
+from .errors import ModelDefinitionError
+from .model import Model, Output, _as_expr
+
+
+def rotation(phi):
+    return sp.Matrix([[sp.cos(phi), -sp.sin(phi)], [sp.sin(phi), sp.cos(phi)]])
+
+
+def _vec2(value, what):
+    try:
+        v = sp.Matrix(value)
+    except (TypeError, ValueError, sp.SympifyError):
+        raise ModelDefinitionError(f"{what}: expected a 2-vector (x, y), got {value!r}") from None
+    if v.shape not in ((2, 1), (1, 2)):
+        raise ModelDefinitionError(
+            f"{what}: expected a 2-vector (x, y), got shape {v.shape[0]}x{v.shape[1]}"
+            f" ({value!r})")
+    return sp.Matrix([v[0], v[1]])
+
+
+@dataclass
+class Body:
+    name: str
+    mass: sp.Expr
+    inertia: sp.Expr
+    initial: tuple               # (x0, y0, phi0) expressions of parameters
+    coordinate_names: tuple      # names of x, y, phi in the FMU
+    symbols: tuple = ()          # sympy symbols (x, y, phi); constants for the ground
+    velocities: tuple = ()
+    is_ground: bool = False
+
+    @property
+    def r(self):
+        return sp.Matrix(self.symbols[:2])
+
+    @property
+    def phi(self):
+        return self.symbols[2]
+
+    def point(self, s_local):
+        """Global position of the body-local point s'."""
+        return self.r + rotation(self.phi) * s_local
+
+
+@dataclass
+class ConstraintRow:
+    expr: sp.Expr
+    joint: str       # the joint it belongs to, for messages
+    kind: str        # revolute, translational, driver
+    component: str   # x, y, angle, normal, ...
+
+    @property
+    def label(self):
+        return f"joint {self.joint!r} ({self.kind}) row {self.component}"
+
+
+@dataclass
+class ConstraintInfo:
+    """What consistent initialisation needs (generator/codegen_c.py)."""
+
+    phi: sp.Matrix                 # rows of Phi(q, t, p) that remain after elimination
+    coordinates: list              # q symbols (first n states)
+    velocities: list               # dq symbols (next n states)
+    row_labels: list
+    independent: Optional[list]    # indices into coordinates, or None (full pivoting)
+    tolerance: float = 1e-12
+    max_iterations: int = 50
+
+
+class MultibodyModel(Model):
+    """A planar mechanism of rigid bodies, joints and forces."""
+
+    formulation = "multibody"
+
+    def __init__(self, name, description="", *, baumgarte=(10.0, 10.0), **kwargs):
+        super().__init__(name, description, **kwargs)
+        self.bodies: dict[str, Body] = {}
+        self.rows: list[ConstraintRow] = []
+        self.fixed: dict = {}                 # coordinate symbol -> constant expression
+        self.forces = []                      # (generalized-force builder) callables of q
+        self.independent_names: Optional[list] = None
+        self._joint_names = set()
+        alpha, beta = baumgarte
+        self.alpha = self.parameter("alpha", alpha, unit="1/s", nonnegative=True,
+                                    description="Baumgarte damping of the constraint drift")
+        self.beta = self.parameter("beta", beta, unit="1/s", nonnegative=True,
+                                   description="Baumgarte stiffness of the constraint drift")
+        self.ground = self._add_body("ground", 0, 0, (0, 0, 0), ("x_ground", "y_ground", "phi_ground"),
+                                     is_ground=True)
+
+    # ---- bodies ---------------------------------------------------------
+    def body(self, name, *, mass, inertia, x0, y0, phi0=0, coordinates=None,
+             nominals=(1.0, 1.0, 1.0), velocity_nominals=(1.0, 1.0, 1.0)):
+        """A rigid body with maximal coordinates (x, y, phi) of its centre of mass.
+
+        `coordinates` names them in the FMU (default x_NAME, y_NAME, phi_NAME);
+        their velocities are named with a leading 'd'."""
+        names = tuple(coordinates or (f"x_{name}", f"y_{name}", f"phi_{name}"))
+        if len(names) != 3:
+            raise ModelDefinitionError(f"body {name!r}: coordinates needs 3 names (x, y, phi)")
+        body = self._add_body(name, mass, inertia, (x0, y0, phi0), names)
+        body.nominals = tuple(float(v) for v in nominals)
+        body.velocity_nominals = tuple(float(v) for v in velocity_nominals)
+        return body
+
+    def _add_body(self, name, mass, inertia, initial, names, is_ground=False):
+        if name in self.bodies:
+            raise ModelDefinitionError(f"body {name!r} is defined twice")
+        if is_ground:
+            symbols = (sp.Integer(0), sp.Integer(0), sp.Integer(0))
+            velocities = symbols
+        else:
+            for n in names:
+                self._claim(n, "body coordinate")
+                self._claim(f"d{n}", "body velocity")
+            symbols = tuple(sp.Symbol(n, real=True) for n in names)
+            velocities = tuple(sp.Symbol(f"d{n}", real=True) for n in names)
+        body = Body(name, _as_expr(mass, f"mass of {name}"), _as_expr(inertia, f"inertia of {name}"),
+                    tuple(_as_expr(v, f"initial pose of {name}") for v in initial), names,
+                    symbols, velocities, is_ground)
+        self.bodies[name] = body
+        return body
+
+    def _body(self, body, where):
+        if isinstance(body, Body):
+            body = body.name
+        if body not in self.bodies:
+            raise ModelDefinitionError(
+                f"{where}: body {body!r} is not defined (bodies: {', '.join(self.bodies)})")
+        return self.bodies[body]
+
+    def _joint(self, name, kind):
+        if not name:
+            name = f"{kind}{len(self._joint_names) + 1}"
+        if name in self._joint_names:
+            raise ModelDefinitionError(f"joint name {name!r} is used twice")
+        self._joint_names.add(name)
+        return name
+
+    # ---- joints -----------------------------------------------------------
+    def fix(self, body, name=None):
+        """Weld a body to the ground at its initial pose (3 trivial rows)."""
+        b = self._body(body, "fix")
+        self._joint(name or f"fix_{b.name}", "fix")
+        for sym, value in zip(b.symbols, b.initial):
+            self.fixed[sym] = value
+
+    def fix_coordinate(self, body, coordinate, value=None, name=None):
+        """A simple coordinate constraint x, y or phi = value (default: its initial value)."""
+        b = self._body(body, "fix_coordinate")
+        index = {"x": 0, "y": 1, "phi": 2}.get(coordinate)
+        if index is None:
+            raise ModelDefinitionError(
+                f"fix_coordinate on {b.name!r}: coordinate {coordinate!r} must be 'x', 'y' or 'phi'")
+        self._joint(name or f"fix_{b.name}_{coordinate}", "fix")
+        if b.is_ground:
+            return
+        self.fixed[b.symbols[index]] = _as_expr(b.initial[index] if value is None else value,
+                                                "fixed coordinate value")
+
+    def revolute(self, body_i, point_i, body_j, point_j, name=None):
+        """Pin joint: body-local point s'_i of body i coincides with s'_j of body j."""
+        name = self._joint(name, "revolute")
+        bi = self._body(body_i, f"revolute {name!r}")
+        bj = self._body(body_j, f"revolute {name!r}")
+        si = _vec2(point_i, f"revolute {name!r}: point on {bi.name}")
+        sj = _vec2(point_j, f"revolute {name!r}: point on {bj.name}")
+        d = bi.point(si) - bj.point(sj)
+        self._add_rows(name, "revolute", d, ("x", "y"))
+
+    def translational(self, body_i, body_j, *, axis=(1, 0), point_i=(0, 0), point_j=(0, 0),
+                      name=None):
+        """Prismatic joint: body j slides along the body-local `axis` of body i;
+        the relative angle stays at its initial value."""
+        name = self._joint(name, "translational")
+        bi = self._body(body_i, f"translational {name!r}")
+        bj = self._body(body_j, f"translational {name!r}")
+        a = _vec2(axis, f"translational {name!r}: axis")
+        si = _vec2(point_i, f"translational {name!r}: point on {bi.name}")
+        sj = _vec2(point_j, f"translational {name!r}: point on {bj.name}")
+        normal_local = sp.Matrix([-a[1], a[0]])
+        n = rotation(bi.phi) * normal_local
+        d = bj.point(sj) - bi.point(si)
+        rel0 = bi.initial[2] - bj.initial[2]
+        self._add_rows(name, "translational",
+                       sp.Matrix([bi.phi - bj.phi - rel0, (n.T * d)[0]]), ("angle", "normal"))
+
+    def angle_driver(self, body, motion, relative_to=None, name=None):
+        """Rheonomic driver: phi_body - phi_other = motion(t)."""
+        name = self._joint(name, "driver")
+        b = self._body(body, f"driver {name!r}")
+        other = self._body(relative_to, f"driver {name!r}") if relative_to is not None else self.ground
+        expr = b.phi - other.phi - _as_expr(motion, f"driver {name!r} motion")
+        self._add_rows(name, "driver", sp.Matrix([expr]), ("angle",))
+
+    def coordinate_driver(self, body, coordinate, motion, name=None):
+        """Rheonomic driver: x, y or phi of a body = motion(t)."""
+        name = self._joint(name, "driver")
+        b = self._body(body, f"driver {name!r}")
+        index = {"x": 0, "y": 1, "phi": 2}.get(coordinate)
+        if index is None:
+            raise ModelDefinitionError(f"driver {name!r}: coordinate must be 'x', 'y' or 'phi'")
+        self._add_rows(name, "driver", sp.Matrix([b.symbols[index] - _as_expr(motion, "motion")]),
+                       (coordinate,))
+
+    def _add_rows(self, name, kind, exprs, labels):
+        for e, lab in zip(exprs, labels):
+            self.rows.append(ConstraintRow(e, name, kind, lab))
+
+    def set_independent_coordinates(self, *names):
+        """Coordinates held at their given initial values during assembly."""
+        self.independent_names = list(names)
+
+    # ---- forces -----------------------------------------------------------
+    def gravity(self, g, direction=(0, -1)):
+        d = _vec2(direction, "gravity direction")
+        self._gravity = (sp.sympify(g), d)
+        for b in self.bodies.values():
+            if not b.is_ground:
+                self.point_force(b, (0, 0), b.mass * g * d)
+
+    def point_force(self, body, point, force, frame="global"):
+        """A force at a body-local point; `frame='body'` gives it in body axes."""
+        b = self._body(body, "point_force")
+        s = _vec2(point, f"point_force on {b.name}: point")
+        F = _vec2(force, f"point_force on {b.name}: force")
+        if frame == "body":
+            F = rotation(b.phi) * F
+        elif frame != "global":
+            raise ModelDefinitionError(f"point_force: frame must be 'global' or 'body', got {frame!r}")
+        r = b.point(s)
+        self.forces.append(("work", F, r))
+
+    def torque(self, body, tau):
+        b = self._body(body, "torque")
+        self.forces.append(("work", sp.Matrix([_as_expr(tau, "torque")]), sp.Matrix([b.phi])))
+
+    def add_force(self, force, position):
+        """Virtual work of a scalar force along a scalar position expression."""
+        self.forces.append(("work", sp.Matrix([_as_expr(force, "force")]),
+                            sp.Matrix([_as_expr(position, "position")])))
+
+    def spring_damper(self, body_i, point_i, body_j, point_j, *, k=0, c=0, length0=None):
+        """Linear spring and damper between two body-local points."""
+        bi = self._body(body_i, "spring_damper")
+        bj = self._body(body_j, "spring_damper")
+        d = bi.point(_vec2(point_i, "spring point")) - bj.point(_vec2(point_j, "spring point"))
+        length = sp.sqrt((d.T * d)[0])
+        if length0 is None:
+            length0 = length.xreplace(self._initial_substitution())
+        f = -k * (length - length0) - c * self.velocity_of(length)
+        self.forces.append(("work", sp.Matrix([f]), sp.Matrix([length])))
+
+    def actuator(self, body_i, body_j, force, axis=(1, 0)):
+        """Force `force` along body i's local axis: +f on body j's centre, -f on body i's
+        (a hydraulic cylinder along a translational joint)."""
+        bi = self._body(body_i, "actuator")
+        bj = self._body(body_j, "actuator")
+        e = rotation(bi.phi) * _vec2(axis, "actuator axis")
+        self.point_force(bj, (0, 0), force * e)
+        self.point_force(bi, (0, 0), -force * e)
+
+    # ---- kinematics helpers ----------------------------------------------
+    def _moving(self):
+        return [b for b in self.bodies.values() if not b.is_ground]
+
+    def all_coordinates(self):
+        return [s for b in self._moving() for s in b.symbols]
+
+    def velocity_of(self, expr):
+        expr = sp.sympify(expr)
+        out = sp.diff(expr, self.time)
+        for b in self._moving():
+            for q, dq in zip(b.symbols, b.velocities):
+                out += sp.diff(expr, q) * dq
+        return out
+
+    def _initial_substitution(self):
+        sub = {}
+        for b in self._moving():
+            sub.update(dict(zip(b.symbols, b.initial)))
+        return sub
+
+    def kinetic_energy(self):
+        return sum((b.mass * (b.velocities[0]**2 + b.velocities[1]**2) + b.inertia * b.velocities[2]**2) / 2
+                   for b in self._moving())
+
+    def potential_energy(self):
+        """Gravity potential (springs add their own terms)."""
+        if not hasattr(self, "_gravity"):
+            return sp.Integer(0)
+        g, d = self._gravity
+        return -sum(b.mass * g * (d.T * b.r)[0] for b in self._moving())
+
+    def position(self, body, point=(0, 0)):
+        """Global position (2-vector) of a body-local point, for outputs and forces."""
+        return self._body(body, "position").point(_vec2(point, "point"))
+
+    def state_symbols(self):
+        return self.all_coordinates()
+
+
+def mechanical_part(model: MultibodyModel):
+    """Coordinates after elimination, KKT matrix and right-hand side."""
+    t = model.time
+    fixed = dict(model.fixed)
+    # fixed values may only depend on parameters (and time for none of them)
+    problems = []
+    params = {p.symbol for p in model.parameters.values()}
+    for sym, val in fixed.items():
+        bad = sp.sympify(val).free_symbols - params
+        if bad:
+            problems.append(f"fixed value of {sym} uses {', '.join(sorted(map(str, bad)))}; "
+                            f"only parameters are allowed")
+    if problems:
+        raise ModelDefinitionError(problems)
+
+    coords, vels, masses, inits, names, vnames, meta = [], [], [], [], [], [], []
+    for b in model._moving():
+        m_of = [b.mass, b.mass, b.inertia]
+        for k in range(3):
+            if b.symbols[k] in fixed:
+                continue
+            coords.append(b.symbols[k])
+            vels.append(b.velocities[k])
+            masses.append(m_of[k])
+            inits.append(b.initial[k])
+            names.append(b.coordinate_names[k])
+            vnames.append(f"d{b.coordinate_names[k]}")
+            meta.append(("rad" if k == 2 else "m", getattr(b, "nominals", (1, 1, 1))[k],
+                         getattr(b, "velocity_nominals", (1, 1, 1))[k], b.name))
+    if not coords:
+        raise ModelDefinitionError(f"model {model.name!r}: nothing moves (every coordinate is fixed)")
+    elim = dict(fixed)
+    elim.update({dv: 0 for b in model._moving() for q, dv in zip(b.symbols, b.velocities) if q in fixed})
+
+    rows = []
+    for row in model.rows:
+        e = sp.sympify(row.expr).xreplace(elim)
+        if e.free_symbols & set(coords) or e.has(t):
+            rows.append((e, row))
+        elif sp.simplify(e.xreplace({p.symbol: p.value for p in model.parameters.values()})) != 0:
+            raise ModelDefinitionError(
+                f"{row.label} cannot be satisfied: after fixing coordinates it reads {e} = 0")
+        else:
+            raise ModelDefinitionError(
+                f"{row.label} is redundant: it only constrains coordinates that are already "
+                f"fixed; remove it")
+
+    q = sp.Matrix(coords)
+    dq = sp.Matrix(vels)
+    n, m = len(coords), len(rows)
+    Phi = sp.Matrix([e for e, _ in rows]) if m else sp.zeros(0, 1)
+    Phi_q = Phi.jacobian(q) if m else sp.zeros(0, n)
+    if m:
+        _check_rank_at_nominal(model, Phi_q, q, [row for _, row in rows], inits)
+    if m > n:
+        raise ModelDefinitionError(
+            f"model {model.name!r}: {m} constraint rows for {n} coordinates; the joint set is redundant")
+    Phi_t = Phi.diff(t) if m else sp.zeros(0, 1)
+    dPhi = Phi_q * dq + Phi_t if m else sp.zeros(0, 1)
+    # gamma = -(d dPhi/dq) dq - d dPhi/dt, i.e. everything in ddPhi except Phi_q ddq
+    gamma = -(dPhi.jacobian(q) * dq + dPhi.diff(t)) if m else sp.zeros(0, 1)
+    gamma_stab = gamma - 2 * model.alpha * dPhi - model.beta**2 * Phi if m else gamma
+
+    # generalized forces: virtual work F . d r / dq
+    Q = sp.zeros(n, 1)
+    for kind, F, r in model.forces:
+        r = r.xreplace(elim)
+        F = F.xreplace(elim)
+        Q += r.jacobian(q).T * F
+    M = sp.diag(*masses)
+    A = sp.zeros(n + m, n + m)
+    A[:n, :n] = M
+    if m:
+        A[:n, n:] = Phi_q.T
+        A[n:, :n] = Phi_q
+    b = sp.Matrix.vstack(Q, gamma_stab) if m else Q
+
+    accelerations = [sp.Symbol(f"dd{nm}", real=True) for nm in names]
+    multipliers = [sp.Symbol(f"mu_{k}", real=True) for k in range(m)]
+    states = [State(nm, s, init, v, mt[1], mt[0], f"coordinate {nm} of body {mt[3]}")
+              for nm, s, init, v, mt in zip(names, coords, inits, vels, meta)]
+    states += [State(vn, v, 0, a, mt[2], f"{mt[0]}/s", f"velocity of {nm}")
+               for vn, nm, v, a, mt in zip(vnames, names, vels, accelerations, meta)]
+    unknown_names = [a.name for a in accelerations] + [
+        f"the multiplier of {row.label}" for _, row in rows]
+
+    independent = None
+    if model.independent_names is not None:
+        unknown_ind = [nm for nm in model.independent_names if nm not in names]
+        if unknown_ind:
+            raise ModelDefinitionError(
+                f"independent coordinate(s) {', '.join(unknown_ind)} are not moving coordinates "
+                f"of the model (moving: {', '.join(names)})")
+        independent = [names.index(nm) for nm in model.independent_names]
+        if len(independent) != n - m:
+            raise ModelDefinitionError(
+                f"{len(independent)} independent coordinates declared, but the model has "
+                f"{n} coordinates and {m} constraint rows, so {n - m} degrees of freedom")
+    model._constraint_info = ConstraintInfo(Phi, coords, vels, [row.label for _, row in rows],
+                                            independent)
+    model._multipliers = [(row, z) for (_, row), z in zip(rows, multipliers)]
+    model._elimination = elim
+    model._velocity_constraints = dPhi
+    return states, accelerations + multipliers, unknown_names, A, b, "KKT matrix"
+
+
+def multibody_outputs(model: MultibodyModel):
+    """Outputs every multibody model gets: drift norms and multipliers."""
+    info = model._constraint_info
+    dPhi = model._velocity_constraints
+    out = [
+        Output("constraint_norm", sp.sqrt(sum(e**2 for e in info.phi)) if len(info.phi) else sp.Integer(0),
+               description="||Phi(q, t)||_2 over the constraint rows", differentiate=False),
+        Output("constraint_velocity_norm", sp.sqrt(sum(e**2 for e in dPhi)) if len(dPhi) else sp.Integer(0),
+               description="||Phi_q dq + Phi_t||_2", differentiate=False),
+    ]
+    for k, (row, mu) in enumerate(model._multipliers):
+        out.append(Output(f"lambda_{row.joint}_{row.component}", -mu,
+                          description=f"Lagrange multiplier of {row.label} (reaction force or "
+                                      f"torque on its first body)"))
+    return out
+
+
+def _check_rank_at_nominal(model, Phi_q, q, rows, inits):
+    """Rank of Phi_q at the initial guess with the parameters' start values:
+    a redundant joint set is a generation error naming the joint."""
+    import numpy as np
+    values = {p.symbol: p.value for p in model.parameters.values()}
+    values[model.time] = model.start_time
+    guess = {qi: float(sp.sympify(init).xreplace(values)) for qi, init in zip(q, inits)}
+    values.update(guess)
+    try:
+        J = np.array(Phi_q.xreplace(values).evalf(), dtype=float)
+    except (TypeError, ValueError):
+        return   # not numeric at the guess; the FMU checks at initialisation
+    if not np.all(np.isfinite(J)):
+        return
+    # greedy row selection: a row that adds no rank is redundant with the ones before it
+    kept = []
+    scale = max(np.max(np.abs(J)), 1.0)
+    for i in range(J.shape[0]):
+        trial = J[kept + [i]]
+        if np.linalg.matrix_rank(trial, tol=1e-10 * scale) < len(kept) + 1:
+            others = sorted({rows[k].joint for k in kept if np.abs(J[k]).max() > 0})
+            raise ModelDefinitionError(
+                f"the joint set is redundant: {rows[i].label} is a combination of the rows of "
+                f"{', '.join(repr(o) for o in others) or 'the other joints'} at the initial pose "
+                f"(Phi_q is rank deficient)")
+        kept.append(i)

@@ -1,0 +1,160 @@
+/*
+ * assembly.c -- consistent initial state of a constrained multibody model
+ * (Newton on the position constraints, then the velocity constraints and
+ * the sensitivity initial conditions; thesis 3.1.3).  Written once for all
+ * models; the model supplies Phi, Phi_q and the constraint sensitivities.
+ * No allocation: scratch comes from the instance (ctx->work / iwork), after
+ * the part the model's evaluate() uses.
+ */
+#include <math.h>
+
+#include "model_interface.h"
+
+/* Choose m dependent columns of Phi_q (m x n) by Gaussian elimination with
+ * full pivoting.  Returns -1, or the original index of a row that has no
+ * pivot left (the rows are linearly dependent: a redundant joint set). */
+static int choose_dependent(int n, int m, double *a, int *dep, int *rows, int *cols)
+{
+    double amax = 0.0;
+    for (int i = 0; i < m * n; i++)
+        if (fabs(a[i]) > amax) amax = fabs(a[i]);
+    for (int i = 0; i < m; i++) rows[i] = i;
+    for (int j = 0; j < n; j++) cols[j] = j;
+    for (int k = 0; k < m; k++) {
+        int pi = k, pj = k;
+        double best = -1.0;
+        for (int i = k; i < m; i++)
+            for (int j = k; j < n; j++) {
+                double v = fabs(a[rows[i] * n + cols[j]]);
+                if (v > best) { best = v; pi = i; pj = j; }
+            }
+        if (!(best > 1e-10 * amax) || !isfinite(best))
+            return rows[k];
+        int tr = rows[k]; rows[k] = rows[pi]; rows[pi] = tr;
+        int tc = cols[k]; cols[k] = cols[pj]; cols[pj] = tc;
+        double piv = a[rows[k] * n + cols[k]];
+        for (int i = k + 1; i < m; i++) {
+            double f = a[rows[i] * n + cols[k]] / piv;
+            for (int j = k; j < n; j++)
+                a[rows[i] * n + cols[j]] -= f * a[rows[k] * n + cols[j]];
+        }
+        dep[k] = cols[k];
+    }
+    return -1;
+}
+
+/* B = Phi_q[:, dep], factored; returns -1 or the failing row position. */
+static int factor_dependent(int n, int m, const double *phi_q, const int *dep, double *B, int *piv)
+{
+    for (int i = 0; i < m; i++)
+        for (int k = 0; k < m; k++)
+            B[i * m + k] = phi_q[i * n + dep[k]];
+    return dense_lu_factor(m, B, piv, 1e-12);
+}
+
+static int worst_row(int m, const double *phi)
+{
+    int w = 0;
+    for (int i = 1; i < m; i++)
+        if (!(fabs(phi[i]) <= fabs(phi[w]))) w = i;   /* NaN counts as worst */
+    return w;
+}
+
+int assemble_initial_state(const ModelContext *ctx, const ConstraintSystem *cs, double t0,
+                           double *x)
+{
+    const int n = cs->n, m = cs->m, ns = cs->n_sens, nb = cs->n_model_states;
+    const double *p = ctx->p;
+    /* scratch after the model's own part is not needed: evaluate() is not running */
+    double *phi = ctx->work;
+    double *phi_q = phi + m;
+    double *B = phi_q + (size_t)m * n;
+    double *rhs = B + (size_t)m * m;                    /* m * max(ns, 1) */
+    int *dep = ctx->iwork;                               /* m */
+    int *piv = dep + m;                                  /* m */
+    int *cols = piv + m;                                 /* n (full pivoting) */
+    int bad;
+
+    if (m == 0)
+        return MODEL_OK;
+    cs->phi(p, t0, x, phi, phi_q);
+    if (cs->independent) {
+        int *held = cols;   /* n flags */
+        for (int j = 0; j < n; j++) held[j] = 0;
+        for (int k = 0; k < n - m; k++) held[cs->independent[k]] = 1;
+        for (int j = 0, k = 0; j < n; j++)
+            if (!held[j]) dep[k++] = j;
+    } else {
+        /* elimination works in place on Phi_q; evaluate it again afterwards */
+        bad = choose_dependent(n, m, phi_q, dep, piv, cols);
+        if (bad >= 0) {
+            ctx->log_error(ctx->instance,
+                           "initial assembly: the constraint Jacobian Phi_q is rank deficient "
+                           "at t = %g: %s is redundant or conflicts with the other joints",
+                           t0, cs->row_labels[bad]);
+            return MODEL_ERROR;
+        }
+        cs->phi(p, t0, x, phi, phi_q);
+    }
+
+    /* Newton on the dependent coordinates */
+    int converged = 0, iter;
+    for (iter = 0; iter <= cs->max_iterations; iter++) {
+        int w = worst_row(m, phi);
+        if (!isfinite(phi[w])) break;
+        if (fabs(phi[w]) <= cs->tolerance) { converged = 1; break; }
+        if (iter == cs->max_iterations) break;
+        bad = factor_dependent(n, m, phi_q, dep, B, piv);
+        if (bad >= 0) {
+            ctx->log_error(ctx->instance,
+                           "initial assembly: Phi_q is singular for the dependent coordinates "
+                           "at Newton iteration %d (t = %g); worst constraint row: %s "
+                           "(residual %g)", iter, t0, cs->row_labels[w], phi[w]);
+            return MODEL_ERROR;
+        }
+        for (int i = 0; i < m; i++) rhs[i] = -phi[i];
+        dense_lu_solve(m, B, piv, rhs);
+        for (int k = 0; k < m; k++) x[dep[k]] += rhs[k];
+        cs->phi(p, t0, x, phi, phi_q);
+    }
+    if (!converged) {
+        int w = worst_row(m, phi);
+        ctx->log_error(ctx->instance,
+                       "initial assembly failed: Newton did not converge in %d iterations "
+                       "(t = %g); worst constraint row: %s with residual %g (tolerance %g). "
+                       "The initial pose cannot be assembled with these parameters",
+                       iter, t0, cs->row_labels[w], phi[w], cs->tolerance);
+        return MODEL_ERROR;
+    }
+
+    /* velocities: Phi_q dq = -Phi_t with the independent velocities held */
+    bad = factor_dependent(n, m, phi_q, dep, B, piv);
+    if (bad >= 0) {
+        ctx->log_error(ctx->instance, "initial assembly: Phi_q is singular at the assembled "
+                       "pose (t = %g) near %s", t0, cs->row_labels[bad < m ? bad : 0]);
+        return MODEL_ERROR;
+    }
+    cs->velocity(p, t0, x, rhs);
+    for (int i = 0; i < m; i++) rhs[i] = -rhs[i];
+    dense_lu_solve(m, B, piv, rhs);
+    for (int k = 0; k < m; k++) x[n + dep[k]] += rhs[k];
+
+    /* sensitivities: Phi_q q_p = -Phi_p, then the velocity level, same B */
+    if (ns > 0) {
+        cs->position_sensitivity(p, t0, x, rhs);
+        for (int j = 0; j < ns; j++) {
+            double *r = rhs + (size_t)j * m;
+            for (int i = 0; i < m; i++) r[i] = -r[i];
+            dense_lu_solve(m, B, piv, r);
+            for (int k = 0; k < m; k++) x[(size_t)nb * (j + 1) + dep[k]] += r[k];
+        }
+        cs->velocity_sensitivity(p, t0, x, rhs);
+        for (int j = 0; j < ns; j++) {
+            double *r = rhs + (size_t)j * m;
+            for (int i = 0; i < m; i++) r[i] = -r[i];
+            dense_lu_solve(m, B, piv, r);
+            for (int k = 0; k < m; k++) x[(size_t)nb * (j + 1) + n + dep[k]] += r[k];
+        }
+    }
+    return MODEL_OK;
+}
