@@ -4,6 +4,8 @@ Subcommands:
   simulate   generate a model's FMU (or take an .fmu), simulate it with fmpy,
              print a summary, write trajectories (CSV), a summary (JSON) and
              a plot (PNG)
+  study      run a thesis study chain (double-slider: P-opt, V-opt, S-opt,
+             T-opt with sampling), write results.json, CSV and PNG
 """
 from __future__ import annotations
 
@@ -20,6 +22,30 @@ EPILOG = textwrap.dedent("""\
     examples:
       codesign simulate double_slider --variant lagrange-pd --output-dir results
       codesign simulate build/double_slider_lagrange_pd.fmu --set L=1.2 --set Kp=200
+      codesign study double-slider --output-dir results/study
+    """)
+
+STUDY_EPILOG = textwrap.dedent("""\
+    The double-slider chain (thesis chapter 5, model spec set A):
+      1. P-opt  minimise J = J(tf) over L, k, c, Kp, Kd from the nominal design
+      2. V-opt  minimise max_t V^u(t) of (v1 - v1d)^2 w.r.t. L (Delta L = +-1 %
+                of the nominal L), subject to J <= 1.05 J_popt
+      3. S-opt  minimise max_t max(|d(theta)/d(L)|, |d(dtheta)/d(L)|),
+                subject to J <= 1.05 J_popt
+      4. T-opt  widest band [L + lower, L + upper] around the S-opt design with
+                |J - J_nom| <= 0.2 % J_nom at both ends; then N samples in the
+                band (local process pool, or Dask with --scheduler) confirm it
+    Gradients of J, states and outputs are exact (the FMU's sensitivity
+    outputs); gradients of sensitivity/variability signals are central finite
+    differences of those outputs (the FMU has no second-order sensitivities).
+
+    Writes DIR/results.json (entries popt, vopt, sopt, topt), DIR/trajectories_*.csv,
+    DIR/{popt,vopt,sopt,topt,comparison}.png, and prints Tables 5.1/5.2.
+
+    examples:
+      codesign study double-slider --output-dir results/study
+      codesign study double-slider --method trust-constr --quiet --output-dir out
+      codesign study double-slider --scheduler tcp://127.0.0.1:8786 --output-dir out
     """)
 
 
@@ -125,6 +151,41 @@ def _plot(res, path):
     return path
 
 
+STUDIES = ("double-slider",)
+
+
+def study_command(args):
+    from .studies import DoubleSliderStudy, format_tables, run_double_slider_study
+    if args.name not in STUDIES:
+        raise ValueError(f"unknown study {args.name!r}; available: {', '.join(STUDIES)}")
+    if args.samples < 2:
+        raise ValueError(f"--samples must be at least 2 (both band ends), got {args.samples}")
+    if args.workers is not None and args.workers < 1:
+        raise ValueError(f"--workers must be at least 1, got {args.workers}")
+    if args.fmu and not Path(args.fmu).is_file():
+        raise FileNotFoundError(f"--fmu {args.fmu} does not exist")
+    cfg = DoubleSliderStudy(variant=args.variant, method=args.method, samples=args.samples,
+                            workers=args.workers, scheduler=args.scheduler,
+                            relative_tolerance=args.tolerance)
+    quiet = args.quiet
+
+    def log(msg):
+        if not quiet:
+            print(msg, flush=True)
+
+    def progress(stage, it):
+        log(f"  {stage:5s} iter {it.iteration:3d}  objective {it.objective: .6e}  "
+            f"violation {it.violation:.1e}  sims {it.simulations:4d}  {it.elapsed_s:6.2f} s")
+
+    results, wall, pngs = run_double_slider_study(
+        args.output_dir, fmu=args.fmu, cfg=cfg, progress=None if quiet else progress, log=log)
+    log("")
+    log(format_tables(results))
+    log(f"\nstudy wall time {wall:.1f} s; wrote {Path(args.output_dir) / 'results.json'}, "
+        f"trajectories_*.csv and {len(pngs)} PNG files")
+    return 0
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(
         prog="codesign", description="Control-structure co-design on FMUs with "
@@ -144,16 +205,40 @@ def main(argv=None):
                      help="relative tolerance of CVode (default: the FMU's)")
     sim.add_argument("--output-dir", default="results", metavar="DIR")
     sim.add_argument("--no-plot", action="store_true", help="skip the PNG")
+    st = sub.add_parser("study", help="run a thesis study chain (double-slider)",
+                        description="Run a chained design study and write results.json, "
+                        "trajectory CSVs and PNG plots.", epilog=STUDY_EPILOG,
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    st.add_argument("name", metavar="STUDY", help="study to run: " + ", ".join(STUDIES))
+    st.add_argument("--output-dir", default="results/study", metavar="DIR")
+    st.add_argument("--variant", default="lagrange-pd",
+                    help="double slider variant to generate (default lagrange-pd)")
+    st.add_argument("--fmu", help="use this .fmu instead of generating one")
+    st.add_argument("--method", default="SLSQP", choices=["SLSQP", "trust-constr"],
+                    help="scipy solver (default SLSQP)")
+    st.add_argument("--samples", type=int, default=32,
+                    help="samples in the T-opt band, both ends included (default 32)")
+    st.add_argument("--workers", type=int, default=None,
+                    help="processes of the local pool for sampling (default: all cores)")
+    st.add_argument("--scheduler", metavar="ADDRESS",
+                    help="Dask scheduler address (tcp://host:port) for sampling")
+    st.add_argument("--tolerance", type=float, default=1e-10,
+                    help="relative tolerance of CVode (default 1e-10)")
+    st.add_argument("--quiet", action="store_true", help="print nothing but errors")
     args = parser.parse_args(argv)
     if args.command is None:
         parser.print_help()
         return 1
 
     from generator.errors import GeneratorError
+    from .problem import ProblemError
     from .runner import SimulationError
     try:
+        if args.command == "study":
+            return study_command(args)
         return simulate_command(args)
-    except (GeneratorError, SimulationError, ValueError, KeyError, FileNotFoundError) as exc:
+    except (GeneratorError, SimulationError, ProblemError, ValueError, KeyError,
+            FileNotFoundError, OSError) as exc:
         msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
         print(f"codesign: error: {msg}", file=sys.stderr)
         return 2

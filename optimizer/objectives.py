@@ -130,6 +130,25 @@ class SquaredError:
         return f"({self.a} - {self.b})^2"
 
 
+class Signal:
+    """A plain output as an 'integrand': its value and exact sensitivity d(var)/d(p)."""
+
+    def __init__(self, var):
+        self.var = var
+
+    def outputs(self, params):
+        return [self.var] + [sens(self.var, p) for p in params]
+
+    def value(self, traj):
+        return traj[self.var]
+
+    def sensitivity(self, traj, p):
+        return traj[sens(self.var, p)]
+
+    def describe(self):
+        return self.var
+
+
 def variability(traj, integrand, variations):
     """Upper and lower variability V^u(t), V^l(t) of `integrand` (eq. 4.2-4.5).
 
