@@ -1,0 +1,83 @@
+"""P-opt on the double slider (set A): convergence to a KKT point from the
+nominal design, the same optimum with finite-difference gradients (at a
+counted extra cost), and with trust-constr."""
+import numpy as np
+import pytest
+
+from conftest import DOUBLE_SLIDER
+from optimizer import FMURunner
+from optimizer.formulations import tracking_problem
+from optimizer.solve import kkt, solve
+
+DESIGN = ["L", "k", "c", "Kp", "Kd"]
+KKT_TOL = 1e-6        # stationarity residual relative to the gradient at the start
+
+
+@pytest.fixture(scope="module")
+def runner(build_fmu):
+    with FMURunner(build_fmu(DOUBLE_SLIDER, "lagrange-pd").path) as r:
+        yield r
+
+
+@pytest.fixture(scope="module")
+def nominal(runner):
+    return {n: float(runner.design_variables[n].start) for n in DESIGN}
+
+
+@pytest.fixture(scope="module")
+def exact(runner, nominal):
+    p = tracking_problem(runner, DESIGN).setup()
+    return p, solve(p, nominal)
+
+
+def test_popt_converges_to_a_kkt_point(exact, nominal):
+    p, res = exact
+    assert res.success, res.message
+    J0 = p.evaluate(p.vector(nominal)).values["J"][0]
+    assert res.objective < 1e-3 * J0                 # much better tracking than nominal
+    k = kkt(p, p.vector(res.design), p.vector(nominal))
+    assert k.relative_residual < KKT_TOL, (k.relative_residual, k.projected_gradient)
+    # every active bound carries a multiplier well clear of zero (strict complementarity)
+    assert k.active and all(m > 10 * k.residual for m in k.multipliers.values()), k.multipliers
+    # interior variables have a vanishing gradient, bound ones the right sign
+    z = p.scale(p.vector(res.design))
+    g = p.jacobian(p.vector(res.design), "J")[0] * p.spans / p.objective_ref(p.vector(nominal))
+    for zi, gi in zip(z, g):
+        if zi <= 1e-9:
+            assert gi > 0
+        elif zi >= 1 - 1e-9:
+            assert gi < 0
+        else:
+            assert abs(gi) < KKT_TOL * k.gradient_norm_start
+
+
+def test_fd_gradients_reach_the_same_optimum_with_more_simulations(exact, runner, nominal):
+    p, res = exact
+    pf = tracking_problem(runner, DESIGN).setup()
+    fd = solve(pf, nominal, gradients="fd")
+    assert fd.success, fd.message
+    assert abs(fd.objective - res.objective) < 1e-4 * res.objective
+    za, zb = p.scale(p.vector(res.design)), p.scale(p.vector(fd.design))
+    assert np.max(np.abs(za - zb)) < 5e-3           # same point, in scaled variables
+    assert fd.simulations > 5 * res.simulations
+    print(f"\nP-opt exact gradients: {res.simulations} simulations, {res.wall_s:.2f} s; "
+          f"finite differences: {fd.simulations} simulations, {fd.wall_s:.2f} s "
+          f"({fd.simulations / res.simulations:.1f} x)")
+
+
+def test_trust_constr_agrees(exact, runner, nominal):
+    p, res = exact
+    pt = tracking_problem(runner, DESIGN).setup()
+    tc = solve(pt, nominal, method="trust-constr")
+    assert tc.success, tc.message
+    assert abs(tc.objective - res.objective) < 1e-4 * res.objective
+
+
+def test_progress_callback_reports_iterations(runner, nominal):
+    p = tracking_problem(runner, DESIGN).setup()
+    seen = []
+    res = solve(p, nominal, progress=seen.append, maxiter=5)
+    assert len(seen) == res.iterations == 5
+    assert all(b.elapsed_s >= a.elapsed_s for a, b in zip(seen, seen[1:]))
+    J0 = p.evaluate(p.vector(nominal)).values["J"][0]
+    assert all(it.objective < J0 for it in seen) and seen[-1].violation == 0
