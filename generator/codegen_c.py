@@ -91,14 +91,56 @@ def _emit_assignments(lines, replacements, indent="    "):
         lines.append(f"{indent}const double {sym} = {ccode(value)};")
 
 
-def _split_by_level(replacements, level):
-    """Group CSE temporaries by the solve stage whose results they need."""
-    staged = {0: [], 1: [], 2: []}
-    for sym, value in replacements:
-        lv = max((level.get(s, 0) for s in value.free_symbols), default=0)
+def _factor_lines(nz, matrix_name):
+    return [
+        f"    info = dense_lu_factor({nz}, A, piv, {SINGULAR_PIVOT_TOLERANCE!r});",
+        "    if (info >= 0) {",
+        f'        ctx->log_error(ctx->instance, "the {matrix_name} is singular at '
+        f't = %.17g: no pivot for %s; the configuration is singular or a '
+        f'parameter makes it degenerate", t, unknown_names[info]);',
+        "        return MODEL_ERROR;",
+        "    }",
+        f"    dense_lu_solve({nz}, A, piv, z);",
+    ]
+
+
+def _emit_workspace(L, nz, ns, extra=()):
+    L.append("    const double *p = ctx->p;")
+    L.append(f"    double *A = ctx->work;                 /* {nz} x {nz}, row-major */")
+    L.append(f"    double *z = ctx->work + {nz * nz};     /* solved unknowns */")
+    L.append(f"    double *dz = ctx->work + {nz * nz + nz};  /* their sensitivities, {ns} columns */")
+    offset = nz * nz + nz + nz * ns
+    for name, size, comment in extra:
+        L.append(f"    double *{name} = ctx->work + {offset};  /* {comment} */")
+        offset += size
+    L.append("    int *piv = ctx->iwork;")
+    L.append("    int info;")
+    L.append("    (void)p; (void)t; (void)dz; (void)info;")
+    return offset
+
+
+def _emit_staged(L, stages, level):
+    """Emit stages of assignments around numeric solves.
+
+    `stages`: (comment, [(target, expr)], lines to emit after the stage).
+    One CSE pass over all of them; a temporary is emitted in the first stage
+    whose inputs it needs (`level`: symbol -> stage index where it exists)."""
+    exprs = [e for _, targets, _ in stages for _, e in targets]
+    rep, red = _cse(exprs, "w")
+    by_level = {}
+    for sym, value in rep:
+        lv = max((level.get(x, 0) for x in value.free_symbols), default=0)
         level[sym] = lv
-        staged[lv].append((sym, value))
-    return staged
+        by_level.setdefault(lv, []).append((sym, value))
+    k = 0
+    for stage, (comment, targets, after) in enumerate(stages):
+        L.append(f"    /* stage {stage}: {comment} */")
+        _emit_assignments(L, by_level.get(stage, []))
+        for target, _ in targets:
+            L.append(f"    {target} = {ccode(red[k])};")
+            k += 1
+        L.extend(after)
+    # temporaries only needed past the last stage cannot exist: every level is a stage
 
 
 def generate_model_c(sens: SensitivitySystem, model_identifier: str, guid: str) -> str:
@@ -190,54 +232,19 @@ def generate_model_c(sens: SensitivitySystem, model_identifier: str, guid: str) 
     L.append("")
 
     # ---- evaluate: derivatives (and outputs) ---------------------------
-    a_exprs = [smap(e) for e in A]
-    b_exprs = [smap(e) for e in base.system_rhs]
-    dz_exprs = [smap(e) for rhs in sens.unknown_sensitivity_rhs for e in rhs]
-    dx_exprs = [smap(s.derivative) for s in sens.states]
-    all_exprs = a_exprs + b_exprs + dz_exprs + dx_exprs
-    rep, red = _cse(all_exprs, "w")
-    level = dict(smap.level)
-    staged = _split_by_level(rep, level)
-    red_a = red[:nz * nz]
-    red_b = red[nz * nz:nz * nz + nz]
-    red_dz = red[nz * nz + nz:nz * nz + nz + nz * ns]
-    red_dx = red[nz * nz + nz + nz * ns:]
-
+    factor = _factor_lines(nz, base.system_matrix_name)
+    a_b = ([(f"A[{k}]", smap(e)) for k, e in enumerate(A)]
+           + [(f"z[{k}]", smap(e)) for k, e in enumerate(base.system_rhs)])
+    solve_dz = [f"    for (int j = 0; j < {ns}; j++) dense_lu_solve({nz}, A, piv, dz + j * {nz});"]
+    dz_rhs = [(f"dz[{k}]", smap(e)) for k, e in
+              enumerate(e for rhs in sens.unknown_sensitivity_rhs for e in rhs)]
+    dx = [(f"dx[{i}]", smap(s.derivative)) for i, s in enumerate(sens.states)]
     L.append("static int evaluate(const ModelContext *ctx, double t, const double *x,")
     L.append("                    double *dx, double *y) {")
-    L.append("    const double *p = ctx->p;")
-    L.append(f"    double *A = ctx->work;                 /* {nz} x {nz}, row-major */")
-    L.append(f"    double *z = ctx->work + {nz * nz};     /* solved unknowns */")
-    L.append(f"    double *dz = ctx->work + {nz * nz + nz};  /* their sensitivities, {ns} columns */")
-    L.append("    int *piv = ctx->iwork;")
-    L.append("    int info;")
-    L.append("    (void)p; (void)t; (void)dz;")
-    L.append(f"    /* stage 0: {base.system_matrix_name} and right-hand side */")
-    _emit_assignments(L, staged[0])
-    for k, e in enumerate(red_a):
-        L.append(f"    A[{k}] = {ccode(e)};")
-    for k, e in enumerate(red_b):
-        L.append(f"    z[{k}] = {ccode(e)};")
-    L.append(f"    info = dense_lu_factor({nz}, A, piv, {SINGULAR_PIVOT_TOLERANCE!r});")
-    L.append("    if (info >= 0) {")
-    L.append(f'        ctx->log_error(ctx->instance, "the {base.system_matrix_name} is singular at '
-             f't = %.17g: no pivot for %s; the configuration is singular or a '
-             f'parameter makes it degenerate", t, unknown_names[info]);')
-    L.append("        return MODEL_ERROR;")
-    L.append("    }")
-    L.append(f"    dense_lu_solve({nz}, A, piv, z);")
-    if ns:
-        L.append("    /* stage 1: right-hand sides of the sensitivity systems, same matrix */")
-        _emit_assignments(L, staged[1])
-        for k, e in enumerate(red_dz):
-            L.append(f"    dz[{k}] = {ccode(e)};")
-        L.append(f"    for (int j = 0; j < {ns}; j++) dense_lu_solve({nz}, A, piv, dz + j * {nz});")
-        L.append("    /* stage 2: derivatives */")
-        _emit_assignments(L, staged[2])
-    else:
-        _emit_assignments(L, staged[1] + staged[2])
-    for i, e in enumerate(red_dx):
-        L.append(f"    dx[{i}] = {ccode(e)};")
+    _emit_workspace(L, nz, ns)
+    _emit_staged(L, [(f"{base.system_matrix_name} and right-hand side", a_b, factor),
+                     ("right-hand sides of the sensitivity systems, same matrix", dz_rhs, solve_dz),
+                     ("derivatives", dx, [])], {**smap.level})
     if ny:
         out_exprs = [smap(o.expr) for o in sens.outputs]
         orep, ored = _cse(out_exprs, "v")
@@ -252,6 +259,11 @@ def generate_model_c(sens: SensitivitySystem, model_identifier: str, guid: str) 
     L.append("}")
     L.append("")
 
+    # ---- exact Jacobian of the model states, and directional derivatives --
+    jac_work = _emit_state_jacobian(L, sens, smap, a_b, factor)
+    tangent_work = _emit_directional_derivative(L, sens, smap, a_b, factor, dz_rhs, solve_dz)
+    n_work = max(n_work, jac_work, tangent_work)
+
     L.append("const ModelInfo model_info = {")
     L.append(f"    {_c_string(model_identifier)},")
     L.append(f"    {_c_string(guid)},")
@@ -259,9 +271,118 @@ def generate_model_c(sens: SensitivitySystem, model_identifier: str, guid: str) 
     n_iwork = max(nz, assembly_iwork, 1)
     L.append(f"    {len(base.parameters)}, {nx}, {ny}, {n_work}, {n_iwork},")
     L.append("    parameter_names, parameter_start, state_names, state_nominals, output_names,")
-    L.append("    check_parameters, initial_state, evaluate")
+    L.append("    check_parameters, initial_state, evaluate,")
+    L.append(f"    {len(base.states)}, state_jacobian, directional_derivative")
     L.append("};")
     return "\n".join(L) + "\n"
+
+
+def _directional(expr, symbols, directions):
+    """sum_i d expr / d symbols_i * directions_i, skipping absent symbols."""
+    expr = sp.sympify(expr)
+    present = expr.free_symbols
+    return sp.Add(*[sp.diff(expr, s) * d for s, d in zip(symbols, directions) if s in present])
+
+
+def _emit_state_jacobian(L, sens: SensitivitySystem, smap, a_b, factor):
+    """J = dg/dx of the model states (no sensitivity states): every diagonal
+    block of the sensitivity system's Jacobian is this matrix (Rosenbrock)."""
+    base = sens.base
+    nb, nz, ns = len(base.states), len(base.unknowns), len(sens.design_variables)
+    x = [s.symbol for s in base.states]
+    z = list(base.unknowns)
+    residual = base.system_matrix * sp.Matrix(z) - base.system_rhs
+    g = [s.derivative for s in base.states]
+    zx = [[sp.Symbol(f"zx[{i * nz + k}]", real=True) for k in range(nz)] for i in range(nb)]
+    level = dict(smap.level)
+    for col in zx:
+        for sym in col:
+            level[sym] = 2
+    # column i: A zx_i = -dr/dx_i, then J[:, i] = dg/dx_i + dg/dz zx_i
+    rhs, jac = [], []
+    for i in range(nb):
+        for k in range(nz):
+            rhs.append((f"zx[{i * nz + k}]", smap(-sp.diff(residual[k], x[i]))))
+    for r in range(nb):
+        for i in range(nb):
+            e = sp.diff(g[r], x[i]) + _directional(g[r], z, [sp.Symbol(f"__z{k}") for k in range(nz)])
+            e = e.xreplace({sp.Symbol(f"__z{k}"): zx[i][k] for k in range(nz)})
+            jac.append((f"J[{r * nb + i}]", smap(e)))
+    L.append("static int state_jacobian(const ModelContext *ctx, double t, const double *x,")
+    L.append("                          double *J) {")
+    size = _emit_workspace(L, nz, ns, [("zx", nz * nb, f"dz/dx, {nb} columns")])
+    _emit_staged(L, [("system matrix and right-hand side", a_b, factor),
+                     ("dz/dx by the same factorization", rhs,
+                      [f"    for (int i = 0; i < {nb}; i++) dense_lu_solve({nz}, A, piv, zx + i * {nz});"]),
+                     ("the Jacobian", jac, [])], level)
+    L.append("    return MODEL_OK;")
+    L.append("}")
+    L.append("")
+    return size
+
+
+def _emit_directional_derivative(L, sens: SensitivitySystem, smap, a_b, factor, dz_rhs, solve_dz):
+    """dv = (d f / d x) v and dy = (d h / d x) v for the whole state vector,
+    sensitivity states included (fmi2GetDirectionalDerivative with the states
+    as knowns).  Forward mode through the solves: z' = -A^-1 (dr/dx v),
+    dz_j' = -A^-1 (dr_j/dx v + dr_j/dz z') with r_j = A dz_j - rhs_j."""
+    base = sens.base
+    nx, nz, ns = len(sens.states), len(base.unknowns), len(sens.design_variables)
+    X = [s.symbol for s in sens.states]
+    V = [sp.Symbol(f"v[{i}]", real=True) for i in range(nx)]
+    z = list(base.unknowns)
+    tz = [sp.Symbol(f"tz[{k}]", real=True) for k in range(nz)]
+    tdz = [[sp.Symbol(f"tdz[{j * nz + k}]", real=True) for k in range(nz)] for j in range(ns)]
+    level = dict(smap.level)
+    for sym in tz:
+        level[sym] = 3
+    for col in tdz:
+        for sym in col:
+            level[sym] = 4
+    residual = base.system_matrix * sp.Matrix(z) - base.system_rhs
+    tz_rhs = [(f"tz[{k}]", smap(-_directional(residual[k], X, V))) for k in range(nz)]
+    tdz_rhs = []
+    for j in range(ns):
+        dzj = sens.unknown_sensitivities[j]
+        rj = base.system_matrix * sp.Matrix(dzj) - sens.unknown_sensitivity_rhs[j]
+        for k in range(nz):
+            e = _directional(rj[k], X, V) + _directional(rj[k], z, tz)
+            tdz_rhs.append((f"tdz[{j * nz + k}]", smap(-e)))
+    all_dz = [d for dzj in sens.unknown_sensitivities for d in dzj]
+    all_tdz = [d for col in tdz for d in col]
+
+    def tangent(e):
+        return _directional(e, X, V) + _directional(e, z, tz) + _directional(e, all_dz, all_tdz)
+
+    dv = [(f"dv[{i}]", smap(tangent(s.derivative))) for i, s in enumerate(sens.states)]
+    L.append("static int directional_derivative(const ModelContext *ctx, double t, const double *x,")
+    L.append("                                  const double *v, double *dv, double *dy) {")
+    size = _emit_workspace(L, nz, ns, [("tz", nz, "dz/dx v"), ("tdz", nz * ns, "d(dz_j)/dx v")])
+    _emit_staged(L, [("system matrix and right-hand side", a_b, factor),
+                     ("sensitivity right-hand sides", dz_rhs, solve_dz if ns else []),
+                     ("tangent of the solved unknowns", tz_rhs,
+                      [f"    dense_lu_solve({nz}, A, piv, tz);"]),
+                     ("tangent of their sensitivities", tdz_rhs,
+                      [f"    for (int j = 0; j < {ns}; j++) dense_lu_solve({nz}, A, piv, tdz + j * {nz});"]
+                      if ns else []),
+                     ("directional derivative of the right-hand side", dv, [])], level)
+    if sens.outputs:
+        outs = []
+        for o in sens.outputs:
+            differentiable = getattr(o, "differentiate", True)
+            outs.append(smap(tangent(o.expr)) if differentiable else sp.nan)
+        orep, ored = _cse(outs, "u")
+        L.append("    if (dy != NULL) {")
+        _emit_assignments(L, orep, indent="        ")
+        for i, e in enumerate(ored):
+            L.append(f"        dy[{i}] = {ccode(e) if e is not sp.nan else 'NAN'};")
+        L.append("    }")
+    else:
+        L.append("    (void)dy;")
+    L.append("    return MODEL_OK;")
+    L.append("}")
+    L.append("")
+    return size
 
 
 def _emit_constraint_functions(L, sens: SensitivitySystem, smap):

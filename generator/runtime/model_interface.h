@@ -66,6 +66,22 @@ typedef struct ModelInfo {
      * non-finite result. */
     int (*evaluate)(const ModelContext *ctx, double t, const double *x,
                     double *dx, double *y);
+
+    /* The first n_model_states states are the model's own; the rest are
+     * sensitivity states, one block of n_model_states per design variable. */
+    size_t n_model_states;
+
+    /* Exact Jacobian of the model states, J[i * n_model_states + j] =
+     * d f_i / d x_j (i, j < n_model_states), at (t, x).  Every diagonal block
+     * of the sensitivity system's Jacobian equals this matrix, so an implicit
+     * solver factors it once per step.  May be NULL. */
+    int (*state_jacobian)(const ModelContext *ctx, double t, const double *x, double *J);
+
+    /* Exact directional derivative with all states as knowns: dv = (df/dx) v
+     * (n_states) and, if dy is not NULL, dy = (dh/dx) v (n_outputs); an output
+     * that is not differentiable (a norm) gives NAN.  May be NULL. */
+    int (*directional_derivative)(const ModelContext *ctx, double t, const double *x,
+                                  const double *v, double *dv, double *dy);
 } ModelInfo;
 
 /* Defined once by the generated model.c. */
