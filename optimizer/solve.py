@@ -173,6 +173,11 @@ def solve(problem: DesignProblem, start, *, method="SLSQP", gradients="exact",
     problem.check_start(x0)
     sims0 = problem.simulations
     t0 = time.perf_counter()
+    try:
+        problem.evaluate(x0)
+    except SimulationError as exc:
+        raise SimulationError(f"{problem.name}: the start design does not simulate ({exc})") \
+            from None
     s = _Scaled(problem, x0, gradients, fd_step)
     z0 = problem.scale(x0)
     bounds = optimize.Bounds(s.lo, s.hi)
@@ -191,9 +196,6 @@ def solve(problem: DesignProblem, start, *, method="SLSQP", gradients="exact",
         if progress is not None:
             progress(it)
 
-    if s._point(z0) is None:
-        raise SimulationError(f"{problem.name}: the start design does not simulate "
-                              f"({s.bad_points[-1][1]})")
     if method == "SLSQP":
         cons = [{"type": "ineq", "fun": s.c, "jac": s.jc}] if problem.constraints else []
         res = optimize.minimize(s.f, z0, jac=s.gf, method="SLSQP", bounds=bounds,

@@ -80,6 +80,11 @@ def run_double_slider_study(output_dir, fmu=None, cfg: DoubleSliderStudy | None 
     dL = cfg.variation * float(runner.design_variables[cfg.varied].nominal)
     variations = {cfg.varied: (-dL, dL)}
     integrand = SquaredError(*cfg.tracking)
+    popt_p = F.tracking_problem(runner, dv, cost=cfg.cost, **settings).setup()
+    lacking = [n for n in _plot_outputs(cfg) if n not in runner.variables]
+    if lacking:
+        raise ProblemError(f"{Path(fmu).name} lacks the output(s) {', '.join(lacking)} the "
+                           f"study needs (generate it with sensitivities='all')")
     inspect = Evaluator(runner, _plot_outputs(cfg), relative_tolerance=cfg.relative_tolerance)
 
     def metrics(design):
@@ -97,7 +102,6 @@ def run_double_slider_study(output_dir, fmu=None, cfg: DoubleSliderStudy | None 
     results, trajs, extra = {}, {}, {}
 
     # ---- P-opt ----------------------------------------------------------------------
-    popt_p = F.tracking_problem(runner, dv, cost=cfg.cost, **settings)
     popt = solve(popt_p, nominal, method=cfg.method, progress=stage("popt"))
     k = kkt(popt_p, popt_p.vector(popt.design), popt_p.vector(nominal))
     J_popt = popt.objective

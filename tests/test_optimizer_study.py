@@ -1,0 +1,118 @@
+"""The chapter 5 chain through the command line: results.json layout
+(shared/conventions.md) and the claims of the study, checked against
+independent evaluations of the written designs."""
+import csv
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from conftest import DOUBLE_SLIDER, ROOT
+from optimizer import FMURunner
+from optimizer.objectives import SquaredError, variability
+
+ENTRY_KEYS = {"design", "cost", "constraints", "simulations", "wall_s"}
+
+
+def run(*args):
+    return subprocess.run([sys.executable, "-m", "optimizer.cli", *args], capture_output=True,
+                          text=True, cwd=ROOT, timeout=600)
+
+
+@pytest.fixture(scope="module")
+def study(build_fmu, tmp_path_factory):
+    fmu = build_fmu(DOUBLE_SLIDER, "lagrange-pd").path
+    out = tmp_path_factory.mktemp("study")
+    proc = run("study", "double-slider", "--fmu", str(fmu), "--output-dir", str(out),
+               "--workers", "2")
+    assert proc.returncode == 0, proc.stderr
+    return fmu, out, json.loads((out / "results.json").read_text()), proc.stdout
+
+
+def test_results_layout(study):
+    _, out, res, stdout = study
+    assert set(res) == {"popt", "vopt", "sopt", "topt"}
+    for key, entry in res.items():
+        assert ENTRY_KEYS <= set(entry), key
+        assert set(entry["design"]) == {"L", "k", "c", "Kp", "Kd"}
+        assert entry["simulations"] > 0 and entry["wall_s"] > 0
+        assert all(isinstance(v, float) for v in entry["constraints"].values())
+    t = res["topt"]
+    assert set(t["tolerances"]) == {"L"} and len(t["tolerances"]["L"]) == 2
+    assert set(t["sampling"]) >= {"samples", "largest_relative_cost_change"}
+    assert t["sampling"]["samples"] == 32
+    for name in ("popt", "vopt", "sopt", "topt", "comparison"):
+        assert (out / f"{name}.png").stat().st_size > 20_000
+    for name in ("popt", "vopt", "sopt", "topt"):
+        with open(out / f"trajectories_{name}.csv") as f:
+            header = next(csv.reader(f))
+        assert header[0] == "time" and "d(theta)/d(L)" in header and "u" in header
+    assert "Table 5.1" in stdout and "Table 5.2" in stdout and "iter" in stdout
+
+
+def _evaluate(fmu, design, dL):
+    outs = ["J", "v1", "v1d", "d(v1)/d(L)", "d(v1d)/d(L)", "d(theta)/d(L)", "d(dtheta)/d(L)"]
+    with FMURunner(fmu) as r:
+        tr = r.simulate(design, outs, relative_tolerance=1e-10)
+    data = {n: tr[n] for n in tr.dtype.names}
+    vu, _ = variability(data, SquaredError("v1", "v1d"), {"L": (-dL, dL)})
+    smax = max(np.abs(data["d(theta)/d(L)"]).max(), np.abs(data["d(dtheta)/d(L)"]).max())
+    return float(tr["J"][-1]), float(smax), float(vu.max())
+
+
+def test_chain_claims(study):
+    fmu, _, res, _ = study
+    dL = res["popt"]["study"]["variation"]["L"][1]
+    assert dL == pytest.approx(0.01)                          # +-1 % of the nominal L = 1 m
+    J_nom, _, _ = _evaluate(fmu, res["popt"]["start"], dL)
+    Jp, sp, vp = _evaluate(fmu, res["popt"]["design"], dL)
+    Jv, sv, vv = _evaluate(fmu, res["vopt"]["design"], dL)
+    Js, ss, vs = _evaluate(fmu, res["sopt"]["design"], dL)
+    assert Jp < J_nom and Jp == pytest.approx(res["popt"]["cost"], rel=1e-9)
+    # min-max designs keep the cost within 5 % of J_popt ...
+    assert Jv <= 1.05 * Jp * (1 + 1e-6) and Js <= 1.05 * Jp * (1 + 1e-6)
+    # ... and lower what they minimise, compared with the P-opt design
+    assert vv < vp * (1 - 1e-3)
+    assert ss < sp * (1 - 1e-2)
+    assert res["vopt"]["max_variability"] == pytest.approx(vv, rel=1e-8)
+    assert res["sopt"]["max_sensitivity"] == pytest.approx(ss, rel=1e-8)
+
+
+def test_tolerance_band_and_sampling(study):
+    fmu, _, res, _ = study
+    t = res["topt"]
+    lo, hi = t["tolerances"]["L"]
+    plo, phi = t["popt_tolerances"]["L"]
+    assert lo < 0 < hi
+    assert hi - lo > phi - plo                                # wider than P-opt tolerates
+    J_nom = t["cost"]
+    # independent re-evaluation of the band ends and of 8 interior points
+    L0 = t["design"]["L"]
+    with FMURunner(fmu) as r:
+        Js = [r.simulate({**t["design"], "L": L0 + d}, ["J"], relative_tolerance=1e-10)["J"][-1]
+              for d in np.linspace(lo, hi, 10)]
+    change = np.abs(np.array(Js) - J_nom) / J_nom
+    assert change.max() <= 0.002 * (1 + 1e-5)
+    assert change[[0, -1]].max() > 0.002 * 0.99              # the band is as wide as allowed
+    assert t["sampling"]["largest_relative_cost_change"] <= 0.002 * (1 + 1e-5)
+
+
+def test_help():
+    top = run("--help")
+    assert top.returncode == 0 and "simulate" in top.stdout and "study" in top.stdout
+    st = run("study", "--help")
+    assert st.returncode == 0
+    for word in ("P-opt", "V-opt", "S-opt", "T-opt", "--output-dir", "--quiet", "--scheduler",
+                 "finite", "examples"):
+        assert word in st.stdout, word
+
+
+def test_quiet(build_fmu, tmp_path):
+    fmu = build_fmu(DOUBLE_SLIDER, "lagrange-pd").path
+    proc = run("study", "double-slider", "--fmu", str(fmu), "--output-dir", str(tmp_path),
+               "--quiet", "--samples", "4", "--workers", "1")
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout == "" and proc.stderr == ""
+    assert json.loads((tmp_path / "results.json").read_text())["topt"]["sampling"]["samples"] == 4
