@@ -232,6 +232,19 @@ class MultibodyModel(Model):
         for e, lab in zip(exprs, labels):
             self.rows.append(ConstraintRow(e, name, kind, lab))
 
+    def multiplier(self, joint, component):
+        """The Lagrange multiplier of a joint row (a reaction force or driver torque),
+        as a symbol usable in outputs and cost integrands."""
+        row = next((r for r in self.rows if r.joint == joint and r.component == component), None)
+        if row is None:
+            known = ", ".join(f"{r.joint}/{r.component}" for r in self.rows)
+            raise ModelDefinitionError(
+                f"multiplier: no constraint row {joint}/{component} (rows: {known})")
+        symbol = sp.Symbol(f"lambda_{joint}_{component}", real=True)
+        self._multiplier_symbols = getattr(self, "_multiplier_symbols", {})
+        self._multiplier_symbols[symbol] = row
+        return symbol
+
     def set_independent_coordinates(self, *names):
         """Coordinates held at their given initial values during assembly."""
         self.independent_names = list(names)
@@ -426,6 +439,10 @@ def mechanical_part(model: MultibodyModel):
     model._constraint_info = ConstraintInfo(Phi, coords, vels, [row.label for _, row in rows],
                                             independent)
     model._multipliers = [(row, z) for (_, row), z in zip(rows, multipliers)]
+    # multipliers used in outputs and costs: lambda = -mu (the KKT unknown is -lambda)
+    for symbol, row in getattr(model, "_multiplier_symbols", {}).items():
+        mu = next(z for r, z in model._multipliers if r is row)
+        elim[symbol] = -mu
     model._elimination = elim
     model._velocity_constraints = dPhi
     return states, accelerations + multipliers, unknown_names, A, b, "KKT matrix"
