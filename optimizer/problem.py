@@ -161,10 +161,11 @@ class DesignProblem:
         return self
 
     def add_auxiliary_var(self, name, lower=-math.inf, upper=math.inf, *, ref=None, ref0=None):
-        """A design variable that is not an FMU parameter (a bound, an offset)."""
+        """A design variable that is not an FMU parameter (a bound, an offset).
+
+        Its name may equal an FMU parameter's (the multibody FMUs have a
+        Baumgarte `beta`): it reaches a simulation only through a case's terms."""
         self._check_new_name(name)
-        if name in self.runner.parameters:
-            raise ProblemError(f"auxiliary variable {name!r} clashes with an FMU parameter")
         self._check_bounds(name, float(lower), float(upper))
         self.variables.append(self._variable(name, float(lower), float(upper), ref, ref0,
                                              None, False))
