@@ -86,8 +86,12 @@ def _loader(name, description, energy_audit=False):
             # the FMU re-assembles when A moves)
             dist = 0.510 if i == 3 else 1.099
             x0, y0 = x_A + dist * e_t[0], y_A + dist * e_t[1]
+        # nominals scaled to the sizes: the bucket is held within mrad of level
+        nominals = (1.0, 1.0, 0.01) if i == 7 else (1.0, 1.0, 1.0)
+        velocity_nominals = (1.0, 1.0, 0.1) if i == 7 else (1.0, 1.0, 1.0)
         bodies[i] = m.body(bname, mass=mi, inertia=Ii, x0=x0, y0=y0, phi0=th0,
-                           coordinates=(f"x{i}", f"y{i}", f"th{i}"))
+                           coordinates=(f"x{i}", f"y{i}", f"th{i}"), nominals=nominals,
+                           velocity_nominals=velocity_nominals)
     bodies[1] = m.ground
     for jname, i, j in REVOLUTES:
         P = POINTS[jname]
