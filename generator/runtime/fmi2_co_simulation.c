@@ -1,0 +1,551 @@
+/*
+ * fmi2_co_simulation.c -- FMI 2.0 Co-Simulation on top of the Model
+ * Exchange layer (fmi2_model_exchange.c): fmi2DoStep integrates the model
+ * (states and sensitivity states) with an embedded solver (solvers.c).
+ * Compiled into an FMU together with fmi2_model_exchange.c, which then
+ * (FMI2_RUNTIME_CO_SIMULATION) accepts fmi2CoSimulation instances and leaves
+ * the Co-Simulation functions to this file.
+ *
+ * Runtime variables (value references after the model's Reals, see
+ * FMI2_CS_VARIABLES in fmi2_instance.h), all parameters fixed (set before
+ * fmi2ExitInitializationMode or after fmi2Reset):
+ *   cs_solver            1 = Dormand-Prince 5(4) (default), 2 = Rosenbrock-W
+ *                        ROS34PW2 with the exact state Jacobian
+ *   cs_rtol              relative tolerance; default: the tolerance of
+ *                        fmi2SetupExperiment if defined, else the model's
+ *                        DefaultExperiment tolerance.  Set explicitly, it
+ *                        wins over fmi2SetupExperiment.  0 < cs_rtol < 1.
+ *   cs_atol_scale        absolute tolerance of state i = cs_rtol *
+ *                        cs_atol_scale * nominal_i (default 1, > 0)
+ *   cs_sensitivity_error_control
+ *                        sensitivity states take part in the error norm
+ *                        (default true)
+ *   cs_max_step          largest internal step, 0 = no limit (default 0)
+ *   cs_initial_step      first internal step, 0 = estimated (default 0)
+ *   cs_max_steps         largest number of internal step attempts per
+ *                        fmi2DoStep (default 100000): a step failure is an
+ *                        error with a message, never a hang
+ * and the statistics since initialization (local Integers): cs_steps,
+ * cs_rejected_steps, cs_rhs_evaluations, cs_jacobian_evaluations,
+ * cs_lu_decompositions.
+ *
+ * The step-size history and the FSAL derivative live in the instance (the
+ * derivative block of r, see derivatives_valid), so an FMU state captures
+ * them and a restored state continues bit for bit.
+ */
+#include <math.h>
+#include <stdarg.h>
+#include <stdio.h>
+#include <string.h>
+
+#include "fmi2_instance.h"
+#include "solvers.h"
+
+#ifndef FMI2_CS_DEFAULT_TOLERANCE
+#define FMI2_CS_DEFAULT_TOLERANCE 1e-6
+#endif
+#define CS_DEFAULT_MAX_STEPS 100000
+
+#define INSTANCE(c) ((Fmi2Instance *)(c))
+
+#define MASK_fmi2DoStep STATE_STEP_COMPLETE
+#define MASK_fmi2CancelStep STATE_STEP_IN_PROGRESS
+#define MASK_CS_STATUS                                                         \
+    (STATE_STEP_COMPLETE | STATE_STEP_IN_PROGRESS | STATE_STEP_FAILED |        \
+     STATE_STEP_CANCELED | STATE_TERMINATED | STATE_ERROR)
+#define MASK_fmi2GetStatus MASK_CS_STATUS
+#define MASK_fmi2GetRealStatus MASK_CS_STATUS
+#define MASK_fmi2GetIntegerStatus MASK_CS_STATUS
+#define MASK_fmi2GetBooleanStatus MASK_CS_STATUS
+#define MASK_fmi2GetStringStatus MASK_CS_STATUS
+#define MASK_fmi2SetRealInputDerivatives                                       \
+    (STATE_INSTANTIATED | STATE_INITIALIZATION_MODE | STATE_STEP_COMPLETE)
+#define MASK_fmi2GetRealOutputDerivatives                                      \
+    (STATE_STEP_COMPLETE | STATE_STEP_FAILED | STATE_STEP_CANCELED |           \
+     STATE_TERMINATED | STATE_ERROR)
+
+#define BEGIN(c, name)                                                         \
+    Fmi2Instance *inst = INSTANCE(c);                                          \
+    if (!fmi2_check_state(inst, MASK_##name, #name))                           \
+        return fmi2Error;
+
+/* ---- runtime variables -------------------------------------------------- */
+
+typedef enum { CS_TYPE_Real, CS_TYPE_Integer, CS_TYPE_Enumeration, CS_TYPE_Boolean } CsType;
+
+#define CS_NAME_(id, name, type) name,
+#define CS_TYPE_(id, name, type) CS_TYPE_##type,
+static const char *const cs_names[CS_N_VARIABLES] = {FMI2_CS_VARIABLES(CS_NAME_)};
+static const CsType cs_types[CS_N_VARIABLES] = {FMI2_CS_VARIABLES(CS_TYPE_)};
+#undef CS_NAME_
+#undef CS_TYPE_
+static const char *const cs_type_names[] = {"Real", "Integer", "Enumeration",
+                                            "Boolean"};
+
+void fmi2_cs_set_defaults(Fmi2Instance *inst)
+{
+    Fmi2CoSimulationData *cs = &inst->cs;
+    memset(cs, 0, sizeof *cs);
+    cs->rtol = FMI2_CS_DEFAULT_TOLERANCE;
+    cs->rtol_set = 0;
+    cs->atol_scale = 1.0;
+    cs->max_step = 0.0;
+    cs->initial_step = 0.0;
+    cs->solver = CS_SOLVER_DORMAND_PRINCE;
+    cs->max_steps = CS_DEFAULT_MAX_STEPS;
+    cs->sensitivity_error_control = 1;
+}
+
+int fmi2_cs_allocate(Fmi2Instance *inst)
+{
+    const ModelInfo *mi = &model_info;
+    size_t nb = mi->n_model_states > 0 ? mi->n_model_states : mi->n_states;
+    inst->cs_work = (double *)inst->functions.allocateMemory(
+        ode_work_size(mi->n_states, nb), sizeof(double));
+    inst->cs_iwork = (int *)inst->functions.allocateMemory(ode_iwork_size(nb),
+                                                           sizeof(int));
+    return inst->cs_work != NULL && inst->cs_iwork != NULL;
+}
+
+void fmi2_cs_free(Fmi2Instance *inst)
+{
+    if (inst->cs_work != NULL)
+        inst->functions.freeMemory(inst->cs_work);
+    if (inst->cs_iwork != NULL)
+        inst->functions.freeMemory(inst->cs_iwork);
+    inst->cs_work = NULL;
+    inst->cs_iwork = NULL;
+}
+
+/* The runtime variable of vr with the given API type, or -1 after logging. */
+static int cs_variable(Fmi2Instance *inst, fmi2ValueReference vr, CsType api,
+                       const char *function)
+{
+    size_t k = vr >= inst->n_reals ? vr - inst->n_reals : CS_N_VARIABLES;
+    CsType type;
+    if (k >= CS_N_VARIABLES) {
+        log_message(inst, fmi2Error, LOG_STATUS_ERROR,
+                    "%s: unknown value reference %u: the valid value "
+                    "references are 0..%lu", function, (unsigned)vr,
+                    (unsigned long)(inst->n_reals + CS_N_VARIABLES - 1));
+        return -1;
+    }
+    type = cs_types[k] == CS_TYPE_Enumeration ? CS_TYPE_Integer : cs_types[k];
+    if (type != api) {
+        log_message(inst, fmi2Error, LOG_STATUS_ERROR,
+                    "%s: %s (value reference %u) is %s %s variable", function,
+                    cs_names[k], (unsigned)vr,
+                    cs_types[k] == CS_TYPE_Integer ? "an" : "a",
+                    cs_type_names[cs_types[k]]);
+        return -1;
+    }
+    return (int)k;
+}
+
+/* Parameters may be set before the end of initialization only. */
+static int cs_settable(Fmi2Instance *inst, int k, const char *function)
+{
+    if (k >= CS_STEPS) {
+        log_message(inst, fmi2Error, LOG_STATUS_ERROR,
+                    "%s: %s is not settable: it is a statistic of the "
+                    "embedded solver", function, cs_names[k]);
+        return 0;
+    }
+    if (!(inst->state & (STATE_INSTANTIATED | STATE_INITIALIZATION_MODE))) {
+        log_message(inst, fmi2Error, LOG_STATUS_ERROR,
+                    "%s: parameter %s cannot be set in state %s: it is fixed "
+                    "(variability=\"fixed\"); set it before "
+                    "fmi2ExitInitializationMode or after fmi2Reset",
+                    function, cs_names[k], fmi2_state_name(inst->state));
+        return 0;
+    }
+    return 1;
+}
+
+fmi2Status fmi2_cs_get_real(Fmi2Instance *inst, fmi2ValueReference vr,
+                            fmi2Real *value, const char *function)
+{
+    int k = cs_variable(inst, vr, CS_TYPE_Real, function);
+    switch (k) {
+    case CS_RTOL: *value = inst->cs.rtol; break;
+    case CS_ATOL_SCALE: *value = inst->cs.atol_scale; break;
+    case CS_MAX_STEP: *value = inst->cs.max_step; break;
+    case CS_INITIAL_STEP: *value = inst->cs.initial_step; break;
+    default: return fmi2Error;
+    }
+    return fmi2OK;
+}
+
+fmi2Status fmi2_cs_set_real(Fmi2Instance *inst, fmi2ValueReference vr,
+                            fmi2Real value, int apply, const char *function)
+{
+    int k = cs_variable(inst, vr, CS_TYPE_Real, function);
+    const char *rule = NULL;
+    if (k < 0 || !cs_settable(inst, k, function))
+        return fmi2Error;
+    switch (k) {
+    case CS_RTOL:
+        if (!(isfinite(value) && value > 0.0 && value < 1.0))
+            rule = "it must be a relative tolerance, 0 < cs_rtol < 1";
+        break;
+    case CS_ATOL_SCALE:
+        if (!(isfinite(value) && value > 0.0))
+            rule = "it must be positive and finite";
+        break;
+    case CS_MAX_STEP:
+    case CS_INITIAL_STEP:
+        if (!(isfinite(value) && value >= 0.0))
+            rule = "it must be >= 0 and finite (0: automatic)";
+        break;
+    default:
+        return fmi2Error;
+    }
+    if (rule != NULL) {
+        log_message(inst, fmi2Error, LOG_STATUS_ERROR,
+                    "%s: parameter %s = %g is not allowed: %s", function,
+                    cs_names[k], value, rule);
+        return fmi2Error;
+    }
+    if (!apply)
+        return fmi2OK;
+    switch (k) {
+    case CS_RTOL: inst->cs.rtol = value; inst->cs.rtol_set = 1; break;
+    case CS_ATOL_SCALE: inst->cs.atol_scale = value; break;
+    case CS_MAX_STEP: inst->cs.max_step = value; break;
+    case CS_INITIAL_STEP: inst->cs.initial_step = value; break;
+    default: break;
+    }
+    return fmi2OK;
+}
+
+fmi2Status fmi2_cs_get_integer(Fmi2Instance *inst, fmi2ValueReference vr,
+                               fmi2Integer *value, const char *function)
+{
+    const Fmi2CoSimulationData *cs = &inst->cs;
+    int k = cs_variable(inst, vr, CS_TYPE_Integer, function);
+    switch (k) {
+    case CS_SOLVER: *value = cs->solver; break;
+    case CS_MAX_STEPS: *value = cs->max_steps; break;
+    case CS_STEPS: *value = cs->steps; break;
+    case CS_REJECTED_STEPS: *value = cs->rejected_steps; break;
+    case CS_RHS_EVALUATIONS: *value = cs->rhs_evaluations; break;
+    case CS_JACOBIAN_EVALUATIONS: *value = cs->jacobian_evaluations; break;
+    case CS_LU_DECOMPOSITIONS: *value = cs->lu_decompositions; break;
+    default: return fmi2Error;
+    }
+    return fmi2OK;
+}
+
+fmi2Status fmi2_cs_set_integer(Fmi2Instance *inst, fmi2ValueReference vr,
+                               fmi2Integer value, int apply,
+                               const char *function)
+{
+    int k = cs_variable(inst, vr, CS_TYPE_Integer, function);
+    if (k < 0 || !cs_settable(inst, k, function))
+        return fmi2Error;
+    if (k == CS_SOLVER) {
+        if (value != CS_SOLVER_DORMAND_PRINCE && value != CS_SOLVER_ROSENBROCK) {
+            log_message(inst, fmi2Error, LOG_STATUS_ERROR,
+                        "%s: parameter cs_solver = %d is not allowed: it must "
+                        "be 1 (DormandPrince) or 2 (Rosenbrock)", function,
+                        (int)value);
+            return fmi2Error;
+        }
+        if (value == CS_SOLVER_ROSENBROCK && model_info.state_jacobian == NULL) {
+            log_message(inst, fmi2Error, LOG_STATUS_ERROR,
+                        "%s: parameter cs_solver = 2 (Rosenbrock) is not "
+                        "allowed: this model does not provide its state "
+                        "Jacobian", function);
+            return fmi2Error;
+        }
+        if (apply)
+            inst->cs.solver = (int)value;
+        return fmi2OK;
+    }
+    if (k == CS_MAX_STEPS) {
+        if (value < 1) {
+            log_message(inst, fmi2Error, LOG_STATUS_ERROR,
+                        "%s: parameter cs_max_steps = %d is not allowed: it "
+                        "must be >= 1", function, (int)value);
+            return fmi2Error;
+        }
+        if (apply)
+            inst->cs.max_steps = (int)value;
+        return fmi2OK;
+    }
+    return fmi2Error;
+}
+
+fmi2Status fmi2_cs_get_boolean(Fmi2Instance *inst, fmi2ValueReference vr,
+                               fmi2Boolean *value, const char *function)
+{
+    int k = cs_variable(inst, vr, CS_TYPE_Boolean, function);
+    if (k != CS_SENSITIVITY_ERROR_CONTROL)
+        return fmi2Error;
+    *value = inst->cs.sensitivity_error_control ? fmi2True : fmi2False;
+    return fmi2OK;
+}
+
+fmi2Status fmi2_cs_set_boolean(Fmi2Instance *inst, fmi2ValueReference vr,
+                               fmi2Boolean value, int apply,
+                               const char *function)
+{
+    int k = cs_variable(inst, vr, CS_TYPE_Boolean, function);
+    if (k < 0 || !cs_settable(inst, k, function))
+        return fmi2Error;
+    if (apply)
+        inst->cs.sensitivity_error_control = value ? 1 : 0;
+    return fmi2OK;
+}
+
+fmi2Status fmi2_cs_start(Fmi2Instance *inst, const char *function)
+{
+    Fmi2CoSimulationData *cs = &inst->cs;
+    if (!cs->rtol_set && inst->tolerance_defined) {
+        if (!(inst->tolerance < 1.0)) {
+            log_message(inst, fmi2Error, LOG_STATUS_ERROR,
+                        "%s: the tolerance %g of fmi2SetupExperiment is not "
+                        "a relative tolerance (it must be < 1), which the "
+                        "embedded solver (cs_rtol) needs", function,
+                        inst->tolerance);
+            return fmi2Error;
+        }
+        cs->rtol = inst->tolerance;
+    }
+    cs->steps = cs->rejected_steps = cs->rhs_evaluations = 0;
+    cs->jacobian_evaluations = cs->lu_decompositions = 0;
+    cs->h_next = 0.0;
+    cs->err_prev = 0.0;
+    return fmi2OK;
+}
+
+/* ---- the ODE system seen by the solvers ---------------------------------- */
+
+static int cs_rhs(void *user, double t, const double *x, double *dx)
+{
+    Fmi2Instance *inst = (Fmi2Instance *)user;
+    return model_info.evaluate(&inst->ctx, t, x, dx, NULL) == MODEL_OK
+               ? ODE_OK
+               : ODE_MODEL_ERROR;
+}
+
+static int cs_jacobian(void *user, double t, const double *x, double *J)
+{
+    Fmi2Instance *inst = (Fmi2Instance *)user;
+    return model_info.state_jacobian(&inst->ctx, t, x, J) == MODEL_OK
+               ? ODE_OK
+               : ODE_MODEL_ERROR;
+}
+
+static void cs_log(void *user, const char *fmt, ...)
+#if defined(__GNUC__)
+    __attribute__((format(printf, 2, 3)))
+#endif
+    ;
+
+static void cs_log(void *user, const char *fmt, ...)
+{
+    Fmi2Instance *inst = (Fmi2Instance *)user;
+    char buffer[FMI2_LOG_BUFFER_SIZE];
+    va_list ap;
+    va_start(ap, fmt);
+    vsnprintf(buffer, sizeof buffer, fmt, ap);
+    va_end(ap);
+    log_message(inst, fmi2Error, LOG_STATUS_ERROR, "fmi2DoStep: %s", buffer);
+}
+
+/* ---- Co-Simulation API ---------------------------------------------------- */
+
+fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
+                      fmi2Real communicationStepSize,
+                      fmi2Boolean noSetFMUStatePriorToCurrentPoint)
+{
+    const ModelInfo *mi = &model_info;
+    Fmi2CoSimulationData *cs;
+    OdeSystem sys;
+    OdeSettings set;
+    OdeStatistics stats;
+    OdeHistory history;
+    double t, t_end, slack;
+    int f_valid, status;
+    BEGIN(c, fmi2DoStep)
+    (void)noSetFMUStatePriorToCurrentPoint; /* no history is kept */
+    log_call(inst, "fmi2DoStep(currentCommunicationPoint=%.17g, "
+             "communicationStepSize=%.17g)", currentCommunicationPoint,
+             communicationStepSize);
+    cs = &inst->cs;
+
+    if (!(isfinite(currentCommunicationPoint) &&
+          isfinite(communicationStepSize) && communicationStepSize >= 0.0)) {
+        log_message(inst, fmi2Error, LOG_STATUS_ERROR,
+                    "fmi2DoStep: currentCommunicationPoint = %g and "
+                    "communicationStepSize = %g must be finite, the step size "
+                    ">= 0", currentCommunicationPoint, communicationStepSize);
+        return fmi2_finish(inst, fmi2Error);
+    }
+    /* Importers compute communication points as start + n * h: accept the
+     * rounding difference to our own time. */
+    slack = 1e-9 * fmax(1.0, fmax(fabs(inst->time), communicationStepSize));
+    if (fabs(currentCommunicationPoint - inst->time) > slack) {
+        log_message(inst, fmi2Error, LOG_STATUS_ERROR,
+                    "fmi2DoStep: currentCommunicationPoint = %.17g is not the "
+                    "FMU's time %.17g (to go back, restore an FMU state with "
+                    "fmi2SetFMUstate)", currentCommunicationPoint, inst->time);
+        return fmi2_finish(inst, fmi2Error);
+    }
+    if (communicationStepSize == 0.0)
+        return fmi2OK;
+
+    sys.n = mi->n_states;
+    sys.n_block = mi->n_model_states > 0 ? mi->n_model_states : mi->n_states;
+    sys.n_error = cs->sensitivity_error_control ? sys.n : sys.n_block;
+    sys.nominal = mi->state_nominals;
+    sys.names = mi->state_names;
+    sys.user = inst;
+    sys.rhs = cs_rhs;
+    sys.jacobian = cs_jacobian;
+    sys.log = cs_log;
+    set.rtol = cs->rtol;
+    set.atol_scale = cs->atol_scale;
+    set.max_step = cs->max_step;
+    set.initial_step = cs->initial_step;
+    set.max_steps = cs->max_steps;
+    stats.steps = cs->steps;
+    stats.rejected_steps = cs->rejected_steps;
+    stats.rhs_evaluations = cs->rhs_evaluations;
+    stats.jacobian_evaluations = cs->jacobian_evaluations;
+    stats.lu_decompositions = cs->lu_decompositions;
+    history.h_next = cs->h_next;
+    history.err_prev = cs->err_prev;
+
+    t = inst->time;
+    t_end = currentCommunicationPoint + communicationStepSize;
+    f_valid = inst->derivatives_valid;
+    inst->outputs_valid = 0;
+    status = sys.n == 0 ? ODE_OK
+                        : ode_integrate(cs->solver == CS_SOLVER_ROSENBROCK
+                                            ? ODE_ROSENBROCK
+                                            : ODE_DORMAND_PRINCE,
+                                        &sys, &set, &t, t_end,
+                                        inst->r + inst->vr_states,
+                                        inst->r + inst->vr_derivatives,
+                                        &f_valid, &history, &stats,
+                                        inst->cs_work, inst->cs_iwork);
+    if (sys.n == 0)
+        t = t_end;
+    inst->time = t;
+    inst->derivatives_valid = f_valid;
+    cs->steps = stats.steps;
+    cs->rejected_steps = stats.rejected_steps;
+    cs->rhs_evaluations = stats.rhs_evaluations;
+    cs->jacobian_evaluations = stats.jacobian_evaluations;
+    cs->lu_decompositions = stats.lu_decompositions;
+    cs->h_next = history.h_next;
+    cs->err_prev = history.err_prev;
+
+    if (status != ODE_OK) {
+        log_message(inst, fmi2Error, LOG_STATUS_ERROR,
+                    "fmi2DoStep: the step from t=%.17g to t=%.17g failed at "
+                    "t=%.17g (%s)", currentCommunicationPoint, t_end, t,
+                    status == ODE_MODEL_ERROR
+                        ? "the model could not be evaluated, see above"
+                        : "see above");
+        return fmi2_finish(inst, fmi2Error);
+    }
+    return fmi2OK;
+}
+
+fmi2Status fmi2CancelStep(fmi2Component c)
+{
+    BEGIN(c, fmi2CancelStep)
+    /* unreachable: fmi2DoStep never returns fmi2Pending */
+    return fmi2OK;
+}
+
+fmi2Status fmi2SetRealInputDerivatives(fmi2Component c,
+                                       const fmi2ValueReference vr[],
+                                       size_t nvr, const fmi2Integer order[],
+                                       const fmi2Real value[])
+{
+    BEGIN(c, fmi2SetRealInputDerivatives)
+    (void)vr;
+    (void)order;
+    (void)value;
+    if (nvr == 0)
+        return fmi2OK;
+    log_message(inst, fmi2Error, LOG_STATUS_ERROR,
+                "fmi2SetRealInputDerivatives: this FMU has no inputs");
+    return fmi2_finish(inst, fmi2Error);
+}
+
+fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c,
+                                        const fmi2ValueReference vr[],
+                                        size_t nvr, const fmi2Integer order[],
+                                        fmi2Real value[])
+{
+    BEGIN(c, fmi2GetRealOutputDerivatives)
+    (void)vr;
+    (void)order;
+    (void)value;
+    if (nvr == 0)
+        return fmi2OK;
+    log_message(inst, fmi2Error, LOG_STATUS_ERROR,
+                "fmi2GetRealOutputDerivatives: output derivatives are not "
+                "provided (maxOutputDerivativeOrder=\"0\")");
+    return fmi2_finish(inst, fmi2Error);
+}
+
+static fmi2Status status_not_available(Fmi2Instance *inst, const char *function,
+                                       int kind)
+{
+    log_message(inst, fmi2Warning, LOG_STATUS_WARNING,
+                "%s: status kind %d is not available (fmi2DoStep never "
+                "returns fmi2Pending)", function, kind);
+    return fmi2Discard;
+}
+
+fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s,
+                         fmi2Status *value)
+{
+    BEGIN(c, fmi2GetStatus)
+    (void)value;
+    return status_not_available(inst, "fmi2GetStatus", (int)s);
+}
+
+fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s,
+                             fmi2Real *value)
+{
+    BEGIN(c, fmi2GetRealStatus)
+    if (s == fmi2LastSuccessfulTime && value != NULL) {
+        *value = inst->time;
+        return fmi2OK;
+    }
+    return status_not_available(inst, "fmi2GetRealStatus", (int)s);
+}
+
+fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s,
+                                fmi2Integer *value)
+{
+    BEGIN(c, fmi2GetIntegerStatus)
+    (void)value;
+    return status_not_available(inst, "fmi2GetIntegerStatus", (int)s);
+}
+
+fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s,
+                                fmi2Boolean *value)
+{
+    BEGIN(c, fmi2GetBooleanStatus)
+    if (s == fmi2Terminated && value != NULL) {
+        *value = fmi2False; /* the model never asks to stop */
+        return fmi2OK;
+    }
+    return status_not_available(inst, "fmi2GetBooleanStatus", (int)s);
+}
+
+fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s,
+                               fmi2String *value)
+{
+    BEGIN(c, fmi2GetStringStatus)
+    (void)value;
+    return status_not_available(inst, "fmi2GetStringStatus", (int)s);
+}

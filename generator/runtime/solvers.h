@@ -1,0 +1,73 @@
+/*
+ * solvers.h -- the embedded ODE solvers of the Co-Simulation layer
+ * (solvers.c): Dormand-Prince 5(4) and the Rosenbrock-W method ROS34PW2.
+ * Independent of FMI: the system is reached through callbacks, and all
+ * memory is the caller's (sized by ode_work_size / ode_iwork_size and
+ * allocated once).  Internal to the FMU (hidden visibility).
+ */
+#ifndef SOLVERS_H
+#define SOLVERS_H
+
+#include <stddef.h>
+
+#define ODE_DORMAND_PRINCE 1
+#define ODE_ROSENBROCK 2
+
+/* Return codes of the callbacks and of ode_integrate. */
+#define ODE_OK 0
+#define ODE_MODEL_ERROR 1 /* the model failed and has logged why */
+#define ODE_NOT_FINITE 2  /* (rhs only) a derivative is not finite: the step is retried smaller */
+#define ODE_FAILED 3      /* the solver failed and has logged why */
+
+typedef struct OdeSystem {
+    size_t n;       /* states */
+    size_t n_block; /* model states: n is a multiple of it, and the Jacobian of
+                       the whole system is block lower-triangular with every
+                       diagonal block equal to the n_block x n_block J */
+    size_t n_error; /* the first n_error states take part in the error norm */
+    const double *nominal; /* n positive nominal values */
+    const char *const *names; /* n state names, for messages */
+    void *user;
+    int (*rhs)(void *user, double t, const double *x, double *dx);
+    /* J (n_block x n_block, row-major) at (t, x); only for ODE_ROSENBROCK */
+    int (*jacobian)(void *user, double t, const double *x, double *J);
+    void (*log)(void *user, const char *fmt, ...)
+#if defined(__GNUC__)
+        __attribute__((format(printf, 2, 3)))
+#endif
+        ;
+} OdeSystem;
+
+typedef struct OdeSettings {
+    double rtol;         /* relative tolerance, > 0 */
+    double atol_scale;   /* absolute tolerance of x_i: rtol * atol_scale * nominal_i */
+    double max_step;     /* largest step, 0: no limit */
+    double initial_step; /* first step, 0: estimated */
+    int max_steps;       /* largest number of step attempts per ode_integrate call */
+} OdeSettings;
+
+typedef struct OdeStatistics {
+    int steps, rejected_steps, rhs_evaluations, jacobian_evaluations,
+        lu_decompositions;
+} OdeStatistics;
+
+/* Carried from one ode_integrate call to the next (part of the FMU state). */
+typedef struct OdeHistory {
+    double h_next;   /* next step size; 0: estimate it */
+    double err_prev; /* last accepted error norm, for the PI controller */
+} OdeHistory;
+
+size_t ode_work_size(size_t n, size_t n_block);
+size_t ode_iwork_size(size_t n_block);
+
+/* Integrate from *t to t_end (> *t) with `method`.  x: the state at *t, on
+ * return the state at the new *t.  f: n doubles; if *f_valid on entry they
+ * hold f(*t, x); on return *f_valid says whether they hold f at the new
+ * (*t, x).  On success *t == t_end exactly.  On failure (ODE_MODEL_ERROR,
+ * ODE_FAILED) *t and x are the last accepted point. */
+int ode_integrate(int method, const OdeSystem *sys, const OdeSettings *settings,
+                  double *t, double t_end, double *x, double *f, int *f_valid,
+                  OdeHistory *history, OdeStatistics *stats, double *work,
+                  int *iwork);
+
+#endif /* SOLVERS_H */
