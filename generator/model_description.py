@@ -1,7 +1,10 @@
-"""modelDescription.xml of a generated FMU (FMI 2.0, Model Exchange).
+"""modelDescription.xml of a generated FMU (FMI 2.0, Model Exchange and
+Co-Simulation with the same model identifier).
 
 Variables are listed in value-reference order (runtime/model_interface.h):
-parameters, states, derivatives, computed outputs.  ModelStructure is
+parameters, states, derivatives, computed outputs, then the Co-Simulation
+runtime's solver parameters and statistics (runtime/fmi2_instance.h,
+FMI2_CS_VARIABLES; they belong to the runtime, not to the model).  ModelStructure is
 computed from the expressions themselves: an unknown depends on exactly the
 states whose symbols reach it, directly or through the solved unknowns z
 (every entry of z depends on everything in A and b, since it comes from a
@@ -30,6 +33,71 @@ LOG_CATEGORIES = [
 
 def _num(v):
     return repr(float(v))
+
+
+# The Co-Simulation runtime variables, in the order of FMI2_CS_VARIABLES in
+# runtime/fmi2_instance.h (tests/test_cosimulation.py checks that they agree):
+# (name, type, causality, start or None, description).  "tolerance" is the
+# DefaultExperiment tolerance.
+CS_SOLVER_TYPE = "CoSimulationSolver"
+CS_SOLVER_ITEMS = [
+    ("DormandPrince", 1, "explicit Runge-Kutta Dormand-Prince 5(4), FSAL, PI step-size control"),
+    ("Rosenbrock", 2, "linearly implicit Rosenbrock-W method ROS34PW2 (order 3(2), L-stable) "
+                      "with the exact state Jacobian, for stiff cases"),
+]
+CS_VARIABLES = [
+    ("cs_rtol", "Real", "parameter", "tolerance",
+     "Co-Simulation only: relative tolerance of the embedded solver (default: the "
+     "fmi2SetupExperiment tolerance if given, else the DefaultExperiment tolerance)"),
+    ("cs_atol_scale", "Real", "parameter", 1.0,
+     "Co-Simulation only: absolute tolerance of a state = cs_rtol * cs_atol_scale * its nominal"),
+    ("cs_max_step", "Real", "parameter", 0.0,
+     "Co-Simulation only: largest internal step size (0: no limit)"),
+    ("cs_initial_step", "Real", "parameter", 0.0,
+     "Co-Simulation only: first internal step size (0: estimated)"),
+    ("cs_solver", "Enumeration", "parameter", 1,
+     "Co-Simulation only: embedded solver (1 DormandPrince, 2 Rosenbrock)"),
+    ("cs_max_steps", "Integer", "parameter", 100000,
+     "Co-Simulation only: largest number of internal steps per fmi2DoStep (then an error)"),
+    ("cs_sensitivity_error_control", "Boolean", "parameter", True,
+     "Co-Simulation only: sensitivity states take part in the solver's error norm"),
+    ("cs_steps", "Integer", "local", None,
+     "Co-Simulation statistics: accepted internal steps since initialization"),
+    ("cs_rejected_steps", "Integer", "local", None,
+     "Co-Simulation statistics: rejected internal steps since initialization"),
+    ("cs_rhs_evaluations", "Integer", "local", None,
+     "Co-Simulation statistics: evaluations of the right-hand side (all states)"),
+    ("cs_jacobian_evaluations", "Integer", "local", None,
+     "Co-Simulation statistics: evaluations of the state Jacobian (Rosenbrock)"),
+    ("cs_lu_decompositions", "Integer", "local", None,
+     "Co-Simulation statistics: LU factorizations of I - gamma h J (Rosenbrock)"),
+]
+
+
+def _cs_variables_xml(first_vr, tolerance):
+    out = []
+    for k, (name, typ, causality, start, desc) in enumerate(CS_VARIABLES):
+        if start == "tolerance":
+            start = tolerance
+        if causality == "parameter":
+            head = 'causality="parameter" variability="fixed" initial="exact"'
+            if typ == "Boolean":
+                value = f' start="{"true" if start else "false"}"'
+            elif typ == "Real":
+                value = f" start={quoteattr(_num(start))}"
+            else:
+                value = f' start="{int(start)}"'
+        else:
+            head = 'causality="local" variability="discrete" initial="calculated"'
+            value = ""
+        if typ == "Enumeration":
+            value = f' declaredType="{CS_SOLVER_TYPE}"' + value
+        if typ == "Real" and name in ("cs_max_step", "cs_initial_step"):
+            value = ' unit="s"' + value
+        out.append(f'    <ScalarVariable name={quoteattr(name)} valueReference="{first_vr + k}" '
+                   f'description={quoteattr(desc)} {head}>\n'
+                   f'      <{typ}{value}/>\n    </ScalarVariable>')
+    return out
 
 
 class _Dependencies:
@@ -74,7 +142,11 @@ class _Dependencies:
 
 
 def write_model_description(sens: SensitivitySystem, model_identifier: str, guid: str,
-                            source_files, version: str) -> str:
+                            source_files, version: str, *, co_simulation=True,
+                            directional_derivatives=True) -> str:
+    """co_simulation: also declare <CoSimulation> and the runtime's solver
+    variables (the binary is built with fmi2_co_simulation.c);
+    directional_derivatives: the model provides them (generated code does)."""
     base = sens.base
     nP, nX, nY = len(base.parameters), len(sens.states), len(sens.outputs)
     deps = _Dependencies(sens)
@@ -134,6 +206,10 @@ def write_model_description(sens: SensitivitySystem, model_identifier: str, guid
             f'variability="continuous" initial="calculated">\n'
             f'      <Real{unit_attr(o.unit)}/>\n    </ScalarVariable>')
         vr += 1
+    if co_simulation:
+        if "s" not in units:      # cs_max_step, cs_initial_step
+            unit_attr("s")
+        variables.extend(_cs_variables_xml(vr, base.tolerance))
 
     def dep_attr(indices):
         return f' dependencies="{" ".join(str(i) for i in indices)}"'
@@ -179,6 +255,38 @@ def write_model_description(sens: SensitivitySystem, model_identifier: str, guid
                   if unit_xml else "")
     outputs_block = ("    <Outputs>\n" + "\n".join(outputs_xml) + "\n    </Outputs>\n"
                      if outputs_xml else "")
+    dd = "true" if directional_derivatives else "false"
+    source_block = f"""    <SourceFiles>
+{files}
+    </SourceFiles>"""
+    cs_block = ""
+    type_block = ""
+    if co_simulation:
+        cs_block = f"""
+  <CoSimulation
+    modelIdentifier={quoteattr(model_identifier)}
+    needsExecutionTool="false"
+    canHandleVariableCommunicationStepSize="true"
+    canInterpolateInputs="false"
+    maxOutputDerivativeOrder="0"
+    canRunAsynchronuously="false"
+    canBeInstantiatedOnlyOncePerProcess="false"
+    canNotUseMemoryManagementFunctions="false"
+    canGetAndSetFMUstate="true"
+    canSerializeFMUstate="true"
+    providesDirectionalDerivative="{dd}">
+{source_block}
+  </CoSimulation>"""
+        items = "\n".join(f'        <Item name="{n}" value="{v}" description={quoteattr(d)}/>'
+                          for n, v, d in CS_SOLVER_ITEMS)
+        type_block = f"""  <TypeDefinitions>
+    <SimpleType name="{CS_SOLVER_TYPE}" description="embedded solver of fmi2DoStep">
+      <Enumeration>
+{items}
+      </Enumeration>
+    </SimpleType>
+  </TypeDefinitions>
+"""
     xml = f"""<?xml version="1.0" encoding="UTF-8"?>
 <fmiModelDescription
   fmiVersion="2.0"
@@ -194,12 +302,10 @@ def write_model_description(sens: SensitivitySystem, model_identifier: str, guid
     canNotUseMemoryManagementFunctions="false"
     canGetAndSetFMUstate="true"
     canSerializeFMUstate="true"
-    providesDirectionalDerivative="false">
-    <SourceFiles>
-{files}
-    </SourceFiles>
-  </ModelExchange>
-{unit_block}  <LogCategories>
+    providesDirectionalDerivative="{dd}">
+{source_block}
+  </ModelExchange>{cs_block}
+{unit_block}{type_block}  <LogCategories>
 {cats}
   </LogCategories>
   <DefaultExperiment startTime={quoteattr(_num(base.start_time))} stopTime={quoteattr(_num(stop))} tolerance={quoteattr(_num(base.tolerance))}/>

@@ -1,6 +1,6 @@
 /*
  * fmi2_instance.h -- the FMI 2.0 instance shared by the hand-written
- * Model Exchange layer (fmi2_model_exchange.c) and a future Co-Simulation
+ * Model Exchange layer (fmi2_model_exchange.c) and the Co-Simulation
  * layer (fmi2_co_simulation.c).  Internal to the FMU: nothing declared here
  * is part of the FMI API, and the functions below should not be exported
  * from the shared library (build with -fvisibility=hidden; the fmi2*
@@ -16,6 +16,13 @@
 #define FMI2_INSTANCE_H
 
 #include <stddef.h>
+
+/* The build configuration of this FMU, written next to the sources by
+ * generator/build.py, so that rebuilding the binary from the FMU's sources
+ * (FMI 2.0 source FMUs carry no compiler flags) gives the same FMU: it
+ * defines FMI2_RUNTIME_CO_SIMULATION for an FMU with Co-Simulation and
+ * FMI2_CS_DEFAULT_TOLERANCE (the DefaultExperiment tolerance). */
+#include "fmi2_runtime_config.h"
 
 #include "fmi2Functions.h"
 #include "model_interface.h"
@@ -63,6 +70,58 @@ typedef enum {
 
 #define FMI2_LOG_BUFFER_SIZE 1024
 
+/* ---- Co-Simulation runtime variables --------------------------------------
+ * The embedded solver's parameters and statistics belong to the runtime, not
+ * to the model: they follow the model's Real block in the value-reference
+ * layout, at n_model_reals + offset (one number per variable, whatever its
+ * type, so that value references stay unique).  The XML writer
+ * (generator/model_description.py) mirrors this list; one
+ * V(enum constant, "name", type) per line so that it can be read
+ * mechanically.  Model Exchange instances accept and ignore the parameters. */
+/* clang-format off */
+#define FMI2_CS_VARIABLES(V) \
+    V(CS_RTOL, "cs_rtol", Real) \
+    V(CS_ATOL_SCALE, "cs_atol_scale", Real) \
+    V(CS_MAX_STEP, "cs_max_step", Real) \
+    V(CS_INITIAL_STEP, "cs_initial_step", Real) \
+    V(CS_SOLVER, "cs_solver", Enumeration) \
+    V(CS_MAX_STEPS, "cs_max_steps", Integer) \
+    V(CS_SENSITIVITY_ERROR_CONTROL, "cs_sensitivity_error_control", Boolean) \
+    V(CS_STEPS, "cs_steps", Integer) \
+    V(CS_REJECTED_STEPS, "cs_rejected_steps", Integer) \
+    V(CS_RHS_EVALUATIONS, "cs_rhs_evaluations", Integer) \
+    V(CS_JACOBIAN_EVALUATIONS, "cs_jacobian_evaluations", Integer) \
+    V(CS_LU_DECOMPOSITIONS, "cs_lu_decompositions", Integer)
+/* clang-format on */
+
+#define FMI2_CS_VARIABLE_ENUM_(id, name, type) id,
+typedef enum { FMI2_CS_VARIABLES(FMI2_CS_VARIABLE_ENUM_) CS_N_VARIABLES } CsVariable;
+#undef FMI2_CS_VARIABLE_ENUM_
+
+/* Values of the cs_solver enumeration. */
+#define CS_SOLVER_DORMAND_PRINCE 1
+#define CS_SOLVER_ROSENBROCK 2
+
+/* Everything of the Co-Simulation layer that an FMU state must capture:
+ * plain data, copied and serialized as a whole. */
+typedef struct Fmi2CoSimulationData {
+    /* parameters (see fmi2_co_simulation.c for meaning and defaults) */
+    double rtol;
+    int rtol_set; /* cs_rtol set explicitly: it wins over fmi2SetupExperiment */
+    double atol_scale;
+    double max_step;
+    double initial_step;
+    int solver;
+    int max_steps;
+    int sensitivity_error_control;
+    /* statistics since initialization */
+    int steps, rejected_steps, rhs_evaluations, jacobian_evaluations,
+        lu_decompositions;
+    /* step-size control carried from one communication step to the next */
+    double h_next;   /* proposal for the next step; 0: not yet known */
+    double err_prev; /* previous accepted error norm (PI controller) */
+} Fmi2CoSimulationData;
+
 typedef struct Fmi2Instance {
     /* From fmi2Instantiate; copied so that the FMU does not depend on the
      * importer keeping its struct alive. */
@@ -89,6 +148,17 @@ typedef struct Fmi2Instance {
 
     double *work; /* model_info.n_work doubles of model scratch */
     int *iwork;   /* model_info.n_iwork ints of model scratch */
+
+    /* fmi2GetDirectionalDerivative: seed (n_states), df/dx seed (n_states),
+     * dh/dx seed (n_outputs); NULL if the model provides none. */
+    double *dd_work;
+
+    /* Co-Simulation (only used by fmi2_co_simulation.c): settings, statistics
+     * and step-size history (part of the FMU state), and the solver's
+     * scratch, allocated once at instantiation of a CoSimulation instance. */
+    Fmi2CoSimulationData cs;
+    double *cs_work;
+    int *cs_iwork;
 
     /* Handed to every model function: p = r, work, iwork, this instance. */
     ModelContext ctx;
@@ -154,6 +224,39 @@ fmi2Status fmi2_ensure_initial_state(Fmi2Instance *inst, const char *function);
  * failure. */
 fmi2Status fmi2_ensure_results(Fmi2Instance *inst, int with_outputs,
                                const char *function);
+
+/* ---- hooks of the Co-Simulation layer (fmi2_co_simulation.c) ------------
+ * Called by fmi2_model_exchange.c in a build with
+ * FMI2_RUNTIME_CO_SIMULATION. */
+#ifdef FMI2_RUNTIME_CO_SIMULATION
+/* Start values of the runtime variables (instantiate, reset). */
+void fmi2_cs_set_defaults(Fmi2Instance *inst);
+/* Allocate the solver scratch of a CoSimulation instance; 0 if out of
+ * memory.  fmi2_cs_free releases it. */
+int fmi2_cs_allocate(Fmi2Instance *inst);
+void fmi2_cs_free(Fmi2Instance *inst);
+/* The runtime variables by value reference (vr >= inst->n_reals).  Return
+ * fmi2Error after logging for an unknown value reference, a wrong type, a
+ * state in which a parameter may not be set, or a bad value.  The setters
+ * only check with apply = 0 and check and store with apply = 1, so that a
+ * rejected fmi2Set* call changes nothing. */
+fmi2Status fmi2_cs_get_real(Fmi2Instance *inst, fmi2ValueReference vr, fmi2Real *value,
+                            const char *function);
+fmi2Status fmi2_cs_set_real(Fmi2Instance *inst, fmi2ValueReference vr, fmi2Real value,
+                            int apply, const char *function);
+fmi2Status fmi2_cs_get_integer(Fmi2Instance *inst, fmi2ValueReference vr,
+                               fmi2Integer *value, const char *function);
+fmi2Status fmi2_cs_set_integer(Fmi2Instance *inst, fmi2ValueReference vr,
+                               fmi2Integer value, int apply, const char *function);
+fmi2Status fmi2_cs_get_boolean(Fmi2Instance *inst, fmi2ValueReference vr,
+                               fmi2Boolean *value, const char *function);
+fmi2Status fmi2_cs_set_boolean(Fmi2Instance *inst, fmi2ValueReference vr,
+                               fmi2Boolean value, int apply, const char *function);
+/* At fmi2ExitInitializationMode of a CoSimulation instance: check the
+ * settings against the model (fmi2Error naming the parameter) and reset the
+ * statistics and the step-size history. */
+fmi2Status fmi2_cs_start(Fmi2Instance *inst, const char *function);
+#endif
 
 /* Name of the variable with value reference vr (e.g. "m", "x", "der(x)");
  * NULL if vr is out of range. der() names are formatted into buf. */

@@ -272,12 +272,32 @@ const char *fmi2_variable_name(const Fmi2Instance *inst, fmi2ValueReference vr,
     vr -= (fmi2ValueReference)mi->n_states;
     if (vr < mi->n_outputs)
         return mi->output_names[vr];
+#ifdef FMI2_RUNTIME_CO_SIMULATION
+    vr -= (fmi2ValueReference)mi->n_outputs;
+    if (vr < CS_N_VARIABLES) {
+#define CS_NAME_(id, name, type) name,
+        static const char *const names[CS_N_VARIABLES] = {
+            FMI2_CS_VARIABLES(CS_NAME_)};
+#undef CS_NAME_
+        return names[vr];
+    }
+#endif
     return NULL;
 }
 
 static void log_unknown_vr(Fmi2Instance *inst, const char *function,
                            fmi2ValueReference vr)
 {
+#ifdef FMI2_RUNTIME_CO_SIMULATION
+    if (vr >= inst->n_reals && vr < inst->n_reals + CS_N_VARIABLES) {
+        char buf[8];
+        log_message(inst, fmi2Error, LOG_STATUS_ERROR,
+                    "%s: value reference %u is %s, which is not a Real "
+                    "variable", function, (unsigned)vr,
+                    fmi2_variable_name(inst, vr, buf, sizeof buf));
+        return;
+    }
+#endif
     if (inst->n_reals == 0)
         log_message(inst, fmi2Error, LOG_STATUS_ERROR,
                     "%s: unknown value reference %u: this FMU has no Real "
@@ -427,6 +447,9 @@ static void set_start_values(Fmi2Instance *inst)
     inst->stop_time_defined = fmi2False;
     inst->stop_time = 0.0;
     inst->time = 0.0;
+#ifdef FMI2_RUNTIME_CO_SIMULATION
+    fmi2_cs_set_defaults(inst);
+#endif
     invalidate_parameters(inst);
 }
 
@@ -441,6 +464,11 @@ static void free_instance(Fmi2Instance *inst)
         free_memory(inst->work);
     if (inst->iwork != NULL)
         free_memory(inst->iwork);
+    if (inst->dd_work != NULL)
+        free_memory(inst->dd_work);
+#ifdef FMI2_RUNTIME_CO_SIMULATION
+    fmi2_cs_free(inst);
+#endif
     free_memory(inst);
 }
 
@@ -525,9 +553,17 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType,
     if (mi->n_iwork > 0)
         inst->iwork = (int *)functions->allocateMemory(mi->n_iwork,
                                                        sizeof(int));
+    if (mi->directional_derivative != NULL)
+        inst->dd_work = (double *)functions->allocateMemory(
+            2 * mi->n_states + mi->n_outputs + 1, sizeof(double));
     if (inst->instance_name == NULL || (inst->n_reals > 0 && inst->r == NULL) ||
         (mi->n_work > 0 && inst->work == NULL) ||
-        (mi->n_iwork > 0 && inst->iwork == NULL)) {
+        (mi->n_iwork > 0 && inst->iwork == NULL) ||
+        (mi->directional_derivative != NULL && inst->dd_work == NULL)
+#ifdef FMI2_RUNTIME_CO_SIMULATION
+        || (fmuType == fmi2CoSimulation && !fmi2_cs_allocate(inst))
+#endif
+    ) {
         log_without_instance(functions, instanceName,
                              "fmi2Instantiate: out of memory");
         free_instance(inst);
@@ -670,6 +706,12 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component c)
     if (status > fmi2Warning)
         return fmi2_finish(inst, status);
 #ifdef FMI2_RUNTIME_CO_SIMULATION
+    if (inst->type == fmi2CoSimulation) {
+        fmi2Status cs = fmi2_cs_start(inst, "fmi2ExitInitializationMode");
+        if (cs > fmi2Warning)
+            return fmi2_finish(inst, cs);
+        status = fmi2_worst(status, cs);
+    }
     inst->state = inst->type == fmi2CoSimulation ? STATE_STEP_COMPLETE
                                                  : STATE_EVENT_MODE;
 #else
@@ -716,7 +758,13 @@ fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[],
 
     for (i = 0; i < nvr; ++i) {
         if (vr[i] >= inst->n_reals) {
+#ifdef FMI2_RUNTIME_CO_SIMULATION
+            fmi2Real dummy;
+            if (fmi2_cs_get_real(inst, vr[i], &dummy, "fmi2GetReal") == fmi2OK)
+                continue;
+#else
             log_unknown_vr(inst, "fmi2GetReal", vr[i]);
+#endif
             return fmi2_finish(inst, fmi2Error);
         }
         if (vr[i] >= inst->vr_outputs)
@@ -736,8 +784,15 @@ fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[],
         if (status > fmi2Warning)
             return fmi2_finish(inst, status);
     }
-    for (i = 0; i < nvr; ++i)
+    for (i = 0; i < nvr; ++i) {
+#ifdef FMI2_RUNTIME_CO_SIMULATION
+        if (vr[i] >= inst->n_reals) {
+            fmi2_cs_get_real(inst, vr[i], &value[i], "fmi2GetReal");
+            continue;
+        }
+#endif
         value[i] = inst->r[vr[i]];
+    }
     return status;
 }
 
@@ -746,7 +801,7 @@ fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[],
 {
     const ModelInfo *mi = &model_info;
     char name_buf[256];
-    int bad = 0;
+    int bad = 0, model_changed = 0;
     size_t i;
     BEGIN(c, fmi2SetReal)
     log_call(inst, "fmi2SetReal(nvr=%lu)", (unsigned long)nvr);
@@ -761,6 +816,14 @@ fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[],
     for (i = 0; i < nvr; ++i) {
         const char *name =
             fmi2_variable_name(inst, vr[i], name_buf, sizeof name_buf);
+#ifdef FMI2_RUNTIME_CO_SIMULATION
+        if (vr[i] >= inst->n_reals) {
+            if (fmi2_cs_set_real(inst, vr[i], value[i], 0, "fmi2SetReal") !=
+                fmi2OK)
+                bad = 1;
+            continue;
+        }
+#endif
         if (name == NULL) {
             log_unknown_vr(inst, "fmi2SetReal", vr[i]);
             bad = 1;
@@ -791,9 +854,17 @@ fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[],
         log_call(inst, "fmi2SetReal: %s = %.17g",
                  fmi2_variable_name(inst, vr[i], name_buf, sizeof name_buf),
                  value[i]);
+#ifdef FMI2_RUNTIME_CO_SIMULATION
+        if (vr[i] >= inst->n_reals) {
+            fmi2_cs_set_real(inst, vr[i], value[i], 1, "fmi2SetReal");
+            continue; /* solver settings: the model results stay valid */
+        }
+#endif
         inst->r[vr[i]] = value[i];
+        model_changed = 1;
     }
-    invalidate_parameters(inst);
+    if (model_changed)
+        invalidate_parameters(inst);
     return fmi2OK;
 }
 
@@ -814,6 +885,67 @@ static fmi2Status no_variables(Fmi2Instance *inst, const char *function,
     return fmi2_finish(inst, fmi2Error);
 }
 
+#ifdef FMI2_RUNTIME_CO_SIMULATION
+/* The Co-Simulation runtime variables are the only non-Real ones.  Setters
+ * check every value first, so that a rejected call changes nothing. */
+#define RUNTIME_GET(type, Type)                                                \
+    size_t i;                                                                  \
+    BEGIN(c, fmi2Get##Type)                                                    \
+    log_call(inst, "fmi2Get" #Type "(nvr=%lu)", (unsigned long)nvr);          \
+    if (nvr == 0)                                                              \
+        return fmi2OK;                                                         \
+    if (null_argument(inst, "fmi2Get" #Type, "vr[]", vr) ||                   \
+        null_argument(inst, "fmi2Get" #Type, "value[]", value))               \
+        return fmi2_finish(inst, fmi2Error);                                   \
+    for (i = 0; i < nvr; ++i)                                                  \
+        if (fmi2_cs_get_##type(inst, vr[i], &value[i], "fmi2Get" #Type) !=    \
+            fmi2OK)                                                            \
+            return fmi2_finish(inst, fmi2Error);                               \
+    return fmi2OK;
+
+#define RUNTIME_SET(type, Type)                                                \
+    size_t i;                                                                  \
+    int pass;                                                                  \
+    BEGIN(c, fmi2Set##Type)                                                    \
+    log_call(inst, "fmi2Set" #Type "(nvr=%lu)", (unsigned long)nvr);          \
+    if (nvr == 0)                                                              \
+        return fmi2OK;                                                         \
+    if (null_argument(inst, "fmi2Set" #Type, "vr[]", vr) ||                   \
+        null_argument(inst, "fmi2Set" #Type, "value[]", value))               \
+        return fmi2_finish(inst, fmi2Error);                                   \
+    for (pass = 0; pass < 2; ++pass)                                           \
+        for (i = 0; i < nvr; ++i)                                              \
+            if (fmi2_cs_set_##type(inst, vr[i], value[i], pass,               \
+                                   "fmi2Set" #Type) != fmi2OK)                 \
+                return fmi2_finish(inst, fmi2Error);                           \
+    return fmi2OK;
+
+fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[],
+                          size_t nvr, fmi2Integer value[])
+{
+    RUNTIME_GET(integer, Integer)
+}
+
+fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[],
+                          size_t nvr, fmi2Boolean value[])
+{
+    RUNTIME_GET(boolean, Boolean)
+}
+
+fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[],
+                          size_t nvr, const fmi2Integer value[])
+{
+    RUNTIME_SET(integer, Integer)
+}
+
+fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[],
+                          size_t nvr, const fmi2Boolean value[])
+{
+    RUNTIME_SET(boolean, Boolean)
+}
+
+#else /* no Co-Simulation runtime: this FMU has only Reals */
+
 fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[],
                           size_t nvr, fmi2Integer value[])
 {
@@ -830,14 +962,6 @@ fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[],
     return no_variables(inst, "fmi2GetBoolean", "Boolean", vr, nvr);
 }
 
-fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[],
-                         size_t nvr, fmi2String value[])
-{
-    BEGIN(c, fmi2GetString)
-    (void)value;
-    return no_variables(inst, "fmi2GetString", "String", vr, nvr);
-}
-
 fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[],
                           size_t nvr, const fmi2Integer value[])
 {
@@ -852,6 +976,16 @@ fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[],
     BEGIN(c, fmi2SetBoolean)
     (void)value;
     return no_variables(inst, "fmi2SetBoolean", "Boolean", vr, nvr);
+}
+
+#endif
+
+fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[],
+                         size_t nvr, fmi2String value[])
+{
+    BEGIN(c, fmi2GetString)
+    (void)value;
+    return no_variables(inst, "fmi2GetString", "String", vr, nvr);
 }
 
 fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[],
@@ -877,6 +1011,8 @@ typedef struct Snapshot {
     fmi2Boolean tolerance_defined, stop_time_defined;
     fmi2Real tolerance, start_time, stop_time, time;
     int initial_state_valid, derivatives_valid, outputs_valid;
+    fmi2Type type;
+    Fmi2CoSimulationData cs; /* solver settings and step-size history */
     double r[]; /* n_reals */
 } Snapshot;
 
@@ -894,6 +1030,16 @@ static int valid_snapshot(Fmi2Instance *inst, const char *function,
                     "%s: FMUstate was not created by fmi2GetFMUstate or "
                     "fmi2DeSerializeFMUstate of %s (or it was freed)",
                     function, model_info.model_identifier);
+        return 0;
+    }
+    if (s->type != inst->type) {
+        log_message(inst, fmi2Error, LOG_STATUS_ERROR,
+                    "%s: FMUstate belongs to a %s instance, this is a %s "
+                    "instance", function,
+                    s->type == fmi2CoSimulation ? "Co-Simulation"
+                                                : "Model Exchange",
+                    inst->type == fmi2CoSimulation ? "Co-Simulation"
+                                                   : "Model Exchange");
         return 0;
     }
     return 1;
@@ -914,6 +1060,8 @@ static void take_snapshot(const Fmi2Instance *inst, Snapshot *s)
     s->initial_state_valid = inst->initial_state_valid;
     s->derivatives_valid = inst->derivatives_valid;
     s->outputs_valid = inst->outputs_valid;
+    s->type = inst->type;
+    s->cs = inst->cs;
     if (inst->n_reals > 0)
         memcpy(s->r, inst->r, inst->n_reals * sizeof(double));
 }
@@ -970,6 +1118,7 @@ fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate)
     inst->initial_state_valid = s->initial_state_valid;
     inst->derivatives_valid = s->derivatives_valid;
     inst->outputs_valid = s->outputs_valid;
+    inst->cs = s->cs;
     if (inst->n_reals > 0)
         memcpy(inst->r, s->r, inst->n_reals * sizeof(double));
     return fmi2OK;
@@ -991,7 +1140,7 @@ fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
     return fmi2OK;
 }
 
-/* Serialized layout, version 1, native byte order (the blob is only read
+/* Serialized layout, version 2, native byte order (the blob is only read
  * back by the same binary):
  *   char     magic[8] = "SYMFMI2S"
  *   uint32   version = 1
@@ -1000,14 +1149,16 @@ fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
  *   int32    state
  *   int32    flags (bit 0 tolerance_defined, 1 stop_time_defined,
  *                   2 initial_state_valid, 3 derivatives_valid,
- *                   4 outputs_valid)
+ *                   4 outputs_valid, 5 Co-Simulation instance)
  *   double   tolerance, start_time, stop_time, time
+ *   byte     cs[sizeof(Fmi2CoSimulationData)]  (the struct as in memory)
  *   double   r[n_reals]
  *   uint64   FNV-1a hash of all preceding bytes
  */
 #define BLOB_MAGIC "SYMFMI2S"
-#define BLOB_VERSION 1u
-#define BLOB_FIXED_SIZE (8 + 4 + 4 + 8 + 4 + 4 + 4 * 8 + 8)
+#define BLOB_VERSION 2u
+#define BLOB_FIXED_SIZE                                                        \
+    (8 + 4 + 4 + 8 + 4 + 4 + 4 * 8 + sizeof(Fmi2CoSimulationData) + 8)
 
 static size_t blob_size(size_t guid_length, size_t n_reals)
 {
@@ -1091,12 +1242,14 @@ fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate,
     p = put(p, &i32, 4);
     i32 = (s->tolerance_defined ? 1 : 0) | (s->stop_time_defined ? 2 : 0) |
           (s->initial_state_valid ? 4 : 0) | (s->derivatives_valid ? 8 : 0) |
-          (s->outputs_valid ? 16 : 0);
+          (s->outputs_valid ? 16 : 0) |
+          (s->type == fmi2CoSimulation ? 32 : 0);
     p = put(p, &i32, 4);
     p = put(p, &s->tolerance, 8);
     p = put(p, &s->start_time, 8);
     p = put(p, &s->stop_time, 8);
     p = put(p, &s->time, 8);
+    p = put(p, &s->cs, sizeof s->cs);
     if (s->n_reals > 0)
         p = put(p, s->r, s->n_reals * sizeof(double));
     u64 = fnv1a((const unsigned char *)serializedState,
@@ -1221,10 +1374,12 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component c,
     s->initial_state_valid = (flags & 4) != 0;
     s->derivatives_valid = (flags & 8) != 0;
     s->outputs_valid = (flags & 16) != 0;
+    s->type = (flags & 32) ? fmi2CoSimulation : fmi2ModelExchange;
     p = get(p, &s->tolerance, 8);
     p = get(p, &s->start_time, 8);
     p = get(p, &s->stop_time, 8);
     p = get(p, &s->time, 8);
+    p = get(p, &s->cs, sizeof s->cs);
     if (inst->n_reals > 0)
         get(p, s->r, inst->n_reals * sizeof(double));
     *FMUstate = s;
@@ -1233,6 +1388,12 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component c,
 
 /* ---- partial derivatives ------------------------------------------------ */
 
+/* Knowns are continuous states (FMI 2.0 Model Exchange: states and inputs;
+ * this FMU has no inputs).  Unknowns are derivatives, outputs, or states
+ * (whose rows are the identity).  One call of the generated, exact
+ * forward-mode directional derivative per request: the seeds of all knowns
+ * are assembled into one direction v (a known listed twice adds up), and
+ * every unknown is read off (df/dx) v or (dh/dx) v. */
 fmi2Status fmi2GetDirectionalDerivative(fmi2Component c,
                                         const fmi2ValueReference vUnknown_ref[],
                                         size_t nUnknown,
@@ -1240,17 +1401,113 @@ fmi2Status fmi2GetDirectionalDerivative(fmi2Component c,
                                         size_t nKnown, const fmi2Real dvKnown[],
                                         fmi2Real dvUnknown[])
 {
+    static const char *const fn = "fmi2GetDirectionalDerivative";
+    const ModelInfo *mi = &model_info;
+    char name_buf[256];
+    double *v, *dv, *dy;
+    int need_outputs = 0;
+    size_t i;
     BEGIN(c, fmi2GetDirectionalDerivative)
-    (void)vUnknown_ref;
-    (void)nUnknown;
-    (void)vKnown_ref;
-    (void)nKnown;
-    (void)dvKnown;
-    (void)dvUnknown;
-    log_message(inst, fmi2Error, LOG_STATUS_ERROR,
-                "fmi2GetDirectionalDerivative: directional derivatives are "
-                "not provided by this FMU");
-    return fmi2_finish(inst, fmi2Error);
+    log_call(inst, "fmi2GetDirectionalDerivative(nUnknown=%lu, nKnown=%lu)",
+             (unsigned long)nUnknown, (unsigned long)nKnown);
+
+    if (mi->directional_derivative == NULL || inst->dd_work == NULL) {
+        log_message(inst, fmi2Error, LOG_STATUS_ERROR,
+                    "%s: directional derivatives are not provided by this "
+                    "FMU", fn);
+        return fmi2_finish(inst, fmi2Error);
+    }
+    if (nUnknown == 0)
+        return fmi2OK;
+    if (null_argument(inst, fn, "vUnknown_ref[]", vUnknown_ref) ||
+        null_argument(inst, fn, "dvUnknown[]", dvUnknown) ||
+        (nKnown > 0 && (null_argument(inst, fn, "vKnown_ref[]", vKnown_ref) ||
+                        null_argument(inst, fn, "dvKnown[]", dvKnown))))
+        return fmi2_finish(inst, fmi2Error);
+
+    v = inst->dd_work;
+    dv = v + mi->n_states;
+    dy = dv + mi->n_states;
+    for (i = 0; i < mi->n_states; ++i)
+        v[i] = 0.0;
+    for (i = 0; i < nKnown; ++i) {
+        fmi2ValueReference vr = vKnown_ref[i];
+        if (vr < inst->vr_states || vr >= inst->vr_derivatives) {
+            const char *name = fmi2_variable_name(inst, vr, name_buf,
+                                                  sizeof name_buf);
+            if (name == NULL)
+                log_unknown_vr(inst, fn, vr);
+            else
+                log_message(inst, fmi2Error, LOG_STATUS_ERROR,
+                            "%s: known %s (value reference %u) is not a "
+                            "continuous state: the knowns must be states "
+                            "(this FMU has no inputs)", fn, name,
+                            (unsigned)vr);
+            return fmi2_finish(inst, fmi2Error);
+        }
+        if (!isfinite(dvKnown[i])) {
+            log_message(inst, fmi2Error, LOG_STATUS_ERROR,
+                        "%s: the seed of %s is not finite (%g)", fn,
+                        mi->state_names[vr - inst->vr_states], dvKnown[i]);
+            return fmi2_finish(inst, fmi2Error);
+        }
+        v[vr - inst->vr_states] += dvKnown[i];
+    }
+    for (i = 0; i < nUnknown; ++i) {
+        fmi2ValueReference vr = vUnknown_ref[i];
+        if (vr >= inst->vr_outputs && vr < inst->n_reals) {
+            need_outputs = 1;
+        } else if (vr < inst->vr_states || vr >= inst->n_reals) {
+            const char *name = fmi2_variable_name(inst, vr, name_buf,
+                                                  sizeof name_buf);
+            if (name == NULL)
+                log_unknown_vr(inst, fn, vr);
+            else
+                log_message(inst, fmi2Error, LOG_STATUS_ERROR,
+                            "%s: unknown %s (value reference %u) is not a "
+                            "state derivative, an output or a state", fn,
+                            name, (unsigned)vr);
+            return fmi2_finish(inst, fmi2Error);
+        }
+    }
+
+    if (inst->state == STATE_INITIALIZATION_MODE) {
+        fmi2Status status = fmi2_ensure_initial_state(inst, fn);
+        if (status > fmi2Warning)
+            return fmi2_finish(inst, status);
+    }
+    if (mi->directional_derivative(&inst->ctx, inst->time,
+                                   inst->r + inst->vr_states, v, dv,
+                                   need_outputs ? dy : NULL) != MODEL_OK) {
+        log_message(inst, fmi2Error, LOG_STATUS_ERROR,
+                    "%s: the directional derivative could not be evaluated "
+                    "at t=%.17g (see the message above)", fn, inst->time);
+        return fmi2_finish(inst, fmi2Error);
+    }
+
+    for (i = 0; i < nUnknown; ++i) {
+        fmi2ValueReference vr = vUnknown_ref[i];
+        double d;
+        if (vr >= inst->vr_outputs)
+            d = dy[vr - inst->vr_outputs];
+        else if (vr >= inst->vr_derivatives)
+            d = dv[vr - inst->vr_derivatives];
+        else
+            d = v[vr - inst->vr_states];
+        if (!isfinite(d)) {
+            log_message(inst, fmi2Error, LOG_STATUS_ERROR,
+                        "%s: the directional derivative of %s is not finite "
+                        "(%g) at t=%.17g%s", fn,
+                        fmi2_variable_name(inst, vr, name_buf, sizeof name_buf),
+                        d, inst->time,
+                        vr >= inst->vr_outputs
+                            ? ": this output is not differentiable here"
+                            : "");
+            return fmi2_finish(inst, fmi2Error);
+        }
+        dvUnknown[i] = d;
+    }
+    return fmi2OK;
 }
 
 /* ---- Model Exchange ----------------------------------------------------- */

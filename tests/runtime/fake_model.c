@@ -86,6 +86,33 @@ static int evaluate(const ModelContext *ctx, double t, const double *x,
     return MODEL_OK;
 }
 
+/* J = [[0, 1], [-k/m, -c/m]] */
+static int state_jacobian(const ModelContext *ctx, double t, const double *x,
+                          double *J)
+{
+    const double *p = ctx->p;
+    (void)t;
+    (void)x;
+    J[0] = 0.0;
+    J[1] = 1.0;
+    J[2] = -p[P_K] / p[P_M];
+    J[3] = -p[P_C] / p[P_M];
+    return MODEL_OK;
+}
+
+static int directional_derivative(const ModelContext *ctx, double t,
+                                  const double *x, const double *v,
+                                  double *dv, double *dy)
+{
+    const double *p = ctx->p;
+    (void)t;
+    dv[X_X] = v[X_V];
+    dv[X_V] = (-p[P_K] * v[X_X] - p[P_C] * v[X_V]) / p[P_M];
+    if (dy != NULL)
+        dy[0] = p[P_M] * x[X_V] * v[X_V] + p[P_K] * x[X_X] * v[X_X];
+    return MODEL_OK;
+}
+
 const ModelInfo model_info = {
     "fake_oscillator",
     "{8c4e810f-3df3-4a00-8276-176fa3c9f000}",
@@ -102,4 +129,7 @@ const ModelInfo model_info = {
     check_parameters,
     initial_state,
     evaluate,
+    N_X, /* n_model_states: no sensitivity states */
+    state_jacobian,
+    directional_derivative,
 };

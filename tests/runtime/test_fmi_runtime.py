@@ -73,7 +73,7 @@ def compile_shared(output, sources, extra=()):
     cc = find_compiler()
     if cc is None:
         pytest.skip("no C compiler (gcc, cc or clang) on PATH")
-    cmd = [cc, *CFLAGS, *extra, "-shared", "-I", str(RUNTIME), "-I",
+    cmd = [cc, *CFLAGS, *extra, "-shared", "-I", str(HERE), "-I", str(RUNTIME), "-I",
            str(FMPY_HEADERS), "-o", str(output), *map(str, sources), "-lm"]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     assert proc.returncode == 0, f"{' '.join(cmd)}\n{proc.stderr}"
@@ -365,8 +365,14 @@ def test_other_types_and_unsupported_functions(fmu_dir):
     inst.fails("getString", [1], match="no String variables")
     inst.reset()
     inst.enterInitializationMode()
-    inst.fails("getDirectionalDerivative", [VR_DER_V], [VR_X], [1.0],
-               match="directional derivatives are not provided by this FMU")
+    # directional derivatives: knowns must be states, unknowns derivatives,
+    # outputs or states
+    inst.fails("getDirectionalDerivative", [VR_DER_V], [VR_K], [1.0],
+               match="known k (value reference 1) is not a continuous state")
+    inst.reset()
+    inst.enterInitializationMode()
+    inst.fails("getDirectionalDerivative", [VR_M], [VR_X], [1.0],
+               match="unknown m (value reference 0) is not a state derivative")
     inst.reset()
     status = inst.fmu.dll.fmi2DoStep(
         ctypes.c_void_p(inst.component), ctypes.c_double(0.0),
@@ -684,3 +690,21 @@ def test_dense_lu_detects_singular_matrices(dense_lu):
     assert lu_solve(dense_lu, [[math.inf, 0.0], [0.0, 1.0]], [1, 1])[0] == 0
     # empty system: nothing to do
     assert lu_solve(dense_lu, np.zeros((0, 0)), [])[0] == -1
+
+
+def test_directional_derivative_of_fake_model(fmu_dir):
+    """The seeds of all knowns form one direction; state unknowns are the
+    identity, derivative and output unknowns come from the model."""
+    inst = Instance(fmu_dir)
+    inst.to_continuous_time(params={VR_K: 9.0, VR_C: 0.5, VR_M: 2.0})
+    inst.setContinuousStates((ctypes.c_double * 2)(0.3, -0.7), 2)
+    d = inst.getDirectionalDerivative([VR_DER_X, VR_DER_V, VR_ENERGY, VR_V],
+                                      [VR_X, VR_V, VR_X], [1.0, 2.0, 0.5])
+    vx, vv = 1.5, 2.0
+    assert d == pytest.approx([vv, (-9.0 * vx - 0.5 * vv) / 2.0,
+                               2.0 * -0.7 * vv + 9.0 * 0.3 * vx, vv],
+                              rel=1e-15)
+    assert inst.getDirectionalDerivative([], [VR_X], [1.0]) == []
+    inst.fails("getDirectionalDerivative", [VR_DER_X], [VR_X], [math.nan],
+               match="the seed of x is not finite")
+    inst.close()
