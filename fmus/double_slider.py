@@ -12,6 +12,7 @@ Variants (``generate-fmu fmus/double_slider.py --list-variants``):
                          (design: L, k, c, a1, a2, c1, c2, d)
 - ``multibody-pd``       multibody constrained form (thesis 5.2.2), PD controller
 - ``multibody-generic``  multibody constrained form (thesis 5.2.3), generic controller
+- ``multibody-minimal-pd``  multibody, minimal coordinates (only theta integrated), PD
 """
 import sympy as sp
 
@@ -66,10 +67,10 @@ def _lagrange(name, description):
                       apply_torque=apply_torque)
 
 
-def _multibody(name, description):
+def _multibody(name, description, form="maximal"):
     """Thesis 5.2.1: three bodies; y1, phi1, x2, phi2 fixed by trivial constraints
     (eliminated), two pins join the rod ends to the sliders."""
-    m = MultibodyModel(name, description, tolerance=1e-8)
+    m = MultibodyModel(name, description, tolerance=1e-8, form=form)
     P = _parameters(m)
     L, theta0 = P["L"], P["theta0"]
     s1 = m.body("slider1", mass=P["m1"], inertia=0, x0=L * sp.sin(theta0), y0=0,
@@ -165,3 +166,14 @@ VARIANTS = {
     "multibody-pd": multibody_pd,
     "multibody-generic": multibody_generic,
 }
+
+
+def multibody_minimal_pd():
+    """Minimal-coordinate multibody form (coordinate partitioning), PD controller."""
+    m, P, kin = _multibody("double_slider_multibody_minimal_pd",
+                           DESCRIPTION + ", multibody minimal-coordinate form, PD controller",
+                           form="minimal")
+    return _close_loop(m, P, kin, "pd")
+
+
+VARIANTS["multibody-minimal-pd"] = multibody_minimal_pd

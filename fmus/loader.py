@@ -12,6 +12,7 @@ Variants:
 - ``nominal``       the model of the spec, cost J = int th7^2 + dth7^2 + R u^2
 - ``energy-audit``  the same plus the work integrals of the driver torque and
                     of the actuator force, for the energy balance check
+- ``minimal``       minimal coordinates: only the bucket tilt is integrated
 """
 import math
 
@@ -59,8 +60,9 @@ def local_point(body, point):
     return (c * dx + s * dy, -s * dx + c * dy)
 
 
-def _loader(name, description, energy_audit=False):
-    m = MultibodyModel(name, description, stop_time=None, tolerance=1e-8, baumgarte=(10.0, 10.0))
+def _loader(name, description, energy_audit=False, form="maximal"):
+    m = MultibodyModel(name, description, stop_time=None, tolerance=1e-8, baumgarte=(10.0, 10.0),
+                       form=form)
     g = m.parameter("g", 9.81, unit="m/s2", description="gravity in -y")
     tf = m.parameter("tf", 3.0, unit="s", positive=True, description="end of the driver and of the run")
     dth = m.parameter("dth", math.pi / 4, unit="rad", display_unit="deg", description="boom rise")
@@ -152,4 +154,11 @@ def energy_audit():
                    energy_audit=True)
 
 
-VARIANTS = {"nominal": nominal, "energy-audit": energy_audit}
+def minimal():
+    """The same loader in minimal coordinates: only th7 and dth7 (and the controller
+    and cost) are integrated; the other coordinates follow from the constraints."""
+    return _loader("loader_minimal", "Construction loader, minimal-coordinate form",
+                   form="minimal")
+
+
+VARIANTS = {"nominal": nominal, "energy-audit": energy_audit, "minimal": minimal}

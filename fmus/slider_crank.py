@@ -8,6 +8,7 @@ Variants:
 - ``conservative``  no friction, no control: energy is conserved
 - ``pd``            a PD torque on the crank holds it at a reference angle,
                     with a viscous damper on the slider
+- ``conservative-minimal``  the conservative one in minimal coordinates
 Design variables: r and l (both move the initial pose).
 """
 import sympy as sp
@@ -17,8 +18,8 @@ from generator import MultibodyModel, PDController
 PI = sp.pi.evalf(17)
 
 
-def _mechanism(name, description, *, stop_time=2.0):
-    m = MultibodyModel(name, description, stop_time=stop_time, tolerance=1e-8)
+def _mechanism(name, description, *, stop_time=2.0, form="maximal"):
+    m = MultibodyModel(name, description, stop_time=stop_time, tolerance=1e-8, form=form)
     mc = m.parameter("m_crank", 1.0, unit="kg", positive=True, description="crank mass")
     mr = m.parameter("m_rod", 2.0, unit="kg", positive=True, description="connecting rod mass")
     ms = m.parameter("m_slider", 3.0, unit="kg", positive=True, description="slider mass")
@@ -73,4 +74,11 @@ def pd():
     return m
 
 
-VARIANTS = {"conservative": conservative, "pd": pd}
+def conservative_minimal():
+    """The conservative slider-crank in minimal coordinates (chosen by full pivoting)."""
+    m, _ = _mechanism("slider_crank_conservative_minimal", "Slider-crank, conservative, "
+                      "minimal coordinates", form="minimal")
+    return m
+
+
+VARIANTS = {"conservative": conservative, "pd": pd, "conservative-minimal": conservative_minimal}

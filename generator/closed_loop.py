@@ -44,11 +44,22 @@ def build_system(model) -> FirstOrderSystem:
         outputs += [OutputVariable(o.name, o.expr, o.nominal, o.unit, o.description,
                                    o.differentiate) for o in multibody.multibody_outputs(model)]
         constraints = model._constraint_info
+    reduced = getattr(model, "_reduced_coordinates", None)
+    if reduced is not None:
+        # minimal form: the dependent coordinates and velocities are not states, but
+        # they stay visible (with their sensitivities) as outputs of the same name
+        n = len(constraints.coordinates)
+        for i in range(n):
+            if i not in reduced:
+                for st in (states[i], states[n + i]):
+                    outputs.append(OutputVariable(st.name, st.symbol, st.nominal, st.unit,
+                                                  st.description + " (dependent)"))
     system = FirstOrderSystem(
         name=model.name, description=model.description, formulation=model.formulation,
         time=model.time, parameters=list(model.parameters.values()), states=states,
         unknowns=unknowns, unknown_names=unknown_names, system_matrix=A, system_rhs=b,
         system_matrix_name=matrix_name, outputs=outputs, start_time=model.start_time,
-        stop_time=model.stop_time_value(), tolerance=model.tolerance, constraints=constraints)
+        stop_time=model.stop_time_value(), tolerance=model.tolerance, constraints=constraints,
+        reduced_coordinates=reduced)
     system.check_symbols()
     return system

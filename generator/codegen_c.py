@@ -147,7 +147,9 @@ def generate_model_c(sens: SensitivitySystem, model_identifier: str, guid: str) 
     base = sens.base
     smap = _SymbolMap(sens)
     nz, ns = smap.nz, smap.ns
-    nx = len(sens.states)
+    nx = len(sens.fmu_states)
+    reduced = sens.is_reduced
+    full_suffix = "_full" if reduced else ""
     ny = len(sens.outputs)
     A = base.system_matrix
     n_work = nz * nz + nz + nz * ns
@@ -172,8 +174,8 @@ def generate_model_c(sens: SensitivitySystem, model_identifier: str, guid: str) 
 
     table("char *const", "parameter_names", [p.name for p in base.parameters], _c_string)
     table("double", "parameter_start", [p.value for p in base.parameters], _c_double)
-    table("char *const", "state_names", [s.name for s in sens.states], _c_string)
-    table("double", "state_nominals", [s.nominal for s in sens.states], _c_double)
+    table("char *const", "state_names", [s.name for s in sens.fmu_states], _c_string)
+    table("double", "state_nominals", [s.nominal for s in sens.fmu_states], _c_double)
     table("char *const", "output_names", [o.name for o in sens.outputs], _c_string)
     table("char *const", "unknown_names", base.unknown_names, _c_string)
     L.append("")
@@ -215,7 +217,7 @@ def generate_model_c(sens: SensitivitySystem, model_identifier: str, guid: str) 
     init = [smap(sp.sympify(s.initial).xreplace({base.time: t0})) for s in sens.states]
     init = [e.xreplace({sp.Symbol("t", real=True): t0}) for e in init]
     rep, red = _cse(init, "w")
-    L.append("static int initial_state(const ModelContext *ctx, double t0, double *x) {")
+    L.append(f"static int initial_state{full_suffix}(const ModelContext *ctx, double t0, double *x) {{")
     L.append("    const double *p = ctx->p;")
     L.append("    (void)p; (void)t0;")
     if cons is not None:
@@ -239,7 +241,7 @@ def generate_model_c(sens: SensitivitySystem, model_identifier: str, guid: str) 
     dz_rhs = [(f"dz[{k}]", smap(e)) for k, e in
               enumerate(e for rhs in sens.unknown_sensitivity_rhs for e in rhs)]
     dx = [(f"dx[{i}]", smap(s.derivative)) for i, s in enumerate(sens.states)]
-    L.append("static int evaluate(const ModelContext *ctx, double t, const double *x,")
+    L.append(f"static int evaluate{full_suffix}(const ModelContext *ctx, double t, const double *x,")
     L.append("                    double *dx, double *y) {")
     _emit_workspace(L, nz, ns)
     _emit_staged(L, [(f"{base.system_matrix_name} and right-hand side", a_b, factor),
@@ -260,8 +262,15 @@ def generate_model_c(sens: SensitivitySystem, model_identifier: str, guid: str) 
     L.append("")
 
     # ---- exact Jacobian of the model states, and directional derivatives --
-    jac_work = _emit_state_jacobian(L, sens, smap, a_b, factor)
-    tangent_work = _emit_directional_derivative(L, sens, smap, a_b, factor, dz_rhs, solve_dz)
+    if reduced:
+        # the derivatives of the minimal form pass through a Newton solve: no
+        # generated Jacobian (yet); importers fall back to finite differences
+        jac_work = tangent_work = 0
+        n_work = _emit_minimal_form(L, sens, max(n_work, assembly_work,
+                                                 nz * nz + nz + nz * ns))
+    else:
+        jac_work = _emit_state_jacobian(L, sens, smap, a_b, factor)
+        tangent_work = _emit_directional_derivative(L, sens, smap, a_b, factor, dz_rhs, solve_dz)
     n_work = max(n_work, jac_work, tangent_work)
 
     L.append("const ModelInfo model_info = {")
@@ -272,7 +281,9 @@ def generate_model_c(sens: SensitivitySystem, model_identifier: str, guid: str) 
     L.append(f"    {len(base.parameters)}, {nx}, {ny}, {n_work}, {n_iwork},")
     L.append("    parameter_names, parameter_start, state_names, state_nominals, output_names,")
     L.append("    check_parameters, initial_state, evaluate,")
-    L.append(f"    {len(base.states)}, state_jacobian, directional_derivative")
+    n_model = len(base.kept_model_states())
+    L.append(f"    {n_model}, {'NULL' if reduced else 'state_jacobian'}, "
+             f"{'NULL' if reduced else 'directional_derivative'}")
     L.append("};")
     return "\n".join(L) + "\n"
 
@@ -437,9 +448,10 @@ def _emit_constraint_functions(L, sens: SensitivitySystem, smap):
         L.append(f"static const int independent_coordinates[{len(ind)}] = "
                  f"{{{', '.join(str(i) for i in ind)}}};")
     L.append("static const ConstraintSystem constraint_system = {")
+    L.append('    "initial assembly",')
     L.append(f"    {n}, {m}, {nb}, {ns}, constraint_row_labels,")
     L.append(f"    {'independent_coordinates' if cons.independent is not None else 'NULL'},")
-    L.append(f"    {cons.tolerance!r}, {cons.max_iterations},")
+    L.append(f"    {cons.tolerance!r}, {cons.max_iterations}, 0,")
     L.append("    constraint_phi, constraint_velocity, constraint_position_sensitivity,")
     L.append("    constraint_velocity_sensitivity")
     L.append("};")
@@ -447,3 +459,60 @@ def _emit_constraint_functions(L, sens: SensitivitySystem, smap):
     work = m * (2 + n + m + max(ns, 1)) + n
     iwork = n + 2 * m
     return work, iwork
+
+
+def _emit_minimal_form(L, sens: SensitivitySystem, offset):
+    """Wrappers of the minimal-coordinate form around the full (maximal) code.
+
+    The FMU states are the independent coordinates, their velocities, the
+    controller and cost states and their sensitivities.  Every evaluation
+    rebuilds the full state: dependent coordinates by Newton on Phi = 0
+    (warm-started from the previous evaluation), dependent velocities and all
+    dependent sensitivities from the differentiated constraints, exactly the
+    steps of the consistent initialisation (assemble_initial_state); then the
+    full right-hand side.  Returns the scratch size."""
+    base = sens.base
+    cons = base.constraints
+    n, m, ns, nb = len(cons.coordinates), len(cons.phi), len(sens.design_variables), len(base.states)
+    kept = sens.kept
+    nfull = len(sens.states)
+    off_full, off_dfull, off_warm = offset, offset + nfull, offset + 2 * nfull
+    L.append(f"/* minimal-coordinate form: FMU state i is full state kept_index[i] */")
+    L.append(f"static const int kept_index[{len(kept)}] = {{{', '.join(map(str, kept))}}};")
+    L.append("static const ConstraintSystem partition_system = {")
+    L.append('    "coordinate partitioning",')
+    L.append(f"    {n}, {m}, {nb}, {ns}, constraint_row_labels, independent_coordinates,")
+    L.append(f"    {cons.tolerance!r}, {cons.max_iterations}, 1,")
+    L.append("    constraint_phi, constraint_velocity, constraint_position_sensitivity,")
+    L.append("    constraint_velocity_sensitivity")
+    L.append("};")
+    L.append("")
+    L.append("static int initial_state(const ModelContext *ctx, double t0, double *x) {")
+    L.append(f"    double *full = ctx->work + {off_full};")
+    L.append(f"    double *warm = ctx->work + {off_warm};   /* last dependent coordinates */")
+    L.append("    int status = initial_state_full(ctx, t0, full);")
+    L.append("    if (status != MODEL_OK) return status;")
+    L.append(f"    for (int i = 0; i < {len(kept)}; i++) x[i] = full[kept_index[i]];")
+    L.append(f"    for (int k = 0; k < {n}; k++) warm[k] = full[k];")
+    L.append("    return MODEL_OK;")
+    L.append("}")
+    L.append("")
+    L.append("static int evaluate(const ModelContext *ctx, double t, const double *x,")
+    L.append("                    double *dx, double *y) {")
+    L.append(f"    double *full = ctx->work + {off_full};")
+    L.append(f"    double *dfull = ctx->work + {off_dfull};")
+    L.append(f"    double *warm = ctx->work + {off_warm};")
+    L.append("    int status;")
+    L.append(f"    for (int i = 0; i < {nfull}; i++) full[i] = 0.0;")
+    L.append(f"    for (int k = 0; k < {n}; k++) full[k] = warm[k];   /* Newton starts here */")
+    L.append(f"    for (int i = 0; i < {len(kept)}; i++) full[kept_index[i]] = x[i];")
+    L.append("    status = assemble_initial_state(ctx, &partition_system, t, full);")
+    L.append("    if (status != MODEL_OK) return status;")
+    L.append(f"    for (int k = 0; k < {n}; k++) warm[k] = full[k];")
+    L.append("    status = evaluate_full(ctx, t, full, dfull, y);")
+    L.append("    if (status != MODEL_OK) return status;")
+    L.append(f"    for (int i = 0; i < {len(kept)}; i++) dx[i] = dfull[kept_index[i]];")
+    L.append("    return MODEL_OK;")
+    L.append("}")
+    L.append("")
+    return off_warm + n

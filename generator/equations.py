@@ -61,6 +61,17 @@ class FirstOrderSystem:
     stop_time: float
     tolerance: float
     constraints: Optional[object] = None   # multibody: what consistent initialisation needs
+    # minimal-coordinate form: indices (among the coordinates) of the independent ones;
+    # only they, their velocities and the non-mechanical states are FMU states
+    reduced_coordinates: Optional[list] = None
+
+    def kept_model_states(self):
+        """Indices of the model states that are FMU states."""
+        if self.reduced_coordinates is None:
+            return list(range(len(self.states)))
+        n = len(self.constraints.coordinates)
+        ind = list(self.reduced_coordinates)
+        return ind + [n + i for i in ind] + list(range(2 * n, len(self.states)))
 
     @property
     def state_symbols(self):

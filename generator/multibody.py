@@ -97,8 +97,18 @@ class MultibodyModel(Model):
 
     formulation = "multibody"
 
-    def __init__(self, name, description="", *, baumgarte=(10.0, 10.0), **kwargs):
+    FORMS = ("maximal", "minimal")
+
+    def __init__(self, name, description="", *, baumgarte=(10.0, 10.0), form="maximal", **kwargs):
+        """`form`: 'maximal' integrates every moving coordinate (index-1 KKT form with
+        Baumgarte stabilisation); 'minimal' integrates only the independent
+        coordinates and solves the constraints for the others at every evaluation
+        (generalized coordinate partitioning, thesis 2.7.1.2): no drift by construction."""
         super().__init__(name, description, **kwargs)
+        if form not in self.FORMS:
+            raise ModelDefinitionError(
+                f"model {name!r}: form {form!r} is unknown; allowed: {', '.join(self.FORMS)}")
+        self.form = form
         self.bodies: dict[str, Body] = {}
         self.rows: list[ConstraintRow] = []
         self.fixed: dict = {}                 # coordinate symbol -> constant expression
@@ -436,8 +446,11 @@ def mechanical_part(model: MultibodyModel):
             raise ModelDefinitionError(
                 f"{len(independent)} independent coordinates declared, but the model has "
                 f"{n} coordinates and {m} constraint rows, so {n - m} degrees of freedom")
+    if model.form == "minimal" and independent is None:
+        independent = _choose_independent(model, Phi_q, q, inits, names)
     model._constraint_info = ConstraintInfo(Phi, coords, vels, [row.label for _, row in rows],
                                             independent)
+    model._reduced_coordinates = independent if model.form == "minimal" else None
     model._multipliers = [(row, z) for (_, row), z in zip(rows, multipliers)]
     # multipliers used in outputs and costs: lambda = -mu (the KKT unknown is -lambda)
     for symbol, row in getattr(model, "_multiplier_symbols", {}).items():
@@ -491,3 +504,28 @@ def _check_rank_at_nominal(model, Phi_q, q, rows, inits):
                 f"{', '.join(repr(o) for o in others) or 'the other joints'} at the initial pose "
                 f"(Phi_q is rank deficient)")
         kept.append(i)
+
+
+def _choose_independent(model, Phi_q, q, inits, names):
+    """Independent coordinates for the minimal form, by Gaussian elimination with
+    full pivoting of Phi_q at the initial guess (nominal parameters): the columns
+    that receive no pivot.  They become the FMU's states, so they are fixed here."""
+    import numpy as np
+    values = {p.symbol: p.value for p in model.parameters.values()}
+    values[model.time] = model.start_time
+    values.update({qi: float(sp.sympify(init).xreplace(values)) for qi, init in zip(q, inits)})
+    J = np.array(Phi_q.xreplace(values).evalf(), dtype=float)
+    m, n = J.shape
+    rows, cols = list(range(m)), list(range(n))
+    A = J.copy()
+    dependent = []
+    for k in range(m):
+        sub = np.abs(A[np.ix_(rows[k:], cols[k:])])
+        i, j = np.unravel_index(np.argmax(sub), sub.shape)
+        rows[k], rows[k + i] = rows[k + i], rows[k]
+        cols[k], cols[k + j] = cols[k + j], cols[k]
+        piv = A[rows[k], cols[k]]
+        for r in rows[k + 1:]:
+            A[r] -= A[r, cols[k]] / piv * A[rows[k]]
+        dependent.append(cols[k])
+    return [j for j in range(n) if j not in dependent]

@@ -49,6 +49,21 @@ class SensitivitySystem:
     def state_symbols(self):
         return [s.symbol for s in self.states]
 
+    @property
+    def kept(self):
+        """Indices into `states` of the FMU's states (all, unless minimal form)."""
+        base_kept = self.base.kept_model_states()
+        nb = len(self.base.states)
+        return [b * nb + i for b in range(len(self.design_variables) + 1) for i in base_kept]
+
+    @property
+    def fmu_states(self):
+        return [self.states[i] for i in self.kept]
+
+    @property
+    def is_reduced(self):
+        return self.base.reduced_coordinates is not None
+
 
 def select_design_variables(system: FirstOrderSystem, selection) -> list[Parameter]:
     """`selection`: 'all', 'none', or a list/comma string of design variable names."""

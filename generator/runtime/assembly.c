@@ -89,27 +89,31 @@ int assemble_initial_state(const ModelContext *ctx, const ConstraintSystem *cs, 
         bad = choose_dependent(n, m, phi_q, dep, piv, cols);
         if (bad >= 0) {
             ctx->log_error(ctx->instance,
-                           "initial assembly: the constraint Jacobian Phi_q is rank deficient "
+                           "%s: the constraint Jacobian Phi_q is rank deficient "
                            "at t = %g: %s is redundant or conflicts with the other joints",
-                           t0, cs->row_labels[bad]);
+                           cs->what, t0, cs->row_labels[bad]);
             return MODEL_ERROR;
         }
         cs->phi(p, t0, x, phi, phi_q);
     }
 
     /* Newton on the dependent coordinates */
-    int converged = 0, iter;
+    int converged = 0, iter, polished = 0;
     for (iter = 0; iter <= cs->max_iterations; iter++) {
         int w = worst_row(m, phi);
         if (!isfinite(phi[w])) break;
-        if (fabs(phi[w]) <= cs->tolerance) { converged = 1; break; }
+        if (fabs(phi[w]) <= cs->tolerance) {
+            if (polished >= cs->polish) { converged = 1; break; }
+            polished++;
+        }
         if (iter == cs->max_iterations) break;
         bad = factor_dependent(n, m, phi_q, dep, B, piv);
         if (bad >= 0) {
             ctx->log_error(ctx->instance,
-                           "initial assembly: Phi_q is singular for the dependent coordinates "
-                           "at Newton iteration %d (t = %g); worst constraint row: %s "
-                           "(residual %g)", iter, t0, cs->row_labels[w], phi[w]);
+                           "%s: Phi_q is singular for the dependent coordinates "
+                           "at Newton iteration %d (t = %g): the coordinate partition is "
+                           "singular here; worst constraint row: %s (residual %g)",
+                           cs->what, iter, t0, cs->row_labels[w], phi[w]);
             return MODEL_ERROR;
         }
         for (int i = 0; i < m; i++) rhs[i] = -phi[i];
@@ -120,18 +124,18 @@ int assemble_initial_state(const ModelContext *ctx, const ConstraintSystem *cs, 
     if (!converged) {
         int w = worst_row(m, phi);
         ctx->log_error(ctx->instance,
-                       "initial assembly failed: Newton did not converge in %d iterations "
+                       "%s failed: Newton did not converge in %d iterations "
                        "(t = %g); worst constraint row: %s with residual %g (tolerance %g). "
-                       "The initial pose cannot be assembled with these parameters",
-                       iter, t0, cs->row_labels[w], phi[w], cs->tolerance);
+                       "The pose cannot be assembled with these parameters",
+                       cs->what, iter, t0, cs->row_labels[w], phi[w], cs->tolerance);
         return MODEL_ERROR;
     }
 
     /* velocities: Phi_q dq = -Phi_t with the independent velocities held */
     bad = factor_dependent(n, m, phi_q, dep, B, piv);
     if (bad >= 0) {
-        ctx->log_error(ctx->instance, "initial assembly: Phi_q is singular at the assembled "
-                       "pose (t = %g) near %s", t0, cs->row_labels[bad < m ? bad : 0]);
+        ctx->log_error(ctx->instance, "%s: Phi_q is singular at the assembled "
+                       "pose (t = %g) near %s", cs->what, t0, cs->row_labels[bad < m ? bad : 0]);
         return MODEL_ERROR;
     }
     cs->velocity(p, t0, x, rhs);

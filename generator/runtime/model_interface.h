@@ -106,6 +106,7 @@ void dense_lu_solve(int n, const double *LU, const int *piv, double *b);
  * velocities dq; after the n_model_states model states follow n_sens
  * sensitivity blocks of n_model_states each, in the same order. */
 typedef struct ConstraintSystem {
+    const char *what;               /* "initial assembly", "coordinate partitioning" */
     int n;                          /* moving coordinates */
     int m;                          /* constraint rows Phi */
     int n_model_states;
@@ -114,6 +115,9 @@ typedef struct ConstraintSystem {
     const int *independent;         /* n - m coordinate indices held, or NULL */
     double tolerance;               /* on max |Phi_i| */
     int max_iterations;
+    int polish;                     /* Newton steps taken after the tolerance is met:
+                                     * 1 makes the solution independent of the warm
+                                     * start to rounding (a smooth right-hand side) */
     /* Phi (m) and Phi_q (m x n, row-major) at (t, x) */
     void (*phi)(const double *p, double t, const double *x, double *phi, double *phi_q);
     /* Phi_q dq + Phi_t (m) at (t, x) */
