@@ -16,7 +16,8 @@ def test_list_variants():
     proc = run("-m", "generator.cli", str(DOUBLE_SLIDER), "--list-variants")
     assert proc.returncode == 0
     assert [line.split()[0] for line in proc.stdout.splitlines()] == \
-        ["lagrange-pd", "lagrange-generic", "multibody-pd", "multibody-generic"]
+        ["lagrange-pd", "lagrange-generic", "multibody-pd", "multibody-generic",
+         "multibody-minimal-pd"]
 
 
 def test_help_teaches():
