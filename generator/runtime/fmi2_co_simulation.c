@@ -251,11 +251,15 @@ fmi2Status fmi2_cs_set_integer(Fmi2Instance *inst, fmi2ValueReference vr,
                         (int)value);
             return fmi2Error;
         }
-        if (value == CS_SOLVER_ROSENBROCK && model_info.state_jacobian == NULL) {
+        if (value == CS_SOLVER_ROSENBROCK &&
+            (model_info.state_jacobian == NULL ||
+             model_info.n_model_states == 0 ||
+             model_info.n_states % model_info.n_model_states != 0)) {
             log_message(inst, fmi2Error, LOG_STATUS_ERROR,
                         "%s: parameter cs_solver = 2 (Rosenbrock) is not "
                         "allowed: this model does not provide its state "
-                        "Jacobian", function);
+                        "Jacobian (with sensitivity blocks of the model "
+                        "states' size)", function);
             return fmi2Error;
         }
         if (apply)
