@@ -1,0 +1,196 @@
+"""FMI 2.0 Co-Simulation in the same FMU as Model Exchange: fmi2DoStep with
+the embedded Dormand-Prince 5(4) and Rosenbrock-W (ROS34PW2) solvers, states
+and sensitivities against a tight Model Exchange reference, the stiff case,
+solver parameters, statistics and failures."""
+import re
+
+import fmpy
+import numpy as np
+import pytest
+from fmpy.fmi1 import FMICallException
+from fmpy.validation import validate_fmu
+
+from conftest import DOUBLE_SLIDER, ROOT
+from generator.model_description import CS_VARIABLES
+from test_fmi_interoperability import Loaded
+
+DORMAND_PRINCE, ROSENBROCK = 1, 2
+SOLVERS = {"DormandPrince": DORMAND_PRINCE, "Rosenbrock": ROSENBROCK}
+STATS = ["cs_steps", "cs_rejected_steps", "cs_rhs_evaluations", "cs_jacobian_evaluations"]
+
+
+@pytest.fixture(scope="module")
+def fmus(build_fmu, tmp_path_factory):
+    cache = {}
+
+    def get(variant, sensitivities="all"):
+        if (variant, sensitivities) not in cache:
+            cache[variant, sensitivities] = Loaded(
+                build_fmu(DOUBLE_SLIDER, variant, sensitivities).path, tmp_path_factory.mktemp("cs"))
+        return cache[variant, sensitivities]
+    return get
+
+
+def simulate(fmu, fmi_type="CoSimulation", **kw):
+    names = [s.name for s in fmu.states]
+    res = fmpy.simulate_fmu(fmu.dir, model_description=fmu.md, fmi_type=fmi_type,
+                            output=names + (STATS if fmi_type == "CoSimulation" else []),
+                            output_interval=0.04, **kw)
+    return res, np.column_stack([res[n] for n in names])
+
+
+def mixed_error(fmu, x, ref):
+    """Largest |x - ref| / (nominal + |ref|) per state: the error in the units
+    the tolerances are given in (absolute tolerance = rtol * nominal)."""
+    return np.max(np.abs(x - ref) / (fmu.nominal + np.abs(ref)), axis=0)
+
+
+def test_one_fmu_declares_both_interfaces(fmus):
+    fmu = fmus("lagrange-pd")
+    assert validate_fmu(fmu.path) == []
+    me, cs = fmu.md.modelExchange, fmu.md.coSimulation
+    assert me is not None and cs is not None
+    assert me.modelIdentifier == cs.modelIdentifier == "double_slider_lagrange_pd"
+    assert cs.canHandleVariableCommunicationStepSize and cs.canGetAndSetFMUstate
+    # the runtime variables follow the model's value references, as in the header
+    header = (ROOT / "generator" / "runtime" / "fmi2_instance.h").read_text()
+    declared = re.findall(r'^\s*V\((\w+), "(\w+)", (\w+)\)', header, re.MULTILINE)
+    assert [(n, t) for _, n, t in declared] == [(v[0], v[1]) for v in CS_VARIABLES]
+    n_reals = sum(1 for v in fmu.md.modelVariables if not v.name.startswith("cs_"))
+    for k, (name, typ) in enumerate((n, t) for _, n, t in declared):
+        v = fmu.var[name]
+        assert (v.valueReference, v.type) == (n_reals + k, typ)
+    assert fmu.var["cs_rtol"].start == fmu.md.defaultExperiment.tolerance
+    assert [i.name for i in fmu.var["cs_solver"].declaredType.items] == list(SOLVERS)
+
+
+@pytest.mark.parametrize("variant", ["lagrange-pd", "multibody-pd"])
+@pytest.mark.parametrize("solver", list(SOLVERS))
+def test_co_simulation_matches_model_exchange(fmus, variant, solver):
+    """States and all sensitivities of fmi2DoStep against fmpy's CVode at 1e-12
+    on the Model Exchange interface of the same FMU: within a few tolerances,
+    and the error falls as cs_rtol falls."""
+    fmu = fmus(variant)
+    _, ref = simulate(fmu, "ModelExchange", relative_tolerance=1e-12)
+    errors = []
+    for rtol in (1e-4, 1e-6, 1e-8):
+        res, x = simulate(fmu, start_values={"cs_solver": SOLVERS[solver], "cs_rtol": rtol})
+        err = mixed_error(fmu, x, ref)
+        worst = int(np.argmax(err))
+        assert err[worst] < 20 * rtol, (rtol, fmu.states[worst].name, err[worst])
+        assert res["cs_rejected_steps"][-1] <= res["cs_steps"][-1] // 5
+        errors.append(err.max())
+    assert errors[0] > 10 * errors[1] > 100 * errors[2]
+
+
+def test_sensitivity_error_control_switch(fmus):
+    """Without the sensitivities in the error norm fewer steps are needed, and
+    the model states still meet the tolerance."""
+    fmu = fmus("lagrange-pd")
+    _, ref = simulate(fmu, "ModelExchange", relative_tolerance=1e-12)
+    on, x_on = simulate(fmu, start_values={"cs_rtol": 1e-6, "cs_solver": ROSENBROCK})
+    off, x_off = simulate(fmu, start_values={"cs_rtol": 1e-6, "cs_solver": ROSENBROCK,
+                                             "cs_sensitivity_error_control": False})
+    assert off["cs_steps"][-1] < on["cs_steps"][-1]
+    err = mixed_error(fmu, x_off, ref)
+    assert err[:2].max() < 20e-6                  # theta, dtheta
+    # the cost J is a quadrature: the local errors of its (fewer, larger)
+    # steps add up
+    assert err[2] < 200e-6
+
+
+STIFF = {"a1": 1e6, "a2": 1e4, "c2": 1e7}   # closed-loop eigenvalue ~ -1e4
+
+
+def test_rosenbrock_handles_the_stiff_case(fmus):
+    """Stiff controller gains on lagrange-generic (with every sensitivity):
+    the explicit method is stability-limited (its step count does not fall at
+    looser tolerances), the Rosenbrock-W method takes far fewer steps and
+    right-hand sides at loose tolerance, with the requested accuracy."""
+    fmu = fmus("lagrange-generic")
+    _, ref = simulate(fmu, "ModelExchange", relative_tolerance=1e-11, start_values=STIFF)
+    nm = 5  # theta, dtheta, xc1, xc2, J
+    runs = {}
+    for name, solver in SOLVERS.items():
+        for rtol in (1e-2, 1e-3, 1e-4):
+            res, x = simulate(fmu, start_values={**STIFF, "cs_solver": solver, "cs_rtol": rtol})
+            err = mixed_error(fmu, x, ref)
+            runs[name, rtol] = {k: int(res[k][-1]) for k in STATS}
+            if rtol <= 1e-3:   # quadratures (J and its sensitivities) add up local errors
+                assert err[:nm].max() < 3 * rtol, (name, rtol, err[:nm])
+                assert err[nm:].max() < 30 * rtol, (name, rtol, err[nm:].max())
+    dp, rw = runs["DormandPrince", 1e-3], runs["Rosenbrock", 1e-3]
+    assert dp["cs_steps"] > 10 * rw["cs_steps"], runs
+    assert dp["cs_rhs_evaluations"] > 10 * rw["cs_rhs_evaluations"], runs
+    assert runs["DormandPrince", 1e-2]["cs_steps"] > 0.9 * runs["DormandPrince", 1e-4]["cs_steps"]
+    assert runs["Rosenbrock", 1e-2]["cs_steps"] * 5 < runs["Rosenbrock", 1e-4]["cs_steps"]
+    # one Jacobian per accepted step point, one LU per attempt
+    assert rw["cs_jacobian_evaluations"] == rw["cs_steps"]
+    assert dp["cs_jacobian_evaluations"] == 0
+
+
+def test_tolerance_sources_and_bad_parameters(fmus):
+    fmu = fmus("lagrange-pd", "none")
+    vr = fmu.vr
+    inst = fmu.instance("CoSimulation")
+    inst.fmu.setupExperiment(tolerance=1e-5, startTime=0.0)
+    inst.fmu.enterInitializationMode()
+    inst.fmu.exitInitializationMode()
+    assert inst.getReal([vr["cs_rtol"]]) == [1e-5]      # from fmi2SetupExperiment
+    inst.freeInstance()
+    inst = fmu.instance("CoSimulation")
+    inst.fmu.setupExperiment(tolerance=1e-5, startTime=0.0)
+    inst.setReal([vr["cs_rtol"]], [1e-7])
+    inst.fmu.enterInitializationMode()
+    inst.fmu.exitInitializationMode()
+    assert inst.getReal([vr["cs_rtol"]]) == [1e-7]      # explicit cs_rtol wins
+    assert inst.getBoolean([vr["cs_sensitivity_error_control"]]) == [True]
+    with pytest.raises(FMICallException):               # fixed: not after initialization
+        inst.setReal([vr["cs_max_step"]], [0.1])
+    assert "parameter cs_max_step cannot be set in state StepComplete" in inst.messages[-1][2]
+    inst.freeInstance()
+
+    bad = [("setReal", "cs_rtol", -1.0, "parameter cs_rtol = -1 is not allowed"),
+           ("setReal", "cs_atol_scale", float("nan"), "parameter cs_atol_scale = nan"),
+           ("setReal", "cs_max_step", -0.5, "parameter cs_max_step = -0.5 is not allowed"),
+           ("setInteger", "cs_solver", 3, "parameter cs_solver = 3 is not allowed"),
+           ("setInteger", "cs_max_steps", 0, "parameter cs_max_steps = 0 is not allowed"),
+           ("setInteger", "cs_steps", 5, "cs_steps is not settable"),
+           ("setReal", "cs_solver", 1.0, "cs_solver (value reference")]
+    for method, name, value, message in bad:
+        inst = fmu.instance("CoSimulation")
+        with pytest.raises(FMICallException):
+            getattr(inst, method)([vr[name]], [value])
+        errors = [m for s, c, m in inst.messages if s == 3]
+        assert any(message in m for m in errors), (message, errors)
+        inst.freeInstance()
+    # a rejected call changes nothing
+    inst = fmu.instance("CoSimulation")
+    with pytest.raises(FMICallException):
+        inst.setInteger([vr["cs_max_steps"], vr["cs_solver"]], [10, 7])
+    assert inst.getInteger([vr["cs_max_steps"]]) == [100000]
+    inst.freeInstance()
+
+
+def test_step_failures_are_errors_not_hangs(fmus):
+    """Too many internal steps: fmi2Error with a message naming cs_max_steps;
+    the instance keeps the last accepted point; the ME path is unaffected."""
+    fmu = fmus("lagrange-generic", "none")
+    inst = fmu.instance("CoSimulation")
+    inst.start({**STIFF}, {"cs_max_steps": 50})
+    with pytest.raises(FMICallException):
+        inst.doStep(0.0, 2.0)
+    message = [m for s, c, m in inst.messages if s == 3]
+    assert any("50 steps (the limit per communication step, cs_max_steps) did not get "
+               "from t=0 to t=2" in m for m in message), message
+    t = inst.getRealStatus(2)
+    assert 0.0 < t < 2.0
+    inst.freeInstance()
+    # a wrong communication point is an error, not a silent jump
+    inst = fmu.instance("CoSimulation")
+    inst.start()
+    inst.doStep(0.0, 0.1)
+    with pytest.raises(FMICallException):
+        inst.doStep(0.5, 0.1)
+    assert "currentCommunicationPoint = 0.5 is not the FMU's time 0.1" in inst.messages[-1][2]
+    inst.freeInstance()
