@@ -708,3 +708,52 @@ def test_directional_derivative_of_fake_model(fmu_dir):
     inst.fails("getDirectionalDerivative", [VR_DER_X], [VR_X], [math.nan],
                match="the seed of x is not finite")
     inst.close()
+
+
+@pytest.fixture(scope="module")
+def cs_fmu_dir(tmp_path_factory):
+    """The fake model built with the Co-Simulation layer and both solvers
+    (strict warnings as errors), driven through FMU2Slave."""
+    root = tmp_path_factory.mktemp("fmu_cs")
+    bindir = root / "binaries" / fmpy.platform
+    bindir.mkdir(parents=True)
+    shutil.copy(HERE / "modelDescription.xml", root / "modelDescription.xml")
+    compile_shared(bindir / (MODEL_IDENTIFIER + fmpy.sharedLibraryExtension),
+                   [RUNTIME / "fmi2_model_exchange.c", RUNTIME / "fmi2_co_simulation.c",
+                    RUNTIME / "solvers.c", RUNTIME / "dense_lu.c", HERE / "fake_model.c"],
+                   extra=["-fvisibility=hidden", "-DFMI2_RUNTIME_CO_SIMULATION"])
+    return root
+
+
+# runtime variables follow the model's 9 reals (fmi2_instance.h)
+VR_CS_RTOL, VR_CS_SOLVER, VR_CS_STEPS, VR_CS_RHS = 9, 13, 16, 18
+
+
+@pytest.mark.parametrize("solver", [1, 2])
+def test_co_simulation_of_the_fake_model(cs_fmu_dir, solver):
+    from fmpy.fmi2 import FMU2Slave
+    messages = []
+    callbacks = fmi2CallbackFunctions()
+    callbacks.logger = fmi2CallbackLoggerTYPE(
+        lambda env, name, status, category, message: messages.append(message.decode()))
+    callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(fmpy.calloc)
+    callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(fmpy.free)
+    fmu = FMU2Slave(guid=GUID, unzipDirectory=str(cs_fmu_dir),
+                    modelIdentifier=MODEL_IDENTIFIER, instanceName="cs")
+    fmu.instantiate(callbacks=callbacks)
+    fmu.setupExperiment(tolerance=1e-9, startTime=0.0)
+    fmu.setInteger([VR_CS_SOLVER], [solver])
+    fmu.enterInitializationMode()
+    fmu.exitInitializationMode()
+    assert fmu.getReal([VR_CS_RTOL]) == [1e-9]
+    t = np.linspace(0.0, 4.0, 41)
+    xs = [fmu.getReal([VR_X, VR_V])]
+    for k in range(40):
+        fmu.doStep(t[k], t[k + 1] - t[k])
+        xs.append(fmu.getReal([VR_X, VR_V]))
+    x, v = analytic(t)
+    assert np.max(np.abs(np.array(xs) - np.column_stack([x, v]))) < 2e-7
+    steps, rhs = fmu.getInteger([VR_CS_STEPS, VR_CS_RHS])
+    assert 40 <= steps and rhs >= 4 * steps
+    assert messages == []
+    fmu.freeInstance()
