@@ -1,5 +1,7 @@
 """Pipeline benchmark: generation, compile, FMU size and simulation time per
---sensitivities choice, for the double slider variants.
+--sensitivities choice, for the double slider variants; and one row per
+mechanism (states, generated C size, time per derivative evaluation,
+simulation time per run through fmpy).
 
 Simulation time is measured two ways, side by side in one run:
   runner    FMU unzipped and instantiated once, reset between runs (FMURunner)
@@ -27,6 +29,56 @@ from generator.loading import load_model  # noqa: E402
 from optimizer import FMURunner  # noqa: E402
 
 MODEL = ROOT / "fmus" / "double_slider.py"
+# (model file, variant), all sensitivities; the slow ones only without --quick
+MECHANISMS = [("double_slider", "lagrange-pd"), ("double_slider", "multibody-pd"),
+              ("double_slider", "multibody-minimal-pd"), ("slider_crank", "pd"),
+              ("chain", "n2")]
+MECHANISMS_FULL = [("chain", "n4"), ("loader", "minimal"), ("loader", "nominal")]
+
+
+def derivative_cost(path, calls=2000):
+    """Seconds per fmi2GetDerivatives after new states (through ctypes), and the
+    ctypes overhead of a call whose result is cached (subtracted: the model's cost)."""
+    import numpy as np
+    from optimizer.scipy_driver import ScipyFMUIntegrator
+    with ScipyFMUIntegrator(path) as s:
+        x0 = s._initialise({}, 0.0, 1.0)
+        rng = np.random.default_rng(0)
+        xs = x0 + 1e-6 * rng.standard_normal((64, len(x0))) * s.nominals()
+        t0 = time.perf_counter()
+        for k in range(calls):
+            s.rhs(1e-3 * (k % 64), xs[k % 64])
+        per_call = (time.perf_counter() - t0) / calls
+        comp, dx, n = s.fmu.component, s._dx, s.nx
+        get = s.fmu.fmi2GetDerivatives
+        t0 = time.perf_counter()
+        for _ in range(calls):
+            get(comp, dx, n)            # cached: only the call overhead
+        cached = (time.perf_counter() - t0) / calls
+        set_t, set_x = s.fmu.fmi2SetTime, s.fmu.fmi2SetContinuousStates
+        t0 = time.perf_counter()
+        for k in range(calls):
+            set_t(comp, 1e-3 * (k % 64))
+            s._xv[:] = xs[k % 64]
+            set_x(comp, s._x, n)
+        setting = (time.perf_counter() - t0) / calls
+    return per_call, max(per_call - cached - setting, 0.0)
+
+
+def mechanism_rows(tmp, quick, tolerance, repeats):
+    rows = []
+    for model_name, variant in MECHANISMS + ([] if quick else MECHANISMS_FULL):
+        model = load_model(ROOT / "fmus" / f"{model_name}.py", variant)
+        built = generate_fmu(model, sensitivities="all", output_dir=tmp)
+        per_call, model_cost = derivative_cost(str(built.path))
+        with FMURunner(built.path) as runner:
+            t_sim = median_time(lambda: runner.simulate(relative_tolerance=tolerance), repeats)
+        rows.append(dict(mechanism=f"{model_name}/{variant}", states=built.n_states,
+                         model_c_kib=built.c_source_bytes / 1024,
+                         derivative_us=per_call * 1e6, derivative_model_us=model_cost * 1e6,
+                         sim_ms=t_sim * 1e3))
+        print(f"  {model_name}/{variant}: done", file=sys.stderr)
+    return rows
 
 
 def median_time(fn, repeats):
@@ -72,6 +124,7 @@ def main(argv=None):
                                  sim_runner_ms=t_runner * 1e3, sim_file_ms=t_file * 1e3,
                                  file_over_runner=t_file / t_runner))
                 print(f"  {variant} / {selection}: done", file=sys.stderr)
+        mech = mechanism_rows(tmp, args.quick, args.tolerance, repeats)
 
     header = (f"{'variant':18s} {'sens':5s} {'states':>6s} {'gen s':>7s} {'cc s':>6s} "
               f"{'FMU KiB':>8s} {'C KiB':>6s} {'runner ms':>10s} {'file ms':>8s} {'file/runner':>11s}")
@@ -82,8 +135,19 @@ def main(argv=None):
         print(f"{r['variant']:18s} {r['sensitivities']:5s} {r['states']:6d} {r['generation_s']:7.2f} "
               f"{r['compile_s']:6.2f} {r['fmu_kib']:8.1f} {r['model_c_kib']:6.1f} "
               f"{r['sim_runner_ms']:10.2f} {r['sim_file_ms']:8.2f} {r['file_over_runner']:11.2f}")
+    print()
+    print("per mechanism, all sensitivities; derivative = fmi2SetTime + SetContinuousStates + "
+          "GetDerivatives through ctypes, 'model' = that minus the measured call overhead")
+    header2 = (f"{'mechanism':36s} {'states':>6s} {'C KiB':>7s} {'deriv us':>9s} "
+               f"{'model us':>9s} {'sim ms':>8s}")
+    print(header2)
+    print("-" * len(header2))
+    for r in mech:
+        print(f"{r['mechanism']:36s} {r['states']:6d} {r['model_c_kib']:7.1f} {r['derivative_us']:9.2f} "
+              f"{r['derivative_model_us']:9.2f} {r['sim_ms']:8.2f}")
     (out / "results.json").write_text(json.dumps(
-        {"tolerance": args.tolerance, "repeats": repeats, "rows": rows}, indent=2))
+        {"tolerance": args.tolerance, "repeats": repeats, "rows": rows, "mechanisms": mech},
+        indent=2))
     _plot(rows, out / "pipeline.png")
     print(f"wrote {out / 'results.json'} and {out / 'pipeline.png'}")
     return 0
