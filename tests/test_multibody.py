@@ -217,3 +217,29 @@ def test_initial_pose_that_cannot_be_assembled(tmp_path):
             r.simulate({"d": 3.0}, outputs=["phi_a"])
     text = str(info.value)
     assert "initial assembly failed" in text and "joint '" in text
+
+
+def test_spring_damper_between_points_conserves_energy_with_its_potential(tmp_path):
+    """A rod pinned at one end, a linear spring from its tip to a ground point:
+    T + V_gravity + k/2 (l - l0)^2 is conserved (c = 0); with c > 0 it only falls."""
+    m = MultibodyModel("spring_pendulum", stop_time=3.0)
+    k = m.parameter("k", 40.0, unit="N/m")
+    c = m.parameter("c", 0.0, unit="N.s/m", nonnegative=True)
+    rod = m.body("rod", mass=2.0, inertia=2.0 / 12, x0=0.5, y0=0.0, phi0=0.0)
+    m.revolute(m.ground, (0, 0), rod, (-0.5, 0), name="pivot")
+    anchor = (1.0, 1.0)
+    m.spring_damper(rod, (0.5, 0), m.ground, anchor, k=k, c=c, length0=0.6)
+    m.gravity(9.81)
+    tip = m.position(rod, (0.5, 0))
+    length = sp.sqrt((tip[0] - anchor[0])**2 + (tip[1] - anchor[1])**2)
+    m.output("energy", m.kinetic_energy() + m.potential_energy() + k / 2 * (length - 0.6)**2)
+    built = generate_fmu(m, sensitivities="none", output_dir=tmp_path)
+    t = np.linspace(0, 3, 151)
+    with ScipyFMUIntegrator(built.path) as s:
+        X = s.simulate(t, method="DOP853", rtol=1e-13)
+        e = np.array([s.outputs_at(ti, xi, ["energy"])[0] for ti, xi in zip(t, X)])
+        assert np.ptp(X[:, s.state_names.index("phi_rod")]) > 0.3
+        assert np.max(np.abs(e - e[0])) < 1e-9 * np.max(np.abs(e))
+        X = s.simulate(t, parameters={"c": 2.0}, method="DOP853", rtol=1e-12)
+        e = np.array([s.outputs_at(ti, xi, ["energy"])[0] for ti, xi in zip(t, X)])
+    assert np.all(np.diff(e) < 1e-9) and e[-1] < e[0] - 1e-3
