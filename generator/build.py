@@ -123,7 +123,8 @@ def generate_fmu(model, sensitivities="all", output_dir="build", *, compile=True
     t1 = time.perf_counter()
     model_c = generate_model_c(sens, identifier, GUID_PLACEHOLDER)
     sources = ["model.c"] + RUNTIME_SOURCES
-    xml = write_model_description(sens, identifier, GUID_PLACEHOLDER, sources, VERSION)
+    xml = write_model_description(sens, identifier, GUID_PLACEHOLDER, sources, VERSION,
+                                  directional_derivatives=not sens.is_reduced)
     config = runtime_config(system.tolerance)
     runtime_text = [(RUNTIME_DIR / f).read_text() for f in RUNTIME_SOURCES + RUNTIME_HEADERS]
     guid = content_guid(model_c, xml, config, *runtime_text)
@@ -158,7 +159,7 @@ def generate_fmu(model, sensitivities="all", output_dir="build", *, compile=True
     fmu_path = output_dir / f"{identifier}.fmu"
     zip_directory(stage, fmu_path)
     timings["zip_s"] = time.perf_counter() - t3
-    return BuildResult(fmu_path, identifier, len(sens.states), len(sens.outputs),
+    return BuildResult(fmu_path, identifier, len(sens.fmu_states), len(sens.outputs),
                        [p.name for p in selected], timings, len(model_c.encode()))
 
 

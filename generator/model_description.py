@@ -105,9 +105,26 @@ class _Dependencies:
 
     def __init__(self, sens: SensitivitySystem):
         base = sens.base
-        self.state_index = {s.symbol: i for i, s in enumerate(sens.states)}
+        # FMU state index of each state symbol; in the minimal form the dependent
+        # coordinates (and their sensitivities) are not FMU states: they follow from
+        # all the FMU states through the constraints (conservatively: depend on all)
+        kept = sens.kept
+        self.state_index = {sens.states[k].symbol: i for i, k in enumerate(kept)}
         self.param_index = {p.symbol: i for i, p in enumerate(base.parameters)}
-        self.init_params = [self._params(s.initial) for s in sens.states]
+        every_state = {sens.states[k].symbol for k in kept}
+        init_params = [self._params(s.initial) for s in sens.states]
+        if base.constraints is not None:
+            # the initial state is assembled: it depends on the parameters of Phi and
+            # of every initial guess, not only on its own guess
+            assembled = set()
+            for e in list(base.constraints.phi) + [s.initial for s in sens.states]:
+                assembled |= self._params(e)
+            n = len(base.constraints.coordinates)
+            nb = len(base.states)
+            for b in range(len(sens.design_variables) + 1):
+                for i in range(2 * n):
+                    init_params[b * nb + i] = set(assembled)
+        self.init_params = [init_params[k] for k in kept]
         system_symbols = set()
         for e in list(base.system_matrix) + list(base.system_rhs):
             system_symbols |= e.free_symbols
@@ -119,6 +136,13 @@ class _Dependencies:
             rhs_symbols -= set(base.unknowns)
             for d in dz:
                 self.expand[d] = rhs_symbols | system_symbols
+        non_kept = {st.symbol for st in sens.states if st.symbol not in self.state_index}
+        for sym in non_kept:
+            self.expand[sym] = every_state
+        # z and dz reach every FMU state through a dependent coordinate
+        for key, syms in list(self.expand.items()):
+            if syms is not every_state and syms & non_kept:
+                self.expand[key] = syms | every_state
 
     def _params(self, expr):
         return {self.param_index[s] for s in sp.sympify(expr).free_symbols if s in self.param_index}
@@ -148,7 +172,7 @@ def write_model_description(sens: SensitivitySystem, model_identifier: str, guid
     variables (the binary is built with fmi2_co_simulation.c);
     directional_derivatives: the model provides them (generated code does)."""
     base = sens.base
-    nP, nX, nY = len(base.parameters), len(sens.states), len(sens.outputs)
+    nP, nX, nY = len(base.parameters), len(sens.fmu_states), len(sens.outputs)
     deps = _Dependencies(sens)
     units: dict[str, dict] = {}
 
@@ -179,7 +203,7 @@ def write_model_description(sens: SensitivitySystem, model_identifier: str, guid
             f'initial="exact">\n      <Real{attrs}/>\n    </ScalarVariable>')
         vr += 1
     state_index0 = len(variables) + 1
-    for s in sens.states:
+    for s in sens.fmu_states:
         causality = "output" if s.is_output else "local"
         variables.append(
             f'    <ScalarVariable name={quoteattr(s.name)} valueReference="{vr}" '
@@ -189,7 +213,7 @@ def write_model_description(sens: SensitivitySystem, model_identifier: str, guid
             f'    </ScalarVariable>')
         vr += 1
     deriv_index0 = len(variables) + 1
-    for i, s in enumerate(sens.states):
+    for i, s in enumerate(sens.fmu_states):
         du = None if s.unit is None else f"({s.unit})/(s)"
         variables.append(
             f'    <ScalarVariable name={quoteattr("der(" + s.name + ")")} valueReference="{vr}" '
@@ -221,17 +245,18 @@ def write_model_description(sens: SensitivitySystem, model_identifier: str, guid
         return [1 + i for i in deps.initial_params(expr)]
 
     outputs_xml, derivs_xml, init_xml = [], [], []
-    for i, s in enumerate(sens.states):
+    for i, s in enumerate(sens.fmu_states):
         if s.is_output:
             outputs_xml.append(f'      <Unknown index="{state_index0 + i}"{dep_attr([state_index0 + i])}/>')
     for i, o in enumerate(sens.outputs):
         outputs_xml.append(f'      <Unknown index="{output_index0 + i}"{dep_attr(state_deps(o.expr))}/>')
-    for i, s in enumerate(sens.states):
+    for i, s in enumerate(sens.fmu_states):
         derivs_xml.append(f'      <Unknown index="{deriv_index0 + i}"{dep_attr(state_deps(s.derivative))}/>')
     # InitialUnknowns in index order: states, derivatives, outputs
-    for i, s in enumerate(sens.states):
-        init_xml.append(f'      <Unknown index="{state_index0 + i}"{dep_attr(init_deps(s.initial))}/>')
-    for i, s in enumerate(sens.states):
+    for i, s in enumerate(sens.fmu_states):
+        init_xml.append(f'      <Unknown index="{state_index0 + i}"'
+                        f'{dep_attr([1 + k for k in sorted(deps.init_params[i])])}/>')
+    for i, s in enumerate(sens.fmu_states):
         init_xml.append(f'      <Unknown index="{deriv_index0 + i}"{dep_attr(init_deps(s.derivative))}/>')
     for i, o in enumerate(sens.outputs):
         init_xml.append(f'      <Unknown index="{output_index0 + i}"{dep_attr(init_deps(o.expr))}/>')
