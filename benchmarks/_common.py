@@ -1,0 +1,251 @@
+"""Shared helpers of the benchmarks (and of the stress tests).
+
+- `cached_fmu`: build an FMU once into a cache folder and reuse it while it is
+  newer than its model file and every generator source.
+- `median_time`: median wall time of warm runs.
+- `scaled_error`: max error of a trajectory relative to each signal's scale.
+- `IsolatedSimulator`: simulations in a worker process with a timeout, so a
+  crash or a hang of the FMU is caught and reported instead of killing the
+  caller.
+"""
+from __future__ import annotations
+
+import json
+import math
+import multiprocessing as mp
+import statistics
+import sys
+import time
+import traceback
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+
+# ---- FMU cache ----------------------------------------------------------------
+def _generator_mtime():
+    files = list((ROOT / "generator").rglob("*.py")) + list((ROOT / "generator" / "runtime").glob("*"))
+    return max(f.stat().st_mtime for f in files if f.is_file())
+
+
+@dataclass
+class CachedFMU:
+    path: Path
+    n_states: int
+    generated: bool          # False: reused from the cache
+    seconds: float           # generation time (0 when reused)
+
+
+def cached_fmu(model_file, variant, sensitivities="all", cache_dir="build/benchmarks",
+               log=None):
+    """The FMU of (model file, variant, sensitivities) in `cache_dir`, generated
+    only if it is missing or older than the model file or any generator source."""
+    from generator.build import generate_fmu
+    from generator.loading import load_model
+    model_file = Path(model_file)
+    if not model_file.is_absolute():
+        model_file = ROOT / model_file
+    cache_dir = Path(cache_dir)
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    manifest_path = cache_dir / "manifest.json"
+    manifest = json.loads(manifest_path.read_text()) if manifest_path.exists() else {}
+    key = f"{model_file.name}|{variant}|{sensitivities}"
+    entry = manifest.get(key)
+    newest_source = max(model_file.stat().st_mtime, _generator_mtime())
+    if entry:
+        path = cache_dir / entry["file"]
+        if path.exists() and path.stat().st_mtime > newest_source:
+            return CachedFMU(path, entry["n_states"], False, 0.0)
+    if log:
+        log(f"generating {model_file.name} {variant} (sensitivities {sensitivities}) ...")
+    t0 = time.perf_counter()
+    built = generate_fmu(load_model(model_file, variant), sensitivities=sensitivities,
+                         output_dir=cache_dir)
+    seconds = time.perf_counter() - t0
+    manifest = json.loads(manifest_path.read_text()) if manifest_path.exists() else {}
+    manifest[key] = {"file": built.path.name, "n_states": built.n_states}
+    manifest_path.write_text(json.dumps(manifest, indent=1))
+    return CachedFMU(built.path, built.n_states, True, seconds)
+
+
+# ---- timing ---------------------------------------------------------------------
+def median_time(fn, repeats=None, budget_s=2.0, max_repeats=7):
+    """Median wall time of warm runs of fn (one warm-up run first; its result is
+    returned).  Without `repeats`, as many runs as fit in `budget_s` (1..max)."""
+    t0 = time.perf_counter()
+    result = fn()
+    first = time.perf_counter() - t0
+    if repeats is None:
+        repeats = int(max(1, min(max_repeats, budget_s / max(first, 1e-6))))
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times), len(times), result
+
+
+# ---- errors -----------------------------------------------------------------------
+def signal_scales(reference, nominals, floor=1e-3):
+    """Scale of each column: its largest |value| over the run, but at least
+    `floor * nominal` (a signal that stays ~0 is measured against its nominal)."""
+    ref = np.asarray(reference)
+    return np.maximum(np.abs(ref).max(axis=0), floor * np.asarray(nominals, dtype=float))
+
+
+def scaled_error(values, reference, scales):
+    """max over time and columns of |values - reference| / scale (inf if not finite)."""
+    diff = np.abs(np.asarray(values) - np.asarray(reference)) / scales
+    if not np.all(np.isfinite(diff)):
+        return math.inf
+    return float(diff.max()) if diff.size else 0.0
+
+
+def pareto(points):
+    """Work-precision front: (error, time) pairs sorted by error, keeping only
+    points that no other point beats in both."""
+    pts = sorted((e, t) for e, t in points if e > 0 and math.isfinite(e) and t > 0)
+    front = []
+    for e, t in pts:
+        if not front or t < front[-1][1]:
+            front.append((e, t))
+    return front
+
+
+def time_at_error(points, target):
+    """Time a solver needs to reach `target` error, interpolated log-log on its
+    work-precision front; None outside the errors it reached."""
+    front = pareto(points)
+    if not front:
+        return None
+    if target < front[0][0] * (1 - 1e-12):
+        return None
+    if target >= front[-1][0]:
+        return front[-1][1]
+    for (e0, t0), (e1, t1) in zip(front, front[1:]):
+        if e0 <= target <= e1:
+            w = (math.log(target) - math.log(e0)) / (math.log(e1) - math.log(e0))
+            return math.exp(math.log(t0) + w * (math.log(t1) - math.log(t0)))
+    return None
+
+
+def fmt(v, spec=".2e"):
+    if v is None:
+        return "-"
+    if isinstance(v, float) and not math.isfinite(v):
+        return "inf"
+    return format(v, spec)
+
+
+def write_json(path, data):
+    def default(o):
+        if isinstance(o, (np.floating, np.integer)):
+            return o.item()
+        if isinstance(o, np.ndarray):
+            return o.tolist()
+        if isinstance(o, Path):
+            return str(o)
+        return str(o)
+
+    def clean(o):
+        if isinstance(o, float) and not math.isfinite(o):
+            return None if math.isnan(o) else ("inf" if o > 0 else "-inf")
+        if isinstance(o, dict):
+            return {k: clean(v) for k, v in o.items()}
+        if isinstance(o, (list, tuple)):
+            return [clean(v) for v in o]
+        return o
+    Path(path).write_text(json.dumps(clean(data), indent=2, default=default))
+
+
+# ---- isolated simulations -----------------------------------------------------------
+def _worker(conn, fmu_path, outputs):
+    """Loop: receive (parameters, kwargs), simulate, send back a summary."""
+    sys.path.insert(0, str(ROOT))
+    from optimizer import FMURunner, SimulationError
+    runner = FMURunner(fmu_path)
+    conn.send(("ready", None))
+    while True:
+        msg = conn.recv()
+        if msg is None:
+            break
+        parameters, kwargs = msg
+        try:
+            res = runner.simulate(parameters, outputs=outputs, **kwargs)
+            data = np.column_stack([res[n] for n in outputs]) if outputs else np.empty((0, 0))
+            conn.send(("ok", {"finite": bool(np.all(np.isfinite(data))),
+                              "final": {n: float(res[n][-1]) for n in outputs},
+                              "max_abs": {n: float(np.max(np.abs(res[n]))) for n in outputs},
+                              "time_end": float(res["time"][-1])}))
+        except SimulationError as exc:
+            conn.send(("simulation_error", str(exc)))
+        except Exception as exc:   # anything else is a bug worth reporting
+            conn.send(("exception", f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}"))
+    runner.close()
+
+
+class IsolatedSimulator:
+    """FMU simulations in a separate process; `run` returns (outcome, detail)
+    with outcome in ok | simulation_error | exception | crashed | timeout.
+
+    A crash or a timeout ends the worker; the next `run` starts a new one."""
+
+    def __init__(self, fmu_path, outputs, timeout_s=30.0):
+        self.fmu_path, self.outputs, self.timeout_s = str(fmu_path), list(outputs), timeout_s
+        # fork: no re-import of the caller's main module (scripts, pytest); the
+        # worker opens its own FMU instance
+        self._ctx = mp.get_context("fork")
+        self._proc = self._conn = None
+
+    def _start(self):
+        parent, child = self._ctx.Pipe()
+        self._proc = self._ctx.Process(target=_worker, args=(child, self.fmu_path, self.outputs),
+                                       daemon=True)
+        self._proc.start()
+        child.close()
+        self._conn = parent
+        if not parent.poll(60):
+            self._stop()
+            raise RuntimeError("the simulation worker did not start within 60 s")
+        parent.recv()
+
+    def _stop(self):
+        if self._proc is not None and self._proc.pid is not None:
+            if self._proc.is_alive():
+                self._proc.kill()
+            self._proc.join(5)
+        self._proc = self._conn = None
+
+    def run(self, parameters, **kwargs):
+        if self._proc is None or not self._proc.is_alive():
+            self._start()
+        self._conn.send((dict(parameters), kwargs))
+        if not self._conn.poll(self.timeout_s):
+            self._stop()
+            return "timeout", f"no answer within {self.timeout_s} s"
+        try:
+            return self._conn.recv()
+        except (EOFError, ConnectionError):
+            code = self._proc.exitcode if self._proc is not None else None
+            self._stop()
+            return "crashed", f"worker died (exit code {code})"
+
+    def close(self):
+        if self._conn is not None and self._proc is not None and self._proc.is_alive():
+            try:
+                self._conn.send(None)
+                self._proc.join(5)
+            except (BrokenPipeError, OSError):
+                pass
+        self._stop()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()

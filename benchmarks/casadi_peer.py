@@ -1,0 +1,302 @@
+"""CasADi as a peer integrator on the project's own symbolic equations.
+
+The model is the same `FirstOrderSystem` the generator turns into C
+(`generator.closed_loop.build_system`): `A(x,t,p) z = b(x,t,p)`,
+`dx/dt = g(x,z,t,p)`.  SymPy expressions are translated to CasADi SX by a
+small memoised converter, `z = casadi.solve(A, b)` is formed symbolically,
+and CasADi's integrators (CVODES, IDAS, fixed-step RK) integrate it.
+Forward sensitivities come from CasADi itself (the Jacobian of the output
+grid with respect to the design variables: forward sensitivity equations
+inside the integrator), not from the generator's sensitivity equations.
+
+Scaling, so tolerances mean what they mean for the FMU: states are
+integrated as `x / nominal` (CasADi's absolute tolerance is a scalar, the
+FMU path uses `rtol * nominal`), design variables as `p / scale`.
+
+The initial state (and its sensitivities dx0/dp) is taken from the FMU after
+its initialisation, which for multibody models includes the consistent
+assembly: both paths start from the same point, and the peer differentiates
+`x0(p) = x0 + S0 (p - p0)`.
+
+CasADi is optional (the `bench` extra); `available()` says whether it can be
+imported.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import sympy as sp
+
+try:   # optional peer
+    import casadi as ca
+except ImportError:   # pragma: no cover - exercised when casadi is absent
+    ca = None
+
+
+def available():
+    return ca is not None
+
+
+_FUNCTIONS = None
+
+
+def _functions():
+    global _FUNCTIONS
+    if _FUNCTIONS is None:
+        _FUNCTIONS = {
+            sp.sin: ca.sin, sp.cos: ca.cos, sp.tan: ca.tan, sp.exp: ca.exp, sp.log: ca.log,
+            sp.asin: ca.asin, sp.acos: ca.acos, sp.atan: ca.atan, sp.sinh: ca.sinh,
+            sp.cosh: ca.cosh, sp.tanh: ca.tanh, sp.Abs: ca.fabs, sp.sign: ca.sign,
+            sp.atan2: ca.atan2,
+        }
+    return _FUNCTIONS
+
+
+def to_casadi(expr, env, cache=None):
+    """SymPy expression -> CasADi expression; `env` maps symbols to CasADi values.
+
+    Memoised on the (hashable) SymPy node, so shared subexpressions are
+    translated once; iterative (explicit stack), so deep trees do not hit
+    Python's recursion limit."""
+    cache = {} if cache is None else cache
+    fns = _functions()
+    stack = [expr]
+    while stack:
+        e = stack[-1]
+        if e in cache:
+            stack.pop()
+            continue
+        if e.is_Symbol:
+            if e not in env:
+                raise KeyError(f"symbol {e} has no CasADi value")
+            cache[e] = env[e]
+            stack.pop()
+            continue
+        if e.is_Number or e in (sp.pi, sp.E):
+            cache[e] = float(e)
+            stack.pop()
+            continue
+        if isinstance(e, sp.Piecewise):
+            kids = [a for pair in e.args for a in pair if not isinstance(a, sp.logic.boolalg.BooleanAtom)]
+        else:
+            kids = list(e.args)
+        pending = [k for k in kids if k not in cache]
+        if pending:
+            stack.extend(pending)
+            continue
+        stack.pop()
+        cache[e] = _combine(e, cache, fns)
+    return cache[expr]
+
+
+def _combine(e, cache, fns):
+    a = [cache.get(x) for x in e.args] if not isinstance(e, sp.Piecewise) else None
+    if isinstance(e, sp.Add):
+        out = a[0]
+        for x in a[1:]:
+            out = out + x
+        return out
+    if isinstance(e, sp.Mul):
+        out = a[0]
+        for x in a[1:]:
+            out = out * x
+        return out
+    if isinstance(e, sp.Pow):
+        base, exp = e.args
+        if exp == sp.Rational(1, 2):
+            return ca.sqrt(a[0])
+        if exp.is_Integer and int(exp) == -1:
+            return 1.0 / a[0]
+        if exp.is_Integer and 2 <= int(exp) <= 4:
+            out = a[0]
+            for _ in range(int(exp) - 1):
+                out = out * a[0]
+            return out
+        return a[0] ** a[1]
+    if isinstance(e, sp.Piecewise):
+        # Piecewise((v1, c1), (v2, c2), ..., (vn, True)) -> nested if_else
+        pairs = list(e.args)
+        out = cache[pairs[-1][0]]
+        if pairs[-1][1] is not sp.true:
+            out = ca.if_else(cache[pairs[-1][1]], out, float("nan"))
+        for value, cond in reversed(pairs[:-1]):
+            out = ca.if_else(cache[cond], cache[value], out)
+        return out
+    if isinstance(e, sp.StrictLessThan):
+        return a[0] < a[1]
+    if isinstance(e, sp.LessThan):
+        return a[0] <= a[1]
+    if isinstance(e, sp.StrictGreaterThan):
+        return a[0] > a[1]
+    if isinstance(e, sp.GreaterThan):
+        return a[0] >= a[1]
+    if isinstance(e, sp.And):
+        out = a[0]
+        for x in a[1:]:
+            out = ca.logic_and(out, x)
+        return out
+    if isinstance(e, sp.Or):
+        out = a[0]
+        for x in a[1:]:
+            out = ca.logic_or(out, x)
+        return out
+    if isinstance(e, sp.Min):
+        out = a[0]
+        for x in a[1:]:
+            out = ca.fmin(out, x)
+        return out
+    if isinstance(e, sp.Max):
+        out = a[0]
+        for x in a[1:]:
+            out = ca.fmax(out, x)
+        return out
+    if e.func in fns:
+        return fns[e.func](*a)
+    raise NotImplementedError(f"no CasADi translation for {e.func.__name__}")
+
+
+class CasadiPeer:
+    """The project's closed-loop equations as a CasADi ODE.
+
+    model: a generator model (from `generator.loading.load_model`)
+    x0, s0: the FMU's initial model states and their sensitivities
+            (n_states, and n_states x n_design, FMU order)
+    parameters: FMU parameter values that differ from the model's start values
+    """
+
+    def __init__(self, model, x0, s0, parameters=None):
+        if ca is None:
+            raise RuntimeError("casadi is not installed (pip install '.[bench]')")
+        from generator.closed_loop import build_system
+        t_build = time.perf_counter()
+        system = build_system(model)
+        parameters = dict(parameters or {})
+        self.system = system
+        self.state_names = [s.name for s in system.states]
+        self.design = [p for p in system.parameters if p.is_design_variable]
+        self.design_names = [p.name for p in self.design]
+        nx, npar = len(system.states), len(self.design)
+        self.nominal = np.array([float(s.nominal) for s in system.states])
+        self.pscale = np.array([float(p.scale) for p in self.design])
+        self.p0 = np.array([float(parameters.get(p.name, p.value)) for p in self.design])
+        self.x0 = np.asarray(x0, dtype=float)
+        self.s0 = np.asarray(s0, dtype=float).reshape(nx, npar)
+
+        xs = ca.SX.sym("xs", nx)          # scaled states x / nominal
+        ps = ca.SX.sym("ps", npar)        # scaled design variables p / scale
+        t = ca.SX.sym("t")
+        env = {system.time: t}
+        for i, s in enumerate(system.states):
+            env[s.symbol] = xs[i] * self.nominal[i]
+        k = 0
+        for p in system.parameters:
+            if p.is_design_variable:
+                env[p.symbol] = ps[k] * self.pscale[k]
+                k += 1
+            else:
+                env[p.symbol] = float(parameters.get(p.name, p.value))
+        cache = {}
+        nz = len(system.unknowns)
+        A = ca.SX(nz, nz)
+        for i in range(nz):
+            for j in range(nz):
+                e = system.system_matrix[i, j]
+                if e != 0:
+                    A[i, j] = to_casadi(e, env, cache)
+        b = ca.vertcat(*[to_casadi(e, env, cache) for e in system.system_rhs])
+        z = ca.solve(A, b)
+        for k, zk in enumerate(system.unknowns):
+            env[zk] = z[k]
+        g = ca.vertcat(*[to_casadi(sp.sympify(s.derivative), env, cache) / self.nominal[i]
+                         for i, s in enumerate(system.states)])
+        self.dae = {"x": xs, "p": ps, "t": t, "ode": g}
+        # the forward sensitivity ODE written out with CasADi's AD (the generator's
+        # approach, with CasADi's derivatives): d/dt S = g_x S + g_p, S = dxs/dps
+        S = ca.SX.sym("S", nx, npar)
+        dS = ca.mtimes(ca.jacobian(g, xs), S) + ca.jacobian(g, ps)
+        self.dae_augmented = {"x": ca.vertcat(xs, ca.vec(S)), "p": ps, "t": t,
+                              "ode": ca.vertcat(g, ca.vec(dS))}
+        self.nx, self.np = nx, npar
+        self.build_s = time.perf_counter() - t_build
+        self._functions = {}
+
+    def functions(self, grid, plugin, opts):
+        """(states-only function, states-and-sensitivities function) of the scaled p,
+        and the time it took to build them.  The sensitivities are CasADi's own
+        forward derivatives of the integrator."""
+        key = (tuple(grid), plugin, tuple(sorted(opts.items())))
+        if key in self._functions:
+            return self._functions[key]
+        t0 = time.perf_counter()
+        grid = [float(v) for v in grid]
+        F = ca.integrator("F", plugin, self.dae, grid[0], grid[1:], opts)
+        ps = ca.MX.sym("ps", self.np)
+        # x0(p) = x0 + S0 (p - p0), scaled
+        p = ps * self.pscale
+        x0s = (self.x0 + ca.mtimes(ca.DM(self.s0), p - self.p0)) / self.nominal
+        xf = F(x0=x0s, p=ps)["xf"]                      # nx x (ngrid - 1)
+        states = ca.Function("states", [ps], [xf])
+        flat = ca.vec(xf)
+        jac = ca.jtimes(flat, ps, ca.DM.eye(self.np))   # forward mode, one direction per p
+        both = ca.Function("both", [ps], [xf, jac])
+        self._functions[key] = (states, both, time.perf_counter() - t0)
+        return self._functions[key]
+
+    def augmented_function(self, grid, plugin, opts):
+        """One integrator over states and the AD-built sensitivity ODE."""
+        key = ("augmented", tuple(grid), plugin, tuple(sorted(opts.items())))
+        if key in self._functions:
+            return self._functions[key]
+        t0 = time.perf_counter()
+        grid = [float(v) for v in grid]
+        F = ca.integrator("Fa", plugin, self.dae_augmented, grid[0], grid[1:], opts)
+        self._functions[key] = (F, time.perf_counter() - t0)
+        return self._functions[key]
+
+    def simulate(self, grid, plugin="cvodes", opts=None, sensitivities=True, augmented=False):
+        """States (len(grid) x nx, unscaled, FMU order) and, if asked, their
+        sensitivities (len(grid) x nx x np, unscaled).  `augmented`: integrate the
+        AD-built sensitivity ODE with the states instead of asking the integrator
+        for its forward derivatives."""
+        opts = dict(opts or {})
+        ps = self.p0 / self.pscale
+        x0 = self.x0[None, :]
+        if sensitivities and augmented:
+            F, _ = self.augmented_function(grid, plugin, opts)
+            s0 = self.s0 * self.pscale[None, :] / self.nominal[:, None]
+            xa0 = np.concatenate([self.x0 / self.nominal, s0.T.ravel()])
+            xf = np.array(F(x0=xa0, p=ps)["xf"])            # nx (1 + np) x (ngrid - 1)
+            X = np.vstack([x0, (xf[:self.nx] * self.nominal[:, None]).T])
+            Ss = xf[self.nx:].T.reshape(-1, self.np, self.nx).transpose(0, 2, 1)
+            S = Ss * self.nominal[None, :, None] / self.pscale[None, None, :]
+            return X, np.concatenate([self.s0[None], S], axis=0)
+        states, both, _ = self.functions(grid, plugin, opts)
+        if not sensitivities:
+            xf = np.array(states(ps))
+            return np.vstack([x0, (xf * self.nominal[:, None]).T]), None
+        xf, jac = both(ps)
+        xf, jac = np.array(xf), np.array(jac)
+        X = np.vstack([x0, (xf * self.nominal[:, None]).T])
+        ng = len(grid) - 1
+        # vec() is column-major: entry (i, k) of xf is row k * nx + i
+        J = jac.reshape(ng, self.nx, self.np)
+        S = J * self.nominal[None, :, None] / self.pscale[None, None, :]
+        S = np.concatenate([self.s0[None], S], axis=0)
+        return X, S
+
+
+def modes(quick=False, n_intervals=100):
+    """CasADi integrator settings to sweep: (label, plugin, [(knob, opts)]); the knob
+    is the tolerance, or for the fixed-step RK4 the total number of steps."""
+    tols = [1e-4, 1e-6, 1e-8] if quick else [1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10]
+    out = [("casadi cvodes", "cvodes",
+            [(tol, {"reltol": tol, "abstol": tol, "max_num_steps": 200000}) for tol in tols])]
+    if not quick:
+        out.append(("casadi idas", "idas",
+                    [(tol, {"reltol": tol, "abstol": tol, "max_num_steps": 200000})
+                     for tol in tols[::2]]))
+    per_interval = [1, 4] if quick else [1, 2, 4, 8, 16]
+    out.append(("casadi rk4", "rk", [(k * n_intervals, {"number_of_finite_elements": k * n_intervals})
+                                     for k in per_interval]))
+    return out

@@ -1,0 +1,417 @@
+"""Work-precision benchmark: wall time per simulation against its error, for
+every solver path that drives the project's FMUs, with CasADi as a peer.
+
+For each mechanism:
+
+  reference   scipy DOP853 at rtol 1e-13 on the FMU's right-hand side (an
+              independent path: ScipyFMUIntegrator through fmi2SetTime /
+              fmi2SetContinuousStates / fmi2GetDerivatives), checked against
+              the same at 1e-12 (the reference's own error is printed)
+  our paths   fmpy CVode (rtol 1e-4 .. 1e-10), fmpy fixed-step Euler (a few
+              steps; fmpy steps Euler from output point to output point, so
+              its output interval is the step), scipy RK45, DOP853, Radau, BDF, LSODA through FMI; each on
+              the FMU with all sensitivities and on the one without
+  peer        CasADi on the same symbolic equations (generator.closed_loop):
+              cvodes, idas, fixed-step rk4; with sensitivities: cvodes' own
+              forward sensitivities ("fsens"), and the sensitivity ODE written
+              out with CasADi's AD and integrated with the states ("augmented")
+
+Errors are the largest error over the output grid (101 points) and over the
+signals, each signal divided by its scale (its largest |value| in the
+reference, at least 1e-3 of its nominal); states and sensitivities
+separately.  Times are medians of warm runs (a run's own setup, such as
+fmpy's reset and initialisation, included; building CasADi functions not).
+
+Reported: the table per mechanism, the ratio of each of our paths to CasADi's
+best mode at matched error (states: FMUs without sensitivities vs CasADi
+without; states + sensitivities: max of both errors), and the check
+"sensitivities are as accurate as states": sensitivity error / state error
+per run, which should stay within 10.
+
+    python benchmarks/work_precision.py [--quick] [--output-dir DIR]
+        [--mechanisms a,b] [--with-n16] [--no-casadi]
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import (ROOT, cached_fmu, fmt, median_time, scaled_error,  # noqa: E402
+                     signal_scales, time_at_error, write_json)
+
+from optimizer import FMURunner, SimulationError  # noqa: E402
+from optimizer.scipy_driver import ScipyFMUIntegrator  # noqa: E402
+
+import casadi_peer  # noqa: E402
+
+MECHANISMS = {
+    "double_slider_lagrange_pd": ("fmus/double_slider.py", "lagrange-pd"),
+    "double_slider_multibody_pd": ("fmus/double_slider.py", "multibody-pd"),
+    "chain_n2": ("fmus/chain.py", "n2"),
+    "chain_n4": ("fmus/chain.py", "n4"),
+    "chain_n8": ("fmus/chain.py", "n8"),
+    "chain_n16": ("fmus/chain.py", "n16"),
+    "slider_crank_pd": ("fmus/slider_crank.py", "pd"),
+    "loader": ("fmus/loader.py", "nominal"),
+}
+QUICK = ["double_slider_lagrange_pd"]
+FULL = [m for m in MECHANISMS if m != "chain_n16"]
+SCIPY_METHODS = ["RK45", "DOP853", "Radau", "BDF", "LSODA"]
+TARGETS = [1e-4, 1e-6, 1e-8]
+SLOW_RUN_S = 20.0     # a path whose single run takes longer is not tightened further
+
+
+def log(msg):
+    print(msg, file=sys.stderr, flush=True)
+
+
+class Mechanism:
+    """FMUs, reference and scales of one mechanism."""
+
+    def __init__(self, name, cache, n_points, ref_rtol, check_rtol):
+        model_file, variant = MECHANISMS[name]
+        self.name, self.model_file, self.variant = name, model_file, variant
+        self.fmu = {sel: cached_fmu(model_file, variant, sel, cache, log=log)
+                    for sel in ("all", "none")}
+        self.scipy = {sel: ScipyFMUIntegrator(f.path) for sel, f in self.fmu.items()}
+        md = self.scipy["all"].md
+        self.stop = float(md.defaultExperiment.stopTime)
+        self.grid = np.linspace(0.0, self.stop, n_points)
+        self.interval = self.stop / (n_points - 1)
+        names = self.scipy["all"].state_names
+        self.names = names
+        self.nb = sum(1 for n in names if not n.startswith("d("))
+        self.base_names = names[:self.nb]
+        self.design = [n.split("/d(", 1)[1][:-1] for n in names[self.nb::self.nb]]
+        assert self.scipy["none"].state_names == self.base_names, "state order differs"
+        nominals = self.scipy["all"].nominals()
+        log(f"{name}: reference (DOP853 rtol {ref_rtol:g}) ...")
+        t0 = time.perf_counter()
+        self.ref = self.scipy["all"].simulate(self.grid, method="DOP853", rtol=ref_rtol)
+        self.ref_s = time.perf_counter() - t0
+        self.ref_evaluations = self.scipy["all"].evaluations
+        check = self.scipy["all"].simulate(self.grid, method="DOP853", rtol=check_rtol)
+        self.scale_x = signal_scales(self.ref[:, :self.nb], nominals[:self.nb])
+        self.scale_s = signal_scales(self.ref[:, self.nb:], nominals[self.nb:])
+        self.ref_error = self.errors(check)
+        self.ref_rtol, self.check_rtol = ref_rtol, check_rtol
+
+    def errors(self, X):
+        ex = scaled_error(X[:, :self.nb], self.ref[:, :self.nb], self.scale_x)
+        es = scaled_error(X[:, self.nb:], self.ref[:, self.nb:], self.scale_s) \
+            if X.shape[1] > self.nb else None
+        return ex, es
+
+    def on_grid(self, res, names):
+        t = res["time"]
+        X = np.column_stack([res[n] for n in names])
+        if len(t) == len(self.grid) and np.allclose(t, self.grid, rtol=0, atol=1e-9 * self.stop):
+            return X
+        return np.column_stack([np.interp(self.grid, t, X[:, i]) for i in range(X.shape[1])])
+
+    def close(self):
+        for s in self.scipy.values():
+            s.close()
+
+
+def our_paths(quick, n_states):
+    """(path label, list of (knob label, knob value, kind))."""
+    cvode_tols = [1e-4, 1e-6, 1e-8] if quick else [1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10]
+    scipy_tols = [1e-4, 1e-6, 1e-8] if quick else [1e-4, 1e-6, 1e-8, 1e-10]
+    substeps = [1, 10] if quick else ([1, 10, 100] if n_states <= 150 else [1, 10])
+    paths = [("fmpy CVode", [(t, "cvode") for t in cvode_tols]),
+             ("fmpy Euler", [(k, "euler") for k in substeps])]
+    paths += [(f"scipy {m}", [(t, m) for t in scipy_tols]) for m in SCIPY_METHODS]
+    return paths
+
+
+def run_ours(mech, selection, quick):
+    """Every path of ours on one FMU; returns rows."""
+    fmu = mech.fmu[selection]
+    names = mech.names if selection == "all" else mech.base_names
+    scipy = mech.scipy[selection]
+    rows = []
+    with FMURunner(fmu.path) as runner:
+        for label, knobs in our_paths(quick, fmu.n_states):
+            for knob, kind in knobs:
+                if kind == "cvode":
+                    def fn(tol=knob):
+                        return runner.simulate(outputs=names, relative_tolerance=tol,
+                                               output_interval=mech.interval)
+                    knob_label = f"rtol {knob:g}"
+                elif kind == "euler":
+                    h = mech.interval / knob
+
+                    # fmpy's Model Exchange loop steps Euler from one output point to
+                    # the next (step_size is only checked), so the step is the interval
+                    def fn(h=h):
+                        return runner.simulate(outputs=names, solver="Euler", step_size=h,
+                                               output_interval=h)
+                    knob_label = f"h {h:.3g}"
+                else:
+                    def fn(tol=knob, method=kind):
+                        return scipy.simulate(mech.grid, method=method, rtol=tol)
+                    knob_label = f"rtol {knob:g}"
+                row = dict(path=label, fmu=selection, knob=knob_label, n_states=fmu.n_states)
+                try:
+                    t, n, res = median_time(fn)
+                except SimulationError as exc:
+                    row.update(failed=str(exc).splitlines()[0][:200])
+                    rows.append(row)
+                    log(f"  {label} {knob_label} ({selection}): failed: {row['failed']}")
+                    break
+                X = mech.on_grid(res, names) if res.dtype.names else res
+                ex, es = mech.errors(X)
+                row.update(time_s=t, runs=n, state_error=ex, sens_error=es,
+                           sens_over_state=(es / ex) if es is not None and ex > 0 else None)
+                if kind not in ("cvode", "euler"):
+                    row["rhs_evaluations"] = scipy.evaluations
+                rows.append(row)
+                if t > SLOW_RUN_S:
+                    log(f"  {label}: {t:.1f} s per run, not tightened further")
+                    break
+    return rows
+
+
+def run_casadi(mech, quick):
+    """CasADi's modes on the same equations; returns (rows, info)."""
+    from generator.loading import load_model
+    info = {}
+    rows = []
+    t0 = time.perf_counter()
+    x0 = mech.ref[0]
+    s0 = x0[mech.nb:].reshape(len(mech.design), mech.nb).T
+    try:
+        peer = casadi_peer.CasadiPeer(load_model(ROOT / mech.model_file, mech.variant),
+                                      x0[:mech.nb], s0)
+    except Exception as exc:   # a translation gap is a note, not a crash
+        info["failed"] = f"{type(exc).__name__}: {exc}"
+        return rows, info
+    info["build_s"] = time.perf_counter() - t0
+    n_int = len(mech.grid) - 1
+    modes = casadi_peer.modes(quick, n_int)
+    for label, plugin, knobs in modes:
+        for sens_kind in ("none", "fsens", "augmented"):
+            if plugin == "rk" and sens_kind == "augmented":
+                continue
+            if plugin == "idas" and sens_kind == "fsens":
+                continue    # idas' own forward sensitivities: as slow as cvodes' (see fsens)
+            for knob, opts in knobs:
+                kw = dict(sensitivities=sens_kind != "none", augmented=sens_kind == "augmented")
+                row = dict(path=label + ("" if sens_kind == "none" else f" {sens_kind}"),
+                           fmu="casadi" if sens_kind == "none" else "casadi+sens",
+                           knob=f"rtol {knob:g}" if plugin != "rk" else f"{knob} steps")
+                try:
+                    tb = time.perf_counter()
+                    mech_fn = (lambda opts=opts, kw=kw: peer.simulate(mech.grid, plugin, opts, **kw))
+                    mech_fn()             # builds (and caches) the functions
+                    row["build_s"] = time.perf_counter() - tb
+                    t, n, (X, S) = median_time(mech_fn)
+                except Exception as exc:
+                    row["failed"] = f"{type(exc).__name__}: {str(exc).splitlines()[0][:160]}"
+                    rows.append(row)
+                    log(f"  {row['path']} {row['knob']}: failed: {row['failed']}")
+                    break
+                ex = scaled_error(X, mech.ref[:, :mech.nb], mech.scale_x)
+                es = None
+                if S is not None:
+                    Sf = S.transpose(0, 2, 1).reshape(len(mech.grid), -1)   # FMU order: p-major
+                    es = scaled_error(Sf, mech.ref[:, mech.nb:], mech.scale_s)
+                row.update(time_s=t, runs=n, state_error=ex, sens_error=es,
+                           sens_over_state=(es / ex) if es is not None and ex > 0 else None)
+                rows.append(row)
+                if t > SLOW_RUN_S:
+                    break
+    return rows, info
+
+
+def ratios(rows):
+    """Ratio of each of our paths to CasADi's best mode at matched error."""
+    out = []
+    for kind, ours_sel, peer_sel in (("states", "none", "casadi"),
+                                     ("states+sens", "all", "casadi+sens")):
+        def err(r):
+            return r["state_error"] if kind == "states" else max(r["state_error"], r["sens_error"])
+        ok = [r for r in rows if "time_s" in r and math.isfinite(r.get("state_error", math.inf))]
+        peers = {}
+        for r in ok:
+            if r["fmu"] == peer_sel:
+                peers.setdefault(r["path"], []).append((err(r), r["time_s"]))
+        paths = {}
+        for r in ok:
+            if r["fmu"] == ours_sel:
+                paths.setdefault(r["path"], []).append((err(r), r["time_s"]))
+        for target in TARGETS:
+            best = None
+            for label, pts in peers.items():
+                tt = time_at_error(pts, target)
+                if tt is not None and (best is None or tt < best[1]):
+                    best = (label, tt)
+            for label, pts in paths.items():
+                tt = time_at_error(pts, target)
+                out.append(dict(kind=kind, target_error=target, path=label,
+                                time_s=tt, casadi_best=best[0] if best else None,
+                                casadi_time_s=best[1] if best else None,
+                                ratio=(tt / best[1]) if (tt is not None and best) else None))
+    return out
+
+
+def print_mechanism(m, rows, ratio_rows, casadi_info):
+    print(f"\n=== {m['name']}: {m['n_states']} states with sensitivities ({m['n_base']} without), "
+          f"design {', '.join(m['design'])}, t = 0..{m['stop']:g} s, {m['points']} output points")
+    print(f"reference DOP853 rtol {m['ref_rtol']:g}: {m['ref_s']:.2f} s, {m['ref_evaluations']} "
+          f"evaluations; its error vs rtol {m['check_rtol']:g}: states {fmt(m['ref_error'][0])}, "
+          f"sensitivities {fmt(m['ref_error'][1])}")
+    if casadi_info.get("failed"):
+        print(f"CasADi peer: not run ({casadi_info['failed']})")
+    header = (f"{'path':26s} {'fmu':11s} {'knob':14s} {'ms/run':>10s} {'runs':>4s} "
+              f"{'state err':>9s} {'sens err':>9s} {'sens/state':>10s}")
+    print(header)
+    print("-" * len(header))
+    for r in rows:
+        if "failed" in r:
+            print(f"{r['path']:26s} {r['fmu']:11s} {r['knob']:14s} failed: {r['failed'][:70]}")
+            continue
+        ratio = r.get("sens_over_state")
+        flag = "" if ratio is None else ("" if ratio <= 10 else " !")
+        print(f"{r['path']:26s} {r['fmu']:11s} {r['knob']:14s} {r['time_s'] * 1e3:10.2f} "
+              f"{r['runs']:4d} {fmt(r['state_error']):>9s} {fmt(r['sens_error']):>9s} "
+              f"{fmt(ratio, '.2f'):>10s}{flag}")
+    if ratio_rows:
+        print(f"\ntime of our path / CasADi's best mode at matched error "
+              f"(targets {', '.join(f'{t:g}' for t in TARGETS)})")
+        for kind in ("states", "states+sens"):
+            sub = [r for r in ratio_rows if r["kind"] == kind]
+            labels = sorted({r["path"] for r in sub}, key=[r["path"] for r in sub].index)
+            best = {r["target_error"]: r["casadi_best"] for r in sub}
+            print(f"  {kind:12s} casadi best: " + ", ".join(
+                f"{t:g}: {best.get(t) or '-'}" for t in TARGETS))
+            for label in labels:
+                vals = {r["target_error"]: r["ratio"] for r in sub if r["path"] == label}
+                print(f"    {label:22s} " + "  ".join(f"{fmt(vals.get(t), '.3g'):>8s}"
+                                                    for t in TARGETS))
+
+
+def sens_accuracy_summary(rows):
+    vals = [r["sens_over_state"] for r in rows
+            if r.get("sens_over_state") is not None and r["fmu"] == "all"
+            and math.isfinite(r["sens_over_state"])]
+    if not vals:
+        return None
+    return dict(runs=len(vals), within_10x=sum(v <= 10 for v in vals), max=max(vals),
+                median=float(np.median(vals)))
+
+
+def plot(m, rows, path):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(1, 3, figsize=(16, 5), constrained_layout=True, sharey=True)
+    panels = [("states, FMU without sensitivities / CasADi without", ("none", "casadi"),
+               "state_error"),
+              ("states, FMU with sensitivities / CasADi with", ("all", "casadi+sens"),
+               "state_error"),
+              ("sensitivities", ("all", "casadi+sens"), "sens_error")]
+    for ax, (title, sels, key) in zip(axes, panels):
+        labels = []
+        for r in rows:
+            if r["fmu"] in sels and r["path"] not in labels:
+                labels.append(r["path"])
+        for label in labels:
+            pts = [(r[key], r["time_s"]) for r in rows
+                   if r["path"] == label and r["fmu"] in sels and "time_s" in r
+                   and r.get(key) is not None and math.isfinite(r[key]) and r[key] > 0]
+            if not pts:
+                continue
+            e, t = zip(*pts)
+            style = "s--" if label.startswith("casadi") else "o-"
+            ax.loglog(e, np.array(t) * 1e3, style, label=label, ms=4)
+        ax.set(xlabel="max error / signal scale", title=title)
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].set_ylabel("ms per simulation")
+    axes[2].legend(fontsize=7, loc="best")
+    fig.suptitle(f"work-precision: {m['name']} ({m['n_states']} states with sensitivities)")
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--quick", action="store_true",
+                        help="smoke run: the Lagrangian double slider, few tolerances")
+    parser.add_argument("--output-dir", default="results/benchmarks/work_precision")
+    parser.add_argument("--mechanisms", help=f"comma list of {', '.join(MECHANISMS)}")
+    parser.add_argument("--with-n16", action="store_true",
+                        help="add chain_n16 (its generation takes several minutes)")
+    parser.add_argument("--no-casadi", action="store_true", help="skip the CasADi peer")
+    parser.add_argument("--fmu-cache", help="folder of cached FMUs (default OUTPUT/fmus)")
+    parser.add_argument("--points", type=int, default=101, help="output grid points")
+    args = parser.parse_args(argv)
+    out = Path(args.output_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    cache = Path(args.fmu_cache) if args.fmu_cache else out / "fmus"
+    if args.mechanisms:
+        names = [n.strip() for n in args.mechanisms.split(",")]
+        unknown = [n for n in names if n not in MECHANISMS]
+        if unknown:
+            print(f"unknown mechanism(s) {', '.join(unknown)}; known: {', '.join(MECHANISMS)}",
+                  file=sys.stderr)
+            return 2
+    else:
+        names = QUICK if args.quick else FULL + (["chain_n16"] if args.with_n16 else [])
+    use_casadi = not args.no_casadi and casadi_peer.available()
+    casadi_note = None
+    if not use_casadi:
+        casadi_note = ("CasADi peer skipped: " + ("--no-casadi" if args.no_casadi else
+                       "casadi is not installed (pip install '.[bench]')"))
+        print(casadi_note)
+    ref_rtol, check_rtol = (1e-12, 1e-11) if args.quick else (1e-13, 1e-12)
+    t_start = time.perf_counter()
+    report = {"quick": args.quick, "points": args.points, "targets": TARGETS,
+              "casadi": None if use_casadi else casadi_note, "mechanisms": {}}
+    for name in names:
+        mech = Mechanism(name, cache, args.points, ref_rtol, check_rtol)
+        m = dict(name=name, n_states=mech.fmu["all"].n_states, n_base=mech.nb,
+                 design=mech.design, stop=mech.stop, points=args.points,
+                 generated={sel: f.generated for sel, f in mech.fmu.items()},
+                 generation_s={sel: f.seconds for sel, f in mech.fmu.items()},
+                 ref_rtol=ref_rtol, check_rtol=check_rtol, ref_s=mech.ref_s,
+                 ref_evaluations=mech.ref_evaluations, ref_error=list(mech.ref_error))
+        rows = []
+        for sel in ("all", "none"):
+            log(f"{name}: our paths on the FMU with sensitivities {sel} ...")
+            rows += run_ours(mech, sel, args.quick)
+        casadi_info = {}
+        if use_casadi:
+            log(f"{name}: CasADi peer ...")
+            crow, casadi_info = run_casadi(mech, args.quick)
+            rows += crow
+        ratio_rows = ratios(rows) if use_casadi else []
+        m.update(rows=rows, ratios=ratio_rows, casadi=casadi_info,
+                 sens_accuracy=sens_accuracy_summary(rows))
+        print_mechanism(m, rows, ratio_rows, casadi_info)
+        s = m["sens_accuracy"]
+        if s:
+            print(f"sensitivities as accurate as states (sens err / state err <= 10): "
+                  f"{s['within_10x']}/{s['runs']} runs, median ratio {s['median']:.2f}, "
+                  f"max {s['max']:.2f}")
+        plot(m, rows, out / f"work_precision_{name}.png")
+        report["mechanisms"][name] = m
+        mech.close()
+        write_json(out / "results.json", report)
+    report["wall_s"] = time.perf_counter() - t_start
+    write_json(out / "results.json", report)
+    print(f"\nwrote {out / 'results.json'} and {len(names)} plot(s) in {out} "
+          f"({report['wall_s']:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
