@@ -27,7 +27,7 @@ from .sensitivity import add_sensitivities, select_design_variables
 VERSION = "0.1.0"
 RUNTIME_DIR = Path(__file__).parent / "runtime"
 RUNTIME_SOURCES = ["fmi2_model_exchange.c", "fmi2_co_simulation.c", "solvers.c",
-                   "dense_lu.c", "assembly.c"]
+                   "dense_lu.c", "assembly.c", "kkt.c"]
 RUNTIME_HEADERS = ["model_interface.h", "fmi2_instance.h", "solvers.h"]
 # generated per FMU, next to the sources: FMI 2.0 source FMUs carry no
 # compiler flags, so the build configuration is a header (fmi2_instance.h)

@@ -60,6 +60,6 @@ def build_system(model) -> FirstOrderSystem:
         unknowns=unknowns, unknown_names=unknown_names, system_matrix=A, system_rhs=b,
         system_matrix_name=matrix_name, outputs=outputs, start_time=model.start_time,
         stop_time=model.stop_time_value(), tolerance=model.tolerance, constraints=constraints,
-        reduced_coordinates=reduced)
+        reduced_coordinates=reduced, kkt_blocks=getattr(model, "_kkt_blocks", None))
     system.check_symbols()
     return system

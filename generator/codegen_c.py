@@ -91,20 +91,91 @@ def _emit_assignments(lines, replacements, indent="    "):
         lines.append(f"{indent}const double {sym} = {ccode(value)};")
 
 
-def _factor_lines(nz, matrix_name):
-    return [
-        f"    info = dense_lu_factor({nz}, A, piv, {SINGULAR_PIVOT_TOLERANCE!r});",
-        "    if (info >= 0) {",
-        f'        ctx->log_error(ctx->instance, "the {matrix_name} is singular at '
-        f't = %.17g: no pivot for %s; the configuration is singular or a '
-        f'parameter makes it degenerate", t, unknown_names[info]);',
-        "        return MODEL_ERROR;",
-        "    }",
-        f"    dense_lu_solve({nz}, A, piv, z);",
-    ]
+class _DenseSolve:
+    """A z = b by dense LU with partial pivoting (mass matrices, general KKT)."""
+
+    def __init__(self, base, smap):
+        self.nz = len(base.unknowns)
+        self.name = base.system_matrix_name
+        self.matrix_targets = [(f"A[{k}]", smap(e)) for k, e in enumerate(base.system_matrix)]
+
+    def factor_lines(self):
+        return [
+            f"    info = dense_lu_factor({self.nz}, A, piv, {SINGULAR_PIVOT_TOLERANCE!r});",
+            "    if (info >= 0) {",
+            f'        ctx->log_error(ctx->instance, "the {self.name} is singular at '
+            f't = %.17g: no pivot for %s; the configuration is singular or a '
+            f'parameter makes it degenerate", t, unknown_names[info]);',
+            "        return MODEL_ERROR;",
+            "    }",
+            self.solve("z"),
+        ]
+
+    def solve(self, vector):
+        return f"    dense_lu_solve({self.nz}, A, piv, {vector});"
 
 
-def _emit_workspace(L, nz, ns, extra=()):
+class _SchurSolve:
+    """The KKT system [M Phi_q^T; Phi_q 0] [a; mu] = [r1; r2] with a diagonal,
+    nonsingular M, through the Schur complement S = Phi_q M^-1 Phi_q^T (m x m,
+    formed symbolically so that the sparsity of Phi_q is used):
+    S mu = Phi_q M^-1 r1 - r2, a = M^-1 (r1 - Phi_q^T mu).  The factorization is
+    m^3 instead of (n + m)^3; it reuses the A region of the workspace."""
+
+    def __init__(self, base, smap):
+        n, m = base.kkt_blocks
+        self.n, self.m = n, m
+        self.nz = n + m
+        A = base.system_matrix
+        M = [A[k, k] for k in range(n)]
+        Phi = A[n:, :n]
+        # S from the expressions themselves (not from Minv[k], which stage 0 assigns
+        # after its temporaries); CSE shares the 1/M_k
+        S = Phi * sp.diag(*[1 / mk for mk in M]) * Phi.T
+        self.matrix_targets = (
+            [(f"Minv[{k}]", smap(1 / M[k])) for k in range(n)]
+            + [(f"Phi[{i * n + k}]", smap(Phi[i, k])) for i in range(m) for k in range(n)]
+            + [(f"S[{i * m + j}]", smap(S[i, j])) for i in range(m) for j in range(m)])
+        self.coordinate_names = base.unknown_names[:n]
+
+    def declarations(self):
+        n, m = self.n, self.m
+        return [f"    double *Minv = A;              /* diagonal of M^-1 */",
+                f"    double *Phi = A + {n};         /* Phi_q, {m} x {n} */",
+                f"    double *S = Phi + {m * n};     /* Phi_q M^-1 Phi_q^T */",
+                f"    double *kkt_tmp = S + {m * m};",
+                "    (void)Minv; (void)Phi; (void)S; (void)kkt_tmp;"]
+
+    def factor_lines(self):
+        n, m = self.n, self.m
+        return [
+            f"    for (int k = 0; k < {n}; k++) {{",
+            "        if (!isfinite(Minv[k])) {",
+            '            ctx->log_error(ctx->instance, "the mass matrix entry of coordinate %s is '
+            'zero or not finite at t = %.17g: every moving coordinate needs mass or inertia", '
+            'coordinate_names[k], t);',
+            "            return MODEL_ERROR;",
+            "        }",
+            "    }",
+            f"    info = dense_lu_factor({m}, S, piv, {SINGULAR_PIVOT_TOLERANCE!r});",
+            "    if (info >= 0) {",
+            '        ctx->log_error(ctx->instance, "the KKT matrix is singular at t = %.17g: '
+            'the constraint Jacobian is rank deficient (no pivot for %s); the configuration is '
+            'singular or a parameter makes it degenerate", t, unknown_names[' + str(n) + ' + info]);',
+            "        return MODEL_ERROR;",
+            "    }",
+            self.solve("z"),
+        ]
+
+    def solve(self, vector):
+        return (f"    kkt_schur_solve({self.n}, {self.m}, Minv, Phi, S, piv, {vector}, kkt_tmp);")
+
+
+def _linear_solver(base, smap):
+    return _SchurSolve(base, smap) if getattr(base, "kkt_blocks", None) else _DenseSolve(base, smap)
+
+
+def _emit_workspace(L, nz, ns, extra=(), solver=None):
     L.append("    const double *p = ctx->p;")
     L.append(f"    double *A = ctx->work;                 /* {nz} x {nz}, row-major */")
     L.append(f"    double *z = ctx->work + {nz * nz};     /* solved unknowns */")
@@ -116,6 +187,8 @@ def _emit_workspace(L, nz, ns, extra=()):
     L.append("    int *piv = ctx->iwork;")
     L.append("    int info;")
     L.append("    (void)p; (void)t; (void)dz; (void)info;")
+    if solver is not None and hasattr(solver, "declarations"):
+        L.extend(solver.declarations())
     return offset
 
 
@@ -178,6 +251,9 @@ def generate_model_c(sens: SensitivitySystem, model_identifier: str, guid: str) 
     table("double", "state_nominals", [s.nominal for s in sens.fmu_states], _c_double)
     table("char *const", "output_names", [o.name for o in sens.outputs], _c_string)
     table("char *const", "unknown_names", base.unknown_names, _c_string)
+    if getattr(base, "kkt_blocks", None):
+        table("char *const", "coordinate_names", [c.name for c in base.constraints.coordinates],
+              _c_string)
     L.append("")
 
     # ---- parameter check ---------------------------------------------
@@ -234,16 +310,16 @@ def generate_model_c(sens: SensitivitySystem, model_identifier: str, guid: str) 
     L.append("")
 
     # ---- evaluate: derivatives (and outputs) ---------------------------
-    factor = _factor_lines(nz, base.system_matrix_name)
-    a_b = ([(f"A[{k}]", smap(e)) for k, e in enumerate(A)]
-           + [(f"z[{k}]", smap(e)) for k, e in enumerate(base.system_rhs)])
-    solve_dz = [f"    for (int j = 0; j < {ns}; j++) dense_lu_solve({nz}, A, piv, dz + j * {nz});"]
+    solver = _linear_solver(base, smap)
+    factor = solver.factor_lines()
+    a_b = solver.matrix_targets + [(f"z[{k}]", smap(e)) for k, e in enumerate(base.system_rhs)]
+    solve_dz = [f"    for (int j = 0; j < {ns}; j++) {{", solver.solve(f"dz + j * {nz}"), "    }"]
     dz_rhs = [(f"dz[{k}]", smap(e)) for k, e in
               enumerate(e for rhs in sens.unknown_sensitivity_rhs for e in rhs)]
     dx = [(f"dx[{i}]", smap(s.derivative)) for i, s in enumerate(sens.states)]
     L.append(f"static int evaluate{full_suffix}(const ModelContext *ctx, double t, const double *x,")
     L.append("                    double *dx, double *y) {")
-    _emit_workspace(L, nz, ns)
+    _emit_workspace(L, nz, ns, solver=solver)
     _emit_staged(L, [(f"{base.system_matrix_name} and right-hand side", a_b, factor),
                      ("right-hand sides of the sensitivity systems, same matrix", dz_rhs, solve_dz),
                      ("derivatives", dx, [])], {**smap.level})
@@ -269,8 +345,9 @@ def generate_model_c(sens: SensitivitySystem, model_identifier: str, guid: str) 
         n_work = _emit_minimal_form(L, sens, max(n_work, assembly_work,
                                                  nz * nz + nz + nz * ns))
     else:
-        jac_work = _emit_state_jacobian(L, sens, smap, a_b, factor)
-        tangent_work = _emit_directional_derivative(L, sens, smap, a_b, factor, dz_rhs, solve_dz)
+        jac_work = _emit_state_jacobian(L, sens, smap, a_b, factor, solver)
+        tangent_work = _emit_directional_derivative(L, sens, smap, a_b, factor, dz_rhs, solve_dz,
+                                                    solver)
     n_work = max(n_work, jac_work, tangent_work)
 
     L.append("const ModelInfo model_info = {")
@@ -295,7 +372,7 @@ def _directional(expr, symbols, directions):
     return sp.Add(*[sp.diff(expr, s) * d for s, d in zip(symbols, directions) if s in present])
 
 
-def _emit_state_jacobian(L, sens: SensitivitySystem, smap, a_b, factor):
+def _emit_state_jacobian(L, sens: SensitivitySystem, smap, a_b, factor, solver):
     """J = dg/dx of the model states (no sensitivity states): every diagonal
     block of the sensitivity system's Jacobian is this matrix (Rosenbrock)."""
     base = sens.base
@@ -321,10 +398,10 @@ def _emit_state_jacobian(L, sens: SensitivitySystem, smap, a_b, factor):
             jac.append((f"J[{r * nb + i}]", smap(e)))
     L.append("static int state_jacobian(const ModelContext *ctx, double t, const double *x,")
     L.append("                          double *J) {")
-    size = _emit_workspace(L, nz, ns, [("zx", nz * nb, f"dz/dx, {nb} columns")])
+    size = _emit_workspace(L, nz, ns, [("zx", nz * nb, f"dz/dx, {nb} columns")], solver)
     _emit_staged(L, [("system matrix and right-hand side", a_b, factor),
                      ("dz/dx by the same factorization", rhs,
-                      [f"    for (int i = 0; i < {nb}; i++) dense_lu_solve({nz}, A, piv, zx + i * {nz});"]),
+                      [f"    for (int i = 0; i < {nb}; i++) {{", solver.solve(f"zx + i * {nz}"), "    }"]),
                      ("the Jacobian", jac, [])], level)
     L.append("    return MODEL_OK;")
     L.append("}")
@@ -332,7 +409,8 @@ def _emit_state_jacobian(L, sens: SensitivitySystem, smap, a_b, factor):
     return size
 
 
-def _emit_directional_derivative(L, sens: SensitivitySystem, smap, a_b, factor, dz_rhs, solve_dz):
+def _emit_directional_derivative(L, sens: SensitivitySystem, smap, a_b, factor, dz_rhs, solve_dz,
+                                 solver):
     """dv = (d f / d x) v and dy = (d h / d x) v for the whole state vector,
     sensitivity states included (fmi2GetDirectionalDerivative with the states
     as knowns).  Forward mode through the solves: z' = -A^-1 (dr/dx v),
@@ -368,14 +446,15 @@ def _emit_directional_derivative(L, sens: SensitivitySystem, smap, a_b, factor, 
     dv = [(f"dv[{i}]", smap(tangent(s.derivative))) for i, s in enumerate(sens.states)]
     L.append("static int directional_derivative(const ModelContext *ctx, double t, const double *x,")
     L.append("                                  const double *v, double *dv, double *dy) {")
-    size = _emit_workspace(L, nz, ns, [("tz", nz, "dz/dx v"), ("tdz", nz * ns, "d(dz_j)/dx v")])
+    size = _emit_workspace(L, nz, ns, [("tz", nz, "dz/dx v"), ("tdz", nz * ns, "d(dz_j)/dx v")],
+                           solver)
     _emit_staged(L, [("system matrix and right-hand side", a_b, factor),
                      ("sensitivity right-hand sides", dz_rhs, solve_dz if ns else []),
                      ("tangent of the solved unknowns", tz_rhs,
-                      [f"    dense_lu_solve({nz}, A, piv, tz);"]),
+                      [solver.solve("tz")]),
                      ("tangent of their sensitivities", tdz_rhs,
-                      [f"    for (int j = 0; j < {ns}; j++) dense_lu_solve({nz}, A, piv, tdz + j * {nz});"]
-                      if ns else []),
+                      [f"    for (int j = 0; j < {ns}; j++) {{", solver.solve(f"tdz + j * {nz}"),
+                       "    }"] if ns else []),
                      ("directional derivative of the right-hand side", dv, [])], level)
     if sens.outputs:
         outs = []

@@ -64,6 +64,9 @@ class FirstOrderSystem:
     # minimal-coordinate form: indices (among the coordinates) of the independent ones;
     # only they, their velocities and the non-mechanical states are FMU states
     reduced_coordinates: Optional[list] = None
+    # multibody KKT matrix [M Phi_q^T; Phi_q 0] with a diagonal, nonsingular M:
+    # (n, m), so the C code can solve through the Schur complement of M
+    kkt_blocks: Optional[tuple] = None
 
     def kept_model_states(self):
         """Indices of the model states that are FMU states."""

@@ -451,6 +451,9 @@ def mechanical_part(model: MultibodyModel):
     model._constraint_info = ConstraintInfo(Phi, coords, vels, [row.label for _, row in rows],
                                             independent)
     model._reduced_coordinates = independent if model.form == "minimal" else None
+    # the Schur complement of M needs every diagonal entry nonzero (a body with
+    # zero inertia on a moving angle keeps the general dense KKT solve)
+    model._kkt_blocks = (n, m) if m and all(sp.sympify(mk) != 0 for mk in masses) else None
     model._multipliers = [(row, z) for (_, row), z in zip(rows, multipliers)]
     # multipliers used in outputs and costs: lambda = -mu (the KKT unknown is -lambda)
     for symbol, row in getattr(model, "_multiplier_symbols", {}).items():

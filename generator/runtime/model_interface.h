@@ -99,6 +99,12 @@ int dense_lu_factor(int n, double *A, int *piv, double rel_tol);
  * dense_lu_factor. */
 void dense_lu_solve(int n, const double *LU, const int *piv, double *b);
 
+/* Solve the KKT system [M Phi^T; Phi 0] [a; mu] = r in place, M = diag(1 / Minv)
+ * (n), Phi (m x n row-major), with S = Phi M^-1 Phi^T factored by
+ * dense_lu_factor (S_lu, piv); tmp holds m doubles. */
+void kkt_schur_solve(int n, int m, const double *Minv, const double *Phi, const double *S_lu,
+                     const int *piv, double *r, double *tmp);
+
 /* ---- consistent initialisation of constrained (multibody) models ---- */
 
 /* The generated part of a constrained model, for assemble_initial_state.
