@@ -24,18 +24,30 @@ class SimulationError(RuntimeError):
         super().__init__(f"{message}: {detail}" if detail else message)
 
 
+PATHS = ("me", "cs-dopri", "cs-rosenbrock", "auto")
+# failures of an embedded solver after which another path may still succeed
+_STEP_FAILURES = ("cs_max_steps", "step size", "too many steps", "underflow")
+
+
 class FMURunner:
     """One FMU instance, reused for every simulation.
 
     Parameters:
         fmu_path: the .fmu file
-        solver: 'CVode' (default) or 'Euler' (fmpy's solvers)
+        path: how to simulate --
+            'me'             Model Exchange, integrated by fmpy (`solver`: 'CVode' or 'Euler');
+            'cs-dopri'       Co-Simulation, the FMU's embedded Dormand-Prince 5(4) (all in C);
+            'cs-rosenbrock'  Co-Simulation, the FMU's embedded Rosenbrock-W (stiff problems);
+            'auto'           the fastest that meets the tolerance: cs-dopri, then on a
+                             step failure (stiffness) cs-rosenbrock, then me.
+            `last_path` says which one the last simulation used.
+        solver: fmpy's solver for the 'me' path
         relative_tolerance: default for every run (None: the FMU's DefaultExperiment)
         output_interval: default output interval (None: stop time / 500)
     """
 
     def __init__(self, fmu_path, *, solver="CVode", relative_tolerance=None,
-                 output_interval=None):
+                 output_interval=None, path="me"):
         import fmpy
         self.path = Path(fmu_path)
         if not self.path.is_file():
@@ -54,9 +66,19 @@ class FMURunner:
         self.output_interval = output_interval
         self._log = []
         self._logger = self._make_logger()
+        if path not in PATHS:
+            raise ValueError(f"path {path!r} is unknown; allowed: {', '.join(PATHS)}")
+        self.has_embedded_solvers = (self.model_description.coSimulation is not None
+                                     and "cs_solver" in self.variables)
+        if path.startswith("cs") and not self.has_embedded_solvers:
+            raise ValueError(f"path {path!r}: {self.path.name} has no embedded solvers "
+                             f"(no Co-Simulation interface with cs_solver)")
+        self.path_choice = path
+        self.last_path = None
         self.fmu = fmpy.instantiate_fmu(self.unzipdir, self.model_description,
                                         fmi_type="ModelExchange", logger=self._logger)
-        self._fresh = True
+        self._slave = None
+        self._fresh = {"me": True, "cs": True}
         self.simulations = 0
 
     def _make_logger(self):
@@ -96,28 +118,74 @@ class FMURunner:
         rtol = relative_tolerance or self.relative_tolerance or (
             float(de.tolerance) if de and de.tolerance else None)
         interval = output_interval or self.output_interval or stop / 500
-        if not self._fresh:
-            self.fmu.reset()
-        self._fresh = False
-        self._log.clear()
+        choice = self.path_choice
+        if solver is not None and solver != "CVode":
+            choice = "me"            # an explicit fmpy solver means Model Exchange
+        if choice == "auto":
+            candidates = (["cs-dopri", "cs-rosenbrock", "me"] if self.has_embedded_solvers
+                          else ["me"])
+        else:
+            candidates = [choice]
         self.simulations += 1
+        for k, candidate in enumerate(candidates):
+            try:
+                result = self._run(candidate, parameters, outputs, rtol, stop, interval,
+                                   solver, step_size)
+            except SimulationError as exc:
+                last = k == len(candidates) - 1
+                step_failure = any(w in str(exc) for w in _STEP_FAILURES) or \
+                    "not allowed: this model does not provide" in str(exc)
+                if last or not step_failure:
+                    raise
+                continue
+            self.last_path = candidate
+            return result
+
+    def _instance(self, interface):
+        import fmpy
+        if interface == "me":
+            return self.fmu
+        if self._slave is None:
+            self._slave = fmpy.instantiate_fmu(self.unzipdir, self.model_description,
+                                               fmi_type="CoSimulation", logger=self._logger)
+        return self._slave
+
+    def _run(self, path, parameters, outputs, rtol, stop, interval, solver, step_size):
+        import fmpy
+        interface = "me" if path == "me" else "cs"
+        fmu = self._instance(interface)
+        if not self._fresh[interface]:
+            fmu.reset()
+        self._fresh[interface] = False
+        self._log.clear()
+        start_values = dict(parameters)
+        if interface == "cs":
+            start_values["cs_solver"] = 1 if path == "cs-dopri" else 2
         try:
-            result = fmpy.simulate_fmu(
-                self.unzipdir, model_description=self.model_description, fmu_instance=self.fmu,
+            return fmpy.simulate_fmu(
+                self.unzipdir, model_description=self.model_description, fmu_instance=fmu,
+                fmi_type="ModelExchange" if interface == "me" else "CoSimulation",
                 solver=solver or self.solver, relative_tolerance=rtol, stop_time=stop,
-                output_interval=interval, step_size=step_size, start_values=parameters,
+                output_interval=interval, step_size=step_size, start_values=start_values,
                 output=outputs, validate=False, terminate=True)
         except Exception as exc:   # fmpy raises bare Exceptions for failed FMI calls
-            raise SimulationError(f"simulation of {self.path.name} failed ({exc})",
+            raise SimulationError(f"simulation of {self.path.name} ({path}) failed ({exc})",
                                   [m for m in self._log if m[0] >= 3]) from None
-        return result
+
+    def describe_last_path(self):
+        return {"me": "Model Exchange, fmpy " + self.solver,
+                "cs-dopri": "Co-Simulation, embedded Dormand-Prince 5(4)",
+                "cs-rosenbrock": "Co-Simulation, embedded Rosenbrock-W ROS34PW2",
+                None: "none yet"}[self.last_path]
 
     def close(self):
         if self.fmu is not None:
             try:
                 self.fmu.freeInstance()
+                if self._slave is not None:
+                    self._slave.freeInstance()
             finally:
-                self.fmu = None
+                self.fmu = self._slave = None
                 shutil.rmtree(self._tmp, ignore_errors=True)
 
     def __enter__(self):

@@ -1,0 +1,43 @@
+"""The runner's simulation paths: Model Exchange through fmpy, the FMU's own
+embedded solvers through Co-Simulation, and 'auto' (the fastest that meets the
+tolerance, saying which it used)."""
+import numpy as np
+import pytest
+
+from conftest import DOUBLE_SLIDER
+from optimizer import FMURunner, SimulationError
+
+
+@pytest.fixture(scope="module")
+def fmu(build_fmu):
+    return build_fmu(DOUBLE_SLIDER, "lagrange-pd", "all").path
+
+
+def test_every_path_gives_the_same_states_and_sensitivities(fmu):
+    names = ["theta", "J", "d(theta)/d(L)", "d(J)/d(Kp)"]
+    with FMURunner(fmu) as r:
+        ref = r.simulate(outputs=names, relative_tolerance=1e-12, output_interval=0.02)
+    for path in ["me", "cs-dopri", "cs-rosenbrock", "auto"]:
+        with FMURunner(fmu, path=path) as r:
+            res = r.simulate(outputs=names, relative_tolerance=1e-8, output_interval=0.02)
+            assert r.last_path == (path if path != "auto" else "cs-dopri")
+            assert r.describe_last_path()
+        for n in names:
+            scale = np.max(np.abs(ref[n]))
+            assert np.max(np.abs(res[n] - ref[n])) < 1e-6 * scale, (path, n)
+
+
+def test_auto_falls_back_when_an_embedded_solver_fails(fmu):
+    """cs_max_steps = 5 (per communication step of 1 s) makes the embedded solvers fail;
+    auto then uses Model Exchange."""
+    with FMURunner(fmu, path="auto") as r:
+        res = r.simulate({"cs_max_steps": 5}, outputs=["J"], relative_tolerance=1e-8,
+                         output_interval=1.0)
+        assert r.last_path == "me" and res["J"][-1] > 0
+    with FMURunner(fmu, path="cs-dopri") as r, pytest.raises(SimulationError, match="cs_max_steps"):
+        r.simulate({"cs_max_steps": 5}, outputs=["J"], relative_tolerance=1e-8, output_interval=1.0)
+
+
+def test_unknown_path_is_an_error(fmu):
+    with pytest.raises(ValueError, match="path 'fast' is unknown"):
+        FMURunner(fmu, path="fast")
