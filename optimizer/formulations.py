@@ -19,25 +19,28 @@ from .problem import DesignProblem, ProblemError
 BETA = "beta"
 
 
-def _with_design_vars(problem, design_vars, bounds=None):
+def _with_design_vars(problem, design_vars, bounds=None, log=()):
     bounds = bounds or {}
     for n in design_vars:
         lo, hi = bounds.get(n, (None, None))
-        problem.add_design_var(n, lo, hi)
+        problem.add_design_var(n, lo, hi, log=n in log)
     return problem
 
 
-def tracking_problem(fmu, design_vars, *, cost="J", bounds=None, **settings):
-    """P-opt: minimise cost(tf) over the design variables."""
-    p = DesignProblem(fmu, name="popt", **settings)
-    _with_design_vars(p, design_vars, bounds)
+def tracking_problem(fmu, design_vars, *, cost="J", bounds=None, log=(), name="popt",
+                     **settings):
+    """P-opt: minimise cost(tf) over the design variables (`log`: those optimised
+    in log scale)."""
+    p = DesignProblem(fmu, name=name, **settings)
+    _with_design_vars(p, design_vars, bounds, log)
     p.add_objective(cost, FinalValue(cost))
     return p
 
 
-def _min_max(name, fmu, design_vars, signals, *, cost, cost_limit, beta_ref, bounds, settings):
+def _min_max(name, fmu, design_vars, signals, *, cost, cost_limit, beta_ref, bounds, settings,
+             log=()):
     p = DesignProblem(fmu, name=name, **settings)
-    _with_design_vars(p, design_vars, bounds)
+    _with_design_vars(p, design_vars, bounds, log)
     p.add_auxiliary_var(BETA, 0.0, np.inf, ref=beta_ref, ref0=0.0)
     p.add_objective(BETA, Linear({BETA: 1.0}), ref=beta_ref)
     for label, signal, absolute in signals:
@@ -49,12 +52,12 @@ def _min_max(name, fmu, design_vars, signals, *, cost, cost_limit, beta_ref, bou
 
 
 def sensitivity_problem(fmu, design_vars, signals, *, cost="J", cost_limit, beta_ref=1.0,
-                        bounds=None, **settings):
+                        bounds=None, log=(), name="sopt", **settings):
     """S-opt: minimise beta s.t. |d(v)/d(p)(t_k)| <= beta for (v, p) in signals,
     cost <= cost_limit.  Start with beta at the largest signal (feasible)."""
     sig = [(f"|d({v})/d({w})| <= beta", SensitivitySamples(v, w), True) for v, w in signals]
-    return _min_max("sopt", fmu, design_vars, sig, cost=cost, cost_limit=cost_limit,
-                    beta_ref=beta_ref, bounds=bounds, settings=settings)
+    return _min_max(name, fmu, design_vars, sig, cost=cost, cost_limit=cost_limit,
+                    beta_ref=beta_ref, bounds=bounds, settings=settings, log=log)
 
 
 def variability_problem(fmu, design_vars, integrand, variations, *, cost="J", cost_limit,
@@ -66,33 +69,98 @@ def variability_problem(fmu, design_vars, integrand, variations, *, cost="J", co
 
 
 def tolerance_problem(fmu, nominal, toleranced, *, cost="J", nominal_cost, change=0.002,
-                      max_fraction=0.25, **settings):
-    """T-opt: design variables `lower_<p>` in [-max_fraction |b_p|, 0] and
-    `upper_<p>` in [0, max_fraction |b_p|] around the nominal design; maximise
-    sum(upper - lower) s.t. |cost(b_p + offset) - nominal_cost| <= change *
-    nominal_cost at each end (one simulation per end; exact gradients from
-    d(cost)/d(p) there).  Other parameters stay at `nominal`."""
+                      max_fraction=0.25, spans=None, corners=False, points=(), objective="sum",
+                      **settings):
+    """T-opt: design variables `lower_<p>` in [-span_p, 0] and `upper_<p>` in
+    [0, span_p] around the nominal design (span_p = spans[p], default
+    max_fraction |b_p|); maximise sum(upper - lower) s.t. |cost(b_p + offset) -
+    nominal_cost| <= change * nominal_cost at each end (one simulation per end;
+    exact gradients from d(cost)/d(p) there).  With `corners` (several
+    toleranced variables) also at every corner of the box of bands, where all
+    of them are off nominal at once, and at each of `points`: fractions
+    (a_p in [0, 1] per toleranced variable, in order) of the box, i.e. b_p +
+    (1 - a_p) lower_p + a_p upper_p (interior points where sampling found the
+    cost non-monotone).  Other parameters stay at `nominal`.
+
+    objective: "sum" maximises sum(upper - lower); "log" maximises
+    sum(log(upper - lower)), the log-volume of the box, which widens every band
+    rather than trading one away for another (offsets then stay at least
+    1e-6 span away from 0)."""
+    if objective not in ("sum", "log"):
+        raise ProblemError(f"tolerance objective must be 'sum' or 'log', not {objective!r}")
+    import itertools
     for t in toleranced:
         if t not in nominal:
             raise ProblemError(f"toleranced variable {t!r} is not in the nominal design "
                                f"({', '.join(nominal)})")
+    spans = dict(spans or {})
     p = DesignProblem(fmu, name="topt", **settings)
     coeff = {}
+    total = 0.0
     for t in toleranced:
-        span = max_fraction * abs(nominal[t]) or max_fraction
-        p.add_auxiliary_var(f"lower_{t}", -span, 0.0, ref0=0.0, ref=-span)
-        p.add_auxiliary_var(f"upper_{t}", 0.0, span, ref0=0.0, ref=span)
+        span = float(spans.get(t, max_fraction * abs(nominal[t]) or max_fraction))
+        if not span > 0:
+            raise ProblemError(f"tolerance span of {t!r} must be positive, got {span:g}")
+        total += span
+        inner = 1e-6 * span if objective == "log" else 0.0
+        p.add_auxiliary_var(f"lower_{t}", -span, -inner, ref0=0.0, ref=-span)
+        p.add_auxiliary_var(f"upper_{t}", inner, span, ref0=0.0, ref=span)
         coeff[f"upper_{t}"], coeff[f"lower_{t}"] = -1.0, 1.0
-    p.add_objective("-band", Linear(coeff), ref=sum(max_fraction * abs(nominal[t]) or 1.0
-                                                    for t in toleranced))
+    if objective == "log":
+        p.add_objective("-log(band volume)", LogBands(toleranced), ref=1.0)
+    else:
+        p.add_objective("-band", Linear(coeff), ref=total)
     band = change * abs(nominal_cost)
+
+    def limit(case, label):
+        p.add_constraint(f"|{cost}({label}) - {cost}_nom|", FinalValue(cost, case=case),
+                         lower=nominal_cost - band, upper=nominal_cost + band, ref=band)
+
     for t in toleranced:
         for end in ("lower", "upper"):
             case = f"{end}_{t}"
             p.add_case(case, base=dict(nominal), terms={t: {case: 1.0}})
-            p.add_constraint(f"|{cost}({t} {end}) - {cost}_nom|", FinalValue(cost, case=case),
-                             lower=nominal_cost - band, upper=nominal_cost + band, ref=band)
+            limit(case, f"{t} {end}")
+    if corners and len(toleranced) > 1:
+        for ends in itertools.product(("lower", "upper"), repeat=len(toleranced)):
+            offsets = [f"{e}_{t}" for e, t in zip(ends, toleranced)]
+            case = "corner_" + "_".join(offsets)
+            p.add_case(case, base=dict(nominal),
+                       terms={t: {o: 1.0} for t, o in zip(toleranced, offsets)})
+            limit(case, ", ".join(f"{t} {e}" for e, t in zip(ends, toleranced)))
+    for k, point in enumerate(points):
+        if len(point) != len(toleranced) or not all(0.0 <= a <= 1.0 for a in point):
+            raise ProblemError(f"tolerance point {point!r}: one fraction in [0, 1] per "
+                               f"toleranced variable ({', '.join(toleranced)})")
+        case = f"point_{k}"
+        p.add_case(case, base=dict(nominal),
+                   terms={t: {f"lower_{t}": 1.0 - a, f"upper_{t}": a}
+                          for t, a in zip(toleranced, point)})
+        limit(case, ", ".join(f"{t} at {a:.3f} of the band" for t, a in zip(toleranced, point)))
     return p
+
+
+class LogBands(Linear):
+    """-sum_p log(upper_p - lower_p), of the design vector only; exact gradient."""
+    case = None
+
+    def __init__(self, toleranced):
+        self.toleranced = list(toleranced)
+
+    def value(self, traj, x):
+        return np.array([-sum(np.log(x[f"upper_{t}"] - x[f"lower_{t}"])
+                              for t in self.toleranced)])
+
+    def x_jacobian(self, x, names, m):
+        jac = np.zeros((1, len(names)))
+        for t in self.toleranced:
+            w = 1.0 / (x[f"upper_{t}"] - x[f"lower_{t}"])
+            jac[0, names.index(f"upper_{t}")] = -w
+            jac[0, names.index(f"lower_{t}")] = w
+        return jac
+
+    def describe(self):
+        return "-sum log(upper - lower)"
 
 
 def tolerance_start(nominal, toleranced, fraction=1e-4):

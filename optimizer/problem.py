@@ -14,8 +14,15 @@ function of the design vector (`add_case`).  The default case "nominal" sets
 every parameter design variable to its value.
 
 The optimiser works in scaled variables z = (x - ref0) / (ref - ref0)
-(default ref0, ref = the bounds), objectives divided by `ref` (default: the
-objective's value at the start) and constraints by their `ref`.
+(default ref0, ref = the bounds), or z = log(x / ref0) / log(ref / ref0) for
+variables declared with `log=True` (positive quantities spanning decades,
+such as controller gains), objectives divided by `ref` (default: the
+objective's value at the start) and constraints by their `ref`.  Gradients in
+z follow by the chain rule, dx/dz = span or x log(ref / ref0) (`dxdz`).
+
+Screens (`add_screen`) are cheap tests of the design alone (e.g. a frozen-
+loop stability test of controller gains): a design that fails one is a bad
+point (`ScreenedDesign`, a `SimulationError`) and is never simulated.
 
 Gradients: responses with an exact gradient use the FMU's sensitivity outputs
 and the chain rule through the case's affine map.  Responses built from
@@ -41,6 +48,10 @@ class ProblemError(ValueError):
     """A design problem is declared wrongly (the message names what and why)."""
 
 
+class ScreenedDesign(SimulationError):
+    """A design refused by a screen before any simulation (a bad point)."""
+
+
 @dataclass
 class DesignVariable:
     name: str
@@ -49,16 +60,29 @@ class DesignVariable:
     ref0: float
     ref: float
     parameter: bool            # True: an FMU parameter of the same name
+    log: bool = False          # z = log(x / ref0) / log(ref / ref0)
 
     @property
     def span(self):
         return self.ref - self.ref0
 
+    @property
+    def log_span(self):
+        return math.log(self.ref / self.ref0)
+
     def scale(self, x):
+        if self.log:
+            return math.log(x / self.ref0) / self.log_span if x > 0 else -math.inf
         return (x - self.ref0) / self.span
 
     def unscale(self, z):
+        if self.log:
+            return self.ref0 * math.exp(z * self.log_span)
         return self.ref0 + z * self.span
+
+    def dx_dz(self, x):
+        """Derivative of the physical value in the scaled variable at x."""
+        return x * self.log_span if self.log else self.span
 
 
 @dataclass
@@ -131,6 +155,9 @@ class DesignProblem:
         self.cases: dict[str, Case] = {}
         self.objective: Objective | None = None
         self.constraints: list[Constraint] = []
+        self.screens: list = []
+        self.screened = 0           # designs refused by a screen (never simulated)
+        self._last_screened = None
         self.evaluator: Evaluator | None = None
         self._point: Point | None = None
 
@@ -139,8 +166,10 @@ class DesignProblem:
         if name in self.names:
             raise ProblemError(f"design variable {name!r} is declared twice")
 
-    def add_design_var(self, name, lower=None, upper=None, *, ref=None, ref0=None):
-        """An FMU parameter to optimise.  Bounds default to the FMU's min/max."""
+    def add_design_var(self, name, lower=None, upper=None, *, ref=None, ref0=None, log=False):
+        """An FMU parameter to optimise.  Bounds default to the FMU's min/max.
+
+        log: optimise log(x) (x > 0 on its bounds; z = log(x/ref0)/log(ref/ref0))."""
         self._check_new_name(name)
         params = self.runner.parameters
         if name not in params:
@@ -157,7 +186,20 @@ class DesignProblem:
             raise ProblemError(f"bounds [{lower:g}, {upper:g}] of {name!r} leave the FMU's "
                                f"range [{fmin:g}, {fmax:g}]")
         nominal = float(v.nominal) if v.nominal is not None else None
-        self.variables.append(self._variable(name, lower, upper, ref, ref0, nominal, True))
+        var = self._variable(name, lower, upper, ref, ref0, nominal, True)
+        if log:
+            if not (lower > 0 and var.ref0 > 0 and var.ref > 0 and math.isfinite(upper)):
+                raise ProblemError(f"log-scaled {name!r} needs finite positive bounds and "
+                                   f"references, got [{lower:g}, {upper:g}]")
+            var.log = True
+        self.variables.append(var)
+        return self
+
+    def add_screen(self, name, test):
+        """A cheap test of the design alone: `test({name: value})` returns None (or
+        an empty string) to accept, else the reason for refusing the design, which
+        then is a bad point (`ScreenedDesign`) and is not simulated."""
+        self.screens.append((name, test))
         return self
 
     def add_auxiliary_var(self, name, lower=-math.inf, upper=math.inf, *, ref=None, ref0=None):
@@ -293,6 +335,10 @@ class DesignProblem:
     def spans(self):
         return np.array([v.span for v in self.variables])
 
+    def dxdz(self, x):
+        """d(x)/d(z) per variable at x: the span, or x log(ref/ref0) if log-scaled."""
+        return np.array([v.dx_dz(float(xi)) for v, xi in zip(self.variables, x)])
+
     def case_matrix(self, case):
         """d(parameters)/d(x) of a case: (len(case.varied), n)."""
         A = np.zeros((len(case.varied), len(self.variables)))
@@ -310,6 +356,14 @@ class DesignProblem:
         if self._point is not None and np.array_equal(self._point.x, x):
             return self._point
         xd = self.as_dict(x)
+        for sname, test in self.screens:
+            reason = test(xd)
+            if reason:
+                if self._last_screened is None or not np.array_equal(self._last_screened, x):
+                    self.screened += 1
+                    self._last_screened = x.copy()
+                raise ScreenedDesign(f"{self.name}: design refused by the {sname} screen "
+                                     f"({reason})")
         trajs = {}
         for name, r in self.responses:
             if r.case is not None and r.case not in trajs:
@@ -349,10 +403,11 @@ class DesignProblem:
         that parameter.  Perturbed simulations are cached and counted too."""
         params = case.parameters(xd)
         jp = np.zeros((m, len(case.varied)))
+        local = np.abs(self.dxdz([xd[n] for n in self.names]))
         for i, p in enumerate(case.varied):
             if not A[i].any():
                 continue
-            h = self.fd_step * float(np.max(np.abs(A[i]) * np.abs(self.spans)))
+            h = self.fd_step * float(np.max(np.abs(A[i]) * local))
             vals = []
             for sign in (1.0, -1.0):
                 trial = dict(params)
@@ -383,7 +438,7 @@ class DesignProblem:
 
     def constraint_jacobian_rows(self, x):
         out = []
-        spans = self.spans
+        spans = self.dxdz(x)
         for c in self.constraints:
             j = self.jacobian(x, c.name) * spans / c.ref
             if c.upper is not None:
@@ -418,4 +473,5 @@ class DesignProblem:
         self.runner.close()
 
 
-__all__ = ["DesignProblem", "DesignVariable", "ProblemError", "SimulationError"]
+__all__ = ["DesignProblem", "DesignVariable", "ProblemError", "ScreenedDesign",
+           "SimulationError"]

@@ -20,7 +20,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 from scipy import optimize
 
-from .problem import DesignProblem, ProblemError
+from .problem import DesignProblem, ProblemError, ScreenedDesign
 from .runner import SimulationError
 
 METHODS = ("SLSQP", "trust-constr")
@@ -33,6 +33,7 @@ class Iteration:
     violation: float          # largest scaled constraint violation
     elapsed_s: float
     simulations: int
+    note: str = ""            # e.g. why the reported point is bad
 
 
 @dataclass
@@ -128,7 +129,8 @@ class _Scaled:
             return self._fd(z, self.f)
         x = self.p.unscale(np.asarray(z, dtype=float))
         try:
-            self._gf_good = self.p.jacobian(x, self.p.objective.name)[0] * self.spans / self.fref
+            self._gf_good = (self.p.jacobian(x, self.p.objective.name)[0] * self.p.dxdz(x)
+                             / self.fref)
         except SimulationError:
             # a gradient asked at a bad point: the last good one (the next trial decides)
             return self._gf_good if self._gf_good is not None else np.zeros(len(self.spans))
@@ -185,13 +187,18 @@ def solve(problem: DesignProblem, start, *, method="SLSQP", gradients="exact",
 
     def record(zk):
         x = problem.unscale(np.asarray(zk, dtype=float))
+        note = ""
         try:
             point = problem.evaluate(x)
             f, viol = float(point.values[problem.objective.name][0]), problem.violation(point)
-        except SimulationError:
+        except SimulationError as exc:
+            # SLSQP reports the trial point of its next line search: a bad one is
+            # refused there and the step shortened
             f, viol = math.nan, math.inf
+            note = "bad trial point (screened)" if isinstance(exc, ScreenedDesign) \
+                else "bad trial point (simulation failed)"
         it = Iteration(len(history) + 1, f, viol, time.perf_counter() - t0,
-                       problem.simulations - sims0)
+                       problem.simulations - sims0, note)
         history.append(it)
         if progress is not None:
             progress(it)
@@ -259,7 +266,7 @@ def kkt(problem: DesignProblem, x, start=None, *, active_tol=1e-6) -> KKTReport:
     (scaled c <= active_tol) enter the stationarity condition
     grad f = sum lambda_i grad c_i with lambda_i >= 0 (found by NNLS)."""
     x = np.asarray(x, dtype=float)
-    spans = problem.spans
+    spans = problem.dxdz(x)
     fref = problem.objective_ref(start if start is not None else x)
     g = problem.jacobian(x, problem.objective.name)[0] * spans / fref
     z = problem.scale(x)
@@ -303,7 +310,8 @@ def kkt(problem: DesignProblem, x, start=None, *, active_tol=1e-6) -> KKTReport:
         multipliers[n] = multipliers.get(n, 0.0) + float(l)
     g0 = g
     if start is not None:
-        g0 = problem.jacobian(np.asarray(start, float), problem.objective.name)[0] * spans / fref
+        xs = np.asarray(start, float)
+        g0 = problem.jacobian(xs, problem.objective.name)[0] * problem.dxdz(xs) / fref
     gn = float(np.max(np.abs(g0)))
     res = float(np.max(np.abs(r)))
     return KKTReport(res, gn, res / gn if gn else res, list(dict.fromkeys(names)),
@@ -323,7 +331,7 @@ def reference_jacobian(problem, x, name, step=1e-3):
     scaled variables: (4 D(h/2) - D(h)) / 3, error O(h^4).  Physical units."""
     x = np.asarray(x, dtype=float)
     z = problem.scale(x)
-    spans = problem.spans
+    spans = problem.dxdz(x)
 
     def d(h):
         cols = []
