@@ -5,7 +5,8 @@ Subcommands:
              print a summary, write trajectories (CSV), a summary (JSON) and
              a plot (PNG)
   study      run a thesis study chain (double-slider: P-opt, V-opt, S-opt,
-             T-opt with sampling), write results.json, CSV and PNG
+             T-opt with sampling; loader: P-opt, P-opt int, S-opt int, T-opt
+             with sampling), write results.json, CSV and PNG
 """
 from __future__ import annotations
 
@@ -23,6 +24,7 @@ EPILOG = textwrap.dedent("""\
       codesign simulate double_slider --variant lagrange-pd --output-dir results
       codesign simulate build/double_slider_lagrange_pd.fmu --set L=1.2 --set Kp=200
       codesign study double-slider --output-dir results/study
+      codesign study loader --output-dir results/loader
     """)
 
 STUDY_EPILOG = textwrap.dedent("""\
@@ -42,10 +44,27 @@ STUDY_EPILOG = textwrap.dedent("""\
     Writes DIR/results.json (entries popt, vopt, sopt, topt), DIR/trajectories_*.csv,
     DIR/{popt,vopt,sopt,topt,comparison}.png, and prints Tables 5.1/5.2.
 
+    The loader chain (thesis chapter 6, model spec shared/models/loader.md),
+    on the minimal-coordinate FMU by default (--variant nominal: maximal):
+      1. P-opt      minimise J over the gains a1, a2, c1, c2 (pin A at nominal)
+      2. P-opt int  minimise J over the gains and the pin (x_A, y_A), from P-opt
+      3. S-opt int  minimise max_t max(|d(th7)/d(x_A)|, |d(th7)/d(y_A)|),
+                    subject to J <= 1.05 J_popt_int
+      4. T-opt      widest box of pin tolerances around the S-opt design with
+                    |J - J_nom| <= 0.2 % J_nom at its ends, corners and edge
+                    midpoints; N samples (corners included) confirm it, and a
+                    failing sample becomes a constraint for a re-solve
+    The gains are optimised in log scale; a gain trial whose frozen loop
+    s^4 + a2 s^3 + a1 s^2 + k c2 s + k c1 (k = 4.6e-4) is unstable is a bad
+    point and is not simulated.  Writes results.json (popt, popt_int, sopt_int,
+    topt), trajectories_*.csv, one PNG per design, comparison.png and
+    tables.txt, and prints Tables 6.2/6.3.
+
     examples:
       codesign study double-slider --output-dir results/study
       codesign study double-slider --method trust-constr --quiet --output-dir out
       codesign study double-slider --scheduler tcp://127.0.0.1:8786 --output-dir out
+      codesign study loader --output-dir results/loader
     """)
 
 
@@ -151,7 +170,9 @@ def _plot(res, path):
     return path
 
 
-STUDIES = ("double-slider",)
+STUDIES = ("double-slider", "loader")
+DEFAULT_VARIANTS = {"double-slider": "lagrange-pd", "loader": "minimal"}
+DEFAULT_TOLERANCES = {"double-slider": 1e-10, "loader": 1e-8}
 
 
 def study_command(args):
@@ -162,11 +183,12 @@ def study_command(args):
         raise ValueError(f"--samples must be at least 2 (both band ends), got {args.samples}")
     if args.workers is not None and args.workers < 1:
         raise ValueError(f"--workers must be at least 1, got {args.workers}")
+    if args.max_iterations is not None and (args.max_iterations < 1 or args.name != "loader"):
+        raise ValueError("--max-iterations must be at least 1 and applies to the loader study")
     if args.fmu and not Path(args.fmu).is_file():
         raise FileNotFoundError(f"--fmu {args.fmu} does not exist")
-    cfg = DoubleSliderStudy(variant=args.variant, method=args.method, samples=args.samples,
-                            workers=args.workers, scheduler=args.scheduler,
-                            relative_tolerance=args.tolerance)
+    variant = args.variant or DEFAULT_VARIANTS[args.name]
+    tolerance = args.tolerance or DEFAULT_TOLERANCES[args.name]
     quiet = args.quiet
 
     def log(msg):
@@ -174,11 +196,25 @@ def study_command(args):
             print(msg, flush=True)
 
     def progress(stage, it):
-        log(f"  {stage:5s} iter {it.iteration:3d}  objective {it.objective: .6e}  "
-            f"violation {it.violation:.1e}  sims {it.simulations:4d}  {it.elapsed_s:6.2f} s")
+        log(f"  {stage:8s} iter {it.iteration:3d}  objective {it.objective: .6e}  "
+            f"violation {it.violation:.1e}  sims {it.simulations:4d}  {it.elapsed_s:6.2f} s"
+            + (f"  {it.note}" if it.note else ""))
 
-    results, wall, pngs = run_double_slider_study(
-        args.output_dir, fmu=args.fmu, cfg=cfg, progress=None if quiet else progress, log=log)
+    if args.name == "loader":
+        from .loader_study import LoaderStudy, format_tables, run_loader_study
+        cfg = LoaderStudy(variant=variant, method=args.method, samples=args.samples,
+                          workers=args.workers, scheduler=args.scheduler,
+                          relative_tolerance=tolerance)
+        if args.max_iterations is not None:
+            cfg.maxiter = args.max_iterations
+        run = run_loader_study
+    else:
+        cfg = DoubleSliderStudy(variant=variant, method=args.method, samples=args.samples,
+                                workers=args.workers, scheduler=args.scheduler,
+                                relative_tolerance=tolerance)
+        run = run_double_slider_study
+    results, wall, pngs = run(args.output_dir, fmu=args.fmu, cfg=cfg,
+                              progress=None if quiet else progress, log=log)
     log("")
     log(format_tables(results))
     log(f"\nstudy wall time {wall:.1f} s; wrote {Path(args.output_dir) / 'results.json'}, "
@@ -205,14 +241,15 @@ def main(argv=None):
                      help="relative tolerance of CVode (default: the FMU's)")
     sim.add_argument("--output-dir", default="results", metavar="DIR")
     sim.add_argument("--no-plot", action="store_true", help="skip the PNG")
-    st = sub.add_parser("study", help="run a thesis study chain (double-slider)",
+    st = sub.add_parser("study", help="run a thesis study chain (double-slider, loader)",
                         description="Run a chained design study and write results.json, "
                         "trajectory CSVs and PNG plots.", epilog=STUDY_EPILOG,
                         formatter_class=argparse.RawDescriptionHelpFormatter)
     st.add_argument("name", metavar="STUDY", help="study to run: " + ", ".join(STUDIES))
     st.add_argument("--output-dir", default="results/study", metavar="DIR")
-    st.add_argument("--variant", default="lagrange-pd",
-                    help="double slider variant to generate (default lagrange-pd)")
+    st.add_argument("--variant", default=None,
+                    help="model variant to generate (default: lagrange-pd for the double "
+                         "slider, minimal for the loader)")
     st.add_argument("--fmu", help="use this .fmu instead of generating one")
     st.add_argument("--method", default="SLSQP", choices=["SLSQP", "trust-constr"],
                     help="scipy solver (default SLSQP)")
@@ -222,8 +259,11 @@ def main(argv=None):
                     help="processes of the local pool for sampling (default: all cores)")
     st.add_argument("--scheduler", metavar="ADDRESS",
                     help="Dask scheduler address (tcp://host:port) for sampling")
-    st.add_argument("--tolerance", type=float, default=1e-10,
-                    help="relative tolerance of CVode (default 1e-10)")
+    st.add_argument("--tolerance", type=float, default=None,
+                    help="relative tolerance of CVode (default 1e-10 for the double "
+                         "slider, 1e-8 for the loader)")
+    st.add_argument("--max-iterations", type=int, default=None, metavar="N",
+                    help="loader: iterations per solve (default 100; fewer for a quick run)")
     st.add_argument("--quiet", action="store_true", help="print nothing but errors")
     args = parser.parse_args(argv)
     if args.command is None:

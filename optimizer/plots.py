@@ -1,4 +1,5 @@
-"""Figures of the chapter 5 study (thesis Figs. 5.2-5.21), imported lazily.
+"""Figures of the chapter 5 study (thesis Figs. 5.2-5.21) and of the chapter 6
+loader study (Figs. 6.3-6.20, `plot_loader_study`), imported lazily.
 
 Per design (popt, vopt, sopt, topt) one PNG with: slider position, slider
 velocity vs desired, theta_L and dtheta_L, the variability band of the
@@ -91,4 +92,76 @@ def plot_study(out, trajs, ends, results, cfg, variations):
             extra = dict(ends=ends, tolerances=tol)
         pngs.append(_design_figure(out / f"{label}.png", label, tr, cfg, variations, **extra))
     pngs.append(_comparison(out / "comparison.png", trajs, cfg))
+    return pngs
+
+
+# ---- chapter 6: the construction loader (thesis Figs. 6.3-6.20) ---------------------------
+
+LOADER_TITLES = {"popt": "controller optimisation for bucket levelling (P-opt, Figs. 6.3-6.5)",
+                 "popt_int": "integrated design for bucket levelling (P-opt int, Figs. 6.6-6.10)",
+                 "sopt_int": "sensitivity-optimised integrated design (S-opt int, Figs. 6.11-6.15)",
+                 "topt": "optimal manufacturability (T-opt, Figs. 6.16-6.20)"}
+
+
+def _loader_figure(path, label, tr, cfg, corners=()):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+    t = tr.time
+    v = cfg.signal
+    fig, axes = plt.subplots(3, 2, figsize=(11, 10), constrained_layout=True)
+    fig.suptitle(f"construction loader, {LOADER_TITLES.get(label, label)}")
+    panels = [
+        (axes[0, 0], "th2", "trajectory of the boom (angle th2)", "deg", np.degrees),
+        (axes[0, 1], v, "trajectory of the bucket (angle th7)", "mrad", lambda a: 1e3 * a),
+        (axes[1, 0], sens(v, "x_A"), "sensitivity of the bucket angle to x_A", "rad/m", None),
+        (axes[1, 1], sens(v, "y_A"), "sensitivity of the bucket angle to y_A", "rad/m", None),
+        (axes[2, 0], "u", "control input u (u > 0 pulls the tilt piston in)", "kN",
+         lambda a: 1e-3 * a)]
+    for ax, name, title, unit, conv in panels:
+        conv = conv or (lambda a: a)
+        ax.plot(t, conv(tr[name]), label="nominal" if corners else name)
+        if name not in ("th2",):
+            for off, e in corners:
+                tag = ", ".join(f"{p} {d * 1e3:+.1f} mm" for p, d in off.items())
+                ax.plot(e.time, conv(e[name]), ":", lw=1, label=tag)
+        ax.set(title=title, xlabel="t [s]", ylabel=unit)
+        if corners and name != "th2":
+            ax.legend(fontsize=7)
+    ax = axes[2, 1]
+    ax.plot(tr["x7"], tr["y7"], label="bucket centre of mass")
+    ax.set(title="path of the bucket's centre of mass", xlabel="x [m]", ylabel="y [m]")
+    ax.set_aspect("equal", adjustable="datalim")
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def _loader_comparison(path, trajs, cfg):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    v = cfg.signal
+    fig, axes = plt.subplots(2, 2, figsize=(11, 7), constrained_layout=True)
+    for label in ("popt", "popt_int", "sopt_int"):
+        tr = trajs[label]
+        axes[0, 0].plot(tr.time, 1e3 * tr[v], label=label)
+        axes[0, 1].plot(tr.time, tr[sens(v, "x_A")], label=label)
+        axes[1, 0].plot(tr.time, tr[sens(v, "y_A")], label=label)
+        axes[1, 1].plot(tr.time, 1e-3 * tr["u"], label=label)
+    for ax, title in zip(axes.flat, ("bucket angle th7 [mrad]", sens(v, "x_A") + " [rad/m]",
+                                     sens(v, "y_A") + " [rad/m]", "control input u [kN]")):
+        ax.set(title=title, xlabel="t [s]")
+        ax.legend()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def plot_loader_study(out, trajs, corners, results, cfg):
+    pngs = [_loader_figure(out / f"{label}.png", label, tr, cfg,
+                           corners=corners if label == "topt" else ())
+            for label, tr in trajs.items()]
+    pngs.append(_loader_comparison(out / "comparison.png", trajs, cfg))
     return pngs
