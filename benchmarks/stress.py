@@ -197,7 +197,18 @@ def extreme(fmu_path, parameters, label="double slider", rtol=1e-10):
         ex, es, wall, ref, X = compare_to_reference(fmu_path, parameters, rtol=rtol)
     except SimulationError as exc:
         msg = str(exc)
-        return result(name, bool(msg), "refused: " + msg[:160], message=msg)
+        # refused by the FMU (it says why), or did only fmpy's CVode give up?
+        try:
+            with ScipyFMUIntegrator(fmu_path) as s:
+                stop = float(s.md.defaultExperiment.stopTime)
+                s.simulate(np.linspace(0, stop, 11), parameters, method="DOP853", rtol=1e-10)
+                evaluations = s.evaluations
+        except SimulationError:
+            return result(name, bool(msg), "refused: " + msg.split(" failed (", 1)[-1][:160],
+                          message=msg)
+        return result(name, False, f"fmpy CVode gave up ({msg.split(': ', 1)[-1][:90]}) where "
+                      f"scipy DOP853 simulates it ({evaluations} evaluations)", message=msg,
+                      cvode_only_failure=True)
     ok = np.isfinite(X).all() and ex < 1e-5 and (es is None or es < 1e-4)
     return result(name, ok, f"state err {ex:.1e}, sens err {es:.1e} vs DOP853 1e-12",
                   state_error=ex, sens_error=es)
