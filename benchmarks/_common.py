@@ -28,9 +28,21 @@ if str(ROOT) not in sys.path:
 
 
 # ---- FMU cache ----------------------------------------------------------------
-def _generator_mtime():
+def _generator_files():
     files = list((ROOT / "generator").rglob("*.py")) + list((ROOT / "generator" / "runtime").glob("*"))
-    return max(f.stat().st_mtime for f in files if f.is_file())
+    return sorted(f for f in files if f.is_file() and "__pycache__" not in f.parts)
+
+
+def _generator_mtime():
+    return max(f.stat().st_mtime for f in _generator_files())
+
+
+def _generator_hash():
+    import hashlib
+    h = hashlib.sha256()
+    for f in _generator_files():
+        h.update(f.relative_to(ROOT).as_posix().encode() + b"\0" + f.read_bytes() + b"\0")
+    return h.hexdigest()[:16]
 
 
 @dataclass
@@ -44,7 +56,9 @@ class CachedFMU:
 def cached_fmu(model_file, variant, sensitivities="all", cache_dir="build/benchmarks",
                log=None):
     """The FMU of (model file, variant, sensitivities) in `cache_dir`, generated
-    only if it is missing or older than the model file or any generator source."""
+    only if it is missing, older than the model file or any generator source, or
+    was built from other generator sources (content hash: a work tree edited
+    while the FMU was built does not leave a stale FMU looking fresh)."""
     from generator.build import generate_fmu
     from generator.loading import load_model
     model_file = Path(model_file)
@@ -57,9 +71,11 @@ def cached_fmu(model_file, variant, sensitivities="all", cache_dir="build/benchm
     key = f"{model_file.name}|{variant}|{sensitivities}"
     entry = manifest.get(key)
     newest_source = max(model_file.stat().st_mtime, _generator_mtime())
+    source_hash = _generator_hash()
     if entry:
         path = cache_dir / entry["file"]
-        if path.exists() and path.stat().st_mtime > newest_source:
+        if (path.exists() and path.stat().st_mtime > newest_source
+                and entry.get("generator_hash") == source_hash):
             return CachedFMU(path, entry["n_states"], False, 0.0)
     if log:
         log(f"generating {model_file.name} {variant} (sensitivities {sensitivities}) ...")
@@ -68,7 +84,10 @@ def cached_fmu(model_file, variant, sensitivities="all", cache_dir="build/benchm
                          output_dir=cache_dir)
     seconds = time.perf_counter() - t0
     manifest = json.loads(manifest_path.read_text()) if manifest_path.exists() else {}
-    manifest[key] = {"file": built.path.name, "n_states": built.n_states}
+    if _generator_hash() != source_hash:    # edited while generating: do not trust it
+        source_hash = "changed-during-generation"
+    manifest[key] = {"file": built.path.name, "n_states": built.n_states,
+                     "generator_hash": source_hash}
     manifest_path.write_text(json.dumps(manifest, indent=1))
     return CachedFMU(built.path, built.n_states, True, seconds)
 
