@@ -1,0 +1,193 @@
+"""The chapter 6 chain (construction loader) through the command line, run once
+per session with fewer iterations per solve; its claims are checked against
+independent simulations of the written designs.  Plus the robustness pieces
+(log-scaled gains, the frozen-loop screen) and the benchmark's smoke run."""
+import csv
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from conftest import ROOT
+from optimizer import FMURunner
+from optimizer import formulations as F
+from optimizer.loader_study import (FrozenLoopMargin, FrozenLoopScreen, GAINS, add_stability,
+                                    frozen_loop_margins, frozen_loop_poles, frozen_loop_stable)
+from optimizer.problem import ScreenedDesign, SimulationError
+from optimizer.solve import check_gradients, solve
+
+LOADER = ROOT / "fmus" / "loader.py"
+ENTRY_KEYS = {"design", "cost", "constraints", "simulations", "wall_s"}
+NOMINAL_GAINS = dict(a1=7.4e4, a2=410.0, c1=5.1e11, c2=1.4e10)
+THESIS_GAINS = dict(a1=31011.33, a2=1008.88, c1=3.59432e11, c2=5.19268e10)
+
+
+def run(*args, timeout=600):
+    return subprocess.run([sys.executable, "-m", "optimizer.cli", *args], capture_output=True,
+                          text=True, cwd=ROOT, timeout=timeout)
+
+
+@pytest.fixture(scope="session")
+def loader_fmu(build_fmu):
+    return build_fmu(LOADER, "minimal", "all").path
+
+
+@pytest.fixture(scope="session")
+def study(loader_fmu, tmp_path_factory):
+    out = tmp_path_factory.mktemp("loader_study")
+    proc = run("study", "loader", "--fmu", str(loader_fmu), "--output-dir", str(out),
+               "--workers", "2", "--max-iterations", "12", "--samples", "16")
+    assert proc.returncode == 0, proc.stderr
+    return out, json.loads((out / "results.json").read_text()), proc.stdout
+
+
+def _simulate(fmu, design, outputs):
+    with FMURunner(fmu) as r:
+        return r.simulate(design, outputs, relative_tolerance=1e-9, output_interval=0.01)
+
+
+# ---- robustness pieces (no study) ---------------------------------------------------------
+
+def test_frozen_loop_screen_matches_the_poles():
+    for gains, stable in ((NOMINAL_GAINS, True), (THESIS_GAINS, True),
+                          (dict(a1=1e4, a2=100.0, c1=2e12, c2=1e11), False),
+                          (dict(a1=1e4, a2=2000.0, c1=2e12, c2=2e9), False)):
+        g = [gains[n] for n in GAINS]
+        assert frozen_loop_stable(*g) is stable
+        assert bool(np.max(np.real(frozen_loop_poles(*g))) < 0) is stable
+    m1, m2 = frozen_loop_margins(*(THESIS_GAINS[n] for n in GAINS))
+    assert 0 < m2 < 0.1 < m1            # the thesis gains: stable, lightly damped
+
+
+def test_log_scaled_gains_and_the_screen(loader_fmu):
+    """Gains in log scale: exact gradient by the chain rule (vs FD); an unstable gain
+    trial is a bad point that is never simulated."""
+    p = F.tracking_problem(loader_fmu, list(GAINS), log=GAINS, relative_tolerance=1e-10,
+                           output_interval=0.03)
+    add_stability(p, NOMINAL_GAINS)
+    p.setup()
+    assert all(v.log for v in p.variables)
+    z = p.scale(p.vector(NOMINAL_GAINS))
+    assert np.allclose(p.unscale(z), p.vector(NOMINAL_GAINS), rtol=1e-14)
+    checks = {c.name: c.relative_error for c in check_gradients(p, p.vector(NOMINAL_GAINS))}
+    assert checks["J"] < 1e-5, checks
+    assert max(checks[f"frozen-loop margin {i}"] for i in (1, 2)) < 1e-6, checks
+    sims = p.simulations
+    bad = dict(a1=1e4, a2=100.0, c1=2e12, c2=1e11)
+    with pytest.raises(ScreenedDesign, match="frozen loop"):
+        p.evaluate(p.vector(bad))
+    assert p.simulations == sims and p.screened == 1
+    assert FrozenLoopScreen({})(bad) and FrozenLoopScreen({})(NOMINAL_GAINS) is None
+    with pytest.raises(ValueError):
+        FrozenLoopMargin(3, {})
+
+
+def test_unstable_start_of_a_solve_is_refused(loader_fmu):
+    p = F.tracking_problem(loader_fmu, list(GAINS), log=GAINS, output_interval=0.03)
+    add_stability(p, NOMINAL_GAINS)
+    with pytest.raises(SimulationError, match="does not simulate.*unstable frozen loop"):
+        solve(p, dict(a1=1e4, a2=100.0, c1=2e12, c2=1e11), maxiter=2)
+
+
+def test_controller_state_nominals_fit_their_scale(loader_fmu):
+    with FMURunner(loader_fmu) as r:
+        nom = {n: float(r.variables[n].nominal) for n in ("xc1", "xc2")}
+    # 1e4 N of holding force over the nominal gains: rtol x nominal is a force error
+    # of rtol x 1e4 N (1e-6 N at rtol 1e-10, the spec's suggestion)
+    assert nom["xc1"] == pytest.approx(1e4 / 5.1e11)
+    assert nom["xc2"] == pytest.approx(1e4 / 1.4e10)
+
+
+# ---- the study ------------------------------------------------------------------------------
+
+def test_results_layout(study):
+    out, res, stdout = study
+    assert set(res) == {"popt", "popt_int", "sopt_int", "topt"}
+    for key, entry in res.items():
+        assert ENTRY_KEYS <= set(entry), key
+        assert entry["simulations"] > 0 and entry["wall_s"] > 0
+        assert all(isinstance(v, float) for v in entry["constraints"].values())
+    assert set(res["popt"]["design"]) == set(GAINS) | {"x_A", "y_A"}
+    t = res["topt"]
+    assert set(t["tolerances"]) == {"x_A", "y_A"}
+    assert all(len(v) == 2 and v[0] <= 0 <= v[1] for v in t["tolerances"].values())
+    assert t["sampling"]["samples"] == 16
+    assert isinstance(t["sampling"]["largest_relative_cost_change"], float)
+    for name in ("popt", "popt_int", "sopt_int", "topt", "comparison"):
+        assert (out / f"{name}.png").stat().st_size > 20_000
+    for name in ("popt", "popt_int", "sopt_int", "topt"):
+        with open(out / f"trajectories_{name}.csv") as f:
+            header = next(csv.reader(f))
+        assert header[0] == "time" and {"th2", "th7", "u", "d(th7)/d(x_A)",
+                                        "d(th7)/d(y_A)"} <= set(header)
+    assert "Table 6.2" in stdout and "Table 6.3" in stdout and "iter" in stdout
+    assert (out / "tables.txt").read_text().startswith("Table 6.2")
+
+
+def test_integrated_design_beats_controller_only(study, loader_fmu):
+    _, res, _ = study
+    popt, pint = res["popt"], res["popt_int"]
+    assert popt["design"]["x_A"] == 0.4211 and popt["design"]["y_A"] == -0.0288
+    J = {k: float(_simulate(loader_fmu, res[k]["design"], ["J"])["J"][-1])
+         for k in ("popt", "popt_int")}
+    assert J["popt"] < 0.6 * res["popt"]["start_cost"]       # the nominal gains: much worse
+    assert J["popt_int"] < J["popt"] * (1 - 1e-3)            # the pin helps
+    assert pint["cost"] == pytest.approx(J["popt_int"], rel=1e-6)
+    for k in ("popt", "popt_int", "sopt_int"):
+        assert frozen_loop_stable(*(res[k]["design"][n] for n in GAINS))
+
+
+def test_sopt_lowers_the_peak_pin_sensitivity_within_the_cost_bound(study, loader_fmu):
+    _, res, _ = study
+    outs = ["J", "d(th7)/d(x_A)", "d(th7)/d(y_A)"]
+    peak, J = {}, {}
+    for k in ("popt_int", "sopt_int"):
+        tr = _simulate(loader_fmu, res[k]["design"], outs)
+        peak[k] = max(np.max(np.abs(tr[n])) for n in outs[1:])
+        J[k] = tr["J"][-1]
+    assert peak["sopt_int"] < 0.85 * peak["popt_int"]
+    assert J["sopt_int"] <= 1.05 * J["popt_int"] * (1 + 1e-6)
+    assert res["sopt_int"]["max_sensitivity"] == pytest.approx(peak["sopt_int"], rel=1e-4)
+
+
+def test_topt_band_far_beyond_a_millimetre_and_sampling_confirms(study, loader_fmu):
+    _, res, _ = study
+    t = res["topt"]
+    for p, (lo, hi) in t["tolerances"].items():
+        assert hi - lo > 10 * 2e-3, (p, lo, hi)                 # far beyond +-1 mm
+    s = t["sampling"]
+    assert s["largest_relative_cost_change"] <= 0.002 * (1 + 1e-3)
+    # independent check at the four corners
+    d = t["design"]
+    J0 = float(_simulate(loader_fmu, d, ["J"])["J"][-1])
+    (lx, ux), (ly, uy) = t["tolerances"]["x_A"], t["tolerances"]["y_A"]
+    for dx in (lx, ux):
+        for dy in (ly, uy):
+            J = float(_simulate(loader_fmu, {**d, "x_A": d["x_A"] + dx, "y_A": d["y_A"] + dy},
+                                ["J"])["J"][-1])
+            assert abs(J - J0) / J0 <= 0.002 * (1 + 2e-3)
+
+
+def test_cli_refuses_bad_study_options(loader_fmu):
+    proc = run("study", "double-slider", "--max-iterations", "3", "--output-dir", "/tmp/x")
+    assert proc.returncode != 0 and "max-iterations" in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+# ---- benchmark smoke test -------------------------------------------------------------------
+
+def test_loader_benchmark_quick(tmp_path, loader_fmu):
+    proc = subprocess.run([sys.executable, "benchmarks/loader_studies.py", "--quick",
+                           "--output-dir", str(tmp_path), "--minimal-fmu", str(loader_fmu)],
+                          capture_output=True, text=True, cwd=ROOT, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    res = json.loads((tmp_path / "results.json").read_text())
+    sim = {r["form"]: r for r in res["simulation"]}
+    assert set(sim) == {"minimal"}              # --quick: the maximal form is skipped
+    assert sim["minimal"]["states"] == 35 and sim["minimal"]["derivative_calls"] > 100
+    assert sim["minimal"]["time_s"] > 0
+    assert "simulation" in proc.stdout and (tmp_path / "loader_studies.png").exists()
+    assert math.isfinite(res["chain"]["wall_s"])
