@@ -19,6 +19,10 @@ from sympy.printing.c import C99CodePrinter
 from .sensitivity import SensitivitySystem
 
 SINGULAR_PIVOT_TOLERANCE = 1e-14
+# pivots of the unit-diagonal Schur complement of the multibody KKT matrix; below
+# this the constraints are numerically dependent (a singular configuration): the
+# accelerations would be garbage, so the FMU stops with an error that says so
+KKT_SCALED_PIVOT_TOLERANCE = 1e-7   # condition ~1e7; shipped mechanisms stay above 1e-3
 
 
 class _Printer(C99CodePrinter):
@@ -144,7 +148,8 @@ class _SchurSolve:
                 f"    double *Phi = A + {n};         /* Phi_q, {m} x {n} */",
                 f"    double *S = Phi + {m * n};     /* Phi_q M^-1 Phi_q^T */",
                 f"    double *kkt_tmp = S + {m * m};",
-                "    (void)Minv; (void)Phi; (void)S; (void)kkt_tmp;"]
+                f"    double *kkt_scale = kkt_tmp + {m};",
+                "    (void)Minv; (void)Phi; (void)S; (void)kkt_tmp; (void)kkt_scale;"]
 
     def factor_lines(self):
         n, m = self.n, self.m
@@ -157,18 +162,20 @@ class _SchurSolve:
             "            return MODEL_ERROR;",
             "        }",
             "    }",
-            f"    info = dense_lu_factor({m}, S, piv, {SINGULAR_PIVOT_TOLERANCE!r});",
+            f"    info = kkt_schur_factor({m}, S, kkt_scale, piv, {KKT_SCALED_PIVOT_TOLERANCE!r});",
             "    if (info >= 0) {",
-            '        ctx->log_error(ctx->instance, "the KKT matrix is singular at t = %.17g: '
-            'the constraint Jacobian is rank deficient (no pivot for %s); the configuration is '
-            'singular or a parameter makes it degenerate", t, unknown_names[' + str(n) + ' + info]);',
+            '        ctx->log_error(ctx->instance, "the KKT matrix is (nearly) singular at t = %.17g: '
+            'the constraint Jacobian is losing rank (scaled pivot below %g for %s); the mechanism '
+            'is at or near a singular configuration, or a parameter makes it degenerate", t, '
+            f'{KKT_SCALED_PIVOT_TOLERANCE!r}, unknown_names[{n} + info]);',
             "        return MODEL_ERROR;",
             "    }",
             self.solve("z"),
         ]
 
     def solve(self, vector):
-        return (f"    kkt_schur_solve({self.n}, {self.m}, Minv, Phi, S, piv, {vector}, kkt_tmp);")
+        return (f"    kkt_schur_solve({self.n}, {self.m}, Minv, Phi, S, kkt_scale, piv, {vector}, "
+                f"kkt_tmp);")
 
 
 def _linear_solver(base, smap):

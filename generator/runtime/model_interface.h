@@ -99,11 +99,15 @@ int dense_lu_factor(int n, double *A, int *piv, double rel_tol);
  * dense_lu_factor. */
 void dense_lu_solve(int n, const double *LU, const int *piv, double *b);
 
-/* Solve the KKT system [M Phi^T; Phi 0] [a; mu] = r in place, M = diag(1 / Minv)
- * (n), Phi (m x n row-major), with S = Phi M^-1 Phi^T factored by
- * dense_lu_factor (S_lu, piv); tmp holds m doubles. */
+/* KKT systems [M Phi^T; Phi 0] [a; mu] = r of the multibody form, M diagonal:
+ * kkt_schur_factor scales S = Phi M^-1 Phi^T (m x m) to unit diagonal (D, m
+ * doubles) and factors it in place; returns -1, or the row whose scaled pivot
+ * is below scaled_pivot_tol (the constraints are (nearly) dependent here).
+ * kkt_schur_solve then solves in place, M = diag(1 / Minv), Phi m x n
+ * row-major; tmp holds m doubles. */
+int kkt_schur_factor(int m, double *S, double *D, int *piv, double scaled_pivot_tol);
 void kkt_schur_solve(int n, int m, const double *Minv, const double *Phi, const double *S_lu,
-                     const int *piv, double *r, double *tmp);
+                     const double *D, const int *piv, double *r, double *tmp);
 
 /* ---- consistent initialisation of constrained (multibody) models ---- */
 
