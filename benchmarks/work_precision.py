@@ -165,6 +165,8 @@ def run_ours(mech, selection, quick):
                     row.update(failed=str(exc).splitlines()[0][:200])
                     rows.append(row)
                     log(f"  {label} {knob_label} ({selection}): failed: {row['failed']}")
+                    if kind == "euler":
+                        continue      # unstable at this step; a smaller one may work
                     break
                 X = mech.on_grid(res, names) if res.dtype.names else res
                 ex, es = mech.errors(X)
