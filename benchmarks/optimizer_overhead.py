@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import statistics
 import sys
 import tempfile
 import time
@@ -23,6 +22,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+import _common  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
 import fmpy  # noqa: E402
 import numpy as np  # noqa: E402
 
@@ -38,13 +38,8 @@ OUTPUTS = ["J", "d(J)/d(L)", "d(J)/d(k)", "d(J)/d(c)", "d(J)/d(Kp)", "d(J)/d(Kd)
 
 
 def median_time(fn, repeats):
-    fn()
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
+    """Median of `repeats` warm runs (benchmarks/_common.py)."""
+    return _common.median_time(fn, repeats)[0]
 
 
 def main(argv=None):

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import statistics
 import sys
 import tempfile
 import time
@@ -22,6 +21,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+import _common  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
 import fmpy  # noqa: E402
 
 from generator.build import generate_fmu  # noqa: E402
@@ -82,13 +82,8 @@ def mechanism_rows(tmp, quick, tolerance, repeats):
 
 
 def median_time(fn, repeats):
-    fn()  # warm
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
+    """Median of `repeats` warm runs (benchmarks/_common.py)."""
+    return _common.median_time(fn, repeats)[0]
 
 
 def main(argv=None):
