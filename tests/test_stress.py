@@ -71,10 +71,9 @@ def test_running_into_the_singular_configuration_is_never_silent(build_fmu):
         assert row["ok"], row["outcome"]
 
 
-@pytest.mark.xfail(reason="the FMU's LU check is an absolute pivot threshold (1e-14): running "
-                          "into the singular slider-crank stops CVode with 'mxstep steps' instead "
-                          "of an FMI error naming the near-singular KKT matrix", strict=False)
 def test_running_into_the_singular_configuration_names_it(build_fmu):
+    """Since the scaled Schur-complement pivot check (a pivot below 1e-7 is an FMI
+    error), the stop names the singular KKT matrix instead of CVode's 'mxstep'."""
     row = stress.singular_crossing(build_fmu(SLIDER_CRANK, "conservative").path, 0.5)
     assert row["details"].get("names_singularity"), row["outcome"]
 
