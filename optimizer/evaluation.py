@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .runner import FMURunner, SimulationError
+from .runner import FMURunner, SimulationError, OPTIMISER_PATH
 
 
 @dataclass
@@ -52,7 +52,7 @@ class Evaluator:
     def __init__(self, runner, outputs, *, fixed=None, relative_tolerance=1e-10,
                  stop_time=None, output_interval=None, cache_size=256):
         self._owns = not isinstance(runner, FMURunner)
-        self.runner = FMURunner(runner) if self._owns else runner
+        self.runner = FMURunner(runner, path=OPTIMISER_PATH) if self._owns else runner
         self.outputs = list(dict.fromkeys(outputs))
         self.runner.check_variables(self.outputs)
         self.fixed = dict(fixed or {})

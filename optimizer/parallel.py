@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .runner import FMURunner, SimulationError
+from .runner import FMURunner, SimulationError, OPTIMISER_PATH
 
 _local = threading.local()
 
@@ -35,7 +35,7 @@ def worker_runner(fmu):
         cache = _local.runners = {}
     key = str(Path(fmu).resolve())
     if key not in cache:
-        cache[key] = FMURunner(key)
+        cache[key] = FMURunner(key, path=OPTIMISER_PATH)
     return cache[key]
 
 

@@ -41,7 +41,7 @@ import numpy as np
 
 from .evaluation import Evaluator
 from .objectives import Response
-from .runner import FMURunner, SimulationError
+from .runner import FMURunner, SimulationError, OPTIMISER_PATH
 
 
 class ProblemError(ValueError):
@@ -143,7 +143,7 @@ class DesignProblem:
     def __init__(self, fmu, *, name="problem", fixed=None, relative_tolerance=1e-10,
                  output_interval=None, stop_time=None, fd_step=1e-4,
                  enforce_fmu_bounds=True):
-        self.runner = fmu if isinstance(fmu, FMURunner) else FMURunner(fmu)
+        self.runner = fmu if isinstance(fmu, FMURunner) else FMURunner(fmu, path=OPTIMISER_PATH)
         self.name = name
         self.fixed = dict(fixed or {})
         self.relative_tolerance = relative_tolerance

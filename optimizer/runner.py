@@ -25,6 +25,11 @@ class SimulationError(RuntimeError):
 
 
 PATHS = ("me", "cs-dopri", "cs-rosenbrock", "auto")
+# What the optimiser's studies, problems and sweeps use unless told otherwise.
+# Still Model Exchange: with 'auto' the embedded Dormand-Prince is ~4x faster, but at
+# the same rtol the cost state J of the double-slider optimum (~1e-7, nominal 1e-2)
+# came out ~1e-5 relative off, which the study's 0.2 % tolerance band cannot absorb.
+OPTIMISER_PATH = "me"
 # failures of an embedded solver after which another path may still succeed
 _STEP_FAILURES = ("cs_max_steps", "step size", "too many steps", "underflow")
 

@@ -23,7 +23,7 @@ from .evaluation import Evaluator
 from .objectives import Signal, SquaredError, sens, variability
 from .parallel import make_map, sweep
 from .problem import ProblemError
-from .runner import FMURunner
+from .runner import FMURunner, OPTIMISER_PATH
 from .solve import kkt, solve
 
 
@@ -70,7 +70,7 @@ def run_double_slider_study(output_dir, fmu=None, cfg: DoubleSliderStudy | None 
                              output_dir=out / "fmu")
         fmu = built.path
         log(f"generated {fmu}")
-    runner = FMURunner(fmu)
+    runner = FMURunner(fmu, path=OPTIMISER_PATH)
     missing = [n for n in cfg.design_vars if n not in runner.design_variables]
     if missing:
         raise ProblemError(f"{Path(fmu).name} has no design variable(s) {', '.join(missing)}")
