@@ -157,10 +157,10 @@ class LoaderStudy:
     maxiter: int = 100
     tol: float = 1e-10                         # SLSQP ftol on the scaled objective (P-opt)
     sopt_tol: float = 1e-7                     # ... of S-opt (FD gradients: noisier)
-    topt_tol: float = 1e-7                     # ... of T-opt
+    topt_tol: float = 1e-5                     # ... of T-opt (log-volume: 1e-5 of the bands)
     topt_relative_tolerance: float = 1e-10     # T-opt and sampling: J to ~1e-9, far below
                                                # the 0.2 % band's resolution needs
-    topt_maxiter: int = 40
+    topt_maxiter: int = 25
     refine_rounds: int = 3                     # T-opt re-solves with failing samples added
     sampling_slack: float = 1e-3               # samples within bound * (1 + slack) pass
     sopt_fd_step: float = 1e-3                 # FD step (scaled) of the S-opt gradients
