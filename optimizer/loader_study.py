@@ -157,7 +157,7 @@ class LoaderStudy:
     maxiter: int = 100
     tol: float = 1e-10                         # SLSQP ftol on the scaled objective (P-opt)
     sopt_tol: float = 1e-7                     # ... of S-opt (FD gradients: noisier)
-    topt_tol: float = 1e-5                     # ... of T-opt (log-volume: 1e-5 of the bands)
+    topt_tol: float = 1e-7                     # ... of T-opt (1e-5 stops short of the bound)
     topt_relative_tolerance: float = 1e-10     # T-opt and sampling: J to ~1e-9, far below
                                                # the 0.2 % band's resolution needs
     topt_maxiter: int = 25

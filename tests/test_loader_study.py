@@ -93,12 +93,15 @@ def test_unstable_start_of_a_solve_is_refused(loader_fmu):
 
 
 def test_controller_state_nominals_fit_their_scale(loader_fmu):
+    """CVode's absolute tolerance is rtol x nominal: the nominals of xc1, xc2 must be of
+    the size of the states (~1e4 N of holding force over c1, c2), not 1."""
     with FMURunner(loader_fmu) as r:
         nom = {n: float(r.variables[n].nominal) for n in ("xc1", "xc2")}
-    # 1e4 N of holding force over the nominal gains: rtol x nominal is a force error
-    # of rtol x 1e4 N (1e-6 N at rtol 1e-10, the spec's suggestion)
-    assert nom["xc1"] == pytest.approx(1e4 / 5.1e11)
-    assert nom["xc2"] == pytest.approx(1e4 / 1.4e10)
+        tr = r.simulate({}, ["xc1", "xc2"], relative_tolerance=1e-8, output_interval=0.01)
+    for n, scale in (("xc1", 1e4 / 5.1e11), ("xc2", 1e4 / 1.4e10)):
+        size = float(np.max(np.abs(tr[n])))
+        assert 0.1 < nom[n] / size < 10, (n, nom[n], size)
+        assert 0.1 < nom[n] / scale < 10, (n, nom[n], scale)
 
 
 # ---- the study ------------------------------------------------------------------------------
