@@ -63,6 +63,9 @@ def local_point(body, point):
 def _loader(name, description, energy_audit=False, form="maximal"):
     m = MultibodyModel(name, description, stop_time=None, tolerance=1e-8, baumgarte=(10.0, 10.0),
                        form=form)
+    # the sensitivities span many orders (d(dy4)/d(a2) ~ 1e-6 against nominal(v)/nominal(p)
+    # ~ 1e-3): measure every state's size in a probe simulation at the nominal design
+    m.nominals = "probe"
     g = m.parameter("g", 9.81, unit="m/s2", description="gravity in -y")
     tf = m.parameter("tf", 3.0, unit="s", positive=True, description="end of the driver and of the run")
     dth = m.parameter("dth", math.pi / 4, unit="rad", display_unit="deg", description="boom rise")

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .closed_loop import build_system
-from .codegen_c import generate_model_c
+from .codegen_c import generate_model_c, generate_model_meta_c
 from .errors import BuildError
 from .model_description import write_model_description
 from .sensitivity import add_sensitivities, select_design_variables
@@ -108,9 +108,23 @@ def runtime_config(tolerance) -> str:
             "#endif\n")
 
 
+NOMINAL_MODES = ("declared", "probe")
+# a probed nominal never falls below this fraction of the declared one: a state
+# that stays (nearly) zero at the nominal design keeps a usable absolute tolerance
+PROBE_FLOOR = 1e-3
+
+
 def generate_fmu(model, sensitivities="all", output_dir="build", *, compile=True,
-                 extra_cflags=None) -> BuildResult:
-    """Generate, compile and package one FMU; returns a `BuildResult`."""
+                 extra_cflags=None, nominals=None) -> BuildResult:
+    """Generate, compile and package one FMU; returns a `BuildResult`.
+
+    nominals: 'declared' (the model's nominals; a sensitivity's is nominal(v) /
+    nominal(p)) or 'probe' (then one simulation at the nominal design measures
+    every state and its nominal becomes max |x(t)|, at least 1e-3 of the declared
+    one).  Default: the model's `nominals` attribute, else 'declared'."""
+    nominals = nominals or getattr(model, "nominals", "declared")
+    if nominals not in NOMINAL_MODES:
+        raise BuildError(f"nominals {nominals!r} is unknown; allowed: {', '.join(NOMINAL_MODES)}")
     timings = {}
     t0 = time.perf_counter()
     system = build_system(model)
@@ -122,14 +136,9 @@ def generate_fmu(model, sensitivities="all", output_dir="build", *, compile=True
                                       [p for p in system.parameters if p.is_design_variable])
     t1 = time.perf_counter()
     model_c = generate_model_c(sens, identifier, GUID_PLACEHOLDER)
-    sources = ["model.c"] + RUNTIME_SOURCES
-    xml = write_model_description(sens, identifier, GUID_PLACEHOLDER, sources, VERSION,
-                                  directional_derivatives=not sens.is_reduced)
+    sources = ["model.c", "model_meta.c"] + RUNTIME_SOURCES
     config = runtime_config(system.tolerance)
     runtime_text = [(RUNTIME_DIR / f).read_text() for f in RUNTIME_SOURCES + RUNTIME_HEADERS]
-    guid = content_guid(model_c, xml, config, *runtime_text)
-    model_c = model_c.replace(GUID_PLACEHOLDER, guid)
-    xml = xml.replace(GUID_PLACEHOLDER, guid)
     timings["codegen_s"] = time.perf_counter() - t1
 
     output_dir = Path(output_dir)
@@ -138,7 +147,6 @@ def generate_fmu(model, sensitivities="all", output_dir="build", *, compile=True
         shutil.rmtree(stage)
     src = stage / "sources"
     src.mkdir(parents=True)
-    (stage / "modelDescription.xml").write_text(xml)
     (src / "model.c").write_text(model_c)
     (src / CONFIG_HEADER).write_text(config)
     for f in RUNTIME_SOURCES + RUNTIME_HEADERS:
@@ -146,31 +154,87 @@ def generate_fmu(model, sensitivities="all", output_dir="build", *, compile=True
     headers = fmi2_header_dir()
     for f in FMI2_HEADERS:
         shutil.copyfile(headers / f, src / f)
+    objects = stage.parent / f".{identifier}.objects"
+
+    def package():
+        """XML and model_meta.c from the current nominals, link, zip."""
+        xml = write_model_description(sens, identifier, GUID_PLACEHOLDER, sources, VERSION,
+                                      directional_derivatives=not sens.is_reduced)
+        states = [s.nominal for s in sens.fmu_states]
+        guid = content_guid(model_c, xml, repr(states), config, *runtime_text)
+        (stage / "modelDescription.xml").write_text(xml.replace(GUID_PLACEHOLDER, guid))
+        (src / "model_meta.c").write_text(generate_model_meta_c(guid, states))
+        if compile:
+            binary_dir = stage / "binaries" / platform_folder()
+            binary_dir.mkdir(parents=True, exist_ok=True)
+            library = binary_dir / (identifier + shared_library_suffix())
+            compile_library(src, [src / f for f in sources], library, extra_cflags, objects)
+        fmu_path = output_dir / f"{identifier}.fmu"
+        zip_directory(stage, fmu_path)
+        return fmu_path
 
     t2 = time.perf_counter()
-    if compile:
-        binary_dir = stage / "binaries" / platform_folder()
-        binary_dir.mkdir(parents=True)
-        library = binary_dir / (identifier + shared_library_suffix())
-        compile_library(src, [src / s for s in sources], library, extra_cflags)
+    fmu_path = package()
     timings["compile_s"] = time.perf_counter() - t2
-
-    t3 = time.perf_counter()
-    fmu_path = output_dir / f"{identifier}.fmu"
-    zip_directory(stage, fmu_path)
-    timings["zip_s"] = time.perf_counter() - t3
+    if nominals == "probe" and compile:
+        t3 = time.perf_counter()
+        if _probe_nominals(stage, sens):
+            fmu_path = package()      # recompiles model_meta.c only
+        timings["probe_s"] = time.perf_counter() - t3
+    shutil.rmtree(objects, ignore_errors=True)
     return BuildResult(fmu_path, identifier, len(sens.fmu_states), len(sens.outputs),
                        [p.name for p in selected], timings, len(model_c.encode()))
 
 
-def compile_library(include_dir, sources, library, extra_cflags=None):
+def _probe_nominals(stage, sens) -> bool:
+    """Simulate the unzipped FMU once at its start values; set each state's nominal
+    to max |x(t)| (floored).  Returns False (nominals kept) if the probe fails."""
+    import warnings
+
+    import fmpy
+    import numpy as np
+    names = [s.name for s in sens.fmu_states]
+    try:
+        res = fmpy.simulate_fmu(str(stage), relative_tolerance=1e-6, output=names,
+                                validate=False)
+    except Exception as exc:  # fmpy raises bare Exceptions
+        warnings.warn(f"nominal probe failed ({exc}); keeping the declared nominals")
+        return False
+    for s in sens.fmu_states:
+        size = float(np.max(np.abs(res[s.name])))
+        if np.isfinite(size):
+            s.nominal = max(size, PROBE_FLOOR * s.nominal)
+    return True
+
+
+def compile_library(include_dir, sources, library, extra_cflags=None, object_dir=None):
+    """Compile each source to an object (in parallel; kept in object_dir so that a
+    second call recompiles only what changed), then link the shared library."""
     cc = find_c_compiler()
-    cmd = [cc, "-std=c99", "-O2", "-fPIC", "-shared", "-fvisibility=hidden",
-           f"-I{include_dir}", *map(str, sources), "-o", str(library), "-lm"]
-    cmd[1:1] = list(extra_cflags or [])
+    flags = [*(extra_cflags or []), "-std=c99", "-O2", "-fPIC", "-fvisibility=hidden",
+             f"-I{include_dir}"]
+    object_dir = Path(object_dir or Path(library).parent / ".objects")
+    object_dir.mkdir(parents=True, exist_ok=True)
+    jobs, objects = [], []
+    for source in map(Path, sources):
+        obj = object_dir / (source.stem + ".o")
+        objects.append(obj)
+        stamp = object_dir / (source.stem + ".src")
+        text = source.read_bytes()
+        if obj.exists() and stamp.exists() and stamp.read_bytes() == text:
+            continue
+        cmd = [cc, *flags, "-c", str(source), "-o", str(obj)]
+        jobs.append((cmd, subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                           text=True), stamp, text))
+    for cmd, proc, stamp, text in jobs:
+        _, err = proc.communicate()
+        if proc.returncode != 0:
+            raise BuildError(f"compiling {library.name} failed ({' '.join(cmd)}):\n{err[-4000:]}")
+        stamp.write_bytes(text)
+    cmd = [cc, *flags, "-shared", *map(str, objects), "-o", str(library), "-lm"]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode != 0:
-        raise BuildError(f"compiling {library.name} failed ({' '.join(cmd)}):\n{proc.stderr[-4000:]}")
+        raise BuildError(f"linking {library.name} failed ({' '.join(cmd)}):\n{proc.stderr[-4000:]}")
 
 
 def zip_directory(directory: Path, target: Path):

@@ -37,6 +37,11 @@ def main(argv=None):
                              "(default: all)")
     parser.add_argument("--output-dir", default="build", metavar="DIR",
                         help="where to write the FMU (default: build)")
+    parser.add_argument("--nominals", choices=["declared", "probe"], default=None,
+                        help="state nominals (importers scale absolute tolerances by them): "
+                             "'declared' by the model, a sensitivity's = nominal(v)/nominal(p); "
+                             "'probe' = max |x(t)| of one simulation at the nominal design "
+                             "(default: the model's choice, else declared)")
     parser.add_argument("--list-variants", action="store_true",
                         help="list the variants of the model file and exit")
     args = parser.parse_args(argv)
@@ -51,7 +56,7 @@ def main(argv=None):
             return 0
         model = load_model(args.model, args.variant)
         result = generate_fmu(model, sensitivities=args.sensitivities,
-                              output_dir=args.output_dir)
+                              output_dir=args.output_dir, nominals=args.nominals)
     except GeneratorError as exc:
         print(f"generate-fmu: error: {exc}", file=sys.stderr)
         return 2

@@ -278,7 +278,7 @@ def test_state_jacobian_is_the_exact_jacobian(build_fmu, loaded, tmp_path, model
     cc = shutil.which("gcc") or shutil.which("cc")
     proc = subprocess.run([cc, "-std=c99", "-O1", "-fPIC", "-shared", f"-I{src}",
                            str(src / "model.c"), str(src / "dense_lu.c"), str(src / "assembly.c"),
-                           str(src / "kkt.c"),
+                           str(src / "kkt.c"), str(src / "model_meta.c"),
                            str(tmp_path / "harness.c"), "-o", str(lib), "-lm"],
                           capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
