@@ -182,6 +182,20 @@ def _linear_solver(base, smap):
     return _SchurSolve(base, smap) if getattr(base, "kkt_blocks", None) else _DenseSolve(base, smap)
 
 
+def _emit_optional_outputs(L, target, exprs, prefix):
+    """`if (target != NULL) { target[i] = ...; }`, with its own CSE pass: outputs
+    are read far less often than derivatives are evaluated."""
+    if not exprs:
+        L.append(f"    (void){target};")
+        return
+    rep, red = _cse(exprs, prefix)
+    L.append(f"    if ({target} != NULL) {{")
+    _emit_assignments(L, rep, indent="        ")
+    for i, e in enumerate(red):
+        L.append(f"        {target}[{i}] = {'NAN' if e is sp.nan else ccode(e)};")
+    L.append("    }")
+
+
 def _emit_workspace(L, nz, ns, extra=(), solver=None):
     L.append("    const double *p = ctx->p;")
     L.append(f"    double *A = ctx->work;                 /* {nz} x {nz}, row-major */")
@@ -333,16 +347,7 @@ def generate_model_c(sens: SensitivitySystem, model_identifier: str, guid: str) 
     _emit_staged(L, [(f"{base.system_matrix_name} and right-hand side", a_b, factor),
                      ("right-hand sides of the sensitivity systems, same matrix", dz_rhs, solve_dz),
                      ("derivatives", dx, [])], {**smap.level})
-    if ny:
-        out_exprs = [smap(o.expr) for o in sens.outputs]
-        orep, ored = _cse(out_exprs, "v")
-        L.append("    if (y != NULL) {")
-        _emit_assignments(L, orep, indent="        ")
-        for i, e in enumerate(ored):
-            L.append(f"        y[{i}] = {ccode(e)};")
-        L.append("    }")
-    else:
-        L.append("    (void)y;")
+    _emit_optional_outputs(L, "y", [smap(o.expr) for o in sens.outputs], "v")
     L.append("    return MODEL_OK;")
     L.append("}")
     L.append("")
@@ -476,19 +481,9 @@ def _emit_directional_derivative(L, sens: SensitivitySystem, smap, a_b, factor, 
                       [f"    for (int j = 0; j < {ns}; j++) {{", solver.solve(f"tdz + j * {nz}"),
                        "    }"] if ns else []),
                      ("directional derivative of the right-hand side", dv, [])], level)
-    if sens.outputs:
-        outs = []
-        for o in sens.outputs:
-            differentiable = getattr(o, "differentiate", True)
-            outs.append(smap(tangent(o.expr)) if differentiable else sp.nan)
-        orep, ored = _cse(outs, "u")
-        L.append("    if (dy != NULL) {")
-        _emit_assignments(L, orep, indent="        ")
-        for i, e in enumerate(ored):
-            L.append(f"        dy[{i}] = {ccode(e) if e is not sp.nan else 'NAN'};")
-        L.append("    }")
-    else:
-        L.append("    (void)dy;")
+    # a norm is not differentiable where it vanishes: NAN, which the FMI layer reports
+    _emit_optional_outputs(L, "dy", [smap(tangent(o.expr)) if o.differentiate else sp.nan
+                                     for o in sens.outputs], "u")
     L.append("    return MODEL_OK;")
     L.append("}")
     L.append("")
