@@ -128,7 +128,24 @@ def our_paths(quick, n_states):
     paths = [("fmpy CVode", [(t, "cvode") for t in cvode_tols]),
              ("fmpy Euler", [(k, "euler") for k in substeps])]
     paths += [(f"scipy {m}", [(t, m) for t in scipy_tols]) for m in SCIPY_METHODS]
+    # the FMU's own solvers through Co-Simulation (all in C), timed as the optimiser's
+    # runner calls them; their RHS evaluation counts give the floor (evals x C cost)
+    paths += [("FMU Dormand-Prince (co-sim)", [(t, "cs-dopri") for t in scipy_tols]),
+              ("FMU Rosenbrock (co-sim)", [(t, "cs-rosenbrock") for t in scipy_tols])]
     return paths
+
+
+def c_cost_per_evaluation(fmu_path):
+    """Seconds per fmi2SetTime + SetContinuousStates + GetDerivatives, timed in C
+    (benchmarks/derivative_cost.py's driver); None if it cannot be built."""
+    import tempfile
+    try:
+        from derivative_cost import Driver
+        with tempfile.TemporaryDirectory() as tmp:
+            return Driver(fmu_path, tmp).time("eval", 2000) * 1e-9
+    except Exception as exc:   # a missing compiler etc.: report, do not stop the benchmark
+        log(f"  C cost per evaluation not measured ({exc})")
+        return None
 
 
 def run_ours(mech, selection, quick):
@@ -137,10 +154,26 @@ def run_ours(mech, selection, quick):
     names = mech.names if selection == "all" else mech.base_names
     scipy = mech.scipy[selection]
     rows = []
+    cs_runners = {}
+    c_cost = None
     with FMURunner(fmu.path) as runner:
         for label, knobs in our_paths(quick, fmu.n_states):
             for knob, kind in knobs:
-                if kind == "cvode":
+                if kind.startswith("cs-"):
+                    if kind not in cs_runners:
+                        try:
+                            cs_runners[kind] = FMURunner(fmu.path, path=kind)
+                        except ValueError as exc:      # no embedded solvers in this FMU
+                            log(f"  {label}: {exc}")
+                            break
+                    if c_cost is None:
+                        c_cost = c_cost_per_evaluation(fmu.path)
+
+                    def fn(tol=knob, r=cs_runners[kind]):
+                        return r.simulate(outputs=names + ["cs_rhs_evaluations"],
+                                          relative_tolerance=tol, output_interval=mech.interval)
+                    knob_label = f"rtol {knob:g}"
+                elif kind == "cvode":
                     def fn(tol=knob):
                         return runner.simulate(outputs=names, relative_tolerance=tol,
                                                output_interval=mech.interval)
@@ -172,12 +205,20 @@ def run_ours(mech, selection, quick):
                 ex, es = mech.errors(X)
                 row.update(time_s=t, runs=n, state_error=ex, sens_error=es,
                            sens_over_state=(es / ex) if es is not None and ex > 0 else None)
-                if kind not in ("cvode", "euler"):
+                if kind.startswith("cs-"):
+                    evals = int(res["cs_rhs_evaluations"][-1])
+                    row["rhs_evaluations"] = evals
+                    if c_cost:
+                        row.update(c_cost_s=c_cost, floor_s=evals * c_cost,
+                                   over_floor=t / (evals * c_cost))
+                elif kind not in ("cvode", "euler"):
                     row["rhs_evaluations"] = scipy.evaluations
                 rows.append(row)
                 if t > SLOW_RUN_S:
                     log(f"  {label}: {t:.1f} s per run, not tightened further")
                     break
+    for r in cs_runners.values():
+        r.close()
     return rows
 
 
@@ -272,19 +313,23 @@ def print_mechanism(m, rows, ratio_rows, casadi_info):
           f"sensitivities {fmt(m['ref_error'][1])}")
     if casadi_info.get("failed"):
         print(f"CasADi peer: not run ({casadi_info['failed']})")
-    header = (f"{'path':26s} {'fmu':11s} {'knob':14s} {'ms/run':>10s} {'runs':>4s} "
-              f"{'state err':>9s} {'sens err':>9s} {'sens/state':>10s}")
+    header = (f"{'path':28s} {'fmu':11s} {'knob':14s} {'ms/run':>10s} {'runs':>4s} "
+              f"{'state err':>9s} {'sens err':>9s} {'sens/state':>10s} {'x floor':>8s}")
     print(header)
     print("-" * len(header))
     for r in rows:
         if "failed" in r:
-            print(f"{r['path']:26s} {r['fmu']:11s} {r['knob']:14s} failed: {r['failed'][:70]}")
+            print(f"{r['path']:28s} {r['fmu']:11s} {r['knob']:14s} failed: {r['failed'][:70]}")
             continue
         ratio = r.get("sens_over_state")
         flag = "" if ratio is None else ("" if ratio <= 10 else " !")
-        print(f"{r['path']:26s} {r['fmu']:11s} {r['knob']:14s} {r['time_s'] * 1e3:10.2f} "
+        print(f"{r['path']:28s} {r['fmu']:11s} {r['knob']:14s} {r['time_s'] * 1e3:10.2f} "
               f"{r['runs']:4d} {fmt(r['state_error']):>9s} {fmt(r['sens_error']):>9s} "
-              f"{fmt(ratio, '.2f'):>10s}{flag}")
+              f"{fmt(ratio, '.2f'):>10s}{flag} {fmt(r.get('over_floor'), '.2f'):>8s}")
+    floors = [r for r in rows if r.get("over_floor")]
+    if floors:
+        print("x floor: time per simulation / (RHS evaluations x C cost of one evaluation, "
+              f"{floors[0]['c_cost_s'] * 1e6:.2f} us measured in C)")
     if ratio_rows:
         print(f"\ntime of our path / CasADi's best mode at matched error "
               f"(targets {', '.join(f'{t:g}' for t in TARGETS)})")
