@@ -1,4 +1,4 @@
-"""generate-fmu: build one FMI 2.0 Model Exchange FMU from a model file."""
+"""generate-fmu: build one FMI 2.0 FMU (Model Exchange + Co-Simulation) from a model file."""
 from __future__ import annotations
 
 import argparse
@@ -25,7 +25,7 @@ EPILOG = textwrap.dedent("""\
 def main(argv=None):
     parser = argparse.ArgumentParser(
         prog="generate-fmu",
-        description="Generate an FMI 2.0 Model Exchange FMU with forward sensitivity "
+        description="Generate an FMI 2.0 FMU (Model Exchange and Co-Simulation) with forward sensitivity "
                     "states from a SymPy model file.",
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("model", help="model file (a .py defining VARIANTS), or the name "
