@@ -6,7 +6,12 @@ break naive implementations.
                     drift of the constraints and of the energy
   stiff_loader      the loader with the thesis's gains (lightly damped 23 Hz mode,
                     a pole near -1000 1/s): CVode (BDF) and explicit RK45 vs a
-                    tight reference
+                    tight reference; and the FMU's embedded Dormand-Prince and
+                    Rosenbrock (Co-Simulation, all sensitivities) at cs_rtol
+                    1e-3 .. 1e-8: steps, evaluations, LU decompositions, mean
+                    step (also as h |lambda_stiff|), time and errors; ok needs
+                    Dormand-Prince stability-limited, Rosenbrock accurate and
+                    with several times fewer steps at rtol 1e-4
   stiff_slider      the double slider with Kp = Kd = 500 (the bounds), Lagrangian
                     form vs reference and vs the multibody form
   singular          the slider-crank with r = l: singular at the start (the
@@ -103,8 +108,149 @@ def long_horizon(fmu_path, horizon, baumgarte, rtol=1e-8):
 
 
 # ---- stiff controllers ------------------------------------------------------------------
-def stiff_loader(fmu_path, rtol=1e-10, explicit=True):
-    """Loader with the thesis's gains: CVode vs DOP853 reference; RK45's steps."""
+# the Co-Simulation paths of the FMU's embedded solvers, and what each run reports
+EMBEDDED_PATHS = {"Dormand-Prince": "cs-dopri", "Rosenbrock": "cs-rosenbrock"}
+EMBEDDED_RTOLS = (1e-3, 1e-4, 1e-6, 1e-8)
+CS_STATS = ("cs_steps", "cs_rejected_steps", "cs_rhs_evaluations", "cs_jacobian_evaluations",
+            "cs_lu_decompositions")
+# Dormand-Prince 5(4) is stable on the negative real axis for h |lambda| up to about 3.3
+DOPRI_REAL_STABILITY = 3.3
+# "accurate": the max scaled error (that of compare_to_reference) within these multiples
+# of cs_rtol.  Global errors, not the local ones the step control holds to rtol: the
+# loader's lightly damped 23 Hz mode keeps ringing for the whole run (~70 periods), so
+# local errors are not forgotten but add up
+STATE_ERROR_FACTOR, SENS_ERROR_FACTOR = 100.0, 1000.0
+# "large steps": Rosenbrock at least this many times fewer (accepted + rejected) steps
+# than Dormand-Prince at the loose tolerance
+FEWER_STEPS_FACTOR, LOOSE_RTOL = 3.0, 1e-4
+
+
+def state_layout(runner):
+    """State names (the order of the FMU's derivatives), their nominals, and the
+    number of model states (the rest are sensitivities d(x)/d(p))."""
+    ders = [d.variable for d in runner.model_description.derivatives]
+    names = [v.derivative.name for v in ders]
+    nominals = np.array([float(v.derivative.nominal or 1.0) for v in ders])
+    return names, nominals, sum(1 for n in names if not n.startswith("d("))
+
+
+def jacobian_eigenvalues(fmu_path, parameters, times, states):
+    """Eigenvalues of the model states' Jacobian df/dx (fmi2GetDirectionalDerivative on
+    the Model Exchange interface, model block only) at the rows (t, x); one array each."""
+    with ScipyFMUIntegrator(fmu_path) as s:
+        s._initialise(parameters, float(times[0]), float(times[-1]))
+        names = s.state_names
+        nb = sum(1 for n in names if not n.startswith("d("))
+        known = [s.vr[n] for n in names[:nb]]
+        unknown = [s.vr[d.variable.name] for d in s.md.derivatives[:nb]]
+        out = []
+        for t, x in zip(times, states):
+            s.outputs_at(float(t), np.asarray(x, dtype=float), [])   # sets t and x
+            J = np.column_stack([s.fmu.getDirectionalDerivative(unknown, [vr], [1.0])
+                                 for vr in known])
+            out.append(np.linalg.eigvals(J))
+    return out
+
+
+def embedded_runs(fmu_path, parameters, rtols, ref, grid):
+    """The FMU's embedded Dormand-Prince and Rosenbrock (Co-Simulation, every
+    sensitivity in the error norm) at each rtol: statistics, wall time and the
+    scaled errors of compare_to_reference against `ref` (rows at `grid`)."""
+    stop = float(grid[-1])
+    runs = []
+    for label, path in EMBEDDED_PATHS.items():
+        with FMURunner(fmu_path, path=path) as r:
+            names, nominals, nb = state_layout(r)
+            scale_x = signal_scales(ref[:, :nb], nominals[:nb])
+            scale_s = signal_scales(ref[:, nb:], nominals[nb:]) if len(names) > nb else None
+            for rtol in rtols:
+                row = dict(solver=label, rtol=rtol)
+                t0 = time.perf_counter()
+                try:
+                    res = r.simulate(parameters, outputs=names + list(CS_STATS),
+                                     relative_tolerance=rtol, stop_time=stop,
+                                     output_interval=stop / (len(grid) - 1))
+                except SimulationError as exc:
+                    row.update(failed=str(exc)[:300], wall_s=time.perf_counter() - t0)
+                    runs.append(row)
+                    continue
+                wall = time.perf_counter() - t0
+                X = np.column_stack([res[n] for n in names])
+                t = res["time"]
+                if len(t) != len(grid) or not np.allclose(t, grid, rtol=0, atol=1e-9 * stop):
+                    X = np.column_stack([np.interp(grid, t, X[:, i]) for i in range(X.shape[1])])
+                stats = {k[3:]: int(res[k][-1]) for k in CS_STATS}
+                row.update(stats, wall_s=wall, mean_step_s=stop / max(stats["steps"], 1),
+                           state_error=scaled_error(X[:, :nb], ref[:, :nb], scale_x),
+                           sens_error=(scaled_error(X[:, nb:], ref[:, nb:], scale_s)
+                                       if scale_s is not None else None))
+                runs.append(row)
+    return runs
+
+
+def _embedded_verdict(runs, stiff):
+    """The three claims, each checked on the runs: Dormand-Prince is stability-limited,
+    Rosenbrock is accurate, Rosenbrock takes far fewer steps at the loose tolerance."""
+    def by(solver):
+        return {r["rtol"]: r for r in runs if r["solver"] == solver}
+    dp, rw = by("Dormand-Prince"), by("Rosenbrock")
+    failed = [f"{r['solver']} rtol {r['rtol']:g}" for r in runs if "failed" in r]
+    v = dict(failed_runs=failed)
+    loose = sorted(dp, reverse=True)[:2]          # the two loosest tolerances
+    if len(loose) == 2 and all("failed" not in dp[t] for t in loose):
+        h = [dp[t]["mean_step_s"] for t in loose]
+        v["dopri_step_growth_loosest"] = h[0] / h[1]
+        v["dopri_h_lambda_loosest"] = float(h[0] * abs(stiff))
+        v["dopri_stability_limited"] = bool(h[0] < 1.1 * h[1]
+                                            and h[0] * abs(stiff) < 1.05 * DOPRI_REAL_STABILITY)
+    else:
+        v["dopri_stability_limited"] = False
+    ok_rw = [rw[t] for t in sorted(rw, reverse=True) if "failed" not in rw[t]]
+    within = all(r["state_error"] <= STATE_ERROR_FACTOR * r["rtol"] and
+                 (r["sens_error"] is None or r["sens_error"] <= SENS_ERROR_FACTOR * r["rtol"])
+                 for r in ok_rw)
+    errors = [max(r["state_error"], r["sens_error"] or 0.0) for r in ok_rw]
+    falls = len(errors) >= 2 and all(b < a for a, b in zip(errors, errors[1:]))
+    v["rosenbrock_accurate"] = bool(len(ok_rw) == len(rw) and within and falls)
+    at = LOOSE_RTOL if LOOSE_RTOL in rw and LOOSE_RTOL in dp else max(rw)
+    v["loose_rtol"] = at
+    if "failed" not in rw[at] and "failed" not in dp[at]:
+        n_rw = rw[at]["steps"] + rw[at]["rejected_steps"]
+        n_dp = dp[at]["steps"] + dp[at]["rejected_steps"]
+        v["dopri_over_rosenbrock_steps"] = n_dp / n_rw
+        v["rosenbrock_fewer_steps"] = bool(n_dp >= FEWER_STEPS_FACTOR * n_rw)
+    else:
+        v["rosenbrock_fewer_steps"] = False
+    v["embedded_ok"] = bool(not failed and v["dopri_stability_limited"]
+                            and v["rosenbrock_accurate"] and v["rosenbrock_fewer_steps"])
+    return v
+
+
+def embedded_table(runs, stiff):
+    """The runs as a text table (mean step also as h |lambda_stiff|)."""
+    lines = [f"{'solver':15s} {'rtol':>6s} {'steps':>7s} {'rej':>5s} {'RHS':>7s} {'LU':>7s} "
+             f"{'mean h':>9s} {'h|lam|':>6s} {'wall':>7s} {'state err':>9s} {'sens err':>9s}"]
+    for r in runs:
+        if "failed" in r:
+            lines.append(f"{r['solver']:15s} {r['rtol']:6.0e}  failed: {r['failed'][:80]}")
+            continue
+        lines.append(f"{r['solver']:15s} {r['rtol']:6.0e} {r['steps']:7d} {r['rejected_steps']:5d} "
+                     f"{r['rhs_evaluations']:7d} {r['lu_decompositions']:7d} "
+                     f"{r['mean_step_s'] * 1e3:6.3f} ms {r['mean_step_s'] * abs(stiff):6.2f} "
+                     f"{r['wall_s']:6.2f}s {r['state_error']:9.1e} "
+                     f"{r['sens_error'] if r['sens_error'] is not None else float('nan'):9.1e}")
+    return "\n".join(lines)
+
+
+def stiff_loader(fmu_path, rtol=1e-10, explicit=True, embedded=()):
+    """Loader with the thesis's gains: CVode vs DOP853 reference; RK45's steps.
+
+    embedded: cs_rtol values at which the FMU's own Dormand-Prince and Rosenbrock
+    (Co-Simulation) run too, against the same reference; then "ok" also needs
+    Dormand-Prince stability-limited (its mean step flat over the two loosest
+    tolerances, h |lambda_stiff| at the real-axis stability limit), Rosenbrock
+    accurate (errors within STATE/SENS_ERROR_FACTOR x rtol, falling with rtol) and
+    Rosenbrock at least FEWER_STEPS_FACTOR times fewer steps at LOOSE_RTOL."""
     ex, es, wall, ref, _ = compare_to_reference(fmu_path, THESIS_GAINS, rtol=rtol, ref_rtol=1e-11)
     details = dict(state_error=ex, sens_error=es, cvode_s=wall)
     text = f"CVode rtol {rtol:g}: {wall:.2f} s, state err {ex:.1e}" + (
@@ -119,8 +265,62 @@ def stiff_loader(fmu_path, rtol=1e-10, explicit=True):
         text += (f"; RK45 rtol 1e-4: {details['rk45_evaluations']} evaluations "
                  f"(mean step {details['rk45_mean_step_s'] * 1e3:.1f} ms: stability-limited)")
     ok = ex < 1e-5 and (es is None or es < 1e-4)
-    return result("stiff: loader, thesis gains a1=31011 a2=1008.9 c1=3.594e11 c2=5.193e10",
-                  ok, text, **details)
+    details["cvode_ok"] = bool(ok)
+    name = "stiff: loader, thesis gains a1=31011 a2=1008.9 c1=3.594e11 c2=5.193e10"
+    if embedded:
+        with FMURunner(fmu_path) as r:
+            stop = float(r.default_experiment.stopTime)
+        grid = np.linspace(0, stop, len(ref))
+        rows = [0, len(ref) // 2, len(ref) - 1]
+        eig = np.concatenate(jacobian_eigenvalues(fmu_path, THESIS_GAINS, grid[rows], ref[rows]))
+        stiff = eig[np.argmax(np.abs(eig))]
+        osc = eig[np.argmax(np.abs(eig.imag))]
+        runs = embedded_runs(fmu_path, THESIS_GAINS, embedded, ref, grid)
+        verdict = _embedded_verdict(runs, stiff)
+        table = embedded_table(runs, stiff)
+        print(table, file=sys.stderr, flush=True)
+        details.update(embedded_runs=runs, embedded_table=table, **verdict,
+                       stiff_eigenvalue=float(stiff.real),
+                       oscillatory_eigenvalue=[float(osc.real), float(abs(osc.imag))],
+                       oscillatory_hz=float(abs(osc.imag) / (2 * math.pi)))
+        ok = ok and verdict["embedded_ok"]
+        name += "; embedded Dormand-Prince vs Rosenbrock"
+        text += _embedded_summary(runs, verdict, stiff, osc)
+    return result(name, ok, text, **details)
+
+
+def _embedded_summary(runs, v, stiff, osc):
+    def series(solver, fmt):
+        return "/".join(fmt(r) if "failed" not in r else "failed"
+                        for r in runs if r["solver"] == solver)
+    rtols = "/".join(f"{t:g}" for t in sorted({r["rtol"] for r in runs}, reverse=True))
+    steps = lambda r: f"{r['steps'] + r['rejected_steps']}"           # noqa: E731
+    mean_h = lambda r: f"{r['mean_step_s'] * 1e3:.2g}"                 # noqa: E731
+    err = lambda r: f"{r['state_error']:.0e}|{r['sens_error'] or 0:.0e}"  # noqa: E731
+    text = (f"; embedded, all sensitivities, rtol {rtols} (lambda_stiff {stiff.real:.0f} 1/s, "
+            f"ringing mode {osc.real:.1f}+-{abs(osc.imag):.0f}i = "
+            f"{abs(osc.imag) / (2 * math.pi):.0f} Hz): ")
+    for solver in EMBEDDED_PATHS:
+        text += (f"{solver} steps {series(solver, steps)}, mean step "
+                 f"{series(solver, mean_h)} ms, state|sens err {series(solver, err)}; ")
+    text += ("Dormand-Prince stability-limited "
+             + (f"(mean step x {v['dopri_step_growth_loosest']:.2f} for 10x looser rtol, "
+                f"h|lambda| {v['dopri_h_lambda_loosest']:.2f}); "
+                if v["dopri_stability_limited"] else "NO; ")
+             + ("Rosenbrock accurate; " if v["rosenbrock_accurate"] else
+                f"Rosenbrock NOT accurate (errors > {STATE_ERROR_FACTOR:g}|"
+                f"{SENS_ERROR_FACTOR:g} x rtol or not falling); "))
+    if "dopri_over_rosenbrock_steps" in v:
+        ratio, at = v["dopri_over_rosenbrock_steps"], v["loose_rtol"]
+        h = {r["solver"]: r["mean_step_s"] for r in runs if r["rtol"] == at}
+        text += (f"at rtol {at:g} Rosenbrock takes "
+                 + (f"{ratio:.1f}x fewer" if ratio >= 1 else f"{1 / ratio:.1f}x MORE")
+                 + " steps than Dormand-Prince"
+                 + ("" if v["rosenbrock_fewer_steps"] else
+                    f", NOT the {FEWER_STEPS_FACTOR:g}x fewer of large steps")
+                 + f" (h |Im lambda_ring| Rosenbrock {h['Rosenbrock'] * abs(osc.imag):.2f}, "
+                 f"Dormand-Prince {h['Dormand-Prince'] * abs(osc.imag):.2f})")
+    return text
 
 
 def stiff_slider(fmu_lagrange, fmu_multibody, rtol=1e-10):
@@ -287,7 +487,7 @@ def main(argv=None):
     run(stiff_slider, lag, mb)
     if not quick:
         run(stiff_loader, fmu(LOADER, "nominal"), 1e-8, False)
-        run(stiff_loader, fmu(LOADER, "nominal"))
+        run(stiff_loader, fmu(LOADER, "nominal"), embedded=EMBEDDED_RTOLS)
     run(singular_start, crank_all)
     run(singular_crossing, crank_all, 0.5)
     run(singular_crossing, crank_all, 0.499)
