@@ -61,6 +61,10 @@ CS_VARIABLES = [
      "Co-Simulation only: largest number of internal steps per fmi2DoStep (then an error)"),
     ("cs_sensitivity_error_control", "Boolean", "parameter", True,
      "Co-Simulation only: sensitivity states take part in the solver's error norm"),
+    ("cs_interpolate", "Boolean", "parameter", True,
+     "Co-Simulation only: internal steps go past communication points (never past the "
+     "stop time) and the states there are interpolated (dense output); false: every "
+     "communication point ends an internal step"),
     ("cs_steps", "Integer", "local", None,
      "Co-Simulation statistics: accepted internal steps since initialization"),
     ("cs_rejected_steps", "Integer", "local", None,

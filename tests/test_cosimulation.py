@@ -120,7 +120,9 @@ def test_rosenbrock_handles_the_stiff_case(fmus):
                 assert err[:nm].max() < 3 * rtol, (name, rtol, err[:nm])
                 assert err[nm:].max() < 30 * rtol, (name, rtol, err[nm:].max())
     dp, rw = runs["DormandPrince", 1e-3], runs["Rosenbrock", 1e-3]
-    assert dp["cs_steps"] > 10 * rw["cs_steps"], runs
+    # (with the max error norm, which holds every sensitivity to the tolerance,
+    # Rosenbrock needs ~9x fewer steps here; with an RMS norm it was ~20x)
+    assert dp["cs_steps"] > 5 * rw["cs_steps"], runs
     assert dp["cs_rhs_evaluations"] > 10 * rw["cs_rhs_evaluations"], runs
     assert runs["DormandPrince", 1e-2]["cs_steps"] > 0.9 * runs["DormandPrince", 1e-4]["cs_steps"]
     assert runs["Rosenbrock", 1e-2]["cs_steps"] * 5 < runs["Rosenbrock", 1e-4]["cs_steps"]
@@ -194,3 +196,28 @@ def test_step_failures_are_errors_not_hangs(fmus):
         inst.doStep(0.5, 0.1)
     assert "currentCommunicationPoint = 0.5 is not the FMU's time 0.1" in inst.messages[-1][2]
     inst.freeInstance()
+
+
+def test_interpolation_steps_past_communication_points(fmus):
+    """cs_interpolate (the default): on a dense output grid (500 points) the
+    internal steps are not cut at every communication point, so far fewer
+    steps are taken, and the interpolated states are as accurate as the ones
+    of steps that end on the grid."""
+    fmu = fmus("lagrange-pd")
+    names = [s.name for s in fmu.states]
+
+    def run(fmi_type, **kw):
+        res = fmpy.simulate_fmu(fmu.dir, model_description=fmu.md, fmi_type=fmi_type,
+                                output=names + (STATS if fmi_type == "CoSimulation" else []),
+                                output_interval=0.004, **kw)
+        return res, np.column_stack([res[n] for n in names])
+
+    _, ref = run("ModelExchange", relative_tolerance=1e-12)
+    steps = {}
+    for interpolate in (True, False):
+        res, x = run("CoSimulation", start_values={"cs_rtol": 1e-8, "cs_interpolate": interpolate})
+        steps[interpolate] = int(res["cs_steps"][-1])
+        err = mixed_error(fmu, x, ref)
+        assert err.max() < 20 * 1e-8, (interpolate, fmu.states[int(np.argmax(err))].name, err.max())
+    assert steps[False] >= 500                       # one step at least per grid interval
+    assert steps[True] * 2 < steps[False], steps

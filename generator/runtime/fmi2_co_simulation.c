@@ -25,13 +25,23 @@
  *   cs_max_steps         largest number of internal step attempts per
  *                        fmi2DoStep (default 100000): a step failure is an
  *                        error with a message, never a hang
+ *   cs_interpolate       (default true) internal steps go past communication
+ *                        points, up to the stop time of fmi2SetupExperiment
+ *                        (never beyond it; without one, to the communication
+ *                        point), and the states there come from the solver's
+ *                        dense output.  Without it every communication point
+ *                        ends an internal step, so dense output grids cost
+ *                        steps.  Safe because nothing can change the
+ *                        trajectory between communication points: the model
+ *                        has no inputs and its parameters are fixed.
  * and the statistics since initialization (local Integers): cs_steps,
  * cs_rejected_steps, cs_rhs_evaluations, cs_jacobian_evaluations,
  * cs_lu_decompositions.
  *
- * The step-size history and the FSAL derivative live in the instance (the
- * derivative block of r, see derivatives_valid), so an FMU state captures
- * them and a restored state continues bit for bit.
+ * The step-size history, the integrator's own state when it is ahead of the
+ * communication point, and its dense output live in the instance (cs and
+ * cs_state, see fmi2_instance.h), so an FMU state captures them and a
+ * restored state continues bit for bit.
  */
 #include <math.h>
 #include <stdarg.h>
@@ -94,6 +104,7 @@ void fmi2_cs_set_defaults(Fmi2Instance *inst)
     cs->solver = CS_SOLVER_DORMAND_PRINCE;
     cs->max_steps = CS_DEFAULT_MAX_STEPS;
     cs->sensitivity_error_control = 1;
+    cs->interpolate = 1;
 }
 
 int fmi2_cs_allocate(Fmi2Instance *inst)
@@ -284,9 +295,12 @@ fmi2Status fmi2_cs_get_boolean(Fmi2Instance *inst, fmi2ValueReference vr,
                                fmi2Boolean *value, const char *function)
 {
     int k = cs_variable(inst, vr, CS_TYPE_Boolean, function);
-    if (k != CS_SENSITIVITY_ERROR_CONTROL)
+    if (k == CS_SENSITIVITY_ERROR_CONTROL)
+        *value = inst->cs.sensitivity_error_control ? fmi2True : fmi2False;
+    else if (k == CS_INTERPOLATE)
+        *value = inst->cs.interpolate ? fmi2True : fmi2False;
+    else
         return fmi2Error;
-    *value = inst->cs.sensitivity_error_control ? fmi2True : fmi2False;
     return fmi2OK;
 }
 
@@ -297,8 +311,10 @@ fmi2Status fmi2_cs_set_boolean(Fmi2Instance *inst, fmi2ValueReference vr,
     int k = cs_variable(inst, vr, CS_TYPE_Boolean, function);
     if (k < 0 || !cs_settable(inst, k, function))
         return fmi2Error;
-    if (apply)
+    if (apply && k == CS_SENSITIVITY_ERROR_CONTROL)
         inst->cs.sensitivity_error_control = value ? 1 : 0;
+    else if (apply && k == CS_INTERPOLATE)
+        inst->cs.interpolate = value ? 1 : 0;
     return fmi2OK;
 }
 
@@ -320,6 +336,7 @@ fmi2Status fmi2_cs_start(Fmi2Instance *inst, const char *function)
     cs->jacobian_evaluations = cs->lu_decompositions = 0;
     cs->h_next = 0.0;
     cs->err_prev = 0.0;
+    cs->ahead = 0;
     return fmi2OK;
 }
 
@@ -370,7 +387,9 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
     OdeSettings set;
     OdeStatistics stats;
     OdeHistory history;
-    double t, t_end, slack;
+    OdeDense dense;
+    double t, t_end, t_limit, slack, *xa, *fa;
+    size_t n;
     int f_valid, status;
     BEGIN(c, fmi2DoStep)
     (void)noSetFMUStatePriorToCurrentPoint; /* no history is kept */
@@ -422,23 +441,41 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
     history.h_next = cs->h_next;
     history.err_prev = cs->err_prev;
 
-    t = inst->time;
     t_end = currentCommunicationPoint + communicationStepSize;
-    f_valid = inst->derivatives_valid;
+    n = sys.n;
+    xa = inst->cs_state;
+    fa = xa + n;
+    dense.c = fa + n;
+    dense.t_old = cs->dense_t_old;
+    dense.h = cs->dense_h;
+    if (!cs->ahead) { /* the integrator starts from the FMU's state */
+        memcpy(xa, inst->r + inst->vr_states, n * sizeof(double));
+        memcpy(fa, inst->r + inst->vr_derivatives, n * sizeof(double));
+        cs->f_ahead_valid = inst->derivatives_valid;
+        cs->t_ahead = inst->time;
+    }
+    /* how far internal steps may go: past t_end only with cs_interpolate,
+     * and never past the stop time (the model need not exist beyond it) */
+    t_limit = t_end;
+    if (cs->interpolate && inst->stop_time_defined && inst->stop_time > t_end)
+        t_limit = inst->stop_time;
+    t = cs->t_ahead;
+    f_valid = cs->f_ahead_valid;
     inst->outputs_valid = 0;
-    status = sys.n == 0 ? ODE_OK
-                        : ode_integrate(cs->solver == CS_SOLVER_ROSENBROCK
-                                            ? ODE_ROSENBROCK
-                                            : ODE_DORMAND_PRINCE,
-                                        &sys, &set, &t, t_end,
-                                        inst->r + inst->vr_states,
-                                        inst->r + inst->vr_derivatives,
-                                        &f_valid, &history, &stats,
-                                        inst->cs_work, inst->cs_iwork);
-    if (sys.n == 0)
+    status = ODE_OK;
+    if (n > 0 && t_end > t)
+        status = ode_integrate(cs->solver == CS_SOLVER_ROSENBROCK
+                                   ? ODE_ROSENBROCK
+                                   : ODE_DORMAND_PRINCE,
+                               &sys, &set, &t, t_end, t_limit, xa, fa, &f_valid,
+                               &history, &stats, &dense, inst->cs_work,
+                               inst->cs_iwork);
+    if (n == 0)
         t = t_end;
-    inst->time = t;
-    inst->derivatives_valid = f_valid;
+    cs->t_ahead = t;
+    cs->f_ahead_valid = f_valid;
+    cs->dense_t_old = dense.t_old;
+    cs->dense_h = dense.h;
     cs->steps = stats.steps;
     cs->rejected_steps = stats.rejected_steps;
     cs->rhs_evaluations = stats.rhs_evaluations;
@@ -446,6 +483,20 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
     cs->lu_decompositions = stats.lu_decompositions;
     cs->h_next = history.h_next;
     cs->err_prev = history.err_prev;
+
+    if (status != ODE_OK || t <= t_end) {
+        /* the integrator stopped at the FMU's time: hand over its state */
+        memcpy(inst->r + inst->vr_states, xa, n * sizeof(double));
+        memcpy(inst->r + inst->vr_derivatives, fa, n * sizeof(double));
+        inst->derivatives_valid = f_valid;
+        inst->time = status == ODE_OK ? t_end : t;
+        cs->ahead = 0;
+    } else { /* ahead: the states at t_end from the last step's dense output */
+        ode_dense_evaluate(&dense, n, t_end, inst->r + inst->vr_states);
+        inst->derivatives_valid = 0;
+        inst->time = t_end;
+        cs->ahead = 1;
+    }
 
     if (status != ODE_OK) {
         log_message(inst, fmi2Error, LOG_STATUS_ERROR,

@@ -87,6 +87,7 @@ typedef enum {
     V(CS_SOLVER, "cs_solver", Enumeration) \
     V(CS_MAX_STEPS, "cs_max_steps", Integer) \
     V(CS_SENSITIVITY_ERROR_CONTROL, "cs_sensitivity_error_control", Boolean) \
+    V(CS_INTERPOLATE, "cs_interpolate", Boolean) \
     V(CS_STEPS, "cs_steps", Integer) \
     V(CS_REJECTED_STEPS, "cs_rejected_steps", Integer) \
     V(CS_RHS_EVALUATIONS, "cs_rhs_evaluations", Integer) \
@@ -114,13 +115,24 @@ typedef struct Fmi2CoSimulationData {
     int solver;
     int max_steps;
     int sensitivity_error_control;
+    int interpolate; /* step past communication points, interpolate there */
     /* statistics since initialization */
     int steps, rejected_steps, rhs_evaluations, jacobian_evaluations,
         lu_decompositions;
     /* step-size control carried from one communication step to the next */
     double h_next;   /* proposal for the next step; 0: not yet known */
     double err_prev; /* previous accepted error norm (PI controller) */
+    /* cs_interpolate: the integrator may be ahead of the communication point
+     * (ahead = 1): at t_ahead, with its state and derivative in cs_state and
+     * the dense output of its last step (from dense_t_old, length dense_h). */
+    int ahead;
+    int f_ahead_valid;
+    double t_ahead, dense_t_old, dense_h;
 } Fmi2CoSimulationData;
+
+/* doubles of the integrator state of a Co-Simulation instance with n states:
+ * x (n), f (n), dense-output coefficients (5 n) */
+#define FMI2_CS_STATE_SIZE(n) (7 * (n))
 
 typedef struct Fmi2Instance {
     /* From fmi2Instantiate; copied so that the FMU does not depend on the
@@ -144,6 +156,11 @@ typedef struct Fmi2Instance {
      * p = r, x = r + vr_states, dx = r + vr_derivatives, y = r + vr_outputs. */
     double *r;
     size_t n_reals;
+    /* r has n_saved_reals >= n_reals doubles: after the value-referenced
+     * reals, a Co-Simulation instance's integrator state (cs_state = r +
+     * n_reals), so that FMU states capture it with the rest. */
+    size_t n_saved_reals;
+    double *cs_state;
     size_t vr_states, vr_derivatives, vr_outputs;
 
     double *work; /* model_info.n_work doubles of model scratch */

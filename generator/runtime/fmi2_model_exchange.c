@@ -437,7 +437,7 @@ static void set_start_values(Fmi2Instance *inst)
 {
     const ModelInfo *mi = &model_info;
     size_t i;
-    for (i = 0; i < inst->n_reals; ++i)
+    for (i = 0; i < inst->n_saved_reals; ++i)
         inst->r[i] = 0.0;
     for (i = 0; i < mi->n_parameters; ++i)
         inst->r[i] = mi->parameter_start[i];
@@ -540,13 +540,21 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType,
     inst->vr_derivatives = inst->vr_states + mi->n_states;
     inst->vr_outputs = inst->vr_derivatives + mi->n_states;
     inst->n_reals = inst->vr_outputs + mi->n_outputs;
+    /* Co-Simulation keeps its integrator's own state after the reals (see
+     * cs_state in fmi2_instance.h): part of every FMU state. */
+    inst->n_saved_reals = inst->n_reals;
+#ifdef FMI2_RUNTIME_CO_SIMULATION
+    if (fmuType == fmi2CoSimulation)
+        inst->n_saved_reals += FMI2_CS_STATE_SIZE(mi->n_states);
+#endif
 
     /* Everything the instance will ever need is allocated here, once. */
     name_length = strlen(instanceName);
     inst->instance_name = (char *)functions->allocateMemory(name_length + 1, 1);
-    if (inst->n_reals > 0)
-        inst->r = (double *)functions->allocateMemory(inst->n_reals,
+    if (inst->n_saved_reals > 0)
+        inst->r = (double *)functions->allocateMemory(inst->n_saved_reals,
                                                       sizeof(double));
+    inst->cs_state = inst->r != NULL ? inst->r + inst->n_reals : NULL;
     if (mi->n_work > 0)
         inst->work = (double *)functions->allocateMemory(mi->n_work,
                                                          sizeof(double));
@@ -997,8 +1005,9 @@ fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[],
 }
 
 /* ---- FMU state ------------------------------------------------------------
- * In memory, a snapshot is a Snapshot header followed by the n_reals
- * reals.  Serialized, it is a versioned, self-checking byte blob (see
+ * In memory, a snapshot is a Snapshot header followed by the n_saved_reals
+ * reals (the value-referenced reals, then a Co-Simulation instance's
+ * integrator state).  Serialized, it is a versioned, self-checking byte blob (see
  * serialize_snapshot); the work arrays are scratch and not part of it. */
 
 #define SNAPSHOT_MAGIC 0x53594d46u /* "SYMF" */
@@ -1025,7 +1034,7 @@ static int valid_snapshot(Fmi2Instance *inst, const char *function,
         return 0;
     }
     if (s->magic != SNAPSHOT_MAGIC || s->model != &model_info ||
-        s->n_reals != inst->n_reals) {
+        s->n_reals != inst->n_saved_reals) {
         log_message(inst, fmi2Error, LOG_STATUS_ERROR,
                     "%s: FMUstate was not created by fmi2GetFMUstate or "
                     "fmi2DeSerializeFMUstate of %s (or it was freed)",
@@ -1049,7 +1058,7 @@ static void take_snapshot(const Fmi2Instance *inst, Snapshot *s)
 {
     s->magic = SNAPSHOT_MAGIC;
     s->model = &model_info;
-    s->n_reals = inst->n_reals;
+    s->n_reals = inst->n_saved_reals;
     s->state = inst->state;
     s->tolerance_defined = inst->tolerance_defined;
     s->stop_time_defined = inst->stop_time_defined;
@@ -1062,14 +1071,14 @@ static void take_snapshot(const Fmi2Instance *inst, Snapshot *s)
     s->outputs_valid = inst->outputs_valid;
     s->type = inst->type;
     s->cs = inst->cs;
-    if (inst->n_reals > 0)
-        memcpy(s->r, inst->r, inst->n_reals * sizeof(double));
+    if (inst->n_saved_reals > 0)
+        memcpy(s->r, inst->r, inst->n_saved_reals * sizeof(double));
 }
 
 static Snapshot *allocate_snapshot(Fmi2Instance *inst, const char *function)
 {
     Snapshot *s = (Snapshot *)inst->functions.allocateMemory(
-        1, sizeof(Snapshot) + inst->n_reals * sizeof(double));
+        1, sizeof(Snapshot) + inst->n_saved_reals * sizeof(double));
     if (s == NULL)
         log_message(inst, fmi2Error, LOG_STATUS_ERROR, "%s: out of memory",
                     function);
@@ -1119,8 +1128,8 @@ fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate)
     inst->derivatives_valid = s->derivatives_valid;
     inst->outputs_valid = s->outputs_valid;
     inst->cs = s->cs;
-    if (inst->n_reals > 0)
-        memcpy(inst->r, s->r, inst->n_reals * sizeof(double));
+    if (inst->n_saved_reals > 0)
+        memcpy(inst->r, s->r, inst->n_saved_reals * sizeof(double));
     return fmi2OK;
 }
 
@@ -1140,7 +1149,7 @@ fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
     return fmi2OK;
 }
 
-/* Serialized layout, version 2, native byte order (the blob is only read
+/* Serialized layout, version 3, native byte order (the blob is only read
  * back by the same binary):
  *   char     magic[8] = "SYMFMI2S"
  *   uint32   version = 1
@@ -1152,11 +1161,11 @@ fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
  *                   4 outputs_valid, 5 Co-Simulation instance)
  *   double   tolerance, start_time, stop_time, time
  *   byte     cs[sizeof(Fmi2CoSimulationData)]  (the struct as in memory)
- *   double   r[n_reals]
+ *   double   r[n_reals]  (n_saved_reals: with the integrator state)
  *   uint64   FNV-1a hash of all preceding bytes
  */
 #define BLOB_MAGIC "SYMFMI2S"
-#define BLOB_VERSION 2u
+#define BLOB_VERSION 3u
 #define BLOB_FIXED_SIZE                                                        \
     (8 + 4 + 4 + 8 + 4 + 4 + 4 * 8 + sizeof(Fmi2CoSimulationData) + 8)
 
@@ -1197,7 +1206,7 @@ fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate,
                         (const Snapshot *)FMUstate) ||
         null_argument(inst, "fmi2SerializedFMUstateSize", "size", size))
         return fmi2_finish(inst, fmi2Error);
-    *size = blob_size(strlen(model_info.guid), inst->n_reals);
+    *size = blob_size(strlen(model_info.guid), inst->n_saved_reals);
     return fmi2OK;
 }
 
@@ -1334,14 +1343,28 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component c,
         return fmi2_finish(inst, fmi2Error);
     }
     p = get(p, &n_reals, 8);
-    if (n_reals != (uint64_t)inst->n_reals ||
-        size != blob_size(guid_length, inst->n_reals)) {
+    if (size >= (size_t)(p - (const unsigned char *)serializedState) + 8) {
+        /* the flags come next: say so if the state is of the other kind of
+         * instance (their sizes differ too, by the integrator state) */
+        memcpy(&flags, p + 4, 4);
+        if (((flags & 32) != 0) != (inst->type == fmi2CoSimulation)) {
+            log_message(inst, fmi2Error, LOG_STATUS_ERROR,
+                        "%s: the serialized state belongs to a %s instance, "
+                        "this is a %s instance", fn,
+                        (flags & 32) ? "Co-Simulation" : "Model Exchange",
+                        inst->type == fmi2CoSimulation ? "Co-Simulation"
+                                                       : "Model Exchange");
+            return fmi2_finish(inst, fmi2Error);
+        }
+    }
+    if (n_reals != (uint64_t)inst->n_saved_reals ||
+        size != blob_size(guid_length, inst->n_saved_reals)) {
         log_message(inst, fmi2Error, LOG_STATUS_ERROR,
                     "%s: size = %lu with %lu reals does not match this model "
                     "(%lu reals, %lu bytes): the serialized state is "
                     "corrupted", fn, (unsigned long)size,
-                    (unsigned long)n_reals, (unsigned long)inst->n_reals,
-                    (unsigned long)blob_size(guid_length, inst->n_reals));
+                    (unsigned long)n_reals, (unsigned long)inst->n_saved_reals,
+                    (unsigned long)blob_size(guid_length, inst->n_saved_reals));
         return fmi2_finish(inst, fmi2Error);
     }
     memcpy(&hash, (const unsigned char *)serializedState + size - 8, 8);
@@ -1367,7 +1390,7 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component c,
         return fmi2_finish(inst, fmi2Error);
     s->magic = SNAPSHOT_MAGIC;
     s->model = &model_info;
-    s->n_reals = inst->n_reals;
+    s->n_reals = inst->n_saved_reals;
     s->state = (InstanceState)state;
     s->tolerance_defined = (flags & 1) ? fmi2True : fmi2False;
     s->stop_time_defined = (flags & 2) ? fmi2True : fmi2False;
@@ -1380,8 +1403,8 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component c,
     p = get(p, &s->stop_time, 8);
     p = get(p, &s->time, 8);
     p = get(p, &s->cs, sizeof s->cs);
-    if (inst->n_reals > 0)
-        get(p, s->r, inst->n_reals * sizeof(double));
+    if (inst->n_saved_reals > 0)
+        get(p, s->r, inst->n_saved_reals * sizeof(double));
     *FMUstate = s;
     return fmi2OK;
 }

@@ -3,18 +3,22 @@
  *
  * Both methods share the error norm and the step-size control:
  *
- *   error norm   err = sqrt(1/N sum_i (e_i / sk_i)^2) over the first
- *                N = n_error states, sk_i = atol_i + rtol max(|x_i|, |x1_i|),
+ *   error norm   err = max_i |e_i| / sk_i over the first N = n_error
+ *                states, sk_i = atol_i + rtol max(|x_i|, |x1_i|),
  *                atol_i = rtol * atol_scale * nominal_i;  a step is accepted
  *                if err <= 1.
  *   step control PI controller (Gustafsson; the variant of Hairer's DOPRI5):
  *                h_new = h / clamp(err^a / err_prev^beta / 0.9), a = 1/k -
  *                0.75 beta, beta = 0.04, k the order of the error estimate
  *                plus one; after a rejection the step only shrinks.  Steps are
- *                clipped to the end of the communication step, and that
- *                clipping does not reduce the step size carried to the next
- *                communication step.  A non-finite derivative or state in a
- *                trial step rejects it (h / 4).
+ *                clipped to a limit (the end of the communication step, or
+ *                with dense output the stop time), and that clipping does
+ *                not reduce the step size carried to the next step.  A
+ *                non-finite derivative or state in a trial step rejects it
+ *                (h / 4).
+ *   dense output the last step of a call is kept as an interpolant (OdeDense),
+ *                so a caller can step past communication points and
+ *                interpolate there instead of cutting steps at each.
  *
  * Dormand-Prince 5(4) (Hairer, Norsett, Wanner I, II.5): 7 stages, FSAL,
  * so 6 right-hand sides per step.
@@ -67,6 +71,13 @@ static const double DP_A61 = 9017.0 / 3168.0, DP_A62 = -355.0 / 33.0,
 static const double DP_A71 = 35.0 / 384.0, DP_A73 = 500.0 / 1113.0,
                     DP_A74 = 125.0 / 192.0, DP_A75 = -2187.0 / 6784.0,
                     DP_A76 = 11.0 / 84.0;
+/* dense output (Hairer's dopri5, contd5): the 4th-order continuous extension */
+static const double DP_D1 = -12715105075.0 / 11282082432.0,
+                    DP_D3 = 87487479700.0 / 32700410799.0,
+                    DP_D4 = -10690763975.0 / 1880347072.0,
+                    DP_D5 = 701980252875.0 / 199316789632.0,
+                    DP_D6 = -1453857185.0 / 822651844.0,
+                    DP_D7 = 69997945.0 / 29380423.0;
 static const double DP_E1 = 71.0 / 57600.0, DP_E3 = -71.0 / 16695.0,
                     DP_E4 = 71.0 / 1920.0, DP_E5 = -17253.0 / 339200.0,
                     DP_E6 = 22.0 / 525.0, DP_E7 = -1.0 / 40.0;
@@ -140,19 +151,21 @@ static double atol_of(const Integrator *it, size_t i)
     return it->set->rtol * it->set->atol_scale * it->sys->nominal[i];
 }
 
-/* sqrt(mean((e_i / sk_i)^2)) over the controlled states; e == NULL: of x1. */
+/* max_i |e_i| / sk_i over the controlled states.  The max norm, not the
+ * usual RMS: with many sensitivity states an RMS lets one state (the cost J,
+ * one gradient entry) carry sqrt(n) times the tolerance, and the optimiser
+ * needs each of them. */
 static double error_norm(const Integrator *it, const double *x, const double *x1,
                          const double *e)
 {
     size_t i, n = it->sys->n_error;
-    double sum = 0.0;
+    double worst = 0.0;
     for (i = 0; i < n; ++i) {
         double sk = atol_of(it, i) +
-                    it->set->rtol * fmax(fabs(x[i]), x1 ? fabs(x1[i]) : 0.0);
-        double r = (e ? e[i] : 0.0) / sk;
-        sum += r * r;
+                    it->set->rtol * fmax(fabs(x[i]), fabs(x1[i]));
+        worst = fmax(worst, fabs(e[i]) / sk);
     }
-    return n > 0 ? sqrt(sum / (double)n) : 0.0;
+    return worst;
 }
 
 static double weighted_rms(const Integrator *it, const double *x, const double *v)
@@ -340,10 +353,51 @@ size_t ode_work_size(size_t n, size_t n_block)
 
 size_t ode_iwork_size(size_t n_block) { return n_block + 1; }
 
+void ode_dense_evaluate(const OdeDense *d, size_t n, double t, double *out)
+{
+    const double *c0 = d->c, *c1 = c0 + n, *c2 = c1 + n, *c3 = c2 + n,
+                 *c4 = c3 + n;
+    double theta = d->h > 0.0 ? (t - d->t_old) / d->h : 1.0, theta1;
+    size_t i;
+    theta = fmin(1.0, fmax(0.0, theta));
+    theta1 = 1.0 - theta;
+    for (i = 0; i < n; ++i)
+        out[i] = c0[i] + theta * (c1[i] + theta1 * (c2[i] + theta * (c3[i] +
+                                                     theta1 * c4[i])));
+}
+
+/* The interpolant of an accepted step from (t, x, f) to x1 over h.  DOPRI:
+ * stages k2..k6 in `stages` (the trial's scratch), k7 = f(t + h, x1); the
+ * Rosenbrock method completes c3 later (needs f at the new point). */
+static void dense_start(OdeDense *d, int rosenbrock, size_t n, double t,
+                        double h, const double *x, const double *x1,
+                        const double *f, const double *stages,
+                        const double *k7)
+{
+    double *c0 = d->c, *c1 = c0 + n, *c2 = c1 + n, *c3 = c2 + n, *c4 = c3 + n;
+    const double *k3 = stages + n, *k4 = k3 + n, *k5 = k4 + n, *k6 = k5 + n;
+    size_t i;
+    d->t_old = t;
+    d->h = h;
+    for (i = 0; i < n; ++i) {
+        double diff = x1[i] - x[i], b = h * f[i] - diff;
+        c0[i] = x[i];
+        c1[i] = diff;
+        c2[i] = b;
+        if (rosenbrock) {
+            c3[i] = c4[i] = 0.0;
+        } else {
+            c3[i] = diff - h * k7[i] - b;
+            c4[i] = h * (DP_D1 * f[i] + DP_D3 * k3[i] + DP_D4 * k4[i] +
+                         DP_D5 * k5[i] + DP_D6 * k6[i] + DP_D7 * k7[i]);
+        }
+    }
+}
+
 int ode_integrate(int method, const OdeSystem *sys, const OdeSettings *set,
-                  double *t, double t_end, double *x, double *f, int *f_valid,
-                  OdeHistory *history, OdeStatistics *stats, double *work,
-                  int *iwork)
+                  double *t, double t_end, double t_limit, double *x, double *f,
+                  int *f_valid, OdeHistory *history, OdeStatistics *stats,
+                  OdeDense *dense, double *work, int *iwork)
 {
     static const Controller dopri_control = {0.2 - 0.75 * 0.04, 0.04, 0.2, 10.0};
     static const Controller rosw_control = {1.0 / 3.0 - 0.75 * 0.04, 0.04, 0.2,
@@ -366,6 +420,8 @@ int ode_integrate(int method, const OdeSystem *sys, const OdeSettings *set,
 
     if (!(t_end > *t))
         return ODE_OK;
+    if (!(t_limit > t_end))
+        t_limit = t_end;
     if (!*f_valid) {
         s = rhs(&it, *t, x, f);
         if (s == ODE_NOT_FINITE)
@@ -379,7 +435,7 @@ int ode_integrate(int method, const OdeSystem *sys, const OdeSettings *set,
         if (set->initial_step > 0.0) {
             h = set->initial_step;
         } else {
-            s = starting_step(&it, *t, t_end, hmax, x, f, rosenbrock ? 3.0 : 5.0,
+            s = starting_step(&it, *t, t_limit, hmax, x, f, rosenbrock ? 3.0 : 5.0,
                               x1, k7, &h);
             if (s != ODE_OK)
                 return s;
@@ -389,8 +445,8 @@ int ode_integrate(int method, const OdeSystem *sys, const OdeSettings *set,
         history->err_prev = 1e-4;
 
     while (*t < t_end) {
-        double remaining = t_end - *t, wanted = fmin(h, hmax), err = 0.0;
-        double hmin = 16.0 * DBL_EPSILON * fmax(fabs(*t), fabs(t_end));
+        double remaining = t_limit - *t, wanted = fmin(h, hmax), err = 0.0;
+        double hmin = 16.0 * DBL_EPSILON * fmax(fabs(*t), fabs(t_limit));
         int last = 0, finite = 1;
         h = wanted;
         if (1.01 * h >= remaining) { /* no sliver of a step left over */
@@ -446,10 +502,10 @@ int ode_integrate(int method, const OdeSystem *sys, const OdeSettings *set,
                 }
                 jacobian_valid = 1;
             }
-            s = rosw_trial(&it, *t, h, last ? t_end : *t + h, x, f, J, scratch,
+            s = rosw_trial(&it, *t, h, last ? t_limit : *t + h, x, f, J, scratch,
                            iwork, x1, &err, &finite);
         } else {
-            s = dopri_trial(&it, *t, h, last ? t_end : *t + h, x, f, scratch,
+            s = dopri_trial(&it, *t, h, last ? t_limit : *t + h, x, f, scratch,
                             x1, k7, &err, &finite);
         }
         if (s != ODE_OK)
@@ -465,12 +521,16 @@ int ode_integrate(int method, const OdeSystem *sys, const OdeSettings *set,
         it.bad = 0;
         if (err <= 1.0) {
             double h_new = accepted_step(control, h, err, history->err_prev);
+            double t1 = last ? t_limit : *t + h;
             if (last_rejected)
                 h_new = fmin(h_new, h);
             if (last && wanted > h_new)
-                h_new = wanted; /* clipped to t_end: keep the step size */
+                h_new = wanted; /* clipped to the limit: keep the step size */
             stats->steps++;
-            *t = last ? t_end : *t + h;
+            if (dense != NULL && t1 >= t_end) /* the call's last step */
+                dense_start(dense, rosenbrock, n, *t, t1 - *t, x, x1, f,
+                            scratch, k7);
+            *t = t1;
             memcpy(x, x1, n * sizeof(double));
             if (rosenbrock) {
                 *f_valid = 0; /* evaluated at the start of the next step */
@@ -489,5 +549,22 @@ int ode_integrate(int method, const OdeSystem *sys, const OdeSettings *set,
         }
     }
     history->h_next = h;
+    if (dense != NULL && rosenbrock) {
+        /* complete the cubic Hermite interpolant with f at the new point
+         * (which the next step needs anyway) */
+        double *c1 = dense->c + n, *c2 = c1 + n, *c3 = c2 + n;
+        size_t i;
+        if (!*f_valid) {
+            s = rhs(&it, *t, x, f);
+            if (s == ODE_NOT_FINITE)
+                sys->log(sys->user, "der(%s) is not finite at t=%.17g",
+                         sys->names[it.bad_index], *t);
+            if (s != ODE_OK)
+                return s == ODE_NOT_FINITE ? ODE_FAILED : s;
+            *f_valid = 1;
+        }
+        for (i = 0; i < n; ++i)
+            c3[i] = c1[i] - dense->h * f[i] - c2[i];
+    }
     return ODE_OK;
 }

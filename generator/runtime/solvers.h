@@ -57,17 +57,35 @@ typedef struct OdeHistory {
     double err_prev; /* last accepted error norm, for the PI controller */
 } OdeHistory;
 
+/* Dense output of the last accepted step, from t_old over h (Hairer's form,
+ * theta = (t - t_old) / h):
+ *   x(t) = c0 + theta (c1 + (1 - theta) (c2 + theta (c3 + (1 - theta) c4)))
+ * c = 5 n doubles, c_k = c + k n.  Dormand-Prince: its 4th-order continuous
+ * extension; Rosenbrock: the cubic Hermite interpolant (c4 = 0), which has
+ * the method's order 3. */
+typedef struct OdeDense {
+    double t_old, h;
+    double *c;
+} OdeDense;
+
+/* x at t (t_old <= t <= t_old + h) into out (n doubles) */
+void ode_dense_evaluate(const OdeDense *dense, size_t n, double t, double *out);
+
 size_t ode_work_size(size_t n, size_t n_block);
 size_t ode_iwork_size(size_t n_block);
 
 /* Integrate from *t to t_end (> *t) with `method`.  x: the state at *t, on
  * return the state at the new *t.  f: n doubles; if *f_valid on entry they
  * hold f(*t, x); on return *f_valid says whether they hold f at the new
- * (*t, x).  On success *t == t_end exactly.  On failure (ODE_MODEL_ERROR,
- * ODE_FAILED) *t and x are the last accepted point. */
+ * (*t, x).  Steps may go past t_end up to t_limit (>= t_end), never beyond:
+ * on success t_end <= *t <= t_limit, *t == t_end exactly when t_limit ==
+ * t_end, and if dense != NULL it holds the dense output of the last step
+ * (which covers t_end; the Rosenbrock method then evaluates f at the new
+ * point, *f_valid = 1).  On failure (ODE_MODEL_ERROR, ODE_FAILED) *t and x
+ * are the last accepted point. */
 int ode_integrate(int method, const OdeSystem *sys, const OdeSettings *settings,
-                  double *t, double t_end, double *x, double *f, int *f_valid,
-                  OdeHistory *history, OdeStatistics *stats, double *work,
-                  int *iwork);
+                  double *t, double t_end, double t_limit, double *x, double *f,
+                  int *f_valid, OdeHistory *history, OdeStatistics *stats,
+                  OdeDense *dense, double *work, int *iwork);
 
 #endif /* SOLVERS_H */
