@@ -3,8 +3,17 @@
 The model is the same `FirstOrderSystem` the generator turns into C
 (`generator.closed_loop.build_system`): `A(x,t,p) z = b(x,t,p)`,
 `dx/dt = g(x,z,t,p)`.  SymPy expressions are translated to CasADi SX by a
-small memoised converter, `z = casadi.solve(A, b)` is formed symbolically,
-and CasADi's integrators (CVODES, IDAS, fixed-step RK) integrate it.
+small memoised converter and CasADi's integrators (CVODES, IDAS, fixed-step
+RK) integrate the result, in one of two forms:
+
+  sx  everything in SX, `z = casadi.solve(A, b)` formed symbolically; the
+      expression grows quickly with the number of unknowns nz (for the chain
+      with 8 links and the loader it never finishes building)
+  mx  A, b and g as SX Functions and `z = casadi.solve(A, b, linsol)` a
+      numeric sparse linear solve in an MX graph (CasADi differentiates
+      through it); size linear in the equations
+
+`form="auto"` picks mx above MX_ABOVE_NZ unknowns.
 Forward sensitivities come from CasADi itself (the Jacobian of the output
 grid with respect to the design variables: forward sensitivity equations
 inside the integrator), not from the generator's sensitivity equations.
@@ -37,6 +46,19 @@ except ImportError:   # pragma: no cover - exercised when casadi is absent
 def available():
     return ca is not None
 
+
+# form="auto" uses MX above this many unknowns z.  Measured (sum of the warm run
+# times over the quick modes: cvodes 1e-4/1e-6/1e-8 without sensitivities, fsens
+# and augmented, rk4 100/400 steps, idas 1e-6), SX time / MX time: nz 1 (Lagrangian
+# double slider) 0.57, nz 5 (chain of 1 link) 0.9, nz 9 (multibody double slider)
+# 2.8, nz 10 (chain n2) 2.7, nz 17 (slider-crank) 6.8, nz 20 (chain n4) 11; the
+# symbolic solve loses from about nz 6 on, and it never finishes for nz 40 and 47.
+MX_ABOVE_NZ = 6
+# the MX form's linear solver: CasADi's sparse QR.  Of the plugins that work in
+# cvodes with derivatives it was fastest or within 15 % of the fastest on every
+# model (nz 9..47); csparse is as fast from nz 40 on, lapacklu (dense) is up to 2x
+# slower at nz 20..40, ldl fails on the indefinite multibody matrices (zero pivots).
+MX_LINSOL = "qr"
 
 _FUNCTIONS = None
 
@@ -163,9 +185,12 @@ class CasadiPeer:
     x0, s0: the FMU's initial model states and their sensitivities
             (n_states, and n_states x n_design, FMU order)
     parameters: FMU parameter values that differ from the model's start values
+    form: "sx" (symbolic solve), "mx" (numeric solve in MX) or "auto" (mx above
+          MX_ABOVE_NZ unknowns); `self.form` says which was built
+    linsol: the MX form's CasADi linear solver plugin (default MX_LINSOL)
     """
 
-    def __init__(self, model, x0, s0, parameters=None):
+    def __init__(self, model, x0, s0, parameters=None, form="sx", linsol=None):
         if ca is None:
             raise RuntimeError("casadi is not installed (pip install '.[bench]')")
         from generator.closed_loop import build_system
@@ -196,8 +221,25 @@ class CasadiPeer:
                 k += 1
             else:
                 env[p.symbol] = float(parameters.get(p.name, p.value))
-        cache = {}
         nz = len(system.unknowns)
+        if form == "auto":
+            form = "mx" if nz > MX_ABOVE_NZ else "sx"
+        if form not in ("sx", "mx"):
+            raise ValueError(f"form {form!r}: expected 'sx', 'mx' or 'auto'")
+        self.form, self.linsol = form, ((linsol or MX_LINSOL) if form == "mx" else None)
+        self.nx, self.np, self.nz = nx, npar, nz
+        if form == "sx":
+            self.dae, self.dae_augmented = self._build_sx(system, env, xs, ps, t)
+        else:
+            self.dae, self.dae_augmented = self._build_mx(system, env, xs, ps, t, self.linsol)
+        self.build_s = time.perf_counter() - t_build
+        self._functions = {}
+
+    def _build_sx(self, system, env, xs, ps, t):
+        """Everything in SX, `z = solve(A, b)` formed symbolically: the fastest
+        right-hand side for small systems; the expression grows too fast with nz."""
+        nx, npar, nz = self.nx, self.np, self.nz
+        cache = {}
         A = ca.SX(nz, nz)
         for i in range(nz):
             for j in range(nz):
@@ -210,16 +252,52 @@ class CasadiPeer:
             env[zk] = z[k]
         g = ca.vertcat(*[to_casadi(sp.sympify(s.derivative), env, cache) / self.nominal[i]
                          for i, s in enumerate(system.states)])
-        self.dae = {"x": xs, "p": ps, "t": t, "ode": g}
+        dae = {"x": xs, "p": ps, "t": t, "ode": g}
         # the forward sensitivity ODE written out with CasADi's AD (the generator's
         # approach, with CasADi's derivatives): d/dt S = g_x S + g_p, S = dxs/dps
         S = ca.SX.sym("S", nx, npar)
         dS = ca.mtimes(ca.jacobian(g, xs), S) + ca.jacobian(g, ps)
-        self.dae_augmented = {"x": ca.vertcat(xs, ca.vec(S)), "p": ps, "t": t,
-                              "ode": ca.vertcat(g, ca.vec(dS))}
-        self.nx, self.np = nx, npar
-        self.build_s = time.perf_counter() - t_build
-        self._functions = {}
+        dae_augmented = {"x": ca.vertcat(xs, ca.vec(S)), "p": ps, "t": t,
+                         "ode": ca.vertcat(g, ca.vec(dS))}
+        return dae, dae_augmented
+
+    def _build_mx(self, system, env, xs, ps, t, linsol):
+        """A, b and g as SX Functions (the unknowns z an input of g), the solve a
+        numeric linear-solver node in MX: the graph stays as small as the SymPy
+        equations, and CasADi differentiates through the solve (dz = A^-1 (db - dA z))
+        for cvodes' Jacobian and for the sensitivities."""
+        nx, npar, nz = self.nx, self.np, self.nz
+        cache = {}
+        # only the structural nonzeros: the linear solver factorises that pattern
+        rows, cols, vals = [], [], []
+        for i in range(nz):
+            for j in range(nz):
+                e = system.system_matrix[i, j]
+                if e != 0:
+                    rows.append(i)
+                    cols.append(j)
+                    vals.append(to_casadi(e, env, cache))
+        A = ca.SX.triplet(rows, cols, ca.vertcat(*vals), nz, nz)
+        b = ca.vertcat(*[to_casadi(e, env, cache) for e in system.system_rhs])
+        zs = ca.SX.sym("z", nz)
+        for k, zk in enumerate(system.unknowns):
+            env[zk] = zs[k]
+        g = ca.vertcat(*[to_casadi(sp.sympify(s.derivative), env, cache) / self.nominal[i]
+                         for i, s in enumerate(system.states)])
+        self.A_fun = ca.Function("A_fun", [xs, ps, t], [A], ["xs", "ps", "t"], ["A"])
+        self.b_fun = ca.Function("b_fun", [xs, ps, t], [b], ["xs", "ps", "t"], ["b"])
+        self.g_fun = ca.Function("g_fun", [xs, zs, ps, t], [g], ["xs", "z", "ps", "t"], ["g"])
+        xm, pm, tm = ca.MX.sym("xs", nx), ca.MX.sym("ps", npar), ca.MX.sym("t")
+        zm = ca.solve(self.A_fun(xm, pm, tm), self.b_fun(xm, pm, tm), linsol)
+        gm = self.g_fun(xm, zm, pm, tm)
+        dae = {"x": xm, "p": pm, "t": tm, "ode": gm}
+        # d/dt S = g_x S + g_p as one forward sweep with np directions [S_k; e_k]
+        # (cheaper than the nx x nx Jacobian g_x when np << nx)
+        S = ca.MX.sym("S", nx, npar)
+        dS = ca.jtimes(gm, ca.vertcat(xm, pm), ca.vertcat(S, ca.DM.eye(npar)))
+        dae_augmented = {"x": ca.vertcat(xm, ca.vec(S)), "p": pm, "t": tm,
+                         "ode": ca.vertcat(gm, ca.vec(dS))}
+        return dae, dae_augmented
 
     def functions(self, grid, plugin, opts):
         """(states-only function, states-and-sensitivities function) of the scaled p,
