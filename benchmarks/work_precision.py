@@ -231,12 +231,16 @@ def run_casadi(mech, quick):
     x0 = mech.ref[0]
     s0 = x0[mech.nb:].reshape(len(mech.design), mech.nb).T
     try:
+        # auto: symbolic solve (SX) for few unknowns, numeric solve in MX beyond
         peer = casadi_peer.CasadiPeer(load_model(ROOT / mech.model_file, mech.variant),
-                                      x0[:mech.nb], s0)
+                                      x0[:mech.nb], s0, form="auto")
     except Exception as exc:   # a translation gap is a note, not a crash
         info["failed"] = f"{type(exc).__name__}: {exc}"
         return rows, info
     info["build_s"] = time.perf_counter() - t0
+    info.update(form=peer.form, linsol=peer.linsol, nz=peer.nz)
+    log(f"  CasADi peer: {peer.form} form, {peer.nz} unknowns"
+        + (f", linear solver {peer.linsol}" if peer.linsol else ""))
     n_int = len(mech.grid) - 1
     modes = casadi_peer.modes(quick, n_int)
     for label, plugin, knobs in modes:
