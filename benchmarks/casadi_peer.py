@@ -8,7 +8,8 @@ RK) integrate the result, in one of two forms:
 
   sx  everything in SX, `z = casadi.solve(A, b)` formed symbolically; the
       expression grows quickly with the number of unknowns nz (for the chain
-      with 8 links and the loader it never finishes building)
+      with 8 links a cvodes run with sensitivities takes 20-45 s, so the
+      benchmark's sweep takes hours)
   mx  A, b and g as SX Functions and `z = casadi.solve(A, b, linsol)` a
       numeric sparse linear solve in an MX graph (CasADi differentiates
       through it); size linear in the equations
@@ -51,8 +52,10 @@ def available():
 # times over the quick modes: cvodes 1e-4/1e-6/1e-8 without sensitivities, fsens
 # and augmented, rk4 100/400 steps, idas 1e-6), SX time / MX time: nz 1 (Lagrangian
 # double slider) 0.57, nz 5 (chain of 1 link) 0.9, nz 9 (multibody double slider)
-# 2.8, nz 10 (chain n2) 2.7, nz 17 (slider-crank) 6.8, nz 20 (chain n4) 11; the
-# symbolic solve loses from about nz 6 on, and it never finishes for nz 40 and 47.
+# 2.8, nz 10 (chain n2) 2.7, nz 17 (slider-crank) 6.8, nz 20 (chain n4) 11: the
+# symbolic solve loses from about nz 6 on.  Per cvodes run at 1e-6 (states only /
+# fsens / augmented): nz 40 (chain n8) 26x / 120x / 22x slower than MX, nz 47
+# (loader) 11x / 40x (augmented not measured).
 MX_ABOVE_NZ = 6
 # the MX form's linear solver: CasADi's sparse QR.  Of the plugins that work in
 # cvodes with derivatives it was fastest or within 15 % of the fastest on every
