@@ -19,6 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .runner import PATHS
+
 EPILOG = textwrap.dedent("""\
     examples:
       codesign simulate double_slider --variant lagrange-pd --output-dir results
@@ -100,7 +102,7 @@ def simulate_command(args):
         gen_s = time.perf_counter() - t0
         print(f"generated {fmu_path} ({built.n_states} states, {built.n_outputs} outputs) "
               f"in {gen_s:.2f} s")
-    with FMURunner(fmu_path) as runner:
+    with FMURunner(fmu_path, path=args.path) as runner:
         names = [v.name for v in runner.model_description.modelVariables
                  if v.causality == "output"]
         t1 = time.perf_counter()
@@ -108,13 +110,14 @@ def simulate_command(args):
                               relative_tolerance=args.tolerance)
         sim_s = time.perf_counter() - t1
         design = {n: float(v.start) for n, v in runner.design_variables.items()}
+        used = runner.describe_last_path()
     _write_csv(out / "trajectories.csv", res)
     final = {n: float(res[n][-1]) for n in res.dtype.names if n != "time"}
     summary = {"fmu": str(fmu_path), "generation_s": gen_s, "simulation_s": sim_s,
                "design": design, "set": _parse_assignments(args.set),
-               "final_values": final}
+               "path": used, "final_values": final}
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
-    print(f"simulated 0 .. {res['time'][-1]:g} s with fmpy CVode in {sim_s * 1e3:.1f} ms, "
+    print(f"simulated 0 .. {res['time'][-1]:g} s ({used}) in {sim_s * 1e3:.1f} ms, "
           f"{len(res)} output points")
     shown = [n for n in ("theta", "dtheta", "v1", "u", "J") if n in final]
     for n in shown:
@@ -172,7 +175,6 @@ def _plot(res, path):
 
 STUDIES = ("double-slider", "loader")
 DEFAULT_VARIANTS = {"double-slider": "lagrange-pd", "loader": "minimal"}
-DEFAULT_TOLERANCES = {"double-slider": 1e-10, "loader": 1e-8}
 
 
 def study_command(args):
@@ -188,7 +190,6 @@ def study_command(args):
     if args.fmu and not Path(args.fmu).is_file():
         raise FileNotFoundError(f"--fmu {args.fmu} does not exist")
     variant = args.variant or DEFAULT_VARIANTS[args.name]
-    tolerance = args.tolerance or DEFAULT_TOLERANCES[args.name]
     quiet = args.quiet
 
     def log(msg):
@@ -203,15 +204,20 @@ def study_command(args):
     if args.name == "loader":
         from .loader_study import LoaderStudy, format_tables, run_loader_study
         cfg = LoaderStudy(variant=variant, method=args.method, samples=args.samples,
-                          workers=args.workers, scheduler=args.scheduler,
-                          relative_tolerance=tolerance)
+                          workers=args.workers, scheduler=args.scheduler)
+        if args.tolerance is not None:
+            cfg.relative_tolerance = args.tolerance
+        if args.path is not None:
+            cfg.path = args.path
         if args.max_iterations is not None:
             cfg.maxiter = args.max_iterations
         run = run_loader_study
     else:
         cfg = DoubleSliderStudy(variant=variant, method=args.method, samples=args.samples,
                                 workers=args.workers, scheduler=args.scheduler,
-                                relative_tolerance=tolerance)
+                                relative_tolerance=args.tolerance)
+        if args.path is not None:
+            cfg.path = args.path
         run = run_double_slider_study
     results, wall, pngs = run(args.output_dir, fmu=args.fmu, cfg=cfg,
                               progress=None if quiet else progress, log=log)
@@ -238,7 +244,11 @@ def main(argv=None):
     sim.add_argument("--set", action="append", metavar="NAME=VALUE",
                      help="parameter value for this run (repeatable)")
     sim.add_argument("--tolerance", type=float, default=None,
-                     help="relative tolerance of CVode (default: the FMU's)")
+                     help="relative tolerance of the solver (default: the FMU's)")
+    sim.add_argument("--path", choices=PATHS, default="auto",
+                     help="how to simulate: auto (default: the FMU's embedded solvers, "
+                          "Model Exchange if they fail), cs-dopri, cs-rosenbrock, or me "
+                          "(fmpy's CVode)")
     sim.add_argument("--output-dir", default="results", metavar="DIR")
     sim.add_argument("--no-plot", action="store_true", help="skip the PNG")
     st = sub.add_parser("study", help="run a thesis study chain (double-slider, loader)",
@@ -260,8 +270,13 @@ def main(argv=None):
     st.add_argument("--scheduler", metavar="ADDRESS",
                     help="Dask scheduler address (tcp://host:port) for sampling")
     st.add_argument("--tolerance", type=float, default=None,
-                    help="relative tolerance of CVode (default 1e-10 for the double "
-                         "slider, 1e-8 for the loader)")
+                    help="relative tolerance of the solver (default: double slider 1e-7 "
+                         "on the embedded solvers, 1e-10 with --path me; loader 1e-8)")
+    st.add_argument("--path", choices=PATHS, default=None,
+                    help="how the FMU is simulated: auto (the FMU's embedded Dormand-Prince, "
+                         "on a step failure its Rosenbrock method, then Model Exchange), "
+                         "cs-dopri, cs-rosenbrock, or me (fmpy's CVode); default: auto for "
+                         "the double slider, me for the loader (the faster, measured)")
     st.add_argument("--max-iterations", type=int, default=None, metavar="N",
                     help="loader: iterations per solve (default 100; fewer for a quick run)")
     st.add_argument("--quiet", action="store_true", help="print nothing but errors")

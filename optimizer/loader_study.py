@@ -152,6 +152,11 @@ class LoaderStudy:
                                                # constraints; the screen refuses < 0, so a
                                                # linearised step to the bound stays stable
     method: str = "SLSQP"
+    # Model Exchange (fmpy's CVode, BDF) by measurement: with the study's gains the
+    # minimal loader is stiff for the explicit Dormand-Prince (stability-limited, ~650
+    # steps for 3 s: 105 ms at rtol 1e-6 against CVode's 48 ms at 1e-8 for the same J
+    # accuracy), and the minimal form has no state Jacobian for the Rosenbrock method.
+    path: str = "me"
     relative_tolerance: float = 1e-8
     output_interval: float = 0.01              # 301 output points (the spec)
     maxiter: int = 100
@@ -225,7 +230,7 @@ def run_loader_study(output_dir, fmu=None, cfg: LoaderStudy | None = None, progr
                              output_dir=out / "fmu")
         fmu = built.path
         log(f"generated {fmu} ({built.n_states} states) in {time.perf_counter() - t0:.1f} s")
-    runner = FMURunner(fmu)
+    runner = FMURunner(fmu, path=cfg.path)
     missing = [n for n in PIN + GAINS if n not in runner.design_variables]
     if missing:
         raise ProblemError(f"{Path(fmu).name} has no design variable(s) {', '.join(missing)}")
@@ -333,7 +338,7 @@ def run_loader_study(output_dir, fmu=None, cfg: LoaderStudy | None = None, progr
     rounds, t_sims, t_wall, t_iters = [], 0, 0.0, 0
     limit_ok = cfg.tolerance_change * (1 + cfg.sampling_slack)
     with make_map(fmu, workers=cfg.workers, scheduler=cfg.scheduler) as mapper:
-        current_items = [(d, [cfg.cost], rt)
+        current_items = [(d, [cfg.cost], rt, runner.path_choice)
                          for d in at_fractions(d_sopt, current, sample_fractions(4))]
         current_changes = np.array([abs(s[cfg.cost] - J_nom) / abs(J_nom)
                                     for s in mapper.map(final_values, current_items)])
@@ -351,7 +356,8 @@ def run_loader_study(output_dir, fmu=None, cfg: LoaderStudy | None = None, progr
             t_s = time.perf_counter()
             fractions = sample_fractions(cfg.samples, cfg.seed + rnd)
             designs = at_fractions(d_sopt, tolerances, fractions)
-            samples = mapper.map(final_values, [(d, [cfg.cost], rt) for d in designs])
+            samples = mapper.map(final_values, [(d, [cfg.cost], rt, runner.path_choice)
+                                                for d in designs])
             bad = [s["error"] for s in samples if "error" in s]
             if bad:
                 raise RuntimeError(f"{len(bad)} samples in the tolerance box failed: {bad[0]}")

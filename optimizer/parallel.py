@@ -153,15 +153,23 @@ def make_map(fmu, workers=None, scheduler=None):
 def final_values(runner, item):
     """Simulate `item = (parameters, outputs, relative_tolerance)`; the outputs at
     the end time, or {"error": message} for a design that does not simulate."""
-    parameters, outputs, rtol = item
+    parameters, outputs, rtol, *rest = item      # (..., path) optional
+    path = rest[0] if rest else None
     try:
-        res = runner.simulate(parameters, outputs, relative_tolerance=rtol)
+        # only the end values are wanted: on the embedded solvers one communication
+        # interval gives the same steps (they interpolate) for no per-point cost; fmpy's
+        # CVode steps differently with the output grid, so it keeps the runner's default
+        one = (path or runner.path_choice) != "me"
+        res = runner.simulate(parameters, outputs, relative_tolerance=rtol,
+                              output_interval=runner.stop_time if one else None, path=path)
     except SimulationError as exc:
         return {"error": str(exc)}
     return {n: float(res[n][-1]) for n in outputs}
 
 
-def sweep(mapper, base, name, values, outputs=("J",), relative_tolerance=1e-10):
-    """Final outputs for `base` with `name` set to each of `values`."""
-    items = [({**base, name: float(v)}, list(outputs), relative_tolerance) for v in values]
+def sweep(mapper, base, name, values, outputs=("J",), relative_tolerance=1e-10, path=None):
+    """Final outputs for `base` with `name` set to each of `values` (`path`: the
+    runner's simulation path, None: the optimiser's default)."""
+    items = [({**base, name: float(v)}, list(outputs), relative_tolerance, path)
+             for v in values]
     return mapper.map(final_values, items)

@@ -25,11 +25,12 @@ class SimulationError(RuntimeError):
 
 
 PATHS = ("me", "cs-dopri", "cs-rosenbrock", "auto")
-# What the optimiser's studies, problems and sweeps use unless told otherwise.
-# Still Model Exchange: with 'auto' the embedded Dormand-Prince is ~4x faster, but at
-# the same rtol the cost state J of the double-slider optimum (~1e-7, nominal 1e-2)
-# came out ~1e-5 relative off, which the study's 0.2 % tolerance band cannot absorb.
-OPTIMISER_PATH = "me"
+# What the optimiser's studies, problems and sweeps use unless told otherwise: the
+# FMU's own solvers, all in C.  At the same rtol they are also the more accurate
+# path: their max error norm holds the cost J and every gradient entry to the
+# tolerance, where CVode's RMS norm over ~100 states let J of the double-slider
+# optimum (~1e-7) be ~1e-6 relative off at rtol 1e-10.
+OPTIMISER_PATH = "auto"
 # failures of an embedded solver after which another path may still succeed
 _STEP_FAILURES = ("cs_max_steps", "step size", "too many steps", "underflow")
 
@@ -107,9 +108,16 @@ class FMURunner:
         if unknown:
             raise KeyError(f"the FMU {self.path.name} has no variable(s) {', '.join(unknown)}")
 
+    @property
+    def stop_time(self):
+        de = self.default_experiment
+        return float(de.stopTime)
+
     def simulate(self, parameters=None, outputs=None, *, relative_tolerance=None,
-                 stop_time=None, output_interval=None, solver=None, step_size=None):
-        """Simulate once; returns fmpy's structured array (field 'time' + outputs)."""
+                 stop_time=None, output_interval=None, solver=None, step_size=None,
+                 path=None):
+        """Simulate once; returns fmpy's structured array (field 'time' + outputs).
+        `path` overrides the runner's path for this run (see the class)."""
         import fmpy
         parameters = dict(parameters or {})
         unknown = [n for n in parameters if n not in self.parameters]
@@ -123,7 +131,11 @@ class FMURunner:
         rtol = relative_tolerance or self.relative_tolerance or (
             float(de.tolerance) if de and de.tolerance else None)
         interval = output_interval or self.output_interval or stop / 500
-        choice = self.path_choice
+        if path is not None and path not in PATHS:
+            raise ValueError(f"path {path!r} is unknown; allowed: {', '.join(PATHS)}")
+        choice = path or self.path_choice
+        if choice.startswith("cs") and not self.has_embedded_solvers:
+            raise ValueError(f"path {choice!r}: {self.path.name} has no embedded solvers")
         if solver is not None and solver != "CVode":
             choice = "me"            # an explicit fmpy solver means Model Exchange
         if choice == "auto":
@@ -166,6 +178,9 @@ class FMURunner:
         start_values = dict(parameters)
         if interface == "cs":
             start_values["cs_solver"] = 1 if path == "cs-dopri" else 2
+        if interface == "cs" and step_size is None:
+            return self._run_co_simulation(fmu, path, start_values, outputs, rtol, stop,
+                                           interval)
         try:
             return fmpy.simulate_fmu(
                 self.unzipdir, model_description=self.model_description, fmu_instance=fmu,
@@ -176,6 +191,59 @@ class FMURunner:
         except Exception as exc:   # fmpy raises bare Exceptions for failed FMI calls
             raise SimulationError(f"simulation of {self.path.name} ({path}) failed ({exc})",
                                   [m for m in self._log if m[0] >= 3]) from None
+
+    def _run_co_simulation(self, fmu, path, start_values, outputs, rtol, stop, interval):
+        """The Co-Simulation run loop, lean: one fmi2DoStep and one fmi2GetReal per
+        communication point through preallocated ctypes arrays.  fmpy's general
+        loop (inputs, recorder, step callbacks) costs ~12 us a point in Python,
+        more than the C integration between two points of a small model."""
+        import ctypes
+        from fmpy.fmi2 import fmi2True
+        from fmpy.simulation import apply_start_values
+        names = list(outputs) if outputs is not None else [
+            v.name for v in self.model_description.modelVariables if v.causality == "output"]
+        by_type = {}
+        for k, n in enumerate(names):
+            v = self.variables[n]
+            by_type.setdefault(v.type, []).append((k, v.valueReference))
+        n_points = max(1, int(round(stop / interval)))
+        times = np.linspace(0.0, stop, n_points + 1)
+        table = np.empty((n_points + 1, len(names)))
+        getters = []
+        for typ, entries in by_type.items():
+            cols = [k for k, _ in entries]
+            ctype = {"Real": ctypes.c_double, "Integer": ctypes.c_int,
+                     "Enumeration": ctypes.c_int, "Boolean": ctypes.c_int}[typ]
+            vrs = (ctypes.c_uint * len(entries))(*[vr for _, vr in entries])
+            buf = (ctype * len(entries))()
+            get = {"Real": fmu.fmi2GetReal, "Boolean": fmu.fmi2GetBoolean}.get(
+                typ, fmu.fmi2GetInteger)
+            getters.append((get, vrs, buf, np.ctypeslib.as_array(buf), cols))
+
+        def record(row):
+            for get, vrs, buf, view, cols in getters:
+                get(fmu.component, vrs, len(cols), buf)
+                table[row, cols] = view
+        try:
+            fmu.setupExperiment(tolerance=rtol, startTime=0.0, stopTime=stop)
+            apply_start_values(fmu, self.model_description, start_values)
+            fmu.enterInitializationMode()
+            fmu.exitInitializationMode()
+            record(0)
+            do_step, component = fmu.fmi2DoStep, fmu.component
+            for k in range(n_points):
+                do_step(component, times[k], times[k + 1] - times[k], fmi2True)
+                record(k + 1)
+            fmu.terminate()
+        except Exception as exc:   # fmpy raises FMICallException for failed FMI calls
+            raise SimulationError(f"simulation of {self.path.name} ({path}) failed ({exc})",
+                                  [m for m in self._log if m[0] >= 3]) from None
+        dtype = [("time", np.float64)] + [(n, np.float64) for n in names]
+        result = np.empty(n_points + 1, dtype=dtype)
+        result["time"] = times
+        for k, n in enumerate(names):
+            result[n] = table[:, k]
+        return result
 
     def describe_last_path(self):
         return {"me": "Model Exchange, fmpy " + self.solver,

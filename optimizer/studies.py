@@ -41,10 +41,24 @@ class DoubleSliderStudy:
     tolerance_change: float = 0.002         # |J(ends) - J_nom| <= 0.2 % J_nom
     samples: int = 32
     method: str = "SLSQP"
-    relative_tolerance: float = 1e-10
+    path: str = OPTIMISER_PATH              # how the FMU is simulated (FMURunner paths)
+    relative_tolerance: float | None = None  # None: TOLERANCES[path kind]
     workers: int | None = None
     scheduler: str | None = None
     extra: dict = field(default_factory=dict)
+
+
+# The study needs J to ~1e-8 relative (the 0.2 % band is checked to 1e-5 of itself).
+# Measured against scipy DOP853 at 1e-12 on the FMU's right-hand side, at the P-opt
+# design (J ~ 9e-8): the embedded Dormand-Prince at 1e-7 gives J to 2e-9 (its max
+# error norm holds J itself to the tolerance); fmpy's CVode needs 1e-10 for 8e-7.
+TOLERANCES = {"me": 1e-10, "cs": 1e-7}
+
+
+def study_tolerance(cfg):
+    if cfg.relative_tolerance is not None:
+        return cfg.relative_tolerance
+    return TOLERANCES["me" if cfg.path == "me" else "cs"]
 
 
 def _plot_outputs(cfg):
@@ -70,7 +84,8 @@ def run_double_slider_study(output_dir, fmu=None, cfg: DoubleSliderStudy | None 
                              output_dir=out / "fmu")
         fmu = built.path
         log(f"generated {fmu}")
-    runner = FMURunner(fmu, path=OPTIMISER_PATH)
+    runner = FMURunner(fmu, path=cfg.path)
+    cfg.relative_tolerance = study_tolerance(cfg)
     missing = [n for n in cfg.design_vars if n not in runner.design_variables]
     if missing:
         raise ProblemError(f"{Path(fmu).name} has no design variable(s) {', '.join(missing)}")
@@ -153,7 +168,7 @@ def run_double_slider_study(output_dir, fmu=None, cfg: DoubleSliderStudy | None 
                          cfg.samples)
     with make_map(fmu, workers=cfg.workers, scheduler=cfg.scheduler) as mapper:
         samples = sweep(mapper, sopt_design, cfg.varied, values, [cfg.cost],
-                        cfg.relative_tolerance)
+                        cfg.relative_tolerance, path=runner.last_path)
     bad = [s["error"] for s in samples if "error" in s]
     if bad:
         raise RuntimeError(f"{len(bad)} samples in the tolerance band failed: {bad[0]}")
@@ -178,7 +193,8 @@ def run_double_slider_study(output_dir, fmu=None, cfg: DoubleSliderStudy | None 
 
     wall = time.perf_counter() - t_study
     meta = {"fmu": str(fmu), "variant": cfg.variant, "method": cfg.method,
-            "relative_tolerance": cfg.relative_tolerance, "J_popt": J_popt,
+            "relative_tolerance": cfg.relative_tolerance, "path": runner.last_path,
+            "path_description": runner.describe_last_path(), "J_popt": J_popt,
             "variation": {cfg.varied: [-dL, dL]}, "wall_s": wall}
     for entry in results.values():
         entry["study"] = meta

@@ -52,10 +52,17 @@ def test_results_layout(study):
     assert "Table 5.1" in stdout and "Table 5.2" in stdout and "iter" in stdout
 
 
-def _evaluate(fmu, design, dL):
+def _settings(res):
+    """The path and tolerance the study simulated with (results.json says)."""
+    study = res["popt"]["study"]
+    return study["path"], study["relative_tolerance"]
+
+
+def _evaluate(fmu, design, dL, settings):
     outs = ["J", "v1", "v1d", "d(v1)/d(L)", "d(v1d)/d(L)", "d(theta)/d(L)", "d(dtheta)/d(L)"]
-    with FMURunner(fmu) as r:
-        tr = r.simulate(design, outs, relative_tolerance=1e-10)
+    path, rtol = settings
+    with FMURunner(fmu, path=path) as r:
+        tr = r.simulate(design, outs, relative_tolerance=rtol)
     data = {n: tr[n] for n in tr.dtype.names}
     vu, _ = variability(data, SquaredError("v1", "v1d"), {"L": (-dL, dL)})
     smax = max(np.abs(data["d(theta)/d(L)"]).max(), np.abs(data["d(dtheta)/d(L)"]).max())
@@ -66,10 +73,12 @@ def test_chain_claims(study):
     fmu, _, res, _ = study
     dL = res["popt"]["study"]["variation"]["L"][1]
     assert dL == pytest.approx(0.01)                          # +-1 % of the nominal L = 1 m
-    J_nom, _, _ = _evaluate(fmu, res["popt"]["start"], dL)
-    Jp, sp, vp = _evaluate(fmu, res["popt"]["design"], dL)
-    Jv, sv, vv = _evaluate(fmu, res["vopt"]["design"], dL)
-    Js, ss, vs = _evaluate(fmu, res["sopt"]["design"], dL)
+    settings = _settings(res)
+    assert settings[0] in ("cs-dopri", "cs-rosenbrock", "me")    # a concrete path
+    J_nom, _, _ = _evaluate(fmu, res["popt"]["start"], dL, settings)
+    Jp, sp, vp = _evaluate(fmu, res["popt"]["design"], dL, settings)
+    Jv, sv, vv = _evaluate(fmu, res["vopt"]["design"], dL, settings)
+    Js, ss, vs = _evaluate(fmu, res["sopt"]["design"], dL, settings)
     assert Jp < J_nom and Jp == pytest.approx(res["popt"]["cost"], rel=1e-9)
     # min-max designs keep the cost within 5 % of J_popt ...
     assert Jv <= 1.05 * Jp * (1 + 1e-6) and Js <= 1.05 * Jp * (1 + 1e-6)
@@ -90,8 +99,9 @@ def test_tolerance_band_and_sampling(study):
     J_nom = t["cost"]
     # independent re-evaluation of the band ends and of 8 interior points
     L0 = t["design"]["L"]
-    with FMURunner(fmu) as r:
-        Js = [r.simulate({**t["design"], "L": L0 + d}, ["J"], relative_tolerance=1e-10)["J"][-1]
+    path, rtol = _settings(res)
+    with FMURunner(fmu, path=path) as r:
+        Js = [r.simulate({**t["design"], "L": L0 + d}, ["J"], relative_tolerance=rtol)["J"][-1]
               for d in np.linspace(lo, hi, 10)]
     change = np.abs(np.array(Js) - J_nom) / J_nom
     assert change.max() <= 0.002 * (1 + 1e-5)

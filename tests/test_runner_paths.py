@@ -41,3 +41,27 @@ def test_auto_falls_back_when_an_embedded_solver_fails(fmu):
 def test_unknown_path_is_an_error(fmu):
     with pytest.raises(ValueError, match="path 'fast' is unknown"):
         FMURunner(fmu, path="fast")
+
+
+def test_the_double_slider_study_default_is_accurate_where_it_matters(fmu):
+    """The study's default (OPTIMISER_PATH, its tolerance for that path) against an
+    independent reference, scipy's DOP853 at rtol 1e-12 on the FMU's right-hand side,
+    at a design like P-opt (stiff gains at their bounds, J ~ 1e-7): J to 1e-7 of
+    itself and its gradient to 1e-6 of its largest scaled entry."""
+    from optimizer.runner import OPTIMISER_PATH
+    from optimizer.scipy_driver import ScipyFMUIntegrator
+    from optimizer.studies import DoubleSliderStudy, study_tolerance
+    design = {"L": 0.25, "k": 56.13, "c": 61.26, "Kp": 500.0, "Kd": 500.0}
+    names = ["J"] + [f"d(J)/d({p})" for p in design]
+    with ScipyFMUIntegrator(fmu) as s:
+        states = [u.variable.derivative.name for u in s.md.derivatives]
+        x = s.simulate(np.array([0.0, 2.0]), design, method="DOP853", rtol=1e-12, atol=1e-24)
+        ref = np.array([x[-1, states.index(n)] for n in names])
+    rtol = study_tolerance(DoubleSliderStudy())
+    with FMURunner(fmu, path=OPTIMISER_PATH) as r:
+        res = r.simulate(design, names, relative_tolerance=rtol)
+        got = np.array([res[n][-1] for n in names])
+        scale = np.array([float(r.design_variables[p].nominal) for p in design])
+    assert abs(got[0] / ref[0] - 1) < 1e-7, (got[0], ref[0])
+    g, gr = got[1:] * scale, ref[1:] * scale        # d(J)/d(p / nominal)
+    assert np.max(np.abs(g - gr)) < 1e-6 * np.max(np.abs(gr)), (g, gr)
