@@ -31,6 +31,7 @@ class Response:
     """Base class.  `case` names the simulation the response reads (None: none)."""
     case = "nominal"
     second_order = False
+    end_only = False      # reads only the end values of its simulation
 
     def outputs(self, params):
         """Output variables needed, given the FMU parameters varied in its case."""
@@ -53,6 +54,7 @@ class Response:
 
 class FinalValue(Response):
     """`var` at the end time, e.g. the cost J(tf).  Exact gradient."""
+    end_only = True
 
     def __init__(self, var, case="nominal"):
         self.var, self.case = var, case
@@ -215,6 +217,7 @@ class Epigraph(Response):
         self.signal, self.bound, self.absolute = signal, bound, absolute
         self.case = signal.case
         self.second_order = signal.second_order
+        self.end_only = signal.end_only
 
     def outputs(self, params):
         return self.signal.outputs(params)

@@ -299,9 +299,16 @@ class DesignProblem:
                     "sensitivities='all' or a selection that includes them)" if sens else "")
             raise ProblemError(f"{self.name}: {self.runner.path.name} lacks the output(s) "
                                f"{', '.join(missing)} needed by the problem{hint}")
+        interval = self.output_interval
+        if interval is None and self.runner.path_choice != "me" and all(
+                r.end_only for _, r in self.responses if r.case is not None):
+            # only end values are read: one communication step.  On the embedded
+            # solvers the steps do not depend on the output grid (they interpolate),
+            # so the values are those of any grid, without a Python call per point.
+            interval = float(self.stop_time or self.runner.stop_time)
         self.evaluator = Evaluator(self.runner, outputs,
                                    fixed=self.fixed, relative_tolerance=self.relative_tolerance,
-                                   stop_time=self.stop_time, output_interval=self.output_interval)
+                                   stop_time=self.stop_time, output_interval=interval)
         return self
 
     # ---- vectors -------------------------------------------------------------------

@@ -65,3 +65,22 @@ def test_the_double_slider_study_default_is_accurate_where_it_matters(fmu):
     assert abs(got[0] / ref[0] - 1) < 1e-7, (got[0], ref[0])
     g, gr = got[1:] * scale, ref[1:] * scale        # d(J)/d(p / nominal)
     assert np.max(np.abs(g - gr)) < 1e-6 * np.max(np.abs(gr)), (g, gr)
+
+
+def test_end_value_problems_take_one_communication_step(fmu):
+    """A problem that reads only end values (P-opt: J(tf) and its gradient) is
+    simulated with one communication step on the embedded solvers, and gets the
+    same numbers as with a 500-point output grid (their steps do not depend on
+    the grid: they interpolate)."""
+    from optimizer import formulations as F
+    with FMURunner(fmu, path="cs-dopri") as r:
+        p = F.tracking_problem(r, ["L", "Kp"], relative_tolerance=1e-8).setup()
+        assert p.evaluator.output_interval == r.stop_time
+        tr = p.evaluator.trajectory({"L": 1.1, "Kp": 80.0})
+        assert len(tr.time) == 2
+        grid = r.simulate({"L": 1.1, "Kp": 80.0}, ["J", "d(J)/d(L)", "d(J)/d(Kp)"],
+                          relative_tolerance=1e-8, output_interval=r.stop_time / 500)
+        for n in ["J", "d(J)/d(L)", "d(J)/d(Kp)"]:
+            assert tr[n][-1] == pytest.approx(grid[n][-1], rel=1e-13, abs=0), n
+    with FMURunner(fmu, path="me") as r:    # CVode's steps follow fmpy's grid: not here
+        assert F.tracking_problem(r, ["L"]).setup().evaluator.output_interval is None
