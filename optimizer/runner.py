@@ -192,57 +192,81 @@ class FMURunner:
             raise SimulationError(f"simulation of {self.path.name} ({path}) failed ({exc})",
                                   [m for m in self._log if m[0] >= 3]) from None
 
-    def _run_co_simulation(self, fmu, path, start_values, outputs, rtol, stop, interval):
-        """The Co-Simulation run loop, lean: one fmi2DoStep and one fmi2GetReal per
-        communication point through preallocated ctypes arrays.  fmpy's general
-        loop (inputs, recorder, step callbacks) costs ~12 us a point in Python,
-        more than the C integration between two points of a small model."""
+    def _raw_calls(self, fmu):
+        """fmi2DoStep / fmi2GetReal / fmi2GetInteger / fmi2GetBoolean as bare ctypes
+        prototypes on plain addresses: fmpy's checked wrappers cost several
+        microseconds a call, more than a small model's integration between two
+        communication points."""
         import ctypes
-        from fmpy.fmi2 import fmi2True
+        if getattr(self, "_raw", None) is None:
+            def proto(name, *argtypes):
+                address = ctypes.cast(getattr(fmu.dll, name), ctypes.c_void_p).value
+                return ctypes.CFUNCTYPE(ctypes.c_int, *argtypes)(address)
+            vp, sz = ctypes.c_void_p, ctypes.c_size_t
+            self._raw = {"DoStep": proto("fmi2DoStep", vp, ctypes.c_double, ctypes.c_double,
+                                         ctypes.c_int),
+                         "Real": proto("fmi2GetReal", vp, vp, sz, vp),
+                         "Integer": proto("fmi2GetInteger", vp, vp, sz, vp),
+                         "Boolean": proto("fmi2GetBoolean", vp, vp, sz, vp)}
+        return self._raw
+
+    def _run_co_simulation(self, fmu, path, start_values, outputs, rtol, stop, interval):
+        """The Co-Simulation run loop, lean: per communication point one fmi2DoStep
+        and one fmi2GetReal (per variable type) that writes straight into the
+        result table.  fmpy's general loop (inputs, recorder, step callbacks) costs
+        ~12 us a point in Python, more than the C integration of a small model."""
         from fmpy.simulation import apply_start_values
         names = list(outputs) if outputs is not None else [
             v.name for v in self.model_description.modelVariables if v.causality == "output"]
+        raw = self._raw_calls(fmu)
+        n_points = max(1, int(round(stop / interval)))
+        times = np.linspace(0.0, stop, n_points + 1)
         by_type = {}
         for k, n in enumerate(names):
             v = self.variables[n]
-            by_type.setdefault(v.type, []).append((k, v.valueReference))
-        n_points = max(1, int(round(stop / interval)))
-        times = np.linspace(0.0, stop, n_points + 1)
-        table = np.empty((n_points + 1, len(names)))
-        getters = []
-        for typ, entries in by_type.items():
-            cols = [k for k, _ in entries]
-            ctype = {"Real": ctypes.c_double, "Integer": ctypes.c_int,
-                     "Enumeration": ctypes.c_int, "Boolean": ctypes.c_int}[typ]
-            vrs = (ctypes.c_uint * len(entries))(*[vr for _, vr in entries])
-            buf = (ctype * len(entries))()
-            get = {"Real": fmu.fmi2GetReal, "Boolean": fmu.fmi2GetBoolean}.get(
-                typ, fmu.fmi2GetInteger)
-            getters.append((get, vrs, buf, np.ctypeslib.as_array(buf), cols))
+            kind = "Real" if v.type == "Real" else ("Boolean" if v.type == "Boolean"
+                                                     else "Integer")
+            by_type.setdefault(kind, []).append((k, v.valueReference))
+        getters = []   # (function, vr address, n, table address, row stride)
+        tables = []    # (vr array, table (points x n, C order), columns)
+        for kind, entries in by_type.items():
+            vrs = np.array([vr for _, vr in entries], dtype=np.uint32)
+            table = np.empty((n_points + 1, len(entries)),
+                             dtype=np.float64 if kind == "Real" else np.int32)
+            tables.append((vrs, table, [k for k, _ in entries]))
+            getters.append((raw[kind], vrs.ctypes.data, len(entries), table.ctypes.data,
+                            table.strides[0]))
+        component = fmu.component
+        do_step = raw["DoStep"]
+
+        def failed(what):
+            return SimulationError(f"simulation of {self.path.name} ({path}) failed ({what})",
+                                   [m for m in self._log if m[0] >= 3])
 
         def record(row):
-            for get, vrs, buf, view, cols in getters:
-                get(fmu.component, vrs, len(cols), buf)
-                table[row, cols] = view
+            for get, vrs, n, table, stride in getters:
+                if get(component, vrs, n, table + row * stride) > 1:
+                    raise failed(f"fmi2Get* at t={times[row]:g} returned an error")
         try:
             fmu.setupExperiment(tolerance=rtol, startTime=0.0, stopTime=stop)
             apply_start_values(fmu, self.model_description, start_values)
             fmu.enterInitializationMode()
             fmu.exitInitializationMode()
-            record(0)
-            do_step, component = fmu.fmi2DoStep, fmu.component
-            for k in range(n_points):
-                do_step(component, times[k], times[k + 1] - times[k], fmi2True)
-                record(k + 1)
-            fmu.terminate()
         except Exception as exc:   # fmpy raises FMICallException for failed FMI calls
-            raise SimulationError(f"simulation of {self.path.name} ({path}) failed ({exc})",
-                                  [m for m in self._log if m[0] >= 3]) from None
-        dtype = [("time", np.float64)] + [(n, np.float64) for n in names]
-        result = np.empty(n_points + 1, dtype=dtype)
+            raise failed(exc) from None
+        record(0)
+        for k in range(n_points):
+            status = do_step(component, times[k], times[k + 1] - times[k], 1)
+            if status > 1:         # fmi2Discard, fmi2Error, fmi2Fatal
+                raise failed(f"fmi2DoStep from t={times[k]:g} returned status {status}")
+            record(k + 1)
+        fmu.terminate()
+        result = np.empty(n_points + 1, dtype=[("time", np.float64)] +
+                          [(n, np.float64) for n in names])
         result["time"] = times
-        for k, n in enumerate(names):
-            result[n] = table[:, k]
+        for _, table, cols in tables:
+            for j, k in enumerate(cols):
+                result[names[k]] = table[:, j]
         return result
 
     def describe_last_path(self):
