@@ -192,6 +192,25 @@ class FMURunner:
             raise SimulationError(f"simulation of {self.path.name} ({path}) failed ({exc})",
                                   [m for m in self._log if m[0] >= 3]) from None
 
+    def _set_start_values(self, fmu, values):
+        """Parameters by value reference, one fmi2Set* call per type (fmpy's
+        apply_start_values walks every model variable on every run)."""
+        groups = {}
+        for name, value in values.items():
+            v = self.variables[name]
+            groups.setdefault(v.type, ([], []))
+            groups[v.type][0].append(v.valueReference)
+            groups[v.type][1].append(value)
+        for typ, (vrs, vals) in groups.items():
+            if typ == "Real":
+                fmu.setReal(vrs, [float(x) for x in vals])
+            elif typ == "Boolean":
+                fmu.setBoolean(vrs, [bool(x) for x in vals])
+            elif typ == "String":
+                fmu.setString(vrs, [str(x) for x in vals])
+            else:
+                fmu.setInteger(vrs, [int(x) for x in vals])
+
     def _raw_calls(self, fmu):
         """fmi2DoStep / fmi2GetReal / fmi2GetInteger / fmi2GetBoolean as bare ctypes
         prototypes on plain addresses: fmpy's checked wrappers cost several
@@ -215,7 +234,6 @@ class FMURunner:
         and one fmi2GetReal (per variable type) that writes straight into the
         result table.  fmpy's general loop (inputs, recorder, step callbacks) costs
         ~12 us a point in Python, more than the C integration of a small model."""
-        from fmpy.simulation import apply_start_values
         names = list(outputs) if outputs is not None else [
             v.name for v in self.model_description.modelVariables if v.causality == "output"]
         raw = self._raw_calls(fmu)
@@ -249,7 +267,7 @@ class FMURunner:
                     raise failed(f"fmi2Get* at t={times[row]:g} returned an error")
         try:
             fmu.setupExperiment(tolerance=rtol, startTime=0.0, stopTime=stop)
-            apply_start_values(fmu, self.model_description, start_values)
+            self._set_start_values(fmu, start_values)
             fmu.enterInitializationMode()
             fmu.exitInitializationMode()
         except Exception as exc:   # fmpy raises FMICallException for failed FMI calls
