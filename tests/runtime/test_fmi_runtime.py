@@ -7,6 +7,7 @@ temporary directory; fmpy is the importer.
 
 import ctypes
 import math
+import re
 import shutil
 import subprocess
 import zipfile
@@ -726,7 +727,17 @@ def cs_fmu_dir(tmp_path_factory):
 
 
 # runtime variables follow the model's 9 reals (fmi2_instance.h)
-VR_CS_RTOL, VR_CS_SOLVER, VR_CS_STEPS, VR_CS_RHS = 9, 13, 16, 18
+def _cs_value_reference(name, first=9):
+    """Value reference of a runtime variable: after the fake model's 9 reals, in
+    the order of FMI2_CS_VARIABLES in fmi2_instance.h."""
+    header = (Path(__file__).resolve().parents[2] / "generator" / "runtime" /
+              "fmi2_instance.h").read_text()
+    names = re.findall(r'^\s*V\(\w+, "(\w+)", \w+\)', header, re.MULTILINE)
+    return first + names.index(name)
+
+
+VR_CS_RTOL, VR_CS_SOLVER, VR_CS_STEPS, VR_CS_RHS = (
+    _cs_value_reference(n) for n in ("cs_rtol", "cs_solver", "cs_steps", "cs_rhs_evaluations"))
 
 
 @pytest.mark.parametrize("solver", [1, 2])
