@@ -370,7 +370,10 @@ class CasadiPeer:
 def modes(quick=False, n_intervals=100):
     """CasADi integrator settings to sweep: (label, plugin, [(knob, opts)]); the knob
     is the tolerance, or for the fixed-step RK4 the total number of steps."""
-    tols = [1e-4, 1e-6, 1e-8] if quick else [1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10]
+    # down to 1e-12 in the full sweep: CVODES' error at rtol 1e-10 is still above 1e-8 on
+    # the loader and the chains, and the 1e-8 column of the ratios needs a CasADi point
+    tols = [1e-4, 1e-6, 1e-8] if quick else [1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10,
+                                              1e-11, 1e-12]
     out = [("casadi cvodes", "cvodes",
             [(tol, {"reltol": tol, "abstol": tol, "max_num_steps": 200000}) for tol in tols])]
     if not quick:

@@ -53,12 +53,14 @@ import casadi_peer  # noqa: E402
 MECHANISMS = {
     "double_slider_lagrange_pd": ("fmus/double_slider.py", "lagrange-pd"),
     "double_slider_multibody_pd": ("fmus/double_slider.py", "multibody-pd"),
+    "double_slider_multibody_minimal_pd": ("fmus/double_slider.py", "multibody-minimal-pd"),
     "chain_n2": ("fmus/chain.py", "n2"),
     "chain_n4": ("fmus/chain.py", "n4"),
     "chain_n8": ("fmus/chain.py", "n8"),
     "chain_n16": ("fmus/chain.py", "n16"),
     "slider_crank_pd": ("fmus/slider_crank.py", "pd"),
     "loader": ("fmus/loader.py", "nominal"),
+    "loader_minimal": ("fmus/loader.py", "minimal"),
 }
 QUICK = ["double_slider_lagrange_pd"]
 FULL = [m for m in MECHANISMS if m != "chain_n16"]
