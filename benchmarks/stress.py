@@ -486,7 +486,9 @@ def main(argv=None):
     lag, mb = fmu(DOUBLE_SLIDER, "lagrange-pd"), fmu(DOUBLE_SLIDER, "multibody-pd")
     run(stiff_slider, lag, mb)
     if not quick:
-        run(stiff_loader, fmu(LOADER, "nominal"), 1e-8, False)
+        # its accuracy bounds (1e-5 states, 1e-4 sensitivities) are for CVode at 1e-10:
+        # at 1e-8 CVode's global error on this lightly damped mode is ~1e-5
+        run(stiff_loader, fmu(LOADER, "nominal"), 1e-10, False)
         run(stiff_loader, fmu(LOADER, "nominal"), embedded=EMBEDDED_RTOLS)
     run(singular_start, crank_all)
     run(singular_crossing, crank_all, 0.5)
