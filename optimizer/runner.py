@@ -222,7 +222,10 @@ class FMURunner:
                 address = ctypes.cast(getattr(fmu.dll, name), ctypes.c_void_p).value
                 return ctypes.CFUNCTYPE(ctypes.c_int, *argtypes)(address)
             vp, sz = ctypes.c_void_p, ctypes.c_size_t
-            self._raw = {"DoStep": proto("fmi2DoStep", vp, ctypes.c_double, ctypes.c_double,
+            self._raw = {"address": {n: ctypes.cast(getattr(fmu.dll, f"fmi2{n}"), vp).value
+                                     for n in ("DoStep", "GetReal", "GetInteger",
+                                               "GetBoolean")},
+                         "DoStep": proto("fmi2DoStep", vp, ctypes.c_double, ctypes.c_double,
                                          ctypes.c_int),
                          "Real": proto("fmi2GetReal", vp, vp, sz, vp),
                          "Integer": proto("fmi2GetInteger", vp, vp, sz, vp),
@@ -232,8 +235,11 @@ class FMURunner:
     def _run_co_simulation(self, fmu, path, start_values, outputs, rtol, stop, interval):
         """The Co-Simulation run loop, lean: per communication point one fmi2DoStep
         and one fmi2GetReal (per variable type) that writes straight into the
-        result table.  fmpy's general loop (inputs, recorder, step callbacks) costs
-        ~12 us a point in Python, more than the C integration of a small model."""
+        result table; in C (optimizer/native/cs_loop.c) where it can be compiled,
+        else in Python.  fmpy's general loop (inputs, recorder, step callbacks)
+        costs ~12 us a point, this one ~2 us in Python and ~0.3 us in C, against a
+        small model's integration between two points of ~1 us."""
+        from . import native
         names = list(outputs) if outputs is not None else [
             v.name for v in self.model_description.modelVariables if v.causality == "output"]
         raw = self._raw_calls(fmu)
@@ -247,6 +253,7 @@ class FMURunner:
             by_type.setdefault(kind, []).append((k, v.valueReference))
         getters = []   # (function, vr address, n, table address, row stride)
         tables = []    # (vr array, table (points x n, C order), columns)
+        kinds = list(by_type)
         for kind, entries in by_type.items():
             vrs = np.array([vr for _, vr in entries], dtype=np.uint32)
             table = np.empty((n_points + 1, len(entries)),
@@ -272,12 +279,31 @@ class FMURunner:
             fmu.exitInitializationMode()
         except Exception as exc:   # fmpy raises FMICallException for failed FMI calls
             raise failed(exc) from None
-        record(0)
-        for k in range(n_points):
-            status = do_step(component, times[k], times[k + 1] - times[k], 1)
-            if status > 1:         # fmi2Discard, fmi2Error, fmi2Fatal
-                raise failed(f"fmi2DoStep from t={times[k]:g} returned status {status}")
-            record(k + 1)
+        loop = native.cs_loop()
+        if loop is not None:
+            import ctypes
+            n_g = len(getters)
+            vp = ctypes.c_void_p
+            status, what = ctypes.c_int(0), ctypes.c_int(0)
+            get = (vp * n_g)(*[raw["address"]["Get" + k] for k in kinds])
+            vr_ptrs = (vp * n_g)(*[g[1] for g in getters])
+            counts = (ctypes.c_size_t * n_g)(*[g[2] for g in getters])
+            sizes = (ctypes.c_size_t * n_g)(*[t[1].itemsize for t in tables])
+            outs = (vp * n_g)(*[g[3] for g in getters])
+            row = loop(component, raw["address"]["DoStep"], times.ctypes.data, n_points, n_g,
+                       get, vr_ptrs, counts, sizes, outs, ctypes.byref(status),
+                       ctypes.byref(what))
+            if row >= 0:
+                where = (f"fmi2DoStep from t={times[row]:g}" if what.value == 0 else
+                         f"fmi2Get* at t={times[row]:g}")
+                raise failed(f"{where} returned status {status.value}")
+        else:
+            record(0)
+            for k in range(n_points):
+                status = do_step(component, times[k], times[k + 1] - times[k], 1)
+                if status > 1:         # fmi2Discard, fmi2Error, fmi2Fatal
+                    raise failed(f"fmi2DoStep from t={times[k]:g} returned status {status}")
+                record(k + 1)
         fmu.terminate()
         result = np.empty(n_points + 1, dtype=[("time", np.float64)] +
                           [(n, np.float64) for n in names])

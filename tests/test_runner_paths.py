@@ -84,3 +84,19 @@ def test_end_value_problems_take_one_communication_step(fmu):
             assert tr[n][-1] == pytest.approx(grid[n][-1], rel=1e-13, abs=0), n
     with FMURunner(fmu, path="me") as r:    # CVode's steps follow fmpy's grid: not here
         assert F.tracking_problem(r, ["L"]).setup().evaluator.output_interval is None
+
+
+def test_the_c_communication_loop_equals_the_python_one(fmu, monkeypatch):
+    """The Co-Simulation loop in C (compiled on first use) and its Python
+    fallback make the same FMI calls, so they give identical tables."""
+    from optimizer import native
+    assert native.cs_loop() is not None          # a C compiler is there (FMUs need it)
+    names = ["theta", "J", "d(J)/d(Kp)", "cs_steps"]
+    with FMURunner(fmu, path="cs-dopri") as r:
+        in_c = r.simulate({"Kp": 120.0}, names, relative_tolerance=1e-8, output_interval=0.01)
+        monkeypatch.setitem(native._loaded, "cs_loop", None)
+        in_python = r.simulate({"Kp": 120.0}, names, relative_tolerance=1e-8,
+                               output_interval=0.01)
+    assert len(in_c) == 201
+    for n in ["time"] + names:
+        assert np.array_equal(in_c[n], in_python[n]), n

@@ -1,0 +1,62 @@
+"""Small C helpers of the optimiser, compiled on first use with the same C
+compiler the FMUs are built with, and cached per source hash.
+
+`cs_loop()` is the Co-Simulation communication loop (cs_loop.c), or None if
+it cannot be built here (then the runner loops in Python, correctly but
+slower).
+"""
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import subprocess
+import tempfile
+from pathlib import Path
+
+_SOURCE = Path(__file__).with_name("cs_loop.c")
+_loaded = {}
+
+
+def _cache_dir():
+    base = os.environ.get("CODESIGN_CACHE") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"),
+        "codesign")
+    return Path(base)
+
+
+def _build(source, library):
+    from generator.build import find_c_compiler
+    library.parent.mkdir(parents=True, exist_ok=True)
+    # compile to a temporary name, then rename: concurrent first uses (process
+    # pools) never load a half-written library
+    fd, tmp = tempfile.mkstemp(suffix=".so", dir=library.parent)
+    os.close(fd)
+    cmd = [find_c_compiler(), "-std=c99", "-O2", "-fPIC", "-shared", str(source), "-o", tmp]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0:
+        os.unlink(tmp)
+        raise OSError(f"compiling {source.name} failed: {proc.stderr.strip()[:500]}")
+    os.replace(tmp, library)
+
+
+def cs_loop():
+    """The C function cs_run_loop, or None (no compiler, not writable, ...)."""
+    if "cs_loop" not in _loaded:
+        fn = None
+        if os.environ.get("CODESIGN_NO_NATIVE") is None:
+            try:
+                digest = hashlib.sha256(_SOURCE.read_bytes()).hexdigest()[:16]
+                library = _cache_dir() / f"cs_loop-{digest}.so"
+                if not library.is_file():
+                    _build(_SOURCE, library)
+                lib = ctypes.CDLL(str(library))
+                fn = lib.cs_run_loop
+                vp = ctypes.c_void_p
+                fn.argtypes = [vp, vp, vp, ctypes.c_int, ctypes.c_int, vp, vp, vp, vp, vp,
+                               ctypes.POINTER(ctypes.c_int), ctypes.POINTER(ctypes.c_int)]
+                fn.restype = ctypes.c_int
+            except Exception:     # the Python loop does the same work
+                fn = None
+        _loaded["cs_loop"] = fn
+    return _loaded["cs_loop"]
