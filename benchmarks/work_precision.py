@@ -65,7 +65,7 @@ MECHANISMS = {
 QUICK = ["double_slider_lagrange_pd"]
 FULL = [m for m in MECHANISMS if m != "chain_n16"]
 SCIPY_METHODS = ["RK45", "DOP853", "Radau", "BDF", "LSODA"]
-TARGETS = [1e-4, 1e-6, 1e-8]
+TARGETS = [1e-4, 1e-6, 1e-8, 1e-10]
 SLOW_RUN_S = 20.0     # a path whose single run takes longer is not tightened further
 
 
@@ -132,8 +132,10 @@ def our_paths(quick, n_states):
     paths += [(f"scipy {m}", [(t, m) for t in scipy_tols]) for m in SCIPY_METHODS]
     # the FMU's own solvers through Co-Simulation (all in C), timed as the optimiser's
     # runner calls them; their RHS evaluation counts give the floor (evals x C cost)
-    paths += [("FMU Dormand-Prince (co-sim)", [(t, "cs-dopri") for t in scipy_tols]),
-              ("FMU Rosenbrock (co-sim)", [(t, "cs-rosenbrock") for t in scipy_tols])]
+    # down to 1e-12 in the full run: the error targets go down to 1e-10
+    cs_tols = scipy_tols if quick else scipy_tols + [1e-11, 1e-12]
+    paths += [("FMU Dormand-Prince (co-sim)", [(t, "cs-dopri") for t in cs_tols]),
+              ("FMU Rosenbrock (co-sim)", [(t, "cs-rosenbrock") for t in cs_tols])]
     return paths
 
 
