@@ -115,8 +115,8 @@ class Instance:
     def __getattr__(self, name):
         return getattr(self.fmu, name)
 
-    def start(self, params=None, ints=None):
-        self.fmu.setupExperiment(startTime=0.0)
+    def start(self, params=None, ints=None, stop_time=None):
+        self.fmu.setupExperiment(startTime=0.0, stopTime=stop_time)
         if params:
             self.fmu.setReal([self.loaded.vr[k] for k in params], list(params.values()))
         if ints:
@@ -369,14 +369,17 @@ def test_two_instances_are_independent(loaded):
 
 
 @pytest.mark.parametrize("solver", [1, 2])
-def test_fmu_state_round_trips_reproduce_the_trajectory(loaded, solver):
+@pytest.mark.parametrize("stop_time", [None, 2.0])
+def test_fmu_state_round_trips_reproduce_the_trajectory(loaded, solver, stop_time):
     """Co-Simulation: get/set and serialize/deserialize an FMU state mid-run;
     continuing from it (in the same or a fresh instance) reproduces the rest of
-    the trajectory bit for bit, including the solver's step-size history."""
+    the trajectory bit for bit, including the solver's step-size history.  With
+    a stop time the solver interpolates (cs_interpolate), so the state is taken
+    while the integrator is ahead of the communication point."""
     fmu = loaded(DOUBLE_SLIDER, "lagrange-pd")
     names = ["theta", "dtheta", "J", "d(J)/d(Kp)", "d(theta)/d(L)"]
     a = fmu.instance("CoSimulation", "a")
-    a.start({"Kp": 120.0}, {"cs_solver": solver})
+    a.start({"Kp": 120.0}, {"cs_solver": solver}, stop_time)
     run_cs(a, 0.0, 0.8, 8, names)
     state = a.getFMUstate()
     rest = run_cs(a, 0.8, 2.0, 12, names)
@@ -387,7 +390,7 @@ def test_fmu_state_round_trips_reproduce_the_trajectory(loaded, solver):
     blob = a.serializeFMUstate(state)
     a.freeFMUstate(state)
     b = fmu.instance("CoSimulation", "b")
-    b.start()                     # other parameters and solver: all restored
+    b.start()                     # other parameters, solver, stop time: all restored
     restored = b.deSerializeFMUstate(blob)
     b.setFMUstate(restored)
     b.freeFMUstate(restored)
