@@ -85,6 +85,8 @@ class FMURunner:
                                         fmi_type="ModelExchange", logger=self._logger)
         self._slave = None
         self._fresh = {"me": True, "cs": True}
+        self._plans = {}            # Co-Simulation run plans by (outputs, grid)
+        self._raw = None
         self.simulations = 0
 
     def _make_logger(self):
@@ -217,7 +219,7 @@ class FMURunner:
         microseconds a call, more than a small model's integration between two
         communication points."""
         import ctypes
-        if getattr(self, "_raw", None) is None:
+        if self._raw is None:
             def proto(name, *argtypes):
                 address = ctypes.cast(getattr(fmu.dll, name), ctypes.c_void_p).value
                 return ctypes.CFUNCTYPE(ctypes.c_int, *argtypes)(address)
@@ -232,6 +234,48 @@ class FMURunner:
                          "Boolean": proto("fmi2GetBoolean", vp, vp, sz, vp)}
         return self._raw
 
+    def _plan(self, names, n_points, stop):
+        """What a Co-Simulation run with these outputs and grid needs besides the
+        results, built once and cached: the time grid, the value references and
+        the ctypes arguments of the C loop.  One table holds time and every Real
+        output (the C loop writes its columns 1.. in place, and the result is a
+        zero-copy structured view of it); Integer and Boolean outputs get tables
+        of their own."""
+        import ctypes
+        key = (tuple(names), n_points, stop)
+        plan = self._plans.get(key)
+        if plan is not None:
+            return plan
+        raw = self._raw_calls(self._slave)
+        groups = {}
+        for k, n in enumerate(names):
+            v = self.variables[n]
+            kind = "Real" if v.type == "Real" else ("Boolean" if v.type == "Boolean"
+                                                     else "Integer")
+            groups.setdefault(kind, []).append((k, v.valueReference))
+        kinds = sorted(groups, key=lambda k: k != "Real")      # Real first
+        vrs = [np.array([vr for _, vr in groups[k]], dtype=np.uint32) for k in kinds]
+        cols = [[c for c, _ in groups[k]] for k in kinds]
+        n_real = len(groups.get("Real", []))
+        vp = ctypes.c_void_p
+        n_g = len(kinds)
+        plan = {
+            "times": np.linspace(0.0, stop, n_points + 1),
+            "kinds": kinds, "vrs": vrs, "cols": cols, "n_real": n_real,
+            "get": (vp * n_g)(*[raw["address"]["Get" + k] for k in kinds]),
+            "vr_ptrs": (vp * n_g)(*[v.ctypes.data for v in vrs]),
+            "counts": (ctypes.c_size_t * n_g)(*[len(c) for c in cols]),
+            "row_bytes": (ctypes.c_size_t * n_g)(*[
+                8 * (1 + n_real) if k == "Real" else 4 * len(c) for k, c in zip(kinds, cols)]),
+            "dtype": np.dtype([("time", np.float64)] +
+                              [(names[c], np.float64) for c in cols[0]] if n_real else
+                              [("time", np.float64)]),
+        }
+        if len(self._plans) > 32:
+            self._plans.clear()
+        self._plans[key] = plan
+        return plan
+
     def _run_co_simulation(self, fmu, path, start_values, outputs, rtol, stop, interval):
         """The Co-Simulation run loop, lean: per communication point one fmi2DoStep
         and one fmi2GetReal (per variable type) that writes straight into the
@@ -239,39 +283,29 @@ class FMURunner:
         else in Python.  fmpy's general loop (inputs, recorder, step callbacks)
         costs ~12 us a point, this one ~2 us in Python and ~0.3 us in C, against a
         small model's integration between two points of ~1 us."""
+        import ctypes
         from . import native
         names = list(outputs) if outputs is not None else [
             v.name for v in self.model_description.modelVariables if v.causality == "output"]
         raw = self._raw_calls(fmu)
         n_points = max(1, int(round(stop / interval)))
-        times = np.linspace(0.0, stop, n_points + 1)
-        by_type = {}
-        for k, n in enumerate(names):
-            v = self.variables[n]
-            kind = "Real" if v.type == "Real" else ("Boolean" if v.type == "Boolean"
-                                                     else "Integer")
-            by_type.setdefault(kind, []).append((k, v.valueReference))
-        getters = []   # (function, vr address, n, table address, row stride)
-        tables = []    # (vr array, table (points x n, C order), columns)
-        kinds = list(by_type)
-        for kind, entries in by_type.items():
-            vrs = np.array([vr for _, vr in entries], dtype=np.uint32)
-            table = np.empty((n_points + 1, len(entries)),
-                             dtype=np.float64 if kind == "Real" else np.int32)
-            tables.append((vrs, table, [k for k, _ in entries]))
-            getters.append((raw[kind], vrs.ctypes.data, len(entries), table.ctypes.data,
-                            table.strides[0]))
+        plan = self._plan(names, n_points, stop)
+        times = plan["times"]
+        # the tables of this run: [time | Real outputs], then one per other type
+        real = np.empty((n_points + 1, 1 + plan["n_real"]))
+        real[:, 0] = times
+        others = [np.empty((n_points + 1, len(c)), dtype=np.int32) for c in plan["cols"][1:]] \
+            if plan["n_real"] else \
+            [np.empty((n_points + 1, len(c)), dtype=np.int32) for c in plan["cols"]]
+        tables = ([real] if plan["n_real"] else []) + others
+        addresses = [real.ctypes.data + 8 if plan["n_real"] else None] + \
+            [t.ctypes.data for t in others]
+        addresses = [a for a in addresses if a is not None]
         component = fmu.component
-        do_step = raw["DoStep"]
 
         def failed(what):
             return SimulationError(f"simulation of {self.path.name} ({path}) failed ({what})",
                                    [m for m in self._log if m[0] >= 3])
-
-        def record(row):
-            for get, vrs, n, table, stride in getters:
-                if get(component, vrs, n, table + row * stride) > 1:
-                    raise failed(f"fmi2Get* at t={times[row]:g} returned an error")
         try:
             fmu.setupExperiment(tolerance=rtol, startTime=0.0, stopTime=stop)
             self._set_start_values(fmu, start_values)
@@ -280,37 +314,45 @@ class FMURunner:
         except Exception as exc:   # fmpy raises FMICallException for failed FMI calls
             raise failed(exc) from None
         loop = native.cs_loop()
+        n_g = len(plan["kinds"])
         if loop is not None:
-            import ctypes
-            n_g = len(getters)
-            vp = ctypes.c_void_p
             status, what = ctypes.c_int(0), ctypes.c_int(0)
-            get = (vp * n_g)(*[raw["address"]["Get" + k] for k in kinds])
-            vr_ptrs = (vp * n_g)(*[g[1] for g in getters])
-            counts = (ctypes.c_size_t * n_g)(*[g[2] for g in getters])
-            sizes = (ctypes.c_size_t * n_g)(*[t[1].itemsize for t in tables])
-            outs = (vp * n_g)(*[g[3] for g in getters])
+            outs = (ctypes.c_void_p * n_g)(*addresses)
             row = loop(component, raw["address"]["DoStep"], times.ctypes.data, n_points, n_g,
-                       get, vr_ptrs, counts, sizes, outs, ctypes.byref(status),
-                       ctypes.byref(what))
+                       plan["get"], plan["vr_ptrs"], plan["counts"], plan["row_bytes"], outs,
+                       ctypes.byref(status), ctypes.byref(what))
             if row >= 0:
                 where = (f"fmi2DoStep from t={times[row]:g}" if what.value == 0 else
                          f"fmi2Get* at t={times[row]:g}")
                 raise failed(f"{where} returned status {status.value}")
         else:
+            getters = [(raw[k], plan["vr_ptrs"][g], plan["counts"][g], addresses[g],
+                        plan["row_bytes"][g]) for g, k in enumerate(plan["kinds"])]
+
+            def record(row):
+                for get, vrs, n, table, stride in getters:
+                    if get(component, vrs, n, table + row * stride) > 1:
+                        raise failed(f"fmi2Get* at t={times[row]:g} returned an error")
             record(0)
+            do_step = raw["DoStep"]
             for k in range(n_points):
                 status = do_step(component, times[k], times[k + 1] - times[k], 1)
                 if status > 1:         # fmi2Discard, fmi2Error, fmi2Fatal
                     raise failed(f"fmi2DoStep from t={times[k]:g} returned status {status}")
                 record(k + 1)
         fmu.terminate()
+        if not others:                 # all Real: the table is the result
+            return real.view(plan["dtype"]).reshape(-1)
         result = np.empty(n_points + 1, dtype=[("time", np.float64)] +
                           [(n, np.float64) for n in names])
         result["time"] = times
-        for _, table, cols in tables:
-            for j, k in enumerate(cols):
-                result[names[k]] = table[:, j]
+        first = 1 if plan["n_real"] else 0
+        if plan["n_real"]:
+            for j, c in enumerate(plan["cols"][0]):
+                result[names[c]] = real[:, 1 + j]
+        for table, cols in zip(others, plan["cols"][first:]):
+            for j, c in enumerate(cols):
+                result[names[c]] = table[:, j]
         return result
 
     def describe_last_path(self):

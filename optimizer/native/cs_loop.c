@@ -17,13 +17,13 @@ typedef int (*GetFn)(void *c, const unsigned int *vr, size_t n, void *value);
 
 /* Records row 0 (the state after initialization), then steps from times[k]
  * to times[k + 1] for k = 0 .. n_steps - 1 and records row k + 1.  Group g
- * reads counts[g] value references vrs[g] with get[g] into tables[g]
- * (row-major, rows of counts[g] values of sizes[g] bytes each).  Returns -1
- * on success; else the row whose fmi2DoStep (*what = 0) or fmi2Get* (*what
- * = 1) failed, with its status in *status. */
+ * reads counts[g] value references vrs[g] with get[g] into tables[g], whose
+ * rows are row_bytes[g] apart (so a group may fill some columns of a wider
+ * table).  Returns -1 on success; else the row whose fmi2DoStep (*what = 0)
+ * or fmi2Get* (*what = 1) failed, with its status in *status. */
 int cs_run_loop(void *component, void *do_step, const double *times, int n_steps,
                 int n_groups, void *const *get, const unsigned int *const *vrs,
-                const size_t *counts, const size_t *sizes, void *const *tables,
+                const size_t *counts, const size_t *row_bytes, void *const *tables,
                 int *status, int *what)
 {
     DoStepFn step = (DoStepFn)do_step;
@@ -38,7 +38,7 @@ int cs_run_loop(void *component, void *do_step, const double *times, int n_steps
             }
         }
         for (g = 0; g < n_groups; ++g) {
-            char *row = (char *)tables[g] + (size_t)(k + 1) * counts[g] * sizes[g];
+            char *row = (char *)tables[g] + (size_t)(k + 1) * row_bytes[g];
             s = ((GetFn)get[g])(component, vrs[g], counts[g], row);
             if (s > 1) {
                 *status = s;
