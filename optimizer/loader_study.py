@@ -267,6 +267,8 @@ def run_loader_study(output_dir, fmu=None, cfg: LoaderStudy | None = None, progr
     tr0, m0 = metrics(nominal)
     J0 = m0["J"]
     ctol = controller_tolerances(runner, cfg.relative_tolerance, nominal)
+    log(f"simulating with {runner.describe_last_path()} at rtol {cfg.relative_tolerance:g} "
+        f"(--path, --tolerance)")
     log(f"nominal design: J {J0:.6g}, peak pin sensitivity {m0['max_sensitivity']:.6g} rad/m; "
         f"controller state tolerances rtol x nominal: xc1 {ctol['xc1']['absolute_tolerance']:.3g} "
         f"({ctol['xc1']['force_error_N']['nominal_gain']:.2g} N through c1), xc2 "
@@ -411,6 +413,7 @@ def run_loader_study(output_dir, fmu=None, cfg: LoaderStudy | None = None, progr
     wall = time.perf_counter() - t_study
     meta = {"fmu": str(fmu), "variant": cfg.variant, "method": cfg.method,
             "relative_tolerance": cfg.relative_tolerance, "output_interval": cfg.output_interval,
+            "path": runner.last_path, "path_description": runner.describe_last_path(),
             "frozen_loop_k": K_FROZEN, "log_scaled": list(GAINS),
             "nominal_design": nominal, "nominal_cost": J0,
             "nominal_max_sensitivity": m0["max_sensitivity"],

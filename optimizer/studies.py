@@ -117,11 +117,13 @@ def run_double_slider_study(output_dir, fmu=None, cfg: DoubleSliderStudy | None 
     results, trajs, extra = {}, {}, {}
 
     # ---- P-opt ----------------------------------------------------------------------
+    nominal_J = metrics(nominal)[1]["J"]          # also says which path simulates
+    log(f"simulating with {runner.describe_last_path()} at rtol {cfg.relative_tolerance:g} "
+        f"(--path, --tolerance)")
     popt = solve(popt_p, nominal, method=cfg.method, progress=stage("popt"))
     k = kkt(popt_p, popt_p.vector(popt.design), popt_p.vector(nominal))
     J_popt = popt.objective
     trajs["popt"], m_popt = metrics(popt.design)
-    nominal_J = metrics(nominal)[1]["J"]
     results["popt"] = _entry(popt, popt.design, J_popt, m_popt, extra={
         "start": nominal, "start_cost": nominal_J, "kkt_relative_residual": k.relative_residual,
         "active": k.active})
