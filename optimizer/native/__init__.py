@@ -18,11 +18,14 @@ _SOURCE = Path(__file__).with_name("cs_loop.c")
 _loaded = {}
 
 
-def _cache_dir():
-    base = os.environ.get("CODESIGN_CACHE") or os.path.join(
-        os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"),
-        "codesign")
-    return Path(base)
+def _cache_dirs():
+    """Where the compiled helpers may live: $CODESIGN_CACHE, else the user's cache
+    folder, then (not writable, e.g. a read-only home) the temporary folder."""
+    if os.environ.get("CODESIGN_CACHE"):
+        return [Path(os.environ["CODESIGN_CACHE"])]
+    home = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return [Path(home) / "codesign",
+            Path(tempfile.gettempdir()) / f"codesign-{os.getuid() if hasattr(os, 'getuid') else 0}"]
 
 
 def _build(source, library):
@@ -47,10 +50,18 @@ def cs_loop():
         if os.environ.get("CODESIGN_NO_NATIVE") is None:
             try:
                 digest = hashlib.sha256(_SOURCE.read_bytes()).hexdigest()[:16]
-                library = _cache_dir() / f"cs_loop-{digest}.so"
-                if not library.is_file():
-                    _build(_SOURCE, library)
-                lib = ctypes.CDLL(str(library))
+                lib = None
+                for folder in _cache_dirs():
+                    library = folder / f"cs_loop-{digest}.so"
+                    try:
+                        if not library.is_file():
+                            _build(_SOURCE, library)
+                        lib = ctypes.CDLL(str(library))
+                        break
+                    except OSError:
+                        continue
+                if lib is None:
+                    raise OSError("cs_loop.c could not be built or loaded")
                 fn = lib.cs_run_loop
                 vp = ctypes.c_void_p
                 fn.argtypes = [vp, vp, vp, ctypes.c_int, ctypes.c_int, vp, vp, vp, vp, vp,
