@@ -146,6 +146,25 @@ static int rhs(Integrator *it, double t, const double *x, double *dx)
     return status;
 }
 
+/* f = f(t, x) unless *f_valid already says so: ODE_OK, ODE_MODEL_ERROR, or
+ * ODE_FAILED after logging which derivative is not finite (at an accepted
+ * point there is no smaller step to retry). */
+static int derivative_at(Integrator *it, double t, const double *x, double *f,
+                         int *f_valid)
+{
+    int s;
+    if (*f_valid)
+        return ODE_OK;
+    s = rhs(it, t, x, f);
+    if (s == ODE_NOT_FINITE)
+        it->sys->log(it->sys->user, "der(%s) is not finite at t=%.17g",
+                     it->sys->names[it->bad_index], t);
+    if (s != ODE_OK)
+        return s == ODE_NOT_FINITE ? ODE_FAILED : s;
+    *f_valid = 1;
+    return ODE_OK;
+}
+
 static double atol_of(const Integrator *it, size_t i)
 {
     return it->set->rtol * it->set->atol_scale * it->sys->nominal[i];
@@ -422,15 +441,9 @@ int ode_integrate(int method, const OdeSystem *sys, const OdeSettings *set,
         return ODE_OK;
     if (!(t_limit > t_end))
         t_limit = t_end;
-    if (!*f_valid) {
-        s = rhs(&it, *t, x, f);
-        if (s == ODE_NOT_FINITE)
-            sys->log(sys->user, "der(%s) is not finite at t=%.17g",
-                     sys->names[it.bad_index], *t);
-        if (s != ODE_OK)
-            return s == ODE_NOT_FINITE ? ODE_FAILED : s;
-        *f_valid = 1;
-    }
+    s = derivative_at(&it, *t, x, f, f_valid);
+    if (s != ODE_OK)
+        return s;
     if (!(h > 0.0)) {
         if (set->initial_step > 0.0) {
             h = set->initial_step;
@@ -479,15 +492,9 @@ int ode_integrate(int method, const OdeSystem *sys, const OdeSettings *set,
         ++attempts;
 
         if (rosenbrock) {
-            if (!*f_valid) {
-                s = rhs(&it, *t, x, f);
-                if (s == ODE_NOT_FINITE)
-                    sys->log(sys->user, "der(%s) is not finite at t=%.17g",
-                             sys->names[it.bad_index], *t);
-                if (s != ODE_OK)
-                    return s == ODE_NOT_FINITE ? ODE_FAILED : s;
-                *f_valid = 1;
-            }
+            s = derivative_at(&it, *t, x, f, f_valid);
+            if (s != ODE_OK)
+                return s;
             if (!jacobian_valid) {
                 size_t bad;
                 stats->jacobian_evaluations++;
@@ -554,15 +561,9 @@ int ode_integrate(int method, const OdeSystem *sys, const OdeSettings *set,
          * (which the next step needs anyway) */
         double *c1 = dense->c + n, *c2 = c1 + n, *c3 = c2 + n;
         size_t i;
-        if (!*f_valid) {
-            s = rhs(&it, *t, x, f);
-            if (s == ODE_NOT_FINITE)
-                sys->log(sys->user, "der(%s) is not finite at t=%.17g",
-                         sys->names[it.bad_index], *t);
-            if (s != ODE_OK)
-                return s == ODE_NOT_FINITE ? ODE_FAILED : s;
-            *f_valid = 1;
-        }
+        s = derivative_at(&it, *t, x, f, f_valid);
+        if (s != ODE_OK)
+            return s;
         for (i = 0; i < n; ++i)
             c3[i] = c1[i] - dense->h * f[i] - c2[i];
     }
