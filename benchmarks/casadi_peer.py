@@ -33,6 +33,7 @@ imported.
 """
 from __future__ import annotations
 
+import functools
 import time
 
 import numpy as np
@@ -115,18 +116,23 @@ def to_casadi(expr, env, cache=None):
     return cache[expr]
 
 
+_FOLDS = None
+
+
+def _folds():
+    """n-ary SymPy nodes as left folds of a binary CasADi operation."""
+    global _FOLDS
+    if _FOLDS is None:
+        _FOLDS = {sp.Add: lambda x, y: x + y, sp.Mul: lambda x, y: x * y,
+                  sp.And: ca.logic_and, sp.Or: ca.logic_or, sp.Min: ca.fmin, sp.Max: ca.fmax}
+    return _FOLDS
+
+
 def _combine(e, cache, fns):
     a = [cache.get(x) for x in e.args] if not isinstance(e, sp.Piecewise) else None
-    if isinstance(e, sp.Add):
-        out = a[0]
-        for x in a[1:]:
-            out = out + x
-        return out
-    if isinstance(e, sp.Mul):
-        out = a[0]
-        for x in a[1:]:
-            out = out * x
-        return out
+    fold = _folds().get(e.func)
+    if fold is not None:
+        return functools.reduce(fold, a)
     if isinstance(e, sp.Pow):
         base, exp = e.args
         if exp == sp.Rational(1, 2):
@@ -156,26 +162,6 @@ def _combine(e, cache, fns):
         return a[0] > a[1]
     if isinstance(e, sp.GreaterThan):
         return a[0] >= a[1]
-    if isinstance(e, sp.And):
-        out = a[0]
-        for x in a[1:]:
-            out = ca.logic_and(out, x)
-        return out
-    if isinstance(e, sp.Or):
-        out = a[0]
-        for x in a[1:]:
-            out = ca.logic_or(out, x)
-        return out
-    if isinstance(e, sp.Min):
-        out = a[0]
-        for x in a[1:]:
-            out = ca.fmin(out, x)
-        return out
-    if isinstance(e, sp.Max):
-        out = a[0]
-        for x in a[1:]:
-            out = ca.fmax(out, x)
-        return out
     if e.func in fns:
         return fns[e.func](*a)
     raise NotImplementedError(f"no CasADi translation for {e.func.__name__}")
