@@ -294,13 +294,10 @@ class FMURunner:
         # the tables of this run: [time | Real outputs], then one per other type
         real = np.empty((n_points + 1, 1 + plan["n_real"]))
         real[:, 0] = times
-        others = [np.empty((n_points + 1, len(c)), dtype=np.int32) for c in plan["cols"][1:]] \
-            if plan["n_real"] else \
-            [np.empty((n_points + 1, len(c)), dtype=np.int32) for c in plan["cols"]]
-        tables = ([real] if plan["n_real"] else []) + others
-        addresses = [real.ctypes.data + 8 if plan["n_real"] else None] + \
+        other_cols = plan["cols"][1:] if plan["n_real"] else plan["cols"]
+        others = [np.empty((n_points + 1, len(c)), dtype=np.int32) for c in other_cols]
+        addresses = ([real.ctypes.data + 8] if plan["n_real"] else []) + \
             [t.ctypes.data for t in others]
-        addresses = [a for a in addresses if a is not None]
         component = fmu.component
 
         def failed(what):
@@ -346,11 +343,10 @@ class FMURunner:
         result = np.empty(n_points + 1, dtype=[("time", np.float64)] +
                           [(n, np.float64) for n in names])
         result["time"] = times
-        first = 1 if plan["n_real"] else 0
         if plan["n_real"]:
             for j, c in enumerate(plan["cols"][0]):
                 result[names[c]] = real[:, 1 + j]
-        for table, cols in zip(others, plan["cols"][first:]):
+        for table, cols in zip(others, other_cols):
             for j, c in enumerate(cols):
                 result[names[c]] = table[:, j]
         return result
