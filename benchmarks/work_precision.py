@@ -17,16 +17,23 @@ For each mechanism:
               out with CasADi's AD and integrated with the states ("augmented")
 
 Errors are the largest error over the output grid (101 points) and over the
-signals, each signal divided by its scale (its largest |value| in the
-reference, at least 1e-3 of its nominal); states and sensitivities
-separately.  Times are medians of warm runs (a run's own setup, such as
+signals, each signal divided by its scale; states and sensitivities
+separately.  Two scales, both reported:
+  size        the signal's largest |value| in the reference, at least 1e-3 of
+              its nominal (strict: a sensitivity that stays near zero must be
+              resolved relative to its own tiny size);
+  nominal     the larger of that size and the nominal the FMU declares for the
+              variable: the scale importers and the embedded solvers give
+              their absolute tolerance (atol_i = rtol * nominal_i), as CVODES
+              scales a sensitivity's tolerance by its parameter's scale.
+The work-precision table, the plots and the CasADi ratios use "size".  Times are medians of warm runs (a run's own setup, such as
 fmpy's reset and initialisation, included; building CasADi functions not).
 
 Reported: the table per mechanism, the ratio of each of our paths to CasADi's
 best mode at matched error (states: FMUs without sensitivities vs CasADi
 without; states + sensitivities: max of both errors), and the check
 "sensitivities are as accurate as states": sensitivity error / state error
-per run, which should stay within 10.
+per run, which should stay within 10, in both scales.
 
     python benchmarks/work_precision.py [--quick] [--output-dir DIR]
         [--mechanisms a,b] [--with-n16] [--no-casadi]
@@ -62,6 +69,9 @@ MECHANISMS = {
     "loader": ("fmus/loader.py", "nominal"),
     "loader_minimal": ("fmus/loader.py", "minimal"),
 }
+# the CasADi peer of a minimal-coordinate form: the maximal form (see peer_start)
+PEER_VARIANT = {"double_slider_multibody_minimal_pd": "multibody-pd",
+                "loader_minimal": "nominal"}
 QUICK = ["double_slider_lagrange_pd"]
 FULL = [m for m in MECHANISMS if m != "chain_n16"]
 SCIPY_METHODS = ["RK45", "DOP853", "Radau", "BDF", "LSODA"]
@@ -101,14 +111,30 @@ class Mechanism:
         check = self.scipy["all"].simulate(self.grid, method="DOP853", rtol=check_rtol)
         self.scale_x = signal_scales(self.ref[:, :self.nb], nominals[:self.nb])
         self.scale_s = signal_scales(self.ref[:, self.nb:], nominals[self.nb:])
+        # the FMU's own scale: a signal smaller than its nominal is measured against it
+        self.scale_x_nominal = signal_scales(self.ref[:, :self.nb], nominals[:self.nb], 1.0)
+        self.scale_s_nominal = signal_scales(self.ref[:, self.nb:], nominals[self.nb:], 1.0)
         self.ref_error = self.errors(check)
         self.ref_rtol, self.check_rtol = ref_rtol, check_rtol
 
-    def errors(self, X):
-        ex = scaled_error(X[:, :self.nb], self.ref[:, :self.nb], self.scale_x)
-        es = scaled_error(X[:, self.nb:], self.ref[:, self.nb:], self.scale_s) \
+    def errors(self, X, scale="size"):
+        """(state error, sensitivity error or None) of a trajectory on the grid."""
+        sx, ss = ((self.scale_x, self.scale_s) if scale == "size" else
+                  (self.scale_x_nominal, self.scale_s_nominal))
+        ex = scaled_error(X[:, :self.nb], self.ref[:, :self.nb], sx)
+        es = scaled_error(X[:, self.nb:], self.ref[:, self.nb:], ss) \
             if X.shape[1] > self.nb else None
         return ex, es
+
+    def error_fields(self, X):
+        """The row fields of both scales' errors (see the module docstring)."""
+        out = {}
+        for scale, suffix in (("size", ""), ("nominal", "_nominal")):
+            ex, es = self.errors(X, scale)
+            out.update({f"state_error{suffix}": ex, f"sens_error{suffix}": es,
+                        f"sens_over_state{suffix}": (es / ex) if es is not None and ex > 0
+                        else None})
+        return out
 
     def on_grid(self, res, names):
         t = res["time"]
@@ -206,9 +232,7 @@ def run_ours(mech, selection, quick):
                         continue      # unstable at this step; a smaller one may work
                     break
                 X = mech.on_grid(res, names) if res.dtype.names else res
-                ex, es = mech.errors(X)
-                row.update(time_s=t, runs=n, state_error=ex, sens_error=es,
-                           sens_over_state=(es / ex) if es is not None and ex > 0 else None)
+                row.update(time_s=t, runs=n, **mech.error_fields(X))
                 if kind.startswith("cs-"):
                     evals = int(res["cs_rhs_evaluations"][-1])
                     row["rhs_evaluations"] = evals
@@ -226,21 +250,47 @@ def run_ours(mech, selection, quick):
     return rows
 
 
-def run_casadi(mech, quick):
+def peer_start(mech, cache):
+    """(model variant CasADi integrates, its initial states x0 and sensitivities s0,
+    the columns of the peer's states that are this mechanism's states).  A
+    minimal-coordinate form has no CasADi twin (the peer integrates the maximal
+    equations, which need every coordinate's consistent initial value), so its
+    peer is the maximal form of the same mechanism, started from the maximal
+    FMU's consistent initial state and compared on the states both share."""
+    maximal = PEER_VARIANT.get(mech.name)
+    if maximal is None:
+        x0 = mech.ref[0]
+        return (mech.variant, x0[:mech.nb], x0[mech.nb:].reshape(len(mech.design), mech.nb).T,
+                list(range(mech.nb)))
+    built = cached_fmu(mech.model_file, maximal, "all", cache, log=log)
+    with ScipyFMUIntegrator(built.path) as s:
+        x0 = s.simulate([0.0, 1e-9 * mech.stop], method="DOP853", rtol=1e-12)[0]
+        names = s.state_names
+    nb = sum(1 for n in names if not n.startswith("d("))
+    missing = [n for n in mech.base_names if n not in names[:nb]]
+    if missing:
+        raise ValueError(f"{maximal} has no state(s) {', '.join(missing)}")
+    return (maximal, x0[:nb], x0[nb:].reshape(len(mech.design), nb).T,
+            [names.index(n) for n in mech.base_names])
+
+
+def run_casadi(mech, quick, cache):
     """CasADi's modes on the same equations; returns (rows, info)."""
     from generator.loading import load_model
     info = {}
     rows = []
     t0 = time.perf_counter()
-    x0 = mech.ref[0]
-    s0 = x0[mech.nb:].reshape(len(mech.design), mech.nb).T
     try:
+        variant, x0, s0, columns = peer_start(mech, cache)
         # auto: symbolic solve (SX) for few unknowns, numeric solve in MX beyond
-        peer = casadi_peer.CasadiPeer(load_model(ROOT / mech.model_file, mech.variant),
-                                      x0[:mech.nb], s0, form="auto")
+        peer = casadi_peer.CasadiPeer(load_model(ROOT / mech.model_file, variant),
+                                      x0, s0, form="auto")
+        if peer.design_names != mech.design:
+            raise ValueError(f"design variables differ: {peer.design_names} vs {mech.design}")
     except Exception as exc:   # a translation gap is a note, not a crash
         info["failed"] = f"{type(exc).__name__}: {exc}"
         return rows, info
+    info["variant"] = variant
     info["build_s"] = time.perf_counter() - t0
     info.update(form=peer.form, linsol=peer.linsol, nz=peer.nz)
     log(f"  CasADi peer: {peer.form} form, {peer.nz} unknowns"
@@ -269,13 +319,12 @@ def run_casadi(mech, quick):
                     rows.append(row)
                     log(f"  {row['path']} {row['knob']}: failed: {row['failed']}")
                     break
-                ex = scaled_error(X, mech.ref[:, :mech.nb], mech.scale_x)
-                es = None
+                X = X[:, columns]
                 if S is not None:
+                    S = S[:, columns, :]
                     Sf = S.transpose(0, 2, 1).reshape(len(mech.grid), -1)   # FMU order: p-major
-                    es = scaled_error(Sf, mech.ref[:, mech.nb:], mech.scale_s)
-                row.update(time_s=t, runs=n, state_error=ex, sens_error=es,
-                           sens_over_state=(es / ex) if es is not None and ex > 0 else None)
+                    X = np.hstack([X, Sf])
+                row.update(time_s=t, runs=n, **mech.error_fields(X))
                 rows.append(row)
                 if t > SLOW_RUN_S:
                     break
@@ -321,19 +370,23 @@ def print_mechanism(m, rows, ratio_rows, casadi_info):
           f"sensitivities {fmt(m['ref_error'][1])}")
     if casadi_info.get("failed"):
         print(f"CasADi peer: not run ({casadi_info['failed']})")
+    elif m["name"] in PEER_VARIANT:
+        print(f"CasADi peer: the {casadi_info.get('variant')} form of the same mechanism, "
+              f"compared on this form's states {', '.join(m['base_names'])}")
     header = (f"{'path':28s} {'fmu':11s} {'knob':14s} {'ms/run':>10s} {'runs':>4s} "
-              f"{'state err':>9s} {'sens err':>9s} {'sens/state':>10s} {'x floor':>8s}")
+              f"{'state err':>9s} {'sens err':>9s} {'sens/state':>10s} {'(nominal)':>10s} "
+              f"{'x floor':>8s}")
     print(header)
     print("-" * len(header))
     for r in rows:
         if "failed" in r:
             print(f"{r['path']:28s} {r['fmu']:11s} {r['knob']:14s} failed: {r['failed'][:70]}")
             continue
-        ratio = r.get("sens_over_state")
-        flag = "" if ratio is None else ("" if ratio <= 10 else " !")
+        ratios_ = [r.get("sens_over_state"), r.get("sens_over_state_nominal")]
+        cells = [f"{fmt(v, '.2f'):>8s}{'  ' if v is None or v <= 10 else ' !'}" for v in ratios_]
         print(f"{r['path']:28s} {r['fmu']:11s} {r['knob']:14s} {r['time_s'] * 1e3:10.2f} "
               f"{r['runs']:4d} {fmt(r['state_error']):>9s} {fmt(r['sens_error']):>9s} "
-              f"{fmt(ratio, '.2f'):>10s}{flag} {fmt(r.get('over_floor'), '.2f'):>8s}")
+              f"{cells[0]} {cells[1]} {fmt(r.get('over_floor'), '.2f'):>8s}")
     floors = [r for r in rows if r.get("over_floor")]
     if floors:
         print("x floor: time per simulation / (RHS evaluations x C cost of one evaluation, "
@@ -353,14 +406,27 @@ def print_mechanism(m, rows, ratio_rows, casadi_info):
                                                     for t in TARGETS))
 
 
-def sens_accuracy_summary(rows):
-    vals = [r["sens_over_state"] for r in rows
-            if r.get("sens_over_state") is not None and r["fmu"] == "all"
-            and math.isfinite(r["sens_over_state"])]
+def sens_accuracy_summary(rows, scale="size", paths=None):
+    """Runs of ours (FMU with all sensitivities; `paths`: a filter on the
+    path label) whose sensitivity error is within 10x the state error."""
+    key = "sens_over_state" + ("" if scale == "size" else "_nominal")
+    vals = [r[key] for r in rows
+            if r.get(key) is not None and r["fmu"] == "all" and math.isfinite(r[key])
+            and (paths is None or paths(r["path"]))]
     if not vals:
         return None
     return dict(runs=len(vals), within_10x=sum(v <= 10 for v in vals), max=max(vals),
                 median=float(np.median(vals)))
+
+
+def embedded(path_label):
+    return path_label.startswith("FMU ")
+
+
+SENS_SUMMARIES = (("size", "every path", None, "sens_accuracy"),
+                  ("nominal", "every path", None, "sens_accuracy_nominal"),
+                  ("size", "embedded solvers", embedded, "sens_accuracy_embedded"),
+                  ("nominal", "embedded solvers", embedded, "sens_accuracy_embedded_nominal"))
 
 
 def plot(m, rows, path):
@@ -434,6 +500,7 @@ def main(argv=None):
     for name in names:
         mech = Mechanism(name, cache, args.points, ref_rtol, check_rtol)
         m = dict(name=name, n_states=mech.fmu["all"].n_states, n_base=mech.nb,
+                 base_names=mech.base_names,
                  design=mech.design, stop=mech.stop, points=args.points,
                  generated={sel: f.generated for sel, f in mech.fmu.items()},
                  generation_s={sel: f.seconds for sel, f in mech.fmu.items()},
@@ -446,17 +513,19 @@ def main(argv=None):
         casadi_info = {}
         if use_casadi:
             log(f"{name}: CasADi peer ...")
-            crow, casadi_info = run_casadi(mech, args.quick)
+            crow, casadi_info = run_casadi(mech, args.quick, cache)
             rows += crow
         ratio_rows = ratios(rows) if use_casadi else []
-        m.update(rows=rows, ratios=ratio_rows, casadi=casadi_info,
-                 sens_accuracy=sens_accuracy_summary(rows))
+        m.update(rows=rows, ratios=ratio_rows, casadi=casadi_info)
+        for scale, which, paths, key in SENS_SUMMARIES:
+            m[key] = sens_accuracy_summary(rows, scale, paths)
         print_mechanism(m, rows, ratio_rows, casadi_info)
-        s = m["sens_accuracy"]
-        if s:
-            print(f"sensitivities as accurate as states (sens err / state err <= 10): "
-                  f"{s['within_10x']}/{s['runs']} runs, median ratio {s['median']:.2f}, "
-                  f"max {s['max']:.2f}")
+        for scale, which, paths, key in SENS_SUMMARIES:
+            s = m[key]
+            if s:
+                print(f"sensitivities as accurate as states (sens err / state err <= 10), "
+                      f"{which}, scale {scale}: {s['within_10x']}/{s['runs']} runs, "
+                      f"median ratio {s['median']:.2f}, max {s['max']:.2f}")
         plot(m, rows, out / f"work_precision_{name}.png")
         report["mechanisms"][name] = m
         mech.close()

@@ -2,6 +2,7 @@
 temporary folder, exits 0, prints its table and writes results.json and its
 plots (conventions.md).  FMUs are shared through one cache folder."""
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -32,6 +33,13 @@ def test_work_precision_quick(tmp_path, cache):
             "scipy BDF", "scipy LSODA"} <= paths
     assert mech["ref_error"][0] < 1e-9
     assert mech["sens_accuracy"]["runs"] > 10
+    # the nominal scale is at least the size scale, so its errors are never larger
+    assert mech["sens_accuracy_nominal"]["runs"] == mech["sens_accuracy"]["runs"]
+    for r in mech["rows"]:
+        if r.get("state_error") is not None and math.isfinite(r["state_error"]):
+            assert r["state_error_nominal"] <= r["state_error"] * (1 + 1e-12), r
+            if r.get("sens_error") is not None:
+                assert r["sens_error_nominal"] <= r["sens_error"] * (1 + 1e-12), r
     assert "sensitivities as accurate as states" in out
     assert (tmp_path / "work_precision_double_slider_lagrange_pd.png").stat().st_size > 0
     try:
