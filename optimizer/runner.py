@@ -8,11 +8,14 @@ the design as a bad point and go on.
 """
 from __future__ import annotations
 
+import ctypes
 import shutil
 import tempfile
 from pathlib import Path
 
 import numpy as np
+
+from . import native
 
 
 class SimulationError(RuntimeError):
@@ -85,8 +88,8 @@ class FMURunner:
                                         fmi_type="ModelExchange", logger=self._logger)
         self._slave = None
         self._fresh = {"me": True, "cs": True}
-        self._plans = {}            # Co-Simulation run plans by (outputs, grid)
-        self._raw = None
+        self._plans = {}            # Co-Simulation run plans by (inputs, outputs, grid)
+        self._addresses = None      # FMI function addresses of the Co-Simulation instance
         self.simulations = 0
 
     def _make_logger(self):
@@ -120,7 +123,6 @@ class FMURunner:
                  path=None):
         """Simulate once; returns fmpy's structured array (field 'time' + outputs).
         `path` overrides the runner's path for this run (see the class)."""
-        import fmpy
         parameters = dict(parameters or {})
         unknown = [n for n in parameters if n not in self.parameters]
         if unknown:
@@ -161,28 +163,30 @@ class FMURunner:
             return result
 
     def _instance(self, interface):
-        import fmpy
         if interface == "me":
             return self.fmu
         if self._slave is None:
+            import fmpy
             self._slave = fmpy.instantiate_fmu(self.unzipdir, self.model_description,
                                                fmi_type="CoSimulation", logger=self._logger)
         return self._slave
 
     def _run(self, path, parameters, outputs, rtol, stop, interval, solver, step_size):
-        import fmpy
         interface = "me" if path == "me" else "cs"
         fmu = self._instance(interface)
-        if not self._fresh[interface]:
-            fmu.reset()
+        reset = not self._fresh[interface]
         self._fresh[interface] = False
-        self._log.clear()
         start_values = dict(parameters)
         if interface == "cs":
             start_values["cs_solver"] = 1 if path == "cs-dopri" else 2
-        if interface == "cs" and step_size is None:
-            return self._run_co_simulation(fmu, path, start_values, outputs, rtol, stop,
-                                           interval)
+        if interface == "cs" and step_size is None:    # cs_run resets in the same call
+            self._log.clear()
+            return self._run_co_simulation(path, start_values, outputs, rtol, stop,
+                                           interval, reset)
+        import fmpy
+        if reset:
+            fmu.reset()
+        self._log.clear()
         try:
             return fmpy.simulate_fmu(
                 self.unzipdir, model_description=self.model_description, fmu_instance=fmu,
@@ -194,160 +198,161 @@ class FMURunner:
             raise SimulationError(f"simulation of {self.path.name} ({path}) failed ({exc})",
                                   [m for m in self._log if m[0] >= 3]) from None
 
-    def _set_start_values(self, fmu, values):
-        """Parameters by value reference, one fmi2Set* call per type (fmpy's
-        apply_start_values walks every model variable on every run)."""
+    def _fmi_addresses(self, fmu):
+        """The FMI functions a Co-Simulation run calls, as plain addresses for
+        cs_run: fmpy's checked wrappers cost ~1-2 us a call, more than a small
+        model's integration between two communication points."""
+        if self._addresses is None:
+            self._addresses = {name: ctypes.cast(getattr(fmu.dll, "fmi2" + name),
+                                                 ctypes.c_void_p).value
+                               for name in _FMI_FUNCTIONS}
+        return self._addresses
+
+    def _start_value_groups(self, inputs, addresses):
+        """One fmi2Set* call per variable type, in the order of the types' first
+        appearance (as fmpy's apply_start_values, without walking every model
+        variable on every run): its setter, value references, a value buffer
+        that each run fills, and where in `inputs` its values come from."""
         groups = {}
-        for name, value in values.items():
+        for k, name in enumerate(inputs):
             v = self.variables[name]
-            groups.setdefault(v.type, ([], []))
-            groups[v.type][0].append(v.valueReference)
-            groups[v.type][1].append(value)
-        for typ, (vrs, vals) in groups.items():
-            if typ == "Real":
-                fmu.setReal(vrs, [float(x) for x in vals])
-            elif typ == "Boolean":
-                fmu.setBoolean(vrs, [bool(x) for x in vals])
-            elif typ == "String":
-                fmu.setString(vrs, [str(x) for x in vals])
-            else:
-                fmu.setInteger(vrs, [int(x) for x in vals])
+            groups.setdefault(v.type, []).append((k, v.valueReference))
+        result = []
+        for typ, members in groups.items():
+            kind, ctype, convert = _SET_TYPES.get(typ, _SET_TYPES["Integer"])
+            n = len(members)
+            result.append({"kind": kind, "set": addresses["Set" + kind], "convert": convert,
+                           "positions": [k for k, _ in members],
+                           "vrs": (ctypes.c_uint * n)(*[vr for _, vr in members]),
+                           "values": (ctype * n)()})
+        return result
 
-    def _raw_calls(self, fmu):
-        """fmi2DoStep / fmi2GetReal / fmi2GetInteger / fmi2GetBoolean as bare ctypes
-        prototypes on plain addresses: fmpy's checked wrappers cost several
-        microseconds a call, more than a small model's integration between two
-        communication points."""
-        import ctypes
-        if self._raw is None:
-            def proto(name, *argtypes):
-                address = ctypes.cast(getattr(fmu.dll, name), ctypes.c_void_p).value
-                return ctypes.CFUNCTYPE(ctypes.c_int, *argtypes)(address)
-            vp, sz = ctypes.c_void_p, ctypes.c_size_t
-            self._raw = {"address": {n: ctypes.cast(getattr(fmu.dll, f"fmi2{n}"), vp).value
-                                     for n in ("DoStep", "GetReal", "GetInteger",
-                                               "GetBoolean")},
-                         "DoStep": proto("fmi2DoStep", vp, ctypes.c_double, ctypes.c_double,
-                                         ctypes.c_int),
-                         "Real": proto("fmi2GetReal", vp, vp, sz, vp),
-                         "Integer": proto("fmi2GetInteger", vp, vp, sz, vp),
-                         "Boolean": proto("fmi2GetBoolean", vp, vp, sz, vp)}
-        return self._raw
-
-    def _plan(self, names, n_points, stop):
-        """What a Co-Simulation run with these outputs and grid needs besides the
-        results, built once and cached: the time grid, the value references and
-        the ctypes arguments of the C loop.  One table holds time and every Real
-        output (the C loop writes its columns 1.. in place, and the result is a
-        zero-copy structured view of it); Integer and Boolean outputs get tables
-        of their own."""
-        import ctypes
-        key = (tuple(names), n_points, stop)
-        plan = self._plans.get(key)
-        if plan is not None:
-            return plan
-        raw = self._raw_calls(self._slave)
+    def _output_groups(self, names, addresses):
+        """One fmi2Get* call per variable type and communication point: Real
+        first, which writes columns 1.. of the [time | Real outputs] table;
+        Integer and Boolean outputs get int32 tables of their own."""
         groups = {}
         for k, n in enumerate(names):
             v = self.variables[n]
             kind = "Real" if v.type == "Real" else ("Boolean" if v.type == "Boolean"
                                                      else "Integer")
             groups.setdefault(kind, []).append((k, v.valueReference))
-        kinds = sorted(groups, key=lambda k: k != "Real")      # Real first
-        vrs = [np.array([vr for _, vr in groups[k]], dtype=np.uint32) for k in kinds]
-        cols = [[c for c, _ in groups[k]] for k in kinds]
-        n_real = len(groups.get("Real", []))
-        vp = ctypes.c_void_p
-        n_g = len(kinds)
-        plan = {
-            "times": np.linspace(0.0, stop, n_points + 1),
-            "kinds": kinds, "vrs": vrs, "cols": cols, "n_real": n_real,
-            "get": (vp * n_g)(*[raw["address"]["Get" + k] for k in kinds]),
-            "vr_ptrs": (vp * n_g)(*[v.ctypes.data for v in vrs]),
-            "counts": (ctypes.c_size_t * n_g)(*[len(c) for c in cols]),
-            "row_bytes": (ctypes.c_size_t * n_g)(*[
-                8 * (1 + n_real) if k == "Real" else 4 * len(c) for k, c in zip(kinds, cols)]),
-            "dtype": np.dtype([("time", np.float64)] +
-                              [(names[c], np.float64) for c in cols[0]] if n_real else
-                              [("time", np.float64)]),
-        }
+        return [{"kind": kind, "get": addresses["Get" + kind],
+                 "cols": [c for c, _ in groups[kind]],
+                 "vrs": (ctypes.c_uint * len(groups[kind]))(*[vr for _, vr in groups[kind]])}
+                for kind in sorted(groups, key=lambda k: k != "Real")]
+
+    def _plan(self, key):
+        """A Co-Simulation run with these start values (by name), outputs (None:
+        the FMU's) and grid, prepared once and cached under `key`: the cs_run
+        argument (_CsRun) with its value buffers and result tables.  Only the
+        values and the tolerance change from run to run; the tables are copied
+        out after each."""
+        inputs, outputs, n_points, stop = key
+        addresses = self._fmi_addresses(self._slave)
+        names = list(outputs) if outputs is not None else [
+            v.name for v in self.model_description.modelVariables if v.causality == "output"]
+        sets = self._start_value_groups(inputs, addresses)
+        gets = self._output_groups(names, addresses)
+        times = np.linspace(0.0, stop, n_points + 1)
+        real_cols = gets[0]["cols"] if gets and gets[0]["kind"] == "Real" else []
+        real = np.empty((n_points + 1, 1 + len(real_cols)))
+        real[:, 0] = times
+        others = [np.empty((n_points + 1, len(g["cols"])), dtype=np.int32)
+                  for g in gets[1 if real_cols else 0:]]
+        tables = ([real.ctypes.data + 8] if real_cols else []) + [t.ctypes.data for t in others]
+        run = _CsRun(component=self._slave.component,
+                     **{field: addresses[name] for field, name in _CS_RUN_FUNCTIONS.items()},
+                     stop=stop, n_sets=len(sets), n_steps=n_points, n_groups=len(gets))
+        run.set = _pointers(g["set"] for g in sets)
+        run.set_vrs = _pointers(ctypes.addressof(g["vrs"]) for g in sets)
+        run.set_counts = (ctypes.c_size_t * len(sets))(*[len(g["vrs"]) for g in sets])
+        run.set_values = _pointers(ctypes.addressof(g["values"]) for g in sets)
+        run.times = times.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
+        run.get = _pointers(g["get"] for g in gets)
+        run.vrs = _pointers(ctypes.addressof(g["vrs"]) for g in gets)
+        run.counts = (ctypes.c_size_t * len(gets))(*[len(g["cols"]) for g in gets])
+        run.row_bytes = (ctypes.c_size_t * len(gets))(*[
+            8 * (1 + len(real_cols)) if g["kind"] == "Real" else 4 * len(g["cols"])
+            for g in gets])
+        run.tables = _pointers(tables)
+        dtype = np.dtype([("time", np.float64)] + [(names[c], np.float64) for c in real_cols])
+        plan = {"run": run, "address": ctypes.addressof(run), "names": names,
+                "sets": sets, "fills": [(g["values"], g["positions"], g["convert"]) for g in sets],
+                "gets": gets, "times": times, "real": real, "real_cols": real_cols,
+                "others": others, "table": real.view(dtype).reshape(-1)}
         if len(self._plans) > 32:
             self._plans.clear()
         self._plans[key] = plan
         return plan
 
-    def _run_co_simulation(self, fmu, path, start_values, outputs, rtol, stop, interval):
-        """The Co-Simulation run loop, lean: per communication point one fmi2DoStep
-        and one fmi2GetReal (per variable type) that writes straight into the
-        result table; in C (optimizer/native/cs_loop.c) where it can be compiled,
-        else in Python.  fmpy's general loop (inputs, recorder, step callbacks)
-        costs ~12 us a point, this one ~2 us in Python and ~0.3 us in C, against a
-        small model's integration between two points of ~1 us."""
-        import ctypes
-        from . import native
-        names = list(outputs) if outputs is not None else [
-            v.name for v in self.model_description.modelVariables if v.causality == "output"]
-        raw = self._raw_calls(fmu)
+    def _run_co_simulation(self, path, start_values, outputs, rtol, stop, interval, reset):
+        """One Co-Simulation run, lean: fmi2Reset (`reset`), setup, the start
+        values by value reference, initialization, per communication point one
+        fmi2DoStep and one fmi2Get* per variable type straight into the result
+        table, fmi2Terminate -- in one call of cs_run (optimizer/native/cs_loop.c)
+        where it can be compiled, else of its Python twin.  fmpy's general loop
+        (inputs, recorder, step callbacks) costs ~12 us a point, this one ~0.3 us,
+        against a small model's integration between two points of ~1 us; and a
+        run's fixed cost is ~5 us instead of ~20 us through fmpy's wrappers."""
         n_points = max(1, int(round(stop / interval)))
-        plan = self._plan(names, n_points, stop)
-        times = plan["times"]
-        # the tables of this run: [time | Real outputs], then one per other type
-        real = np.empty((n_points + 1, 1 + plan["n_real"]))
-        real[:, 0] = times
-        other_cols = plan["cols"][1:] if plan["n_real"] else plan["cols"]
-        others = [np.empty((n_points + 1, len(c)), dtype=np.int32) for c in other_cols]
-        addresses = ([real.ctypes.data + 8] if plan["n_real"] else []) + \
-            [t.ctypes.data for t in others]
-        component = fmu.component
-
-        def failed(what):
-            return SimulationError(f"simulation of {self.path.name} ({path}) failed ({what})",
-                                   [m for m in self._log if m[0] >= 3])
+        key = (tuple(start_values), None if outputs is None else tuple(outputs), n_points, stop)
+        plan = self._plans.get(key) or self._plan(key)
+        run = plan["run"]
+        values = list(start_values.values())
         try:
-            fmu.setupExperiment(tolerance=rtol, startTime=0.0, stopTime=stop)
-            self._set_start_values(fmu, start_values)
-            fmu.enterInitializationMode()
-            fmu.exitInitializationMode()
-        except Exception as exc:   # fmpy raises FMICallException for failed FMI calls
-            raise failed(exc) from None
-        loop = native.cs_loop()
-        n_g = len(plan["kinds"])
-        if loop is not None:
-            status, what = ctypes.c_int(0), ctypes.c_int(0)
-            outs = (ctypes.c_void_p * n_g)(*addresses)
-            row = loop(component, raw["address"]["DoStep"], times.ctypes.data, n_points, n_g,
-                       plan["get"], plan["vr_ptrs"], plan["counts"], plan["row_bytes"], outs,
-                       ctypes.byref(status), ctypes.byref(what))
-            if row >= 0:
-                where = (f"fmi2DoStep from t={times[row]:g}" if what.value == 0 else
-                         f"fmi2Get* at t={times[row]:g}")
-                raise failed(f"{where} returned status {status.value}")
-        else:
-            getters = [(raw[k], plan["vr_ptrs"][g], plan["counts"][g], addresses[g],
-                        plan["row_bytes"][g]) for g, k in enumerate(plan["kinds"])]
+            for buffer, positions, convert in plan["fills"]:
+                buffer[:] = [convert(values[k]) for k in positions]
+        except Exception as exc:   # a value of the wrong type, as fmpy's setters would raise
+            raise self._cs_failed(path, exc) from None
+        run.do_reset = reset
+        run.tolerance_defined = rtol is not None
+        run.tolerance = rtol or 0.0
+        cs_run = native.cs_run()
+        failed = cs_run(plan["address"]) if cs_run is not None else _cs_run_python(run)
+        if failed != _CS_OK:
+            self._raise_cs_failure(path, plan)
+        if not plan["others"]:              # all Real: the table is the result
+            return plan["table"].copy()
+        return self._cs_result(plan)
 
-            def record(row):
-                for get, vrs, n, table, stride in getters:
-                    if get(component, vrs, n, table + row * stride) > 1:
-                        raise failed(f"fmi2Get* at t={times[row]:g} returned an error")
-            record(0)
-            do_step = raw["DoStep"]
-            for k in range(n_points):
-                status = do_step(component, times[k], times[k + 1] - times[k], 1)
-                if status > 1:         # fmi2Discard, fmi2Error, fmi2Fatal
-                    raise failed(f"fmi2DoStep from t={times[k]:g} returned status {status}")
-                record(k + 1)
-        fmu.terminate()
-        if not others:                 # all Real: the table is the result
-            return real.view(plan["dtype"]).reshape(-1)
-        result = np.empty(n_points + 1, dtype=[("time", np.float64)] +
+    def _cs_failed(self, path, what):
+        """A failed Co-Simulation run: `what` failed, the FMU's errors say why."""
+        return SimulationError(f"simulation of {self.path.name} ({path}) failed ({what})",
+                               [m for m in self._log if m[0] >= 3])
+
+    def _raise_cs_failure(self, path, plan):
+        """The failed call of cs_run as the exception fmpy's checked calls gave:
+        fmi2Reset and fmi2Terminate its FMICallException (they were outside the
+        run's error handling), the others a SimulationError with the FMU's log."""
+        from fmpy.fmi1 import FMICallException
+        run = plan["run"]
+        call, status, index = run.failed, run.status, run.index
+        if call in (_CS_RESET, _CS_TERMINATE):
+            raise FMICallException(_CS_CALLS[call], status)
+        if call == _CS_DO_STEP:
+            what = f"fmi2DoStep from t={plan['times'][index]:g} returned status {status}"
+        elif call == _CS_GET:
+            what = f"fmi2Get* at t={plan['times'][index]:g} returned status {status}"
+        else:
+            name = ("fmi2Set" + plan["sets"][index]["kind"] if call == _CS_SET
+                    else _CS_CALLS[call])
+            what = FMICallException(name, status)
+        raise self._cs_failed(path, what)
+
+    def _cs_result(self, plan):
+        """This run's results with Integer or Boolean outputs, copied out of the
+        plan's tables (the next run overwrites them): fmpy's structured array,
+        'time' then the outputs in their order, all float64."""
+        names, real = plan["names"], plan["real"]
+        result = np.empty(len(real), dtype=[("time", np.float64)] +
                           [(n, np.float64) for n in names])
-        result["time"] = times
-        if plan["n_real"]:
-            for j, c in enumerate(plan["cols"][0]):
-                result[names[c]] = real[:, 1 + j]
-        for table, cols in zip(others, other_cols):
-            for j, c in enumerate(cols):
+        result["time"] = plan["times"]
+        for j, c in enumerate(plan["real_cols"]):
+            result[names[c]] = real[:, 1 + j]
+        other_gets = plan["gets"][1 if plan["real_cols"] else 0:]
+        for table, g in zip(plan["others"], other_gets):
+            for j, c in enumerate(g["cols"]):
                 result[names[c]] = table[:, j]
         return result
 
@@ -378,6 +383,98 @@ class FMURunner:
             self.close()
         except Exception:
             pass
+
+
+# ---- the Co-Simulation run: cs_run of optimizer/native/cs_loop.c, or its twin
+
+# which call of a run failed (CsRun.failed): the enum of cs_loop.c, in order
+_CS_CALLS = (None, "fmi2Reset", "fmi2SetupExperiment", "fmi2Set*",
+             "fmi2EnterInitializationMode", "fmi2ExitInitializationMode", "fmi2DoStep",
+             "fmi2Get*", "fmi2Terminate")
+(_CS_OK, _CS_RESET, _CS_SETUP_EXPERIMENT, _CS_SET, _CS_ENTER_INITIALIZATION_MODE,
+ _CS_EXIT_INITIALIZATION_MODE, _CS_DO_STEP, _CS_GET, _CS_TERMINATE) = range(len(_CS_CALLS))
+# the FMI functions of a run (without the fmi2 prefix)
+_FMI_FUNCTIONS = ("Reset", "SetupExperiment", "EnterInitializationMode",
+                  "ExitInitializationMode", "DoStep", "Terminate", "SetReal", "SetInteger",
+                  "SetBoolean", "SetString", "GetReal", "GetInteger", "GetBoolean")
+# CsRun's function fields and the FMI functions in them
+_CS_RUN_FUNCTIONS = {"reset": "Reset", "setup_experiment": "SetupExperiment",
+                     "enter_initialization_mode": "EnterInitializationMode",
+                     "exit_initialization_mode": "ExitInitializationMode",
+                     "do_step": "DoStep", "terminate": "Terminate"}
+# start values by modelDescription type: the fmi2Set* function, its C type and the
+# conversion of a value (fmpy's; any other type is set as Integer, as fmpy does)
+_SET_TYPES = {"Real": ("Real", ctypes.c_double, float),
+              "Integer": ("Integer", ctypes.c_int, int),
+              "Boolean": ("Boolean", ctypes.c_int, bool),
+              "String": ("String", ctypes.c_char_p, lambda x: str(x).encode("utf-8"))}
+
+_vp, _size = ctypes.c_void_p, ctypes.c_size_t
+
+
+class _CsRun(ctypes.Structure):
+    """The argument of cs_run: struct CsRun of cs_loop.c, field for field."""
+    _fields_ = [("component", _vp)] + [(f, _vp) for f in _CS_RUN_FUNCTIONS] + [
+        ("do_reset", ctypes.c_int), ("tolerance_defined", ctypes.c_int),
+        ("tolerance", ctypes.c_double), ("stop", ctypes.c_double),
+        ("n_sets", ctypes.c_int), ("set", ctypes.POINTER(_vp)),
+        ("set_vrs", ctypes.POINTER(_vp)), ("set_counts", ctypes.POINTER(_size)),
+        ("set_values", ctypes.POINTER(_vp)),
+        ("times", ctypes.POINTER(ctypes.c_double)), ("n_steps", ctypes.c_int),
+        ("n_groups", ctypes.c_int), ("get", ctypes.POINTER(_vp)),
+        ("vrs", ctypes.POINTER(_vp)), ("counts", ctypes.POINTER(_size)),
+        ("row_bytes", ctypes.POINTER(_size)), ("tables", ctypes.POINTER(_vp)),
+        ("failed", ctypes.c_int), ("status", ctypes.c_int), ("index", ctypes.c_int)]
+
+
+def _pointers(addresses):
+    addresses = list(addresses)
+    return (_vp * len(addresses))(*addresses)
+
+
+_ComponentFn = ctypes.CFUNCTYPE(ctypes.c_int, _vp)
+_SetupExperimentFn = ctypes.CFUNCTYPE(ctypes.c_int, _vp, ctypes.c_int, ctypes.c_double,
+                                      ctypes.c_double, ctypes.c_int, ctypes.c_double)
+_DoStepFn = ctypes.CFUNCTYPE(ctypes.c_int, _vp, ctypes.c_double, ctypes.c_double, ctypes.c_int)
+_ValuesFn = ctypes.CFUNCTYPE(ctypes.c_int, _vp, _vp, _size, _vp)
+
+
+def _cs_run_python(run):
+    """cs_run of cs_loop.c in Python, call for call, for where it cannot be
+    compiled; returns (and sets) run.failed."""
+    def fail(call, status, index=0):
+        run.failed, run.status, run.index = call, status, index
+        return call
+    c = run.component
+    run.failed = _CS_OK
+    if run.do_reset and (s := _ComponentFn(run.reset)(c)) > 1:
+        return fail(_CS_RESET, s)
+    s = _SetupExperimentFn(run.setup_experiment)(c, run.tolerance_defined, run.tolerance,
+                                                 0.0, 1, run.stop)
+    if s > 1:
+        return fail(_CS_SETUP_EXPERIMENT, s)
+    for g in range(run.n_sets):
+        s = _ValuesFn(run.set[g])(c, run.set_vrs[g], run.set_counts[g], run.set_values[g])
+        if s > 1:
+            return fail(_CS_SET, s, g)
+    if (s := _ComponentFn(run.enter_initialization_mode)(c)) > 1:
+        return fail(_CS_ENTER_INITIALIZATION_MODE, s)
+    if (s := _ComponentFn(run.exit_initialization_mode)(c)) > 1:
+        return fail(_CS_EXIT_INITIALIZATION_MODE, s)
+    getters = [(_ValuesFn(run.get[g]), run.vrs[g], run.counts[g], run.tables[g],
+                run.row_bytes[g]) for g in range(run.n_groups)]
+    do_step, times = _DoStepFn(run.do_step), run.times
+    for k in range(-1, run.n_steps):
+        if k >= 0:
+            s = do_step(c, times[k], times[k + 1] - times[k], 1)
+            if s > 1:              # fmi2Discard, fmi2Error, fmi2Fatal
+                return fail(_CS_DO_STEP, s, k)
+        for get, vrs, n, table, stride in getters:
+            if (s := get(c, vrs, n, table + (k + 1) * stride)) > 1:
+                return fail(_CS_GET, s, k + 1)
+    if (s := _ComponentFn(run.terminate)(c)) > 1:
+        return fail(_CS_TERMINATE, s)
+    return _CS_OK
 
 
 def as_array(result, names):

@@ -86,17 +86,35 @@ def test_end_value_problems_take_one_communication_step(fmu):
         assert F.tracking_problem(r, ["L"]).setup().evaluator.output_interval is None
 
 
-def test_the_c_communication_loop_equals_the_python_one(fmu, monkeypatch):
-    """The Co-Simulation loop in C (compiled on first use) and its Python
-    fallback make the same FMI calls, so they give identical tables."""
+def _run_both(fmu, monkeypatch, runs):
+    """Each run of `runs` (simulate's arguments) on one runner with cs_run in C
+    (compiled on first use), then on one with its Python twin: a result, or
+    the SimulationError's text and log."""
     from optimizer import native
-    assert native.cs_loop() is not None          # a C compiler is there (FMUs need it)
+    assert native.cs_run() is not None          # a C compiler is there (FMUs need it)
+
+    def outcomes():
+        found = []
+        with FMURunner(fmu, path="cs-dopri") as r:
+            for args, kwargs in runs:
+                try:
+                    found.append(r.simulate(*args, **kwargs))
+                except SimulationError as exc:
+                    found.append((str(exc), exc.log))
+        return found
+    in_c = outcomes()
+    monkeypatch.setitem(native._loaded, "cs_run", None)
+    return in_c, outcomes()
+
+
+def test_the_c_run_equals_the_python_one(fmu, monkeypatch):
+    """cs_run in C and its Python twin make the same FMI calls, so they give
+    identical tables, on a fresh instance and on a reset one."""
     names = ["theta", "J", "d(J)/d(Kp)", "cs_steps"]
-    with FMURunner(fmu, path="cs-dopri") as r:
-        in_c = r.simulate({"Kp": 120.0}, names, relative_tolerance=1e-8, output_interval=0.01)
-        monkeypatch.setitem(native._loaded, "cs_loop", None)
-        in_python = r.simulate({"Kp": 120.0}, names, relative_tolerance=1e-8,
-                               output_interval=0.01)
-    assert len(in_c) == 201
-    for n in ["time"] + names:
-        assert np.array_equal(in_c[n], in_python[n]), n
+    run = (({"Kp": 120.0}, names), dict(relative_tolerance=1e-8, output_interval=0.01))
+    in_c, in_python = _run_both(fmu, monkeypatch, [run, run])
+    assert len(in_c[0]) == 201
+    for c, p in zip(in_c, in_python):
+        for n in ["time"] + names:
+            assert np.array_equal(c[n], p[n]), n
+    assert all(np.array_equal(in_c[0][n], in_c[1][n]) for n in names)

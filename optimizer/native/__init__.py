@@ -1,9 +1,9 @@
 """Small C helpers of the optimiser, compiled on first use with the same C
 compiler the FMUs are built with, and cached per source hash.
 
-`cs_loop()` is the Co-Simulation communication loop (cs_loop.c), or None if
-it cannot be built here (then the runner loops in Python, correctly but
-slower).
+`cs_run()` is one whole Co-Simulation run (cs_loop.c: setup, initialization,
+the communication loop, terminate), or None if it cannot be built here (then
+the runner makes the same calls from Python, correctly but slower).
 """
 from __future__ import annotations
 
@@ -43,9 +43,10 @@ def _build(source, library):
     os.replace(tmp, library)
 
 
-def cs_loop():
-    """The C function cs_run_loop, or None (no compiler, not writable, ...)."""
-    if "cs_loop" not in _loaded:
+def cs_run():
+    """The C function cs_run (its one argument: the address of a runner._CsRun),
+    or None (no compiler, not writable, ...)."""
+    if "cs_run" not in _loaded:
         fn = None
         if os.environ.get("CODESIGN_NO_NATIVE") is None:
             try:
@@ -62,12 +63,10 @@ def cs_loop():
                         continue
                 if lib is None:
                     raise OSError("cs_loop.c could not be built or loaded")
-                fn = lib.cs_run_loop
-                vp = ctypes.c_void_p
-                fn.argtypes = [vp, vp, vp, ctypes.c_int, ctypes.c_int, vp, vp, vp, vp, vp,
-                               ctypes.POINTER(ctypes.c_int), ctypes.POINTER(ctypes.c_int)]
+                fn = lib.cs_run
+                fn.argtypes = [ctypes.c_void_p]
                 fn.restype = ctypes.c_int
-            except Exception:     # the Python loop does the same work
+            except Exception:     # the Python twin does the same work
                 fn = None
-        _loaded["cs_loop"] = fn
-    return _loaded["cs_loop"]
+        _loaded["cs_run"] = fn
+    return _loaded["cs_run"]
