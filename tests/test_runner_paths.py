@@ -118,3 +118,26 @@ def test_the_c_run_equals_the_python_one(fmu, monkeypatch):
         for n in ["time"] + names:
             assert np.array_equal(c[n], p[n]), n
     assert all(np.array_equal(in_c[0][n], in_c[1][n]) for n in names)
+
+
+def test_the_c_run_fails_as_the_python_one(fmu, monkeypatch):
+    """A failed FMI call ends the run with fmpy's text for it (which call,
+    which status) and the FMU's error messages, in C as in Python; the next
+    run resets the instance and simulates."""
+    kw = dict(relative_tolerance=1e-8)
+    runs = [(({"cs_max_steps": 0}, ["J"]), kw),                       # fmi2SetInteger
+            (({"L": -1.0}, ["J"]), kw),                               # initialization
+            (({"cs_max_steps": 5}, ["J"]), dict(kw, output_interval=1.0)),  # fmi2DoStep
+            (({"cs_max_steps": "x"}, ["J"]), kw),                     # not an integer
+            (({}, ["J"]), kw)]
+    in_c, in_python = _run_both(fmu, monkeypatch, runs)
+    assert in_c[:-1] == in_python[:-1]
+    assert np.array_equal(in_c[-1]["J"], in_python[-1]["J"])
+    (set_int, log), (init, _), (step, _), (value, _) = in_c[:-1]
+    assert "failed (fmi2SetInteger failed with status 3 (error).)" in set_int
+    assert log == [(3, "fmi2SetInteger: parameter cs_max_steps = 0 is not allowed: "
+                       "it must be >= 1")]
+    assert "(fmi2ExitInitializationMode failed with status 3 (error).)" in init
+    assert "parameter L = -1 is not allowed" in init
+    assert "(fmi2DoStep from t=0 returned status 3)" in step and "cs_max_steps" in step
+    assert "invalid literal for int()" in value
