@@ -26,7 +26,8 @@ separately.  Two scales, both reported:
               variable: the scale importers and the embedded solvers give
               their absolute tolerance (atol_i = rtol * nominal_i), as CVODES
               scales a sensitivity's tolerance by its parameter's scale.
-The work-precision table, the plots and the CasADi ratios use "size".  Times are medians of warm runs (a run's own setup, such as
+The table's errors and the plots use "size"; the sens/state check and the
+CasADi ratios are printed in both.  Times are medians of warm runs (a run's own setup, such as
 fmpy's reset and initialisation, included; building CasADi functions not).
 
 Reported: the table per mechanism, the ratio of each of our paths to CasADi's
@@ -331,13 +332,16 @@ def run_casadi(mech, quick, cache):
     return rows, info
 
 
-def ratios(rows):
-    """Ratio of each of our paths to CasADi's best mode at matched error."""
+def ratios(rows, scale="size"):
+    """Ratio of each of our paths to CasADi's best mode at matched error (errors
+    in `scale`, see the module docstring)."""
     out = []
+    suffix = "" if scale == "size" else "_nominal"
     for kind, ours_sel, peer_sel in (("states", "none", "casadi"),
                                      ("states+sens", "all", "casadi+sens")):
         def err(r):
-            return r["state_error"] if kind == "states" else max(r["state_error"], r["sens_error"])
+            ex = r["state_error" + suffix]
+            return ex if kind == "states" else max(ex, r["sens_error" + suffix])
         ok = [r for r in rows if "time_s" in r and math.isfinite(r.get("state_error", math.inf))]
         peers = {}
         for r in ok:
@@ -355,7 +359,7 @@ def ratios(rows):
                     best = (label, tt)
             for label, pts in paths.items():
                 tt = time_at_error(pts, target)
-                out.append(dict(kind=kind, target_error=target, path=label,
+                out.append(dict(kind=kind, scale=scale, target_error=target, path=label,
                                 time_s=tt, casadi_best=best[0] if best else None,
                                 casadi_time_s=best[1] if best else None,
                                 ratio=(tt / best[1]) if (tt is not None and best) else None))
@@ -391,11 +395,13 @@ def print_mechanism(m, rows, ratio_rows, casadi_info):
     if floors:
         print("x floor: time per simulation / (RHS evaluations x C cost of one evaluation, "
               f"{floors[0]['c_cost_s'] * 1e6:.2f} us measured in C)")
-    if ratio_rows:
-        print(f"\ntime of our path / CasADi's best mode at matched error "
+    for scale in ("size", "nominal"):
+        if not any(r["scale"] == scale for r in ratio_rows):
+            continue
+        print(f"\ntime of our path / CasADi's best mode at matched error, scale {scale} "
               f"(targets {', '.join(f'{t:g}' for t in TARGETS)})")
         for kind in ("states", "states+sens"):
-            sub = [r for r in ratio_rows if r["kind"] == kind]
+            sub = [r for r in ratio_rows if r["kind"] == kind and r["scale"] == scale]
             labels = sorted({r["path"] for r in sub}, key=[r["path"] for r in sub].index)
             best = {r["target_error"]: r["casadi_best"] for r in sub}
             print(f"  {kind:12s} casadi best: " + ", ".join(
@@ -515,7 +521,7 @@ def main(argv=None):
             log(f"{name}: CasADi peer ...")
             crow, casadi_info = run_casadi(mech, args.quick, cache)
             rows += crow
-        ratio_rows = ratios(rows) if use_casadi else []
+        ratio_rows = (ratios(rows) + ratios(rows, "nominal")) if use_casadi else []
         m.update(rows=rows, ratios=ratio_rows, casadi=casadi_info)
         for scale, which, paths, key in SENS_SUMMARIES:
             m[key] = sens_accuracy_summary(rows, scale, paths)
