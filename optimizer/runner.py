@@ -11,11 +11,23 @@ from __future__ import annotations
 import ctypes
 import shutil
 import tempfile
+from multiprocessing import util as _mp_util
 from pathlib import Path
 
 import numpy as np
 
 from . import native
+
+
+def extraction_folder(owner, prefix):
+    """A temporary folder for `owner`'s unzipped FMU, and the callable that
+    removes it (once).  It is also removed when `owner` is garbage-collected
+    and when the process exits -- also a multiprocessing worker, which leaves
+    through os._exit without running atexit handlers; only multiprocessing's
+    own finalizers run there."""
+    folder = tempfile.mkdtemp(prefix=prefix)
+    return folder, _mp_util.Finalize(owner, shutil.rmtree, args=(folder,),
+                                     kwargs={"ignore_errors": True}, exitpriority=0)
 
 
 class SimulationError(RuntimeError):
@@ -61,7 +73,7 @@ class FMURunner:
         self.path = Path(fmu_path)
         if not self.path.is_file():
             raise FileNotFoundError(f"FMU {self.path} does not exist")
-        self._tmp = tempfile.mkdtemp(prefix="fmurunner_")
+        self._tmp, self._remove_tmp = extraction_folder(self, "fmurunner_")
         self.unzipdir = fmpy.extract(str(self.path), unzipdir=self._tmp)
         self.model_description = fmpy.read_model_description(self.unzipdir)
         self.variables = {v.name: v for v in self.model_description.modelVariables}
@@ -370,7 +382,7 @@ class FMURunner:
                     self._slave.freeInstance()
             finally:
                 self.fmu = self._slave = None
-                shutil.rmtree(self._tmp, ignore_errors=True)
+                self._remove_tmp()
 
     def __enter__(self):
         return self

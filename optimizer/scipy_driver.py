@@ -7,13 +7,10 @@ and in the work-precision benchmark.
 """
 from __future__ import annotations
 
-import shutil
-import tempfile
-
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from .runner import SimulationError
+from .runner import SimulationError, extraction_folder
 
 
 class ScipyFMUIntegrator:
@@ -22,7 +19,7 @@ class ScipyFMUIntegrator:
     def __init__(self, fmu_path):
         import fmpy
         from fmpy.fmi2 import FMU2Model
-        self._tmp = tempfile.mkdtemp(prefix="scipyfmu_")
+        self._tmp, self._remove_tmp = extraction_folder(self, "scipyfmu_")
         self.unzipdir = fmpy.extract(str(fmu_path), unzipdir=self._tmp)
         self.md = fmpy.read_model_description(self.unzipdir)
         self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
@@ -107,7 +104,7 @@ class ScipyFMUIntegrator:
         if self.fmu is not None:
             self.fmu.freeInstance()
             self.fmu = None
-            shutil.rmtree(self._tmp, ignore_errors=True)
+            self._remove_tmp()
 
     def __enter__(self):
         return self

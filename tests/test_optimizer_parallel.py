@@ -96,6 +96,29 @@ def test_local_pool_matches_serial(fmu):
     assert len({r["J"] for r in serial}) == len(L_VALUES)   # the sweep really varies J
 
 
+def _extraction_folder(runner, item):
+    return runner._tmp
+
+
+def test_pool_workers_remove_their_unzipped_fmus(fmu):
+    """Each worker unzips the FMU into a temporary folder; the worker processes
+    leave through os._exit (no atexit), and the folders must go with them."""
+    with ProcessMap(fmu, workers=2) as m:
+        folders = set(m.map(_extraction_folder, range(8)))
+        assert folders and all(os.path.isdir(f) for f in folders)
+    assert not [f for f in folders if os.path.exists(f)], folders
+
+
+def test_a_runner_left_open_removes_its_folder_at_exit(fmu):
+    code = ("import sys; from optimizer import FMURunner; r = FMURunner(sys.argv[1]); "
+            "r.simulate(); print(r._tmp)")
+    proc = subprocess.run([sys.executable, "-c", code, fmu], capture_output=True, text=True,
+                          cwd=ROOT, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    folder = proc.stdout.strip().splitlines()[-1]
+    assert folder and not os.path.exists(folder)
+
+
 def test_dask_cluster_matches_local_pool(fmu, cluster):
     with ProcessMap(fmu, workers=2) as m:
         local = sweep(m, {}, "L", L_VALUES)
