@@ -115,8 +115,15 @@ class _DenseSolve:
             self.solve("z"),
         ]
 
-    def solve(self, vector):
-        return f"    dense_lu_solve({self.nz}, A, piv, {vector});"
+    def tables(self):
+        return []
+
+    def solve(self, vector, columns=1):
+        """Solve in place for `columns` vectors nz apart, starting at `vector`."""
+        if columns == 1:
+            return f"    dense_lu_solve({self.nz}, A, piv, {vector});"
+        return (f"    for (int j = 0; j < {columns}; j++) "
+                f"dense_lu_solve({self.nz}, A, piv, {vector} + j * {self.nz});")
 
 
 class _SchurSolve:
@@ -124,7 +131,9 @@ class _SchurSolve:
     nonsingular M, through the Schur complement S = Phi_q M^-1 Phi_q^T (m x m,
     formed symbolically so that the sparsity of Phi_q is used):
     S mu = Phi_q M^-1 r1 - r2, a = M^-1 (r1 - Phi_q^T mu).  The factorization is
-    m^3 instead of (n + m)^3; it reuses the A region of the workspace."""
+    m^3 / 3 (runtime/kkt.c) instead of (n + m)^3 / 3; Phi_q is kept
+    in compressed rows (its structural nonzeros: a constraint row touches at
+    most two bodies); it all reuses the A region of the workspace."""
 
     def __init__(self, base, smap):
         n, m = base.kkt_blocks
@@ -133,23 +142,40 @@ class _SchurSolve:
         A = base.system_matrix
         M = [A[k, k] for k in range(n)]
         Phi = A[n:, :n]
+        self.phi_row_start, self.phi_col, phi_values = [0], [], []
+        for i in range(m):
+            for k in range(n):
+                if Phi[i, k] != 0:
+                    self.phi_col.append(k)
+                    phi_values.append(Phi[i, k])
+            self.phi_row_start.append(len(self.phi_col))
         # S from the expressions themselves (not from Minv[k], which stage 0 assigns
         # after its temporaries); CSE shares the 1/M_k
         S = Phi * sp.diag(*[1 / mk for mk in M]) * Phi.T
         self.matrix_targets = (
             [(f"Minv[{k}]", smap(1 / M[k])) for k in range(n)]
-            + [(f"Phi[{i * n + k}]", smap(Phi[i, k])) for i in range(m) for k in range(n)]
+            + [(f"Phi[{p}]", smap(e)) for p, e in enumerate(phi_values)]
             + [(f"S[{i * m + j}]", smap(S[i, j])) for i in range(m) for j in range(m)])
         self.coordinate_names = base.unknown_names[:n]
 
+    def tables(self):
+        """File-scope tables: the sparsity pattern of Phi_q."""
+        def ints(name, values):
+            body = ", ".join(map(str, values)) if values else "0"
+            return f"static const int {name}[{max(1, len(values))}] = {{{body}}};"
+        return ["/* Phi_q in compressed rows: row i holds entries kkt_phi_row_start[i] .. "
+                "kkt_phi_row_start[i + 1] - 1, in columns kkt_phi_col */",
+                ints("kkt_phi_row_start", self.phi_row_start),
+                ints("kkt_phi_col", self.phi_col), ""]
+
     def declarations(self):
         n, m = self.n, self.m
+        nnz = max(1, len(self.phi_col))
         return [f"    double *Minv = A;              /* diagonal of M^-1 */",
-                f"    double *Phi = A + {n};         /* Phi_q, {m} x {n} */",
-                f"    double *S = Phi + {m * n};     /* Phi_q M^-1 Phi_q^T */",
-                f"    double *kkt_tmp = S + {m * m};",
-                f"    double *kkt_scale = kkt_tmp + {m};",
-                "    (void)Minv; (void)Phi; (void)S; (void)kkt_tmp; (void)kkt_scale;"]
+                f"    double *Phi = A + {n};         /* Phi_q, {len(self.phi_col)} nonzeros */",
+                f"    double *S = Phi + {nnz};     /* Phi_q M^-1 Phi_q^T */",
+                f"    double *kkt_scale = S + {m * m};",
+                "    (void)Minv; (void)Phi; (void)S; (void)kkt_scale;"]
 
     def factor_lines(self):
         n, m = self.n, self.m
@@ -173,9 +199,10 @@ class _SchurSolve:
             self.solve("z"),
         ]
 
-    def solve(self, vector):
-        return (f"    kkt_schur_solve({self.n}, {self.m}, Minv, Phi, S, kkt_scale, piv, {vector}, "
-                f"kkt_tmp);")
+    def solve(self, vector, columns=1):
+        """Solve in place for `columns` vectors nz apart, starting at `vector`."""
+        return (f"    kkt_schur_solve({self.n}, {self.m}, Minv, kkt_phi_row_start, kkt_phi_col, "
+                f"Phi, S, kkt_scale, piv, {vector}, {columns}, {self.nz});")
 
 
 def _linear_solver(base, smap):
@@ -335,9 +362,10 @@ def generate_model_c(sens: SensitivitySystem, model_identifier: str, guid: str) 
 
     # ---- evaluate: derivatives (and outputs) ---------------------------
     solver = _linear_solver(base, smap)
+    L.extend(solver.tables())
     factor = solver.factor_lines()
     a_b = solver.matrix_targets + [(f"z[{k}]", smap(e)) for k, e in enumerate(base.system_rhs)]
-    solve_dz = [f"    for (int j = 0; j < {ns}; j++) {{", solver.solve(f"dz + j * {nz}"), "    }"]
+    solve_dz = [solver.solve("dz", ns)]
     dz_rhs = [(f"dz[{k}]", smap(e)) for k, e in
               enumerate(e for rhs in sens.unknown_sensitivity_rhs for e in rhs)]
     dx = [(f"dx[{i}]", smap(s.derivative)) for i, s in enumerate(sens.states)]
@@ -426,7 +454,7 @@ def _emit_state_jacobian(L, sens: SensitivitySystem, smap, a_b, factor, solver):
     size = _emit_workspace(L, nz, ns, [("zx", nz * nb, f"dz/dx, {nb} columns")], solver)
     _emit_staged(L, [("system matrix and right-hand side", a_b, factor),
                      ("dz/dx by the same factorization", rhs,
-                      [f"    for (int i = 0; i < {nb}; i++) {{", solver.solve(f"zx + i * {nz}"), "    }"]),
+                      [solver.solve("zx", nb)]),
                      ("the Jacobian", jac, [])], level)
     L.append("    return MODEL_OK;")
     L.append("}")
@@ -478,8 +506,7 @@ def _emit_directional_derivative(L, sens: SensitivitySystem, smap, a_b, factor, 
                      ("tangent of the solved unknowns", tz_rhs,
                       [solver.solve("tz")]),
                      ("tangent of their sensitivities", tdz_rhs,
-                      [f"    for (int j = 0; j < {ns}; j++) {{", solver.solve(f"tdz + j * {nz}"),
-                       "    }"] if ns else []),
+                      [solver.solve("tdz", ns)] if ns else []),
                      ("directional derivative of the right-hand side", dv, [])], level)
     # a norm is not differentiable where it vanishes: NAN, which the FMI layer reports
     _emit_optional_outputs(L, "dy", [smap(tangent(o.expr)) if o.differentiate else sp.nan

@@ -5,8 +5,17 @@
  *     [M  Phi^T] [a ]   [r1]        S mu = Phi M^-1 r1 - r2,
  *     [Phi  0  ] [mu] = [r2]   =>   a  = M^-1 (r1 - Phi^T mu),
  *
- * with S = Phi M^-1 Phi^T scaled and factored by kkt_schur_factor.  r is
- * overwritten by [a; mu]; tmp holds m doubles.  No allocation.
+ * with S = Phi M^-1 Phi^T scaled and factored by kkt_schur_factor.
+ *
+ * Measured on the loader (callgrind, one evaluation with all sensitivities):
+ * the linear algebra here was 84 % of the instructions when Phi was used
+ * dense and S factored by LU with pivoting.  So Phi comes in compressed rows
+ * (each constraint row touches the coordinates of at most two bodies: 75 of
+ * 552 entries on the loader), all right-hand sides of one matrix are solved
+ * in one call, and S, symmetric positive definite while the
+ * constraints are independent, is factored by LU with partial pivoting (see
+ * kkt_schur_factor for why not Cholesky).  No allocation; mu is built in
+ * place in r2.
  */
 #include <math.h>
 
@@ -17,7 +26,11 @@ int kkt_schur_factor(int m, double *S, double *D, int *piv, double scaled_pivot_
     /* S = Phi M^-1 Phi^T is symmetric positive definite while Phi has full rank.
      * Scaled to unit diagonal, S~ = D S D with D = diag(S)^-1/2, its pivots measure
      * how close the constraints are to losing rank whatever the masses and units:
-     * a pivot below scaled_pivot_tol means a (near-)singular configuration. */
+     * a pivot below scaled_pivot_tol means a (near-)singular configuration.  LU
+     * with partial pivoting, not Cholesky: its row exchanges push the small pivot
+     * of a nearly dependent set of rows to the end, where the check sees it (an
+     * unpivoted Cholesky factor can keep every pivot above the bound while S~ is
+     * nearly singular; measured on the slider-crank run into its singular pose). */
     for (int i = 0; i < m; i++) {
         double sii = S[(size_t)i * m + i];
         if (!(sii > 0.0) || !isfinite(sii))
@@ -36,27 +49,28 @@ int kkt_schur_factor(int m, double *S, double *D, int *piv, double scaled_pivot_
     return -1;
 }
 
-void kkt_schur_solve(int n, int m, const double *Minv, const double *Phi, const double *S_lu,
-                     const double *D, const int *piv, double *r, double *tmp)
+void kkt_schur_solve(int n, int m, const double *Minv, const int *phi_row_start,
+                     const int *phi_col, const double *Phi, const double *S_lu,
+                     const double *D, const int *piv, double *r, int nrhs, int stride)
 {
-    double *r1 = r, *r2 = r + n;
-    for (int i = 0; i < m; i++) {
-        const double *row = Phi + (size_t)i * n;
-        double acc = -r2[i];
-        for (int k = 0; k < n; k++)
-            acc += row[k] * Minv[k] * r1[k];
-        tmp[i] = acc;
-    }
-    /* S mu = t  <=>  S~ (D^-1 mu) = D t */
-    for (int i = 0; i < m; i++) tmp[i] *= D[i];
-    dense_lu_solve(m, S_lu, piv, tmp);
-    for (int i = 0; i < m; i++) tmp[i] *= D[i];
-    for (int k = 0; k < n; k++) {
-        double acc = r1[k];
+    for (int c = 0; c < nrhs; c++) {
+        double *r1 = r + (size_t)c * stride, *r2 = r1 + n;
+        /* r2 <- D (Phi M^-1 r1 - r2): the right-hand side of S~ (D^-1 mu) */
+        for (int i = 0; i < m; i++) {
+            double acc = -r2[i];
+            for (int p = phi_row_start[i]; p < phi_row_start[i + 1]; p++)
+                acc += Phi[p] * Minv[phi_col[p]] * r1[phi_col[p]];
+            r2[i] = acc * D[i];
+        }
+        /* S~ y = r2, then mu = D y */
+        dense_lu_solve(m, S_lu, piv, r2);
         for (int i = 0; i < m; i++)
-            acc -= Phi[(size_t)i * n + k] * tmp[i];
-        r1[k] = Minv[k] * acc;
+            r2[i] *= D[i];
+        /* a = M^-1 (r1 - Phi^T mu) */
+        for (int i = 0; i < m; i++)
+            for (int p = phi_row_start[i]; p < phi_row_start[i + 1]; p++)
+                r1[phi_col[p]] -= Phi[p] * r2[i];
+        for (int k = 0; k < n; k++)
+            r1[k] *= Minv[k];
     }
-    for (int i = 0; i < m; i++)
-        r2[i] = tmp[i];
 }

@@ -100,14 +100,17 @@ int dense_lu_factor(int n, double *A, int *piv, double rel_tol);
 void dense_lu_solve(int n, const double *LU, const int *piv, double *b);
 
 /* KKT systems [M Phi^T; Phi 0] [a; mu] = r of the multibody form, M diagonal:
- * kkt_schur_factor scales S = Phi M^-1 Phi^T (m x m) to unit diagonal (D, m
- * doubles) and factors it in place; returns -1, or the row whose scaled pivot
- * is below scaled_pivot_tol (the constraints are (nearly) dependent here).
- * kkt_schur_solve then solves in place, M = diag(1 / Minv), Phi m x n
- * row-major; tmp holds m doubles. */
+ * kkt_schur_factor scales S = Phi M^-1 Phi^T (m x m, row-major) to unit
+ * diagonal (D, m doubles) and LU-factors it in place; returns -1, or the
+ * row whose scaled pivot is below scaled_pivot_tol (the constraints are
+ * (nearly) dependent here).  kkt_schur_solve then solves nrhs systems in
+ * place, column c at r + c * stride (n + m doubles each); M = diag(1 / Minv),
+ * Phi m x n in compressed rows (row i: entries phi_row_start[i] ..
+ * phi_row_start[i + 1] - 1 of Phi, in columns phi_col). */
 int kkt_schur_factor(int m, double *S, double *D, int *piv, double scaled_pivot_tol);
-void kkt_schur_solve(int n, int m, const double *Minv, const double *Phi, const double *S_lu,
-                     const double *D, const int *piv, double *r, double *tmp);
+void kkt_schur_solve(int n, int m, const double *Minv, const int *phi_row_start,
+                     const int *phi_col, const double *Phi, const double *S_lu,
+                     const double *D, const int *piv, double *r, int nrhs, int stride);
 
 /* ---- consistent initialisation of constrained (multibody) models ---- */
 
