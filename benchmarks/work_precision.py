@@ -34,7 +34,8 @@ Reported: the table per mechanism, the ratio of each of our paths to CasADi's
 best mode at matched error (states: FMUs without sensitivities vs CasADi
 without; states + sensitivities: max of both errors), and the check
 "sensitivities are as accurate as states": sensitivity error / state error
-per run, which should stay within 10, in both scales.
+per run, which should stay within 10, in both scales (a run whose error is
+below the reference's own is counted apart: it measures the reference).
 
     python benchmarks/work_precision.py [--quick] [--output-dir DIR]
         [--mechanisms a,b] [--with-n16] [--no-casadi]
@@ -116,6 +117,7 @@ class Mechanism:
         self.scale_x_nominal = signal_scales(self.ref[:, :self.nb], nominals[:self.nb], 1.0)
         self.scale_s_nominal = signal_scales(self.ref[:, self.nb:], nominals[self.nb:], 1.0)
         self.ref_error = self.errors(check)
+        self.ref_error_nominal = self.errors(check, "nominal")
         self.ref_rtol, self.check_rtol = ref_rtol, check_rtol
 
     def errors(self, X, scale="size"):
@@ -412,17 +414,27 @@ def print_mechanism(m, rows, ratio_rows, casadi_info):
                                                     for t in TARGETS))
 
 
-def sens_accuracy_summary(rows, scale="size", paths=None):
+def sens_accuracy_summary(rows, ref_error, scale="size", paths=None):
     """Runs of ours (FMU with all sensitivities; `paths`: a filter on the
-    path label) whose sensitivity error is within 10x the state error."""
-    key = "sens_over_state" + ("" if scale == "size" else "_nominal")
-    vals = [r[key] for r in rows
-            if r.get(key) is not None and r["fmu"] == "all" and math.isfinite(r[key])
-            and (paths is None or paths(r["path"]))]
+    path label) whose sensitivity error is within 10x the state error.  A run
+    whose state or sensitivity error is below the reference's own (ref_error:
+    the reference against its check at 10x its tolerance) measures the
+    reference, not the run: it is counted apart, as `unresolved`."""
+    suffix = "" if scale == "size" else "_nominal"
+    key = "sens_over_state" + suffix
+    vals, unresolved = [], 0
+    for r in rows:
+        if (r.get(key) is None or r["fmu"] != "all" or not math.isfinite(r[key])
+                or (paths is not None and not paths(r["path"]))):
+            continue
+        if r["state_error" + suffix] < ref_error[0] or r["sens_error" + suffix] < ref_error[1]:
+            unresolved += 1
+            continue
+        vals.append(r[key])
     if not vals:
         return None
     return dict(runs=len(vals), within_10x=sum(v <= 10 for v in vals), max=max(vals),
-                median=float(np.median(vals)))
+                median=float(np.median(vals)), unresolved=unresolved)
 
 
 def embedded(path_label):
@@ -524,14 +536,17 @@ def main(argv=None):
         ratio_rows = (ratios(rows) + ratios(rows, "nominal")) if use_casadi else []
         m.update(rows=rows, ratios=ratio_rows, casadi=casadi_info)
         for scale, which, paths, key in SENS_SUMMARIES:
-            m[key] = sens_accuracy_summary(rows, scale, paths)
+            m[key] = sens_accuracy_summary(
+                rows, mech.ref_error if scale == "size" else mech.ref_error_nominal, scale, paths)
         print_mechanism(m, rows, ratio_rows, casadi_info)
         for scale, which, paths, key in SENS_SUMMARIES:
             s = m[key]
             if s:
                 print(f"sensitivities as accurate as states (sens err / state err <= 10), "
                       f"{which}, scale {scale}: {s['within_10x']}/{s['runs']} runs, "
-                      f"median ratio {s['median']:.2f}, max {s['max']:.2f}")
+                      f"median ratio {s['median']:.2f}, max {s['max']:.2f}"
+                      + (f" ({s['unresolved']} more below the reference's own error)"
+                         if s["unresolved"] else ""))
         plot(m, rows, out / f"work_precision_{name}.png")
         report["mechanisms"][name] = m
         mech.close()
