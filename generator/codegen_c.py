@@ -157,6 +157,10 @@ class _SchurSolve:
             + [(f"Phi[{p}]", smap(e)) for p, e in enumerate(phi_values)]
             + [(f"S[{i * m + j}]", smap(S[i, j])) for i in range(m) for j in range(m)])
         self.coordinate_names = base.unknown_names[:n]
+        # right-hand sides solved side by side: as many as fit (up to 8) in what
+        # the A region leaves; always >= 1, since a dense Phi_q fitted with one
+        used = n + max(1, len(self.phi_col)) + m * m + m
+        self.batch = max(1, min(8, (self.nz * self.nz - used) // m))
 
     def tables(self):
         """File-scope tables: the sparsity pattern of Phi_q."""
@@ -175,7 +179,8 @@ class _SchurSolve:
                 f"    double *Phi = A + {n};         /* Phi_q, {len(self.phi_col)} nonzeros */",
                 f"    double *S = Phi + {nnz};     /* Phi_q M^-1 Phi_q^T */",
                 f"    double *kkt_scale = S + {m * m};",
-                "    (void)Minv; (void)Phi; (void)S; (void)kkt_scale;"]
+                f"    double *kkt_tmp = kkt_scale + {m};   /* {m} x {self.batch} */",
+                "    (void)Minv; (void)Phi; (void)S; (void)kkt_scale; (void)kkt_tmp;"]
 
     def factor_lines(self):
         n, m = self.n, self.m
@@ -202,7 +207,7 @@ class _SchurSolve:
     def solve(self, vector, columns=1):
         """Solve in place for `columns` vectors nz apart, starting at `vector`."""
         return (f"    kkt_schur_solve({self.n}, {self.m}, Minv, kkt_phi_row_start, kkt_phi_col, "
-                f"Phi, S, kkt_scale, piv, {vector}, {columns}, {self.nz});")
+                f"Phi, S, kkt_scale, piv, {vector}, {columns}, {self.nz}, kkt_tmp, {self.batch});")
 
 
 def _linear_solver(base, smap):

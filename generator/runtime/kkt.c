@@ -14,8 +14,9 @@
  * 552 entries on the loader), all right-hand sides of one matrix are solved
  * in one call, and S, symmetric positive definite while the
  * constraints are independent, is factored by LU with partial pivoting (see
- * kkt_schur_factor for why not Cholesky).  No allocation; mu is built in
- * place in r2.
+ * kkt_schur_factor for why not Cholesky).  No allocation: tmp (the
+ * caller's, m x batch doubles) holds up to `batch` right-hand sides of S side
+ * by side.
  */
 #include <math.h>
 
@@ -49,28 +50,71 @@ int kkt_schur_factor(int m, double *S, double *D, int *piv, double scaled_pivot_
     return -1;
 }
 
+/* S~ Y = B for the nb columns of B (m x nb, row-major: the columns side by
+ * side, so that the inner loops run across independent right-hand sides
+ * instead of along one dependent sum). */
+static void lu_solve_columns(int m, const double *LU, const int *piv, double *B, int nb)
+{
+    for (int i = 0; i < m; i++) {
+        int p = piv[i];
+        if (p != i)
+            for (int c = 0; c < nb; c++) {
+                double t = B[(size_t)i * nb + c];
+                B[(size_t)i * nb + c] = B[(size_t)p * nb + c];
+                B[(size_t)p * nb + c] = t;
+            }
+    }
+    for (int i = 1; i < m; i++) {
+        const double *row = LU + (size_t)i * m;
+        double *bi = B + (size_t)i * nb;
+        for (int j = 0; j < i; j++) {
+            const double l = row[j], *bj = B + (size_t)j * nb;
+            for (int c = 0; c < nb; c++)
+                bi[c] -= l * bj[c];
+        }
+    }
+    for (int i = m - 1; i >= 0; i--) {
+        const double *row = LU + (size_t)i * m;
+        double *bi = B + (size_t)i * nb;
+        for (int j = i + 1; j < m; j++) {
+            const double u = row[j], *bj = B + (size_t)j * nb;
+            for (int c = 0; c < nb; c++)
+                bi[c] -= u * bj[c];
+        }
+        for (int c = 0; c < nb; c++)
+            bi[c] /= row[i];
+    }
+}
+
 void kkt_schur_solve(int n, int m, const double *Minv, const int *phi_row_start,
                      const int *phi_col, const double *Phi, const double *S_lu,
-                     const double *D, const int *piv, double *r, int nrhs, int stride)
+                     const double *D, const int *piv, double *r, int nrhs, int stride,
+                     double *tmp, int batch)
 {
-    for (int c = 0; c < nrhs; c++) {
-        double *r1 = r + (size_t)c * stride, *r2 = r1 + n;
-        /* r2 <- D (Phi M^-1 r1 - r2): the right-hand side of S~ (D^-1 mu) */
-        for (int i = 0; i < m; i++) {
-            double acc = -r2[i];
-            for (int p = phi_row_start[i]; p < phi_row_start[i + 1]; p++)
-                acc += Phi[p] * Minv[phi_col[p]] * r1[phi_col[p]];
-            r2[i] = acc * D[i];
+    for (int c0 = 0; c0 < nrhs; c0 += batch) {
+        const int nb = nrhs - c0 < batch ? nrhs - c0 : batch;
+        /* tmp <- D (Phi M^-1 r1 - r2), column by column: the right-hand sides
+         * of S~ (D^-1 mu) */
+        for (int c = 0; c < nb; c++) {
+            const double *r1 = r + (size_t)(c0 + c) * stride, *r2 = r1 + n;
+            for (int i = 0; i < m; i++) {
+                double acc = -r2[i];
+                for (int p = phi_row_start[i]; p < phi_row_start[i + 1]; p++)
+                    acc += Phi[p] * Minv[phi_col[p]] * r1[phi_col[p]];
+                tmp[(size_t)i * nb + c] = acc * D[i];
+            }
         }
-        /* S~ y = r2, then mu = D y */
-        dense_lu_solve(m, S_lu, piv, r2);
-        for (int i = 0; i < m; i++)
-            r2[i] *= D[i];
-        /* a = M^-1 (r1 - Phi^T mu) */
-        for (int i = 0; i < m; i++)
-            for (int p = phi_row_start[i]; p < phi_row_start[i + 1]; p++)
-                r1[phi_col[p]] -= Phi[p] * r2[i];
-        for (int k = 0; k < n; k++)
-            r1[k] *= Minv[k];
+        lu_solve_columns(m, S_lu, piv, tmp, nb);
+        /* mu = D y into r2, then a = M^-1 (r1 - Phi^T mu) */
+        for (int c = 0; c < nb; c++) {
+            double *r1 = r + (size_t)(c0 + c) * stride, *r2 = r1 + n;
+            for (int i = 0; i < m; i++)
+                r2[i] = tmp[(size_t)i * nb + c] * D[i];
+            for (int i = 0; i < m; i++)
+                for (int p = phi_row_start[i]; p < phi_row_start[i + 1]; p++)
+                    r1[phi_col[p]] -= Phi[p] * r2[i];
+            for (int k = 0; k < n; k++)
+                r1[k] *= Minv[k];
+        }
     }
 }

@@ -106,11 +106,13 @@ void dense_lu_solve(int n, const double *LU, const int *piv, double *b);
  * (nearly) dependent here).  kkt_schur_solve then solves nrhs systems in
  * place, column c at r + c * stride (n + m doubles each); M = diag(1 / Minv),
  * Phi m x n in compressed rows (row i: entries phi_row_start[i] ..
- * phi_row_start[i + 1] - 1 of Phi, in columns phi_col). */
+ * phi_row_start[i + 1] - 1 of Phi, in columns phi_col); tmp holds m x batch
+ * doubles, batch >= 1 right-hand sides solved side by side. */
 int kkt_schur_factor(int m, double *S, double *D, int *piv, double scaled_pivot_tol);
 void kkt_schur_solve(int n, int m, const double *Minv, const int *phi_row_start,
                      const int *phi_col, const double *Phi, const double *S_lu,
-                     const double *D, const int *piv, double *r, int nrhs, int stride);
+                     const double *D, const int *piv, double *r, int nrhs, int stride,
+                     double *tmp, int batch);
 
 /* ---- consistent initialisation of constrained (multibody) models ---- */
 
