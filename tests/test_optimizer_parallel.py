@@ -100,10 +100,15 @@ def _extraction_folder(runner, item):
     return runner._tmp
 
 
-def test_pool_workers_remove_their_unzipped_fmus(fmu):
+def test_pool_workers_remove_their_unzipped_fmus(fmu, tmp_path):
     """Each worker unzips the FMU into a temporary folder; the worker processes
-    leave through os._exit (no atexit), and the folders must go with them."""
-    with ProcessMap(fmu, workers=2) as m:
+    leave through os._exit (no atexit), and the folders must go with them.
+    (A copy of the FMU: forked workers inherit this process's runner of the
+    original, and with it this process's folder.)"""
+    import shutil
+    copy = tmp_path / "copy.fmu"
+    shutil.copy(fmu, copy)
+    with ProcessMap(str(copy), workers=2) as m:
         folders = set(m.map(_extraction_folder, range(8)))
         assert folders and all(os.path.isdir(f) for f in folders)
     assert not [f for f in folders if os.path.exists(f)], folders
