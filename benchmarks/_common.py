@@ -95,12 +95,15 @@ def cached_fmu(model_file, variant, sensitivities="all", cache_dir="build/benchm
 # ---- timing ---------------------------------------------------------------------
 def median_time(fn, repeats=None, budget_s=2.0, max_repeats=7):
     """Median wall time of warm runs of fn (one warm-up run first; its result is
-    returned).  Without `repeats`, as many runs as fit in `budget_s` (1..max)."""
+    returned).  Without `repeats`, as many runs as fit in `budget_s` (1..max);
+    a run under 10 ms gets up to 101 (7 samples of a ~0.1 ms run on a shared
+    machine scattered the median by +-50 %)."""
     t0 = time.perf_counter()
     result = fn()
     first = time.perf_counter() - t0
     if repeats is None:
-        repeats = int(max(1, min(max_repeats, budget_s / max(first, 1e-6))))
+        cap = max_repeats if first > 0.01 else max(max_repeats, 101)
+        repeats = int(max(1, min(cap, budget_s / max(first, 1e-6))))
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
