@@ -100,3 +100,40 @@ void dense_lu_solve(int n, const double *LU, const int *piv, double *b)
         b[i] = s / row[i];
     }
 }
+
+/* Like dense_lu_solve for the nb columns of B side by side (m x nb,
+ * row-major), so that the inner loops run across independent right-hand sides
+ * instead of along one dependent sum; column by column the same operations in
+ * the same order as dense_lu_solve. */
+void dense_lu_solve_columns(int m, const double *LU, const int *piv, double *B, int nb)
+{
+    for (int i = 0; i < m; i++) {
+        int p = piv[i];
+        if (p != i)
+            for (int c = 0; c < nb; c++) {
+                double t = B[(size_t)i * nb + c];
+                B[(size_t)i * nb + c] = B[(size_t)p * nb + c];
+                B[(size_t)p * nb + c] = t;
+            }
+    }
+    for (int i = 1; i < m; i++) {
+        const double *row = LU + (size_t)i * m;
+        double *bi = B + (size_t)i * nb;
+        for (int j = 0; j < i; j++) {
+            const double l = row[j], *bj = B + (size_t)j * nb;
+            for (int c = 0; c < nb; c++)
+                bi[c] -= l * bj[c];
+        }
+    }
+    for (int i = m - 1; i >= 0; i--) {
+        const double *row = LU + (size_t)i * m;
+        double *bi = B + (size_t)i * nb;
+        for (int j = i + 1; j < m; j++) {
+            const double u = row[j], *bj = B + (size_t)j * nb;
+            for (int c = 0; c < nb; c++)
+                bi[c] -= u * bj[c];
+        }
+        for (int c = 0; c < nb; c++)
+            bi[c] /= row[i];
+    }
+}

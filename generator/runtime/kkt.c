@@ -50,42 +50,6 @@ int kkt_schur_factor(int m, double *S, double *D, int *piv, double scaled_pivot_
     return -1;
 }
 
-/* S~ Y = B for the nb columns of B (m x nb, row-major: the columns side by
- * side, so that the inner loops run across independent right-hand sides
- * instead of along one dependent sum). */
-static void lu_solve_columns(int m, const double *LU, const int *piv, double *B, int nb)
-{
-    for (int i = 0; i < m; i++) {
-        int p = piv[i];
-        if (p != i)
-            for (int c = 0; c < nb; c++) {
-                double t = B[(size_t)i * nb + c];
-                B[(size_t)i * nb + c] = B[(size_t)p * nb + c];
-                B[(size_t)p * nb + c] = t;
-            }
-    }
-    for (int i = 1; i < m; i++) {
-        const double *row = LU + (size_t)i * m;
-        double *bi = B + (size_t)i * nb;
-        for (int j = 0; j < i; j++) {
-            const double l = row[j], *bj = B + (size_t)j * nb;
-            for (int c = 0; c < nb; c++)
-                bi[c] -= l * bj[c];
-        }
-    }
-    for (int i = m - 1; i >= 0; i--) {
-        const double *row = LU + (size_t)i * m;
-        double *bi = B + (size_t)i * nb;
-        for (int j = i + 1; j < m; j++) {
-            const double u = row[j], *bj = B + (size_t)j * nb;
-            for (int c = 0; c < nb; c++)
-                bi[c] -= u * bj[c];
-        }
-        for (int c = 0; c < nb; c++)
-            bi[c] /= row[i];
-    }
-}
-
 void kkt_schur_solve(int n, int m, const double *Minv, const int *phi_row_start,
                      const int *phi_col, const double *Phi, const double *S_lu,
                      const double *D, const int *piv, double *r, int nrhs, int stride,
@@ -104,7 +68,7 @@ void kkt_schur_solve(int n, int m, const double *Minv, const int *phi_row_start,
                 tmp[(size_t)i * nb + c] = acc * D[i];
             }
         }
-        lu_solve_columns(m, S_lu, piv, tmp, nb);
+        dense_lu_solve_columns(m, S_lu, piv, tmp, nb);
         /* mu = D y into r2, then a = M^-1 (r1 - Phi^T mu) */
         for (int c = 0; c < nb; c++) {
             double *r1 = r + (size_t)(c0 + c) * stride, *r2 = r1 + n;

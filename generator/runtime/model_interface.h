@@ -99,6 +99,9 @@ int dense_lu_factor(int n, double *A, int *piv, double rel_tol);
  * dense_lu_factor. */
 void dense_lu_solve(int n, const double *LU, const int *piv, double *b);
 
+/* The same for nb right-hand sides side by side: B is n x nb, row-major. */
+void dense_lu_solve_columns(int n, const double *LU, const int *piv, double *B, int nb);
+
 /* KKT systems [M Phi^T; Phi 0] [a; mu] = r of the multibody form, M diagonal:
  * kkt_schur_factor scales S = Phi M^-1 Phi^T (m x m, row-major) to unit
  * diagonal (D, m doubles) and LU-factors it in place; returns -1, or the
