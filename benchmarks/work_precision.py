@@ -116,8 +116,9 @@ class Mechanism:
         # the FMU's own scale: a signal smaller than its nominal is measured against it
         self.scale_x_nominal = signal_scales(self.ref[:, :self.nb], nominals[:self.nb], 1.0)
         self.scale_s_nominal = signal_scales(self.ref[:, self.nb:], nominals[self.nb:], 1.0)
-        self.ref_error = self.errors(check)
-        self.ref_error_nominal = self.errors(check, "nominal")
+        # the reference's own error (against its check), in each scale
+        self.ref_errors = {scale: self.errors(check, scale) for scale in ("size", "nominal")}
+        self.ref_error = self.ref_errors["size"]
         self.ref_rtol, self.check_rtol = ref_rtol, check_rtol
 
     def errors(self, X, scale="size"):
@@ -523,7 +524,8 @@ def main(argv=None):
                  generated={sel: f.generated for sel, f in mech.fmu.items()},
                  generation_s={sel: f.seconds for sel, f in mech.fmu.items()},
                  ref_rtol=ref_rtol, check_rtol=check_rtol, ref_s=mech.ref_s,
-                 ref_evaluations=mech.ref_evaluations, ref_error=list(mech.ref_error))
+                 ref_evaluations=mech.ref_evaluations, ref_error=list(mech.ref_error),
+                 ref_error_nominal=list(mech.ref_errors["nominal"]))
         rows = []
         for sel in ("all", "none"):
             log(f"{name}: our paths on the FMU with sensitivities {sel} ...")
@@ -536,8 +538,7 @@ def main(argv=None):
         ratio_rows = (ratios(rows) + ratios(rows, "nominal")) if use_casadi else []
         m.update(rows=rows, ratios=ratio_rows, casadi=casadi_info)
         for scale, which, paths, key in SENS_SUMMARIES:
-            m[key] = sens_accuracy_summary(
-                rows, mech.ref_error if scale == "size" else mech.ref_error_nominal, scale, paths)
+            m[key] = sens_accuracy_summary(rows, mech.ref_errors[scale], scale, paths)
         print_mechanism(m, rows, ratio_rows, casadi_info)
         for scale, which, paths, key in SENS_SUMMARIES:
             s = m[key]
