@@ -15,7 +15,7 @@ in C and through Python, per simulation, and where the time goes.
                 derivative evaluations (cProfile's call count of getDerivatives)
                 and the share of the time spent in the model's C code
   profile       callgrind instruction counts of the C driver's eval loop per
-                function (generated evaluate(), dense LU factor/solve, libm,
+                function (generated evaluate(), KKT factor/solve, dense LU, libm,
                 FMI layer); cProfile's top Python functions of the fmpy run
 
     python benchmarks/derivative_cost.py [--quick] [--output-dir DIR] [--mechanisms a,b]

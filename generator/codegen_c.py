@@ -16,13 +16,10 @@ from __future__ import annotations
 import sympy as sp
 from sympy.printing.c import C99CodePrinter
 
+from .schur_c import SchurSolve
 from .sensitivity import SensitivitySystem
 
 SINGULAR_PIVOT_TOLERANCE = 1e-14
-# pivots of the unit-diagonal Schur complement of the multibody KKT matrix; below
-# this the constraints are numerically dependent (a singular configuration): the
-# accelerations would be garbage, so the FMU stops with an error that says so
-KKT_SCALED_PIVOT_TOLERANCE = 1e-7   # condition ~1e7; shipped mechanisms stay above 1e-3
 
 
 class _Printer(C99CodePrinter):
@@ -115,7 +112,7 @@ class _DenseSolve:
             self.solve("z"),
         ]
 
-    def tables(self):
+    def file_scope_lines(self):
         return []
 
     def solve(self, vector, columns=1):
@@ -126,92 +123,8 @@ class _DenseSolve:
                 f"dense_lu_solve({self.nz}, A, piv, {vector} + j * {self.nz});")
 
 
-class _SchurSolve:
-    """The KKT system [M Phi_q^T; Phi_q 0] [a; mu] = [r1; r2] with a diagonal,
-    nonsingular M, through the Schur complement S = Phi_q M^-1 Phi_q^T (m x m,
-    formed symbolically so that the sparsity of Phi_q is used):
-    S mu = Phi_q M^-1 r1 - r2, a = M^-1 (r1 - Phi_q^T mu).  The factorization is
-    m^3 / 3 (runtime/kkt.c) instead of (n + m)^3 / 3; Phi_q is kept
-    in compressed rows (its structural nonzeros: a constraint row touches at
-    most two bodies); it all reuses the A region of the workspace."""
-
-    def __init__(self, base, smap):
-        n, m = base.kkt_blocks
-        self.n, self.m = n, m
-        self.nz = n + m
-        A = base.system_matrix
-        M = [A[k, k] for k in range(n)]
-        Phi = A[n:, :n]
-        self.phi_row_start, self.phi_col, phi_values = [0], [], []
-        for i in range(m):
-            for k in range(n):
-                if Phi[i, k] != 0:
-                    self.phi_col.append(k)
-                    phi_values.append(Phi[i, k])
-            self.phi_row_start.append(len(self.phi_col))
-        # S from the expressions themselves (not from Minv[k], which stage 0 assigns
-        # after its temporaries); CSE shares the 1/M_k
-        S = Phi * sp.diag(*[1 / mk for mk in M]) * Phi.T
-        self.matrix_targets = (
-            [(f"Minv[{k}]", smap(1 / M[k])) for k in range(n)]
-            + [(f"Phi[{p}]", smap(e)) for p, e in enumerate(phi_values)]
-            + [(f"S[{i * m + j}]", smap(S[i, j])) for i in range(m) for j in range(m)])
-        self.coordinate_names = base.unknown_names[:n]
-        # right-hand sides solved side by side: as many as fit (up to 8) in what
-        # the A region leaves; always >= 1, since a dense Phi_q fitted with one
-        used = n + max(1, len(self.phi_col)) + m * m + m
-        self.batch = max(1, min(8, (self.nz * self.nz - used) // m))
-
-    def tables(self):
-        """File-scope tables: the sparsity pattern of Phi_q."""
-        def ints(name, values):
-            body = ", ".join(map(str, values)) if values else "0"
-            return f"static const int {name}[{max(1, len(values))}] = {{{body}}};"
-        return ["/* Phi_q in compressed rows: row i holds entries kkt_phi_row_start[i] .. "
-                "kkt_phi_row_start[i + 1] - 1, in columns kkt_phi_col */",
-                ints("kkt_phi_row_start", self.phi_row_start),
-                ints("kkt_phi_col", self.phi_col), ""]
-
-    def declarations(self):
-        n, m = self.n, self.m
-        nnz = max(1, len(self.phi_col))
-        return [f"    double *Minv = A;              /* diagonal of M^-1 */",
-                f"    double *Phi = A + {n};         /* Phi_q, {len(self.phi_col)} nonzeros */",
-                f"    double *S = Phi + {nnz};     /* Phi_q M^-1 Phi_q^T */",
-                f"    double *kkt_scale = S + {m * m};",
-                f"    double *kkt_tmp = kkt_scale + {m};   /* {m} x {self.batch} */",
-                "    (void)Minv; (void)Phi; (void)S; (void)kkt_scale; (void)kkt_tmp;"]
-
-    def factor_lines(self):
-        n, m = self.n, self.m
-        return [
-            f"    for (int k = 0; k < {n}; k++) {{",
-            "        if (!isfinite(Minv[k])) {",
-            '            ctx->log_error(ctx->instance, "the mass matrix entry of coordinate %s is '
-            'zero or not finite at t = %.17g: every moving coordinate needs mass or inertia", '
-            'coordinate_names[k], t);',
-            "            return MODEL_ERROR;",
-            "        }",
-            "    }",
-            f"    info = kkt_schur_factor({m}, S, kkt_scale, piv, {KKT_SCALED_PIVOT_TOLERANCE!r});",
-            "    if (info >= 0) {",
-            '        ctx->log_error(ctx->instance, "the KKT matrix is (nearly) singular at t = %.17g: '
-            'the constraint Jacobian is losing rank (scaled pivot below %g for %s); the mechanism '
-            'is at or near a singular configuration, or a parameter makes it degenerate", t, '
-            f'{KKT_SCALED_PIVOT_TOLERANCE!r}, unknown_names[{n} + info]);',
-            "        return MODEL_ERROR;",
-            "    }",
-            self.solve("z"),
-        ]
-
-    def solve(self, vector, columns=1):
-        """Solve in place for `columns` vectors nz apart, starting at `vector`."""
-        return (f"    kkt_schur_solve({self.n}, {self.m}, Minv, kkt_phi_row_start, kkt_phi_col, "
-                f"Phi, S, kkt_scale, piv, {vector}, {columns}, {self.nz}, kkt_tmp, {self.batch});")
-
-
 def _linear_solver(base, smap):
-    return _SchurSolve(base, smap) if getattr(base, "kkt_blocks", None) else _DenseSolve(base, smap)
+    return SchurSolve(base, smap) if getattr(base, "kkt_blocks", None) else _DenseSolve(base, smap)
 
 
 def _emit_optional_outputs(L, target, exprs, prefix):
@@ -367,7 +280,7 @@ def generate_model_c(sens: SensitivitySystem, model_identifier: str, guid: str) 
 
     # ---- evaluate: derivatives (and outputs) ---------------------------
     solver = _linear_solver(base, smap)
-    L.extend(solver.tables())
+    L.extend(solver.file_scope_lines())
     factor = solver.factor_lines()
     a_b = solver.matrix_targets + [(f"z[{k}]", smap(e)) for k, e in enumerate(base.system_rhs)]
     solve_dz = [solver.solve("dz", ns)]

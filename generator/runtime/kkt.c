@@ -1,84 +1,67 @@
 /*
- * kkt.c -- solves with the KKT matrix of the multibody form through the
- * Schur complement of its diagonal mass matrix (see codegen_c._SchurSolve):
+ * kkt.c -- the singularity check of the multibody KKT solves.
  *
- *     [M  Phi^T] [a ]   [r1]        S mu = Phi M^-1 r1 - r2,
- *     [Phi  0  ] [mu] = [r2]   =>   a  = M^-1 (r1 - Phi^T mu),
- *
- * with S = Phi M^-1 Phi^T scaled and factored by kkt_schur_factor.
- *
- * Measured on the loader (callgrind, one evaluation with all sensitivities):
- * the linear algebra here was 84 % of the instructions when Phi was used
- * dense and S factored by LU with pivoting.  So Phi comes in compressed rows
- * (each constraint row touches the coordinates of at most two bodies: 75 of
- * 552 entries on the loader), all right-hand sides of one matrix are solved
- * in one call, and S, symmetric positive definite while the
- * constraints are independent, is factored by LU with partial pivoting (see
- * kkt_schur_factor for why not Cholesky).  No allocation: tmp (the
- * caller's, m x batch doubles) holds up to `batch` right-hand sides of S side
- * by side.
+ * The generated model factors the unit-diagonal Schur complement
+ * S~ = D Phi M^-1 Phi^T D = L diag(d) L^T without pivoting, in a
+ * fill-reducing order fixed at generation time (generator/schur_c.py).  S~
+ * is symmetric positive definite while the constraints are independent, so
+ * no pivoting is needed for stability; but then the pivots do not reveal
+ * near-dependence reliably (an unpivoted factor can keep every pivot near 1
+ * while S~ is nearly singular; measured on the slider-crank run into its
+ * singular pose).  So the check is on the reciprocal condition number of
+ * S~, estimated in the 1-norm from the factor in a few solves (Hager 1984,
+ * Higham 1988, as LAPACK's dpocon): a lower bound on ||S~^-1||_1, in
+ * practice within a factor 3 (tests/runtime/test_kkt_condition.py).
  */
 #include <math.h>
 
 #include "model_interface.h"
 
-int kkt_schur_factor(int m, double *S, double *D, int *piv, double scaled_pivot_tol)
+int kkt_condition_check(int m, const double *F, void (*solve)(const double *F, double *b),
+                        double norm1, double min_rcond, double *y, double *rcond)
 {
-    /* S = Phi M^-1 Phi^T is symmetric positive definite while Phi has full rank.
-     * Scaled to unit diagonal, S~ = D S D with D = diag(S)^-1/2, its pivots measure
-     * how close the constraints are to losing rank whatever the masses and units:
-     * a pivot below scaled_pivot_tol means a (near-)singular configuration.  LU
-     * with partial pivoting, not Cholesky: its row exchanges push the small pivot
-     * of a nearly dependent set of rows to the end, where the check sees it (an
-     * unpivoted Cholesky factor can keep every pivot above the bound while S~ is
-     * nearly singular; measured on the slider-crank run into its singular pose). */
-    for (int i = 0; i < m; i++) {
-        double sii = S[(size_t)i * m + i];
-        if (!(sii > 0.0) || !isfinite(sii))
-            return i;
-        D[i] = 1.0 / sqrt(sii);
-    }
     for (int i = 0; i < m; i++)
-        for (int j = 0; j < m; j++)
-            S[(size_t)i * m + j] *= D[i] * D[j];
-    int info = dense_lu_factor(m, S, piv, 0.0);
-    if (info >= 0)
-        return info;
-    for (int k = 0; k < m; k++)
-        if (!(fabs(S[(size_t)k * m + k]) >= scaled_pivot_tol))
-            return k;
-    return -1;
-}
-
-void kkt_schur_solve(int n, int m, const double *Minv, const int *phi_row_start,
-                     const int *phi_col, const double *Phi, const double *S_lu,
-                     const double *D, const int *piv, double *r, int nrhs, int stride,
-                     double *tmp, int batch)
-{
-    for (int c0 = 0; c0 < nrhs; c0 += batch) {
-        const int nb = nrhs - c0 < batch ? nrhs - c0 : batch;
-        /* tmp <- D (Phi M^-1 r1 - r2), column by column: the right-hand sides
-         * of S~ (D^-1 mu) */
-        for (int c = 0; c < nb; c++) {
-            const double *r1 = r + (size_t)(c0 + c) * stride, *r2 = r1 + n;
-            for (int i = 0; i < m; i++) {
-                double acc = -r2[i];
-                for (int p = phi_row_start[i]; p < phi_row_start[i + 1]; p++)
-                    acc += Phi[p] * Minv[phi_col[p]] * r1[phi_col[p]];
-                tmp[(size_t)i * nb + c] = acc * D[i];
-            }
-        }
-        dense_lu_solve_columns(m, S_lu, piv, tmp, nb);
-        /* mu = D y into r2, then a = M^-1 (r1 - Phi^T mu) */
-        for (int c = 0; c < nb; c++) {
-            double *r1 = r + (size_t)(c0 + c) * stride, *r2 = r1 + n;
-            for (int i = 0; i < m; i++)
-                r2[i] = tmp[(size_t)i * nb + c] * D[i];
-            for (int i = 0; i < m; i++)
-                for (int p = phi_row_start[i]; p < phi_row_start[i + 1]; p++)
-                    r1[phi_col[p]] -= Phi[p] * r2[i];
-            for (int k = 0; k < n; k++)
-                r1[k] *= Minv[k];
-        }
+        y[i] = 1.0 / m;
+    solve(F, y);
+    double estimate = 0.0;
+    int worst = 0;
+    for (int i = 0; i < m; i++) {
+        estimate += fabs(y[i]);
+        if (fabs(y[i]) > fabs(y[worst]))
+            worst = i;
     }
+    int unit = -1;   /* the last x: uniform (-1) or the unit vector e_unit */
+    for (int iteration = 0; iteration < 5; iteration++) {
+        for (int i = 0; i < m; i++)
+            y[i] = y[i] >= 0.0 ? 1.0 : -1.0;
+        solve(F, y);   /* z = S~^-1 sign(y); S~ is symmetric */
+        double zx = 0.0;
+        int j = 0;
+        for (int i = 0; i < m; i++) {
+            zx += unit < 0 ? y[i] / m : (i == unit ? y[i] : 0.0);
+            if (fabs(y[i]) > fabs(y[j]))
+                j = i;
+        }
+        if (!(fabs(y[j]) > zx) || j == unit)
+            break;
+        unit = j;
+        for (int i = 0; i < m; i++)
+            y[i] = i == unit ? 1.0 : 0.0;
+        solve(F, y);
+        double next = 0.0;
+        int next_worst = 0;
+        for (int i = 0; i < m; i++) {
+            next += fabs(y[i]);
+            if (fabs(y[i]) > fabs(y[next_worst]))
+                next_worst = i;
+        }
+        if (!(next > estimate))
+            break;
+        estimate = next;
+        worst = next_worst;
+    }
+    /* the row where S~^-1 is largest: the constraint most involved in the
+     * near-dependence, which the error message names */
+    *rcond = 1.0 / (norm1 * estimate);
+    return *rcond >= min_rcond ? -1 : worst;
 }

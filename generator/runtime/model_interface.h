@@ -99,23 +99,14 @@ int dense_lu_factor(int n, double *A, int *piv, double rel_tol);
  * dense_lu_factor. */
 void dense_lu_solve(int n, const double *LU, const int *piv, double *b);
 
-/* The same for nb right-hand sides side by side: B is n x nb, row-major. */
-void dense_lu_solve_columns(int n, const double *LU, const int *piv, double *B, int nb);
-
-/* KKT systems [M Phi^T; Phi 0] [a; mu] = r of the multibody form, M diagonal:
- * kkt_schur_factor scales S = Phi M^-1 Phi^T (m x m, row-major) to unit
- * diagonal (D, m doubles) and LU-factors it in place; returns -1, or the
- * row whose scaled pivot is below scaled_pivot_tol (the constraints are
- * (nearly) dependent here).  kkt_schur_solve then solves nrhs systems in
- * place, column c at r + c * stride (n + m doubles each); M = diag(1 / Minv),
- * Phi m x n in compressed rows (row i: entries phi_row_start[i] ..
- * phi_row_start[i + 1] - 1 of Phi, in columns phi_col); tmp holds m x batch
- * doubles, batch >= 1 right-hand sides solved side by side. */
-int kkt_schur_factor(int m, double *S, double *D, int *piv, double scaled_pivot_tol);
-void kkt_schur_solve(int n, int m, const double *Minv, const int *phi_row_start,
-                     const int *phi_col, const double *Phi, const double *S_lu,
-                     const double *D, const int *piv, double *r, int nrhs, int stride,
-                     double *tmp, int batch);
+/* The singularity check of the multibody KKT solves: F holds the factor
+ * L diag(d) L^T of the unit-diagonal Schur complement S~ (m x m, norm1 its
+ * 1-norm), solve(F, b) solves S~ x = b in place.  Sets *rcond to the
+ * estimated reciprocal condition of S~ and returns -1 if it is at least
+ * min_rcond, otherwise the row most involved in the near-dependence.  y
+ * holds m doubles. */
+int kkt_condition_check(int m, const double *F, void (*solve)(const double *F, double *b),
+                        double norm1, double min_rcond, double *y, double *rcond);
 
 /* ---- consistent initialisation of constrained (multibody) models ---- */
 
