@@ -292,7 +292,10 @@ class FMURunner:
         plan = {"run": run, "address": ctypes.addressof(run), "names": names,
                 "sets": sets, "fills": [(g["values"], g["positions"], g["convert"]) for g in sets],
                 "gets": gets, "times": times, "real": real, "real_cols": real_cols,
-                "others": others, "table": real.view(dtype).reshape(-1)}
+                "others": others, "table": real.view(dtype).reshape(-1),
+                "result_dtype": np.dtype([("time", np.float64)] + [(n, np.float64) for n in names]),
+                "result_columns": ([(_columns(real_cols), real[:, 1:])] if real_cols else []) + [
+                    (_columns(g["cols"]), t) for g, t in zip(gets[1 if real_cols else 0:], others)]}
         if len(self._plans) > 32:
             self._plans.clear()
         self._plans[key] = plan
@@ -355,18 +358,16 @@ class FMURunner:
     def _cs_result(self, plan):
         """This run's results with Integer or Boolean outputs, copied out of the
         plan's tables (the next run overwrites them): fmpy's structured array,
-        'time' then the outputs in their order, all float64."""
+        'time' then the outputs in their order, all float64.  Filled through a
+        2-D float64 view, one assignment per variable type, with the dtype built
+        once per plan: field by field and with a new dtype each run it took ~40 us
+        for 96 outputs, a fifth of a small model's run."""
         names, real = plan["names"], plan["real"]
-        result = np.empty(len(real), dtype=[("time", np.float64)] +
-                          [(n, np.float64) for n in names])
-        result["time"] = plan["times"]
-        for j, c in enumerate(plan["real_cols"]):
-            result[names[c]] = real[:, 1 + j]
-        other_gets = plan["gets"][1 if plan["real_cols"] else 0:]
-        for table, g in zip(plan["others"], other_gets):
-            for j, c in enumerate(g["cols"]):
-                result[names[c]] = table[:, j]
-        return result
+        flat = np.empty((len(real), 1 + len(names)))
+        flat[:, 0] = plan["times"]
+        for columns, table in plan["result_columns"]:
+            flat[:, columns] = table
+        return flat.view(plan["result_dtype"]).reshape(-1)
 
     def describe_last_path(self):
         return {"me": "Model Exchange, fmpy " + self.solver,
@@ -422,6 +423,14 @@ _SET_TYPES = {"Real": ("Real", ctypes.c_double, float),
               "String": ("String", ctypes.c_char_p, lambda x: str(x).encode("utf-8"))}
 
 _vp, _size = ctypes.c_void_p, ctypes.c_size_t
+
+
+def _columns(cols):
+    """Where output columns `cols` go in a result row (after 'time'): a slice
+    when they are consecutive, as they usually are, else an index array."""
+    if list(cols) == list(range(cols[0], cols[0] + len(cols))):
+        return slice(1 + cols[0], 1 + cols[0] + len(cols))
+    return 1 + np.asarray(cols)
 
 
 class _CsRun(ctypes.Structure):

@@ -120,6 +120,23 @@ def test_the_c_run_equals_the_python_one(fmu, monkeypatch):
     assert all(np.array_equal(in_c[0][n], in_c[1][n]) for n in names)
 
 
+def test_mixed_type_outputs_keep_their_order_and_values(fmu):
+    """Real and Integer outputs interleaved: each lands in its own column, in the
+    order asked for, with the values of a run that asks for that type alone."""
+    names = ["cs_steps", "theta", "cs_rhs_evaluations", "J", "d(J)/d(Kp)"]
+    kw = dict(relative_tolerance=1e-6, output_interval=0.05)
+    with FMURunner(fmu, path="cs-dopri") as r:
+        mixed = r.simulate({"Kp": 80.0}, outputs=names, **kw)
+        reals = r.simulate({"Kp": 80.0}, outputs=["theta", "J", "d(J)/d(Kp)"], **kw)
+        ints = r.simulate({"Kp": 80.0}, outputs=["cs_steps", "cs_rhs_evaluations"], **kw)
+    assert mixed.dtype.names == ("time", *names)
+    for n in names:
+        expected = (reals if n in reals.dtype.names else ints)[n]
+        assert np.array_equal(mixed[n], expected), n
+    assert np.array_equal(mixed["time"], reals["time"])
+    assert mixed["cs_steps"][-1] > 0 and mixed["cs_rhs_evaluations"][-1] > mixed["cs_steps"][-1]
+
+
 def test_the_c_run_fails_as_the_python_one(fmu, monkeypatch):
     """A failed FMI call ends the run with fmpy's text for it (which call,
     which status) and the FMU's error messages, in C as in Python; the next
