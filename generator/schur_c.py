@@ -158,9 +158,39 @@ class SchurSolve:
                 for j in rows[:p + 1]:
                     L.append(f"        S[{ix[(i, j)]}] -= S[{ix[(i, k)]}] * u{j};")
             L.append("    }")
+        L.extend(self._condition_bound_lines())
         L.append(f"    return kkt_condition_check({m}, S, kkt_solve_scaled, norm1, "
                  f"{KKT_MIN_RCOND!r}, tmp, rcond);")
         L.append("}")
+        return L
+
+    def _condition_bound_lines(self):
+        """A cheap, rigorous upper bound of ||S~^-1||_1 = ||L^-T diag(d)^-1 L^-1||_1
+        <= ||L^-1||_inf ||L^-1||_1 / min d, with |L^-1| <= M(L)^-1 for the unit
+        triangle (M: the comparison matrix, Higham, Accuracy and Stability, 8.2):
+        one pass over L with |l| each way.  When it already proves the condition
+        fine, the estimate's solves are skipped; near a singular configuration it
+        does not, and the estimate decides."""
+        m, ix, cols = self.m, self.index, self.plan.columns
+        rows_of = {i: [] for i in range(m)}
+        for k, rows in enumerate(cols):
+            for i in rows:
+                rows_of[i].append(k)
+        L = ["    /* the estimate only where a cheap bound does not already clear it */"]
+        for i in range(m):
+            terms = "".join(f" + fabs(S[{ix[(i, k)]}]) * a{k}" for k in rows_of[i])
+            L.append(f"    const double a{i} = 1.0{terms};")
+        for k in reversed(range(m)):
+            terms = "".join(f" + fabs(S[{ix[(i, k)]}]) * b{i}" for i in cols[k])
+            L.append(f"    const double b{k} = 1.0{terms};")
+        L.append("    double amax = a0, bmax = b0, dmin = S[0];")
+        for k in range(1, m):
+            L.append(f"    amax = fmax(amax, a{k}); bmax = fmax(bmax, b{k}); dmin = fmin(dmin, S[{k}]);")
+        L.append("    const double bound = amax * bmax / dmin;")
+        L.append(f"    if (norm1 * bound * {KKT_MIN_RCOND!r} <= 1.0) {{")
+        L.append("        *rcond = 1.0 / (norm1 * bound);   /* a lower bound of the true one */")
+        L.append("        return -1;")
+        L.append("    }")
         return L
 
     def _scaled_solve_function(self):

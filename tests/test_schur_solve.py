@@ -47,7 +47,8 @@ class Compiled:
         self.n, self.m = n, m
         src = ["#include <math.h>", "#include <stddef.h>", '#include "model_interface.h"']
         src += self.solver.file_scope_lines()
-        src += ["int run(double *A, double *r, int nrhs, double *rcond) {"]
+        src += ["int run(double *A, double *r, int nrhs, double *rcond, double norm1, "
+                "double *estimate) {"]
         src += self.solver.declarations()
         src += [f"    {target} = {'NAN' if v is sp.nan else ccode(v)};"
                 for target, v in self.solver.matrix_targets]
@@ -55,6 +56,9 @@ class Compiled:
                 "    *rcond = kkt_rcond;",
                 "    if (info >= 0) return kkt_order[info];   /* the constraint, as numbered in Phi */",
                 "    kkt_solve(Minv, Phi, S, kkt_scale, r, nrhs);",
+                "    double e;   /* Hager's estimate itself, whether the bound cleared it or not */",
+                f"    kkt_condition_check({m}, S, kkt_solve_scaled, norm1, 0.0, kkt_tmp, &e);",
+                "    *estimate = e;",
                 "    return -1;", "}"]
         c = workdir / "schur.c"
         c.write_text("\n".join(src) + "\n")
@@ -65,15 +69,18 @@ class Compiled:
                        check=True)
         self.so = ctypes.CDLL(str(lib))
         self.so.run.restype = ctypes.c_int
-        self.so.run.argtypes = [D_P, D_P, ctypes.c_int, D_P]
+        self.so.run.argtypes = [D_P, D_P, ctypes.c_int, D_P, ctypes.c_double, D_P]
+        self.norm1 = np.linalg.norm(_scaled(Phi, Mdiag), 1)
 
     def solve(self, R):
-        """(info, rcond, solution) for the columns of R."""
+        """(constraint named or None, rcond reported, solution) for the columns
+        of R; self.estimate: Hager's estimate of the reciprocal condition."""
         A = np.zeros((self.n + self.m) ** 2)
         X = np.ascontiguousarray(R.T, dtype=float)
-        rcond = ctypes.c_double()
+        rcond, estimate = ctypes.c_double(), ctypes.c_double()
         info = self.so.run(A.ctypes.data_as(D_P), X.ctypes.data_as(D_P), X.shape[0],
-                           ctypes.byref(rcond))
+                           ctypes.byref(rcond), self.norm1, ctypes.byref(estimate))
+        self.estimate = estimate.value
         return (info if info >= 0 else None), rcond.value, X.T
 
 
@@ -84,11 +91,27 @@ def compiled(tmp_path):
     return lambda Phi, Mdiag: Compiled(Phi, Mdiag, tmp_path)
 
 
-def _scaled_rcond(Phi, Mdiag):
+def _scaled(Phi, Mdiag):
     S = Phi @ np.diag(1.0 / Mdiag) @ Phi.T
     d = 1.0 / np.sqrt(np.diag(S))
-    St = S * np.outer(d, d)
+    return S * np.outer(d, d)
+
+
+def _scaled_rcond(Phi, Mdiag):
+    St = _scaled(Phi, Mdiag)
     return 1.0 / (np.linalg.norm(St, 1) * np.linalg.norm(np.linalg.inv(St), 1))
+
+
+def _comparison_bound(P):
+    """||L^-1||_inf ||L^-1||_1 / min d for P = L diag(d) L^T, from |L^-1| <= M(L)^-1."""
+    m = len(P)
+    A, L = P.copy(), np.eye(m)
+    for k in range(m):
+        L[k + 1:, k] = A[k + 1:, k] / A[k, k]
+        A[k + 1:, k + 1:] -= np.outer(L[k + 1:, k], A[k, k + 1:])
+    d = np.diag(A)
+    Minv = np.linalg.inv(2 * np.eye(m) - np.abs(L))
+    return np.abs(Minv).sum(axis=1).max() * np.abs(Minv).sum(axis=0).max() / d.min()
 
 
 @pytest.mark.parametrize("seed", range(4))
@@ -98,12 +121,23 @@ def test_kkt_solve_matches_numpy_and_the_condition_estimate_is_close(compiled, s
     m, n = Phi.shape
     K = np.block([[np.diag(Mdiag), Phi.T], [Phi, np.zeros((m, m))]])
     R = rng.normal(size=(n + m, 7))
-    worst, rcond, X = compiled(Phi, Mdiag).solve(R)
+    c = compiled(Phi, Mdiag)
+    worst, rcond, X = c.solve(R)
     assert worst is None
     assert np.allclose(X, np.linalg.solve(K, R), rtol=1e-10, atol=1e-10)
     # Hager's estimate of ||S~^-1|| is a lower bound, and in practice within 3x
     true = _scaled_rcond(Phi, Mdiag)
-    assert true * (1 - 1e-9) <= rcond <= 3.0 * true
+    assert true * (1 - 1e-9) <= c.estimate <= 3.0 * true
+    # the cheap bound that skips it is an upper bound of ||S~^-1||; where it
+    # clears the check, the reported value is the rigorous lower bound from it
+    order = list(c.solver.plan.order)
+    St = _scaled(Phi, Mdiag)
+    bound = _comparison_bound(St[np.ix_(order, order)])
+    assert bound >= np.linalg.norm(np.linalg.inv(St), 1) * (1 - 1e-9)
+    if c.norm1 * bound * KKT_MIN_RCOND <= 1.0:
+        assert rcond == pytest.approx(1.0 / (c.norm1 * bound), rel=1e-9)
+    else:
+        assert rcond == c.estimate
 
 
 def test_dependent_constraints_are_refused_and_named(compiled):
