@@ -207,6 +207,9 @@ def _probe_nominals(stage, sens) -> bool:
     return True
 
 
+VECTORIZED_SOURCES = {"solvers.c"}
+
+
 def compile_library(include_dir, sources, library, extra_cflags=None, object_dir=None):
     """Compile each source to an object (in parallel; kept in object_dir so that a
     second call recompiles only what changed), then link the shared library."""
@@ -214,6 +217,10 @@ def compile_library(include_dir, sources, library, extra_cflags=None, object_dir
     flags = [*(extra_cflags or []), "-std=c99", "-O2", "-fPIC", "-fvisibility=hidden",
              f"-I{include_dir}"]
     object_dir = Path(object_dir or Path(library).parent / ".objects")
+    # the embedded solvers' loops over all states (stages, error norm, dense
+    # output) vectorize at -O3: ~8 % of a small model's run (slider-crank, 137
+    # -> 126 us), bitwise the same results (no reassociation, and no FMA
+    # contraction in ISO C mode); the large generated model.c stays at -O2
     object_dir.mkdir(parents=True, exist_ok=True)
     jobs, objects = [], []
     for source in map(Path, sources):
@@ -223,7 +230,8 @@ def compile_library(include_dir, sources, library, extra_cflags=None, object_dir
         text = source.read_bytes()
         if obj.exists() and stamp.exists() and stamp.read_bytes() == text:
             continue
-        cmd = [cc, *flags, "-c", str(source), "-o", str(obj)]
+        level = ["-O3"] if source.name in VECTORIZED_SOURCES else []
+        cmd = [cc, *flags, *level, "-c", str(source), "-o", str(obj)]
         jobs.append((cmd, subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                            text=True), stamp, text))
     for cmd, proc, stamp, text in jobs:
