@@ -171,12 +171,18 @@ def our_paths(quick, n_states):
 
 def c_cost_per_evaluation(fmu_path):
     """Seconds per fmi2SetTime + SetContinuousStates + GetDerivatives, timed in C
-    (benchmarks/derivative_cost.py's driver); None if it cannot be built."""
+    (benchmarks/derivative_cost.py's driver): the least of 5 runs of ~10 ms each,
+    since a floor is what an evaluation costs undisturbed (one 2000-evaluation run,
+    ~1 ms on a small model, once came out 2x high on this shared machine); None if
+    it cannot be built."""
     import tempfile
     try:
         from derivative_cost import Driver
         with tempfile.TemporaryDirectory() as tmp:
-            return Driver(fmu_path, tmp).time("eval", 2000) * 1e-9
+            driver = Driver(fmu_path, tmp)
+            probe_ns = driver.time("eval", 2000)
+            n = max(2000, int(1e7 / max(probe_ns, 1.0)))
+            return min(driver.time("eval", n) for _ in range(5)) * 1e-9
     except Exception as exc:   # a missing compiler etc.: report, do not stop the benchmark
         log(f"  C cost per evaluation not measured ({exc})")
         return None
