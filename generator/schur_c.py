@@ -194,23 +194,27 @@ class SchurSolve:
         return L
 
     def _scaled_solve_function(self):
-        m, ix = self.m, self.index
-        L = ["/* S~ x = b in place with the factor of kkt_factor */",
-             "static void kkt_solve_scaled(const double *S, double *b) {"]
-        for k, rows in enumerate(self.plan.columns):
+        return (["/* S~ x = b in place with the factor of kkt_factor */",
+                 "static void kkt_solve_scaled(const double *S, double *b) {"]
+                + self._ldl_solve_lines(lambda k: f"b[{k}]", "    ") + ["}"])
+
+    def _ldl_solve_lines(self, var, indent):
+        """L diag(d) L^T x = b in place on the C variables var(0) .. var(m - 1)."""
+        ix, cols = self.index, self.plan.columns
+        L = []
+        for k, rows in enumerate(cols):
             for i in rows:
-                L.append(f"    b[{i}] -= S[{ix[(i, k)]}] * b[{k}];")
-        for k in range(m):
-            L.append(f"    b[{k}] /= S[{k}];")
-        for k in reversed(range(m)):
-            rows = self.plan.columns[k]
-            if rows:
-                L.append(f"    b[{k}] -= " + " + ".join(f"S[{ix[(i, k)]}] * b[{i}]" for i in rows) + ";")
-        L.append("}")
+                L.append(f"{indent}{var(i)} -= S[{ix[(i, k)]}] * {var(k)};")
+        for k in range(self.m):
+            L.append(f"{indent}{var(k)} /= S[{k}];")
+        for k in reversed(range(self.m)):
+            if cols[k]:
+                terms = " + ".join(f"S[{ix[(i, k)]}] * {var(i)}" for i in cols[k])
+                L.append(f"{indent}{var(k)} -= {terms};")
         return L
 
     def _kkt_solve_function(self):
-        n, m, ix, order = self.n, self.m, self.index, self.plan.order
+        n, m, order = self.n, self.m, self.plan.order
         L = [f"/* the KKT system in place for nrhs right-hand sides, column c at r + c * {self.nz} */",
              "static void kkt_solve(const double *Minv, const double *Phi, const double *S,",
              "                      const double *D, double *r, int nrhs) {",
@@ -225,15 +229,7 @@ class SchurSolve:
         for k in range(m):
             terms = [f"Phi[{p}] * Minv[{col}] * r1[{col}]" for p, col in by_row[k]]
             L.append(f"        double y{k} = D[{k}] * ({' + '.join(terms) or '0.0'} - r2[{order[k]}]);")
-        for k, rows in enumerate(self.plan.columns):
-            for i in rows:
-                L.append(f"        y{i} -= S[{ix[(i, k)]}] * y{k};")
-        for k in range(m):
-            L.append(f"        y{k} /= S[{k}];")
-        for k in reversed(range(m)):
-            rows = self.plan.columns[k]
-            if rows:
-                L.append(f"        y{k} -= " + " + ".join(f"S[{ix[(i, k)]}] * y{i}" for i in rows) + ";")
+        L.extend(self._ldl_solve_lines(lambda k: f"y{k}", "        "))
         # mu = D y, then a = M^-1 (r1 - Phi^T mu)
         for k in range(m):
             L.append(f"        y{k} *= D[{k}]; r2[{order[k]}] = y{k};")
