@@ -19,44 +19,49 @@
 
 #include "model_interface.h"
 
+/* ||y||_1, and in *largest the index of y's largest entry in magnitude */
+static double norm1_and_largest(int m, const double *y, int *largest)
+{
+    double sum = 0.0;
+    *largest = 0;
+    for (int i = 0; i < m; i++) {
+        sum += fabs(y[i]);
+        if (fabs(y[i]) > fabs(y[*largest]))
+            *largest = i;
+    }
+    return sum;
+}
+
 int kkt_condition_check(int m, const double *F, void (*solve)(const double *F, double *b),
                         double norm1, double min_rcond, double *y, double *rcond)
 {
     for (int i = 0; i < m; i++)
         y[i] = 1.0 / m;
     solve(F, y);
-    double estimate = 0.0;
-    int worst = 0;
-    for (int i = 0; i < m; i++) {
-        estimate += fabs(y[i]);
-        if (fabs(y[i]) > fabs(y[worst]))
-            worst = i;
-    }
+    int worst;
+    double estimate = norm1_and_largest(m, y, &worst);
     int unit = -1;   /* the last x: uniform (-1) or the unit vector e_unit */
     for (int iteration = 0; iteration < 5; iteration++) {
         for (int i = 0; i < m; i++)
             y[i] = y[i] >= 0.0 ? 1.0 : -1.0;
         solve(F, y);   /* z = S~^-1 sign(y); S~ is symmetric */
-        double zx = 0.0;
-        int j = 0;
-        for (int i = 0; i < m; i++) {
-            zx += unit < 0 ? y[i] / m : (i == unit ? y[i] : 0.0);
-            if (fabs(y[i]) > fabs(y[j]))
-                j = i;
+        double zx = 0.0;   /* z . x */
+        if (unit < 0) {
+            for (int i = 0; i < m; i++)
+                zx += y[i] / m;
+        } else {
+            zx = y[unit];
         }
+        int j;
+        norm1_and_largest(m, y, &j);
         if (!(fabs(y[j]) > zx) || j == unit)
             break;
         unit = j;
         for (int i = 0; i < m; i++)
             y[i] = i == unit ? 1.0 : 0.0;
         solve(F, y);
-        double next = 0.0;
-        int next_worst = 0;
-        for (int i = 0; i < m; i++) {
-            next += fabs(y[i]);
-            if (fabs(y[i]) > fabs(y[next_worst]))
-                next_worst = i;
-        }
+        int next_worst;
+        const double next = norm1_and_largest(m, y, &next_worst);
         if (!(next > estimate))
             break;
         estimate = next;
