@@ -3,6 +3,7 @@ the embedded Dormand-Prince 5(4) and Rosenbrock-W (ROS34PW2) solvers, states
 and sensitivities against a tight Model Exchange reference, the stiff case,
 solver parameters, statistics and failures."""
 import re
+import sys
 
 import fmpy
 import numpy as np
@@ -13,6 +14,9 @@ from fmpy.validation import validate_fmu
 from conftest import DOUBLE_SLIDER, ROOT
 from generator.model_description import CS_VARIABLES
 from test_fmi_interoperability import Loaded
+
+sys.path.insert(0, str(ROOT / "benchmarks"))
+from _common import scaled_error, signal_scales  # noqa: E402
 
 DORMAND_PRINCE, ROSENBROCK = 1, 2
 SOLVERS = {"DormandPrince": DORMAND_PRINCE, "Rosenbrock": ROSENBROCK}
@@ -97,6 +101,33 @@ def test_sensitivity_error_control_switch(fmus):
     # the cost J is a quadrature: the local errors of its (fewer, larger)
     # steps add up
     assert err[2] < 200e-6
+
+
+@pytest.mark.parametrize("model, variant", [("chain", "n2"), ("double_slider", "lagrange-pd")])
+def test_sensitivity_coupling_makes_the_sensitivities_more_accurate(build_fmu, tmp_path, model,
+                                                                    variant):
+    """cs_sensitivity_coupling (Rosenbrock): W with the blocks d(der(s_j))/dx.  With the
+    steps set by the model states alone (cs_sensitivity_error_control off) both runs take
+    the same steps, so the states are bit for bit the same; the coupled run evaluates 4
+    more right-hand sides per attempt, and its sensitivities are closer to a tight
+    Model Exchange reference (measured 1.5x on the double slider, 2.1x on the chain)."""
+    fmu = Loaded(build_fmu(ROOT / "fmus" / f"{model}.py", variant, "all").path, tmp_path)
+    nb = sum(1 for s in fmu.states if not s.name.startswith("d("))
+    _, ref = simulate(fmu, "ModelExchange", relative_tolerance=1e-12)
+    scales = signal_scales(ref, fmu.nominal)   # the work-precision benchmark's errors
+    runs = {}
+    for coupled in (False, True):
+        res, x = simulate(fmu, start_values={"cs_solver": ROSENBROCK, "cs_rtol": 1e-6,
+                                             "cs_sensitivity_error_control": False,
+                                             "cs_sensitivity_coupling": coupled})
+        runs[coupled] = dict(x=x, error=scaled_error(x[:, nb:], ref[:, nb:], scales[nb:]),
+                             **{k: int(res[k][-1]) for k in STATS})
+    plain, coupled = runs[False], runs[True]
+    assert np.array_equal(plain["x"][:, :nb], coupled["x"][:, :nb])
+    assert plain["cs_steps"] == coupled["cs_steps"]
+    attempts = coupled["cs_steps"] + coupled["cs_rejected_steps"]
+    assert coupled["cs_rhs_evaluations"] - plain["cs_rhs_evaluations"] == 4 * attempts
+    assert coupled["error"] < 0.8 * plain["error"], (plain["error"], coupled["error"])
 
 
 STIFF = {"a1": 1e6, "a2": 1e4, "c2": 1e7}   # closed-loop eigenvalue ~ -1e4

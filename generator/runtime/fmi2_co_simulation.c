@@ -34,6 +34,17 @@
  *                        steps.  Safe because nothing can change the
  *                        trajectory between communication points: the model
  *                        has no inputs and its parameters are fixed.
+ *   cs_sensitivity_coupling
+ *                        (default false; Rosenbrock only) the stage
+ *                        equations include how the sensitivities'
+ *                        derivatives depend on the states (one more
+ *                        right-hand side per stage, solvers.c): at the same
+ *                        steps the sensitivities come out 1.5-3x more
+ *                        accurate.  Not the default: where the
+ *                        sensitivities set the step size, the block-diagonal
+ *                        W's larger error estimates keep the steps short, and
+ *                        the quadratures (cost integrals) are then far more
+ *                        accurate than with the coupled, longer steps
  * and the statistics since initialization (local Integers): cs_steps,
  * cs_rejected_steps, cs_rhs_evaluations, cs_jacobian_evaluations,
  * cs_lu_decompositions.
@@ -105,6 +116,7 @@ void fmi2_cs_set_defaults(Fmi2Instance *inst)
     cs->max_steps = CS_DEFAULT_MAX_STEPS;
     cs->sensitivity_error_control = 1;
     cs->interpolate = 1;
+    cs->sensitivity_coupling = 0;
 }
 
 int fmi2_cs_allocate(Fmi2Instance *inst)
@@ -299,6 +311,8 @@ fmi2Status fmi2_cs_get_boolean(Fmi2Instance *inst, fmi2ValueReference vr,
         *value = inst->cs.sensitivity_error_control ? fmi2True : fmi2False;
     else if (k == CS_INTERPOLATE)
         *value = inst->cs.interpolate ? fmi2True : fmi2False;
+    else if (k == CS_SENSITIVITY_COUPLING)
+        *value = inst->cs.sensitivity_coupling ? fmi2True : fmi2False;
     else
         return fmi2Error;
     return fmi2OK;
@@ -315,6 +329,8 @@ fmi2Status fmi2_cs_set_boolean(Fmi2Instance *inst, fmi2ValueReference vr,
         inst->cs.sensitivity_error_control = value ? 1 : 0;
     else if (apply && k == CS_INTERPOLATE)
         inst->cs.interpolate = value ? 1 : 0;
+    else if (apply && k == CS_SENSITIVITY_COUPLING)
+        inst->cs.sensitivity_coupling = value ? 1 : 0;
     return fmi2OK;
 }
 
@@ -433,6 +449,7 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
     set.max_step = cs->max_step;
     set.initial_step = cs->initial_step;
     set.max_steps = cs->max_steps;
+    set.sensitivity_coupling = cs->sensitivity_coupling;
     stats.steps = cs->steps;
     stats.rejected_steps = cs->rejected_steps;
     stats.rhs_evaluations = cs->rhs_evaluations;

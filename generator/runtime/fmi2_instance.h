@@ -88,6 +88,7 @@ typedef enum {
     V(CS_MAX_STEPS, "cs_max_steps", Integer) \
     V(CS_SENSITIVITY_ERROR_CONTROL, "cs_sensitivity_error_control", Boolean) \
     V(CS_INTERPOLATE, "cs_interpolate", Boolean) \
+    V(CS_SENSITIVITY_COUPLING, "cs_sensitivity_coupling", Boolean) \
     V(CS_STEPS, "cs_steps", Integer) \
     V(CS_REJECTED_STEPS, "cs_rejected_steps", Integer) \
     V(CS_RHS_EVALUATIONS, "cs_rhs_evaluations", Integer) \
@@ -116,6 +117,7 @@ typedef struct Fmi2CoSimulationData {
     int max_steps;
     int sensitivity_error_control;
     int interpolate; /* step past communication points, interpolate there */
+    int sensitivity_coupling; /* Rosenbrock: W with the blocks B_j */
     /* statistics since initialization */
     int steps, rejected_steps, rhs_evaluations, jacobian_evaluations,
         lu_decompositions;

@@ -1149,10 +1149,10 @@ fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
     return fmi2OK;
 }
 
-/* Serialized layout, version 3, native byte order (the blob is only read
+/* Serialized layout, version 4, native byte order (the blob is only read
  * back by the same binary):
  *   char     magic[8] = "SYMFMI2S"
- *   uint32   version = 1
+ *   uint32   version = BLOB_VERSION
  *   uint32   L = strlen(GUID);   char guid[L]
  *   uint64   n_reals
  *   int32    state
@@ -1165,7 +1165,7 @@ fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
  *   uint64   FNV-1a hash of all preceding bytes
  */
 #define BLOB_MAGIC "SYMFMI2S"
-#define BLOB_VERSION 3u
+#define BLOB_VERSION 4u
 #define BLOB_FIXED_SIZE                                                        \
     (8 + 4 + 4 + 8 + 4 + 4 + 4 * 8 + sizeof(Fmi2CoSimulationData) + 8)
 

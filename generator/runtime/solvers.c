@@ -28,11 +28,20 @@
  * and L-stable.  Chosen because it is a W-method: its order conditions hold
  * for ANY matrix W in the stage equations, not only the exact Jacobian.
  * That lets us
- *   - use W = diag(J, ..., J), the block diagonal of the sensitivity
- *     system's block lower-triangular Jacobian (J = state_jacobian, the
- *     model states' exact Jacobian), so one LU of the n_model_states x
- *     n_model_states matrix I - gamma h J per step serves every block, and
- *     the dropped off-diagonal blocks d(J s_j + f_p_j)/dx cost no order;
+ *   - use the sensitivity system's block lower-triangular Jacobian
+ *         W = [J 0 ... ; B_1 J 0 ... ; B_2 0 J ...],  B_j = d(J s_j + f_p_j)/dx
+ *     (J = state_jacobian, the model states' exact Jacobian) with B_j v
+ *     taken as a forward difference of the right-hand side in the states
+ *     only: one more right-hand side per stage, and one LU of the
+ *     n_model_states x n_model_states matrix I - gamma h J per step serves
+ *     every block (the system is solved by block forward substitution).
+ *     The difference's own error costs no order.  Without the B_j
+ *     (sensitivity_coupling = 0, the default: W = diag(J, ..., J)) the order
+ *     is the same but the sensitivities' error constants are not: at the
+ *     same steps their global error is 1.5-3x larger (measured on the
+ *     pendulum chains and the double slider), and so are their error
+ *     estimates, which then shorten the steps where the sensitivities set
+ *     them (why it stays the default: fmi2_co_simulation.c);
  *   - drop the df/dt term of non-autonomous systems (equivalent to a zero
  *     time column of W), again without loss of order;
  *   - keep J for all attempts at the same point.
@@ -45,8 +54,9 @@
  *   x1 = x + sum_i m_i u_i,  error = sum_i (m_i - mhat_i) u_i,
  * with a = alpha Gamma^-1, c = diag(1/gamma) - Gamma^-1, m = b Gamma^-1,
  * mhat = bhat Gamma^-1, computed from the published alpha, Gamma, b, bhat.
- * 4 right-hand sides per step (the first is f at the step's start), one
- * Jacobian per accepted point, one LU per attempt.
+ * 4 right-hand sides per step (the first is f at the step's start; with
+ * sensitivity coupling 4 more), one Jacobian per accepted point, one LU per
+ * attempt.
  */
 #include <float.h>
 #include <math.h>
@@ -292,6 +302,35 @@ done:
     return s == ODE_NOT_FINITE ? ODE_OK : s;
 }
 
+/* Add gh * B_j v to the sensitivity blocks u[nb..n) for every j at once,
+ * v = u[0..nb) (a stage's solved state increment): B_j v is the change of
+ * der(s_j) when only the model states move along v, a forward difference
+ * from f = f(t, x).  The step makes the largest move sqrt(eps) of its
+ * state's scale max(|x_i|, nominal_i).  xp, fp: n doubles of scratch. */
+static int add_sensitivity_coupling(Integrator *it, double t, const double *x,
+                                    const double *f, double gh, double *u,
+                                    double *xp, double *fp)
+{
+    const OdeSystem *sys = it->sys;
+    size_t i, n = sys->n, nb = sys->n_block;
+    double vmax = 0.0, eps;
+    int s;
+    for (i = 0; i < nb; ++i)
+        vmax = fmax(vmax, fabs(u[i]) / fmax(fabs(x[i]), sys->nominal[i]));
+    if (!(vmax > 0.0))
+        return ODE_OK; /* v = 0: nothing couples */
+    eps = sqrt(DBL_EPSILON) / vmax;
+    memcpy(xp, x, n * sizeof(double));
+    for (i = 0; i < nb; ++i)
+        xp[i] += eps * u[i];
+    s = rhs(it, t, xp, fp);
+    if (s != ODE_OK)
+        return s;
+    for (i = nb; i < n; ++i)
+        u[i] += gh * (fp[i] - f[i]) / eps;
+    return ODE_OK;
+}
+
 static int rosw_trial(Integrator *it, double t, double h, double t1, const double *x,
                       const double *f, const double *J, double *work, int *piv,
                       double *x1, double *err, int *finite)
@@ -340,7 +379,13 @@ static int rosw_trial(Integrator *it, double t, double h, double t1, const doubl
                 r += RW_C[stage][j] / h * u[j][i];
             u[stage][i] = gh * r;
         }
-        for (b = 0; b < n; b += nb)
+        dense_lu_solve((int)nb, LU, piv, u[stage]); /* the model states */
+        if (it->set->sensitivity_coupling && n > nb) {
+            s = add_sensitivity_coupling(it, t, x, f, gh, u[stage], y, fy);
+            if (s != ODE_OK)
+                goto done;
+        }
+        for (b = nb; b < n; b += nb)
             dense_lu_solve((int)nb, LU, piv, u[stage] + b);
     }
     for (i = 0; i < n; ++i) {

@@ -44,6 +44,8 @@ typedef struct OdeSettings {
     double max_step;     /* largest step, 0: no limit */
     double initial_step; /* first step, 0: estimated */
     int max_steps;       /* largest number of step attempts per ode_integrate call */
+    int sensitivity_coupling; /* Rosenbrock: W includes d(der(s))/dx of the
+                                 sensitivity blocks (see solvers.c) */
 } OdeSettings;
 
 typedef struct OdeStatistics {
