@@ -11,8 +11,7 @@ For each mechanism:
               steps; fmpy steps Euler from output point to output point, so
               its output interval is the step), scipy RK45, DOP853, Radau, BDF, LSODA through FMI,
               the FMU's embedded Dormand-Prince and Rosenbrock (Co-Simulation); each on
-              the FMU with all sensitivities and on the one without; and Rosenbrock with
-              cs_sensitivity_coupling (on the FMU with sensitivities)
+              the FMU with all sensitivities and on the one without
   peer        CasADi on the same symbolic equations (generator.closed_loop):
               cvodes, idas, fixed-step rk4; with sensitivities: cvodes' own
               forward sensitivities ("fsens"), and the sensitivity ODE written
@@ -167,13 +166,8 @@ def our_paths(quick, n_states):
     # down to 1e-12 in the full run: the error targets go down to 1e-10
     cs_tols = scipy_tols if quick else scipy_tols + [1e-11, 1e-12]
     paths += [("FMU Dormand-Prince (co-sim)", [(t, "cs-dopri") for t in cs_tols]),
-              ("FMU Rosenbrock (co-sim)", [(t, "cs-rosenbrock") for t in cs_tols]),
-              # the same with cs_sensitivity_coupling (only where there are sensitivities)
-              (COUPLED, [(t, "cs-rosenbrock") for t in scipy_tols])]
+              ("FMU Rosenbrock (co-sim)", [(t, "cs-rosenbrock") for t in cs_tols])]
     return paths
-
-
-COUPLED = "FMU Rosenbrock coupled (co-sim)"
 
 
 def c_cost_per_evaluation(fmu_path):
@@ -205,9 +199,6 @@ def run_ours(mech, selection, quick):
     c_cost = None
     with FMURunner(fmu.path) as runner:
         for label, knobs in our_paths(quick, fmu.n_states):
-            if label == COUPLED and selection != "all":
-                continue
-            solver_parameters = {"cs_sensitivity_coupling": True} if label == COUPLED else {}
             for knob, kind in knobs:
                 if kind.startswith("cs-"):
                     if kind not in cs_runners:
@@ -219,8 +210,8 @@ def run_ours(mech, selection, quick):
                     if c_cost is None:
                         c_cost = c_cost_per_evaluation(fmu.path)
 
-                    def fn(tol=knob, r=cs_runners[kind], p=solver_parameters):
-                        return r.simulate(p, outputs=names + ["cs_rhs_evaluations"],
+                    def fn(tol=knob, r=cs_runners[kind]):
+                        return r.simulate(outputs=names + ["cs_rhs_evaluations"],
                                           relative_tolerance=tol, output_interval=mech.interval)
                     knob_label = f"rtol {knob:g}"
                 elif kind == "cvode":

@@ -321,9 +321,19 @@ def generate_model_c(sens: SensitivitySystem, model_identifier: str, guid: str) 
     L.append("    check_parameters, initial_state, evaluate,")
     n_model = len(base.kept_model_states())
     L.append(f"    {n_model}, {'NULL' if reduced else 'state_jacobian'}, "
-             f"{'NULL' if reduced else 'directional_derivative'}")
+             f"{'NULL' if reduced else 'directional_derivative'},")
+    L.append(f"    {int(_depends_on_time(sens))}")
     L.append("};")
     return "\n".join(L) + "\n"
+
+
+def _depends_on_time(sens: SensitivitySystem) -> bool:
+    """Whether the right-hand side depends on t explicitly (a prescribed motion,
+    a reference): the Rosenbrock method then needs df/dt (solvers.c)."""
+    base, t = sens.base, sens.base.time
+    exprs = [s.derivative for s in sens.states] + list(base.system_matrix) + list(base.system_rhs)
+    exprs += [e for rhs in sens.unknown_sensitivity_rhs for e in rhs]
+    return any(sp.sympify(e).has(t) for e in exprs)
 
 
 def generate_model_meta_c(guid, nominals) -> str:

@@ -65,7 +65,7 @@ CS_VARIABLES = [
      "Co-Simulation only: internal steps go past communication points (never past the "
      "stop time) and the states there are interpolated (dense output); false: every "
      "communication point ends an internal step"),
-    ("cs_sensitivity_coupling", "Boolean", "parameter", False,
+    ("cs_sensitivity_coupling", "Boolean", "parameter", True,
      "Co-Simulation, Rosenbrock only: the stage equations include how the sensitivities' "
      "derivatives depend on the states (one more right-hand side per stage; the "
      "sensitivities are 1.5-3x more accurate at the same steps); false: block-diagonal W"),

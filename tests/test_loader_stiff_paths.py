@@ -141,9 +141,10 @@ def test_rosenbrock_agrees_with_the_reference(run):
     "and the stiff pole is only ~7x faster than that mode, so the explicit stability "
     "limit costs Dormand-Prince little: its 918 steps are ~13 per period of the ~24 Hz "
     "mode over the run's ~72 periods, and 3x fewer would be ~4 steps per period, which "
-    "no 3rd- or 4th-order method resolves to 100x rtol.  The exact block lower-triangular "
-    "W (the sensitivities' coupling to the states, by one directional derivative per "
-    "stage) does not change this: 5066 + 570 steps (measured in session 4)"))
+    "no 3rd- or 4th-order method resolves to 100x rtol.  Neither the exact block "
+    "lower-triangular W (the sensitivities' coupling to the states, cs_sensitivity_coupling) "
+    "nor the df/dt term, both on by default since, change this: 5066 + 570 steps against "
+    "Dormand-Prince's 918 + 61 (5059 + 569 without the coupling)"))
 def test_rosenbrock_takes_several_times_fewer_steps_at_a_loose_tolerance(run):
     """The issue's claim: where the explicit method is stability-limited the
     Rosenbrock method takes large steps -- several times fewer at cs_rtol 1e-4,

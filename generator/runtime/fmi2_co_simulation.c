@@ -35,16 +35,14 @@
  *                        trajectory between communication points: the model
  *                        has no inputs and its parameters are fixed.
  *   cs_sensitivity_coupling
- *                        (default false; Rosenbrock only) the stage
+ *                        (default true; Rosenbrock only) the stage
  *                        equations include how the sensitivities'
  *                        derivatives depend on the states (one more
  *                        right-hand side per stage, solvers.c): at the same
  *                        steps the sensitivities come out 1.5-3x more
- *                        accurate.  Not the default: where the
- *                        sensitivities set the step size, the block-diagonal
- *                        W's larger error estimates keep the steps short, and
- *                        the quadratures (cost integrals) are then far more
- *                        accurate than with the coupled, longer steps
+ *                        accurate; false: the block-diagonal W (cheaper per
+ *                        step, for runs where the sensitivities are not in
+ *                        the error norm and their accuracy matters less)
  * and the statistics since initialization (local Integers): cs_steps,
  * cs_rejected_steps, cs_rhs_evaluations, cs_jacobian_evaluations,
  * cs_lu_decompositions.
@@ -116,7 +114,7 @@ void fmi2_cs_set_defaults(Fmi2Instance *inst)
     cs->max_steps = CS_DEFAULT_MAX_STEPS;
     cs->sensitivity_error_control = 1;
     cs->interpolate = 1;
-    cs->sensitivity_coupling = 0;
+    cs->sensitivity_coupling = 1;
 }
 
 int fmi2_cs_allocate(Fmi2Instance *inst)
@@ -438,6 +436,7 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
     sys.n = mi->n_states;
     sys.n_block = mi->n_model_states > 0 ? mi->n_model_states : mi->n_states;
     sys.n_error = cs->sensitivity_error_control ? sys.n : sys.n_block;
+    sys.time_dependent = model_info.time_dependent;
     sys.nominal = mi->state_nominals;
     sys.names = mi->state_names;
     sys.user = inst;

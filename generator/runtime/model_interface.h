@@ -82,6 +82,10 @@ typedef struct ModelInfo {
      * that is not differentiable (a norm) gives NAN.  May be NULL. */
     int (*directional_derivative)(const ModelContext *ctx, double t, const double *x,
                                   const double *v, double *dv, double *dy);
+
+    /* 1 if f depends on t explicitly (a prescribed motion, a reference
+     * trajectory): the Rosenbrock method then takes df/dt. */
+    int time_dependent;
 } ModelInfo;
 
 /* Defined once by the generated model.c. */

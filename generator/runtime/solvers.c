@@ -36,14 +36,19 @@
  *     n_model_states x n_model_states matrix I - gamma h J per step serves
  *     every block (the system is solved by block forward substitution).
  *     The difference's own error costs no order.  Without the B_j
- *     (sensitivity_coupling = 0, the default: W = diag(J, ..., J)) the order
- *     is the same but the sensitivities' error constants are not: at the
- *     same steps their global error is 1.5-3x larger (measured on the
- *     pendulum chains and the double slider), and so are their error
- *     estimates, which then shorten the steps where the sensitivities set
- *     them (why it stays the default: fmi2_co_simulation.c);
- *   - drop the df/dt term of non-autonomous systems (equivalent to a zero
- *     time column of W), again without loss of order;
+ *     (sensitivity_coupling = 0: W = diag(J, ..., J)) the order is the same
+ *     but the sensitivities' error constants are not: at the same steps
+ *     their global error is 1.5-3x larger (measured on the pendulum chains
+ *     and the double slider); and with the df/dt term below, the
+ *     uncoupled sensitivities of the loader come out 30-330x less accurate
+ *     than its states;
+ *   - take df/dt of non-autonomous systems (sys->time_dependent) as a
+ *     forward difference in t, once per accepted point (Hairer's RODAS
+ *     does the same).  Dropping it (a zero time column of W) would cost no
+ *     order either, but measured on the loader it made the local error of
+ *     the cost integral 3x its error estimate (both ~h^5), so that the
+ *     cost came out 1600x cs_rtol off at cs_rtol 1e-6; with the term its
+ *     local error at the same step is 1e6 times smaller;
  *   - keep J for all attempts at the same point.
  * A classical Rosenbrock method (RODAS, ROS3P) would lose order with the
  * block-diagonal W.  L-stability and stiff accuracy damp the stiff
@@ -55,8 +60,10 @@
  * with a = alpha Gamma^-1, c = diag(1/gamma) - Gamma^-1, m = b Gamma^-1,
  * mhat = bhat Gamma^-1, computed from the published alpha, Gamma, b, bhat.
  * 4 right-hand sides per step (the first is f at the step's start; with
- * sensitivity coupling 4 more), one Jacobian per accepted point, one LU per
- * attempt.
+ * sensitivity coupling 4 more), one Jacobian (and for a time-dependent
+ * model one more right-hand side, for df/dt) per accepted point, one LU per
+ * attempt.  In the transformed form the df/dt term enters stage i as
+ * gamma_i h df/dt, gamma_i the row sums of Gamma (HW IV.7, eq. (7.25)).
  */
 #include <float.h>
 #include <math.h>
@@ -120,6 +127,10 @@ static const double RW_M[4] = {4.1847604823191613, -0.28519201735549599,
                                2.2942803602790423, 1.0};
 static const double RW_MHAT[4] = {3.9070105346711927, 1.1180478778205032,
                                   0.5216502326114911, 0.5};
+/* gamma_i = sum_j gamma_ij (gamma_ii = gamma): the weights of h df/dt; the
+ * last is 0 (to the published digits) */
+static const double RW_GAMMA_SUM[4] = {0.435866521508459, -0.435866521508459,
+                                       -0.41333337623388649, 0.0};
 
 /* ---- common ------------------------------------------------------------- */
 
@@ -331,9 +342,35 @@ static int add_sensitivity_coupling(Integrator *it, double t, const double *x,
     return ODE_OK;
 }
 
+/* ft = df/dt at (t, x) from f = f(t, x), a forward difference with the step
+ * of Hairer's RODAS, sqrt(eps max(1e-5, |t|)).  ODE_OK, ODE_MODEL_ERROR, or
+ * ODE_FAILED (logged) if it is not finite. */
+static int time_derivative(Integrator *it, double t, const double *x,
+                           const double *f, double *ft)
+{
+    size_t i, n = it->sys->n;
+    double dt = sqrt(DBL_EPSILON * fmax(1e-5, fabs(t)));
+    int s;
+    dt = (t + dt) - t; /* the step as represented */
+    s = rhs(it, t + dt, x, ft);
+    if (s == ODE_NOT_FINITE) {
+        it->sys->log(it->sys->user,
+                     "der(%s) is not finite at t=%.17g (for df/dt, a step "
+                     "%g past the accepted point)",
+                     it->sys->names[it->bad_index], t + dt, dt);
+        return ODE_FAILED;
+    }
+    if (s != ODE_OK)
+        return s;
+    for (i = 0; i < n; ++i)
+        ft[i] = (ft[i] - f[i]) / dt;
+    return ODE_OK;
+}
+
+/* ft: df/dt at (t, x), or NULL (autonomous) */
 static int rosw_trial(Integrator *it, double t, double h, double t1, const double *x,
-                      const double *f, const double *J, double *work, int *piv,
-                      double *x1, double *err, int *finite)
+                      const double *f, const double *ft, const double *J,
+                      double *work, int *piv, double *x1, double *err, int *finite)
 {
     const OdeSystem *sys = it->sys;
     size_t i, j, b, n = sys->n, nb = sys->n_block;
@@ -377,6 +414,8 @@ static int rosw_trial(Integrator *it, double t, double h, double t1, const doubl
             double r = fs[i];
             for (j = 0; j < (size_t)stage; ++j)
                 r += RW_C[stage][j] / h * u[j][i];
+            if (ft != NULL)
+                r += RW_GAMMA_SUM[stage] * h * ft[i];
             u[stage][i] = gh * r;
         }
         dense_lu_solve((int)nb, LU, piv, u[stage]); /* the model states */
@@ -411,8 +450,9 @@ done:
 
 size_t ode_work_size(size_t n, size_t n_block)
 {
-    /* DOPRI: k2..k6, y, e, x1, k7 (9n); ROS: u1..u4, y, fy, x1 (7n) + J, LU */
-    return 9 * n + 2 * n_block * n_block + 1;
+    /* DOPRI: k2..k6, y, e, x1, k7 (9n); ROS: u1..u4, y, fy, x1 (7n) + J, LU,
+     * df/dt (n) */
+    return 10 * n + 2 * n_block * n_block + 1;
 }
 
 size_t ode_iwork_size(size_t n_block) { return n_block + 1; }
@@ -469,9 +509,10 @@ int ode_integrate(int method, const OdeSystem *sys, const OdeSettings *set,
     const int rosenbrock = method == ODE_ROSENBROCK;
     const Controller *control = rosenbrock ? &rosw_control : &dopri_control;
     size_t n = sys->n, nb = sys->n_block;
-    /* work: [x1 | k7 | trial scratch | J] */
+    /* work: [x1 | k7 | trial scratch | J | df/dt] */
     double *x1 = work, *k7 = x1 + n, *scratch = k7 + n;
     double *J = work + 9 * n + nb * nb; /* after the ROS scratch's LU */
+    double *ft = sys->time_dependent ? J + nb * nb : NULL;
     double hmax = set->max_step > 0.0 ? set->max_step : INFINITY;
     double h = history->h_next, t0 = *t;
     int attempts = 0, last_rejected = 0, jacobian_valid = 0, s;
@@ -552,10 +593,15 @@ int ode_integrate(int method, const OdeSystem *sys, const OdeSettings *set,
                              sys->names[bad % nb], *t);
                     return ODE_FAILED;
                 }
+                if (ft != NULL) {
+                    s = time_derivative(&it, *t, x, f, ft);
+                    if (s != ODE_OK)
+                        return s;
+                }
                 jacobian_valid = 1;
             }
-            s = rosw_trial(&it, *t, h, last ? t_limit : *t + h, x, f, J, scratch,
-                           iwork, x1, &err, &finite);
+            s = rosw_trial(&it, *t, h, last ? t_limit : *t + h, x, f, ft, J,
+                           scratch, iwork, x1, &err, &finite);
         } else {
             s = dopri_trial(&it, *t, h, last ? t_limit : *t + h, x, f, scratch,
                             x1, k7, &err, &finite);

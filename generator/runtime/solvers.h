@@ -25,6 +25,8 @@ typedef struct OdeSystem {
                        the whole system is block lower-triangular with every
                        diagonal block equal to the n_block x n_block J */
     size_t n_error; /* the first n_error states take part in the error norm */
+    int time_dependent; /* f depends on t explicitly (the Rosenbrock method
+                           then takes df/dt, by a difference in t) */
     const double *nominal; /* n positive nominal values */
     const char *const *names; /* n state names, for messages */
     void *user;

@@ -132,4 +132,5 @@ const ModelInfo model_info = {
     N_X, /* n_model_states: no sensitivity states */
     state_jacobian,
     directional_derivative,
+    0, /* time_dependent: autonomous */
 };
