@@ -67,8 +67,8 @@ CS_VARIABLES = [
      "communication point ends an internal step"),
     ("cs_sensitivity_coupling", "Boolean", "parameter", True,
      "Co-Simulation, Rosenbrock only: the stage equations include how the sensitivities' "
-     "derivatives depend on the states (one more right-hand side per stage; the "
-     "sensitivities are 1.5-3x more accurate at the same steps); false: block-diagonal W"),
+     "derivatives depend on the states (one directional derivative per stage; the "
+     "sensitivities are 2-6x more accurate at the same steps); false: block-diagonal W"),
     ("cs_steps", "Integer", "local", None,
      "Co-Simulation statistics: accepted internal steps since initialization"),
     ("cs_rejected_steps", "Integer", "local", None,

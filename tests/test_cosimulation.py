@@ -106,11 +106,12 @@ def test_sensitivity_error_control_switch(fmus):
 @pytest.mark.parametrize("model, variant", [("chain", "n2"), ("double_slider", "lagrange-pd")])
 def test_sensitivity_coupling_makes_the_sensitivities_more_accurate(build_fmu, tmp_path, model,
                                                                     variant):
-    """cs_sensitivity_coupling (Rosenbrock): W with the blocks d(der(s_j))/dx.  With the
-    steps set by the model states alone (cs_sensitivity_error_control off) both runs take
-    the same steps, so the states are bit for bit the same; the coupled run evaluates 4
-    more right-hand sides per attempt, and its sensitivities are closer to a tight
-    Model Exchange reference (measured 1.5x on the double slider, 2.1x on the chain)."""
+    """cs_sensitivity_coupling (Rosenbrock): W with the blocks d(der(s_j))/dx, applied
+    through the model's exact directional derivative.  With the steps set by the model
+    states alone (cs_sensitivity_error_control off) both runs take the same steps, so
+    the states are bit for bit the same and the right-hand sides as many; the coupled
+    run's sensitivities are closer to a tight Model Exchange reference (measured 6.3x
+    on the double slider, 2.1x on the chain)."""
     fmu = Loaded(build_fmu(ROOT / "fmus" / f"{model}.py", variant, "all").path, tmp_path)
     nb = sum(1 for s in fmu.states if not s.name.startswith("d("))
     _, ref = simulate(fmu, "ModelExchange", relative_tolerance=1e-12)
@@ -125,8 +126,7 @@ def test_sensitivity_coupling_makes_the_sensitivities_more_accurate(build_fmu, t
     plain, coupled = runs[False], runs[True]
     assert np.array_equal(plain["x"][:, :nb], coupled["x"][:, :nb])
     assert plain["cs_steps"] == coupled["cs_steps"]
-    attempts = coupled["cs_steps"] + coupled["cs_rejected_steps"]
-    assert coupled["cs_rhs_evaluations"] - plain["cs_rhs_evaluations"] == 4 * attempts
+    assert coupled["cs_rhs_evaluations"] == plain["cs_rhs_evaluations"]
     assert coupled["error"] < 0.8 * plain["error"], (plain["error"], coupled["error"])
 
 

@@ -31,17 +31,15 @@
  *   - use the sensitivity system's block lower-triangular Jacobian
  *         W = [J 0 ... ; B_1 J 0 ... ; B_2 0 J ...],  B_j = d(J s_j + f_p_j)/dx
  *     (J = state_jacobian, the model states' exact Jacobian) with B_j v
- *     taken as a forward difference of the right-hand side in the states
- *     only: one more right-hand side per stage, and one LU of the
- *     n_model_states x n_model_states matrix I - gamma h J per step serves
- *     every block (the system is solved by block forward substitution).
- *     The difference's own error costs no order.  Without the B_j
- *     (sensitivity_coupling = 0: W = diag(J, ..., J)) the order is the same
- *     but the sensitivities' error constants are not: at the same steps
- *     their global error is 1.5-3x larger (measured on the pendulum chains
- *     and the double slider); and with the df/dt term below, the
- *     uncoupled sensitivities of the loader come out 30-330x less accurate
- *     than its states;
+ *     from the model's exact directional derivative: one per stage, and
+ *     one LU of the n_model_states x n_model_states matrix I - gamma h J
+ *     per step serves every block (the system is solved by block forward
+ *     substitution).  Without the B_j (sensitivity_coupling = 0: W =
+ *     diag(J, ..., J)) the order is the same but the sensitivities' error
+ *     constants are not: at the same steps their global error is 2-6x
+ *     larger (measured on a pendulum chain and the double slider); and
+ *     with the df/dt term below, the uncoupled sensitivities of the loader
+ *     come out 30-330x less accurate than its states;
  *   - take df/dt of non-autonomous systems (sys->time_dependent) as a
  *     forward difference in t, once per accepted point (Hairer's RODAS
  *     does the same).  Dropping it (a zero time column of W) would cost no
@@ -51,19 +49,19 @@
  *     local error at the same step is 1e6 times smaller;
  *   - keep J for all attempts at the same point.
  * A classical Rosenbrock method (RODAS, ROS3P) would lose order with the
- * block-diagonal W.  L-stability and stiff accuracy damp the stiff
- * controller modes at large steps.  We use the form without matrix-vector
- * products (Hairer & Wanner II, IV.7, eq. (7.25)):
+ * block-diagonal W or an approximate df/dt.  L-stability and stiff accuracy
+ * damp the stiff controller modes at large steps.  We use the form without
+ * matrix-vector products (Hairer & Wanner II, IV.7, eq. (7.25)):
  *   (I - gamma h W) u_i = gamma h (f(t + alpha_i h, x + sum_j a_ij u_j)
- *                                  + sum_j c_ij / h u_j),
+ *                                  + sum_j c_ij / h u_j + gamma_i h df/dt),
+ * gamma_i the row sums of Gamma,
  *   x1 = x + sum_i m_i u_i,  error = sum_i (m_i - mhat_i) u_i,
  * with a = alpha Gamma^-1, c = diag(1/gamma) - Gamma^-1, m = b Gamma^-1,
  * mhat = bhat Gamma^-1, computed from the published alpha, Gamma, b, bhat.
- * 4 right-hand sides per step (the first is f at the step's start; with
- * sensitivity coupling 4 more), one Jacobian (and for a time-dependent
- * model one more right-hand side, for df/dt) per accepted point, one LU per
- * attempt.  In the transformed form the df/dt term enters stage i as
- * gamma_i h df/dt, gamma_i the row sums of Gamma (HW IV.7, eq. (7.25)).
+ * 4 right-hand sides per step (the first is f at the step's start) and
+ * with the sensitivity coupling 4 directional derivatives; one Jacobian
+ * (and for a time-dependent model one more right-hand side, for df/dt) per
+ * accepted point; one LU per attempt.
  */
 #include <float.h>
 #include <math.h>
@@ -314,31 +312,22 @@ done:
 }
 
 /* Add gh * B_j v to the sensitivity blocks u[nb..n) for every j at once,
- * v = u[0..nb) (a stage's solved state increment): B_j v is the change of
- * der(s_j) when only the model states move along v, a forward difference
- * from f = f(t, x).  The step makes the largest move sqrt(eps) of its
- * state's scale max(|x_i|, nominal_i).  xp, fp: n doubles of scratch. */
+ * v = u[0..nb) (a stage's solved state increment): B_j v is the sensitivity
+ * part of (df/dx) [v; 0], the model's exact directional derivative.  (A
+ * forward difference of f instead, measured on the loader, left the
+ * sensitivities to the pivot position x_A 21x cs_rtol off at 1e-10.)
+ * vx, dv: n doubles of scratch. */
 static int add_sensitivity_coupling(Integrator *it, double t, const double *x,
-                                    const double *f, double gh, double *u,
-                                    double *xp, double *fp)
+                                    double gh, double *u, double *vx, double *dv)
 {
     const OdeSystem *sys = it->sys;
     size_t i, n = sys->n, nb = sys->n_block;
-    double vmax = 0.0, eps;
-    int s;
-    for (i = 0; i < nb; ++i)
-        vmax = fmax(vmax, fabs(u[i]) / fmax(fabs(x[i]), sys->nominal[i]));
-    if (!(vmax > 0.0))
-        return ODE_OK; /* v = 0: nothing couples */
-    eps = sqrt(DBL_EPSILON) / vmax;
-    memcpy(xp, x, n * sizeof(double));
-    for (i = 0; i < nb; ++i)
-        xp[i] += eps * u[i];
-    s = rhs(it, t, xp, fp);
-    if (s != ODE_OK)
-        return s;
+    memcpy(vx, u, nb * sizeof(double));
+    memset(vx + nb, 0, (n - nb) * sizeof(double));
+    if (sys->directional(sys->user, t, x, vx, dv) != ODE_OK)
+        return ODE_MODEL_ERROR;
     for (i = nb; i < n; ++i)
-        u[i] += gh * (fp[i] - f[i]) / eps;
+        u[i] += gh * dv[i];
     return ODE_OK;
 }
 
@@ -419,8 +408,8 @@ static int rosw_trial(Integrator *it, double t, double h, double t1, const doubl
             u[stage][i] = gh * r;
         }
         dense_lu_solve((int)nb, LU, piv, u[stage]); /* the model states */
-        if (it->set->sensitivity_coupling && n > nb) {
-            s = add_sensitivity_coupling(it, t, x, f, gh, u[stage], y, fy);
+        if (it->set->sensitivity_coupling && n > nb && sys->directional != NULL) {
+            s = add_sensitivity_coupling(it, t, x, gh, u[stage], y, fy);
             if (s != ODE_OK)
                 goto done;
         }

@@ -33,6 +33,10 @@ typedef struct OdeSystem {
     int (*rhs)(void *user, double t, const double *x, double *dx);
     /* J (n_block x n_block, row-major) at (t, x); only for ODE_ROSENBROCK */
     int (*jacobian)(void *user, double t, const double *x, double *J);
+    /* dv = (df/dx) v of the whole system at (t, x), exact; for the
+     * Rosenbrock method's sensitivity coupling (without it, none) */
+    int (*directional)(void *user, double t, const double *x, const double *v,
+                       double *dv);
     void (*log)(void *user, const char *fmt, ...)
 #if defined(__GNUC__)
         __attribute__((format(printf, 2, 3)))
