@@ -329,10 +329,11 @@ def generate_model_c(sens: SensitivitySystem, model_identifier: str, guid: str) 
 
 def _depends_on_time(sens: SensitivitySystem) -> bool:
     """Whether the right-hand side depends on t explicitly (a prescribed motion,
-    a reference): the Rosenbrock method then needs df/dt (solvers.c)."""
+    a reference): the Rosenbrock method then needs df/dt (solvers.c).  The model's
+    own equations decide: a sensitivity equation is their derivative in p, which
+    has t only where they have."""
     base, t = sens.base, sens.base.time
-    exprs = [s.derivative for s in sens.states] + list(base.system_matrix) + list(base.system_rhs)
-    exprs += [e for rhs in sens.unknown_sensitivity_rhs for e in rhs]
+    exprs = [s.derivative for s in base.states] + list(base.system_matrix) + list(base.system_rhs)
     return any(sp.sympify(e).has(t) for e in exprs)
 
 
