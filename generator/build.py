@@ -207,6 +207,10 @@ def _probe_nominals(stage, sens) -> bool:
     return True
 
 
+# the embedded solvers' loops over all states (stages, error norm, dense output)
+# vectorize at -O3: ~8 % of a small model's run (slider-crank, 137 -> 126 us),
+# bitwise the same results (no reassociation, and no FMA contraction in ISO C
+# mode); the large generated model.c stays at -O2
 VECTORIZED_SOURCES = {"solvers.c"}
 
 
@@ -217,10 +221,6 @@ def compile_library(include_dir, sources, library, extra_cflags=None, object_dir
     flags = [*(extra_cflags or []), "-std=c99", "-O2", "-fPIC", "-fvisibility=hidden",
              f"-I{include_dir}"]
     object_dir = Path(object_dir or Path(library).parent / ".objects")
-    # the embedded solvers' loops over all states (stages, error norm, dense
-    # output) vectorize at -O3: ~8 % of a small model's run (slider-crank, 137
-    # -> 126 us), bitwise the same results (no reassociation, and no FMA
-    # contraction in ISO C mode); the large generated model.c stays at -O2
     object_dir.mkdir(parents=True, exist_ok=True)
     jobs, objects = [], []
     for source in map(Path, sources):
