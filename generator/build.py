@@ -109,9 +109,16 @@ def runtime_config(tolerance) -> str:
 
 
 NOMINAL_MODES = ("declared", "probe")
-# a probed nominal never falls below this fraction of the declared one: a state
-# that stays (nearly) zero at the nominal design keeps a usable absolute tolerance
-PROBE_FLOOR = 1e-3
+# a probed nominal never falls below this fraction of the declared one (for a
+# sensitivity, the rule nominal(v) / nominal(p)): a state that stays (nearly)
+# zero keeps a usable absolute tolerance, and a sensitivity far below the rule,
+# which moves its state by little even for a 100 % change of its parameter, is
+# not resolved to rtol of its own size.  At 1e-3 the minimal loader's steps
+# followed d(xc2)/d(x_A) (440x below the rule) and its states came out 18x more
+# accurate than its sensitivities, at 1.1-1.2x the steps; at 1e-2 the loader's
+# J, d(J)/d(p) and d(th7)/d(pin) on Dormand-Prince are as accurate as at 1e-3
+# (the rule itself, no probe, left d(J)/d(p) 35 rtol off on Rosenbrock)
+PROBE_FLOOR = 1e-2
 
 
 def generate_fmu(model, sensitivities="all", output_dir="build", *, compile=True,
@@ -120,8 +127,8 @@ def generate_fmu(model, sensitivities="all", output_dir="build", *, compile=True
 
     nominals: 'declared' (the model's nominals; a sensitivity's is nominal(v) /
     nominal(p)) or 'probe' (then one simulation at the nominal design measures
-    every state and its nominal becomes max |x(t)|, at least 1e-3 of the declared
-    one).  Default: the model's `nominals` attribute, else 'declared'."""
+    every state and its nominal becomes max |x(t)|, at least PROBE_FLOOR (1e-2) of
+    the declared one).  Default: the model's `nominals` attribute, else 'declared'."""
     nominals = nominals or getattr(model, "nominals", "declared")
     if nominals not in NOMINAL_MODES:
         raise BuildError(f"nominals {nominals!r} is unknown; allowed: {', '.join(NOMINAL_MODES)}")
