@@ -144,7 +144,8 @@ def test_rosenbrock_agrees_with_the_reference(run):
     "no 3rd- or 4th-order method resolves to 100x rtol.  Neither the exact block "
     "lower-triangular W (the sensitivities' coupling to the states, cs_sensitivity_coupling) "
     "nor the df/dt term, both on by default since, change this: 5066 + 570 steps against "
-    "Dormand-Prince's 918 + 61 (5059 + 569 without the coupling)"))
+    "Dormand-Prince's 918 + 61 (5059 + 569 without the coupling); with the probe's nominal "
+    "floor at 1e-2 of the rule (7da6522): 4588 + 259 against 917 + 60"))
 def test_rosenbrock_takes_several_times_fewer_steps_at_a_loose_tolerance(run):
     """The issue's claim: where the explicit method is stability-limited the
     Rosenbrock method takes large steps -- several times fewer at cs_rtol 1e-4,
