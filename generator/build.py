@@ -113,11 +113,12 @@ NOMINAL_MODES = ("declared", "probe")
 # sensitivity, the rule nominal(v) / nominal(p)): a state that stays (nearly)
 # zero keeps a usable absolute tolerance, and a sensitivity far below the rule,
 # which moves its state by little even for a 100 % change of its parameter, is
-# not resolved to rtol of its own size.  At 1e-3 the minimal loader's steps
+# not held to rtol of its own size.  At 1e-3 the minimal loader's steps
 # followed d(xc2)/d(x_A) (440x below the rule) and its states came out 18x more
 # accurate than its sensitivities, at 1.1-1.2x the steps; at 1e-2 the loader's
 # J, d(J)/d(p) and d(th7)/d(pin) on Dormand-Prince are as accurate as at 1e-3
-# (the rule itself, no probe, left d(J)/d(p) 35 rtol off on Rosenbrock)
+# (the rule itself, no probe, left the maximal loader's d(J)/d(p) 35 rtol off
+# on Rosenbrock at rtol 1e-4; README, Choices)
 PROBE_FLOOR = 1e-2
 
 

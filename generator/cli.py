@@ -41,7 +41,8 @@ def main(argv=None):
                         help="state nominals (importers scale absolute tolerances by them): "
                              "'declared' by the model, a sensitivity's = nominal(v)/nominal(p); "
                              "'probe' = max |x(t)| of one simulation at the nominal design, "
-                             "at least 1e-2 of the declared one (default: the model's choice, else declared)")
+                             "at least 1e-2 of the declared one "
+                             "(default: the model's choice, else declared)")
     parser.add_argument("--list-variants", action="store_true",
                         help="list the variants of the model file and exit")
     args = parser.parse_args(argv)
