@@ -43,15 +43,21 @@ def reference(request, build_fmu):
         stop = float(s.md.defaultExperiment.stopTime)
         grid = np.linspace(0.0, stop, 101)
         ref = s.simulate(grid, method="DOP853", rtol=1e-13)
+        check = s.simulate(grid, method="DOP853", rtol=1e-12)
         names, nominals = s.state_names, s.nominals()
     nb = sum(1 for n in names if not n.startswith("d("))
     scales = signal_scales(ref, nominals, floor=1.0)     # the FMU's own scale
-    return request.param, path, grid, ref, names, nb, scales
+
+    def errors(X):
+        return (scaled_error(X[:, :nb], ref[:, :nb], scales[:nb]),
+                scaled_error(X[:, nb:], ref[:, nb:], scales[nb:]))
+    # the reference's own error, bounded by its distance to the 1e-12 run
+    return request.param, path, grid, names, errors, errors(check)
 
 
 @pytest.mark.parametrize("path_kind", ["cvode", "cs-dopri", "cs-rosenbrock"])
 def test_sensitivities_are_as_accurate_as_states(reference, path_kind):
-    case, path, grid, ref, names, nb, scales = reference
+    case, path, grid, names, errors, ref_error = reference
     if path_kind not in CASES[case]:
         pytest.skip(f"{case[1]}: no {path_kind} path")
     kw = {} if path_kind == "cvode" else {"path": path_kind}
@@ -61,10 +67,10 @@ def test_sensitivities_are_as_accurate_as_states(reference, path_kind):
             res = runner.simulate(outputs=names, relative_tolerance=tol,
                                   output_interval=grid[-1] / (len(grid) - 1))
             X = np.column_stack([np.interp(grid, res["time"], res[n]) for n in names])
-            ex = scaled_error(X[:, :nb], ref[:, :nb], scales[:nb])
-            es = scaled_error(X[:, nb:], ref[:, nb:], scales[nb:])
-            # both resolved: far above the reference's own error (~1e-12 here)
-            assert ex > 1e-11 and es > 1e-11, (tol, ex, es)
+            ex, es = errors(X)
+            # a ratio of errors measures the run only well above the reference's
+            # own error (the maximal loader's sensitivities at rtol 1e-8: 8x)
+            assert ex > 5 * ref_error[0] and es > 5 * ref_error[1], (tol, ex, es, ref_error)
             ratios.append((tol, es / ex, ex / tol, es / tol))
     worst = max(r[1] for r in ratios)
     assert worst <= 10.0, (f"{case[1]} {path_kind}: sensitivity error / state error "
