@@ -406,9 +406,18 @@ def extreme(fmu_path, parameters, label="double slider", rtol=1e-10):
         except SimulationError:
             return result(name, bool(msg), "refused: " + msg.split(" failed (", 1)[-1][:160],
                           message=msg)
+        # the importer's limit, not the FMU's: its own Dormand-Prince against the reference
+        try:
+            dx, ds, _, _, _ = compare_to_reference(fmu_path, parameters, rtol=rtol,
+                                                   solver_kwargs={"path": "cs-dopri"})
+            embedded = f"; the FMU's Dormand-Prince: state err {dx:.1e}, sens err {ds:.1e}"
+        except (SimulationError, ValueError) as exc:
+            dx = ds = None
+            embedded = f"; the FMU's Dormand-Prince failed too ({str(exc)[:80]})"
         return result(name, False, f"fmpy CVode gave up ({msg.split(': ', 1)[-1][:90]}) where "
-                      f"scipy DOP853 simulates it ({evaluations} evaluations)", message=msg,
-                      cvode_only_failure=True)
+                      f"scipy DOP853 simulates it ({evaluations} evaluations){embedded}",
+                      message=msg, cvode_only_failure=True,
+                      embedded_state_error=dx, embedded_sens_error=ds)
     ok = np.isfinite(X).all() and ex < 1e-5 and (es is None or es < 1e-4)
     return result(name, ok, f"state err {ex:.1e}, sens err {es:.1e} vs DOP853 1e-12",
                   state_error=ex, sens_error=es)

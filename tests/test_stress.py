@@ -81,7 +81,8 @@ def test_running_into_the_singular_configuration_names_it(build_fmu):
 CVODE_GIVES_UP = pytest.mark.xfail(
     reason="m2 = 1e6: the heavy slider swings the rod through 90 deg at speed; fmpy's CVode "
            "stops with 'mxstep steps taken' at t ~ 0.62 s while scipy DOP853 simulates it "
-           "(an importer-side limit, reported by benchmarks/stress.py)", strict=False)
+           "and so does the FMU's own Dormand-Prince (state err 8.9e-10, sens err 9.6e-6 at "
+           "rtol 1e-10; an importer-side limit, reported by benchmarks/stress.py)", strict=False)
 EXTREME = [pytest.param(p, marks=CVODE_GIVES_UP) if p == {"m2": 1e6} else p for p in stress.EXTREME]
 
 
