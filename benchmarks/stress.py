@@ -76,10 +76,27 @@ def compare_to_reference(fmu_path, parameters, *, rtol=1e-8, ref_rtol=1e-12, poi
                          output_interval=stop / (points - 1), **(solver_kwargs or {}))
         wall = time.perf_counter() - t0
     X = np.column_stack([res[n] for n in names])
+    ex, es = state_and_sensitivity_errors(X, ref, nominals, nb)
+    return ex, es, wall, ref, X
+
+
+def state_and_sensitivity_errors(X, ref, nominals, nb):
+    """Scaled max errors of the states (first nb columns) and of the
+    sensitivities (None if there are none) of X against ref."""
     ex = scaled_error(X[:, :nb], ref[:, :nb], signal_scales(ref[:, :nb], nominals[:nb]))
     es = (scaled_error(X[:, nb:], ref[:, nb:], signal_scales(ref[:, nb:], nominals[nb:]))
-          if len(names) > nb else None)
-    return ex, es, wall, ref, X
+          if X.shape[1] > nb else None)
+    return ex, es
+
+
+def reference_error(fmu_path, parameters, ref, ref_rtol=1e-12, points=101):
+    """The reference's own error: DOP853 at ref_rtol against 10x tighter."""
+    with ScipyFMUIntegrator(fmu_path) as s:
+        stop = float(s.md.defaultExperiment.stopTime)
+        tight = s.simulate(np.linspace(0, stop, points), parameters, method="DOP853",
+                           rtol=ref_rtol / 10)
+        nb = sum(1 for n in s.state_names if not n.startswith("d("))
+        return state_and_sensitivity_errors(ref, tight, s.nominals(), nb)
 
 
 # ---- long horizons ----------------------------------------------------------------
@@ -406,18 +423,22 @@ def extreme(fmu_path, parameters, label="double slider", rtol=1e-10):
         except SimulationError:
             return result(name, bool(msg), "refused: " + msg.split(" failed (", 1)[-1][:160],
                           message=msg)
-        # the importer's limit, not the FMU's: its own Dormand-Prince against the reference
+        # the importer's limit, not the FMU's: its own Dormand-Prince against the
+        # reference, whose own error says how far that comparison can be trusted
         try:
-            dx, ds, _, _, _ = compare_to_reference(fmu_path, parameters, rtol=rtol,
-                                                   solver_kwargs={"path": "cs-dopri"})
-            embedded = f"; the FMU's Dormand-Prince: state err {dx:.1e}, sens err {ds:.1e}"
+            dx, ds, _, ref, _ = compare_to_reference(fmu_path, parameters, rtol=rtol,
+                                                     solver_kwargs={"path": "cs-dopri"})
+            rx, rs = reference_error(fmu_path, parameters, ref)
+            embedded = (f"; the FMU's Dormand-Prince: state err {dx:.1e}, sens err {ds:.1e} "
+                        f"(the reference's own: {rx:.1e}, {rs:.1e})")
         except (SimulationError, ValueError) as exc:
-            dx = ds = None
+            dx = ds = rx = rs = None
             embedded = f"; the FMU's Dormand-Prince failed too ({str(exc)[:80]})"
         return result(name, False, f"fmpy CVode gave up ({msg.split(': ', 1)[-1][:90]}) where "
                       f"scipy DOP853 simulates it ({evaluations} evaluations){embedded}",
                       message=msg, cvode_only_failure=True,
-                      embedded_state_error=dx, embedded_sens_error=ds)
+                      embedded_state_error=dx, embedded_sens_error=ds,
+                      reference_state_error=rx, reference_sens_error=rs)
     ok = np.isfinite(X).all() and ex < 1e-5 and (es is None or es < 1e-4)
     return result(name, ok, f"state err {ex:.1e}, sens err {es:.1e} vs DOP853 1e-12",
                   state_error=ex, sens_error=es)
