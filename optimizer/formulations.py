@@ -19,58 +19,72 @@ from .problem import DesignProblem, ProblemError
 BETA = "beta"
 
 
-def _with_design_vars(problem, design_vars, bounds=None, log=()):
-    bounds = bounds or {}
+def _with_design_vars(problem, design_vars, bounds=None, log=(), refs=None):
+    bounds, refs = bounds or {}, refs or {}
     for n in design_vars:
         lo, hi = bounds.get(n, (None, None))
-        problem.add_design_var(n, lo, hi, log=n in log)
+        ref0, ref = refs.get(n, (None, None))
+        problem.add_design_var(n, lo, hi, log=n in log, ref=ref, ref0=ref0)
     return problem
 
 
-def tracking_problem(fmu, design_vars, *, cost="J", bounds=None, log=(), name="popt",
-                     **settings):
+def final_value_of(cost):
+    """The default cost response: `cost` at the end time, in a given case."""
+    return lambda case="nominal": FinalValue(cost, case=case)
+
+
+def tracking_problem(fmu, design_vars, *, cost="J", bounds=None, log=(), refs=None,
+                     name="popt", cost_response=None, **settings):
     """P-opt: minimise cost(tf) over the design variables (`log`: those optimised
-    in log scale)."""
+    in log scale; `cost_response(case)`: another cost response than the final
+    value of `cost`, e.g. an `Integral`)."""
     p = DesignProblem(fmu, name=name, **settings)
-    _with_design_vars(p, design_vars, bounds, log)
-    p.add_objective(cost, FinalValue(cost))
+    _with_design_vars(p, design_vars, bounds, log, refs)
+    p.add_objective(cost, (cost_response or final_value_of(cost))())
     return p
 
 
 def _min_max(name, fmu, design_vars, signals, *, cost, cost_limit, beta_ref, bounds, settings,
-             log=()):
+             log=(), refs=None, cost_response=None):
     p = DesignProblem(fmu, name=name, **settings)
-    _with_design_vars(p, design_vars, bounds, log)
+    _with_design_vars(p, design_vars, bounds, log, refs)
     p.add_auxiliary_var(BETA, 0.0, np.inf, ref=beta_ref, ref0=0.0)
     p.add_objective(BETA, Linear({BETA: 1.0}), ref=beta_ref)
     for label, signal, absolute in signals:
         p.add_constraint(label, Epigraph(signal, BETA, absolute=absolute), upper=0.0,
                          ref=beta_ref)
     # performance kept within 5 % of the tracking optimum (thesis 4.1.2)
-    p.add_constraint(f"{cost} <= limit", FinalValue(cost), upper=cost_limit, ref=cost_limit)
+    p.add_constraint(f"{cost} <= limit", (cost_response or final_value_of(cost))(),
+                     upper=cost_limit, ref=cost_limit)
     return p
 
 
 def sensitivity_problem(fmu, design_vars, signals, *, cost="J", cost_limit, beta_ref=1.0,
-                        bounds=None, log=(), name="sopt", **settings):
+                        bounds=None, log=(), refs=None, name="sopt", cost_response=None,
+                        **settings):
     """S-opt: minimise beta s.t. |d(v)/d(p)(t_k)| <= beta for (v, p) in signals,
     cost <= cost_limit.  Start with beta at the largest signal (feasible)."""
     sig = [(f"|d({v})/d({w})| <= beta", SensitivitySamples(v, w), True) for v, w in signals]
     return _min_max(name, fmu, design_vars, sig, cost=cost, cost_limit=cost_limit,
-                    beta_ref=beta_ref, bounds=bounds, settings=settings, log=log)
+                    beta_ref=beta_ref, bounds=bounds, settings=settings, log=log, refs=refs,
+                    cost_response=cost_response)
 
 
 def variability_problem(fmu, design_vars, integrand, variations, *, cost="J", cost_limit,
-                        beta_ref=1.0, bounds=None, **settings):
-    """V-opt: minimise beta s.t. V^u(t_k) <= beta (eq. 4.2, 4.4), cost <= cost_limit."""
-    sig = [(f"V^u[{integrand.describe()}] <= beta", Variability(integrand, variations), False)]
-    return _min_max("vopt", fmu, design_vars, sig, cost=cost, cost_limit=cost_limit,
-                    beta_ref=beta_ref, bounds=bounds, settings=settings)
+                        beta_ref=1.0, bounds=None, log=(), refs=None, name="vopt",
+                        bound="upper", cost_response=None, **settings):
+    """V-opt: minimise beta s.t. V^u(t_k) <= beta (eq. 4.2, 4.4), cost <= cost_limit
+    (`bound="lower"`: -V^l(t_k) <= beta, eq. 4.3, 4.5)."""
+    v = Variability(integrand, variations, bound=bound)
+    sig = [(f"{v.describe()} <= beta", v, False)]
+    return _min_max(name, fmu, design_vars, sig, cost=cost, cost_limit=cost_limit,
+                    beta_ref=beta_ref, bounds=bounds, settings=settings, log=log, refs=refs,
+                    cost_response=cost_response)
 
 
 def tolerance_problem(fmu, nominal, toleranced, *, cost="J", nominal_cost, change=0.002,
                       max_fraction=0.25, spans=None, corners=False, points=(), objective="sum",
-                      **settings):
+                      cost_limit=None, cost_response=None, name="topt", **settings):
     """T-opt: design variables `lower_<p>` in [-span_p, 0] and `upper_<p>` in
     [0, span_p] around the nominal design (span_p = spans[p], default
     max_fraction |b_p|); maximise sum(upper - lower) s.t. |cost(b_p + offset) -
@@ -85,7 +99,10 @@ def tolerance_problem(fmu, nominal, toleranced, *, cost="J", nominal_cost, chang
     objective: "sum" maximises sum(upper - lower); "log" maximises
     sum(log(upper - lower)), the log-volume of the box, which widens every band
     rather than trading one away for another (offsets then stay at least
-    1e-6 span away from 0)."""
+    1e-6 span away from 0).
+
+    cost_limit: instead of the band around nominal_cost, the cost at every
+    point must stay below this value (the box a cost budget allows)."""
     if objective not in ("sum", "log"):
         raise ProblemError(f"tolerance objective must be 'sum' or 'log', not {objective!r}")
     import itertools
@@ -94,7 +111,7 @@ def tolerance_problem(fmu, nominal, toleranced, *, cost="J", nominal_cost, chang
             raise ProblemError(f"toleranced variable {t!r} is not in the nominal design "
                                f"({', '.join(nominal)})")
     spans = dict(spans or {})
-    p = DesignProblem(fmu, name="topt", **settings)
+    p = DesignProblem(fmu, name=name, **settings)
     coeff = {}
     total = 0.0
     for t in toleranced:
@@ -111,10 +128,15 @@ def tolerance_problem(fmu, nominal, toleranced, *, cost="J", nominal_cost, chang
     else:
         p.add_objective("-band", Linear(coeff), ref=total)
     band = change * abs(nominal_cost)
+    response = cost_response or final_value_of(cost)
 
     def limit(case, label):
-        p.add_constraint(f"|{cost}({label}) - {cost}_nom|", FinalValue(cost, case=case),
-                         lower=nominal_cost - band, upper=nominal_cost + band, ref=band)
+        if cost_limit is not None:
+            p.add_constraint(f"{cost}({label}) <= limit", response(case), upper=cost_limit,
+                             ref=abs(cost_limit) or 1.0)
+        else:
+            p.add_constraint(f"|{cost}({label}) - {cost}_nom|", response(case),
+                             lower=nominal_cost - band, upper=nominal_cost + band, ref=band)
 
     for t in toleranced:
         for end in ("lower", "upper"):

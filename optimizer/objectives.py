@@ -20,6 +20,7 @@ from __future__ import annotations
 import itertools
 
 import numpy as np
+from scipy.integrate import trapezoid
 
 
 def sens(var, p):
@@ -259,3 +260,94 @@ class Linear(Response):
 
     def describe(self):
         return " + ".join(f"{c:g}*{n}" for n, c in self.coefficients.items())
+
+
+class Square:
+    """The integrand var^2 and its first-order sensitivity 2 var d(var)/d(p)."""
+
+    def __init__(self, var):
+        self.var = var
+
+    def outputs(self, params):
+        return [self.var] + [sens(self.var, p) for p in params]
+
+    def value(self, traj):
+        return traj[self.var] ** 2
+
+    def sensitivity(self, traj, p):
+        return 2.0 * traj[self.var] * traj[sens(self.var, p)]
+
+    def describe(self):
+        return f"{self.var}^2"
+
+
+class Integral(Response):
+    """The trapezoidal integral of an integrand (`Signal`, `Square`,
+    `SquaredError`) over the output grid: a cost for an FMU that does not
+    integrate one itself.  Exact gradient from the integrand's sensitivity
+    (to the accuracy of the quadrature on the output grid)."""
+
+    def __init__(self, integrand, case="nominal"):
+        self.integrand, self.case = integrand, case
+
+    def outputs(self, params):
+        return self.integrand.outputs(params)
+
+    def value(self, traj, x):
+        return np.array([trapezoid(self.integrand.value(traj), traj.time)])
+
+    def param_jacobian(self, traj, x, params):
+        return np.array([[trapezoid(self.integrand.sensitivity(traj, p), traj.time)
+                          for p in params]])
+
+    def describe(self):
+        return f"integral of {self.integrand.describe()}"
+
+
+class DesignFunction(Response):
+    """A function of the design alone (no simulation), e.g. a stability margin
+    of controller gains: `function(design, **options)` returns a number or an
+    array; `gradient(design, **options)` (optional) returns {name: derivative}
+    or a list of such per value, else central differences of the function are
+    used (step `fd_step` times the variable's size, at least fd_step).  The
+    design passed is `base` updated with the problem's variables."""
+    case = None
+
+    def __init__(self, function, gradient=None, *, base=None, options=None, label=None,
+                 fd_step=1e-7):
+        self.function, self.gradient = function, gradient
+        self.base, self.options = dict(base or {}), dict(options or {})
+        self.label = label or getattr(function, "__name__", "function")
+        self.fd_step = fd_step
+
+    def _design(self, x):
+        return {**self.base, **{n: float(v) for n, v in x.items()}}
+
+    def value(self, traj, x):
+        return np.atleast_1d(np.asarray(self.function(self._design(x), **self.options),
+                                        dtype=float))
+
+    def x_jacobian(self, x, names, m):
+        d = self._design(x)
+        jac = np.zeros((m, len(names)))
+        if self.gradient is not None:
+            g = self.gradient(d, **self.options)
+            rows = g if isinstance(g, (list, tuple)) else [g]
+            for i, row in enumerate(rows):
+                for n, v in row.items():
+                    if n in names:
+                        jac[i, names.index(n)] = v
+            return jac
+        for j, n in enumerate(names):
+            if n not in x:
+                continue
+            h = self.fd_step * max(1.0, abs(d[n]))
+            up, down = dict(d), dict(d)
+            up[n] += h
+            down[n] -= h
+            jac[:, j] = (np.atleast_1d(self.function(up, **self.options))
+                         - np.atleast_1d(self.function(down, **self.options))) / (2 * h)
+        return jac
+
+    def describe(self):
+        return self.label

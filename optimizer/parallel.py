@@ -28,14 +28,15 @@ from .runner import FMURunner, SimulationError, OPTIMISER_PATH
 _local = threading.local()
 
 
-def worker_runner(fmu):
-    """The FMURunner of `fmu` for this process and thread (created on first use)."""
+def worker_runner(fmu, path=None):
+    """The FMURunner of `fmu` (simulating on `path`, default the optimiser's)
+    for this process and thread, created on first use."""
     cache = getattr(_local, "runners", None)
     if cache is None:
         cache = _local.runners = {}
-    key = str(Path(fmu).resolve())
+    key = (str(Path(fmu).resolve()), path or OPTIMISER_PATH)
     if key not in cache:
-        cache[key] = FMURunner(key, path=OPTIMISER_PATH)
+        cache[key] = FMURunner(key[0], path=key[1])
     return cache[key]
 
 
@@ -165,6 +166,19 @@ def final_values(runner, item):
     except SimulationError as exc:
         return {"error": str(exc)}
     return {n: float(res[n][-1]) for n in outputs}
+
+
+def simulate_outputs(runner, item):
+    """Simulate `item = (parameters, outputs, relative_tolerance, stop_time,
+    output_interval, path)`: {"data": {name: array}} (with "time"), or
+    {"error": message} for a design that does not simulate."""
+    parameters, outputs, rtol, stop, interval, path = item
+    try:
+        res = runner.simulate(parameters, outputs, relative_tolerance=rtol, stop_time=stop,
+                              output_interval=interval, path=path)
+    except SimulationError as exc:
+        return {"error": str(exc)}
+    return {"data": {n: np.asarray(res[n], dtype=float) for n in res.dtype.names}}
 
 
 def sweep(mapper, base, name, values, outputs=("J",), relative_tolerance=1e-10, path=None):

@@ -24,13 +24,19 @@ Screens (`add_screen`) are cheap tests of the design alone (e.g. a frozen-
 loop stability test of controller gains): a design that fails one is a bad
 point (`ScreenedDesign`, a `SimulationError`) and is never simulated.
 
-Gradients: responses with an exact gradient use the FMU's sensitivity outputs
-and the chain rule through the case's affine map.  Responses built from
-sensitivities (`second_order`) are differentiated by central finite
-differences of their value in the FMU parameters (step `fd_step` times the
-design variable's scale), because the FMU carries first-order sensitivities
-only.  All simulations go through one cached `Evaluator`: objective,
-constraints and gradients at one design share one simulation.
+Gradients (`gradients=`): with "exact", responses use the FMU's sensitivity
+outputs `d(v)/d(p)` and the chain rule through the case's affine map; with
+"fd", central finite differences of simulations in each FMU parameter a case
+varies (step `fd_step` times the design variable's scale, one-sided where
+the FMU refuses a step past its min/max), for an FMU without sensitivity outputs
+(any FMI 2.0 FMU); "auto" (default) is "exact" when the FMU has every output
+it needs.  Responses built from sensitivities (`second_order`: sensitivity
+signals, variability) are always differentiated by central differences of
+their value, since the FMU carries first-order sensitivities only; they need
+an FMU with those outputs.  All simulations go through one cached
+`Evaluator`: objective, constraints and gradients at one design share one
+simulation; the perturbed simulations of one gradient are one batch, run in
+parallel when the problem has a `mapper`.
 """
 from __future__ import annotations
 
@@ -39,13 +45,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .errors import ProblemError
 from .evaluation import Evaluator
 from .objectives import Response
 from .runner import FMURunner, SimulationError, OPTIMISER_PATH
 
 
-class ProblemError(ValueError):
-    """A design problem is declared wrongly (the message names what and why)."""
+GRADIENTS = ("auto", "exact", "fd")
 
 
 class ScreenedDesign(SimulationError):
@@ -136,13 +142,22 @@ class DesignProblem:
         name: a label for reports
         fixed: FMU parameter values set in every simulation
         relative_tolerance, output_interval, stop_time: simulation settings
-        fd_step: relative step of the finite differences of second-order responses
+        fd_step: step of the finite differences (second-order responses, and every
+            response with gradients="fd"), as a fraction of each design variable's scale
+        gradients: "exact", "fd" or "auto" (see the module docstring)
+        mapper: a `parallel` map for the perturbed simulations of a gradient
         enforce_fmu_bounds: refuse bounds outside the FMU's min/max
+        on_simulation: called after every simulation (progress reports)
     """
 
     def __init__(self, fmu, *, name="problem", fixed=None, relative_tolerance=1e-10,
-                 output_interval=None, stop_time=None, fd_step=1e-4,
-                 enforce_fmu_bounds=True):
+                 output_interval=None, stop_time=None, fd_step=1e-4, gradients="auto",
+                 mapper=None, enforce_fmu_bounds=True, on_simulation=None):
+        if gradients not in GRADIENTS:
+            raise ProblemError(f"gradients must be one of {', '.join(GRADIENTS)}, not "
+                               f"{gradients!r}")
+        if not (fd_step > 0 and math.isfinite(fd_step)):
+            raise ProblemError(f"fd_step must be a positive number, got {fd_step!r}")
         self.runner = fmu if isinstance(fmu, FMURunner) else FMURunner(fmu, path=OPTIMISER_PATH)
         self.name = name
         self.fixed = dict(fixed or {})
@@ -150,7 +165,11 @@ class DesignProblem:
         self.output_interval = output_interval
         self.stop_time = stop_time
         self.fd_step = fd_step
+        self.gradients = gradients
+        self.gradient_mode = None   # "exact" or "fd", decided by setup()
+        self.mapper = mapper
         self.enforce_fmu_bounds = enforce_fmu_bounds
+        self.on_simulation = on_simulation
         self.variables: list[DesignVariable] = []
         self.cases: dict[str, Case] = {}
         self.objective: Objective | None = None
@@ -177,10 +196,17 @@ class DesignProblem:
             raise ProblemError(f"unknown design variable {name!r}: {self.runner.path.name} "
                                f"has no parameter of that name (its design variables: {dv})")
         v = params[name]
+        if v.type != "Real":
+            raise ProblemError(f"design variable {name!r} is a {v.type} parameter of "
+                               f"{self.runner.path.name}; only Real parameters can be optimised")
         fmin = float(v.min) if v.min is not None else -math.inf
         fmax = float(v.max) if v.max is not None else math.inf
         lower = fmin if lower is None else float(lower)
         upper = fmax if upper is None else float(upper)
+        if not (math.isfinite(lower) and math.isfinite(upper)):
+            raise ProblemError(f"design variable {name!r} needs finite bounds: "
+                               f"{self.runner.path.name} declares [{fmin:g}, {fmax:g}]; give "
+                               f"lower and upper")
         self._check_bounds(name, lower, upper)
         if self.enforce_fmu_bounds and (lower < fmin or upper > fmax):
             raise ProblemError(f"bounds [{lower:g}, {upper:g}] of {name!r} leave the FMU's "
@@ -284,21 +310,23 @@ class DesignProblem:
                     if v not in self.names:
                         raise ProblemError(f"case {case.name!r} uses {v!r}, which is not a "
                                            f"design variable")
-        outputs = []
         for name, r in self.responses:
-            if r.case is None:
-                continue
-            if r.case not in self.cases:
+            if r.case is not None and r.case not in self.cases:
                 raise ProblemError(f"{name!r} reads case {r.case!r}, which is not declared")
-            varied = [] if r.second_order else self.cases[r.case].varied
-            outputs += r.outputs(varied)
-        missing = [o for o in dict.fromkeys(outputs) if o not in self.runner.variables]
-        if missing:
-            sens = [o for o in missing if o.startswith("d(")]
-            hint = (" (it was built without these sensitivities: generate it with "
-                    "sensitivities='all' or a selection that includes them)" if sens else "")
-            raise ProblemError(f"{self.name}: {self.runner.path.name} lacks the output(s) "
-                               f"{', '.join(missing)} needed by the problem{hint}")
+        values = self._outputs(exact=False)
+        self._require(values, "")
+        second = [o for name, r in self.responses if r.case is not None and r.second_order
+                  for o in r.outputs([])]
+        self._require(second, " (its responses are built from sensitivities: they need an "
+                              "FMU generated with these sensitivity outputs)")
+        exact = self._outputs(exact=True)
+        lacking = [o for o in exact if o not in self.runner.variables]
+        if self.gradients == "exact":
+            self._require(exact, " for exact gradients (generate the FMU with these "
+                                 "sensitivities, or use gradients='fd')")
+        self.gradient_mode = ("fd" if self.gradients == "fd" or (self.gradients == "auto"
+                                                                 and lacking) else "exact")
+        outputs = exact if self.gradient_mode == "exact" else values
         interval = self.output_interval
         if interval is None and self.runner.path_choice != "me" and all(
                 r.end_only for _, r in self.responses if r.case is not None):
@@ -308,8 +336,42 @@ class DesignProblem:
             interval = float(self.stop_time or self.runner.stop_time)
         self.evaluator = Evaluator(self.runner, outputs,
                                    fixed=self.fixed, relative_tolerance=self.relative_tolerance,
-                                   stop_time=self.stop_time, output_interval=interval)
+                                   stop_time=self.stop_time, output_interval=interval,
+                                   mapper=self.mapper, on_simulation=self.on_simulation)
         return self
+
+    def _outputs(self, exact):
+        """Outputs every simulation records: values only, or with the sensitivity
+        outputs of the first-order responses' exact gradients."""
+        outputs = []
+        for _, r in self.responses:
+            if r.case is not None:
+                varied = self.cases[r.case].varied if exact and not r.second_order else []
+                outputs += r.outputs(varied)
+        return list(dict.fromkeys(outputs))
+
+    def _require(self, outputs, why):
+        missing = [o for o in dict.fromkeys(outputs) if o not in self.runner.variables]
+        if missing:
+            raise ProblemError(f"{self.name}: {self.runner.path.name} lacks the output(s) "
+                               f"{', '.join(missing)} needed by the problem{why}")
+
+    def describe_gradients(self):
+        """How gradients are computed, for reports (after setup)."""
+        if self.gradient_mode == "exact":
+            second = any(r.second_order for _, r in self.responses if r.case is not None)
+            return ("exact (FMU sensitivity outputs)" + (
+                f"; of sensitivity-based responses central differences of them, h = "
+                f"{self.fd_step:g} x scale" if second else ""))
+        return (f"finite differences (central, h = {self.fd_step:g} x each variable's "
+                f"scale; one-sided where the FMU refuses a step past its min/max)")
+
+    def gradient_steps(self, x):
+        """The finite-difference step of each FMU parameter a design variable
+        moves directly, at x (physical units)."""
+        local = np.abs(self.dxdz(x))
+        return {v.name: self.fd_step * float(s) for v, s in zip(self.variables, local)
+                if v.parameter}
 
     # ---- vectors -------------------------------------------------------------------
     def vector(self, design):
@@ -393,7 +455,8 @@ class DesignProblem:
             case = self.cases[r.case]
             A = self.case_matrix(case)
             traj = point.trajectories[r.case]
-            jp = None if r.second_order else r.param_jacobian(traj, xd, case.varied)
+            exact = self.gradient_mode == "exact" and not r.second_order
+            jp = r.param_jacobian(traj, xd, case.varied) if exact else None
             if jp is None:
                 jp = self._fd_param_jacobian(r, case, A, xd, m)
             jac += jp @ A
@@ -404,24 +467,39 @@ class DesignProblem:
         return jac
 
     def _fd_param_jacobian(self, r, case, A, xd, m):
-        """Central differences of a second-order response in each varied parameter.
+        """Central differences of a response in each parameter its case varies.
 
         The step is fd_step times the scale of the design variables that move
-        that parameter.  Perturbed simulations are cached and counted too."""
+        that parameter.  The perturbed simulations are one batch (parallel with
+        a mapper), cached and counted too.  Where a perturbed simulation fails
+        outside the FMU's min/max (a strict FMU may refuse such values), the
+        difference is taken one-sided, to the inside; any other failure fails
+        the gradient (`SimulationError`)."""
         params = case.parameters(xd)
         jp = np.zeros((m, len(case.varied)))
         local = np.abs(self.dxdz([xd[n] for n in self.names]))
+        steps = []
         for i, p in enumerate(case.varied):
-            if not A[i].any():
-                continue
-            h = self.fd_step * float(np.max(np.abs(A[i]) * local))
-            vals = []
-            for sign in (1.0, -1.0):
-                trial = dict(params)
-                trial[p] = params[p] + sign * h
-                traj = self.evaluator.trajectory(trial)
-                vals.append(np.asarray(r.value(traj, xd), dtype=float))
-            jp[:, i] = (vals[0] - vals[1]) / (2 * h)
+            if A[i].any():
+                h = self.fd_step * float(np.max(np.abs(A[i]) * local))
+                steps.append((i, p, h))
+        trials = [{**params, p: params[p] + sign * h} for _, p, h in steps for sign in (1, -1)]
+        trajs = self.evaluator.trajectories(trials)
+        for k, (i, p, h) in enumerate(steps):
+            pair = list(trajs[2 * k:2 * k + 2])
+            ends = [params[p] + h, params[p] - h]
+            v = self.runner.parameters[p]
+            for j, t in enumerate(pair):
+                if isinstance(t, SimulationError):
+                    outside = ((v.max is not None and ends[j] > float(v.max))
+                               or (v.min is not None and ends[j] < float(v.min)))
+                    if not outside or isinstance(pair[1 - j], SimulationError):
+                        raise t
+                    ends[j] = params[p]
+                    pair[j] = self.evaluator.trajectory(params)
+            vals = [np.asarray(r.value(t, xd), dtype=float) for t in pair]
+            one_sided = params[p] in ends
+            jp[:, i] = (vals[0] - vals[1]) / ((ends[0] - ends[1]) if one_sided else 2 * h)
         return jp
 
     # ---- scaled interface for the solvers -------------------------------------------

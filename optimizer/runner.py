@@ -39,7 +39,7 @@ class SimulationError(RuntimeError):
         super().__init__(f"{message}: {detail}" if detail else message)
 
 
-PATHS = ("me", "cs-dopri", "cs-rosenbrock", "auto")
+PATHS = ("me", "cs-dopri", "cs-rosenbrock", "cs", "auto")
 # What the optimiser's studies, problems and sweeps use unless told otherwise: the
 # FMU's own solvers, all in C.  At the same rtol they are also the more accurate
 # path: their max error norm holds the cost J and every gradient entry to the
@@ -59,8 +59,11 @@ class FMURunner:
             'me'             Model Exchange, integrated by fmpy (`solver`: 'CVode' or 'Euler');
             'cs-dopri'       Co-Simulation, the FMU's embedded Dormand-Prince 5(4) (all in C);
             'cs-rosenbrock'  Co-Simulation, the FMU's embedded Rosenbrock-W (stiff problems);
+            'cs'             Co-Simulation with the FMU's own solver, for any FMU;
             'auto'           the fastest that meets the tolerance: cs-dopri, then on a
-                             step failure (stiffness) cs-rosenbrock, then me.
+                             step failure (stiffness) cs-rosenbrock, then me; for an FMU
+                             without this generator's embedded solvers, me (or cs when
+                             it has no Model Exchange interface).
             `last_path` says which one the last simulation used.
         solver: fmpy's solver for the 'me' path
         relative_tolerance: default for every run (None: the FMU's DefaultExperiment)
@@ -89,20 +92,30 @@ class FMURunner:
         self._logger = self._make_logger()
         if path not in PATHS:
             raise ValueError(f"path {path!r} is unknown; allowed: {', '.join(PATHS)}")
-        self.has_embedded_solvers = (self.model_description.coSimulation is not None
-                                     and "cs_solver" in self.variables)
-        if path.startswith("cs") and not self.has_embedded_solvers:
-            raise ValueError(f"path {path!r}: {self.path.name} has no embedded solvers "
-                             f"(no Co-Simulation interface with cs_solver)")
+        self.has_model_exchange = self.model_description.modelExchange is not None
+        self.has_co_simulation = self.model_description.coSimulation is not None
+        self.has_embedded_solvers = self.has_co_simulation and "cs_solver" in self.variables
+        self._check_path(path)
         self.path_choice = path
         self.last_path = None
-        self.fmu = fmpy.instantiate_fmu(self.unzipdir, self.model_description,
-                                        fmi_type="ModelExchange", logger=self._logger)
+        self.fmu = None             # the Model Exchange instance, created on first use
         self._slave = None
         self._fresh = {"me": True, "cs": True}
         self._plans = {}            # Co-Simulation run plans by (inputs, outputs, grid)
         self._addresses = None      # FMI function addresses of the Co-Simulation instance
         self.simulations = 0
+
+    def _check_path(self, path):
+        if path not in PATHS:
+            raise ValueError(f"path {path!r} is unknown; allowed: {', '.join(PATHS)}")
+        if path in ("cs-dopri", "cs-rosenbrock") and not self.has_embedded_solvers:
+            raise ValueError(f"path {path!r}: {self.path.name} has no embedded solvers "
+                             f"(no Co-Simulation interface with cs_solver); use 'me', 'cs' "
+                             f"or 'auto'")
+        if path == "cs" and not self.has_co_simulation:
+            raise ValueError(f"path 'cs': {self.path.name} has no Co-Simulation interface")
+        if path == "me" and not self.has_model_exchange:
+            raise ValueError(f"path 'me': {self.path.name} has no Model Exchange interface")
 
     def _make_logger(self):
         log = self._log
@@ -127,8 +140,9 @@ class FMURunner:
 
     @property
     def stop_time(self):
+        """The DefaultExperiment's stop time (1 s, as fmpy, where it has none)."""
         de = self.default_experiment
-        return float(de.stopTime)
+        return float(de.stopTime) if de is not None and de.stopTime is not None else 1.0
 
     def simulate(self, parameters=None, outputs=None, *, relative_tolerance=None,
                  stop_time=None, output_interval=None, solver=None, step_size=None,
@@ -143,20 +157,18 @@ class FMURunner:
         if outputs is not None:
             self.check_variables(outputs)
         de = self.default_experiment
-        stop = float(stop_time if stop_time is not None else de.stopTime)
+        stop = float(stop_time if stop_time is not None else self.stop_time)
         rtol = relative_tolerance or self.relative_tolerance or (
             float(de.tolerance) if de and de.tolerance else None)
         interval = output_interval or self.output_interval or stop / 500
-        if path is not None and path not in PATHS:
-            raise ValueError(f"path {path!r} is unknown; allowed: {', '.join(PATHS)}")
+        if path is not None:
+            self._check_path(path)
         choice = path or self.path_choice
-        if choice.startswith("cs") and not self.has_embedded_solvers:
-            raise ValueError(f"path {choice!r}: {self.path.name} has no embedded solvers")
         if solver is not None and solver != "CVode":
             choice = "me"            # an explicit fmpy solver means Model Exchange
         if choice == "auto":
             candidates = (["cs-dopri", "cs-rosenbrock", "me"] if self.has_embedded_solvers
-                          else ["me"])
+                          else ["me"] if self.has_model_exchange else ["cs"])
         else:
             candidates = [choice]
         self.simulations += 1
@@ -176,6 +188,10 @@ class FMURunner:
 
     def _instance(self, interface):
         if interface == "me":
+            if self.fmu is None:
+                import fmpy
+                self.fmu = fmpy.instantiate_fmu(self.unzipdir, self.model_description,
+                                                fmi_type="ModelExchange", logger=self._logger)
             return self.fmu
         if self._slave is None:
             import fmpy
@@ -189,7 +205,7 @@ class FMURunner:
         reset = not self._fresh[interface]
         self._fresh[interface] = False
         start_values = dict(parameters)
-        if interface == "cs":
+        if path in ("cs-dopri", "cs-rosenbrock"):
             start_values["cs_solver"] = 1 if path == "cs-dopri" else 2
         if interface == "cs" and step_size is None:    # cs_run resets in the same call
             self._log.clear()
@@ -373,17 +389,17 @@ class FMURunner:
         return {"me": "Model Exchange, fmpy " + self.solver,
                 "cs-dopri": "Co-Simulation, embedded Dormand-Prince 5(4)",
                 "cs-rosenbrock": "Co-Simulation, embedded Rosenbrock-W ROS34PW2",
+                "cs": "Co-Simulation, the FMU's own solver",
                 None: "none yet"}[self.last_path]
 
     def close(self):
-        if self.fmu is not None:
-            try:
-                self.fmu.freeInstance()
-                if self._slave is not None:
-                    self._slave.freeInstance()
-            finally:
-                self.fmu = self._slave = None
-                self._remove_tmp()
+        try:
+            for instance in (self.fmu, self._slave):
+                if instance is not None:
+                    instance.freeInstance()
+        finally:
+            self.fmu = self._slave = None
+            self._remove_tmp()
 
     def __enter__(self):
         return self

@@ -160,7 +160,7 @@ class _Scaled:
 
 
 def solve(problem: DesignProblem, start, *, method="SLSQP", gradients="exact",
-          maxiter=300, tol=1e-14, fd_step=1e-6, progress=None) -> OptimizationResult:
+          maxiter=300, tol=1e-14, fd_step=1e-4, progress=None) -> OptimizationResult:
     """Optimise from `start` ({name: value}); returns an `OptimizationResult`.
 
     method: 'SLSQP' or 'trust-constr'; gradients: 'exact' (sensitivities) or 'fd';

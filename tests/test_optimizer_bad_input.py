@@ -50,18 +50,25 @@ def test_start_with_an_unknown_or_missing_variable(fmu):
 
 
 def test_fmu_without_sensitivities(build_fmu):
+    """Exact gradients need the sensitivity outputs; by default (auto) the problem
+    takes finite differences instead, and says so."""
     path = build_fmu(DOUBLE_SLIDER, "lagrange-pd", "none").path
-    p = tracking_problem(path, DESIGN)
+    p = tracking_problem(path, DESIGN, gradients="exact")
     with pytest.raises(ProblemError, match=r"lacks the output\(s\) d\(J\)/d\(L\), .*"
-                                           r"built without these sensitivities"):
+                                           r"for exact gradients.*gradients='fd'"):
         p.setup()
+    auto = tracking_problem(path, DESIGN).setup()
+    assert auto.gradient_mode == "fd" and auto.describe_gradients().startswith("finite")
+    with pytest.raises(ProblemError, match="gradients must be one of auto, exact, fd"):
+        tracking_problem(path, DESIGN, gradients="adjoint")
 
 
 def test_fmu_with_some_sensitivities_only(build_fmu):
     path = build_fmu(DOUBLE_SLIDER, "lagrange-pd", "L").path
-    tracking_problem(path, ["L"]).setup()                  # fine: d(J)/d(L) is there
+    assert tracking_problem(path, ["L"]).setup().gradient_mode == "exact"
     with pytest.raises(ProblemError, match=r"d\(J\)/d\(Kp\)"):
-        tracking_problem(path, ["L", "Kp"]).setup()
+        tracking_problem(path, ["L", "Kp"], gradients="exact").setup()
+    assert tracking_problem(path, ["L", "Kp"]).setup().gradient_mode == "fd"
 
 
 def test_unknown_method(fmu):
@@ -118,4 +125,6 @@ def test_study_cli_with_an_fmu_lacking_sensitivities(build_fmu, tmp_path):
                "--quiet")
     assert proc.returncode != 0 and "Traceback" not in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
-    assert "d(J)/d(L)" in proc.stderr
+    # the study reports sensitivities: refused before any stage, naming them
+    assert "d(theta)/d(L)" in proc.stderr and "[metrics]" in proc.stderr
+    assert "double_slider.toml" in proc.stderr and not (tmp_path / "results.json").exists()

@@ -51,10 +51,21 @@ def test_popt_converges_to_a_kkt_point(exact, nominal):
             assert abs(gi) < KKT_TOL * k.gradient_norm_start
 
 
-def test_fd_gradients_reach_the_same_optimum_with_more_simulations(exact, runner, nominal):
+@pytest.mark.parametrize("where", ["problem", "solver"])
+def test_fd_gradients_reach_the_same_optimum_with_more_simulations(exact, runner, nominal,
+                                                                   where):
+    """Central differences instead of the sensitivity outputs: of each FMU
+    parameter by the problem (what a study does on an FMU without
+    sensitivities), or of the scaled functions by the solver; step 1e-4 of
+    each variable's scale (CVode's J at rtol 1e-10 is too noisy for 1e-6)."""
     p, res = exact
-    pf = tracking_problem(runner, DESIGN).setup()
-    fd = solve(pf, nominal, gradients="fd")
+    if where == "problem":
+        pf = tracking_problem(runner, DESIGN, gradients="fd").setup()
+        assert pf.gradient_mode == "fd" and "d(J)/d(L)" not in pf.evaluator.outputs
+        fd = solve(pf, nominal)
+    else:
+        pf = tracking_problem(runner, DESIGN).setup()
+        fd = solve(pf, nominal, gradients="fd")
     assert fd.success, fd.message
     assert abs(fd.objective - res.objective) < 1e-4 * res.objective
     za, zb = p.scale(p.vector(res.design)), p.scale(p.vector(fd.design))
