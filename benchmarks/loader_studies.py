@@ -7,13 +7,13 @@
      reset between runs), number of fmi2GetDerivatives calls (counted with
      fmpy's fmi_call_logger) and the largest difference of th7 and of the
      pin sensitivities between the forms
-  2. the chapter 6 chain on the minimal form (codesign study loader): each
-     study's wall time, simulations and iterations
+  2. the chapter 6 chain on the minimal form (studies/loader.toml): each
+     stage's wall time, simulations and iterations
 
     python benchmarks/loader_studies.py [--quick] [--output-dir DIR]
 
 --quick skips the maximal form (its generation alone takes about a minute)
-and runs the chain with 2 iterations per solve and 4 samples.
+and runs the chain with 2 iterations per solve, 4 samples and one Pareto point.
 """
 from __future__ import annotations
 
@@ -33,7 +33,7 @@ import numpy as np  # noqa: E402
 
 from generator.build import generate_fmu  # noqa: E402
 from generator.loading import load_model  # noqa: E402
-from optimizer.loader_study import LoaderStudy, run_loader_study  # noqa: E402
+from optimizer.study import load_study, run_study  # noqa: E402
 
 RTOL = 1e-8
 PIN_SENS = ["d(th7)/d(x_A)", "d(th7)/d(y_A)"]
@@ -117,16 +117,19 @@ def main(argv=None):
             speedup = rows[0]["time_s"] / rows[1]["time_s"]
         else:
             diff, speedup = {}, None
-        cfg = LoaderStudy(workers=args.workers, samples=4 if args.quick else 32)
-        if args.quick:
-            cfg.maxiter, cfg.refine_rounds = 2, 0
+        overrides = ["stage.topt.sampling.samples=4", "stage.topt.refine_rounds=0",
+                     "stage.pareto.margins=[0.05]"] if args.quick else []
+        spec = load_study(ROOT / "studies" / "loader.toml", overrides)
         t0 = time.perf_counter()
-        study, _, _ = run_loader_study(out / "study", fmu=fmus["minimal"], cfg=cfg,
-                                       log=lambda *a: None)
+        study, _, _, _ = run_study(spec, out / "study", fmu=fmus["minimal"],
+                                   log=lambda *a: None, workers=args.workers,
+                                   max_iterations=2 if args.quick else None)
         chain_wall = time.perf_counter() - t0
     chain = {"wall_s": chain_wall, "quick": args.quick,
              "studies": {k: {"wall_s": e["wall_s"], "simulations": e["simulations"],
-                             "iterations": e["iterations"], "cost": e["cost"]}
+                             "iterations": e.get("iterations", sum(
+                                 p.get("iterations", 0) for p in e.get("points", []))),
+                             "cost": e["cost"]}
                          for k, e in study.items()}}
 
     print(f"loader, one simulation 0 .. 3 s with all sensitivities (6 design variables), "

@@ -31,7 +31,7 @@ from generator.loading import load_model  # noqa: E402
 from optimizer import FMURunner  # noqa: E402
 from optimizer.evaluation import Evaluator  # noqa: E402
 from optimizer.parallel import ProcessMap, SerialMap, sweep  # noqa: E402
-from optimizer.studies import DoubleSliderStudy, run_double_slider_study  # noqa: E402
+from optimizer.study import load_study, run_study  # noqa: E402
 
 RTOL = 1e-10
 OUTPUTS = ["J", "d(J)/d(L)", "d(J)/d(k)", "d(J)/d(c)", "d(J)/d(Kp)", "d(J)/d(Kd)"]
@@ -68,10 +68,12 @@ def main(argv=None):
                              repeats)
         # 2. the chapter 5 study
         t0 = time.perf_counter()
-        results, _, _ = run_double_slider_study(
-            out / "study", fmu=fmu, cfg=DoubleSliderStudy(samples=8 if args.quick else 32,
-                                                          workers=args.workers),
-            log=lambda *a: None)
+        overrides = [f"stage.topt.sampling.samples={8 if args.quick else 32}"]
+        if args.quick:
+            overrides.append("stage.pareto.margins=[0.05]")
+        results, _, _, _ = run_study(
+            load_study(ROOT / "studies" / "double_slider.toml", overrides), out / "study",
+            fmu=fmu, workers=args.workers, log=lambda *a: None)
         t_study = time.perf_counter() - t0
         sims = {k: v["simulations"] for k, v in results.items()}
         # 3. 32-sample sweep: serial vs process pool

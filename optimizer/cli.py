@@ -4,9 +4,9 @@ Subcommands:
   simulate   generate a model's FMU (or take an .fmu), simulate it with fmpy,
              print a summary, write trajectories (CSV), a summary (JSON) and
              a plot (PNG)
-  study      run a thesis study chain (double-slider: P-opt, V-opt, S-opt,
-             T-opt with sampling; loader: P-opt, P-opt int, S-opt int, T-opt
-             with sampling), write results.json, CSV and PNG
+  study      run a co-design study declared in a TOML file (the shipped
+             double-slider and loader ones, or your own): P-opt, V-opt, S-opt,
+             T-opt with sampling, Pareto fronts; write results.json, CSV and PNG
 """
 from __future__ import annotations
 
@@ -19,54 +19,52 @@ from pathlib import Path
 
 import numpy as np
 
+from .errors import OptimizerError, StudyFileError
 from .runner import PATHS
 
 EPILOG = textwrap.dedent("""\
     examples:
-      codesign simulate double_slider --variant lagrange-pd --output-dir results
-      codesign simulate build/double_slider_lagrange_pd.fmu --set L=1.2 --set Kp=200
-      codesign study double-slider --output-dir results/study
-      codesign study loader --output-dir results/loader
+      codesign simulate double_slider --variant lagrange-pd --output-dir results/sim
+      codesign simulate results/sim/fmu/double_slider_lagrange_pd.fmu --set L=1.2 --set Kp=200
+      codesign study double-slider --output-dir results/double-slider
+      codesign study my_study.toml --output-dir results/mine
     """)
 
 STUDY_EPILOG = textwrap.dedent("""\
-    The double-slider chain (thesis chapter 5, model spec set A):
-      1. P-opt  minimise J = J(tf) over L, k, c, Kp, Kd from the nominal design
-      2. V-opt  minimise max_t V^u(t) of (v1 - v1d)^2 w.r.t. L (Delta L = +-1 %
-                of the nominal L), subject to J <= 1.05 J_popt
-      3. S-opt  minimise max_t max(|d(theta)/d(L)|, |d(dtheta)/d(L)|),
-                subject to J <= 1.05 J_popt
-      4. T-opt  widest band [L + lower, L + upper] around the S-opt design with
-                |J - J_nom| <= 0.2 % J_nom at both ends; then N samples in the
-                band (local process pool, or Dask with --scheduler) confirm it
-    Gradients of J, states and outputs are exact (the FMU's sensitivity
-    outputs); gradients of sensitivity/variability signals are central finite
-    differences of those outputs (the FMU has no second-order sensitivities).
+    A study file declares the FMU (an .fmu, or a model file to generate it
+    from), the design variables, the cost, optional screens and constraints,
+    and the stages in order:
+      popt      minimise the cost over the design variables
+      vopt      minimise the peak variability of an integrand (eq. 4.2-4.5),
+                cost <= (1 + margin) x the reference stage's cost
+      sopt      minimise the peak |d(output)/d(parameter)| of the signals,
+                cost <= (1 + margin) x the reference stage's cost
+      topt      the widest box of tolerances around a design with the cost
+                within `change` (0.2 %) of nominal, checked by sampling
+      sampling  the cost at samples of a box around a design
+      pareto    a front: cost margin against peak sensitivity, peak variability
+                or tolerance band, one point per margin
+    Gradients come from the FMU's d(v)/d(p) outputs where it has them, else
+    from central finite differences (any FMI 2.0 FMU); responses built from
+    sensitivities are differentiated by finite differences of those outputs.
+    Every key: codesign study --reference; the user guide shows a complete
+    study file.
 
-    Writes DIR/results.json (entries popt, vopt, sopt, topt), DIR/trajectories_*.csv,
-    DIR/{popt,vopt,sopt,topt,comparison}.png, and prints Tables 5.1/5.2.
+    Writes DIR/results.json (one entry per stage, rewritten after each
+    stage: --resume continues an interrupted study), trajectories_<stage>.csv,
+    one PNG per design, comparison.png, tables.txt, and per pareto stage
+    <stage>.csv and <stage>.png.
 
-    The loader chain (thesis chapter 6, model spec shared/models/loader.md),
-    on the minimal-coordinate FMU by default (--variant nominal: maximal):
-      1. P-opt      minimise J over the gains a1, a2, c1, c2 (pin A at nominal)
-      2. P-opt int  minimise J over the gains and the pin (x_A, y_A), from P-opt
-      3. S-opt int  minimise max_t max(|d(th7)/d(x_A)|, |d(th7)/d(y_A)|),
-                    subject to J <= 1.05 J_popt_int
-      4. T-opt      widest box of pin tolerances around the S-opt design with
-                    |J - J_nom| <= 0.2 % J_nom at its ends, corners and edge
-                    midpoints; N samples (corners included) confirm it, and a
-                    failing sample becomes a constraint for a re-solve
-    The gains are optimised in log scale; a gain trial whose frozen loop
-    s^4 + a2 s^3 + a1 s^2 + k c2 s + k c1 (k = 4.6e-4) is unstable is a bad
-    point and is not simulated.  Writes results.json (popt, popt_int, sopt_int,
-    topt), trajectories_*.csv, one PNG per design, comparison.png and
-    tables.txt, and prints Tables 6.2/6.3.
+    Shipped studies (codesign study --list):
+      double-slider  thesis chapter 5: P-opt, V-opt, S-opt, T-opt, Pareto
+      loader         thesis chapter 6: P-opt, P-opt int, S-opt int, T-opt, Pareto
 
     examples:
-      codesign study double-slider --output-dir results/study
+      codesign study double-slider --output-dir results/double-slider
+      codesign study loader --output-dir results/loader --resume
+      codesign study studies/loader.toml --override stage.pareto.margins=[0.0,0.05]
       codesign study double-slider --method trust-constr --quiet --output-dir out
       codesign study double-slider --scheduler tcp://127.0.0.1:8786 --output-dir out
-      codesign study loader --output-dir results/loader
     """)
 
 
@@ -173,23 +171,72 @@ def _plot(res, path):
     return path
 
 
-STUDIES = ("double-slider", "loader")
-DEFAULT_VARIANTS = {"double-slider": "lagrange-pd", "loader": "minimal"}
+def shipped_studies():
+    """{short name: path} of the study files shipped in studies/."""
+    import studies
+    folder = Path(studies.__file__).parent
+    return {p.stem.replace("_", "-"): p for p in sorted(folder.glob("*.toml"))}
+
+
+def resolve_study(name):
+    """A study file: an existing .toml path, or a shipped study's short name
+    (double-slider and double_slider both work)."""
+    path = Path(name)
+    if path.suffix == ".toml" or path.exists():
+        if not path.is_file():
+            raise StudyFileError(f"study file {path} does not exist")
+        return path
+    shipped = shipped_studies()
+    key = name.replace("_", "-")
+    if key in shipped:
+        return shipped[key]
+    raise StudyFileError(f"unknown study {name!r}: give a study file (.toml) or a shipped "
+                         f"study: {', '.join(shipped)}")
+
+
+def _study_overrides(args, spec_path):
+    """The study options given on the command line, as --override items."""
+    items = list(args.override or [])
+    if args.variant:
+        items.append(f"model.variant={json.dumps(args.variant)}")
+    if args.method:
+        items.append(f"optimizer.method={json.dumps(args.method)}")
+    if args.tolerance is not None:
+        items.append(f"simulation.relative_tolerance={args.tolerance!r}")
+    if args.path is not None:
+        items.append(f"simulation.path={json.dumps(args.path)}")
+    if args.samples is not None:
+        from .study.spec import load_study
+        for stage in load_study(spec_path).stages:
+            if stage.type in ("topt", "sampling"):
+                items.append(f"stage.{stage.name}.sampling.samples={args.samples}")
+    return items
 
 
 def study_command(args):
-    from .studies import DoubleSliderStudy, format_tables, run_double_slider_study
-    if args.name not in STUDIES:
-        raise ValueError(f"unknown study {args.name!r}; available: {', '.join(STUDIES)}")
-    if args.samples < 2:
+    from .study import load_study, run_study
+    from .study.spec import format_reference, stage_keys_reference
+    if args.reference:
+        print(_format_reference(format_reference(), stage_keys_reference()))
+        return 0
+    if args.list:
+        for name, path in shipped_studies().items():
+            print(f"{name:16s} {path}")
+        return 0
+    if args.name is None:
+        raise StudyFileError("give a study file (.toml) or a shipped study name "
+                             f"({', '.join(shipped_studies())}); see codesign study --help")
+    if args.samples is not None and args.samples < 2:
         raise ValueError(f"--samples must be at least 2 (both band ends), got {args.samples}")
     if args.workers is not None and args.workers < 1:
         raise ValueError(f"--workers must be at least 1, got {args.workers}")
-    if args.max_iterations is not None and (args.max_iterations < 1 or args.name != "loader"):
-        raise ValueError("--max-iterations must be at least 1 and applies to the loader study")
+    if args.max_iterations is not None and args.max_iterations < 1:
+        raise ValueError(f"--max-iterations must be at least 1, got {args.max_iterations}")
     if args.fmu and not Path(args.fmu).is_file():
         raise FileNotFoundError(f"--fmu {args.fmu} does not exist")
-    variant = args.variant or DEFAULT_VARIANTS[args.name]
+    path = resolve_study(args.name)
+    spec = load_study(path, overrides=_study_overrides(args, path))
+    out = Path(args.output_dir or Path("results") / spec.study.name)
     quiet = args.quiet
 
     def log(msg):
@@ -201,31 +248,37 @@ def study_command(args):
             f"violation {it.violation:.1e}  sims {it.simulations:4d}  {it.elapsed_s:6.2f} s"
             + (f"  {it.note}" if it.note else ""))
 
-    if args.name == "loader":
-        from .loader_study import LoaderStudy, format_tables, run_loader_study
-        cfg = LoaderStudy(variant=variant, method=args.method, samples=args.samples,
-                          workers=args.workers, scheduler=args.scheduler)
-        if args.tolerance is not None:
-            cfg.relative_tolerance = args.tolerance
-        if args.path is not None:
-            cfg.path = args.path
-        if args.max_iterations is not None:
-            cfg.maxiter = args.max_iterations
-        run = run_loader_study
-    else:
-        cfg = DoubleSliderStudy(variant=variant, method=args.method, samples=args.samples,
-                                workers=args.workers, scheduler=args.scheduler,
-                                relative_tolerance=args.tolerance)
-        if args.path is not None:
-            cfg.path = args.path
-        run = run_double_slider_study
-    results, wall, pngs = run(args.output_dir, fmu=args.fmu, cfg=cfg,
-                              progress=None if quiet else progress, log=log)
+    log(f"study {spec.study.name}: {path}" + (f" ({spec.study.title})" if spec.study.title
+                                               else ""))
+    results, wall, files, tables = run_study(
+        spec, out, fmu=args.fmu, resume=args.resume, log=log,
+        progress=None if quiet else progress, max_iterations=args.max_iterations,
+        workers=args.workers, scheduler=args.scheduler)
     log("")
-    log(format_tables(results))
-    log(f"\nstudy wall time {wall:.1f} s; wrote {Path(args.output_dir) / 'results.json'}, "
-        f"trajectories_*.csv and {len(pngs)} PNG files")
+    log(tables)
+    log(f"\nstudy wall time {wall:.1f} s; wrote {out / 'results.json'}, tables.txt, "
+        f"{sum(1 for f in files if f.suffix == '.csv')} CSV and "
+        f"{sum(1 for f in files if f.suffix == '.png')} PNG files")
     return 0
+
+
+def _format_reference(rows, stage_keys):
+    lines = []
+    table = None
+    for title, key, kind, default, doc in rows:
+        if title != table:
+            lines.append(f"\n{title}")
+            table = title
+        d = "" if default is None else f" (default {default!r})" if default != "required" \
+            else " (required)"
+        lines.append(f"  {key:20s} {kind}{d}")
+        lines.append(textwrap.fill(doc, width=88, initial_indent=" " * 6,
+                                   subsequent_indent=" " * 6))
+    lines.append("\nkeys of each [[stage]] type:")
+    for t, keys in stage_keys.items():
+        lines.append(textwrap.fill(", ".join(keys), width=88, initial_indent=f"  {t:9s}",
+                                   subsequent_indent=" " * 11))
+    return "\n".join(lines).lstrip("\n")
 
 
 def main(argv=None):
@@ -251,48 +304,65 @@ def main(argv=None):
                           "(fmpy's CVode)")
     sim.add_argument("--output-dir", default="results", metavar="DIR")
     sim.add_argument("--no-plot", action="store_true", help="skip the PNG")
-    st = sub.add_parser("study", help="run a thesis study chain (double-slider, loader)",
-                        description="Run a chained design study and write results.json, "
-                        "trajectory CSVs and PNG plots.", epilog=STUDY_EPILOG,
+    st = sub.add_parser("study", help="run a declared co-design study (a .toml study file "
+                        "or a shipped one: double-slider, loader)",
+                        description="Run a co-design study declared in a TOML study file: "
+                        "its stages (P-opt, V-opt, S-opt, T-opt with sampling, sampling, "
+                        "Pareto front) in order, writing DIR/results.json after each stage, "
+                        "then trajectory CSVs, PNG figures and tables.",
+                        epilog=STUDY_EPILOG,
                         formatter_class=argparse.RawDescriptionHelpFormatter)
-    st.add_argument("name", metavar="STUDY", help="study to run: " + ", ".join(STUDIES))
-    st.add_argument("--output-dir", default="results/study", metavar="DIR")
-    st.add_argument("--variant", default=None,
-                    help="model variant to generate (default: lagrange-pd for the double "
-                         "slider, minimal for the loader)")
-    st.add_argument("--fmu", help="use this .fmu instead of generating one")
-    st.add_argument("--method", default="SLSQP", choices=["SLSQP", "trust-constr"],
-                    help="scipy solver (default SLSQP)")
-    st.add_argument("--samples", type=int, default=32,
-                    help="samples in the T-opt band, both ends included (default 32)")
+    st.add_argument("name", metavar="STUDY", nargs="?",
+                    help="a study file (.toml) or a shipped study: double-slider, loader")
+    st.add_argument("--output-dir", default=None, metavar="DIR",
+                    help="where results.json, CSV and PNG files go (default: "
+                         "results/<study name>)")
+    st.add_argument("--resume", action="store_true",
+                    help="keep the stages already in DIR/results.json (same study file and "
+                         "FMU, checked by a hash) and run the rest")
+    st.add_argument("--override", action="append", metavar="KEY=VALUE",
+                    help="change one key of the study file for this run (repeatable), e.g. "
+                         "stage.topt.samples=8 or simulation.relative_tolerance=1e-9; "
+                         "VALUE is a TOML value")
+    st.add_argument("--fmu", help="use this .fmu instead of the study file's model")
+    st.add_argument("--variant", default=None, help="the model variant to generate "
+                    "(default: the study file's)")
+    st.add_argument("--method", default=None, choices=["SLSQP", "trust-constr"],
+                    help="scipy solver of every stage (default: the study file's, else SLSQP)")
+    st.add_argument("--samples", type=int, default=None,
+                    help="samples of every topt and sampling stage (default: the study "
+                         "file's, else 32)")
     st.add_argument("--workers", type=int, default=None,
-                    help="processes of the local pool for sampling (default: all cores)")
+                    help="processes of the local pool for sampling, Pareto points and "
+                         "finite differences (default: the study file's, else all cores)")
     st.add_argument("--scheduler", metavar="ADDRESS",
-                    help="Dask scheduler address (tcp://host:port) for sampling")
+                    help="a Dask scheduler address (tcp://host:port) instead of the local pool")
     st.add_argument("--tolerance", type=float, default=None,
-                    help="relative tolerance of the solver (default: double slider 1e-7 "
-                         "on the embedded solvers, 1e-10 with --path me; loader 1e-8)")
+                    help="relative tolerance of the simulations (default: the study file's)")
     st.add_argument("--path", choices=PATHS, default=None,
                     help="how the FMU is simulated: auto (the FMU's embedded Dormand-Prince, "
                          "on a step failure its Rosenbrock method, then Model Exchange), "
-                         "cs-dopri, cs-rosenbrock, or me (fmpy's CVode); default: auto for "
-                         "the double slider, me for the loader (the faster, measured)")
+                         "cs-dopri, cs-rosenbrock, cs (any FMU's own Co-Simulation), me "
+                         "(fmpy's CVode); default: the study file's")
     st.add_argument("--max-iterations", type=int, default=None, metavar="N",
-                    help="loader: iterations per solve (default 100; fewer for a quick run)")
+                    help="at most N iterations per solve (default: the study file's; fewer "
+                         "for a quick run)")
     st.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    st.add_argument("--list", action="store_true", help="list the shipped studies and exit")
+    st.add_argument("--reference", action="store_true",
+                    help="print every key of the study-file format and exit")
     args = parser.parse_args(argv)
     if args.command is None:
         parser.print_help()
         return 1
 
     from generator.errors import GeneratorError
-    from .problem import ProblemError
     from .runner import SimulationError
     try:
         if args.command == "study":
             return study_command(args)
         return simulate_command(args)
-    except (GeneratorError, SimulationError, ProblemError, ValueError, KeyError,
+    except (GeneratorError, SimulationError, OptimizerError, ValueError, KeyError,
             FileNotFoundError, OSError) as exc:
         msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
         print(f"codesign: error: {msg}", file=sys.stderr)

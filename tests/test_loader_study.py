@@ -1,7 +1,8 @@
-"""The chapter 6 chain (construction loader) through the command line, run once
-per session with fewer iterations per solve; its claims are checked against
-independent simulations of the written designs.  Plus the robustness pieces
-(log-scaled gains, the frozen-loop screen) and the benchmark's smoke run."""
+"""The chapter 6 chain (construction loader) from its study file through the
+command line, run once per session with fewer iterations per solve and one
+Pareto point; its claims are checked against independent simulations of the
+written designs.  Plus the robustness pieces (log-scaled gains, the
+frozen-loop screen of fmus/loader_stability.py) and the benchmark's smoke run."""
 import csv
 import json
 import math
@@ -12,10 +13,10 @@ import numpy as np
 import pytest
 
 from conftest import ROOT
+from fmus import loader_stability as LS
 from optimizer import FMURunner
 from optimizer import formulations as F
-from optimizer.loader_study import (FrozenLoopMargin, FrozenLoopScreen, GAINS, add_stability,
-                                    frozen_loop_margins, frozen_loop_poles, frozen_loop_stable)
+from optimizer.objectives import DesignFunction
 from optimizer.problem import ScreenedDesign, SimulationError
 from optimizer.solve import check_gradients, solve
 
@@ -23,6 +24,17 @@ LOADER = ROOT / "fmus" / "loader.py"
 ENTRY_KEYS = {"design", "cost", "constraints", "simulations", "wall_s"}
 NOMINAL_GAINS = dict(a1=7.4e4, a2=410.0, c1=5.1e11, c2=1.4e10)
 THESIS_GAINS = dict(a1=31011.33, a2=1008.88, c1=3.59432e11, c2=5.19268e10)
+GAINS = LS.GAINS
+
+
+def add_stability(problem, fixed, margin=0.0):
+    """The screen and both margins, as studies/loader.toml declares them."""
+    problem.add_screen("frozen-loop", lambda x: LS.frozen_loop_screen({**fixed, **x}))
+    for which in (1, 2):
+        problem.add_constraint(f"frozen-loop margin {which}", DesignFunction(
+            LS.frozen_loop_margin, LS.frozen_loop_margin_gradient, base=fixed,
+            options={"which": which}), lower=margin, ref=1.0)
+    return problem
 
 
 def run(*args, timeout=600):
@@ -39,7 +51,9 @@ def loader_fmu(build_fmu):
 def study(loader_fmu, tmp_path_factory):
     out = tmp_path_factory.mktemp("loader_study")
     proc = run("study", "loader", "--fmu", str(loader_fmu), "--output-dir", str(out),
-               "--workers", "2", "--max-iterations", "12", "--samples", "16")
+               "--workers", "2", "--max-iterations", "12", "--samples", "16",
+               "--override", "stage.pareto.margins=[0.05]", "--override",
+               "stage.pareto.chains=1")
     assert proc.returncode == 0, proc.stderr
     return out, json.loads((out / "results.json").read_text()), proc.stdout
 
@@ -56,9 +70,11 @@ def test_frozen_loop_screen_matches_the_poles():
                           (dict(a1=1e4, a2=100.0, c1=2e12, c2=1e11), False),
                           (dict(a1=1e4, a2=2000.0, c1=2e12, c2=2e9), False)):
         g = [gains[n] for n in GAINS]
-        assert frozen_loop_stable(*g) is stable
-        assert bool(np.max(np.real(frozen_loop_poles(*g))) < 0) is stable
-    m1, m2 = frozen_loop_margins(*(THESIS_GAINS[n] for n in GAINS))
+        assert LS.stable(*g) is stable
+        assert bool(np.max(np.real(LS.poles(*g))) < 0) is stable
+        assert (LS.frozen_loop_screen(gains) is None) is stable
+        assert (LS.frozen_loop_poles_max_real(gains) < 0) is stable
+    m1, m2 = LS.margins(*(THESIS_GAINS[n] for n in GAINS))
     assert 0 < m2 < 0.1 < m1            # the thesis gains: stable, lightly damped
 
 
@@ -80,9 +96,9 @@ def test_log_scaled_gains_and_the_screen(loader_fmu):
     with pytest.raises(ScreenedDesign, match="frozen loop"):
         p.evaluate(p.vector(bad))
     assert p.simulations == sims and p.screened == 1
-    assert FrozenLoopScreen({})(bad) and FrozenLoopScreen({})(NOMINAL_GAINS) is None
+    assert LS.frozen_loop_screen(bad) and LS.frozen_loop_screen(NOMINAL_GAINS) is None
     with pytest.raises(ValueError):
-        FrozenLoopMargin(3, {})
+        LS.frozen_loop_margin(NOMINAL_GAINS, 3)
 
 
 def test_unstable_start_of_a_solve_is_refused(loader_fmu):
@@ -108,7 +124,7 @@ def test_controller_state_nominals_fit_their_scale(loader_fmu):
 
 def test_results_layout(study):
     out, res, stdout = study
-    assert set(res) == {"popt", "popt_int", "sopt_int", "topt"}
+    assert list(res) == ["popt", "popt_int", "sopt_int", "topt", "pareto"]
     for key, entry in res.items():
         assert ENTRY_KEYS <= set(entry), key
         assert entry["simulations"] > 0 and entry["wall_s"] > 0
@@ -119,8 +135,8 @@ def test_results_layout(study):
     assert all(len(v) == 2 and v[0] <= 0 <= v[1] for v in t["tolerances"].values())
     assert t["sampling"]["samples"] == 16
     assert isinstance(t["sampling"]["largest_relative_cost_change"], float)
-    for name in ("popt", "popt_int", "sopt_int", "topt", "comparison"):
-        assert (out / f"{name}.png").stat().st_size > 20_000
+    for name in ("popt", "popt_int", "sopt_int", "topt", "comparison", "pareto"):
+        assert (out / f"{name}.png").is_file()
     for name in ("popt", "popt_int", "sopt_int", "topt"):
         with open(out / f"trajectories_{name}.csv") as f:
             header = next(csv.reader(f))
@@ -140,7 +156,9 @@ def test_integrated_design_beats_controller_only(study, loader_fmu):
     assert J["popt_int"] < J["popt"] * (1 - 1e-3)            # the pin helps
     assert pint["cost"] == pytest.approx(J["popt_int"], rel=1e-6)
     for k in ("popt", "popt_int", "sopt_int"):
-        assert frozen_loop_stable(*(res[k]["design"][n] for n in GAINS))
+        assert LS.stable(*(res[k]["design"][n] for n in GAINS))
+        assert res[k]["frozen_loop_margins"] == pytest.approx(
+            list(LS.margins(*(res[k]["design"][n] for n in GAINS))))
 
 
 def test_sopt_lowers_the_peak_pin_sensitivity_within_the_cost_bound(study, loader_fmu):
@@ -174,8 +192,20 @@ def test_topt_band_far_beyond_a_millimetre_and_sampling_confirms(study, loader_f
             assert abs(J - J0) / J0 <= 0.002 * (1 + 2e-3)
 
 
-def test_cli_refuses_bad_study_options(loader_fmu):
-    proc = run("study", "double-slider", "--max-iterations", "3", "--output-dir", "/tmp/x")
+def test_pareto_point_at_the_sopt_margin_is_the_sopt_design(study):
+    """The front's 5 % point is S-opt int's problem from the same start, solved
+    in a worker process: the same peak sensitivity."""
+    _, res, _ = study
+    (point,) = res["pareto"]["points"]
+    assert point["margin"] == 0.05 and "error" not in point
+    assert point["cost"] <= 1.05 * res["popt_int"]["cost"] * (1 + 1e-6)
+    assert point["value"] == pytest.approx(res["sopt_int"]["max_sensitivity"], rel=1e-3)
+    assert LS.stable(*(point["design"][n] for n in GAINS))
+
+
+def test_cli_refuses_bad_study_options(tmp_path):
+    proc = run("study", "double-slider", "--max-iterations", "0", "--output-dir",
+               str(tmp_path))
     assert proc.returncode != 0 and "max-iterations" in proc.stderr
     assert "Traceback" not in proc.stderr
 

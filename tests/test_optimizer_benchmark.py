@@ -14,7 +14,8 @@ def test_optimizer_overhead_benchmark_quick(tmp_path):
     row = json.loads((tmp_path / "results.json").read_text())["rows"][0]
     assert row["runner_ms"] > 0 and row["simulate_fmu_ms"] > 0 and row["cached_us"] > 0
     assert row["study_wall_s"] > 0 and set(row["study_simulations"]) == {"popt", "vopt",
-                                                                          "sopt", "topt"}
+                                                                          "sopt", "topt",
+                                                                          "pareto"}
     assert row["sweep_serial_s"] > 0 and row["sweep_pool_s"] > 0
     assert "speed-up" in proc.stdout and "simulate_fmu" in proc.stdout
     assert (tmp_path / "optimizer_overhead.png").stat().st_size > 10_000

@@ -1,6 +1,7 @@
-"""The chapter 5 chain through the command line: results.json layout
-(shared/conventions.md) and the claims of the study, checked against
-independent evaluations of the written designs."""
+"""The chapter 5 chain from its study file (studies/double_slider.toml) through
+the command line: the results.json layout, the published numbers, and the
+claims of every stage checked against independent simulations of the
+written designs; the Pareto front."""
 import csv
 import json
 import subprocess
@@ -14,42 +15,59 @@ from optimizer import FMURunner
 from optimizer.objectives import SquaredError, variability
 
 ENTRY_KEYS = {"design", "cost", "constraints", "simulations", "wall_s"}
+STAGES = ["popt", "vopt", "sopt", "topt", "pareto"]
 
 
 def run(*args):
     return subprocess.run([sys.executable, "-m", "optimizer.cli", *args], capture_output=True,
-                          text=True, cwd=ROOT, timeout=600)
+                          text=True, cwd=ROOT, timeout=900)
 
 
 @pytest.fixture(scope="module")
 def study(build_fmu, tmp_path_factory):
     fmu = build_fmu(DOUBLE_SLIDER, "lagrange-pd").path
     out = tmp_path_factory.mktemp("study")
-    proc = run("study", "double-slider", "--fmu", str(fmu), "--output-dir", str(out),
-               "--workers", "2")
+    proc = run("study", "studies/double_slider.toml", "--fmu", str(fmu), "--output-dir",
+               str(out), "--workers", "2")
     assert proc.returncode == 0, proc.stderr
     return fmu, out, json.loads((out / "results.json").read_text()), proc.stdout
 
 
 def test_results_layout(study):
     _, out, res, stdout = study
-    assert set(res) == {"popt", "vopt", "sopt", "topt"}
+    assert list(res) == STAGES
     for key, entry in res.items():
         assert ENTRY_KEYS <= set(entry), key
         assert set(entry["design"]) == {"L", "k", "c", "Kp", "Kd"}
         assert entry["simulations"] > 0 and entry["wall_s"] > 0
         assert all(isinstance(v, float) for v in entry["constraints"].values())
+        assert entry["study"]["hash"] == res["popt"]["study"]["hash"]
+    for key in ("popt", "vopt", "sopt"):
+        assert res[key]["gradients"].startswith("exact")
     t = res["topt"]
     assert set(t["tolerances"]) == {"L"} and len(t["tolerances"]["L"]) == 2
     assert set(t["sampling"]) >= {"samples", "largest_relative_cost_change"}
     assert t["sampling"]["samples"] == 32
-    for name in ("popt", "vopt", "sopt", "topt", "comparison"):
-        assert (out / f"{name}.png").stat().st_size > 20_000
+    for name in ("popt", "vopt", "sopt", "topt", "comparison", "pareto"):
+        assert (out / f"{name}.png").is_file()
     for name in ("popt", "vopt", "sopt", "topt"):
         with open(out / f"trajectories_{name}.csv") as f:
             header = next(csv.reader(f))
         assert header[0] == "time" and "d(theta)/d(L)" in header and "u" in header
     assert "Table 5.1" in stdout and "Table 5.2" in stdout and "iter" in stdout
+    assert (out / "tables.txt").read_text().startswith("Table 5.1")
+
+
+def test_published_numbers(study):
+    """The chain's designs to 4 significant digits (the README and user guide
+    quote them)."""
+    _, _, res, _ = study
+    p = res["popt"]
+    assert p["cost"] == pytest.approx(8.951e-8, rel=5e-4)
+    assert p["design"]["L"] == pytest.approx(0.25) and p["design"]["Kp"] == pytest.approx(500)
+    assert p["design"]["Kd"] == pytest.approx(500)
+    assert res["sopt"]["max_sensitivity"] == pytest.approx(0.01937, rel=5e-4)
+    assert sum(res["topt"]["bands"].values()) == pytest.approx(2.926e-4, rel=5e-4)
 
 
 def _settings(res):
@@ -107,6 +125,36 @@ def test_tolerance_band_and_sampling(study):
     assert change.max() <= 0.002 * (1 + 1e-5)
     assert change[[0, -1]].max() > 0.002 * 0.99              # the band is as wide as allowed
     assert t["sampling"]["largest_relative_cost_change"] <= 0.002 * (1 + 1e-5)
+    assert t["sampling"]["within_bound"]
+
+
+def test_pareto_front(study):
+    """Cost margin against peak sensitivity: every point within its cost bound,
+    the peak falling as the margin grows, the 5 % point the S-opt stage's
+    optimum (reached from another start), each value re-simulated."""
+    fmu, out, res, _ = study
+    front = res["pareto"]
+    assert front["front"] == "sensitivity" and front["reference"] == "popt"
+    pts = front["points"]
+    assert [p["margin"] for p in pts] == [0.005, 0.01, 0.02, 0.05, 0.1, 0.2]
+    Jp = res["popt"]["cost"]
+    values = []
+    dL = res["popt"]["study"]["variation"]["L"][1]
+    for p in pts:
+        assert "error" not in p
+        J, smax, _ = _evaluate(fmu, p["design"], dL, _settings(res))
+        assert J <= (1 + p["margin"]) * Jp * (1 + 1e-6)
+        assert p["value"] == pytest.approx(smax, rel=1e-8)
+        values.append(smax)
+    assert all(b <= a * (1 + 1e-6) for a, b in zip(values, values[1:]))
+    assert values[-1] < 0.9 * values[0]
+    five = pts[[p["margin"] for p in pts].index(0.05)]
+    assert five["value"] == pytest.approx(res["sopt"]["max_sensitivity"], rel=1e-4)
+    assert set(front["marks"]) == {"popt", "vopt", "sopt"}
+    with open(out / "pareto.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == len(pts) and "peak sensitivity" in rows[0]
+    assert float(rows[3]["peak sensitivity"]) == pytest.approx(five["value"])
 
 
 def test_help():
@@ -114,15 +162,17 @@ def test_help():
     assert top.returncode == 0 and "simulate" in top.stdout and "study" in top.stdout
     st = run("study", "--help")
     assert st.returncode == 0
-    for word in ("P-opt", "V-opt", "S-opt", "T-opt", "--output-dir", "--quiet", "--scheduler",
-                 "finite", "examples"):
+    for word in ("popt", "vopt", "sopt", "topt", "pareto", "--output-dir", "--resume",
+                 "--override", "--quiet", "--scheduler", "finite differences", "examples",
+                 "double-slider", "loader"):
         assert word in st.stdout, word
 
 
 def test_quiet(build_fmu, tmp_path):
     fmu = build_fmu(DOUBLE_SLIDER, "lagrange-pd").path
     proc = run("study", "double-slider", "--fmu", str(fmu), "--output-dir", str(tmp_path),
-               "--quiet", "--samples", "4", "--workers", "1")
+               "--quiet", "--samples", "4", "--workers", "1",
+               "--override", "stage.pareto.margins=[0.05]")
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout == "" and proc.stderr == ""
     assert json.loads((tmp_path / "results.json").read_text())["topt"]["sampling"]["samples"] == 4

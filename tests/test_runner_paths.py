@@ -4,7 +4,7 @@ tolerance, saying which it used)."""
 import numpy as np
 import pytest
 
-from conftest import DOUBLE_SLIDER
+from conftest import DOUBLE_SLIDER, ROOT
 from optimizer import FMURunner, SimulationError
 
 
@@ -50,14 +50,16 @@ def test_the_double_slider_study_default_is_accurate_where_it_matters(fmu):
     itself and its gradient to 1e-6 of its largest scaled entry."""
     from optimizer.runner import OPTIMISER_PATH
     from optimizer.scipy_driver import ScipyFMUIntegrator
-    from optimizer.studies import DoubleSliderStudy, study_tolerance
+    from optimizer.study.spec import load_study
     design = {"L": 0.25, "k": 56.13, "c": 61.26, "Kp": 500.0, "Kd": 500.0}
     names = ["J"] + [f"d(J)/d({p})" for p in design]
     with ScipyFMUIntegrator(fmu) as s:
         states = [u.variable.derivative.name for u in s.md.derivatives]
         x = s.simulate(np.array([0.0, 2.0]), design, method="DOP853", rtol=1e-12, atol=1e-24)
         ref = np.array([x[-1, states.index(n)] for n in names])
-    rtol = study_tolerance(DoubleSliderStudy())
+    spec = load_study(ROOT / "studies" / "double_slider.toml")
+    assert spec.simulation.path == OPTIMISER_PATH
+    rtol = spec.simulation.relative_tolerance["cs"]
     with FMURunner(fmu, path=OPTIMISER_PATH) as r:
         res = r.simulate(design, names, relative_tolerance=rtol)
         got = np.array([res[n][-1] for n in names])

@@ -1,0 +1,396 @@
+"""Run a declared study: its stages in order, results on disk after each.
+
+    results = run_study(load_study("studies/loader.toml"), "out/loader", resume=True)
+
+The FMU comes from the study file (an .fmu, or a model file generated into
+OUTPUT_DIR/fmu).  Every stage's entry is written to OUTPUT_DIR/results.json
+as soon as it is finished (atomically), each carrying the study's hash (the
+study file's content after overrides and the FMU's bytes): `resume=True`
+keeps the finished stages of an earlier run with the same hash and runs
+the rest.  A stage that fails leaves the finished ones on disk and raises
+`StageError` naming it.  At the end: trajectory CSVs, one figure per
+design, a comparison figure, the tables (tables.txt).
+"""
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+import math
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import OptimizerError, ProblemError, StageError, StudyFileError
+from ..evaluation import Evaluator
+from ..objectives import sens, variability
+from ..runner import FMURunner, SimulationError
+from ..solve import solve
+from .problems import StudyProblems, integrand_of
+from .spec import DESIGN_STAGES, STAGE_TITLES, SamplingSpec
+from .stages import STAGES
+
+HEARTBEAT_S = 10.0          # a progress line at least this often during long silences
+
+
+def file_sha256(path):
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def obtain_fmu(spec, out, log, fmu=None):
+    """The study's FMU: `fmu` (an override), the file's `fmu`, or one generated
+    from its model file into out/fmu."""
+    if fmu is not None or spec.model.fmu is not None:
+        path = Path(fmu) if fmu is not None else spec.resolve(spec.model.fmu)
+        if not path.is_file():
+            raise StudyFileError(f"{spec.path}: [model] fmu: {path} does not exist")
+        return path
+    from generator.build import generate_fmu
+    from generator.loading import load_model
+    m = spec.model
+    model_file = spec.resolve(m.file)
+    t0 = time.perf_counter()
+    built = generate_fmu(load_model(model_file if model_file.is_file() else m.file, m.variant),
+                         sensitivities=m.sensitivities, output_dir=out / "fmu",
+                         nominals=m.nominals)
+    log(f"generated {built.path} ({built.n_states} states, {built.n_outputs} outputs) in "
+        f"{time.perf_counter() - t0:.1f} s")
+    return built.path
+
+
+def cost_sample(runner, item):
+    """Task: the cost (and end values of `outputs`) of one design, or {"error"}."""
+    from .problems import integrand_of as _integrand
+    params, cost, settings, path, outputs = item
+    final = cost.kind == "final"
+    names = ([cost.output] if final else _integrand(cost.integrand).outputs([])) + list(outputs)
+    choice = path or runner.path_choice
+    interval = settings["output_interval"]
+    if final and choice != "me":
+        # only end values: on the embedded solvers one communication step gives the
+        # same steps (they interpolate), without a call per output point
+        interval = settings["stop_time"] or runner.stop_time
+    try:
+        res = runner.simulate(params, list(dict.fromkeys(names)),
+                              relative_tolerance=settings["relative_tolerance"],
+                              stop_time=settings["stop_time"], output_interval=interval,
+                              path=path)
+    except SimulationError as exc:
+        return {"error": str(exc)}
+    if final:
+        value = float(res[cost.output][-1])
+    else:
+        from scipy.integrate import trapezoid
+        value = float(trapezoid(_integrand(cost.integrand).value(res), res["time"]))
+    return {"cost": value, **{n: float(res[n][-1]) for n in outputs}}
+
+
+class _DeferredMap:
+    """The context's parallel map, created on first use."""
+
+    def __init__(self, ctx):
+        self.ctx = ctx
+
+    def map(self, task, items):
+        return self.ctx.mapper.map(task, items)
+
+
+class StudyContext:
+    """What the stages share: the spec, the FMU's runner and problems, the
+    results so far, evaluators, the parallel map, logging."""
+
+    def __init__(self, spec, out, fmu, runner, *, log, progress, max_iterations=None,
+                 workers=None, scheduler=None):
+        self.spec, self.out, self.fmu, self.runner = spec, Path(out), Path(fmu), runner
+        self.log_line, self.progress = log, progress
+        self.max_iterations = max_iterations
+        self._workers = workers if workers is not None else spec.parallel.workers
+        self._scheduler = scheduler if scheduler is not None else spec.parallel.scheduler
+        self._mapper = None
+        self._last_line = time.perf_counter()
+        self._stage, self._stage_t0 = None, self._last_line
+        self.results = {}
+        self.problems = StudyProblems(spec, runner, mapper=_DeferredMap(self),
+                                      on_simulation=self._heartbeat)
+        self.nominal = self.problems.nominal()
+        self._evaluators = {}
+        self.inspect_outputs = self._inspect_outputs()
+        from .plots import check_units
+        check_units(self)
+
+    # ---- logging -----------------------------------------------------------------------------
+    def log(self, message):
+        self._last_line = time.perf_counter()
+        self.log_line(message)
+
+    def _heartbeat(self, evaluator):
+        now = time.perf_counter()
+        if now - self._last_line >= HEARTBEAT_S and self._stage is not None:
+            self.log(f"  {self._stage.name}: {evaluator.simulations} simulations so far, "
+                     f"{now - self._stage_t0:.0f} s")
+
+    def begin(self, stage):
+        self._stage, self._stage_t0 = stage, time.perf_counter()
+
+    @staticmethod
+    def default_sampling():
+        return SamplingSpec()
+
+    # ---- names -------------------------------------------------------------------------------
+    @property
+    def cost_label(self):
+        return self.problems.cost_name() if self.spec.cost.kind == "final" else "cost"
+
+    def title(self, stage):
+        if isinstance(stage, str):
+            if stage == "nominal":
+                return "nominal"
+            stage = self.spec.stage(stage)
+        return stage.title or STAGE_TITLES[stage.type]
+
+    def last_design_stage(self, stage):
+        """The last popt/vopt/sopt stage before `stage`."""
+        before = self.spec.stages[:self.spec.stages.index(stage)]
+        return [s.name for s in before if s.type in ("popt", "vopt", "sopt")][-1]
+
+    def design_of(self, name):
+        if name == "nominal":
+            return dict(self.nominal)
+        return dict(self.results[name]["design"])
+
+    def cost_of(self, name):
+        if name == "nominal":
+            return self.metrics(self.nominal)["J"]
+        return float(self.results[name]["cost"])
+
+    # ---- simulations -------------------------------------------------------------------------
+    def _inspect_outputs(self):
+        rep = self.spec.report
+        names = self.problems.metric_outputs() + list(rep.outputs) + list(rep.compare)
+        for panel in rep.plots:
+            names += list(panel.signals) + [n for n in (panel.x, panel.y) if n]
+            if panel.band and self.spec.metrics.variability is not None:
+                v = self.spec.metrics.variability
+                for s in panel.signals:
+                    names += [sens(s, p) for p in v.variations]
+        missing = [n for n in dict.fromkeys(names) if n not in self.runner.variables]
+        if missing:
+            sens_missing = [n for n in missing if n.startswith("d(")]
+            hint = (" (sensitivity outputs: generate the FMU with these sensitivities)"
+                    if sens_missing else "")
+            raise StudyFileError(f"{self.spec.path}: [metrics]/[report] name output(s) "
+                                 f"{', '.join(missing)} that {self.runner.path.name} does not "
+                                 f"have{hint}")
+        return list(dict.fromkeys(names))
+
+    def require(self, outputs, why):
+        """Refuse a stage whose outputs the FMU does not have, saying why it needs them."""
+        missing = [n for n in dict.fromkeys(outputs) if n not in self.runner.variables]
+        if missing:
+            raise ProblemError(f"{self.runner.path.name} lacks the output(s) "
+                               f"{', '.join(missing)} ({why})")
+
+    def evaluator(self, outputs, settings=None):
+        settings = settings or self.problems.settings()
+        key = (tuple(outputs), tuple(sorted(settings.items())))
+        if key not in self._evaluators:
+            self._evaluators[key] = Evaluator(self.runner, list(outputs),
+                                              fixed=dict(self.spec.fixed),
+                                              on_simulation=self._heartbeat, **settings)
+        return self._evaluators[key]
+
+    def trajectory(self, design, outputs=None):
+        """A design's trajectory at the study's settings (the metrics' evaluator
+        when it records `outputs`)."""
+        if outputs is None or set(outputs) <= set(self.inspect_outputs):
+            return self.evaluator(self.inspect_outputs).trajectory(design)
+        return self.evaluator(list(outputs)).trajectory(design)
+
+    def plot_trajectory(self, design):
+        """A design's trajectory on the figures' grid ([report] plot_interval)."""
+        settings = self.problems.settings()
+        if self.spec.report.plot_interval:
+            settings["output_interval"] = self.spec.report.plot_interval
+        return self.evaluator(self.inspect_outputs, settings).trajectory(design)
+
+    def metrics(self, design):
+        return self.problems.metrics(self.trajectory(design), design)
+
+    def cost_at(self, design, settings):
+        return self.problems.cost_value(
+            self.evaluator(self.problems.cost_outputs(), settings).trajectory(design))
+
+    def sample_values(self, designs, settings, outputs=()):
+        items = [({**self.spec.fixed, **d}, self.spec.cost, settings, self.runner.path_choice,
+                  list(outputs)) for d in designs]
+        return [None if "error" in r else r for r in self.mapper.map(cost_sample, items)]
+
+    def sample_costs(self, designs, settings):
+        return [None if r is None else r["cost"] for r in self.sample_values(designs, settings)]
+
+    @property
+    def mapper(self):
+        if self._mapper is None:
+            from ..parallel import make_map
+            self._mapper = make_map(self.fmu, workers=self._workers, scheduler=self._scheduler)
+        return self._mapper
+
+    @property
+    def workers(self):
+        return self._mapper.workers if self._mapper is not None else (self._workers or 1)
+
+    def close(self):
+        if self._mapper is not None:
+            self._mapper.close()
+            self._mapper = None
+
+    # ---- solving -----------------------------------------------------------------------------
+    def maxiter(self, stage):
+        n = self.spec.stage_option(stage, "maxiter")
+        return min(n, self.max_iterations) if self.max_iterations else n
+
+    def solve(self, stage, problem, start, label=None):
+        label = label or stage.name
+        progress = None if self.progress is None else (lambda it: self.progress(label, it))
+        if progress is not None:
+            def progress(it, report=progress):
+                self._last_line = time.perf_counter()
+                report(it)
+        return solve(problem, start, method=self.spec.stage_option(stage, "method"),
+                     maxiter=self.maxiter(stage), tol=self.spec.stage_option(stage, "tol"),
+                     progress=progress)
+
+    # ---- files -------------------------------------------------------------------------------
+    def write_csv(self, name, rows):
+        keys = list(dict.fromkeys(k for r in rows for k in r))
+        with open(self.out / name, "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=keys)
+            w.writeheader()
+            for r in rows:
+                w.writerow({k: r.get(k, "") for k in keys})
+
+    def write_pareto(self, stage, entry):
+        from .report import write_pareto_csv
+        write_pareto_csv(self.out / f"{stage.name}.csv", entry, self.spec)
+        from .plots import plot_pareto
+        plot_pareto(self.out / f"{stage.name}.png", entry, self)
+
+
+def _write_json(path, data):
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(data, indent=2))
+    os.replace(tmp, path)
+
+
+def _kept(old, spec, digest):
+    """The finished stages of an earlier run of the same study (a prefix)."""
+    kept = {}
+    for stage in spec.stages:
+        entry = old.get(stage.name)
+        if entry is None or entry.get("study", {}).get("hash") != digest:
+            break
+        kept[stage.name] = entry
+    return kept
+
+
+def run_study(spec, output_dir, *, fmu=None, resume=False, log=print, progress=None,
+              max_iterations=None, workers=None, scheduler=None):
+    """Run every stage of `spec`; returns (results, wall_s, files written)."""
+    out = Path(output_dir)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OptimizerError(f"cannot create the output folder {out}: {exc.strerror}") from None
+    t0 = time.perf_counter()
+    fmu_path = obtain_fmu(spec, out, log, fmu)
+    digest = hashlib.sha256((spec.content_hash() + file_sha256(fmu_path)).encode()).hexdigest()
+    results_path = out / "results.json"
+    kept = {}
+    if resume and results_path.is_file():
+        old = json.loads(results_path.read_text())
+        kept = _kept(old, spec, digest)
+        if not kept and old:
+            raise OptimizerError(f"--resume: {results_path} was written by another study or "
+                                 f"FMU (its hash differs); run without --resume, or use "
+                                 f"another --output-dir")
+    runner = FMURunner(fmu_path, path=spec.simulation.path)
+    ctx = None
+    try:
+        ctx = StudyContext(spec, out, fmu_path, runner, log=log, progress=progress,
+                           max_iterations=max_iterations, workers=workers, scheduler=scheduler)
+        settings = ctx.problems.settings()
+        m0 = ctx.metrics(ctx.nominal)
+        ctx.log(f"simulating with {runner.describe_last_path()} at rtol "
+                f"{settings['relative_tolerance']} (--path, --tolerance); nominal design: "
+                f"{ctx.cost_label} {m0['J']:.6g}" + (
+                    f", peak sensitivity {m0['max_sensitivity']:.6g}"
+                    if "max_sensitivity" in m0 else ""))
+
+        def meta():
+            return _meta(spec, ctx, fmu_path, digest, m0, time.perf_counter() - t0)
+
+        for stage in spec.stages:
+            if stage.name in kept:
+                ctx.results[stage.name] = kept[stage.name]
+                ctx.log(f"{ctx.title(stage)}: kept from {results_path} (--resume)")
+                continue
+            ctx.begin(stage)
+            try:
+                entry = STAGES[stage.type](ctx, stage)
+            except StageError:
+                _write_json(results_path, _with_meta(ctx.results, meta()))
+                raise
+            except (OptimizerError, SimulationError, ValueError, KeyError, OSError,
+                    RuntimeError, ArithmeticError) as exc:
+                _write_json(results_path, _with_meta(ctx.results, meta()))
+                raise StageError(stage.name, f"{exc}; the {len(ctx.results)} finished "
+                                 f"stage(s) are in {results_path} (--resume continues)") \
+                    from exc
+            ctx.results[stage.name] = entry
+            _write_json(results_path, _with_meta(ctx.results, meta()))
+        from .report import format_tables, table_rows, write_trajectories
+        files = write_trajectories(ctx)
+        tables = format_tables(ctx)
+        for name, row in table_rows(ctx).items():
+            ctx.results[name]["table"] = row
+        wall = time.perf_counter() - t0
+        _write_json(results_path, _with_meta(ctx.results, _meta(spec, ctx, fmu_path, digest, m0,
+                                                                 wall)))
+        (out / "tables.txt").write_text(tables + "\n")
+        from .plots import plot_study
+        files += plot_study(ctx)
+        return ctx.results, wall, files, tables
+    finally:
+        if ctx is not None:
+            ctx.close()
+        runner.close()
+
+
+def _with_meta(results, meta):
+    for entry in results.values():
+        entry["study"] = meta
+    return results
+
+
+def _meta(spec, ctx, fmu_path, digest, m0, wall):
+    settings = ctx.problems.settings()
+    meta = {"file": str(spec.path), "name": spec.study.name, "title": spec.study.title,
+            "hash": digest, "fmu": str(fmu_path), "variant": spec.model.variant,
+            "method": spec.optimizer.method,
+            "relative_tolerance": settings["relative_tolerance"],
+            "output_interval": settings["output_interval"], "path": ctx.runner.last_path,
+            "path_description": ctx.runner.describe_last_path(),
+            "log_scaled": [n for n, d in spec.design.items() if d.log],
+            "nominal_design": dict(ctx.nominal), "nominal_cost": m0["J"],
+            "nominal_metrics": {k: v for k, v in m0.items() if k != "J"}, "wall_s": wall}
+    if spec.metrics.variability is not None:
+        meta["variation"] = {p: list(v) for p, v in
+                             ctx.problems.variations(spec.metrics.variability).items()}
+    return meta
+

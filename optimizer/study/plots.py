@@ -1,0 +1,223 @@
+"""The study's figures, drawn from the study file's [report] panels.
+
+- one figure per design stage (`design_figure`): each panel's signals
+  against time (a T-opt figure adds the corners of its box; a `band` panel
+  the variability band), or a path y(x);
+- `comparison.png`: the [report] compare signals of every design stage as
+  differences to the first one (the designs' curves overlap otherwise);
+- `<pareto stage>.png`: the front, cost against the second objective, with
+  the marked stages.
+
+The figure functions return matplotlib figures (tests read their content);
+`plot_study` saves and closes them.  Units come from the FMU, converted to
+a panel's display unit (prefixes m, k, u of the FMU's unit; rad to deg).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..errors import StudyFileError
+from ..objectives import Signal, sens, variability
+from .report import corner_designs, design_stages
+
+
+def _plt():
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+PREFIXES = {"m": 1e3, "u": 1e6, "k": 1e-3, "M": 1e-6}
+
+
+def display_factor(unit, display):
+    """The factor from `unit` (the FMU's) to `display`; None if not convertible."""
+    unit = unit or ""
+    if display is None or display == unit:
+        return 1.0
+    if unit.startswith("rad") and display.startswith("deg") and display[3:] == unit[3:]:
+        return 180.0 / math.pi
+    if unit.startswith("rad") and display.startswith("mrad") and display[4:] == unit[3:]:
+        return 1e3
+    for prefix, factor in PREFIXES.items():
+        if display == prefix + unit:
+            return factor
+        if "/" in unit:                      # a prefix on the numerator: m/s -> mm/s
+            num, _, den = unit.partition("/")
+            if display == f"{prefix}{num}/{den}":
+                return factor
+    return None
+
+
+def check_units(ctx):
+    """Every panel's display unit converts from its signals' FMU units."""
+    for k, panel in enumerate(ctx.spec.report.plots):
+        for name in list(panel.signals) + [n for n in (panel.x, panel.y) if n]:
+            unit = ctx.runner.variables[name].unit
+            if display_factor(unit, panel.unit) is None:
+                raise StudyFileError(f"{ctx.spec.path}: [report] plots item {k + 1}: cannot "
+                                     f"show {name} (unit {unit or 'none'}) in {panel.unit}")
+
+
+def _unit_of(ctx, name, display=None):
+    return display or ctx.runner.variables[name].unit or ""
+
+
+def _label(name, unit):
+    return f"{name} [{unit}]" if unit else name
+
+
+def _format_axes(ax):
+    ax.grid(True, alpha=0.3)
+    ax.ticklabel_format(axis="y", style="sci", scilimits=(-3, 4), useMathText=True)
+
+
+def _panel(ax, ctx, panel, tr, corners=()):
+    if panel.x and panel.y:
+        fx = display_factor(ctx.runner.variables[panel.x].unit, panel.unit)
+        fy = display_factor(ctx.runner.variables[panel.y].unit, panel.unit)
+        ax.plot(fx * tr[panel.x], fy * tr[panel.y], label="nominal" if corners else None)
+        for offsets, e in corners if panel.corners else ():
+            ax.plot(fx * e[panel.x], fy * e[panel.y], ":", lw=1, label=_tag(offsets))
+        ax.set(xlabel=_label(panel.x, _unit_of(ctx, panel.x, panel.unit)),
+               ylabel=_label(panel.y, _unit_of(ctx, panel.y, panel.unit)),
+               title=panel.title or f"{panel.y} against {panel.x}")
+        ax.set_aspect("equal", adjustable="datalim")
+    else:
+        units = set()
+        vspec = ctx.spec.metrics.variability
+        for name in panel.signals:
+            f = display_factor(ctx.runner.variables[name].unit, panel.unit)
+            units.add(_unit_of(ctx, name, panel.unit))
+            line, = ax.plot(tr.time, f * tr[name], label=name if not corners else
+                            f"{name}, nominal")
+            if panel.band and vspec is not None:
+                vu, vl = variability(tr, Signal(name), ctx.problems.variations(vspec))
+                ax.fill_between(tr.time, f * (tr[name] + vl), f * (tr[name] + vu),
+                                color=line.get_color(), alpha=0.3,
+                                label=f"{name} + [V^l, V^u]")
+            for offsets, e in corners if panel.corners else ():
+                ax.plot(e.time, f * e[name], ":", lw=1, label=f"{name}, {_tag(offsets)}")
+        ax.set(xlabel="t [s]", ylabel=" / ".join(sorted(u for u in units if u)) or "",
+               title=panel.title or ", ".join(panel.signals))
+        ax.set_xlim(tr.time[0], tr.time[-1])
+    _format_axes(ax)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=7)
+
+
+def _tag(offsets):
+    return ", ".join(f"{p} {v:+.3g}" for p, v in offsets.items())
+
+
+def default_panels(ctx):
+    """Without [report] plots: the cost output and the metrics' sensitivities."""
+    from .spec import PlotPanel
+    panels = [PlotPanel(title="cost", signals=(ctx.problems.cost_outputs()[0],))]
+    sens_names = tuple(sens(v, p) for v, p in ctx.spec.metrics.sensitivities)
+    if sens_names:
+        panels.append(PlotPanel(title="sensitivities", signals=sens_names))
+    return panels
+
+
+def design_figure(ctx, stage, tr, corners=()):
+    """One design's figure: the [report] panels, two per row."""
+    plt = _plt()
+    panels = list(ctx.spec.report.plots) or default_panels(ctx)
+    rows = math.ceil(len(panels) / 2)
+    fig, axes = plt.subplots(rows, 2 if len(panels) > 1 else 1, figsize=(11, 3.4 * rows + 0.6),
+                             constrained_layout=True, squeeze=False)
+    title = ctx.spec.study.title or ctx.spec.study.name
+    fig.suptitle(f"{title}: {ctx.title(stage)} design")
+    for ax, panel in zip(axes.flat, panels):
+        _panel(ax, ctx, panel, tr, corners)
+    for ax in list(axes.flat)[len(panels):]:
+        ax.set_visible(False)
+    return fig
+
+
+def comparison_figure(ctx, trajs):
+    """The compare signals of every design stage, as differences to the first."""
+    plt = _plt()
+    names = list(ctx.spec.report.compare) or [ctx.problems.cost_outputs()[0]]
+    labels = list(trajs)
+    ref_label = labels[0]
+    ref = trajs[ref_label]
+    rows = math.ceil(len(names) / 2)
+    fig, axes = plt.subplots(rows, 2 if len(names) > 1 else 1, figsize=(11, 3.4 * rows + 0.6),
+                             constrained_layout=True, squeeze=False)
+    title = ctx.spec.study.title or ctx.spec.study.name
+    fig.suptitle(f"{title}: the designs against the {ref_label} design")
+    for ax, name in zip(axes.flat, names):
+        unit = ctx.runner.variables[name].unit or ""
+        ax.axhline(0.0, color="0.5", lw=0.8, label=f"{ref_label}")
+        for label in labels[1:]:
+            tr = trajs[label]
+            ax.plot(tr.time, tr[name] - ref[name], label=f"{label} - {ref_label}")
+        ax.set(title=f"{name}: difference to {ref_label}", xlabel="t [s]",
+               ylabel=_label(f"delta {name}", unit))
+        ax.set_xlim(ref.time[0], ref.time[-1])
+        _format_axes(ax)
+        ax.legend(fontsize=7)
+    for ax in list(axes.flat)[len(names):]:
+        ax.set_visible(False)
+    return fig
+
+
+def pareto_figure(entry, ctx):
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 5), constrained_layout=True)
+    pts = [p for p in entry["points"] if "error" not in p]
+    ref = entry["reference_cost"]
+    x = [100 * (p["cost"] / ref - 1) for p in pts]
+    y = [p["value"] for p in pts]
+    ax.plot(x, y, "o-", label="front (one point per cost margin)")
+    for p, xi, yi in zip(pts, x, y):
+        ax.annotate(f"{100 * p['margin']:g} %", (xi, yi), textcoords="offset points",
+                    xytext=(4, 4), fontsize=7)
+    for k, (name, m) in enumerate(entry["marks"].items()):
+        ax.plot(100 * (m["relative_cost"] - 1), m["value"], "s*^dv"[k % 5], ms=10,
+                label=ctx.title(name))
+    title = ctx.spec.study.title or ctx.spec.study.name
+    ax.set(xlabel=f"cost above {ctx.title(entry['reference'])} [%]",
+           ylabel=entry["objective"], title=f"{title}: Pareto front")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    return fig
+
+
+def plot_pareto(path, entry, ctx):
+    fig = pareto_figure(entry, ctx)
+    fig.savefig(path, dpi=100)
+    _plt().close(fig)
+    return path
+
+
+def plot_study(ctx):
+    """Every design's figure and the comparison; returns the files written."""
+    plt = _plt()
+    check_units(ctx)
+    files, trajs = [], {}
+    for stage in design_stages(ctx):
+        design = ctx.results[stage.name]["design"]
+        tr = ctx.plot_trajectory(design)
+        corners = ()
+        if stage.type == "topt":
+            corners = [(off, ctx.plot_trajectory(d)) for off, d in corner_designs(ctx, stage.name)]
+        else:
+            trajs[ctx.title(stage)] = tr
+        fig = design_figure(ctx, stage, tr, corners)
+        path = ctx.out / f"{stage.name}.png"
+        fig.savefig(path, dpi=100)
+        plt.close(fig)
+        files.append(path)
+    if len(trajs) > 1:
+        fig = comparison_figure(ctx, trajs)
+        path = ctx.out / "comparison.png"
+        fig.savefig(path, dpi=100)
+        plt.close(fig)
+        files.append(path)
+    return files

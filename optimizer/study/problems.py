@@ -1,0 +1,270 @@
+"""From a study file's declarations to the design problems of its stages.
+
+`StudyProblems(spec, runner)` knows the study's design variables, cost,
+screens and constraints and builds, per stage, the `DesignProblem` of the
+thesis's problem type (formulations.py).  It holds nothing a worker process
+could not rebuild: the Pareto stage builds its problems in the workers with
+the same class.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .. import formulations as F
+from ..errors import StudyFileError
+from ..objectives import (DesignFunction, FinalValue, Integral, Samples, Signal, Square,
+                          SquaredError, sens, variability)
+from . import hooks
+from .spec import DESIGN_STAGES
+
+
+def integrand_of(spec_integrand):
+    """The objectives.py integrand of a study file's integrand table."""
+    kind, names = spec_integrand.kind, spec_integrand.names
+    if kind == "squared_error":
+        return SquaredError(*names)
+    return Square(names[0]) if kind == "square" else Signal(names[0])
+
+
+class StudyProblems:
+    """The study's problems on one runner (an `FMURunner` of the study's FMU)."""
+
+    def __init__(self, spec, runner, *, mapper=None, on_simulation=None):
+        self.spec, self.runner = spec, runner
+        self.mapper, self.on_simulation = mapper, on_simulation
+        self._check_design()
+
+    # ---- what the study declares, resolved against the FMU ---------------------------------
+    def _check_design(self):
+        params = self.runner.parameters
+        name = self.runner.path.name
+        for n in list(self.spec.design) + list(self.spec.fixed):
+            if n not in params:
+                dv = ", ".join(self.runner.design_variables) or "none with min, max, nominal"
+                raise StudyFileError(f"{self.spec.path}: [design]/[fixed] name {n!r}, which is "
+                                     f"not a parameter of {name} (its design variables: {dv})")
+
+    @property
+    def design_names(self):
+        return list(self.spec.design)
+
+    def nominal(self):
+        """The nominal design: [design] start values, else the FMU's start values."""
+        out = {}
+        for n, d in self.spec.design.items():
+            if d.start is not None:
+                out[n] = d.start
+            elif self.runner.parameters[n].start is not None:
+                out[n] = float(self.runner.parameters[n].start)
+            else:
+                raise StudyFileError(f"{self.spec.path}: [design] {n}: the FMU gives no start "
+                                     f"value; give start = ...")
+        return out
+
+    def cost_name(self):
+        c = self.spec.cost
+        return c.output if c.kind == "final" else f"integral of {c.integrand.describe()}"
+
+    def cost_response(self):
+        """case -> the cost response in that case."""
+        c = self.spec.cost
+        if c.kind == "final":
+            return F.final_value_of(c.output)
+        integrand = integrand_of(c.integrand)
+        return lambda case="nominal": Integral(integrand, case=case)
+
+    def cost_outputs(self):
+        c = self.spec.cost
+        return [c.output] if c.kind == "final" else integrand_of(c.integrand).outputs([])
+
+    def cost_value(self, traj):
+        if self.spec.cost.kind == "final":
+            return float(traj[self.spec.cost.output][-1])
+        return float(self.cost_response()().value(traj, {})[0])
+
+    def variations(self, vspec):
+        """{parameter: (lower, upper)} in absolute units."""
+        out = {}
+        for p, (lo, hi) in vspec.variations.items():
+            if p not in self.runner.parameters:
+                raise StudyFileError(f"{self.spec.path}: variability: {p!r} is not a parameter "
+                                     f"of {self.runner.path.name}")
+            scale = 1.0
+            if vspec.relative:
+                nominal = self.runner.parameters[p].nominal
+                if nominal is None:
+                    raise StudyFileError(f"{self.spec.path}: variability: {p!r} has no nominal "
+                                         f"in {self.runner.path.name}; give relative = false "
+                                         f"and absolute variations")
+                scale = abs(float(nominal))
+            out[p] = (lo * scale, hi * scale)
+        return out
+
+    def settings(self, stage=None):
+        """Simulation settings of a stage (the [simulation] table, then the
+        stage's own overrides): relative_tolerance, output_interval, stop_time."""
+        sim = self.spec.simulation
+        rtol, interval = sim.relative_tolerance, sim.output_interval
+        if stage is not None:
+            rtol = stage.simulation.get("relative_tolerance", rtol)
+            interval = stage.simulation.get("output_interval", interval)
+        if isinstance(rtol, dict):
+            rtol = rtol.get("me" if self.runner.path_choice == "me" else "cs")
+        return {"relative_tolerance": rtol, "output_interval": interval,
+                "stop_time": sim.stop_time}
+
+    def _problem_settings(self, stage, base, names):
+        """Keyword arguments of the DesignProblem of `stage`: the simulation
+        settings, the parameters held (the other design variables at `base`,
+        and [fixed]), the gradient options."""
+        fixed = {n: v for n, v in base.items() if n not in names}
+        fixed.update(self.spec.fixed)
+        return dict(self.settings(stage), fixed=fixed,
+                    gradients=self.spec.stage_option(stage, "gradients"),
+                    fd_step=self.spec.stage_option(stage, "fd_step"),
+                    mapper=self.mapper if self.spec.parallel.finite_differences else None,
+                    on_simulation=self.on_simulation)
+
+    def _variables(self, names):
+        bounds, log, refs = {}, [], {}
+        for n in names:
+            d = self.spec.design[n]
+            bounds[n] = (d.lower, d.upper)
+            refs[n] = (d.ref0, d.ref)
+            if d.log:
+                log.append(n)
+        return dict(bounds=bounds, log=log, refs=refs)
+
+    def stage_design(self, stage):
+        return list(stage.design or self.spec.design)
+
+    def _applies(self, entry, stage):
+        return (stage.name in entry.stages) if entry.stages is not None \
+            else stage.type in DESIGN_STAGES
+
+    def _finish(self, problem, stage, base):
+        """The study's screens and global constraints that apply to `stage`."""
+        spec = self.spec
+        for s in spec.screens:
+            if self._applies(s, stage):
+                fn = hooks.resolve(s.function, spec.folder, f"{spec.path}: [[screen]] {s.name!r}")
+                problem.add_screen(s.name, _Screen(fn, base, s.options))
+        for c in spec.constraints:
+            if not self._applies(c, stage):
+                continue
+            bounds = [b for b in (c.lower, c.upper) if b is not None]
+            ref = c.ref or max(abs(b) for b in bounds) or 1.0
+            if c.kind == "function":
+                where = f"{spec.path}: [[constraint]] {c.name!r}"
+                fn = hooks.resolve(c.function, spec.folder, where)
+                grad = hooks.resolve(c.gradient, spec.folder, where) if c.gradient else None
+                response = DesignFunction(fn, grad, base=base, options=c.options, label=c.name)
+                problem.add_constraint(c.name, response, lower=c.lower, upper=c.upper, ref=ref)
+            elif c.kind == "final":
+                problem.add_constraint(c.name, FinalValue(c.output), lower=c.lower,
+                                       upper=c.upper, ref=ref)
+            elif c.kind == "samples":
+                problem.add_constraint(c.name, Samples(c.output), lower=c.lower, upper=c.upper,
+                                       ref=ref)
+            else:   # peak: |output(t_k)| <= upper
+                problem.add_constraint(c.name, Samples(c.output), lower=-c.upper, upper=c.upper,
+                                       ref=ref)
+        return problem
+
+    # ---- the problems --------------------------------------------------------------------
+    def popt(self, stage, base):
+        names = self.stage_design(stage)
+        p = F.tracking_problem(self.runner, names, cost=self.cost_name(), name=stage.name,
+                               cost_response=self.cost_response(), **self._variables(names),
+                               **self._problem_settings(stage, base, names))
+        return self._finish(p, stage, base)
+
+    def signals(self, stage):
+        return list(stage.signals or self.spec.metrics.sensitivities)
+
+    def variability_spec(self, stage):
+        return stage.variability or self.spec.metrics.variability
+
+    def sopt(self, stage, base, cost_limit, beta_ref):
+        names = self.stage_design(stage)
+        p = F.sensitivity_problem(self.runner, names, self.signals(stage),
+                                  cost=self.cost_name(), cost_limit=cost_limit,
+                                  beta_ref=beta_ref, name=stage.name,
+                                  cost_response=self.cost_response(), **self._variables(names),
+                                  **self._problem_settings(stage, base, names))
+        return self._finish(p, stage, base)
+
+    def vopt(self, stage, base, cost_limit, beta_ref):
+        names = self.stage_design(stage)
+        v = self.variability_spec(stage)
+        p = F.variability_problem(self.runner, names, integrand_of(v.integrand),
+                                  self.variations(v), cost=self.cost_name(),
+                                  cost_limit=cost_limit, beta_ref=beta_ref, name=stage.name,
+                                  bound=stage.bound, cost_response=self.cost_response(),
+                                  **self._variables(names),
+                                  **self._problem_settings(stage, base, names))
+        return self._finish(p, stage, base)
+
+    def topt(self, stage, nominal, nominal_cost, points=(), cost_limit=None):
+        """The tolerance box around `nominal` (a full design)."""
+        toleranced = list(stage.toleranced)
+        n = len(toleranced)
+        settings = self._problem_settings(stage, nominal, [])
+        settings.pop("fixed")
+        return F.tolerance_problem(
+            self.runner, nominal, toleranced, cost=self.cost_name(), nominal_cost=nominal_cost,
+            change=stage.change, spans=dict(stage.spans), corners=stage.corners and n > 1,
+            points=list(points), objective=stage.objective, cost_limit=cost_limit,
+            cost_response=self.cost_response(), name=stage.name, fixed=dict(self.spec.fixed),
+            **settings)
+
+    def band_start(self, stage, nominal):
+        """The small box T-opt starts from: start_band, else 1e-4 of each value."""
+        start = {}
+        for t in stage.toleranced:
+            s = stage.start_band.get(t, 1e-4 * (abs(nominal[t]) or 1.0))
+            start[f"lower_{t}"], start[f"upper_{t}"] = -s, s
+        return start
+
+    # ---- what every design is reported with ------------------------------------------------
+    def metric_outputs(self):
+        m = self.spec.metrics
+        outs = list(self.cost_outputs())
+        outs += [sens(v, p) for v, p in m.sensitivities]
+        if m.variability is not None:
+            outs += integrand_of(m.variability.integrand).outputs(list(m.variability.variations))
+        outs += list(m.peaks)
+        return list(dict.fromkeys(outs))
+
+    def metrics(self, traj, design):
+        """The figures of one design's trajectory: cost, sensitivities, variability,
+        peaks, reported functions."""
+        spec = self.spec.metrics
+        out = {"J": self.cost_value(traj)}
+        if spec.sensitivities:
+            peaks = {sens(v, p): float(np.max(np.abs(traj[sens(v, p)])))
+                     for v, p in spec.sensitivities}
+            out["max_sensitivity"] = max(peaks.values())
+            out["peak_sensitivities"] = peaks
+        if spec.variability is not None:
+            vu, _ = variability(traj, integrand_of(spec.variability.integrand),
+                                self.variations(spec.variability))
+            out["max_variability"] = float(np.max(vu))
+        for n in spec.peaks:
+            out[f"max_abs_{n}"] = float(np.max(np.abs(traj[n])))
+        for f in spec.functions:
+            fn = hooks.resolve(f.function, self.spec.folder,
+                               f"{self.spec.path}: [metrics] function {f.name!r}")
+            value = fn(dict(design), **f.options)
+            out[f.name] = value.tolist() if isinstance(value, np.ndarray) else value
+        return out
+
+
+class _Screen:
+    """A screen function applied to the full design (base updated with x)."""
+
+    def __init__(self, function, base, options):
+        self.function, self.base, self.options = function, dict(base), dict(options)
+
+    def __call__(self, x):
+        return self.function({**self.base, **x}, **self.options)

@@ -1,0 +1,188 @@
+"""What a study writes besides results.json: trajectory CSVs, the tables
+(printed and in tables.txt, and as `table` rows in results.json), the
+Pareto CSV.
+"""
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+
+from ..objectives import variability
+from .problems import integrand_of
+from .stages import at_fractions, corner_fractions
+
+
+def design_stages(ctx):
+    """The stages whose entry is one design to show: popt, vopt, sopt, topt."""
+    return [s for s in ctx.spec.stages if s.type in ("popt", "vopt", "sopt", "topt")
+            and s.name in ctx.results]
+
+
+def corner_designs(ctx, name):
+    """The corners of a topt stage's box: [(offsets, design)]."""
+    entry = ctx.results[name]
+    tol = entry["tolerances"]
+    d = entry["design"]
+    out = []
+    for design in at_fractions(d, tol, corner_fractions(len(tol))):
+        out.append(({p: float(design[p] - d[p]) for p in tol}, design))
+    return out
+
+
+def corner_tag(offsets):
+    return ",".join(f"{p}{v:+.6g}" for p, v in offsets.items())
+
+
+def _csv_header(names):
+    return ",".join(f'"{h}"' if "," in h else h for h in names)
+
+
+def write_trajectories(ctx):
+    """trajectories_<stage>.csv per design stage: every recorded output, the
+    variability band of the metrics' integrand, and for a topt stage the
+    corners of its box."""
+    files = []
+    vspec = ctx.spec.metrics.variability
+    shown = list(dict.fromkeys([ctx.problems.cost_outputs()[0]] + [
+        n for panel in ctx.spec.report.plots for n in panel.signals]))
+    for stage in design_stages(ctx):
+        tr = ctx.trajectory(ctx.results[stage.name]["design"])
+        names = [n for n in ctx.inspect_outputs if n in tr]
+        cols, header = [tr.time] + [tr[n] for n in names], ["time"] + names
+        if vspec is not None:
+            integrand = integrand_of(vspec.integrand)
+            vu, vl = variability(tr, integrand, ctx.problems.variations(vspec))
+            cols += [vu, vl]
+            header += [f"V^u[{integrand.describe()}]", f"V^l[{integrand.describe()}]"]
+        if stage.type == "topt":
+            for offsets, design in corner_designs(ctx, stage.name):
+                e = ctx.trajectory(design)
+                for n in shown:
+                    cols.append(e[n])
+                    header.append(f"{n}[{corner_tag(offsets)}]")
+        path = ctx.out / f"trajectories_{stage.name}.csv"
+        np.savetxt(path, np.column_stack(cols), delimiter=",", comments="", fmt="%.12g",
+                   header=_csv_header(header))
+        files.append(path)
+    return files
+
+
+def table_rows(ctx):
+    """A `table` row per entry: the design and its figures (design stages), the
+    bands (topt)."""
+    rows = {}
+    names = list(ctx.spec.design)
+    for stage in ctx.spec.stages:
+        e = ctx.results.get(stage.name)
+        if e is None:
+            continue
+        if stage.type in ("popt", "vopt", "sopt"):
+            row = {n: e["design"][n] for n in names}
+            row["cost"] = e["cost"]
+            for k in ("max_sensitivity", "max_variability"):
+                if k in e:
+                    row[k] = e[k]
+            rows[stage.name] = row
+        elif stage.type == "topt":
+            def bands(tol):
+                return {p: {"lower": lo, "upper": hi, "band": hi - lo}
+                        for p, (lo, hi) in tol.items()}
+            row = {}
+            if "current" in e:
+                row["current"] = bands(e["current"]["tolerances"])
+            for other in stage.compare:
+                row[ctx.title(other)] = bands(e[f"{other}_tolerances"])
+            row[ctx.title(stage)] = bands(e["tolerances"])
+            rows[stage.name] = row
+    return rows
+
+
+def format_tables(ctx):
+    """The designs table and one tolerances table per topt stage, as text."""
+    spec = ctx.spec
+    names = list(spec.design)
+    stages = [s for s in spec.stages if s.type in ("popt", "vopt", "sopt")
+              and s.name in ctx.results]
+    lines = []
+    if stages:
+        first = ctx.results[stages[0].name]["cost"]
+        has_s = any("max_sensitivity" in ctx.results[s.name] for s in stages)
+        has_v = any("max_variability" in ctx.results[s.name] for s in stages)
+        width = max(10, max(len(ctx.title(s)) for s in stages) + 1)
+        head = f"{'':{width}s}" + "".join(f"{n:>12s}" for n in names) + f"{'cost':>14s}" \
+            f"{'/ ' + ctx.title(stages[0]):>12s}"
+        head += f"{'max|S|':>12s}" if has_s else ""
+        head += f"{'max V^u':>12s}" if has_v else ""
+        head += f"{'sims':>7s}{'wall s':>8s}"
+        lines += [spec.report.designs_title, head]
+        for s in stages:
+            e = ctx.results[s.name]
+            row = f"{ctx.title(s):{width}s}" + "".join(f"{e['design'][n]:12.6g}" for n in names)
+            row += f"{e['cost']:14.6e}{e['cost'] / first:12.4f}"
+            row += f"{e.get('max_sensitivity', float('nan')):12.5g}" if has_s else ""
+            row += f"{e.get('max_variability', float('nan')):12.4e}" if has_v else ""
+            row += f"{e['simulations']:7d}{e['wall_s']:8.1f}"
+            if not e.get("success", True):
+                row += "  (did not converge)"
+            lines.append(row)
+    for s in spec.stages:
+        if s.type != "topt" or s.name not in ctx.results:
+            continue
+        e = ctx.results[s.name]
+        smp = e["sampling"]
+        lines += ["", f"{spec.report.tolerances_title} (around {ctx.title(e['around'])}; cost "
+                      f"within {100 * smp['bound']:g} % of nominal in the box)",
+                  f"{'':14s}{'variable':>10s}{'lower':>14s}{'upper':>14s}{'band':>14s}"]
+        groups = []
+        if "current" in e:
+            groups.append(("current", e["current"]["tolerances"]))
+        groups += [(ctx.title(o), e[f"{o}_tolerances"]) for o in s.compare]
+        groups.append((ctx.title(s), e["tolerances"]))
+        for label, tol in groups:
+            for p, (lo, hi) in tol.items():
+                lines.append(f"{label:14s}{p:>10s}{lo:+14.6e}{hi:+14.6e}{hi - lo:14.6e}")
+        for o in s.compare:
+            ratio = sum(e["bands"].values()) / sum(e[f"{o}_bands"].values())
+            lines.append(f"band ratio {ctx.title(s)} / {ctx.title(o)}: {ratio:.3f}")
+        lines.append(f"sampling: {smp['samples']} samples ({smp['method']}), largest relative "
+                     f"cost change {smp['largest_relative_cost_change']:.6g} (bound "
+                     f"{smp['bound']:g}{', slack ' + format(smp['slack'], 'g') if smp['slack'] else ''}"
+                     f"): {'within' if smp['within_bound'] else 'NOT within'} the bound"
+                     + (f"; the current box changes the cost by at most "
+                        f"{e['current']['largest_relative_cost_change_at_corners']:.3g}"
+                        if "current" in e else ""))
+    for s in spec.stages:
+        if s.type == "pareto" and s.name in ctx.results:
+            e = ctx.results[s.name]
+            lines += ["", f"Pareto front ({s.name}): cost against {e['objective']}",
+                      f"{'margin':>8s}{'cost':>14s}{'/ ' + ctx.title(e['reference']):>12s}"
+                      f"{e['objective']:>18s}{'iterations':>11s}{'sims':>7s}"]
+            for p in e["points"]:
+                if "error" in p:
+                    lines.append(f"{100 * p['margin']:7.2f}%  failed: {p['error']}")
+                    continue
+                lines.append(f"{100 * p['margin']:7.2f}%{p['cost']:14.6e}"
+                             f"{p['cost'] / e['reference_cost']:12.4f}{p['value']:18.6g}"
+                             f"{p['iterations']:11d}{p['simulations']:7d}"
+                             + ("" if p["success"] else "  (did not converge)"))
+    return "\n".join(lines)
+
+
+def write_pareto_csv(path, entry, spec):
+    """One row per margin: the cost, the second objective, the design."""
+    names = list(spec.design)
+    header = ["margin", "cost_limit", "cost", "relative_cost", entry["objective"], "success",
+              "iterations", "simulations"] + names
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(header)
+        for p in entry["points"]:
+            if "error" in p:
+                w.writerow([p["margin"], p["cost_limit"], "", "", "", False, 0, 0]
+                           + [""] * len(names))
+                continue
+            w.writerow([p["margin"], p["cost_limit"], p["cost"],
+                        p["cost"] / entry["reference_cost"], p["value"], p["success"],
+                        p["iterations"], p["simulations"]]
+                       + [p["design"].get(n, "") for n in names])

@@ -1,0 +1,872 @@
+"""The study file: a whole co-design study declared in TOML.
+
+    spec = load_study("studies/double_slider.toml", overrides=["stage.topt.samples=8"])
+
+Every key of the format is declared once below, with its type, default and
+a one-line description (`describe_format()` prints them; the user guide's
+reference is checked against them).  An unknown key, a value of the wrong
+type or a reference to an undeclared stage or variable is one
+`StudyFileError` that names the file, the table and the key.
+
+The parsed study is a tree of frozen dataclasses (`StudySpec`); nothing in
+it is changed after loading (overrides are applied to the TOML text's
+table first).  Paths in the file are relative to the file's folder.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ..errors import StudyFileError
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:                                  # pragma: no cover - Python 3.10
+    import tomli as tomllib
+
+REQUIRED = object()
+PATHS = ("auto", "me", "cs-dopri", "cs-rosenbrock", "cs")
+METHODS = ("SLSQP", "trust-constr")
+STAGE_TYPES = ("popt", "vopt", "sopt", "topt", "sampling", "pareto")
+# stages that optimise the design itself (global constraints apply to them)
+DESIGN_STAGES = ("popt", "vopt", "sopt", "pareto")
+STAGE_TITLES = {"popt": "P-opt", "vopt": "V-opt", "sopt": "S-opt", "topt": "T-opt",
+                "sampling": "sampling", "pareto": "Pareto front"}
+
+
+class _Bad(Exception):
+    """A value that does not fit its key (converted to StudyFileError)."""
+
+
+# ---- value kinds: (description for messages and docs, converter) -------------------------
+
+def _type_name(v):
+    return {bool: "boolean", int: "integer", float: "number", str: "string", list: "array",
+            dict: "table"}.get(type(v), type(v).__name__)
+
+
+def _string(v):
+    if not isinstance(v, str):
+        raise _Bad(f"must be a string, got {v!r} ({_type_name(v)})")
+    return v
+
+
+def _boolean(v):
+    if not isinstance(v, bool):
+        raise _Bad(f"must be true or false, got {v!r} ({_type_name(v)})")
+    return v
+
+
+def _number(v):
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise _Bad(f"must be a number, got {v!r} ({_type_name(v)})")
+    v = float(v)
+    if not math.isfinite(v):
+        raise _Bad(f"must be a finite number, got {v!r}")
+    return v
+
+
+def _positive(v):
+    v = _number(v)
+    if v <= 0:
+        raise _Bad(f"must be positive, got {v:g}")
+    return v
+
+
+def _nonnegative(v):
+    v = _number(v)
+    if v < 0:
+        raise _Bad(f"must be zero or positive, got {v:g}")
+    return v
+
+
+def _integer(v):
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise _Bad(f"must be an integer, got {v!r} ({_type_name(v)})")
+    return v
+
+
+def _positive_integer(v):
+    v = _integer(v)
+    if v < 1:
+        raise _Bad(f"must be at least 1, got {v}")
+    return v
+
+
+def _list_of(convert, what):
+    def conv(v):
+        if not isinstance(v, list):
+            raise _Bad(f"must be an array of {what}, got {v!r} ({_type_name(v)})")
+        out = []
+        for k, item in enumerate(v):
+            try:
+                out.append(convert(item))
+            except _Bad as exc:
+                raise _Bad(f"item {k + 1} {exc}") from None
+        return tuple(out)
+    return conv
+
+
+def _pair(v):
+    if not (isinstance(v, list) and len(v) == 2 and all(isinstance(s, str) for s in v)):
+        raise _Bad(f"must be a pair [\"output\", \"parameter\"], got {v!r}")
+    return tuple(v)
+
+
+def _table(v):
+    if not isinstance(v, dict):
+        raise _Bad(f"must be a table, got {v!r} ({_type_name(v)})")
+    return v
+
+
+def _table_of(convert, what):
+    def conv(v):
+        v = _table(v)
+        out = {}
+        for k, item in v.items():
+            try:
+                out[k] = convert(item)
+            except _Bad as exc:
+                raise _Bad(f"entry {k!r} {exc}") from None
+        return out
+    return conv
+
+
+def _one_of(*allowed):
+    def conv(v):
+        v = _string(v)
+        if v not in allowed:
+            raise _Bad(f"must be one of {', '.join(repr(a) for a in allowed)}, got {v!r}")
+        return v
+    conv.allowed = allowed
+    return conv
+
+
+def _sensitivities(v):
+    if isinstance(v, str):
+        if v in ("all", "none"):
+            return v
+        raise _Bad(f"must be \"all\", \"none\" or an array of design variable names, got {v!r}")
+    return ",".join(_list_of(_string, "names")(v))
+
+
+def _tolerance(v):
+    """A relative tolerance: a number, or a table by path kind (me, cs)."""
+    if isinstance(v, dict):
+        unknown = [k for k in v if k not in ("me", "cs")]
+        if unknown:
+            raise _Bad(f"table keys must be 'me' (Model Exchange) and 'cs' (Co-Simulation), "
+                       f"got {', '.join(unknown)}")
+        out = {k: _tolerance(x) for k, x in v.items()}
+        return out
+    v = _positive(v)
+    if v >= 1:
+        raise _Bad(f"must be below 1 (a relative tolerance), got {v:g}")
+    return v
+
+
+def _offsets(v):
+    """A variation or tolerance: a number d (meaning [-d, +d]) or [lower, upper]."""
+    if isinstance(v, list):
+        lo, hi = _list_of(_number, "numbers")(v) if len(v) == 2 else (None, None)
+        if lo is None:
+            raise _Bad(f"must be a number or a pair [lower, upper], got {v!r}")
+        if not lo <= 0 <= hi:
+            raise _Bad(f"must satisfy lower <= 0 <= upper, got [{lo:g}, {hi:g}]")
+        return (lo, hi)
+    d = _nonnegative(v)
+    return (-d, d)
+
+
+def _integrand(v):
+    v = _table(v)
+    kinds = [k for k in ("output", "square", "squared_error") if k in v]
+    unknown = [k for k in v if k not in ("output", "square", "squared_error")]
+    if unknown or len(kinds) != 1:
+        raise _Bad("must be a table with exactly one of output = \"y\" (the integrand y), "
+                   "square = \"y\" (y^2) or squared_error = [\"a\", \"b\"] ((a - b)^2), "
+                   f"got {v!r}")
+    kind = kinds[0]
+    if kind == "squared_error":
+        a, b = _pair(v[kind])
+        return Integrand(kind, (a, b))
+    return Integrand(kind, (_string(v[kind]),))
+
+
+def key(convert, default=REQUIRED, doc=""):
+    """A declared key of a table: its converter, default and description."""
+    if isinstance(default, (dict, list)):
+        return field(default_factory=lambda d=default: type(d)(d),
+                     metadata={"convert": convert, "doc": doc, "required": False})
+    return field(default=None if default is REQUIRED else default,
+                 metadata={"convert": convert, "doc": doc, "required": default is REQUIRED})
+
+
+KIND_NAMES = {_string: "string", _boolean: "boolean", _number: "number", _positive: "number > 0",
+              _nonnegative: "number >= 0", _integer: "integer",
+              _positive_integer: "integer >= 1", _table: "table", _pair: "[output, parameter]",
+              _sensitivities: "\"all\", \"none\" or array of names",
+              _tolerance: "number, or table {me, cs}", _offsets: "number or [lower, upper]",
+              _integrand: "integrand table"}
+
+
+def kind_name(convert):
+    if convert in KIND_NAMES:
+        return KIND_NAMES[convert]
+    if hasattr(convert, "allowed"):
+        return " | ".join(f'"{a}"' for a in convert.allowed)
+    return getattr(convert, "kind", "value")
+
+
+def _named(convert, name):
+    convert.kind = name
+    return convert
+
+
+# ---- the tables ---------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Integrand:
+    """The integrand of a cost integral or of a variability: y, y^2 or (a - b)^2."""
+    kind: str                 # "output" | "square" | "squared_error"
+    names: tuple
+
+    def describe(self):
+        if self.kind == "squared_error":
+            return f"({self.names[0]} - {self.names[1]})^2"
+        return f"{self.names[0]}^2" if self.kind == "square" else self.names[0]
+
+
+@dataclass(frozen=True)
+class StudyInfo:
+    name: str = key(_string, "", "short name (default: the file's name)")
+    title: str = key(_string, "", "a line printed with the results and on the plots")
+    description: str = key(_string, "", "what the study shows (free text)")
+
+
+@dataclass(frozen=True)
+class ModelSpec:
+    fmu: str = key(_string, None, "an existing .fmu (any FMI 2.0 FMU), relative to the study "
+                   "file; or give `file`")
+    file: str = key(_string, None, "a model file (.py defining VARIANTS) or a shipped model "
+                    "name, relative to the study file; the FMU is generated into "
+                    "OUTPUT_DIR/fmu")
+    variant: str = key(_string, None, "the model file's variant (default: its first)")
+    sensitivities: str = key(_sensitivities, "all", "sensitivities to generate: \"all\", "
+                             "\"none\" or an array of design variables")
+    nominals: str = key(_one_of("declared", "probe"), None, "state nominals of the generated "
+                        "FMU (default: the model's choice)")
+
+
+@dataclass(frozen=True)
+class SimulationSpec:
+    path: str = key(_one_of(*PATHS), "auto", "how the FMU is simulated: auto (the FMU's "
+                    "embedded solvers, then Model Exchange), me (fmpy's CVode), cs-dopri, "
+                    "cs-rosenbrock, cs (the FMU's own Co-Simulation, any FMU)")
+    relative_tolerance: object = key(_tolerance, None, "relative tolerance: a number, or "
+                                     "{me = ..., cs = ...} by path (default: the FMU's)")
+    output_interval: float = key(_positive, None, "output interval in s (default: stop "
+                                 "time / 500)")
+    stop_time: float = key(_positive, None, "stop time in s (default: the FMU's "
+                           "DefaultExperiment)")
+
+
+@dataclass(frozen=True)
+class DesignVarSpec:
+    lower: float = key(_number, None, "lower bound (default: the FMU's min)")
+    upper: float = key(_number, None, "upper bound (default: the FMU's max)")
+    start: float = key(_number, None, "value of the nominal design (default: the FMU's start)")
+    log: bool = key(_boolean, False, "optimise log(x) (positive quantities spanning decades, "
+                    "such as gains)")
+    ref0: float = key(_number, None, "scaling: the value that maps to 0 (default: lower)")
+    ref: float = key(_number, None, "scaling: the value that maps to 1 (default: upper)")
+
+
+@dataclass(frozen=True)
+class CostSpec:
+    kind: str = key(_one_of("final", "integral"), "final", "final: the value of `output` at "
+                    "the stop time (a cost integral the FMU integrates, such as J); integral: "
+                    "the trapezoidal integral of `integrand` over the output grid")
+    output: str = key(_string, "J", "the output whose final value is the cost (kind = final)")
+    integrand: Integrand = key(_integrand, None, "kind = integral: {output = \"y\"}, "
+                               "{square = \"y\"} or {squared_error = [\"a\", \"b\"]}")
+
+
+@dataclass(frozen=True)
+class VariabilitySpec:
+    integrand: Integrand = key(_integrand, REQUIRED, "the varied signal: {output = \"y\"}, "
+                               "{square = \"y\"} or {squared_error = [\"a\", \"b\"]}")
+    variations: dict = key(_table_of(_offsets, "offsets"), REQUIRED, "{parameter = d} "
+                           "(meaning [-d, +d]) or {parameter = [lower, upper]}")
+    relative: bool = key(_boolean, True, "variations are fractions of the FMU's nominal of "
+                         "each parameter (false: absolute values)")
+
+
+@dataclass(frozen=True)
+class FunctionSpec:
+    name: str = key(_string, REQUIRED, "the key it is reported under")
+    function: str = key(_string, REQUIRED, "\"file.py:name\" (relative to the study file) or "
+                        "\"module:name\": called with the design (a dict) and `options`")
+    options: dict = key(_table, {}, "keyword arguments of the function")
+
+
+@dataclass(frozen=True)
+class MetricsSpec:
+    sensitivities: tuple = key(_list_of(_pair, "pairs"), (), "[[output, parameter], ...]: "
+                               "reported as max_sensitivity (the largest |d(output)/d(p)| over "
+                               "time) and peak_sensitivities; default signals of sopt stages")
+    variability: VariabilitySpec = key(_table, None, "the variability V^u of an integrand: "
+                                       "reported as max_variability; default of vopt stages")
+    peaks: tuple = key(_list_of(_string, "names"), (), "outputs reported as max_abs_<name>")
+    functions: tuple = key(_list_of(_table, "tables"), (), "[{name, function, options}]: "
+                           "functions of the design reported under their name")
+
+
+@dataclass(frozen=True)
+class ScreenSpec:
+    name: str = key(_string, REQUIRED, "a label for reports")
+    function: str = key(_string, REQUIRED, "\"file.py:name\" or \"module:name\": called with "
+                        "the design (a dict) and `options`; returns None to accept, else the "
+                        "reason (a string): the design is then a bad point, never simulated")
+    options: dict = key(_table, {}, "keyword arguments of the function")
+    stages: tuple = key(_list_of(_string, "stage names"), None, "stages it applies to (default: "
+                        "every popt, vopt, sopt and pareto stage)")
+
+
+@dataclass(frozen=True)
+class ConstraintSpec:
+    name: str = key(_string, REQUIRED, "a label for reports and results.json")
+    kind: str = key(_one_of("final", "samples", "peak", "function"), REQUIRED,
+                    "final: an output at the stop time; samples: an output at every output "
+                    "time; peak: |output| at every output time (upper only); function: a "
+                    "function of the design alone (no simulation)")
+    output: str = key(_string, None, "the output (kinds final, samples, peak)")
+    function: str = key(_string, None, "kind = function: \"file.py:name\" or \"module:name\", "
+                        "called with the design (a dict) and `options`; returns a number or "
+                        "an array")
+    gradient: str = key(_string, None, "kind = function: its exact gradient, called the same "
+                        "way, returns {variable: derivative} (or a list of them); default: "
+                        "central differences")
+    options: dict = key(_table, {}, "keyword arguments of the functions")
+    lower: float = key(_number, None, "lower bound")
+    upper: float = key(_number, None, "upper bound")
+    ref: float = key(_positive, None, "scale of the constraint (default: the largest bound's "
+                     "size, or 1)")
+    stages: tuple = key(_list_of(_string, "stage names"), None, "stages it applies to (default: "
+                        "every popt, vopt, sopt and pareto stage)")
+
+
+@dataclass(frozen=True)
+class OptimizerSpec:
+    method: str = key(_one_of(*METHODS), "SLSQP", "scipy solver")
+    maxiter: int = key(_positive_integer, 300, "iterations per solve")
+    tol: float = key(_positive, 1e-14, "SLSQP ftol / trust-constr gtol and xtol, on the scaled "
+                     "problem")
+    gradients: str = key(_one_of("auto", "exact", "fd"), "auto", "exact: the FMU's d(v)/d(p) "
+                         "outputs; fd: central finite differences of simulations; auto: exact "
+                         "where the FMU has the outputs")
+    fd_step: float = key(_positive, 1e-4, "finite-difference step, as a fraction of each design "
+                         "variable's scale (its bound range, or a decade for log-scaled ones)")
+
+
+@dataclass(frozen=True)
+class ParallelSpec:
+    workers: int = key(_positive_integer, None, "processes of the local pool (default: the "
+                       "cores; 1: serial)")
+    scheduler: str = key(_string, None, "a Dask scheduler address (tcp://host:port) instead "
+                         "of the local pool")
+    finite_differences: bool = key(_boolean, False, "run the simulations of finite-difference "
+                                   "gradients through the pool too (worth it when one "
+                                   "simulation takes more than a few ms)")
+
+
+@dataclass(frozen=True)
+class SamplingSpec:
+    samples: int = key(_positive_integer, 32, "number of samples (corners included)")
+    method: str = key(_one_of("grid", "halton"), None, "grid: evenly spaced (one toleranced "
+                      "variable) or a full grid; halton: the corners, the face centres, then "
+                      "scrambled Halton points (default: grid for one variable, else halton)")
+    seed: int = key(_integer, 6, "seed of the Halton sequence")
+    outputs: tuple = key(_list_of(_string, "names"), (), "outputs recorded besides the cost")
+
+
+@dataclass(frozen=True)
+class PlotPanel:
+    title: str = key(_string, "", "panel title")
+    signals: tuple = key(_list_of(_string, "names"), (), "outputs drawn against time")
+    x: str = key(_string, None, "for a path plot: the output on the x axis (with `y`)")
+    y: str = key(_string, None, "for a path plot: the output on the y axis")
+    unit: str = key(_string, None, "display unit (e.g. deg, mrad, mm, kN; default: the "
+                    "FMU's unit)")
+    band: bool = key(_boolean, False, "draw each signal with its variability band (needs "
+                     "[metrics.variability])")
+    corners: bool = key(_boolean, True, "on a T-opt figure, also draw the corners of the box")
+
+
+@dataclass(frozen=True)
+class ReportSpec:
+    designs_title: str = key(_string, "optimal designs", "title of the designs table")
+    tolerances_title: str = key(_string, "tolerances", "title of the tolerances table")
+    outputs: tuple = key(_list_of(_string, "names"), (), "extra outputs written to the "
+                         "trajectory CSVs")
+    compare: tuple = key(_list_of(_string, "names"), (), "signals of the comparison figure, "
+                         "drawn as differences to the first design stage")
+    plots: tuple = key(_list_of(_table, "tables"), (), "panels of each design's figure: "
+                       "[{title, signals, unit, band, corners}] or [{title, x, y}]")
+    plot_interval: float = key(_positive, None, "output interval of the figures' simulations "
+                               "(default: the study's; finer to draw fast modes)")
+
+
+@dataclass(frozen=True)
+class StageSpec:
+    """One stage of the chain; which keys it takes depends on its type."""
+    name: str = key(_string, REQUIRED, "unique name: the stage's key in results.json")
+    type: str = key(_one_of(*STAGE_TYPES), REQUIRED, "popt, vopt, sopt, topt, sampling or "
+                    "pareto")
+    title: str = key(_string, None, "label in tables and plots (default: P-opt, V-opt, ...)")
+    design: tuple = key(_list_of(_string, "names"), None, "design variables optimised (default: "
+                        "all of [design]); the others stay at the start design")
+    start: str = key(_string, None, "\"nominal\" or an earlier stage whose design is the "
+                     "start (default: nominal for popt, `reference` for vopt, sopt, pareto)")
+    method: str = key(_one_of(*METHODS), None, "overrides [optimizer] method")
+    maxiter: int = key(_positive_integer, None, "overrides [optimizer] maxiter")
+    tol: float = key(_positive, None, "overrides [optimizer] tol")
+    gradients: str = key(_one_of("auto", "exact", "fd"), None, "overrides [optimizer] gradients")
+    fd_step: float = key(_positive, None, "overrides [optimizer] fd_step")
+    simulation: dict = key(_table, {}, "overrides of [simulation] for this stage "
+                           "(relative_tolerance, output_interval)")
+    # vopt, sopt, pareto: the cost bound
+    reference: str = key(_string, None, "vopt, sopt, pareto: the stage whose cost bounds this "
+                         "one: cost <= (1 + margin) cost(reference)")
+    margin: float = key(_nonnegative, 0.05, "vopt, sopt: the cost margin")
+    # sopt, pareto (sensitivity)
+    signals: tuple = key(_list_of(_pair, "pairs"), None, "sopt: [[output, parameter], ...] whose "
+                         "largest |d(output)/d(parameter)| over time is minimised (default: "
+                         "[metrics] sensitivities)")
+    # vopt, pareto (variability)
+    variability: VariabilitySpec = key(_table, None, "vopt: the integrand and variations "
+                                       "(default: [metrics.variability])")
+    bound: str = key(_one_of("upper", "lower"), "upper", "vopt: minimise the upper variability "
+                     "V^u or the lower one (-V^l)")
+    # topt, sampling, pareto (tolerance)
+    around: str = key(_string, None, "topt, sampling: the stage whose design is the nominal "
+                      "(default: the last vopt, sopt or popt stage before it)")
+    toleranced: tuple = key(_list_of(_string, "names"), None, "topt: the variables given "
+                            "tolerances")
+    change: float = key(_positive, 0.002, "topt: allowed |cost - cost_nominal| / cost_nominal "
+                        "in the whole box")
+    spans: dict = key(_table_of(_positive, "numbers"), {}, "topt: largest offset per variable "
+                      "(default: a quarter of its value)")
+    start_band: dict = key(_table_of(_positive, "numbers"), {}, "topt: the half-width to start "
+                           "from per variable (default: 1e-4 of its value)")
+    corners: bool = key(_boolean, True, "topt: constrain the cost at every corner of the box "
+                        "(several variables)")
+    face_centres: bool = key(_boolean, False, "topt: also at the centre of every face of the "
+                             "box")
+    objective: str = key(_one_of("sum", "log"), "sum", "topt: maximise the sum of the bands, "
+                         "or the log-volume of the box (widens every band)")
+    compare: tuple = key(_list_of(_string, "stage names"), (), "topt: also find the band the "
+                         "designs of these stages tolerate")
+    current: dict = key(_table_of(_positive, "numbers"), {}, "topt: a given half-width per "
+                        "variable whose largest cost change is reported (today's tolerances)")
+    refine_rounds: int = key(_integer, 0, "topt: re-solves with the worst failing samples "
+                             "added as constraint points")
+    slack: float = key(_nonnegative, 1e-5, "topt: samples within change x (1 + slack) pass "
+                       "(the box's ends sit on the bound, to the solver's feasibility "
+                       "tolerance)")
+    sampling: SamplingSpec = key(_table, None, "topt, sampling: the samples that check the box")
+    box: dict = key(_table_of(_offsets, "offsets"), None, "sampling: {variable = d or [lower, "
+                    "upper]} around the design (default: the tolerances of `around`, a topt "
+                    "stage)")
+    # pareto
+    front: str = key(_one_of("sensitivity", "variability", "tolerance"), "sensitivity",
+                     "pareto: the second objective: the peak sensitivity (signals), the peak "
+                     "variability (variability) or minus the tolerance band (toleranced)")
+    margins: tuple = key(_list_of(_nonnegative, "numbers"), (0.005, 0.01, 0.02, 0.05, 0.1, 0.2),
+                         "pareto: the cost margins of the front's points (at margin 0 only "
+                         "the reference design is feasible when it is a popt of the same "
+                         "variables)")
+    chains: int = key(_positive_integer, 2, "pareto: the margins are split into this many "
+                      "warm-started chains, solved in parallel")
+    mark: tuple = key(_list_of(_string, "stage names"), None, "pareto: stages marked on the "
+                      "front's plot (default: reference and every vopt/sopt stage)")
+
+
+# which stage keys each type takes (besides the common ones)
+COMMON_STAGE_KEYS = ("name", "type", "title")
+OPTIMISING_KEYS = ("design", "start", "method", "maxiter", "tol", "gradients", "fd_step",
+                   "simulation")
+STAGE_KEYS = {
+    "popt": OPTIMISING_KEYS,
+    "sopt": OPTIMISING_KEYS + ("reference", "margin", "signals"),
+    "vopt": OPTIMISING_KEYS + ("reference", "margin", "variability", "bound"),
+    "topt": ("around", "toleranced", "change", "spans", "start_band", "corners", "face_centres",
+             "objective", "compare", "current", "refine_rounds", "slack", "sampling", "method",
+             "maxiter", "tol", "gradients", "fd_step", "simulation"),
+    "sampling": ("around", "box", "sampling", "simulation"),
+    "pareto": OPTIMISING_KEYS + ("reference", "front", "margins", "chains", "signals",
+                                 "variability", "bound", "around", "toleranced", "change",
+                                 "spans", "corners", "face_centres", "mark"),
+}
+
+
+@dataclass(frozen=True)
+class StudySpec:
+    """A parsed, validated study file."""
+    path: Path
+    raw: dict = field(repr=False)          # the table after overrides (for the hash)
+    study: StudyInfo
+    model: ModelSpec
+    simulation: SimulationSpec
+    design: dict                           # name -> DesignVarSpec
+    fixed: dict                            # name -> value set in every simulation
+    cost: CostSpec
+    metrics: MetricsSpec
+    screens: tuple
+    constraints: tuple
+    optimizer: OptimizerSpec
+    parallel: ParallelSpec
+    stages: tuple
+    report: ReportSpec
+
+    @property
+    def folder(self):
+        return self.path.parent
+
+    def stage(self, name):
+        for s in self.stages:
+            if s.name == name:
+                return s
+        raise KeyError(name)
+
+    def resolve(self, relative):
+        """A path named in the file, relative to the file's folder."""
+        p = Path(relative)
+        return p if p.is_absolute() else (self.folder / p)
+
+    def content_hash(self):
+        """A hash of what decides the results (not [parallel])."""
+        table = {k: v for k, v in self.raw.items() if k != "parallel"}
+        return hashlib.sha256(json.dumps(table, sort_keys=True, default=str).encode()).hexdigest()
+
+    def stage_option(self, stage, name):
+        """A stage's solver option, else the [optimizer] default."""
+        value = getattr(stage, name)
+        return getattr(self.optimizer, name) if value is None else value
+
+
+TOP_LEVEL = {"study": StudyInfo, "model": ModelSpec, "simulation": SimulationSpec,
+             "design": None, "fixed": None, "cost": CostSpec, "metrics": MetricsSpec,
+             "screen": None, "constraint": None, "optimizer": OptimizerSpec,
+             "parallel": ParallelSpec, "stage": None, "report": ReportSpec}
+
+
+class _Reader:
+    """Builds the dataclasses of one file, raising StudyFileError with its name."""
+
+    def __init__(self, path):
+        self.path = path
+
+    def fail(self, where, message):
+        raise StudyFileError(f"{self.path}: {where}: {message}")
+
+    def build(self, cls, table, where, allowed=None):
+        if not isinstance(table, dict):
+            self.fail(where, f"must be a table, got {table!r} ({_type_name(table)})")
+        fields = {f.name: f for f in dataclasses.fields(cls)}
+        names = list(fields) if allowed is None else list(allowed)
+        unknown = [k for k in table if k not in names]
+        if unknown:
+            self.fail(where, f"unknown key {unknown[0]!r}; allowed: {', '.join(names)}")
+        values = {}
+        for name in names:
+            f = fields[name]
+            if name not in table:
+                if f.metadata.get("required"):
+                    self.fail(where, f"missing key {name!r} ({f.metadata['doc']})")
+                continue
+            try:
+                values[name] = f.metadata["convert"](table[name])
+            except _Bad as exc:
+                self.fail(where, f"key {name!r} {exc}")
+        return cls(**values)
+
+
+def _apply_override(table, item, path):
+    """`--override KEY=VALUE`: KEY dotted (stage.NAME.key addresses a stage by its
+    name), VALUE a TOML value (a bare word is a string)."""
+    dotted, sep, text = item.partition("=")
+    if not sep or not dotted.strip():
+        raise StudyFileError(f"--override {item!r}: expected KEY=VALUE, e.g. "
+                             "simulation.relative_tolerance=1e-9 or stage.topt.samples=8")
+    try:
+        value = tomllib.loads(f"v = {text.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = text.strip()
+    parts = dotted.strip().split(".")
+    node = table
+    if parts[0] == "stage" and len(parts) >= 3:
+        stages = [s for s in table.get("stage", []) if isinstance(s, dict)]
+        match = [s for s in stages if s.get("name") == parts[1]]
+        if not match:
+            names = ", ".join(str(s.get("name")) for s in stages)
+            raise StudyFileError(f"--override {item!r}: {path} has no stage {parts[1]!r} "
+                                 f"(stages: {names})")
+        node, parts = match[0], parts[2:]
+    for part in parts[:-1]:
+        child = node.setdefault(part, {})
+        if not isinstance(child, dict):
+            raise StudyFileError(f"--override {item!r}: {part!r} is not a table in {path}")
+        node = child
+    node[parts[-1]] = value
+
+
+def parse_study(text, path, overrides=()):
+    """A StudySpec from TOML text (`path`: where it came from, for messages and
+    relative paths)."""
+    path = Path(path)
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise StudyFileError(f"{path}: not valid TOML: {exc}") from None
+    for item in overrides:
+        _apply_override(raw, item, path)
+    r = _Reader(path)
+    unknown = [k for k in raw if k not in TOP_LEVEL]
+    if unknown:
+        r.fail(f"[{unknown[0]}]", f"unknown table; allowed: {', '.join(TOP_LEVEL)}")
+
+    def section(name, cls):
+        return r.build(cls, raw.get(name, {}), f"[{name}]")
+
+    info = section("study", StudyInfo)
+    if not info.name:
+        info = dataclasses.replace(info, name=path.stem)
+    model = section("model", ModelSpec)
+    if (model.fmu is None) == (model.file is None):
+        r.fail("[model]", "give exactly one of `fmu` (an existing .fmu) and `file` (a model "
+                          "file to generate it from)")
+    simulation = section("simulation", SimulationSpec)
+    design_table = raw.get("design", {})
+    if not isinstance(design_table, dict) or not design_table:
+        r.fail("[design]", "declare at least one design variable, e.g. [design] L = {} "
+                           "(bounds from the FMU) or L = {lower = 0.25, upper = 2.5}")
+    design = {n: r.build(DesignVarSpec, v, f"[design] {n}") for n, v in design_table.items()}
+    for n, d in design.items():
+        if d.lower is not None and d.upper is not None and d.lower > d.upper:
+            r.fail(f"[design] {n}", f"lower {d.lower:g} > upper {d.upper:g}")
+    fixed_table = raw.get("fixed", {})
+    if not isinstance(fixed_table, dict):
+        r.fail("[fixed]", "must be a table of parameter = value")
+    fixed = {}
+    for n, v in fixed_table.items():
+        try:
+            fixed[n] = _number(v)
+        except _Bad as exc:
+            r.fail("[fixed]", f"key {n!r} {exc}")
+        if n in design:
+            r.fail("[fixed]", f"{n!r} is also a design variable")
+    cost = section("cost", CostSpec)
+    if cost.kind == "integral" and cost.integrand is None:
+        r.fail("[cost]", "kind = \"integral\" needs an integrand, e.g. integrand = "
+                         "{squared_error = [\"y\", \"y_ref\"]}")
+    metrics = section("metrics", MetricsSpec)
+    if metrics.variability is not None:
+        metrics = dataclasses.replace(metrics, variability=r.build(
+            VariabilitySpec, metrics.variability, "[metrics.variability]"))
+    metrics = dataclasses.replace(metrics, functions=tuple(
+        r.build(FunctionSpec, f, f"[metrics] functions item {k + 1}")
+        for k, f in enumerate(metrics.functions)))
+    screens = tuple(r.build(ScreenSpec, s, f"[[screen]] {k + 1}")
+                    for k, s in enumerate(_array(r, raw, "screen")))
+    constraints = tuple(r.build(ConstraintSpec, c, f"[[constraint]] {k + 1}")
+                        for k, c in enumerate(_array(r, raw, "constraint")))
+    for k, c in enumerate(constraints):
+        _check_constraint(r, c, f"[[constraint]] {c.name!r}")
+    optimizer = section("optimizer", OptimizerSpec)
+    parallel = section("parallel", ParallelSpec)
+    report = section("report", ReportSpec)
+    report = dataclasses.replace(report, plots=tuple(
+        r.build(PlotPanel, p, f"[report] plots item {k + 1}") for k, p in enumerate(report.plots)))
+    stages = []
+    for k, table in enumerate(_array(r, raw, "stage")):
+        where = f"[[stage]] {k + 1}"
+        if not isinstance(table, dict):
+            r.fail(where, "must be a table")
+        kind = table.get("type")
+        if kind not in STAGE_TYPES:
+            r.fail(where, f"key 'type' must be one of {', '.join(STAGE_TYPES)}, got {kind!r}")
+        where = f"[[stage]] {table.get('name', k + 1)!r}"
+        stage = r.build(StageSpec, table, where, COMMON_STAGE_KEYS + STAGE_KEYS[kind])
+        if stage.variability is not None:
+            stage = dataclasses.replace(stage, variability=r.build(
+                VariabilitySpec, stage.variability, f"{where} variability"))
+        if stage.sampling is not None or kind == "sampling":
+            stage = dataclasses.replace(stage, sampling=r.build(
+                SamplingSpec, stage.sampling or {}, f"{where} sampling"))
+        stages.append(stage)
+    if not stages:
+        r.fail("[[stage]]", "declare at least one stage, e.g. [[stage]] name = \"popt\" "
+                            "type = \"popt\"")
+    spec = StudySpec(path=path, raw=raw, study=info, model=model, simulation=simulation,
+                     design=design, fixed=fixed, cost=cost, metrics=metrics, screens=screens,
+                     constraints=constraints, optimizer=optimizer, parallel=parallel,
+                     stages=tuple(stages), report=report)
+    _check_references(r, spec)
+    return spec
+
+
+def _array(r, raw, name):
+    items = raw.get(name, [])
+    if not isinstance(items, list):
+        r.fail(f"[[{name}]]", f"must be an array of tables ([[{name}]]), got a "
+                              f"{_type_name(items)}")
+    return items
+
+
+def _check_constraint(r, c, where):
+    if c.lower is None and c.upper is None:
+        r.fail(where, "needs a lower or an upper bound")
+    if c.lower is not None and c.upper is not None and c.lower > c.upper:
+        r.fail(where, f"lower {c.lower:g} > upper {c.upper:g}")
+    if c.kind == "function":
+        if c.function is None:
+            r.fail(where, "kind = \"function\" needs `function = \"file.py:name\"`")
+        if c.output is not None:
+            r.fail(where, "kind = \"function\" reads no output; remove `output`")
+    else:
+        if c.output is None:
+            r.fail(where, f"kind = {c.kind!r} needs `output`")
+        if c.function is not None or c.gradient is not None:
+            r.fail(where, f"kind = {c.kind!r} takes no `function` or `gradient`")
+    if c.kind == "peak" and (c.lower is not None or c.upper is None or c.upper <= 0):
+        r.fail(where, "kind = \"peak\" bounds |output| from above: give a positive `upper` only")
+
+
+def _check_references(r, spec):
+    """Every stage, variable and signal a stage names is declared, in order."""
+    seen = {}
+    design = list(spec.design)
+    for stage in spec.stages:
+        where = f"[[stage]] {stage.name!r}"
+        if stage.name in seen:
+            r.fail(where, "a stage of this name is declared twice")
+        if stage.name == "nominal":
+            r.fail(where, "'nominal' names the nominal design; choose another stage name")
+
+        def earlier(name, what, types=None):
+            if name == "nominal" and what == "start":
+                return
+            if name not in seen:
+                r.fail(where, f"key {what!r} names {name!r}, which is not an earlier stage "
+                              f"(earlier: {', '.join(seen) or 'none'})")
+            if types and seen[name].type not in types:
+                r.fail(where, f"key {what!r} names {name!r}, a {seen[name].type} stage; "
+                              f"expected a {' or '.join(types)} stage")
+
+        for n in stage.design or ():
+            if n not in spec.design:
+                r.fail(where, f"key 'design' names {n!r}, which is not in [design] "
+                              f"({', '.join(design)})")
+        for n in stage.toleranced or ():
+            if n not in spec.design:
+                r.fail(where, f"key 'toleranced' names {n!r}, which is not in [design]")
+        for table, what in ((stage.spans, "spans"), (stage.start_band, "start_band"),
+                            (stage.current, "current"), (stage.box or {}, "box")):
+            for n in table:
+                if n not in spec.design:
+                    r.fail(where, f"key {what!r} names {n!r}, which is not in [design]")
+                if what != "box" and n not in (stage.toleranced or ()):
+                    r.fail(where, f"key {what!r} names {n!r}, which is not toleranced")
+        for k in stage.simulation:
+            if k not in ("relative_tolerance", "output_interval"):
+                r.fail(where, f"key 'simulation' may set relative_tolerance and "
+                              f"output_interval, not {k!r}")
+        if stage.start is not None:
+            earlier(stage.start, "start", DESIGN_STAGES + ("topt",))
+        if stage.type in ("vopt", "sopt", "pareto"):
+            if stage.reference is None:
+                r.fail(where, "needs `reference`, the stage whose cost bounds it (e.g. "
+                              "reference = \"popt\")")
+            earlier(stage.reference, "reference", DESIGN_STAGES)
+        if stage.type == "sopt" or (stage.type == "pareto" and stage.front == "sensitivity"):
+            if not (stage.signals or spec.metrics.sensitivities):
+                r.fail(where, "needs `signals` (or [metrics] sensitivities)")
+        if stage.type == "vopt" or (stage.type == "pareto" and stage.front == "variability"):
+            if stage.variability is None and spec.metrics.variability is None:
+                r.fail(where, "needs `variability` (or [metrics.variability])")
+        if stage.type in ("topt", "sampling") or (stage.type == "pareto"
+                                                 and stage.front == "tolerance"):
+            if stage.around is not None:
+                earlier(stage.around, "around", DESIGN_STAGES + ("topt",))
+            elif not any(s.type in DESIGN_STAGES for s in seen.values()):
+                r.fail(where, "needs an earlier popt, vopt or sopt stage (or `around`)")
+        if stage.type in ("topt",) or (stage.type == "pareto" and stage.front == "tolerance"):
+            if not stage.toleranced:
+                r.fail(where, "needs `toleranced`, the variables given tolerances")
+        if stage.type == "pareto" and stage.front == "tolerance" and min(stage.margins) <= 0:
+            r.fail(where, "a tolerance front needs margins > 0 (at margin 0 no box fits)")
+        if stage.type == "pareto" and not stage.margins:
+            r.fail(where, "needs at least one margin")
+        if stage.type == "sampling":
+            if stage.box is None:
+                ref = seen.get(stage.around) if stage.around else None
+                if ref is None or ref.type != "topt":
+                    r.fail(where, "needs `box`, or `around` naming a topt stage (its box)")
+        for n in stage.compare:
+            earlier(n, "compare", DESIGN_STAGES)
+        for n in stage.mark or ():
+            earlier(n, "mark")
+        seen[stage.name] = stage
+    for c in spec.constraints + spec.screens:
+        for n in c.stages or ():
+            if n not in seen:
+                r.fail(f"{c.name!r}", f"key 'stages' names {n!r}, which is not a stage")
+
+
+def load_study(path, overrides=()):
+    """Read and validate a study file; `overrides` are KEY=VALUE strings."""
+    path = Path(path)
+    if not path.is_file():
+        raise StudyFileError(f"study file {path} does not exist")
+    return parse_study(path.read_text(), path, overrides)
+
+
+# ---- the reference of the format, from the declarations ------------------------------------
+
+def format_reference():
+    """Every table and key of the format: [(table, key, kind, default, doc)]."""
+    rows = []
+    tables = [("[study]", StudyInfo), ("[model]", ModelSpec), ("[simulation]", SimulationSpec),
+              ("[design] NAME = {...}", DesignVarSpec), ("[cost]", CostSpec),
+              ("[metrics]", MetricsSpec), ("[metrics.variability]", VariabilitySpec),
+              ("[metrics] functions = [{...}]", FunctionSpec), ("[[screen]]", ScreenSpec),
+              ("[[constraint]]", ConstraintSpec), ("[optimizer]", OptimizerSpec),
+              ("[parallel]", ParallelSpec), ("[[stage]]", StageSpec),
+              ("[[stage]] sampling = {...}", SamplingSpec), ("[report]", ReportSpec),
+              ("[report] plots = [{...}]", PlotPanel)]
+    for title, cls in tables:
+        for f in dataclasses.fields(cls):
+            if "convert" not in f.metadata:
+                continue
+            if f.default is not dataclasses.MISSING:
+                default = f.default
+            elif f.default_factory is not dataclasses.MISSING:
+                default = f.default_factory()
+            else:
+                default = None
+            if f.metadata["required"]:
+                default = "required"
+            rows.append((title, f.name, kind_name(f.metadata["convert"]), default,
+                         f.metadata["doc"]))
+    return rows
+
+
+def stage_keys_reference():
+    """Which [[stage]] keys each stage type takes."""
+    return {t: COMMON_STAGE_KEYS + keys for t, keys in STAGE_KEYS.items()}

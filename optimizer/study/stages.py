@@ -1,0 +1,506 @@
+"""The stages of a study: one function per problem type of the thesis (and
+the Pareto front beyond it).
+
+    entry = STAGES[stage.type](ctx, stage)
+
+Each takes the study context (engine.py: the runner, the problems, the
+results of the earlier stages, logging) and the stage's declaration, and
+returns the stage's results.json entry: `design` (every design variable),
+`cost`, `constraints`, `simulations`, `wall_s`, the solver's report, the
+design's metrics, and what is particular to the type.  The entries of
+earlier stages are the only state passed on, so a study can resume from
+its results.json.
+"""
+from __future__ import annotations
+
+import itertools
+import math
+import time
+
+import numpy as np
+
+from .. import formulations as F
+from ..errors import StageError
+from ..evaluation import Evaluator
+from ..objectives import sens, variability
+from ..solve import kkt
+from .problems import StudyProblems, integrand_of
+
+
+def solver_entry(result, design, cost, metrics, problem, extra=None):
+    """The fields every optimising stage reports."""
+    entry = {"design": {k: float(v) for k, v in design.items()}, "cost": float(cost),
+             "constraints": result.constraints, "simulations": int(result.simulations),
+             "wall_s": float(result.wall_s), "iterations": result.iterations,
+             "success": result.success, "message": result.message,
+             "objective": result.objective, "bad_points": len(result.bad_points),
+             "screened": int(problem.screened), "gradients": problem.describe_gradients()}
+    if problem.gradient_mode == "fd":
+        entry["gradient_steps"] = problem.gradient_steps(problem.vector(result.design))
+    entry.update({k: v for k, v in metrics.items() if k != "J"})
+    entry.update(extra or {})
+    return entry
+
+
+def _verdict(result):
+    return "" if result.success else f"; did not converge: {result.message}"
+
+
+def _start_of(ctx, stage, default):
+    name = stage.start or default
+    return name, ctx.design_of(name)
+
+
+def _peak_sensitivity(ctx, design, signals):
+    ctx.require([sens(v, p) for v, p in signals], "sensitivity outputs: generate the FMU "
+                "with the sensitivities of these parameters")
+    tr = ctx.trajectory(design, [sens(v, p) for v, p in signals])
+    return max(float(np.max(np.abs(tr[sens(v, p)]))) for v, p in signals)
+
+
+def _peak_variability(ctx, design, vspec, bound):
+    integrand = integrand_of(vspec.integrand)
+    variations = ctx.problems.variations(vspec)
+    ctx.require(integrand.outputs(list(variations)), "the variability is built from "
+                "sensitivity outputs: generate the FMU with the sensitivities of the varied "
+                "parameters")
+    tr = ctx.trajectory(design, integrand.outputs(list(variations)))
+    vu, vl = variability(tr, integrand, variations)
+    return float(np.max(vu)) if bound == "upper" else float(np.max(-vl))
+
+
+# ---- P-opt ------------------------------------------------------------------------------
+
+def run_popt(ctx, stage):
+    start_name, base = _start_of(ctx, stage, "nominal")
+    names = ctx.problems.stage_design(stage)
+    problem = ctx.problems.popt(stage, base).setup()
+    start = {n: base[n] for n in names}
+    result = ctx.solve(stage, problem, start)
+    design = {**base, **result.design}
+    m = ctx.metrics(design)
+    start_cost = ctx.metrics(base)["J"]
+    k = kkt(problem, problem.vector(result.design), problem.vector(start))
+    extra = {"start": dict(base), "start_cost": start_cost,
+             "kkt_relative_residual": k.relative_residual, "active": k.active}
+    if start_name != "nominal":
+        extra[f"cost_vs_{start_name}"] = m["J"] / start_cost
+    ctx.log(f"{ctx.title(stage)}: {ctx.cost_label} {start_cost:.6g} -> {m['J']:.6g} "
+            f"({100 * (1 - m['J'] / start_cost):.2f} % lower) in {result.iterations} iterations, "
+            f"{result.simulations} simulations, {len(result.bad_points)} bad points, "
+            f"{result.wall_s:.2f} s{_verdict(result)}")
+    return solver_entry(result, design, m["J"], m, problem, extra)
+
+
+# ---- S-opt and V-opt: min-max in epigraph form, cost bounded by a reference ---------------
+
+def _min_max(ctx, stage, kind):
+    ref_cost = ctx.cost_of(stage.reference)
+    limit = (1 + stage.margin) * ref_cost
+    _, base = _start_of(ctx, stage, stage.reference)
+    names = ctx.problems.stage_design(stage)
+    if kind == "sopt":
+        signals = ctx.problems.signals(stage)
+        before = _peak_sensitivity(ctx, base, signals)
+        problem = ctx.problems.sopt(stage, base, limit, before).setup()
+        what, key = "peak sensitivity", "max_sensitivity"
+    else:
+        vspec = ctx.problems.variability_spec(stage)
+        before = _peak_variability(ctx, base, vspec, stage.bound)
+        problem = ctx.problems.vopt(stage, base, limit, before).setup()
+        what, key = "peak variability", "max_variability"
+    start = {**{n: base[n] for n in names}, F.BETA: before * (1 + 1e-6)}
+    result = ctx.solve(stage, problem, start)
+    design = {**base, **{n: result.design[n] for n in names}}
+    m = ctx.metrics(design)
+    if kind == "sopt":
+        after = _peak_sensitivity(ctx, design, signals)
+    else:
+        after = _peak_variability(ctx, design, vspec, stage.bound)
+    extra = {"start": dict(base), "bound": result.design[F.BETA], "cost_limit": limit,
+             f"cost_vs_{stage.reference}": m["J"] / ref_cost, f"{key}_before": before,
+             f"{key}_of_stage": after}
+    ctx.log(f"{ctx.title(stage)}: {what} {before:.6g} -> {after:.6g} "
+            f"({100 * (1 - after / before):.1f} % lower), {ctx.cost_label} {m['J']:.6g} "
+            f"({m['J'] / ref_cost:.4f} x {ctx.title(stage.reference)}), {result.iterations} "
+            f"iterations, {result.simulations} simulations, {result.wall_s:.2f} s"
+            f"{_verdict(result)}")
+    return solver_entry(result, design, m["J"], m, problem, extra)
+
+
+def run_sopt(ctx, stage):
+    return _min_max(ctx, stage, "sopt")
+
+
+def run_vopt(ctx, stage):
+    return _min_max(ctx, stage, "vopt")
+
+
+# ---- T-opt: the widest tolerance box, checked by sampling ----------------------------------
+
+def corner_fractions(n):
+    return [tuple(float(a) for a in c) for c in itertools.product((0.0, 1.0), repeat=n)]
+
+
+def face_centre_fractions(n, last_first=False):
+    """The centre of every face of the unit box: one coordinate at 0 or 1, the
+    others at 1/2 (in 2-D the edge midpoints), by coordinate (the last one
+    first with `last_first`)."""
+    out = []
+    for j in (reversed(range(n)) if last_first else range(n)):
+        for end in (0.0, 1.0):
+            out.append(tuple(end if i == j else 0.5 for i in range(n)))
+    return out
+
+
+def sample_fractions(n_dim, count, method, seed):
+    """`count` points of the unit box.  grid: evenly spaced (1-D) or a full grid;
+    halton: the corners, the face centres, then scrambled Halton points."""
+    if method == "grid":
+        per = max(2, int(round(count ** (1.0 / n_dim))))
+        axis = np.linspace(0.0, 1.0, per if n_dim > 1 else count)
+        return [tuple(float(a) for a in p) for p in itertools.product(axis, repeat=n_dim)]
+    from scipy.stats import qmc
+    pts = corner_fractions(n_dim)
+    pts += [p for p in face_centre_fractions(n_dim) if p not in pts]
+    pts = pts[:count]
+    if count > len(pts):
+        u = qmc.Halton(n_dim, scramble=True, seed=seed).random(count - len(pts))
+        pts += [tuple(float(a) for a in row) for row in u]
+    return pts
+
+
+def at_fractions(nominal, tolerances, fractions):
+    """Designs at fractions a_p of the box nominal_p + [lower_p, upper_p]."""
+    names = list(tolerances)
+    return [{**nominal, **{p: nominal[p] + tolerances[p][0] + a * (tolerances[p][1]
+                                                                   - tolerances[p][0])
+                           for p, a in zip(names, point)}}
+            for point in fractions]
+
+
+def _tolerances(result, toleranced):
+    return {p: [result.design[f"lower_{p}"], result.design[f"upper_{p}"]] for p in toleranced}
+
+
+def _solve_box(ctx, stage, nominal, nominal_cost, points=(), start=None, cost_limit=None,
+               label=None):
+    problem = ctx.problems.topt(stage, nominal, nominal_cost, points=points,
+                                cost_limit=cost_limit).setup()
+    start = start or ctx.problems.band_start(stage, nominal)
+    return problem, ctx.solve(stage, problem, start, label=label)
+
+
+def run_topt(ctx, stage):
+    around = stage.around or ctx.last_design_stage(stage)
+    d = ctx.design_of(around)
+    toleranced = list(stage.toleranced)
+    n = len(toleranced)
+    settings = ctx.problems.settings(stage)
+    J_nom = ctx.cost_at(d, settings)
+    sampling = stage.sampling or ctx.default_sampling()
+    method = sampling.method or ("grid" if n == 1 else "halton")
+    bound = stage.change
+    limit_ok = bound * (1 + stage.slack)
+    t_wall0 = time.perf_counter()
+    extra = {}
+    current_sims = 0
+    if stage.current:
+        current = {p: [-stage.current[p], stage.current[p]] for p in toleranced}
+        costs = ctx.sample_costs(at_fractions(d, current, corner_fractions(n)), settings)
+        current_sims = len(costs)
+        changes = [abs(c - J_nom) / abs(J_nom) for c in costs if c is not None]
+        extra["current"] = {"tolerances": current,
+                            "largest_relative_cost_change_at_corners": float(max(changes))
+                            if changes else math.nan}
+    points = []
+    if stage.face_centres and n > 1:
+        points = face_centre_fractions(n, last_first=True)
+    start, rounds = None, []
+    solver_sims = iterations = 0
+    solver_wall = 0.0
+    for rnd in range(stage.refine_rounds + 1):
+        problem, result = _solve_box(ctx, stage, d, J_nom, points, start)
+        solver_sims += result.simulations
+        solver_wall += result.wall_s
+        iterations += result.iterations
+        tolerances = _tolerances(result, toleranced)
+        fractions = sample_fractions(n, sampling.samples, method, sampling.seed + rnd)
+        designs = at_fractions(d, tolerances, fractions)
+        ctx.log(f"  {stage.name}: checking the box with {len(designs)} samples")
+        costs = ctx.sample_costs(designs, settings)
+        failed = [k for k, c in enumerate(costs) if c is None]
+        changes = np.array([abs(c - J_nom) / abs(J_nom) if c is not None else math.inf
+                            for c in costs])
+        worst = [i for i in np.argsort(-changes) if changes[i] > limit_ok][:3]
+        rounds.append({"tolerances": tolerances, "constraint_points": len(points),
+                       "simulations": result.simulations, "samples": len(designs),
+                       "failed_samples": len(failed),
+                       "largest_relative_cost_change": float(np.max(changes)),
+                       "added_points": [list(fractions[i]) for i in worst]})
+        ctx.log(f"  {stage.name} round {rnd}: " + ", ".join(
+            f"{p} [{lo:+.6g}, {hi:+.6g}]" for p, (lo, hi) in tolerances.items())
+            + f"; {len(designs)} samples: largest relative cost change "
+              f"{np.max(changes):.6g}" + (f", {len(failed)} failed" if failed else ""))
+        if not worst or rnd == stage.refine_rounds:
+            break
+        points += [tuple(fractions[i]) for i in worst]
+        start = dict(result.design)
+    sampling_entry = {
+        "samples": len(designs), "largest_relative_cost_change": float(np.max(changes)),
+        "largest_at_corners": float(max((c for f, c in zip(fractions, changes)
+                                         if all(a in (0.0, 1.0) for a in f)), default=math.nan)),
+        "bound": bound, "slack": stage.slack, "within_bound": bool(np.max(changes) <= limit_ok),
+        "failed": len(failed), "method": method, "seed": sampling.seed + len(rounds) - 1,
+        "points": [{p: float(x[p]) for p in toleranced} | {"relative_cost_change": float(c)}
+                   for x, c in zip(designs, changes)],
+        "wall_s": time.perf_counter() - t_wall0 - solver_wall, "workers": ctx.workers}
+    corners = at_fractions(d, tolerances, corner_fractions(n))
+    corner_costs = [ctx.metrics(c)["J"] for c in corners]
+    m = ctx.metrics(d)
+    result.simulations, result.wall_s, result.iterations = solver_sims, solver_wall, iterations
+    entry = solver_entry(result, d, m["J"], m, problem, extra)
+    entry.update({"around": around, "tolerances": tolerances,
+                  "bands": {p: hi - lo for p, (lo, hi) in tolerances.items()},
+                  "sampling": sampling_entry, "cost_nominal": J_nom,
+                  "cost_at_corners": corner_costs, "rounds": rounds,
+                  "constraint_points": len(problem.constraints), "solver_simulations": solver_sims})
+    entry["simulations"] = solver_sims + len(designs) * len(rounds) + current_sims
+    entry["wall_s"] = time.perf_counter() - t_wall0
+    for other in stage.compare:
+        od = ctx.design_of(other)
+        oJ = ctx.cost_at(od, settings)
+        _, r = _solve_box(ctx, stage, od, oJ, label=f"{stage.name} ({other} design)")
+        tol = _tolerances(r, toleranced)
+        entry[f"{other}_tolerances"] = tol
+        entry[f"{other}_bands"] = {p: hi - lo for p, (lo, hi) in tol.items()}
+        entry[f"{other}_band_simulations"] = r.simulations
+        ctx.log(f"  {stage.name}: the {ctx.title(other)} design tolerates " + ", ".join(
+            f"{p} [{lo:+.6g}, {hi:+.6g}]" for p, (lo, hi) in tol.items()))
+    verdict = "within" if sampling_entry["within_bound"] else "NOT within"
+    ctx.log(f"{ctx.title(stage)}: " + ", ".join(
+        f"{p} band [{lo:+.6g}, {hi:+.6g}] = {hi - lo:.6g}" for p, (lo, hi) in tolerances.items())
+        + f" around {ctx.title(around)} after {len(rounds)} round(s), {iterations} iterations, "
+          f"{entry['simulations']} simulations (samples incl.), {entry['wall_s']:.1f} s; "
+          f"{len(designs)} samples: largest |cost - cost_nom| / cost_nom = {np.max(changes):.6g} "
+          f"({verdict} the bound {bound:g}){_verdict(result)}")
+    return entry
+
+
+# ---- sampling: the cost over a box around a design ----------------------------------------
+
+def run_sampling(ctx, stage):
+    around = stage.around or ctx.last_design_stage(stage)
+    d = ctx.design_of(around)
+    if stage.box is not None:
+        box = {p: list(v) for p, v in stage.box.items()}
+    else:
+        box = dict(ctx.results[around]["tolerances"])
+        d = ctx.design_of(around)
+    n = len(box)
+    s = stage.sampling
+    method = s.method or ("grid" if n == 1 else "halton")
+    settings = ctx.problems.settings(stage)
+    t0 = time.perf_counter()
+    J_nom = ctx.cost_at(d, settings)
+    fractions = sample_fractions(n, s.samples, method, s.seed)
+    designs = at_fractions(d, box, fractions)
+    ctx.log(f"  {stage.name}: {len(designs)} samples around {ctx.title(around)}")
+    values = ctx.sample_values(designs, settings, list(s.outputs))
+    rows = []
+    for x, v in zip(designs, values):
+        row = {p: float(x[p]) for p in box}
+        if v is None:
+            row["error"] = True
+        else:
+            row.update(v)
+            row["relative_cost_change"] = abs(v["cost"] - J_nom) / abs(J_nom)
+        rows.append(row)
+    good = [r for r in rows if "error" not in r]
+    costs = np.array([r["cost"] for r in good]) if good else np.array([math.nan])
+    changes = np.array([r["relative_cost_change"] for r in good]) if good else costs
+    m = ctx.metrics(d)
+    entry = {"design": dict(d), "cost": m["J"], "constraints": {},
+             "simulations": len(designs) + 1, "wall_s": time.perf_counter() - t0,
+             "around": around, "box": box, "cost_nominal": J_nom, "method": method,
+             "samples": len(designs), "failed": len(rows) - len(good),
+             "largest_relative_cost_change": float(np.max(changes)),
+             "cost_min": float(np.min(costs)), "cost_max": float(np.max(costs)),
+             "cost_mean": float(np.mean(costs)), "cost_std": float(np.std(costs)),
+             "points": rows, "workers": ctx.workers}
+    ctx.write_csv(f"samples_{stage.name}.csv", rows)
+    ctx.log(f"{ctx.title(stage)}: {len(designs)} samples around {ctx.title(around)}: cost in "
+            f"[{entry['cost_min']:.6g}, {entry['cost_max']:.6g}], largest relative change "
+            f"{entry['largest_relative_cost_change']:.6g}, {entry['failed']} failed; "
+            f"{entry['wall_s']:.1f} s")
+    return entry
+
+
+# ---- Pareto front: cost margin against a second objective ---------------------------------
+
+def _split(items, n):
+    n = max(1, min(n, len(items)))
+    k, r = divmod(len(items), n)
+    out, i = [], 0
+    for j in range(n):
+        size = k + (1 if j < r else 0)
+        out.append(items[i:i + size])
+        i += size
+    return out
+
+
+def pareto_point(runner, item):
+    """One point of a front, solved in a worker: the problem of `item["stage"]`
+    at `item["margin"]`, from `item["start"]`; returns a plain dict."""
+    from ..parallel import worker_runner
+    from ..solve import solve
+    spec, stage = item["spec"], item["stage"]
+    runner = worker_runner(item["fmu"], item["path"])
+    problems = StudyProblems(spec, runner)
+    margin, ref_cost = item["margin"], item["reference_cost"]
+    limit = (1 + margin) * ref_cost
+    base = item["base"]
+    names = problems.stage_design(stage)
+    start = item["start"]
+    options = dict(method=spec.stage_option(stage, "method"), tol=spec.stage_option(stage, "tol"),
+                   maxiter=item["maxiter"])
+    t0 = time.perf_counter()
+    try:
+        if stage.front == "tolerance":
+            nominal = item["around_design"]
+            problem = problems.topt(stage, nominal, ref_cost, cost_limit=limit).setup()
+            x0 = start or problems.band_start(stage, nominal)
+            result = solve(problem, x0, **options)
+            tol = _tolerances(result, stage.toleranced)
+            value = float(sum(hi - lo for lo, hi in tol.values()))
+            design = dict(nominal)
+            out = {"tolerances": tol, "next_start": dict(result.design)}
+        else:
+            if stage.front == "sensitivity":
+                problem = problems.sopt(stage, base, limit, item["beta_ref"]).setup()
+            else:
+                problem = problems.vopt(stage, base, limit, item["beta_ref"]).setup()
+            x0 = {**{n: start[n] for n in names}, F.BETA: item["beta_start"]}
+            result = solve(problem, x0, **options)
+            design = {**base, **{n: result.design[n] for n in names}}
+            out = {}
+        ev = Evaluator(runner, item["outputs"], fixed=dict(spec.fixed),
+                       **problems.settings(None))
+        tr = ev.trajectory(design)
+        cost = problems.cost_value(tr)
+        if stage.front == "sensitivity":
+            value = max(float(np.max(np.abs(tr[sens(v, p)]))) for v, p in problems.signals(stage))
+        elif stage.front == "variability":
+            vspec = problems.variability_spec(stage)
+            vu, vl = variability(tr, integrand_of(vspec.integrand), problems.variations(vspec))
+            value = float(np.max(vu)) if stage.bound == "upper" else float(np.max(-vl))
+        out.update({"margin": margin, "cost_limit": limit, "design": design, "cost": cost,
+                    "value": value, "success": bool(result.success), "message": result.message,
+                    "iterations": int(result.iterations),
+                    "simulations": int(result.simulations) + 1,
+                    "wall_s": time.perf_counter() - t0})
+        return out
+    except Exception as exc:      # a failed point is reported, the front goes on
+        return {"margin": margin, "cost_limit": limit, "error": f"{type(exc).__name__}: {exc}",
+                "wall_s": time.perf_counter() - t0, "simulations": 0, "iterations": 0,
+                "success": False}
+
+
+FRONT_LABELS = {"sensitivity": "peak sensitivity", "variability": "peak variability",
+                "tolerance": "tolerance band"}
+
+
+def run_pareto(ctx, stage):
+    t0 = time.perf_counter()
+    ref_cost = ctx.cost_of(stage.reference)
+    start_name, base = _start_of(ctx, stage, stage.reference)
+    margins = sorted(stage.margins)
+    chains = _split(margins, stage.chains)
+    item = {"spec": ctx.spec, "stage": stage, "fmu": str(ctx.fmu), "path": ctx.runner.path_choice,
+            "reference_cost": ref_cost, "base": base, "maxiter": ctx.maxiter(stage)}
+    if stage.front == "sensitivity":
+        signals = ctx.problems.signals(stage)
+        item["outputs"] = [sens(v, p) for v, p in signals] + ctx.problems.cost_outputs()
+        item["beta_ref"] = _peak_sensitivity(ctx, base, signals)
+    elif stage.front == "variability":
+        vspec = ctx.problems.variability_spec(stage)
+        item["outputs"] = (integrand_of(vspec.integrand).outputs(list(vspec.variations))
+                           + ctx.problems.cost_outputs())
+        item["beta_ref"] = _peak_variability(ctx, base, vspec, stage.bound)
+    else:
+        around = stage.around or ctx.last_design_stage(stage)
+        item["around_design"] = ctx.design_of(around)
+        item["outputs"] = ctx.problems.cost_outputs()
+    label = FRONT_LABELS[stage.front]
+    ctx.log(f"  {stage.name}: {len(margins)} margins in {len(chains)} warm-started chain(s) on "
+            f"{ctx.workers} worker(s)")
+    points = {}
+    previous = {c: None for c in range(len(chains))}
+    for wave in range(max(len(c) for c in chains)):
+        items = []
+        for c, chain in enumerate(chains):
+            if wave >= len(chain):
+                continue
+            prev = previous[c]
+            it = dict(item, margin=chain[wave])
+            if stage.front == "tolerance":
+                it["start"] = prev["next_start"] if prev and "error" not in prev else None
+            else:
+                start = prev["design"] if prev and "error" not in prev else base
+                beta = prev["value"] if prev and "error" not in prev else item["beta_ref"]
+                it["start"], it["beta_start"] = start, beta * (1 + 1e-6)
+            items.append((c, it))
+        results = ctx.mapper.map(pareto_point, [it for _, it in items])
+        for (c, it), res in zip(items, results):
+            previous[c] = res
+            points[res["margin"]] = res
+            if "error" in res:
+                ctx.log(f"  {stage.name} margin {100 * res['margin']:g} %: failed: "
+                        f"{res['error']}")
+            else:
+                ctx.log(f"  {stage.name} margin {100 * res['margin']:g} %: {ctx.cost_label} "
+                        f"{res['cost']:.6g} ({res['cost'] / ref_cost:.4f} x "
+                        f"{ctx.title(stage.reference)}), {label} {res['value']:.6g}, "
+                        f"{res['iterations']} iterations, {res['simulations']} simulations"
+                        f"{'' if res['success'] else '; did not converge: ' + res['message']}")
+    front = []
+    for margin in margins:
+        p = dict(points[margin])
+        p.pop("next_start", None)
+        front.append(p)
+    marks = {}
+    mark_names = stage.mark if stage.mark is not None else [stage.reference] + [
+        s for s, e in ctx.results.items() if ctx.spec.stage(s).type in ("sopt", "vopt")]
+    for name in mark_names:
+        d = ctx.design_of(name)
+        if stage.front == "sensitivity":
+            value = _peak_sensitivity(ctx, d, ctx.problems.signals(stage))
+        elif stage.front == "variability":
+            value = _peak_variability(ctx, d, ctx.problems.variability_spec(stage), stage.bound)
+        elif "bands" in ctx.results.get(name, {}):
+            value = float(sum(ctx.results[name]["bands"].values()))
+        else:
+            continue
+        marks[name] = {"cost": ctx.cost_of(name), "value": value,
+                       "relative_cost": ctx.cost_of(name) / ref_cost}
+    good = [p for p in front if "error" not in p]
+    failed = len(front) - len(good)
+    entry = {"design": dict(base), "cost": ref_cost, "constraints": {},
+             "simulations": int(sum(p["simulations"] for p in front)),
+             "wall_s": time.perf_counter() - t0, "front": stage.front, "objective": label,
+             "reference": stage.reference, "reference_cost": ref_cost, "start": start_name,
+             "chains": len(chains), "points": front, "marks": marks, "failed": failed,
+             "success": failed == 0 and all(p["success"] for p in good)}
+    ctx.write_pareto(stage, entry)
+    if not good:
+        raise StageError(stage.name, "no point of the front could be solved: "
+                         + front[0]["error"])
+    ctx.log(f"{ctx.title(stage)}: {len(good)} points, {label} from {good[0]['value']:.6g} "
+            f"(margin {100 * good[0]['margin']:g} %) to {good[-1]['value']:.6g} (margin "
+            f"{100 * good[-1]['margin']:g} %), {entry['simulations']} simulations, "
+            f"{entry['wall_s']:.1f} s" + (f"; {failed} failed" if failed else ""))
+    return entry
+
+
+STAGES = {"popt": run_popt, "sopt": run_sopt, "vopt": run_vopt, "topt": run_topt,
+          "sampling": run_sampling, "pareto": run_pareto}
