@@ -7,11 +7,13 @@ Subcommands:
   study      run a co-design study declared in a TOML file (the shipped
              double-slider and loader ones, or your own): P-opt, V-opt, S-opt,
              T-opt with sampling, Pareto fronts; write results.json, CSV and PNG
+  check      compare an FMU's sensitivity outputs with finite differences
 """
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import textwrap
 import time
@@ -79,6 +81,27 @@ def _parse_assignments(items):
         except ValueError:
             raise ValueError(f"--set {item!r}: {value!r} is not a number") from None
     return values
+
+
+def check_command(args):
+    from .check import check_sensitivities, format_report, passes
+    from .runner import FMURunner
+    if not args.threshold > 0:
+        raise ValueError(f"--threshold must be positive, got {args.threshold}")
+    if not args.step > 0:
+        raise ValueError(f"--step must be positive, got {args.step}")
+    values = _parse_assignments(args.set)
+    with FMURunner(args.fmu, path=args.path) as runner:
+        names = args.parameters.split(",") if args.parameters else None
+        reports = check_sensitivities(runner, values, names=names, step=args.step,
+                                      relative_tolerance=args.tolerance)
+        used = runner.describe_last_path()
+    print(f"{Path(args.fmu).name}: every d(v)/d(p) output against central differences "
+          f"(Richardson) of the FMU, {used}, rtol {args.tolerance:g}")
+    print(format_report(reports, args.threshold))
+    ok = passes(reports, args.threshold)
+    print(f"{'all within' if ok else 'NOT all within'} the threshold {args.threshold:g}")
+    return 0 if ok else 1
 
 
 def simulate_command(args):
@@ -351,6 +374,32 @@ def main(argv=None):
     st.add_argument("--list", action="store_true", help="list the shipped studies and exit")
     st.add_argument("--reference", action="store_true",
                     help="print every key of the study-file format and exit")
+    ck = sub.add_parser("check", help="check an FMU's sensitivity outputs against finite "
+                        "differences of the FMU itself",
+                        description="Compare every d(v)/d(p) output of an FMU with central "
+                        "finite differences of the FMU itself (Richardson-extrapolated, "
+                        "step STEP x max(|p|, nominal(p)) per design variable), over the "
+                        "whole trajectory, relative to each signal's size.  Prints the worst "
+                        "difference per design variable and where it occurs; exits 1 if one "
+                        "is above the threshold.",
+                        epilog="example:\n  codesign check results/sim/fmu/cart_pole.fmu "
+                        "--set l=0.5\n",
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    ck.add_argument("fmu", metavar="FMU", help="an .fmu with sensitivity outputs")
+    ck.add_argument("--set", action="append", metavar="NAME=VALUE",
+                    help="parameter value of the checked design (repeatable; default: the "
+                         "FMU's start values)")
+    ck.add_argument("--parameters", metavar="P1,P2,...",
+                    help="check only these design variables (default: every one with "
+                         "sensitivity outputs)")
+    ck.add_argument("--threshold", type=float, default=1e-5,
+                    help="largest relative difference allowed (default: 1e-5)")
+    ck.add_argument("--step", type=float, default=1e-4,
+                    help="relative finite-difference step (default: 1e-4)")
+    ck.add_argument("--tolerance", type=float, default=1e-10,
+                    help="relative tolerance of the simulations (default: 1e-10)")
+    ck.add_argument("--path", choices=PATHS, default="auto",
+                    help="how to simulate (default: auto)")
     args = parser.parse_args(argv)
     if args.command is None:
         parser.print_help()
@@ -361,9 +410,13 @@ def main(argv=None):
     try:
         if args.command == "study":
             return study_command(args)
+        if args.command == "check":
+            return check_command(args)
         return simulate_command(args)
     except (GeneratorError, SimulationError, OptimizerError, ValueError, KeyError,
             FileNotFoundError, OSError) as exc:
+        if os.environ.get("CODESIGN_TRACEBACK"):      # for developers: the whole story
+            raise
         msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
         print(f"codesign: error: {msg}", file=sys.stderr)
         return 2

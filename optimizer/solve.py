@@ -54,7 +54,8 @@ class OptimizationResult:
     success: bool = False
     feasible: bool = False
     message: str = ""
-    iterations: int = 0
+    iterations: int = 0           # iterations reported (one progress call each)
+    solver_iterations: int = 0    # scipy's count (SLSQP's can skip a report)
     simulations: int = 0
     wall_s: float = 0.0
     history: list = field(default_factory=list, repr=False)
@@ -240,7 +241,8 @@ def solve(problem: DesignProblem, start, *, method="SLSQP", gradients="exact",
         constraints=problem.constraint_report(point),
         values={k: v.copy() for k, v in point.values.items()},
         success=bool(res.success) and feasible, feasible=feasible, message=message,
-        iterations=nit, simulations=problem.simulations - sims0,
+        iterations=len(history), solver_iterations=nit,
+        simulations=problem.simulations - sims0,
         wall_s=time.perf_counter() - t0, history=history,
         bad_points=[BadPoint(problem.as_dict(bx), msg) for bx, msg in s.bad_points],
         start=problem.as_dict(x0))

@@ -346,10 +346,10 @@ def run_study(spec, output_dir, *, fmu=None, resume=False, log=print, progress=N
             except StageError:
                 _write_json(results_path, _with_meta(ctx.results, meta()))
                 raise
-            except (OptimizerError, SimulationError, ValueError, KeyError, OSError,
-                    RuntimeError, ArithmeticError) as exc:
+            except Exception as exc:      # anything (a lost Dask scheduler too): keep the rest
                 _write_json(results_path, _with_meta(ctx.results, meta()))
-                raise StageError(stage.name, f"{exc}; the {len(ctx.results)} finished "
+                text = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
+                raise StageError(stage.name, f"{text}; the {len(ctx.results)} finished "
                                  f"stage(s) are in {results_path} (--resume continues)") \
                     from exc
             ctx.results[stage.name] = entry

@@ -183,7 +183,8 @@ def pareto_figure(entry, ctx):
                 label=ctx.title(name))
     title = ctx.spec.study.title or ctx.spec.study.name
     ax.set(xlabel=f"cost above {ctx.title(entry['reference'])} [%]",
-           ylabel=entry["objective"], title=f"{title}: Pareto front")
+           ylabel=entry.get("objective_detail", entry["objective"]),
+           title=f"{title}: Pareto front")
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8)
     return fig

@@ -1,6 +1,6 @@
 """The study file: a whole co-design study declared in TOML.
 
-    spec = load_study("studies/double_slider.toml", overrides=["stage.topt.samples=8"])
+    spec = load_study("studies/double_slider.toml", ["stage.topt.sampling.samples=8"])
 
 Every key of the format is declared once below, with its type, default and
 a one-line description (`describe_format()` prints them; the user guide's

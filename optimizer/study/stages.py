@@ -32,6 +32,7 @@ def solver_entry(result, design, cost, metrics, problem, extra=None):
     entry = {"design": {k: float(v) for k, v in design.items()}, "cost": float(cost),
              "constraints": result.constraints, "simulations": int(result.simulations),
              "wall_s": float(result.wall_s), "iterations": result.iterations,
+             "solver_iterations": result.solver_iterations,
              "success": result.success, "message": result.message,
              "objective": result.objective, "bad_points": len(result.bad_points),
              "screened": int(problem.screened), "gradients": problem.describe_gradients()}
@@ -217,13 +218,14 @@ def run_topt(ctx, stage):
     if stage.face_centres and n > 1:
         points = face_centre_fractions(n, last_first=True)
     start, rounds = None, []
-    solver_sims = iterations = 0
+    solver_sims = iterations = solver_iterations = 0
     solver_wall = 0.0
     for rnd in range(stage.refine_rounds + 1):
         problem, result = _solve_box(ctx, stage, d, J_nom, points, start)
         solver_sims += result.simulations
         solver_wall += result.wall_s
         iterations += result.iterations
+        solver_iterations += result.solver_iterations
         tolerances = _tolerances(result, toleranced)
         fractions = sample_fractions(n, sampling.samples, method, sampling.seed + rnd)
         designs = at_fractions(d, tolerances, fractions)
@@ -258,7 +260,8 @@ def run_topt(ctx, stage):
     corners = at_fractions(d, tolerances, corner_fractions(n))
     corner_costs = [ctx.metrics(c)["J"] for c in corners]
     m = ctx.metrics(d)
-    result.simulations, result.wall_s, result.iterations = solver_sims, solver_wall, iterations
+    result.simulations, result.wall_s = solver_sims, solver_wall
+    result.iterations, result.solver_iterations = iterations, solver_iterations
     entry = solver_entry(result, d, m["J"], m, problem, extra)
     entry.update({"around": around, "tolerances": tolerances,
                   "bands": {p: hi - lo for p, (lo, hi) in tolerances.items()},
@@ -432,6 +435,12 @@ def run_pareto(ctx, stage):
         item["around_design"] = ctx.design_of(around)
         item["outputs"] = ctx.problems.cost_outputs()
     label = FRONT_LABELS[stage.front]
+    if stage.front == "sensitivity":
+        detail = "peak " + ", ".join(f"|{sens(v, p)}|" for v, p in ctx.problems.signals(stage))
+    elif stage.front == "variability":
+        detail = f"peak {ctx.problems.variability_spec(stage).integrand.describe()} variability"
+    else:
+        detail = "sum of the tolerance bands of " + ", ".join(stage.toleranced)
     ctx.log(f"  {stage.name}: {len(margins)} margins in {len(chains)} warm-started chain(s) on "
             f"{ctx.workers} worker(s)")
     points = {}
@@ -488,6 +497,7 @@ def run_pareto(ctx, stage):
     entry = {"design": dict(base), "cost": ref_cost, "constraints": {},
              "simulations": int(sum(p["simulations"] for p in front)),
              "wall_s": time.perf_counter() - t0, "front": stage.front, "objective": label,
+             "objective_detail": detail,
              "reference": stage.reference, "reference_cost": ref_cost, "start": start_name,
              "chains": len(chains), "points": front, "marks": marks, "failed": failed,
              "success": failed == 0 and all(p["success"] for p in good)}
