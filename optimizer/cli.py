@@ -132,6 +132,8 @@ def simulate_command(args):
         sim_s = time.perf_counter() - t1
         design = {n: float(v.start) for n, v in runner.design_variables.items()}
         used = runner.describe_last_path()
+        runner_units = {n: v.unit for n, v in runner.variables.items()}
+        states = [d.variable.derivative.name for d in runner.model_description.derivatives]
     _write_csv(out / "trajectories.csv", res)
     final = {n: float(res[n][-1]) for n in res.dtype.names if n != "time"}
     summary = {"fmu": str(fmu_path), "generation_s": gen_s, "simulation_s": sim_s,
@@ -140,16 +142,25 @@ def simulate_command(args):
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     print(f"simulated 0 .. {res['time'][-1]:g} s ({used}) in {sim_s * 1e3:.1f} ms, "
           f"{len(res)} output points")
-    shown = [n for n in ("theta", "dtheta", "v1", "u", "J") if n in final]
-    for n in shown:
-        print(f"  {n:8s} at end: {final[n]: .6g}")
-    sens = [n for n in final if n.startswith("d(J)/d(")]
-    for n in sens:
-        print(f"  {n:12s} at end: {final[n]: .6g}")
+    signals = [n for n in final if not _is_sensitivity(n) and not n.startswith("cs_")]
+    width = max((len(n) for n in signals[:SHOWN]), default=8)
+    for n in signals[:SHOWN]:
+        print(f"  {n:{width}s} at end: {final[n]: .6g}")
+    more = len(signals) - SHOWN
+    n_sens = sum(1 for n in final if _is_sensitivity(n))
+    print(f"  ({f'{more} more signals and ' if more > 0 else ''}{n_sens} sensitivity outputs "
+          f"d(v)/d(p) in trajectories.csv and summary.json)")
     if not args.no_plot:
-        png = _plot(res, out / "trajectories.png")
+        png = _plot(res, runner_units, states, out / "trajectories.png", fmu_path.stem)
         print(f"wrote {out / 'trajectories.csv'}, {out / 'summary.json'}, {png}")
     return 0
+
+
+SHOWN = 12            # signals printed and drawn by codesign simulate
+
+
+def _is_sensitivity(name):
+    return name.startswith("d(") and ")/d(" in name
 
 
 def _write_csv(path, res):
@@ -159,37 +170,43 @@ def _write_csv(path, res):
     np.savetxt(path, data, delimiter=",", header=header, comments="", fmt="%.12g")
 
 
-def _plot(res, path):
+def _plot(res, units, states, path, title):
+    """One panel per signal (states and outputs, at most SHOWN - 1), and the
+    sensitivities of the last state (a cost integral comes last), each over
+    its largest size."""
+    import math
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     t = res["time"]
-    names = set(res.dtype.names)
-    fig, axes = plt.subplots(2, 2, figsize=(11, 7), constrained_layout=True)
-    ax = axes[0, 0]
-    for n, style in (("theta", "-"), ("thetad", "--")):
-        if n in names:
-            ax.plot(t, res[n], style, label=n)
-    ax.set(title="rod angle", xlabel="t [s]", ylabel="rad")
-    ax.legend()
-    ax = axes[0, 1]
-    for n, style in (("v1", "-"), ("v1d", "--")):
-        if n in names:
-            ax.plot(t, res[n], style, label=n)
-    ax.set(title="slider 1 velocity vs desired", xlabel="t [s]", ylabel="m/s")
-    ax.legend()
-    ax = axes[1, 0]
-    for n in sorted(n for n in names if n.startswith("d(theta)/d(")):
-        scale = np.max(np.abs(res[n])) or 1.0
-        ax.plot(t, res[n] / scale, label=f"{n} / {scale:.2g}")
-    ax.set(title="sensitivities of theta (normalised)", xlabel="t [s]")
-    if ax.lines:
-        ax.legend(fontsize=8)
-    ax = axes[1, 1]
-    if "u" in names:
-        ax.plot(t, res["u"], label="u")
-    ax.set(title="control torque", xlabel="t [s]", ylabel="N m")
-    fig.savefig(path, dpi=110)
+    names = [n for n in res.dtype.names if n != "time" and not _is_sensitivity(n)
+             and not n.startswith("cs_")][:SHOWN - 1]
+    last = ([n for n in names if n in states] or names or [None])[-1]
+    sens = [n for n in res.dtype.names if last and n.startswith(f"d({last})/d(")]
+    panels = len(names) + (1 if sens else 0)
+    cols = 3 if panels > 4 else 2
+    rows = max(1, math.ceil(panels / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 2.8 * rows + 0.5),
+                             constrained_layout=True, squeeze=False)
+    fig.suptitle(f"{title}: trajectories")
+    flat = list(axes.flat)
+    for ax, n in zip(flat, names):
+        ax.plot(t, res[n])
+        ax.set(title=n, xlabel="t [s]", ylabel=units.get(n) or "")
+        ax.grid(True, alpha=0.3)
+    if sens:
+        ax = flat[len(names)]
+        for n in sens:
+            scale = float(np.max(np.abs(res[n]))) or 1.0
+            unit = units.get(n) or ""
+            ax.plot(t, res[n] / scale, label=f"{n} / {scale:.3g}" + (f" {unit}" if unit else ""))
+        ax.set(title=f"sensitivities of {last}, each over its largest size", xlabel="t [s]",
+               ylabel="1")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=7)
+    for ax in flat[panels:]:
+        ax.set_visible(False)
+    fig.savefig(path, dpi=100)
     plt.close(fig)
     return path
 

@@ -380,8 +380,8 @@ def _with_meta(results, meta):
 
 def _meta(spec, ctx, fmu_path, digest, m0, wall):
     settings = ctx.problems.settings()
-    meta = {"file": str(spec.path), "name": spec.study.name, "title": spec.study.title,
-            "hash": digest, "fmu": str(fmu_path), "variant": spec.model.variant,
+    meta = {"file": str(spec.path.resolve()), "name": spec.study.name, "title": spec.study.title,
+            "hash": digest, "fmu": str(Path(fmu_path).resolve()), "variant": spec.model.variant,
             "method": spec.optimizer.method,
             "relative_tolerance": settings["relative_tolerance"],
             "output_interval": settings["output_interval"], "path": ctx.runner.last_path,

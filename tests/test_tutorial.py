@@ -1,0 +1,172 @@
+"""The tutorial (docs/tutorial.md) as a test: its files are the files in
+examples/cart_pole/, its commands run as written (the console scripts
+`generate-fmu` and `codesign` as `python -m generator.cli` / `python -m
+optimizer.cli`, so that this checkout is what runs), and what it says it
+writes is there and holds up against independent simulations."""
+import csv
+import json
+import os
+import re
+import shlex
+import shutil
+import subprocess
+import sys
+
+import fmpy
+import numpy as np
+import pytest
+
+from conftest import ROOT
+
+DOC = ROOT / "docs" / "tutorial.md"
+BLOCK = re.compile(r"^```(\w+)([^\n]*)\n(.*?)^```", re.M | re.S)
+SCRIPTS = {"generate-fmu": "generator.cli", "codesign": "optimizer.cli"}
+
+
+def blocks():
+    return [(lang, info.strip(), body) for lang, info, body in BLOCK.findall(DOC.read_text())]
+
+
+def test_the_files_shown_are_the_files_shipped():
+    shown = {info.split("=", 1)[1]: body for _, info, body in blocks()
+             if info.startswith("file=")}
+    assert set(shown) == {"examples/cart_pole/cart_pole.py", "examples/cart_pole/cart_pole.toml"}
+    for path, body in shown.items():
+        assert (ROOT / path).read_text() == body, f"docs/tutorial.md shows another {path}"
+
+
+@pytest.fixture(scope="module")
+def tutorial(tmp_path_factory):
+    """Run every command of the tutorial's sh blocks, in order, in a fresh folder."""
+    work = tmp_path_factory.mktemp("tutorial")
+    shutil.copytree(ROOT / "examples", work / "examples")
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    outputs = []
+    for lang, _, body in blocks():
+        if lang != "sh":
+            continue
+        for line in body.splitlines():
+            line = line.split("#", 1)[0].strip()
+            if not line:
+                continue
+            argv = shlex.split(line)
+            assert argv[0] in SCRIPTS, f"the tutorial runs {argv[0]!r}"
+            proc = subprocess.run([sys.executable, "-m", SCRIPTS[argv[0]], *argv[1:]],
+                                  cwd=work, env=env, capture_output=True, text=True,
+                                  timeout=600)
+            assert proc.returncode == 0, (line, proc.stderr)
+            outputs.append((line, proc.stdout))
+    return work, outputs
+
+
+def test_every_command_ran_and_wrote_what_the_tutorial_says(tutorial):
+    work, outputs = tutorial
+    assert [line.split()[:2] for line, _ in outputs] == [
+        ["generate-fmu", "examples/cart_pole/cart_pole.py"], ["codesign", "simulate"],
+        ["codesign", "check"], ["codesign", "study"]]
+    fmu = work / "tutorial" / "fmu" / "cart_pole.fmu"
+    assert outputs[0][1].strip() == "tutorial/fmu/cart_pole.fmu"
+    md = fmpy.read_model_description(str(fmu))
+    assert md.numberOfContinuousStates == 30
+    for name in ("trajectories.csv", "summary.json", "trajectories.png"):
+        assert (work / "tutorial" / "sim" / name).is_file()
+    assert "all within the threshold" in outputs[2][1]
+    study = work / "tutorial" / "study"
+    for name in ("results.json", "tables.txt", "trajectories_popt.csv", "trajectories_sopt.csv",
+                 "trajectories_topt.csv", "popt.png", "sopt.png", "topt.png", "comparison.png",
+                 "pareto.csv", "pareto.png"):
+        assert (study / name).is_file(), name
+    res = json.loads((study / "results.json").read_text())
+    assert list(res) == ["popt", "sopt", "topt", "pareto"]
+
+
+def _simulate(fmu, design, outputs):
+    """An independent path: fmpy's own CVode through Model Exchange, tight."""
+    return fmpy.simulate_fmu(str(fmu), fmi_type="ModelExchange", start_values=design,
+                             output=outputs, relative_tolerance=1e-11, output_interval=0.01)
+
+
+def test_the_claims_hold_up(tutorial):
+    work, _ = tutorial
+    study = work / "tutorial" / "study"
+    res = json.loads((study / "results.json").read_text())
+    fmu = res["popt"]["study"]["fmu"]
+    outs = ["J", "u", "d(th)/d(l)"]
+    runs = {k: _simulate(fmu, res[k]["design"], outs) for k in ("popt", "sopt")}
+    nominal = _simulate(fmu, {}, outs)
+    J = {k: float(r["J"][-1]) for k, r in runs.items()}
+    assert J["popt"] == pytest.approx(res["popt"]["cost"], rel=1e-6)
+    assert J["popt"] < 0.5 * float(nominal["J"][-1])          # P-opt: a much better design
+    assert J["sopt"] <= 1.05 * J["popt"] * (1 + 1e-5)          # S-opt within its cost bound
+    peak = {k: float(np.max(np.abs(r["d(th)/d(l)"]))) for k, r in runs.items()}
+    assert peak["sopt"] < 0.8 * peak["popt"]                   # ... and less sensitive
+    assert res["sopt"]["max_sensitivity"] == pytest.approx(peak["sopt"], rel=1e-3)
+    for k in ("popt", "sopt"):                                 # the actuator limit
+        assert np.max(np.abs(runs[k]["u"])) <= 8.0 * (1 + 1e-6)
+    # the screen's test (an independent eigenvalue computation) passes at the designs
+    sys.path.insert(0, str(work / "examples" / "cart_pole"))
+    try:
+        import cart_pole
+        for k in ("popt", "sopt"):
+            assert cart_pole.upright_screen(res[k]["design"]) is None
+    finally:
+        sys.path.pop(0)
+    # the tolerance band: the cost at its ends changes by the allowed 0.2 %, no more
+    t = res["topt"]
+    lo, hi = t["tolerances"]["l"]
+    d = t["design"]
+    ends = [float(_simulate(fmu, {**d, "l": d["l"] + off}, ["J"])["J"][-1]) for off in (lo, hi)]
+    J_nom = float(_simulate(fmu, d, ["J"])["J"][-1])
+    changes = [abs(e - J_nom) / J_nom for e in ends]
+    assert max(changes) == pytest.approx(0.002, rel=1e-3)
+    # the front: every point within its margin, the peak falling as the margin grows
+    pts = res["pareto"]["points"]
+    values = [p["value"] for p in pts]
+    assert all(b < a for a, b in zip(values, values[1:]))
+    for p in pts:
+        assert p["cost"] <= (1 + p["margin"]) * res["popt"]["cost"] * (1 + 1e-6)
+    with open(study / "pareto.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [float(r["margin"]) for r in rows] == [p["margin"] for p in pts]
+
+
+def test_the_figures_show_the_data(tutorial):
+    """The figures' content, from the functions that draw them: every panel has
+    its curves (finite data), a title and axis labels with units."""
+    from optimizer import FMURunner
+    from optimizer.study import load_study
+    from optimizer.study.engine import StudyContext
+    from optimizer.study.plots import comparison_figure, design_figure, pareto_figure
+    work, _ = tutorial
+    study = work / "tutorial" / "study"
+    res = json.loads((study / "results.json").read_text())
+    spec = load_study(work / "examples" / "cart_pole" / "cart_pole.toml")
+    with FMURunner(res["popt"]["study"]["fmu"], path="auto") as runner:
+        ctx = StudyContext(spec, study, res["popt"]["study"]["fmu"], runner,
+                           log=lambda m: None, progress=None)
+        ctx.results = res
+        tr = ctx.plot_trajectory(res["sopt"]["design"])
+        fig = design_figure(ctx, spec.stage("sopt"), tr)
+        axes = [a for a in fig.axes if a.get_visible()]
+        assert [a.get_title() for a in axes] == [p.title for p in spec.report.plots]
+        assert [a.get_ylabel() for a in axes] == ["deg", "m", "N", "rad/m"]
+        for a in axes:
+            assert a.get_xlabel() == "t [s]" and len(a.lines) == 1
+            y = a.lines[0].get_ydata()
+            assert np.all(np.isfinite(y)) and np.ptp(y) > 0
+        th = axes[0].lines[0].get_ydata()
+        assert th[0] == pytest.approx(np.degrees(0.1))           # drawn in degrees
+        trajs = {"P-opt": ctx.plot_trajectory(res["popt"]["design"]), "S-opt": tr}
+        cmp = comparison_figure(ctx, trajs)
+        panels = [a for a in cmp.axes if a.get_visible()]
+        assert [a.get_title() for a in panels] == [f"{n}: difference to P-opt"
+                                                   for n in spec.report.compare]
+        for a in panels:
+            diff = a.lines[-1].get_ydata()
+            assert np.all(np.isfinite(diff)) and np.max(np.abs(diff)) > 0
+        front = pareto_figure(res["pareto"], ctx)
+        (ax,) = front.axes
+        assert "d(th)/d(l)" in ax.get_ylabel() and "%" in ax.get_xlabel()
+        assert len(ax.lines[0].get_xdata()) == len(res["pareto"]["points"])
+        assert {t.get_text() for t in ax.get_legend().get_texts()} >= {"P-opt", "S-opt"}
+        ctx.close()
