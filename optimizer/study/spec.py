@@ -109,6 +109,7 @@ def _list_of(convert, what):
             except _Bad as exc:
                 raise _Bad(f"item {k + 1} {exc}") from None
         return tuple(out)
+    conv.kind = f"array of {what}"
     return conv
 
 
@@ -134,6 +135,7 @@ def _table_of(convert, what):
             except _Bad as exc:
                 raise _Bad(f"entry {k!r} {exc}") from None
         return out
+    conv.kind = f"table of {what}"
     return conv
 
 
@@ -870,3 +872,27 @@ def format_reference():
 def stage_keys_reference():
     """Which [[stage]] keys each stage type takes."""
     return {t: COMMON_STAGE_KEYS + keys for t, keys in STAGE_KEYS.items()}
+
+
+def reference_markdown():
+    """The format's reference as Markdown tables (docs/studies.md includes it)."""
+    lines, table = [], None
+    for title, key_name, kind, default, doc in format_reference():
+        if title != table:
+            lines += ["", f"**`{title}`**", "", "| key | type | default | meaning |",
+                      "|---|---|---|---|"]
+            table = title
+        if default == "required":
+            shown = "required"
+        elif default is None or default == "" or default == () or default == {}:
+            shown = ""
+        else:
+            shown = f"`{json.dumps(list(default) if isinstance(default, tuple) else default)}`"
+        lines.append(f"| `{key_name}` | {kind.replace('|', '/')} | {shown} | "
+                     f"{doc.replace('|', '/')} |")
+    lines += ["", "Keys of each stage type (besides `name`, `type`, `title`):", "",
+              "| type | keys |", "|---|---|"]
+    for t, keys in STAGE_KEYS.items():
+        lines.append(f"| `{t}` | {', '.join(f'`{k}`' for k in keys)} |")
+    return "\n".join(lines).strip() + "\n"
+
