@@ -464,8 +464,10 @@ class StageSpec:
                         "in the whole box")
     spans: dict = key(_table_of(_positive, "numbers"), {}, "topt: largest offset per variable "
                       "(default: a quarter of its value)")
-    start_band: dict = key(_table_of(_positive, "numbers"), {}, "topt: the half-width to start "
-                           "from per variable (default: 1e-4 of its value)")
+    start_band: dict = key(_table_of(_positive, "numbers"), {}, "topt, tolerance front: the "
+                           "half-width to start from per variable (default: 1e-4 of its value; "
+                           "around a minimum of the cost, where its slope vanishes, start "
+                           "wider)")
     corners: bool = key(_boolean, True, "topt: constrain the cost at every corner of the box "
                         "(several variables)")
     face_centres: bool = key(_boolean, False, "topt: also at the centre of every face of the "
@@ -513,7 +515,7 @@ STAGE_KEYS = {
     "sampling": ("around", "box", "sampling", "simulation"),
     "pareto": OPTIMISING_KEYS + ("reference", "front", "margins", "chains", "signals",
                                  "variability", "bound", "around", "toleranced", "change",
-                                 "spans", "corners", "face_centres", "mark"),
+                                 "spans", "start_band", "corners", "face_centres", "mark"),
 }
 
 

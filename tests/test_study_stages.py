@@ -1,0 +1,115 @@
+"""Stage types beyond the shipped studies' use, against closed forms: the
+sampling stage and the tolerance front on the hand-written oscillator
+(J(c) = c / (2k) + 1 / (2c)), the variability front on the double slider
+against its V-opt stage."""
+import json
+import math
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+from conftest import DOUBLE_SLIDER, ROOT
+from third_party.build import build_oscillator_fmu
+
+K = 4.0
+
+
+def J(c):
+    return c / (2 * K) + 1 / (2 * c)
+
+
+def run(*args):
+    return subprocess.run([sys.executable, "-m", "optimizer.cli", *args], capture_output=True,
+                          text=True, cwd=ROOT, timeout=600)
+
+
+@pytest.fixture(scope="module")
+def oscillator_study(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("oscillator_stages")
+    fmu = build_oscillator_fmu(folder)
+    study = folder / "stages.toml"
+    study.write_text(textwrap.dedent(f"""\
+        [model]
+        fmu = "{fmu}"
+        [simulation]
+        path = "me"
+        relative_tolerance = 1e-10
+        [design]
+        c = {{ lower = 0.2, upper = 10.0, start = 0.5 }}
+        [fixed]
+        k = {K}
+        [[stage]]
+        name = "popt"
+        type = "popt"
+        [[stage]]
+        name = "around_popt"
+        type = "sampling"
+        around = "popt"
+        box = {{ c = [-0.5, 1.0] }}
+        sampling = {{ samples = 7, method = "grid" }}
+        [[stage]]
+        name = "budget"
+        type = "pareto"
+        front = "tolerance"
+        reference = "popt"
+        around = "popt"
+        toleranced = ["c"]
+        spans = {{ c = 2.0 }}
+        start_band = {{ c = 0.2 }}     # P-opt is a minimum of J: no slope at a tiny band
+        margins = [0.01, 0.05]
+        [parallel]
+        workers = 1
+        """))
+    out = folder / "out"
+    proc = run("study", str(study), "--output-dir", str(out), "--quiet")
+    assert proc.returncode == 0, proc.stderr
+    return out, json.loads((out / "results.json").read_text())
+
+
+def test_sampling_stage_gives_the_cost_over_its_box(oscillator_study):
+    out, res = oscillator_study
+    s = res["around_popt"]
+    c0 = res["popt"]["design"]["c"]
+    assert s["samples"] == 7 and s["failed"] == 0 and s["box"] == {"c": [-0.5, 1.0]}
+    cs = [p["c"] for p in s["points"]]
+    assert cs == pytest.approx([c0 - 0.5 + 1.5 * k / 6 for k in range(7)])
+    for p in s["points"]:
+        assert p["cost"] == pytest.approx(J(p["c"]), rel=1e-6)
+    assert s["cost_min"] == pytest.approx(min(J(c) for c in cs), rel=1e-6)
+    assert (out / "samples_around_popt.csv").is_file()
+
+
+def test_tolerance_front_is_the_closed_form_band(oscillator_study):
+    """J(c* + d) <= (1 + e) J* for d in [c1 - c*, c2 - c*], the roots of
+    c^2 - 4 (1 + e) c + 4 = 0 at k = 4: a band of 4 sqrt(2 e + e^2)."""
+    out, res = oscillator_study
+    front = res["budget"]
+    assert front["front"] == "tolerance" and front["objective"] == "tolerance band"
+    for p in front["points"]:
+        e = p["margin"]
+        lo, hi = p["tolerances"]["c"]
+        assert hi - lo == pytest.approx(4 * math.sqrt(2 * e + e * e), rel=1e-4)
+        assert p["value"] == pytest.approx(hi - lo)
+        c0 = p["design"]["c"]
+        assert c0 + hi == pytest.approx(2 * (1 + e) + 2 * math.sqrt((1 + e) ** 2 - 1), rel=1e-4)
+    assert (out / "budget.csv").is_file() and (out / "budget.png").is_file()
+
+
+def test_variability_front_point_is_the_vopt_design(build_fmu, tmp_path):
+    fmu = build_fmu(DOUBLE_SLIDER, "lagrange-pd").path
+    proc = run("study", "double-slider", "--fmu", str(fmu), "--output-dir", str(tmp_path),
+               "--quiet", "--workers", "1", "--samples", "4",
+               "--override", "stage.pareto.front=\"variability\"",
+               "--override", "stage.pareto.margins=[0.02,0.05]",
+               "--override", "stage.pareto.chains=1")
+    assert proc.returncode == 0, proc.stderr
+    res = json.loads((tmp_path / "results.json").read_text())
+    front = res["pareto"]
+    assert front["objective"] == "peak variability"
+    low, five = front["points"]
+    assert five["value"] < low["value"]              # more cost allowed, less variability
+    # the 5 % point solves V-opt's problem (warm-started from the 2 % point)
+    assert five["value"] == pytest.approx(res["vopt"]["max_variability"], rel=1e-3)
+    assert five["cost"] <= 1.05 * res["popt"]["cost"] * (1 + 1e-6)
