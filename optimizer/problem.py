@@ -351,7 +351,7 @@ class DesignProblem:
         return list(dict.fromkeys(outputs))
 
     def _require(self, outputs, why):
-        missing = [o for o in dict.fromkeys(outputs) if o not in self.runner.variables]
+        missing = self.runner.missing(outputs)
         if missing:
             raise ProblemError(f"{self.name}: {self.runner.path.name} lacks the output(s) "
                                f"{', '.join(missing)} needed by the problem{why}")

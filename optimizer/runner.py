@@ -133,6 +133,10 @@ class FMURunner:
         names = design_variables or list(self.design_variables)
         return [f"d({variable})/d({p})" for p in names]
 
+    def missing(self, names):
+        """The names, in order and once each, that are not variables of the FMU."""
+        return [n for n in dict.fromkeys(names) if n not in self.variables]
+
     def check_variables(self, names):
         unknown = [n for n in names if n not in self.variables]
         if unknown:

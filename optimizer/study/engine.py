@@ -179,7 +179,7 @@ class StudyContext:
                 v = self.spec.metrics.variability
                 for s in panel.signals:
                     names += [sens(s, p) for p in v.variations]
-        missing = [n for n in dict.fromkeys(names) if n not in self.runner.variables]
+        missing = self.runner.missing(names)
         if missing:
             sens_missing = [n for n in missing if n.startswith("d(")]
             hint = (" (sensitivity outputs: generate the FMU with these sensitivities)"
@@ -191,7 +191,7 @@ class StudyContext:
 
     def require(self, outputs, why):
         """Refuse a stage whose outputs the FMU does not have, saying why it needs them."""
-        missing = [n for n in dict.fromkeys(outputs) if n not in self.runner.variables]
+        missing = self.runner.missing(outputs)
         if missing:
             raise ProblemError(f"{self.runner.path.name} lacks the output(s) "
                                f"{', '.join(missing)} ({why})")

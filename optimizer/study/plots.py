@@ -123,35 +123,35 @@ def default_panels(ctx):
     return panels
 
 
+def _grid(ctx, n, what):
+    """A figure of n panels, two per row (the spare one hidden), titled for the study."""
+    rows = math.ceil(n / 2)
+    fig, axes = _plt().subplots(rows, 2 if n > 1 else 1, figsize=(11, 3.4 * rows + 0.6),
+                                constrained_layout=True, squeeze=False)
+    fig.suptitle(f"{ctx.spec.study.title or ctx.spec.study.name}: {what}")
+    flat = list(axes.flat)
+    for ax in flat[n:]:
+        ax.set_visible(False)
+    return fig, flat[:n]
+
+
 def design_figure(ctx, stage, tr, corners=()):
     """One design's figure: the [report] panels, two per row."""
-    plt = _plt()
     panels = list(ctx.spec.report.plots) or default_panels(ctx)
-    rows = math.ceil(len(panels) / 2)
-    fig, axes = plt.subplots(rows, 2 if len(panels) > 1 else 1, figsize=(11, 3.4 * rows + 0.6),
-                             constrained_layout=True, squeeze=False)
-    title = ctx.spec.study.title or ctx.spec.study.name
-    fig.suptitle(f"{title}: {ctx.title(stage)} design")
-    for ax, panel in zip(axes.flat, panels):
+    fig, axes = _grid(ctx, len(panels), f"{ctx.title(stage)} design")
+    for ax, panel in zip(axes, panels):
         _panel(ax, ctx, panel, tr, corners)
-    for ax in list(axes.flat)[len(panels):]:
-        ax.set_visible(False)
     return fig
 
 
 def comparison_figure(ctx, trajs):
     """The compare signals of every design stage, as differences to the first."""
-    plt = _plt()
     names = list(ctx.spec.report.compare) or [ctx.problems.cost_outputs()[0]]
     labels = list(trajs)
     ref_label = labels[0]
     ref = trajs[ref_label]
-    rows = math.ceil(len(names) / 2)
-    fig, axes = plt.subplots(rows, 2 if len(names) > 1 else 1, figsize=(11, 3.4 * rows + 0.6),
-                             constrained_layout=True, squeeze=False)
-    title = ctx.spec.study.title or ctx.spec.study.name
-    fig.suptitle(f"{title}: the designs against the {ref_label} design")
-    for ax, name in zip(axes.flat, names):
+    fig, axes = _grid(ctx, len(names), f"the designs against the {ref_label} design")
+    for ax, name in zip(axes, names):
         unit = ctx.runner.variables[name].unit or ""
         ax.axhline(0.0, color="0.5", lw=0.8, label=f"{ref_label}")
         for label in labels[1:]:
@@ -162,8 +162,6 @@ def comparison_figure(ctx, trajs):
         ax.set_xlim(ref.time[0], ref.time[-1])
         _format_axes(ax)
         ax.legend(fontsize=7)
-    for ax in list(axes.flat)[len(names):]:
-        ax.set_visible(False)
     return fig
 
 

@@ -71,31 +71,25 @@ def _number(v):
     return v
 
 
-def _positive(v):
-    v = _number(v)
-    if v <= 0:
-        raise _Bad(f"must be positive, got {v:g}")
-    return v
-
-
-def _nonnegative(v):
-    v = _number(v)
-    if v < 0:
-        raise _Bad(f"must be zero or positive, got {v:g}")
-    return v
-
-
 def _integer(v):
     if isinstance(v, bool) or not isinstance(v, int):
         raise _Bad(f"must be an integer, got {v!r} ({_type_name(v)})")
     return v
 
 
-def _positive_integer(v):
-    v = _integer(v)
-    if v < 1:
-        raise _Bad(f"must be at least 1, got {v}")
-    return v
+def _at_least(convert, low, strict, words):
+    """`convert`, then refuse values below `low` (or at it, when strict)."""
+    def conv(v):
+        v = convert(v)
+        if v < low or (strict and v == low):
+            raise _Bad(f"must be {words}, got {v:g}")
+        return v
+    return conv
+
+
+_positive = _at_least(_number, 0.0, True, "positive")
+_nonnegative = _at_least(_number, 0.0, False, "zero or positive")
+_positive_integer = _at_least(_integer, 1, False, "at least 1")
 
 
 def _list_of(convert, what):
