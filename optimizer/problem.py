@@ -433,10 +433,13 @@ class DesignProblem:
                     self._last_screened = x.copy()
                 raise ScreenedDesign(f"{self.name}: design refused by the {sname} screen "
                                      f"({reason})")
-        trajs = {}
-        for name, r in self.responses:
-            if r.case is not None and r.case not in trajs:
-                trajs[r.case] = self.evaluator.trajectory(self.cases[r.case].parameters(xd))
+        # the cases' simulations are independent: one batch (parallel with a mapper)
+        names = list(dict.fromkeys(r.case for _, r in self.responses if r.case is not None))
+        runs = self.evaluator.trajectories([self.cases[c].parameters(xd) for c in names])
+        for run in runs:
+            if isinstance(run, SimulationError):
+                raise run
+        trajs = dict(zip(names, runs))
         values = {name: np.atleast_1d(np.asarray(r.value(trajs.get(r.case), xd), dtype=float))
                   for name, r in self.responses}
         self._point = Point(x.copy(), values, trajs)

@@ -113,3 +113,32 @@ def test_variability_front_point_is_the_vopt_design(build_fmu, tmp_path):
     # the 5 % point solves V-opt's problem (warm-started from the 2 % point)
     assert five["value"] == pytest.approx(res["vopt"]["max_variability"], rel=1e-3)
     assert five["cost"] <= 1.05 * res["popt"]["cost"] * (1 + 1e-6)
+
+
+def test_parallel_cases_and_differences_give_the_serial_numbers(build_fmu):
+    """A problem's independent simulations (a tolerance box's cases, the steps
+    of finite differences) through a process pool: the same values and
+    gradients as one after the other."""
+    import numpy as np
+    from optimizer import FMURunner
+    from optimizer import formulations as F
+    from optimizer.parallel import ProcessMap
+    fmu = build_fmu(DOUBLE_SLIDER, "lagrange-pd", "none").path
+    design = {"L": 0.8, "k": 90.0, "c": 20.0, "Kp": 300.0, "Kd": 40.0}
+    with FMURunner(fmu, path="cs-dopri") as runner, ProcessMap(fmu, workers=2) as pool:
+        got = []
+        for mapper in (None, pool):
+            p = F.tolerance_problem(runner, design, ["L", "k"], nominal_cost=0.01,
+                                    corners=True, relative_tolerance=1e-9, mapper=mapper)
+            p.setup()
+            x = p.vector({"lower_L": -0.01, "upper_L": 0.02, "lower_k": -2.0, "upper_k": 1.0})
+            point = p.evaluate(x)
+            jac = {c.name: p.jacobian(x, c.name) for c in p.constraints}
+            got.append((point.values, jac, p.simulations))
+        (v0, j0, n0), (v1, j1, n1) = got
+        # 8 cases; the 4 ends vary one parameter (2 steps), the 4 corners two (4 steps)
+        assert p.gradient_mode == "fd" and n0 == n1 == 8 + 4 * 2 + 4 * 4
+        for name in v0:
+            assert np.array_equal(v0[name], v1[name]), name
+        for name in j0:
+            assert np.array_equal(j0[name], j1[name]), name

@@ -122,7 +122,7 @@ class StudyProblems:
         return dict(self.settings(stage), fixed=fixed,
                     gradients=self.spec.stage_option(stage, "gradients"),
                     fd_step=self.spec.stage_option(stage, "fd_step"),
-                    mapper=self.mapper if self.spec.parallel.finite_differences else None,
+                    mapper=self.mapper if self.spec.parallel.simulations else None,
                     on_simulation=self.on_simulation)
 
     def _variables(self, names):

@@ -376,9 +376,10 @@ class ParallelSpec:
                        "cores; 1: serial)")
     scheduler: str = key(_string, None, "a Dask scheduler address (tcp://host:port) instead "
                          "of the local pool")
-    finite_differences: bool = key(_boolean, False, "run the simulations of finite-difference "
-                                   "gradients through the pool too (worth it when one "
-                                   "simulation takes more than a few ms)")
+    simulations: bool = key(_boolean, False, "run each problem's independent simulations (the "
+                            "cases of a tolerance box, the steps of finite differences) "
+                            "through the pool too (worth it when one simulation takes more "
+                            "than a few ms)")
 
 
 @dataclass(frozen=True)
