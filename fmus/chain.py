@@ -1,4 +1,4 @@
-"""Chain of N links: the scaling benchmark (shared/models/chain.md).
+"""Chain of N links: the scaling benchmark (docs/models/chain.md).
 
 N identical uniform rods hang from a revolute joint on the ground, each
 pinned to the end of the previous one; gravity in -y; a viscous damper on the

@@ -1,6 +1,6 @@
 """Double slider: the thesis's proof-of-concept mechanism (chapter 5).
 
-Specification: shared/models/double_slider.md (set A).  A uniform rod of
+Specification: docs/models/double_slider.md (set A).  A uniform rod of
 length L joins slider 1 (horizontal, spring k and damper c to the wall) and
 slider 2 (vertical).  theta is measured from the vertical; a controller
 applies the torque u to the rod to track a quintic reference thetad(t).

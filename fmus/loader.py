@@ -1,6 +1,6 @@
 """Construction loader (thesis chapter 6): the large example.
 
-Specification: shared/models/loader.md, followed exactly.  Nine bodies (the
+Specification: docs/models/loader.md, followed exactly.  Nine bodies (the
 ground counted) in maximal coordinates, revolute joints O, F, P, A, T, C, B,
 L, H, two translational joints (lift and tilt cylinders), a quintic boom
 driver th2 = dth s(t/tf); the tilt actuator force f = -u acts along the tilt

@@ -1,4 +1,4 @@
-"""The construction loader of shared/models/loader.md (thesis chapter 6)."""
+"""The construction loader of docs/models/loader.md (thesis chapter 6)."""
 import numpy as np
 import pytest
 from fmpy.validation import validate_fmu
