@@ -170,9 +170,12 @@ def final_values(runner, item):
 
 def simulate_outputs(runner, item):
     """Simulate `item = (parameters, outputs, relative_tolerance, stop_time,
-    output_interval, path)`: {"data": {name: array}} (with "time"), or
-    {"error": message} for a design that does not simulate."""
-    parameters, outputs, rtol, stop, interval, path = item
+    output_interval, path, fmu)`: {"data": {name: array}} (with "time"), or
+    {"error": message} for a design that does not simulate.  `fmu` (None: the
+    map's) lets one pool serve several FMUs of a study."""
+    parameters, outputs, rtol, stop, interval, path, fmu = item
+    if fmu is not None:
+        runner = worker_runner(fmu, path)
     try:
         res = runner.simulate(parameters, outputs, relative_tolerance=rtol, stop_time=stop,
                               output_interval=interval, path=path)

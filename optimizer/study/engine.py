@@ -65,9 +65,12 @@ def obtain_fmu(spec, out, log, fmu=None):
 
 
 def cost_sample(runner, item):
-    """Task: the cost (and end values of `outputs`) of one design, or {"error"}."""
+    """Task: the cost (and end values of `outputs`) of one design on `fmu` (one
+    of the study's FMUs), or {"error"}."""
+    from ..parallel import worker_runner
     from .problems import integrand_of as _integrand
-    params, cost, settings, path, outputs = item
+    params, cost, settings, path, outputs, fmu = item
+    runner = worker_runner(fmu, path)
     final = cost.kind == "final"
     names = ([cost.output] if final else _integrand(cost.integrand).outputs([])) + list(outputs)
     choice = path or runner.path_choice
@@ -120,6 +123,8 @@ class StudyContext:
                                       on_simulation=self._heartbeat)
         self.nominal = self.problems.nominal()
         self._evaluators = {}
+        self._lean = {}
+        self.fmu_generated = False
         self.inspect_outputs = self._inspect_outputs()
         from .plots import check_units
         check_units(self)
@@ -196,11 +201,12 @@ class StudyContext:
             raise ProblemError(f"{self.runner.path.name} lacks the output(s) "
                                f"{', '.join(missing)} ({why})")
 
-    def evaluator(self, outputs, settings=None):
+    def evaluator(self, outputs, settings=None, runner=None):
         settings = settings or self.problems.settings()
-        key = (tuple(outputs), tuple(sorted(settings.items())))
+        runner = runner or self.runner
+        key = (str(runner.path), tuple(outputs), tuple(sorted(settings.items())))
         if key not in self._evaluators:
-            self._evaluators[key] = Evaluator(self.runner, list(outputs),
+            self._evaluators[key] = Evaluator(runner, list(outputs),
                                               fixed=dict(self.spec.fixed),
                                               on_simulation=self._heartbeat, **settings)
         return self._evaluators[key]
@@ -222,17 +228,64 @@ class StudyContext:
     def metrics(self, design):
         return self.problems.metrics(self.trajectory(design), design)
 
-    def cost_at(self, design, settings):
+    def cost_at(self, design, settings, stage=None):
+        """The cost of a design at `settings`, on the stage's FMU."""
+        runner = self.problems_for(stage).runner if stage is not None else self.runner
         return self.problems.cost_value(
-            self.evaluator(self.problems.cost_outputs(), settings).trajectory(design))
+            self.evaluator(self.problems.cost_outputs(), settings, runner).trajectory(design))
 
-    def sample_values(self, designs, settings, outputs=()):
+    def sample_values(self, designs, settings, outputs=(), stage=None):
+        """The cost (and end values of `outputs`) of many designs through the map,
+        on the stage's FMU; None for a design that does not simulate."""
+        fmu = str(self.problems_for(stage).runner.path) if stage is not None else str(self.fmu)
         items = [({**self.spec.fixed, **d}, self.spec.cost, settings, self.runner.path_choice,
-                  list(outputs)) for d in designs]
+                  list(outputs), fmu) for d in designs]
         return [None if "error" in r else r for r in self.mapper.map(cost_sample, items)]
 
-    def sample_costs(self, designs, settings):
-        return [None if r is None else r["cost"] for r in self.sample_values(designs, settings)]
+    def sample_costs(self, designs, settings, stage=None):
+        return [None if r is None else r["cost"]
+                for r in self.sample_values(designs, settings, stage=stage)]
+
+    # ---- lean FMUs ---------------------------------------------------------------------------
+    def lean_sensitivities(self, stage):
+        """The sensitivities a stage needs, when it can run on a leaner FMU than
+        the study's (topt, sampling, a tolerance front); None: the study's FMU."""
+        if not (self.spec.model.lean and self.spec.model.file is not None
+                and self.fmu_generated):
+            return None
+        if stage.type in ("topt",) or (stage.type == "pareto" and stage.front == "tolerance"):
+            need = list(stage.toleranced)
+        elif stage.type == "sampling":
+            need = []
+        else:
+            return None
+        have = [n for n in self.runner.design_variables
+                if f"d({self.problems.cost_outputs()[0]})/d({n})" in self.runner.variables]
+        need = [n for n in have if n in need]
+        return None if need == have else need
+
+    def problems_for(self, stage):
+        """The StudyProblems of a stage: on a lean FMU where it can (generated
+        once, cached), else the study's."""
+        need = None if stage is None else self.lean_sensitivities(stage)
+        if need is None:
+            return self.problems
+        key = ",".join(need) or "none"
+        if key not in self._lean:
+            from generator.build import generate_fmu
+            from generator.loading import load_model
+            m = self.spec.model
+            model_file = self.spec.resolve(m.file)
+            t0 = time.perf_counter()
+            built = generate_fmu(load_model(model_file if model_file.is_file() else m.file,
+                                            m.variant), sensitivities=key,
+                                 output_dir=self.out / "fmu", nominals=m.nominals)
+            self.log(f"  generated {built.path} for {stage.name} (sensitivities: "
+                     f"{', '.join(need) or 'none'}) in {time.perf_counter() - t0:.1f} s")
+            runner = FMURunner(built.path, path=self.runner.path_choice)
+            self._lean[key] = StudyProblems(self.spec, runner, mapper=_DeferredMap(self),
+                                            on_simulation=self._heartbeat)
+        return self._lean[key]
 
     @property
     def mapper(self):
@@ -249,6 +302,9 @@ class StudyContext:
         if self._mapper is not None:
             self._mapper.close()
             self._mapper = None
+        for problems in self._lean.values():
+            problems.runner.close()
+        self._lean.clear()
 
     # ---- solving -----------------------------------------------------------------------------
     def maxiter(self, stage):
@@ -324,6 +380,7 @@ def run_study(spec, output_dir, *, fmu=None, resume=False, log=print, progress=N
     try:
         ctx = StudyContext(spec, out, fmu_path, runner, log=log, progress=progress,
                            max_iterations=max_iterations, workers=workers, scheduler=scheduler)
+        ctx.fmu_generated = fmu is None and spec.model.fmu is None
         settings = ctx.problems.settings()
         m0 = ctx.metrics(ctx.nominal)
         ctx.log(f"simulating with {runner.describe_last_path()} at rtol "

@@ -257,6 +257,9 @@ class ModelSpec:
                              "\"none\" or an array of design variables")
     nominals: str = key(_one_of("declared", "probe"), None, "state nominals of the generated "
                         "FMU (default: the model's choice)")
+    lean: bool = key(_boolean, True, "topt, sampling and tolerance-front stages run on FMUs "
+                     "generated with only the sensitivities they need (the toleranced "
+                     "variables', or none), cached in OUTPUT_DIR/fmu; with `file` only")
 
 
 @dataclass(frozen=True)

@@ -75,7 +75,7 @@ def _peak_variability(ctx, design, vspec, bound):
 def run_popt(ctx, stage):
     start_name, base = _start_of(ctx, stage, "nominal")
     names = ctx.problems.stage_design(stage)
-    problem = ctx.problems.popt(stage, base).setup()
+    problem = ctx.problems_for(stage).popt(stage, base).setup()
     start = {n: base[n] for n in names}
     result = ctx.solve(stage, problem, start)
     design = {**base, **result.design}
@@ -103,12 +103,12 @@ def _min_max(ctx, stage, kind):
     if kind == "sopt":
         signals = ctx.problems.signals(stage)
         before = _peak_sensitivity(ctx, base, signals)
-        problem = ctx.problems.sopt(stage, base, limit, before).setup()
+        problem = ctx.problems_for(stage).sopt(stage, base, limit, before).setup()
         what, key = "peak sensitivity", "max_sensitivity"
     else:
         vspec = ctx.problems.variability_spec(stage)
         before = _peak_variability(ctx, base, vspec, stage.bound)
-        problem = ctx.problems.vopt(stage, base, limit, before).setup()
+        problem = ctx.problems_for(stage).vopt(stage, base, limit, before).setup()
         what, key = "peak variability", "max_variability"
     start = {**{n: base[n] for n in names}, F.BETA: before * (1 + 1e-6)}
     result = ctx.solve(stage, problem, start)
@@ -186,8 +186,8 @@ def _tolerances(result, toleranced):
 
 def _solve_box(ctx, stage, nominal, nominal_cost, points=(), start=None, cost_limit=None,
                label=None):
-    problem = ctx.problems.topt(stage, nominal, nominal_cost, points=points,
-                                cost_limit=cost_limit).setup()
+    problem = ctx.problems_for(stage).topt(stage, nominal, nominal_cost, points=points,
+                                           cost_limit=cost_limit).setup()
     start = start or ctx.problems.band_start(stage, nominal)
     return problem, ctx.solve(stage, problem, start, label=label)
 
@@ -198,7 +198,7 @@ def run_topt(ctx, stage):
     toleranced = list(stage.toleranced)
     n = len(toleranced)
     settings = ctx.problems.settings(stage)
-    J_nom = ctx.cost_at(d, settings)
+    J_nom = ctx.cost_at(d, settings, stage)
     sampling = stage.sampling or ctx.default_sampling()
     method = sampling.method or ("grid" if n == 1 else "halton")
     bound = stage.change
@@ -208,7 +208,7 @@ def run_topt(ctx, stage):
     current_sims = 0
     if stage.current:
         current = {p: [-stage.current[p], stage.current[p]] for p in toleranced}
-        costs = ctx.sample_costs(at_fractions(d, current, corner_fractions(n)), settings)
+        costs = ctx.sample_costs(at_fractions(d, current, corner_fractions(n)), settings, stage)
         current_sims = len(costs)
         changes = [abs(c - J_nom) / abs(J_nom) for c in costs if c is not None]
         extra["current"] = {"tolerances": current,
@@ -230,7 +230,7 @@ def run_topt(ctx, stage):
         fractions = sample_fractions(n, sampling.samples, method, sampling.seed + rnd)
         designs = at_fractions(d, tolerances, fractions)
         ctx.log(f"  {stage.name}: checking the box with {len(designs)} samples")
-        costs = ctx.sample_costs(designs, settings)
+        costs = ctx.sample_costs(designs, settings, stage)
         failed = [k for k, c in enumerate(costs) if c is None]
         changes = np.array([abs(c - J_nom) / abs(J_nom) if c is not None else math.inf
                             for c in costs])
@@ -272,7 +272,7 @@ def run_topt(ctx, stage):
     entry["wall_s"] = time.perf_counter() - t_wall0
     for other in stage.compare:
         od = ctx.design_of(other)
-        oJ = ctx.cost_at(od, settings)
+        oJ = ctx.cost_at(od, settings, stage)
         _, r = _solve_box(ctx, stage, od, oJ, label=f"{stage.name} ({other} design)")
         tol = _tolerances(r, toleranced)
         entry[f"{other}_tolerances"] = tol
@@ -305,11 +305,11 @@ def run_sampling(ctx, stage):
     method = s.method or ("grid" if n == 1 else "halton")
     settings = ctx.problems.settings(stage)
     t0 = time.perf_counter()
-    J_nom = ctx.cost_at(d, settings)
+    J_nom = ctx.cost_at(d, settings, stage)
     fractions = sample_fractions(n, s.samples, method, s.seed)
     designs = at_fractions(d, box, fractions)
     ctx.log(f"  {stage.name}: {len(designs)} samples around {ctx.title(around)}")
-    values = ctx.sample_values(designs, settings, list(s.outputs))
+    values = ctx.sample_values(designs, settings, list(s.outputs), stage)
     rows = []
     for x, v in zip(designs, values):
         row = {p: float(x[p]) for p in box}
@@ -419,7 +419,8 @@ def run_pareto(ctx, stage):
     start_name, base = _start_of(ctx, stage, stage.reference)
     margins = sorted(stage.margins)
     chains = _split(margins, stage.chains)
-    item = {"spec": ctx.spec, "stage": stage, "fmu": str(ctx.fmu), "path": ctx.runner.path_choice,
+    item = {"spec": ctx.spec, "stage": stage, "fmu": str(ctx.problems_for(stage).runner.path),
+            "path": ctx.runner.path_choice,
             "reference_cost": ref_cost, "base": base, "maxiter": ctx.maxiter(stage)}
     if stage.front == "sensitivity":
         signals = ctx.problems.signals(stage)
