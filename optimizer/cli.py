@@ -70,6 +70,15 @@ STUDY_EPILOG = textwrap.dedent("""\
     """)
 
 
+def version():
+    """The installed package's version (the source tree's when not installed)."""
+    from importlib.metadata import PackageNotFoundError, version as installed
+    try:
+        return installed("codesign-fmi")
+    except PackageNotFoundError:
+        return "(not installed)"
+
+
 def _parse_assignments(items):
     values = {}
     for item in items or []:
@@ -326,6 +335,7 @@ def main(argv=None):
         prog="codesign", description="Control-structure co-design on FMUs with "
         "exact sensitivities.", epilog=EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--version", action="version", version=f"codesign {version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sim = sub.add_parser("simulate", help="generate (or load) an FMU, simulate it, "
                          "write CSV/JSON/PNG", epilog=EPILOG,
@@ -430,6 +440,9 @@ def main(argv=None):
         if args.command == "check":
             return check_command(args)
         return simulate_command(args)
+    except BrokenPipeError:             # the reader went away (| head): not an error
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except (GeneratorError, SimulationError, OptimizerError, ValueError, KeyError,
             FileNotFoundError, OSError) as exc:
         if os.environ.get("CODESIGN_TRACEBACK"):      # for developers: the whole story

@@ -1,0 +1,6 @@
+"""python -m generator: the generate-fmu command."""
+import sys
+
+from .cli import main
+
+sys.exit(main())

@@ -1,0 +1,6 @@
+"""python -m optimizer: the codesign command."""
+import sys
+
+from .cli import main
+
+sys.exit(main())

@@ -1,0 +1,36 @@
+"""Command-line conventions: --version, python -m, a closed pipe."""
+import os
+import subprocess
+import sys
+
+from conftest import ROOT
+
+
+def run(*args, **kw):
+    return subprocess.run([sys.executable, *args], capture_output=True, text=True, cwd=ROOT,
+                          timeout=120, **kw)
+
+
+def test_python_m_runs_both_tools():
+    for module, prog in (("optimizer", "codesign"), ("generator", "generate-fmu")):
+        proc = run("-m", module, "--help")
+        assert proc.returncode == 0 and proc.stdout.startswith(f"usage: {prog}"), proc.stderr
+
+
+def test_version():
+    proc = run("-m", "optimizer", "--version")
+    assert proc.returncode == 0 and proc.stdout.startswith("codesign ")
+
+
+def test_a_closed_pipe_is_not_an_error():
+    """`codesign study --reference | head -1`: the reader has gone before the
+    writer is done (here before it starts, so every write fails)."""
+    read, write = os.pipe()
+    os.close(read)
+    try:
+        proc = subprocess.run([sys.executable, "-m", "optimizer", "study", "--reference"],
+                              stdout=write, stderr=subprocess.PIPE, text=True, cwd=ROOT,
+                              timeout=120)
+    finally:
+        os.close(write)
+    assert proc.returncode == 0 and "Broken pipe" not in proc.stderr, proc.stderr
