@@ -10,15 +10,23 @@ from .errors import GeneratorError, ModelDefinitionError, SelectionError
 SHIPPED_MODELS = Path(__file__).resolve().parent.parent / "fmus"
 
 
+def shipped_models():
+    """The names of the shipped model files (fmus/*.py that define VARIANTS)."""
+    return sorted(p.stem for p in SHIPPED_MODELS.glob("*.py")
+                  if not p.stem.startswith("_") and "VARIANTS" in p.read_text())
+
+
 def resolve_model_path(path_or_name) -> Path:
-    """A path to a model file, or the name of a shipped model ('double_slider')."""
+    """A path to a model file, or the name of a shipped model ('double_slider';
+    'double-slider' too, as the shipped studies are named)."""
     path = Path(path_or_name)
     if path.is_file():
         return path
-    shipped = SHIPPED_MODELS / f"{path.stem}.py"
+    shipped = SHIPPED_MODELS / f"{path.stem.replace('-', '_')}.py"
     if path.suffix in ("", ".py") and len(path.parts) == 1 and shipped.is_file():
         return shipped
-    raise SelectionError(f"model file {str(path_or_name)!r} does not exist")
+    raise SelectionError(f"model file {str(path_or_name)!r} does not exist; give a model "
+                         f"file (.py) or a shipped model: {', '.join(shipped_models())}")
 
 
 def load_variants(path_or_name) -> dict:

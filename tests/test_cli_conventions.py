@@ -34,3 +34,13 @@ def test_a_closed_pipe_is_not_an_error():
     finally:
         os.close(write)
     assert proc.returncode == 0 and "Broken pipe" not in proc.stderr, proc.stderr
+
+
+def test_one_model_naming_scheme(tmp_path):
+    """Shipped models by either spelling; a wrong name lists the right ones."""
+    for name in ("double_slider", "double-slider"):
+        proc = run("-m", "generator", name, "--list-variants")
+        assert proc.returncode == 0 and "lagrange-pd" in proc.stdout, proc.stderr
+    bad = run("-m", "optimizer", "simulate", "double-slidr", "--output-dir", str(tmp_path))
+    assert bad.returncode == 2 and "double_slider, loader" in bad.stderr
+    assert "Traceback" not in bad.stderr
