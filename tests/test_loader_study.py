@@ -48,9 +48,16 @@ def loader_fmu(build_fmu):
 
 
 @pytest.fixture(scope="session")
-def study(loader_fmu, tmp_path_factory):
+def study_fmu(build_fmu):
+    """The study's own form (maximal coordinates); the claims are checked on the
+    minimal one (`loader_fmu`), an independent formulation."""
+    return build_fmu(LOADER, "nominal", "all").path
+
+
+@pytest.fixture(scope="session")
+def study(study_fmu, tmp_path_factory):
     out = tmp_path_factory.mktemp("loader_study")
-    proc = run("study", "loader", "--fmu", str(loader_fmu), "--output-dir", str(out),
+    proc = run("study", "loader", "--fmu", str(study_fmu), "--output-dir", str(out),
                "--workers", "2", "--max-iterations", "12", "--samples", "16",
                "--override", "stage.pareto.margins=[0.05]", "--override",
                "stage.pareto.chains=1")
