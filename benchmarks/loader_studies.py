@@ -7,17 +7,20 @@
      reset between runs), number of fmi2GetDerivatives calls (counted with
      fmpy's fmi_call_logger) and the largest difference of th7 and of the
      pin sensitivities between the forms
-  2. the chapter 6 chain on the minimal form (studies/loader.toml): each
-     stage's wall time, simulations and iterations
+  2. the chapter 6 chain of studies/loader.toml (P-opt, P-opt int, S-opt int,
+     T-opt with sampling) on each form, the maximal one as the study file
+     runs it, the minimal one on fmpy's CVode: each stage's wall time,
+     simulations and iterations
 
     python benchmarks/loader_studies.py [--quick] [--output-dir DIR]
 
 --quick skips the maximal form (its generation alone takes about a minute)
-and runs the chain with 2 iterations per solve, 4 samples and one Pareto point.
+and runs the chain with 2 iterations per solve and 4 samples.
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import statistics
 import sys
@@ -117,20 +120,27 @@ def main(argv=None):
             speedup = rows[0]["time_s"] / rows[1]["time_s"]
         else:
             diff, speedup = {}, None
-        overrides = ["stage.topt.sampling.samples=4", "stage.topt.refine_rounds=0",
-                     "stage.pareto.margins=[0.05]"] if args.quick else []
-        spec = load_study(ROOT / "studies" / "loader.toml", overrides)
-        t0 = time.perf_counter()
-        study, _, _, _ = run_study(spec, out / "study", fmu=fmus["minimal"],
-                                   log=lambda *a: None, workers=args.workers,
-                                   max_iterations=2 if args.quick else None)
-        chain_wall = time.perf_counter() - t0
-    chain = {"wall_s": chain_wall, "quick": args.quick,
-             "studies": {k: {"wall_s": e["wall_s"], "simulations": e["simulations"],
-                             "iterations": e.get("iterations", sum(
-                                 p.get("iterations", 0) for p in e.get("points", []))),
-                             "cost": e["cost"]}
-                         for k, e in study.items()}}
+        # the chain (P-opt, P-opt int, S-opt int, T-opt with sampling; no Pareto front) on
+        # each form: the maximal one as studies/loader.toml runs it (embedded solvers), the
+        # minimal one on its fastest path (fmpy's CVode)
+        overrides = []
+        if args.quick:
+            overrides += ["stage.topt.sampling.samples=4", "stage.topt.refine_rounds=0"]
+        chains = {}
+        for form, extra in (("maximal", []), ("minimal", ['simulation.path="me"'])):
+            if form not in fmus:
+                continue
+            spec = load_study(ROOT / "studies" / "loader.toml", overrides + extra)
+            spec = dataclasses.replace(spec, stages=spec.stages[:4])
+            t0 = time.perf_counter()
+            study, _, _, _ = run_study(spec, out / f"study_{form}", fmu=fmus[form],
+                                       log=lambda *a: None, workers=args.workers,
+                                       max_iterations=2 if args.quick else None)
+            chains[form] = {"wall_s": time.perf_counter() - t0, "quick": args.quick,
+                            "stages": {k: {"wall_s": e["wall_s"],
+                                           "simulations": e["simulations"],
+                                           "iterations": e["iterations"], "cost": e["cost"]}
+                                       for k, e in study.items()}}
 
     print(f"loader, one simulation 0 .. 3 s with all sensitivities (6 design variables), "
           f"CVode rtol {RTOL:g}, median of {repeats} warm runs")
@@ -142,21 +152,23 @@ def main(argv=None):
     if speedup:
         print(f"minimal is {speedup:.2f} x faster; largest relative difference between the "
               f"forms: " + ", ".join(f"{n} {d:.1e}" for n, d in diff.items()))
-    print(f"\nchapter 6 chain on the minimal form{' (quick)' if args.quick else ''}: "
-          f"{chain_wall:.1f} s")
-    print(f"{'study':10s}{'wall s':>10s}{'simulations':>13s}{'iterations':>12s}{'cost J':>14s}")
-    for k, e in chain["studies"].items():
-        print(f"{k:10s}{e['wall_s']:10.1f}{e['simulations']:13d}{e['iterations']:12d}"
-              f"{e['cost']:14.6e}")
+    for form, chain in chains.items():
+        print(f"\nchapter 6 chain on the {form} form{' (quick)' if args.quick else ''}: "
+              f"{chain['wall_s']:.1f} s (FMU given, generation not included)")
+        print(f"{'stage':10s}{'wall s':>10s}{'simulations':>13s}{'iterations':>12s}"
+              f"{'cost J':>14s}")
+        for k, e in chain["stages"].items():
+            print(f"{k:10s}{e['wall_s']:10.1f}{e['simulations']:13d}{e['iterations']:12d}"
+                  f"{e['cost']:14.6e}")
     (out / "results.json").write_text(json.dumps({"simulation": rows, "form_difference": diff,
-                                                  "minimal_speedup": speedup, "chain": chain},
+                                                  "minimal_speedup": speedup, "chains": chains},
                                                  indent=2))
-    png = _plot(rows, chain, out / "loader_studies.png")
+    png = _plot(rows, chains, out / "loader_studies.png")
     print(f"wrote {out / 'results.json'}, {png}")
     return 0
 
 
-def _plot(rows, chain, path):
+def _plot(rows, chains, path):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -166,12 +178,18 @@ def _plot(rows, chain, path):
            [r["time_s"] * 1e3 for r in rows], color=["C0", "C1"][:len(rows)])
     ax.set(title="one simulation with all sensitivities", ylabel="ms")
     ax = axes[1]
-    names = list(chain["studies"])
-    ax.bar(names, [chain["studies"][n]["wall_s"] for n in names], color="C2")
-    for i, n in enumerate(names):
-        ax.text(i, chain["studies"][n]["wall_s"], f"{chain['studies'][n]['simulations']} sims",
-                ha="center", va="bottom", fontsize=8)
-    ax.set(title=f"chapter 6 chain: {chain['wall_s']:.0f} s", ylabel="wall s")
+    width = 0.8 / max(1, len(chains))
+    for j, (form, chain) in enumerate(chains.items()):
+        names = list(chain["stages"])
+        xs = [i + j * width for i in range(len(names))]
+        ax.bar(xs, [chain["stages"][n]["wall_s"] for n in names], width,
+               label=f"{form} form: {chain['wall_s']:.0f} s")
+        for x, n in zip(xs, names):
+            ax.text(x, chain["stages"][n]["wall_s"], f"{chain['stages'][n]['simulations']}",
+                    ha="center", va="bottom", fontsize=7)
+        ax.set_xticks([i + width * (len(chains) - 1) / 2 for i in range(len(names))], names)
+    ax.set(title="chapter 6 chain per stage (simulations on the bars)", ylabel="wall s")
+    ax.legend(fontsize=8)
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return path

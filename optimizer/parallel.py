@@ -157,10 +157,9 @@ def final_values(runner, item):
     parameters, outputs, rtol, *rest = item      # (..., path) optional
     path = rest[0] if rest else None
     try:
-        # only the end values are wanted: on the embedded solvers one communication
-        # interval gives the same steps (they interpolate) for no per-point cost; fmpy's
-        # CVode steps differently with the output grid, so it keeps the runner's default
-        one = (path or runner.path_choice) != "me"
+        # only the end values are wanted: one communication interval where that
+        # gives the same steps (see FMURunner.steps_independent_of_the_grid)
+        one = runner.steps_independent_of_the_grid(path)
         res = runner.simulate(parameters, outputs, relative_tolerance=rtol,
                               output_interval=runner.stop_time if one else None, path=path)
     except SimulationError as exc:

@@ -328,7 +328,7 @@ class DesignProblem:
                                                                  and lacking) else "exact")
         outputs = exact if self.gradient_mode == "exact" else values
         interval = self.output_interval
-        if interval is None and self.runner.path_choice != "me" and all(
+        if interval is None and self.runner.steps_independent_of_the_grid() and all(
                 r.end_only for _, r in self.responses if r.case is not None):
             # only end values are read: one communication step.  On the embedded
             # solvers the steps do not depend on the output grid (they interpolate),

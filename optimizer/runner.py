@@ -133,6 +133,15 @@ class FMURunner:
         names = design_variables or list(self.design_variables)
         return [f"d({variable})/d({p})" for p in names]
 
+    def steps_independent_of_the_grid(self, path=None):
+        """True when `path` (default: the runner's) runs this generator's embedded
+        solvers, whose steps do not depend on the output grid (they interpolate
+        at communication points): a run that needs only end values can then take
+        one communication step.  Not so for fmpy's CVode, nor for another FMU's
+        own Co-Simulation, which may integrate with the communication step."""
+        choice = path or self.path_choice
+        return self.has_embedded_solvers and choice in ("cs-dopri", "cs-rosenbrock", "auto")
+
     def missing(self, names):
         """The names, in order and once each, that are not variables of the FMU."""
         return [n for n in dict.fromkeys(names) if n not in self.variables]

@@ -230,4 +230,6 @@ def test_loader_benchmark_quick(tmp_path, loader_fmu):
     assert sim["minimal"]["states"] == 35 and sim["minimal"]["derivative_calls"] > 100
     assert sim["minimal"]["time_s"] > 0
     assert "simulation" in proc.stdout and (tmp_path / "loader_studies.png").exists()
-    assert math.isfinite(res["chain"]["wall_s"])
+    chain = res["chains"]["minimal"]
+    assert math.isfinite(chain["wall_s"]) and list(chain["stages"]) == ["popt", "popt_int",
+                                                                      "sopt_int", "topt"]

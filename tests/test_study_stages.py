@@ -142,3 +142,27 @@ def test_parallel_cases_and_differences_give_the_serial_numbers(build_fmu):
             assert np.array_equal(v0[name], v1[name]), name
         for name in j0:
             assert np.array_equal(j0[name], j1[name]), name
+
+
+def test_long_silences_get_progress_lines(tmp_path):
+    """During a stage, a line says every heartbeat_s how far it is (here every
+    simulation), without the solver's own iteration lines."""
+    from optimizer.study import load_study, run_study
+    fmu = build_oscillator_fmu(tmp_path)
+    study = tmp_path / "s.toml"
+    study.write_text(textwrap.dedent(f"""\
+        [model]
+        fmu = "{fmu}"
+        [design]
+        c = {{ lower = 0.2, upper = 10.0, start = 0.5 }}
+        [[stage]]
+        name = "popt"
+        type = "popt"
+        """))
+    lines = []
+    run_study(load_study(study), tmp_path / "out", log=lines.append, progress=None,
+              heartbeat_s=0.0)
+    beats = [line for line in lines if "simulations so far" in line]
+    assert beats and all(line.startswith("  popt: ") for line in beats)
+    counts = [int(line.split()[1]) for line in beats]
+    assert counts == sorted(counts) and counts[-1] > 5

@@ -73,11 +73,9 @@ def cost_sample(runner, item):
     runner = worker_runner(fmu, path)
     final = cost.kind == "final"
     names = ([cost.output] if final else _integrand(cost.integrand).outputs([])) + list(outputs)
-    choice = path or runner.path_choice
     interval = settings["output_interval"]
-    if final and choice != "me":
-        # only end values: on the embedded solvers one communication step gives the
-        # same steps (they interpolate), without a call per output point
+    if final and runner.steps_independent_of_the_grid(path):
+        # only end values: one communication step where that gives the same steps
         interval = settings["stop_time"] or runner.stop_time
     try:
         res = runner.simulate(params, list(dict.fromkeys(names)),
@@ -109,15 +107,16 @@ class StudyContext:
     results so far, evaluators, the parallel map, logging."""
 
     def __init__(self, spec, out, fmu, runner, *, log, progress, max_iterations=None,
-                 workers=None, scheduler=None):
+                 workers=None, scheduler=None, heartbeat_s=HEARTBEAT_S):
         self.spec, self.out, self.fmu, self.runner = spec, Path(out), Path(fmu), runner
-        self.log_line, self.progress = log, progress
+        self.log_line, self.progress, self.heartbeat_s = log, progress, heartbeat_s
         self.max_iterations = max_iterations
         self._workers = workers if workers is not None else spec.parallel.workers
         self._scheduler = scheduler if scheduler is not None else spec.parallel.scheduler
         self._mapper = None
         self._last_line = time.perf_counter()
         self._stage, self._stage_t0 = None, self._last_line
+        self._simulations = self._stage_sims0 = 0
         self.results = {}
         self.problems = StudyProblems(spec, runner, mapper=_DeferredMap(self),
                                       on_simulation=self._heartbeat)
@@ -135,13 +134,16 @@ class StudyContext:
         self.log_line(message)
 
     def _heartbeat(self, evaluator):
+        """After every simulation (of any of the study's evaluators)."""
+        self._simulations += 1
         now = time.perf_counter()
-        if now - self._last_line >= HEARTBEAT_S and self._stage is not None:
-            self.log(f"  {self._stage.name}: {evaluator.simulations} simulations so far, "
-                     f"{now - self._stage_t0:.0f} s")
+        if now - self._last_line >= self.heartbeat_s and self._stage is not None:
+            self.log(f"  {self._stage.name}: {self._simulations - self._stage_sims0} "
+                     f"simulations so far, {now - self._stage_t0:.0f} s")
 
     def begin(self, stage):
         self._stage, self._stage_t0 = stage, time.perf_counter()
+        self._stage_sims0 = self._simulations
 
     @staticmethod
     def default_sampling():
@@ -356,8 +358,12 @@ def _kept(old, spec, digest):
 
 
 def run_study(spec, output_dir, *, fmu=None, resume=False, log=print, progress=None,
-              max_iterations=None, workers=None, scheduler=None):
-    """Run every stage of `spec`; returns (results, wall_s, files written)."""
+              max_iterations=None, workers=None, scheduler=None, heartbeat_s=HEARTBEAT_S):
+    """Run every stage of `spec`; returns (results, wall_s, files written, tables).
+
+    log(line) gets every line of the report; progress(stage, Iteration) every
+    solver iteration; during a stage, a line at least every `heartbeat_s`
+    seconds says how many simulations it has run."""
     out = Path(output_dir)
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -379,7 +385,8 @@ def run_study(spec, output_dir, *, fmu=None, resume=False, log=print, progress=N
     ctx = None
     try:
         ctx = StudyContext(spec, out, fmu_path, runner, log=log, progress=progress,
-                           max_iterations=max_iterations, workers=workers, scheduler=scheduler)
+                           max_iterations=max_iterations, workers=workers, scheduler=scheduler,
+                           heartbeat_s=heartbeat_s)
         ctx.fmu_generated = fmu is None and spec.model.fmu is None
         settings = ctx.problems.settings()
         m0 = ctx.metrics(ctx.nominal)
