@@ -3,7 +3,6 @@ the FMU itself; it passes on a correct FMU and names a planted error."""
 import subprocess
 import sys
 
-import numpy as np
 import pytest
 
 from conftest import DOUBLE_SLIDER, ROOT

@@ -130,3 +130,14 @@ def test_cli_names_and_errors(tmp_path):
     proc = run(str(f), "--output-dir", str(tmp_path / "out"))
     assert proc.returncode == 2 and "unknown key 'tolerance'" in proc.stderr
     assert str(f) in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_a_study_that_cannot_start_leaves_no_folder(tmp_path):
+    f = tmp_path / "s.toml"
+    f.write_text(MINIMAL.replace('"x.fmu"', '"missing.fmu"'))
+    out = tmp_path / "new" / "out"
+    proc = subprocess.run([sys.executable, "-m", "optimizer.cli", "study", str(f),
+                           "--output-dir", str(out)], capture_output=True, text=True, cwd=ROOT,
+                          timeout=120)
+    assert proc.returncode == 2 and "missing.fmu does not exist" in proc.stderr
+    assert not (tmp_path / "new").exists()

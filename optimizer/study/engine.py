@@ -16,20 +16,18 @@ from __future__ import annotations
 import csv
 import hashlib
 import json
-import math
 import os
+import shutil
 import time
 from pathlib import Path
 
-import numpy as np
-
 from ..errors import OptimizerError, ProblemError, StageError, StudyFileError
 from ..evaluation import Evaluator
-from ..objectives import sens, variability
+from ..objectives import sens
 from ..runner import FMURunner, SimulationError
 from ..solve import solve
-from .problems import StudyProblems, integrand_of
-from .spec import DESIGN_STAGES, STAGE_TITLES, SamplingSpec
+from .problems import StudyProblems
+from .spec import STAGE_TITLES, SamplingSpec
 from .stages import STAGES
 
 HEARTBEAT_S = 10.0          # a progress line at least this often during long silences
@@ -315,14 +313,13 @@ class StudyContext:
 
     def solve(self, stage, problem, start, label=None):
         label = label or stage.name
-        progress = None if self.progress is None else (lambda it: self.progress(label, it))
-        if progress is not None:
-            def progress(it, report=progress):
-                self._last_line = time.perf_counter()
-                report(it)
+
+        def progress(it):
+            self._last_line = time.perf_counter()
+            self.progress(label, it)
         return solve(problem, start, method=self.spec.stage_option(stage, "method"),
                      maxiter=self.maxiter(stage), tol=self.spec.stage_option(stage, "tol"),
-                     progress=progress)
+                     progress=progress if self.progress is not None else None)
 
     # ---- files -------------------------------------------------------------------------------
     def write_csv(self, name, rows):
@@ -365,10 +362,25 @@ def run_study(spec, output_dir, *, fmu=None, resume=False, log=print, progress=N
     solver iteration; during a stage, a line at least every `heartbeat_s`
     seconds says how many simulations it has run."""
     out = Path(output_dir)
+    created = None if out.exists() else out      # the first folder this run creates
+    while created is not None and not created.parent.exists():
+        created = created.parent
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise OptimizerError(f"cannot create the output folder {out}: {exc.strerror}") from None
+    try:
+        return _run(spec, out, fmu, resume, log, progress, max_iterations, workers, scheduler,
+                    heartbeat_s)
+    except BaseException:
+        # a study that ends before its first stage's results leaves no folder behind
+        if created is not None and not (out / "results.json").exists():
+            shutil.rmtree(created, ignore_errors=True)
+        raise
+
+
+def _run(spec, out, fmu, resume, log, progress, max_iterations, workers, scheduler,
+         heartbeat_s):
     t0 = time.perf_counter()
     fmu_path = obtain_fmu(spec, out, log, fmu)
     digest = hashlib.sha256((spec.content_hash() + file_sha256(fmu_path)).encode()).hexdigest()

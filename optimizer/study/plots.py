@@ -16,8 +16,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-
 from ..errors import StudyFileError
 from ..objectives import Signal, sens, variability
 from .report import corner_designs, design_stages

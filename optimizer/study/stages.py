@@ -52,22 +52,29 @@ def _start_of(ctx, stage, default):
     return name, ctx.design_of(name)
 
 
-def _peak_sensitivity(ctx, design, signals):
-    ctx.require([sens(v, p) for v, p in signals], "sensitivity outputs: generate the FMU "
-                "with the sensitivities of these parameters")
-    tr = ctx.trajectory(design, [sens(v, p) for v, p in signals])
+def peak_sensitivity(tr, signals):
+    """The largest |d(v)/d(p)(t)| over the signals and the output times."""
     return max(float(np.max(np.abs(tr[sens(v, p)]))) for v, p in signals)
 
 
-def _peak_variability(ctx, design, vspec, bound):
-    integrand = integrand_of(vspec.integrand)
-    variations = ctx.problems.variations(vspec)
-    ctx.require(integrand.outputs(list(variations)), "the variability is built from "
-                "sensitivity outputs: generate the FMU with the sensitivities of the varied "
-                "parameters")
-    tr = ctx.trajectory(design, integrand.outputs(list(variations)))
-    vu, vl = variability(tr, integrand, variations)
+def peak_variability(tr, problems, vspec, bound):
+    """The largest V^u(t) (bound "upper") or -V^l(t) ("lower") of a variability."""
+    vu, vl = variability(tr, integrand_of(vspec.integrand), problems.variations(vspec))
     return float(np.max(vu)) if bound == "upper" else float(np.max(-vl))
+
+
+def _peak_sensitivity(ctx, design, signals):
+    names = [sens(v, p) for v, p in signals]
+    ctx.require(names, "sensitivity outputs: generate the FMU with the sensitivities of these "
+                "parameters")
+    return peak_sensitivity(ctx.trajectory(design, names), signals)
+
+
+def _peak_variability(ctx, design, vspec, bound):
+    names = integrand_of(vspec.integrand).outputs(list(vspec.variations))
+    ctx.require(names, "the variability is built from sensitivity outputs: generate the FMU "
+                "with the sensitivities of the varied parameters")
+    return peak_variability(ctx.trajectory(design, names), ctx.problems, vspec, bound)
 
 
 # ---- P-opt ------------------------------------------------------------------------------
@@ -392,11 +399,9 @@ def pareto_point(runner, item):
         tr = ev.trajectory(design)
         cost = problems.cost_value(tr)
         if stage.front == "sensitivity":
-            value = max(float(np.max(np.abs(tr[sens(v, p)]))) for v, p in problems.signals(stage))
+            value = peak_sensitivity(tr, problems.signals(stage))
         elif stage.front == "variability":
-            vspec = problems.variability_spec(stage)
-            vu, vl = variability(tr, integrand_of(vspec.integrand), problems.variations(vspec))
-            value = float(np.max(vu)) if stage.bound == "upper" else float(np.max(-vl))
+            value = peak_variability(tr, problems, problems.variability_spec(stage), stage.bound)
         out.update({"margin": margin, "cost_limit": limit, "design": design, "cost": cost,
                     "value": value, "success": bool(result.success), "message": result.message,
                     "iterations": int(result.iterations),
