@@ -169,10 +169,17 @@ def test_help():
 
 
 def test_quiet(build_fmu, tmp_path):
+    """--quiet: nothing on stdout or stderr, the results all the same (the first
+    stage of the shipped file only)."""
     fmu = build_fmu(DOUBLE_SLIDER, "lagrange-pd").path
-    proc = run("study", "double-slider", "--fmu", str(fmu), "--output-dir", str(tmp_path),
-               "--quiet", "--samples", "4", "--workers", "1",
-               "--override", "stage.pareto.margins=[0.05]")
+    text = (ROOT / "studies" / "double_slider.toml").read_text()
+    first = text.split("[[stage]]")
+    study = tmp_path / "first_stage.toml"
+    study.write_text(first[0] + "[[stage]]" + first[1] + "\n[report]\n" +
+                     text.split("[report]", 1)[1])
+    proc = run("study", str(study), "--fmu", str(fmu), "--output-dir", str(tmp_path / "out"),
+               "--quiet")
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout == "" and proc.stderr == ""
-    assert json.loads((tmp_path / "results.json").read_text())["topt"]["sampling"]["samples"] == 4
+    res = json.loads((tmp_path / "out" / "results.json").read_text())
+    assert list(res) == ["popt"] and res["popt"]["cost"] == pytest.approx(8.951e-8, rel=5e-4)

@@ -99,13 +99,24 @@ def test_tolerance_front_is_the_closed_form_band(oscillator_study):
 
 def test_variability_front_point_is_the_vopt_design(build_fmu, tmp_path):
     fmu = build_fmu(DOUBLE_SLIDER, "lagrange-pd").path
-    proc = run("study", "double-slider", "--fmu", str(fmu), "--output-dir", str(tmp_path),
-               "--quiet", "--workers", "1", "--samples", "4",
-               "--override", "stage.pareto.front=\"variability\"",
-               "--override", "stage.pareto.margins=[0.02,0.05]",
-               "--override", "stage.pareto.chains=1")
+    shipped = (ROOT / "studies" / "double_slider.toml").read_text()
+    head, *stages = shipped.split("[[stage]]")
+    keep = [s for s in stages if 'type = "popt"' in s or 'type = "vopt"' in s]
+    study = tmp_path / "variability_front.toml"
+    study.write_text(head + "".join("[[stage]]" + s for s in keep) + textwrap.dedent("""
+        [[stage]]
+        name = "pareto"
+        type = "pareto"
+        front = "variability"
+        reference = "popt"
+        margins = [0.02, 0.05]
+        chains = 1
+        """))
+    proc = run("study", str(study), "--fmu", str(fmu), "--output-dir", str(tmp_path / "out"),
+               "--quiet", "--workers", "1")
     assert proc.returncode == 0, proc.stderr
-    res = json.loads((tmp_path / "results.json").read_text())
+    res = json.loads((tmp_path / "out" / "results.json").read_text())
+    assert list(res) == ["popt", "vopt", "pareto"]
     front = res["pareto"]
     assert front["objective"] == "peak variability"
     low, five = front["points"]
