@@ -10,13 +10,13 @@ Pipeline (one module per step):
   build.py                     -> compiled, zipped FMU
   cli.py                       generate-fmu
 """
-from .errors import BuildError, GeneratorError, ModelDefinitionError, SelectionError
+from .errors import BuildError, GeneratorError, ModelDefinitionError, ProbeError, SelectionError
 from .model import LagrangianModel, Model, Parameter, quintic_blend
 from .multibody import MultibodyModel
 from .controllers import PDController, StateSpaceController
 
 __all__ = [
-    "BuildError", "GeneratorError", "ModelDefinitionError", "SelectionError",
+    "BuildError", "GeneratorError", "ModelDefinitionError", "ProbeError", "SelectionError",
     "LagrangianModel", "Model", "MultibodyModel", "Parameter", "quintic_blend",
     "PDController", "StateSpaceController", "generate_fmu",
 ]

@@ -20,7 +20,7 @@ from pathlib import Path
 
 from .closed_loop import build_system
 from .codegen_c import generate_model_c, generate_model_meta_c
-from .errors import BuildError
+from .errors import BuildError, ProbeError
 from .model_description import write_model_description
 from .sensitivity import add_sensitivities, select_design_variables
 
@@ -129,7 +129,8 @@ def generate_fmu(model, sensitivities="all", output_dir="build", *, compile=True
     nominals: 'declared' (the model's nominals; a sensitivity's is nominal(v) /
     nominal(p)) or 'probe' (then one simulation at the nominal design measures
     every state and its nominal becomes max |x(t)|, at least PROBE_FLOOR (1e-2) of
-    the declared one).  Default: the model's `nominals` attribute, else 'declared'."""
+    the declared one; a probe that fails is a `ProbeError`, never a silent fallback
+    to other nominals).  Default: the model's `nominals` attribute, else 'declared'."""
     nominals = nominals or getattr(model, "nominals", "declared")
     if nominals not in NOMINAL_MODES:
         raise BuildError(f"nominals {nominals!r} is unknown; allowed: {', '.join(NOMINAL_MODES)}")
@@ -150,11 +151,45 @@ def generate_fmu(model, sensitivities="all", output_dir="build", *, compile=True
     timings["codegen_s"] = time.perf_counter() - t1
 
     output_dir = Path(output_dir)
+    created = _make_output_dir(output_dir)
+    try:
+        return _write_fmu(sens, selected, identifier, model_c, sources, config, runtime_text,
+                          output_dir, compile, extra_cflags, nominals, timings)
+    except BaseException:
+        # a failed build leaves nothing behind in folders it created
+        for folder in created:
+            shutil.rmtree(folder, ignore_errors=True)
+        raise
+
+
+def _make_output_dir(output_dir) -> list:
+    """Create the output folder and its missing parents; returns the folders it
+    created, outermost first.  A path that is a file, or one that cannot be
+    created, is a BuildError naming it."""
+    missing = [p for p in [output_dir, *output_dir.parents] if not p.exists()][::-1]
+    if output_dir.exists() and not output_dir.is_dir():
+        raise BuildError(f"output folder {output_dir} is an existing file, not a folder")
+    try:
+        output_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        for folder in missing:
+            shutil.rmtree(folder, ignore_errors=True)
+        raise BuildError(f"cannot create the output folder {output_dir}: "
+                         f"{exc.strerror or exc}") from None
+    return missing[:1]
+
+
+def _write_fmu(sens, selected, identifier, model_c, sources, config, runtime_text, output_dir,
+               compile, extra_cflags, nominals, timings):
     stage = output_dir / identifier
     if stage.exists():
         shutil.rmtree(stage)
     src = stage / "sources"
-    src.mkdir(parents=True)
+    try:
+        src.mkdir(parents=True)
+    except OSError as exc:
+        raise BuildError(f"cannot write into the output folder {output_dir}: "
+                         f"{exc.strerror or exc}") from None
     (src / "model.c").write_text(model_c)
     (src / CONFIG_HEADER).write_text(config)
     for f in RUNTIME_SOURCES + RUNTIME_HEADERS:
@@ -186,33 +221,67 @@ def generate_fmu(model, sensitivities="all", output_dir="build", *, compile=True
     timings["compile_s"] = time.perf_counter() - t2
     if nominals == "probe" and compile:
         t3 = time.perf_counter()
-        if _probe_nominals(stage, sens):
-            fmu_path = package()      # recompiles model_meta.c only
+        try:
+            _probe_nominals(stage, sens, fmu_path)
+        except ProbeError:
+            fmu_path.unlink(missing_ok=True)   # it has the declared nominals
+            shutil.rmtree(objects, ignore_errors=True)
+            raise
+        fmu_path = package()      # recompiles model_meta.c only
         timings["probe_s"] = time.perf_counter() - t3
     shutil.rmtree(objects, ignore_errors=True)
     return BuildResult(fmu_path, identifier, len(sens.fmu_states), len(sens.outputs),
                        [p.name for p in selected], timings, len(model_c.encode()))
 
 
-def _probe_nominals(stage, sens) -> bool:
+def _probe_nominals(stage, sens, fmu_path):
     """Simulate the unzipped FMU once at its start values; set each state's nominal
-    to max |x(t)| (floored).  Returns False (nominals kept) if the probe fails."""
-    import warnings
-
+    to max |x(t)| (floored).  A failed probe raises ProbeError: falling back to the
+    declared nominals would ship another FMU (other nominals, another GUID)."""
     import fmpy
     import numpy as np
+    from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE,
+                           fmi2CallbackFreeMemoryTYPE, fmi2CallbackFunctions,
+                           fmi2CallbackLoggerTYPE)
     names = [s.name for s in sens.fmu_states]
+    # absolute: fmpy passes the resources folder as a file URI, which a relative
+    # path cannot be
+    stage = str(Path(stage).resolve())
+    md = fmpy.read_model_description(stage)
+    # own callbacks, not fmpy's global logger proxy: the FMU's messages go into
+    # the error, and no other code's logger is called
+    messages = []
+    callbacks = fmi2CallbackFunctions()
+    callbacks.logger = fmi2CallbackLoggerTYPE(
+        lambda env, name, status, category, message:
+            messages.append(message.decode("utf-8", "replace").replace("%%", "%")))
+    callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(fmpy.calloc)
+    callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(fmpy.free)
+    fmu = FMU2Slave(guid=md.guid, unzipDirectory=stage,
+                    modelIdentifier=md.coSimulation.modelIdentifier, instanceName="probe")
     try:
-        res = fmpy.simulate_fmu(str(stage), relative_tolerance=1e-6, output=names,
-                                validate=False)
+        fmu.instantiate(callbacks=callbacks)
+        try:
+            res = fmpy.simulate_fmu(stage, model_description=md, fmu_instance=fmu,
+                                    fmi_type="CoSimulation", relative_tolerance=1e-6,
+                                    output=names, validate=False, terminate=True)
+        finally:
+            fmu.freeInstance()
     except Exception as exc:  # fmpy raises bare Exceptions
-        warnings.warn(f"nominal probe failed ({exc}); keeping the declared nominals")
-        return False
+        why = "; ".join(messages[-2:]) or str(exc)
+        raise ProbeError(
+            f"the nominal probe of {Path(fmu_path).name} (one simulation at the nominal "
+            f"design, --nominals probe) failed: {why}; fix the model's nominal design, or "
+            f"pass --nominals declared (nominals='declared') to keep the declared "
+            f"nominals") from None
+    bad = [s.name for s in sens.fmu_states if not np.all(np.isfinite(res[s.name]))]
+    if bad:
+        raise ProbeError(
+            f"the nominal probe of {Path(fmu_path).name} gave non-finite values of "
+            f"{', '.join(bad[:5])}; pass --nominals declared to keep the declared nominals")
     for s in sens.fmu_states:
         size = float(np.max(np.abs(res[s.name])))
-        if np.isfinite(size):
-            s.nominal = max(size, PROBE_FLOOR * s.nominal)
-    return True
+        s.nominal = max(size, PROBE_FLOOR * s.nominal)
 
 
 # the embedded solvers' loops over all states (stages, error norm, dense output)

@@ -61,6 +61,10 @@ def main(argv=None):
     except GeneratorError as exc:
         print(f"generate-fmu: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:   # writing the FMU (a full disk, a read-only folder)
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"generate-fmu: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        return 2
     print(result.path)
     return 0
 

@@ -33,3 +33,8 @@ class SelectionError(GeneratorError):
 
 class BuildError(GeneratorError):
     """Compiling or packaging the FMU failed (no compiler, compiler error)."""
+
+
+class ProbeError(BuildError):
+    """The probe simulation that measures the state nominals (--nominals probe)
+    failed; the FMU is not written with other nominals instead."""

@@ -51,12 +51,23 @@ def load_model(path_or_name, variant=None):
             f"variant {variant!r} is not defined in {path_or_name}; "
             f"variants: {', '.join(variants)}")
     try:
-        return variants[variant]()
+        model = variants[variant]()
     except GeneratorError:
         raise
     except Exception as exc:
         raise ModelDefinitionError(
             f"variant {variant!r} of {path_or_name}: {_describe(exc)}") from exc
+    from .model import Model
+    if not isinstance(model, Model):
+        raise ModelDefinitionError(
+            f"variant {variant!r} of {path_or_name} returned {_short_repr(model)}, not a "
+            f"model: its function must return a LagrangianModel or MultibodyModel")
+    return model
+
+
+def _short_repr(value):
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
 
 
 def _describe(exc):
