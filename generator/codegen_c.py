@@ -299,12 +299,13 @@ def generate_model_c(sens: SensitivitySystem, model_identifier: str, guid: str) 
     L.append("")
 
     # ---- exact Jacobian of the model states, and directional derivatives --
+    n_memory = 0
     if reduced:
         # the derivatives of the minimal form pass through a Newton solve: no
         # generated Jacobian (yet); importers fall back to finite differences
         jac_work = tangent_work = 0
-        n_work = _emit_minimal_form(L, sens, max(n_work, assembly_work,
-                                                 nz * nz + nz + nz * ns))
+        n_work, n_memory = _emit_minimal_form(L, sens, max(n_work, assembly_work,
+                                                           nz * nz + nz + nz * ns))
     else:
         jac_work = _emit_state_jacobian(L, sens, smap, a_b, factor, solver)
         tangent_work = _emit_directional_derivative(L, sens, smap, a_b, factor, dz_rhs, solve_dz,
@@ -322,7 +323,8 @@ def generate_model_c(sens: SensitivitySystem, model_identifier: str, guid: str) 
     n_model = len(base.kept_model_states())
     L.append(f"    {n_model}, {'NULL' if reduced else 'state_jacobian'}, "
              f"{'NULL' if reduced else 'directional_derivative'},")
-    L.append(f"    {int(_depends_on_time(sens))}")
+    L.append(f"    {int(_depends_on_time(sens))},")
+    L.append(f"    {n_memory}, {'accept' if reduced else 'NULL'}")
     L.append("};")
     return "\n".join(L) + "\n"
 
@@ -503,7 +505,7 @@ def _emit_constraint_functions(L, sens: SensitivitySystem, smap):
     L.append(f"    {'independent_coordinates' if cons.independent is not None else 'NULL'},")
     L.append(f"    {cons.tolerance!r}, {cons.max_iterations}, 0,")
     L.append("    constraint_phi, constraint_velocity, constraint_position_sensitivity,")
-    L.append("    constraint_velocity_sensitivity")
+    L.append("    constraint_velocity_sensitivity, 0.0")
     L.append("};")
     L.append("")
     work = m * (2 + n + m + max(ns, 1)) + n
@@ -511,39 +513,78 @@ def _emit_constraint_functions(L, sens: SensitivitySystem, smap):
     return work, iwork
 
 
+# Newton iterations from the anchor (the pose of the last accepted point) before
+# the minimal form falls back to the last evaluation's pose: 2-3 suffice within
+# an integrator step; more mean the anchor is far behind (an importer that
+# reports few completed steps)
+ANCHOR_ITERATIONS = 6
+# ... and only if the anchor's prediction is this close to the constraints
+# (max |Phi_i|, a millimetre or milliradian in SI units): from farther, Newton
+# may converge to another assembly of the mechanism
+ANCHOR_MAX_RESIDUAL = 1e-3
+
+
 def _emit_minimal_form(L, sens: SensitivitySystem, offset):
     """Wrappers of the minimal-coordinate form around the full (maximal) code.
 
     The FMU states are the independent coordinates, their velocities, the
     controller and cost states and their sensitivities.  Every evaluation
-    rebuilds the full state: dependent coordinates by Newton on Phi = 0
-    (warm-started from the previous evaluation), dependent velocities and all
-    dependent sensitivities from the differentiated constraints, exactly the
-    steps of the consistent initialisation (assemble_initial_state); then the
-    full right-hand side.  Returns the scratch size."""
+    rebuilds the full state: dependent coordinates by Newton on Phi = 0,
+    dependent velocities and all dependent sensitivities from the
+    differentiated constraints, exactly the steps of the consistent
+    initialisation (assemble_initial_state); then the full right-hand side.
+
+    Newton starts from the anchor, the coordinates at the last accepted point
+    (`accept`: fmi2CompletedIntegratorStep, or an accepted internal step of the
+    embedded solver), which only `accept` moves: so the derivatives are a
+    function of (t, x, p) and the anchor, not of the evaluations in between,
+    and the anchor is model memory (ctx->memory), part of the FMU state, so a
+    restored state repeats a step bit for bit.  If Newton from the anchor does
+    not converge in ANCHOR_ITERATIONS, it starts again from the last
+    evaluation's pose (also memory).  Returns (scratch size, memory size)."""
     base = sens.base
     cons = base.constraints
     n, m, ns, nb = len(cons.coordinates), len(cons.phi), len(sens.design_variables), len(base.states)
     kept = sens.kept
     nfull = len(sens.states)
-    off_full, off_dfull, off_warm = offset, offset + nfull, offset + 2 * nfull
+    nx = len(kept)
+    off_full, off_dfull = offset, offset + nfull
+    # memory: the anchor and the last evaluation's pose, each coordinates q,
+    # velocities dq and its time
+    A, W = 0, 2 * n + 1
+    n_memory = 4 * n + 2
     L.append(f"/* minimal-coordinate form: FMU state i is full state kept_index[i] */")
     L.append(f"static const int kept_index[{len(kept)}] = {{{', '.join(map(str, kept))}}};")
-    L.append("static const ConstraintSystem partition_system = {")
-    L.append('    "coordinate partitioning",')
-    L.append(f"    {n}, {m}, {nb}, {ns}, constraint_row_labels, independent_coordinates,")
-    L.append(f"    {cons.tolerance!r}, {cons.max_iterations}, 1,")
-    L.append("    constraint_phi, constraint_velocity, constraint_position_sensitivity,")
-    L.append("    constraint_velocity_sensitivity")
-    L.append("};")
+    for name, iterations, start in (
+            ("partition_system", cons.max_iterations, 0.0),
+            ("anchored_system", min(ANCHOR_ITERATIONS, cons.max_iterations),
+             ANCHOR_MAX_RESIDUAL)):
+        L.append(f"static const ConstraintSystem {name} = {{")
+        L.append('    "coordinate partitioning",')
+        L.append(f"    {n}, {m}, {nb}, {ns}, constraint_row_labels, independent_coordinates,")
+        L.append(f"    {cons.tolerance!r}, {iterations}, 1,")
+        L.append("    constraint_phi, constraint_velocity, constraint_position_sensitivity,")
+        L.append(f"    constraint_velocity_sensitivity, {start!r}")
+        L.append("};")
+    L.append("")
+    L.append("static void quiet_log(void *instance, const char *fmt, ...) {")
+    L.append("    (void)instance; (void)fmt;")
+    L.append("}")
+    L.append("")
+    L.append("/* memory: the anchor at mem, the last evaluation's pose at mem + "
+             f"{W}: {n} coordinates, {n} velocities, the time */")
+    L.append("static void remember(double *pose, const double *full, double t) {")
+    L.append(f"    for (int k = 0; k < {2 * n}; k++) pose[k] = full[k];")
+    L.append(f"    pose[{2 * n}] = t;")
+    L.append("}")
     L.append("")
     L.append("static int initial_state(const ModelContext *ctx, double t0, double *x) {")
     L.append(f"    double *full = ctx->work + {off_full};")
-    L.append(f"    double *warm = ctx->work + {off_warm};   /* last dependent coordinates */")
     L.append("    int status = initial_state_full(ctx, t0, full);")
     L.append("    if (status != MODEL_OK) return status;")
-    L.append(f"    for (int i = 0; i < {len(kept)}; i++) x[i] = full[kept_index[i]];")
-    L.append(f"    for (int k = 0; k < {n}; k++) warm[k] = full[k];")
+    L.append(f"    for (int i = 0; i < {nx}; i++) x[i] = full[kept_index[i]];")
+    L.append(f"    remember(ctx->memory + {A}, full, t0);")
+    L.append(f"    remember(ctx->memory + {W}, full, t0);")
     L.append("    return MODEL_OK;")
     L.append("}")
     L.append("")
@@ -551,18 +592,37 @@ def _emit_minimal_form(L, sens: SensitivitySystem, offset):
     L.append("                    double *dx, double *y) {")
     L.append(f"    double *full = ctx->work + {off_full};")
     L.append(f"    double *dfull = ctx->work + {off_dfull};")
-    L.append(f"    double *warm = ctx->work + {off_warm};")
+    L.append(f"    const double *anchor = ctx->memory + {A}, *last = ctx->memory + {W};")
+    L.append(f"    const double dt = t - anchor[{2 * n}];")
+    L.append("    ModelContext quiet = *ctx;   /* not converging from the anchor is no error */")
     L.append("    int status;")
+    L.append("    quiet.log_error = quiet_log;")
+    L.append("    /* Newton from the anchor, moved on to t with its velocities */")
     L.append(f"    for (int i = 0; i < {nfull}; i++) full[i] = 0.0;")
-    L.append(f"    for (int k = 0; k < {n}; k++) full[k] = warm[k];   /* Newton starts here */")
-    L.append(f"    for (int i = 0; i < {len(kept)}; i++) full[kept_index[i]] = x[i];")
-    L.append("    status = assemble_initial_state(ctx, &partition_system, t, full);")
-    L.append("    if (status != MODEL_OK) return status;")
-    L.append(f"    for (int k = 0; k < {n}; k++) warm[k] = full[k];")
+    L.append(f"    for (int k = 0; k < {n}; k++) full[k] = anchor[k] + anchor[{n} + k] * dt;")
+    L.append(f"    for (int i = 0; i < {nx}; i++) full[kept_index[i]] = x[i];")
+    L.append("    status = assemble_initial_state(&quiet, &anchored_system, t, full);")
+    L.append("    if (status != MODEL_OK) {   /* the anchor is far behind: from the last pose */")
+    L.append(f"        for (int i = 0; i < {nfull}; i++) full[i] = 0.0;")
+    L.append(f"        for (int k = 0; k < {n}; k++) full[k] = last[k];")
+    L.append(f"        for (int i = 0; i < {nx}; i++) full[kept_index[i]] = x[i];")
+    L.append("        status = assemble_initial_state(ctx, &partition_system, t, full);")
+    L.append("        if (status != MODEL_OK) return status;")
+    L.append("    }")
+    L.append(f"    remember(ctx->memory + {W}, full, t);")
     L.append("    status = evaluate_full(ctx, t, full, dfull, y);")
     L.append("    if (status != MODEL_OK) return status;")
-    L.append(f"    for (int i = 0; i < {len(kept)}; i++) dx[i] = dfull[kept_index[i]];")
+    L.append(f"    for (int i = 0; i < {nx}; i++) dx[i] = dfull[kept_index[i]];")
     L.append("    return MODEL_OK;")
     L.append("}")
     L.append("")
-    return off_warm + n
+    L.append("/* an accepted point: the last evaluation's pose (at this very point for")
+    L.append(" * the embedded solver's FSAL stage, near it for an importer's) becomes the")
+    L.append(" * anchor; a function of the FMU state alone, so no evaluation is needed */")
+    L.append("static int accept(const ModelContext *ctx, double t, const double *x) {")
+    L.append("    (void)t; (void)x;")
+    L.append(f"    remember(ctx->memory + {A}, ctx->memory + {W}, ctx->memory[{W + 2 * n}]);")
+    L.append("    return MODEL_OK;")
+    L.append("}")
+    L.append("")
+    return off_dfull + nfull, n_memory

@@ -69,6 +69,14 @@ CS_VARIABLES = [
      "Co-Simulation, Rosenbrock only: the stage equations include how the sensitivities' "
      "derivatives depend on the states (one directional derivative per stage; the "
      "sensitivities are 2-6x more accurate at the same steps); false: block-diagonal W"),
+    ("cs_max_total_steps", "Integer", "parameter", 0,
+     "Co-Simulation only: the run's budget, the largest number of internal step attempts "
+     "since initialization over all fmi2DoStep calls (0: no limit); when it is exhausted "
+     "fmi2DoStep fails with a message naming it"),
+    ("cs_max_wall_time", "Real", "parameter", 0.0,
+     "Co-Simulation only: the run's budget, the largest wall time in seconds spent in "
+     "fmi2DoStep since initialization (0: no limit); when it is exhausted fmi2DoStep "
+     "fails with a message naming it"),
     ("cs_steps", "Integer", "local", None,
      "Co-Simulation statistics: accepted internal steps since initialization"),
     ("cs_rejected_steps", "Integer", "local", None,
@@ -100,7 +108,7 @@ def _cs_variables_xml(first_vr, tolerance):
             value = ""
         if typ == "Enumeration":
             value = f' declaredType="{CS_SOLVER_TYPE}"' + value
-        if typ == "Real" and name in ("cs_max_step", "cs_initial_step"):
+        if typ == "Real" and name in ("cs_max_step", "cs_initial_step", "cs_max_wall_time"):
             value = ' unit="s"' + value
         out.append(f'    <ScalarVariable name={quoteattr(name)} valueReference="{first_vr + k}" '
                    f'description={quoteattr(desc)} {head}>\n'
@@ -331,7 +339,7 @@ def write_model_description(sens: SensitivitySystem, model_identifier: str, guid
   numberOfEventIndicators="0">
   <ModelExchange
     modelIdentifier={quoteattr(model_identifier)}
-    completedIntegratorStepNotNeeded="true"
+    completedIntegratorStepNotNeeded="{'false' if sens.is_reduced else 'true'}"
     canNotUseMemoryManagementFunctions="false"
     canGetAndSetFMUstate="true"
     canSerializeFMUstate="true"

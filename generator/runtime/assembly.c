@@ -90,11 +90,23 @@ int assemble_initial_state(const ModelContext *ctx, const ConstraintSystem *cs, 
         if (bad >= 0) {
             ctx->log_error(ctx->instance,
                            "%s: the constraint Jacobian Phi_q is rank deficient "
-                           "at t = %g: %s is redundant or conflicts with the other joints",
-                           cs->what, t0, cs->row_labels[bad]);
+                           "at t = %g: the pose is singular (or the joints are "
+                           "redundant) there, %s is a combination of the other "
+                           "joints' rows", cs->what, t0, cs->row_labels[bad]);
             return MODEL_ERROR;
         }
         cs->phi(p, t0, x, phi, phi_q);
+    }
+
+    if (cs->max_start_residual > 0.0) {
+        int w = worst_row(m, phi);
+        if (!(fabs(phi[w]) <= cs->max_start_residual)) {
+            ctx->log_error(ctx->instance,
+                           "%s: the guess is too far from the constraints at t = %g "
+                           "(%s: residual %g, limit %g)", cs->what, t0,
+                           cs->row_labels[w], phi[w], cs->max_start_residual);
+            return MODEL_ERROR;
+        }
     }
 
     /* Newton on the dependent coordinates */

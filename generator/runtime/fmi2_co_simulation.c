@@ -34,6 +34,14 @@
  *                        steps.  Safe because nothing can change the
  *                        trajectory between communication points: the model
  *                        has no inputs and its parameters are fixed.
+ *   cs_max_total_steps   largest number of internal step attempts of the
+ *                        whole run, since initialization (default 0: no
+ *                        limit): a budget, so that a stiff or absurd design
+ *                        stops with an error instead of running for minutes
+ *                        over many communication points
+ *   cs_max_wall_time     largest wall time in seconds spent in fmi2DoStep
+ *                        since initialization (default 0: no limit); not
+ *                        reproducible by nature, a guard for optimisers
  *   cs_sensitivity_coupling
  *                        (default true; Rosenbrock only) the stage
  *                        equations include how the sensitivities'
@@ -52,10 +60,19 @@
  * cs_state, see fmi2_instance.h), so an FMU state captures them and a
  * restored state continues bit for bit.
  */
+/* clock_gettime in <time.h> under -std=c99 */
+#if !defined(_WIN32) && !defined(_POSIX_C_SOURCE)
+#define _POSIX_C_SOURCE 200112L
+#endif
 #include <math.h>
 #include <stdarg.h>
 #include <stdio.h>
 #include <string.h>
+#if defined(_WIN32)
+#include <windows.h>
+#else
+#include <time.h>
+#endif
 
 #include "fmi2_instance.h"
 #include "solvers.h"
@@ -101,6 +118,35 @@ static const CsType cs_types[CS_N_VARIABLES] = {FMI2_CS_VARIABLES(CS_TYPE_)};
 static const char *const cs_type_names[] = {"Real", "Integer", "Enumeration",
                                             "Boolean"};
 
+/* seconds of a monotonic wall clock */
+static double wall_seconds(void)
+{
+#if defined(_WIN32)
+    LARGE_INTEGER frequency, counter;
+    QueryPerformanceFrequency(&frequency);
+    QueryPerformanceCounter(&counter);
+    return (double)counter.QuadPart / (double)frequency.QuadPart;
+#else
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+#endif
+}
+
+/* NULL if cs_solver = `solver` is possible for this model, else why not */
+static const char *solver_not_allowed(int solver)
+{
+    if (solver != CS_SOLVER_DORMAND_PRINCE && solver != CS_SOLVER_ROSENBROCK)
+        return "it must be 1 (DormandPrince) or 2 (Rosenbrock)";
+    if (solver == CS_SOLVER_ROSENBROCK &&
+        (model_info.state_jacobian == NULL || model_info.n_model_states == 0 ||
+         model_info.n_states % model_info.n_model_states != 0))
+        return "this model does not provide its state Jacobian (with sensitivity "
+               "blocks of the model states' size), which the Rosenbrock method "
+               "needs";
+    return NULL;
+}
+
 void fmi2_cs_set_defaults(Fmi2Instance *inst)
 {
     Fmi2CoSimulationData *cs = &inst->cs;
@@ -115,6 +161,9 @@ void fmi2_cs_set_defaults(Fmi2Instance *inst)
     cs->sensitivity_error_control = 1;
     cs->interpolate = 1;
     cs->sensitivity_coupling = 1;
+    cs->max_total_steps = 0;
+    cs->max_wall_time = 0.0;
+    cs->wall_used = 0.0;
 }
 
 int fmi2_cs_allocate(Fmi2Instance *inst)
@@ -144,6 +193,14 @@ static int cs_variable(Fmi2Instance *inst, fmi2ValueReference vr, CsType api,
 {
     size_t k = vr >= inst->n_reals ? vr - inst->n_reals : CS_N_VARIABLES;
     CsType type;
+    if (vr < inst->n_reals) {
+        char buf[256];
+        log_message(inst, fmi2Error, LOG_STATUS_ERROR,
+                    "%s: %s (value reference %u) is a Real variable (use "
+                    "fmi2GetReal / fmi2SetReal)", function,
+                    fmi2_variable_name(inst, vr, buf, sizeof buf), (unsigned)vr);
+        return -1;
+    }
     if (k >= CS_N_VARIABLES) {
         log_message(inst, fmi2Error, LOG_STATUS_ERROR,
                     "%s: unknown value reference %u: the valid value "
@@ -192,6 +249,7 @@ fmi2Status fmi2_cs_get_real(Fmi2Instance *inst, fmi2ValueReference vr,
     case CS_ATOL_SCALE: *value = inst->cs.atol_scale; break;
     case CS_MAX_STEP: *value = inst->cs.max_step; break;
     case CS_INITIAL_STEP: *value = inst->cs.initial_step; break;
+    case CS_MAX_WALL_TIME: *value = inst->cs.max_wall_time; break;
     default: return fmi2Error;
     }
     return fmi2OK;
@@ -218,6 +276,10 @@ fmi2Status fmi2_cs_set_real(Fmi2Instance *inst, fmi2ValueReference vr,
         if (!(isfinite(value) && value >= 0.0))
             rule = "it must be >= 0 and finite (0: automatic)";
         break;
+    case CS_MAX_WALL_TIME:
+        if (!(isfinite(value) && value >= 0.0))
+            rule = "it must be >= 0 and finite, in seconds (0: no limit)";
+        break;
     default:
         return fmi2Error;
     }
@@ -234,6 +296,7 @@ fmi2Status fmi2_cs_set_real(Fmi2Instance *inst, fmi2ValueReference vr,
     case CS_ATOL_SCALE: inst->cs.atol_scale = value; break;
     case CS_MAX_STEP: inst->cs.max_step = value; break;
     case CS_INITIAL_STEP: inst->cs.initial_step = value; break;
+    case CS_MAX_WALL_TIME: inst->cs.max_wall_time = value; break;
     default: break;
     }
     return fmi2OK;
@@ -247,6 +310,7 @@ fmi2Status fmi2_cs_get_integer(Fmi2Instance *inst, fmi2ValueReference vr,
     switch (k) {
     case CS_SOLVER: *value = cs->solver; break;
     case CS_MAX_STEPS: *value = cs->max_steps; break;
+    case CS_MAX_TOTAL_STEPS: *value = cs->max_total_steps; break;
     case CS_STEPS: *value = cs->steps; break;
     case CS_REJECTED_STEPS: *value = cs->rejected_steps; break;
     case CS_RHS_EVALUATIONS: *value = cs->rhs_evaluations; break;
@@ -265,26 +329,26 @@ fmi2Status fmi2_cs_set_integer(Fmi2Instance *inst, fmi2ValueReference vr,
     if (k < 0 || !cs_settable(inst, k, function))
         return fmi2Error;
     if (k == CS_SOLVER) {
-        if (value != CS_SOLVER_DORMAND_PRINCE && value != CS_SOLVER_ROSENBROCK) {
+        const char *why = solver_not_allowed((int)value);
+        if (why != NULL) {
             log_message(inst, fmi2Error, LOG_STATUS_ERROR,
-                        "%s: parameter cs_solver = %d is not allowed: it must "
-                        "be 1 (DormandPrince) or 2 (Rosenbrock)", function,
-                        (int)value);
-            return fmi2Error;
-        }
-        if (value == CS_SOLVER_ROSENBROCK &&
-            (model_info.state_jacobian == NULL ||
-             model_info.n_model_states == 0 ||
-             model_info.n_states % model_info.n_model_states != 0)) {
-            log_message(inst, fmi2Error, LOG_STATUS_ERROR,
-                        "%s: parameter cs_solver = 2 (Rosenbrock) is not "
-                        "allowed: this model does not provide its state "
-                        "Jacobian (with sensitivity blocks of the model "
-                        "states' size)", function);
+                        "%s: parameter cs_solver = %d is not allowed: %s",
+                        function, (int)value, why);
             return fmi2Error;
         }
         if (apply)
             inst->cs.solver = (int)value;
+        return fmi2OK;
+    }
+    if (k == CS_MAX_TOTAL_STEPS) {
+        if (value < 0) {
+            log_message(inst, fmi2Error, LOG_STATUS_ERROR,
+                        "%s: parameter cs_max_total_steps = %d is not allowed: "
+                        "it must be >= 0 (0: no limit)", function, (int)value);
+            return fmi2Error;
+        }
+        if (apply)
+            inst->cs.max_total_steps = (int)value;
         return fmi2OK;
     }
     if (k == CS_MAX_STEPS) {
@@ -351,8 +415,107 @@ fmi2Status fmi2_cs_start(Fmi2Instance *inst, const char *function)
     cs->h_next = 0.0;
     cs->err_prev = 0.0;
     cs->ahead = 0;
+    cs->f_ahead_valid = 0;
+    cs->t_ahead = cs->dense_t_old = cs->dense_h = 0.0;
+    cs->wall_used = 0.0;
     return fmi2OK;
 }
+
+/* ---- validation of a restored state --------------------------------------- */
+
+#define CS_INVALID(...)                                                        \
+    do {                                                                       \
+        char what_[256];                                                       \
+        snprintf(what_, sizeof what_, __VA_ARGS__);                            \
+        log_message(inst, fmi2Error, LOG_STATUS_ERROR,                         \
+                    "%s: the FMU state is not valid: %s", function, what_);    \
+        return 0;                                                              \
+    } while (0)
+
+static int is_flag(int v) { return v == 0 || v == 1; }
+
+int fmi2_cs_valid_state(Fmi2Instance *inst, const Fmi2CoSimulationData *cs,
+                        const double *cs_state, int co_simulation, double time,
+                        int stop_time_defined, double stop_time,
+                        const char *function)
+{
+    size_t i, n = model_info.n_states;
+    const char *why;
+    double slack;
+    if (!(isfinite(cs->rtol) && cs->rtol > 0.0 && cs->rtol < 1.0))
+        CS_INVALID("cs_rtol = %g (0 < cs_rtol < 1)", cs->rtol);
+    if (!(isfinite(cs->atol_scale) && cs->atol_scale > 0.0))
+        CS_INVALID("cs_atol_scale = %g (positive and finite)", cs->atol_scale);
+    if (!(isfinite(cs->max_step) && cs->max_step >= 0.0))
+        CS_INVALID("cs_max_step = %g (>= 0 and finite)", cs->max_step);
+    if (!(isfinite(cs->initial_step) && cs->initial_step >= 0.0))
+        CS_INVALID("cs_initial_step = %g (>= 0 and finite)", cs->initial_step);
+    if ((why = solver_not_allowed(cs->solver)) != NULL)
+        CS_INVALID("cs_solver = %d: %s", cs->solver, why);
+    if (cs->max_steps < 1)
+        CS_INVALID("cs_max_steps = %d (>= 1)", cs->max_steps);
+    if (cs->max_total_steps < 0)
+        CS_INVALID("cs_max_total_steps = %d (>= 0)", cs->max_total_steps);
+    if (!(isfinite(cs->max_wall_time) && cs->max_wall_time >= 0.0))
+        CS_INVALID("cs_max_wall_time = %g (>= 0 and finite)", cs->max_wall_time);
+    if (!(isfinite(cs->wall_used) && cs->wall_used >= 0.0))
+        CS_INVALID("the wall time used %g (>= 0 and finite)", cs->wall_used);
+    if (!is_flag(cs->rtol_set) || !is_flag(cs->sensitivity_error_control) ||
+        !is_flag(cs->interpolate) || !is_flag(cs->sensitivity_coupling) ||
+        !is_flag(cs->ahead) || !is_flag(cs->f_ahead_valid))
+        CS_INVALID("a flag of the embedded solver is neither 0 nor 1 (rtol_set "
+                   "%d, cs_sensitivity_error_control %d, cs_interpolate %d, "
+                   "cs_sensitivity_coupling %d, ahead %d, f_ahead_valid %d)",
+                   cs->rtol_set, cs->sensitivity_error_control,
+                   cs->interpolate, cs->sensitivity_coupling, cs->ahead,
+                   cs->f_ahead_valid);
+    if (cs->steps < 0 || cs->rejected_steps < 0 || cs->rhs_evaluations < 0 ||
+        cs->jacobian_evaluations < 0 || cs->lu_decompositions < 0)
+        CS_INVALID("a statistic of the embedded solver is negative");
+    if (!(isfinite(cs->h_next) && cs->h_next >= 0.0))
+        CS_INVALID("the next step size %g (>= 0 and finite)", cs->h_next);
+    if (!(isfinite(cs->err_prev) && cs->err_prev >= 0.0))
+        CS_INVALID("the previous error norm %g (>= 0 and finite)", cs->err_prev);
+    if (!(isfinite(cs->t_ahead) && isfinite(cs->dense_t_old) &&
+          isfinite(cs->dense_h)))
+        CS_INVALID("the integrator's time %g or dense output interval "
+                   "[%g, +%g] is not finite", cs->t_ahead, cs->dense_t_old,
+                   cs->dense_h);
+    if (!cs->ahead)
+        return 1;
+    /* ahead: the integrator is at t_ahead >= time, and its last step's dense
+     * output covers the FMU's time */
+    if (!co_simulation || cs_state == NULL)
+        CS_INVALID("a Model Exchange state cannot have the embedded solver "
+                   "ahead of the FMU's time");
+    slack = 1e-9 * fmax(1.0, fmax(fabs(cs->t_ahead), fabs(cs->dense_h)));
+    if (!(cs->dense_h > 0.0))
+        CS_INVALID("the embedded solver is ahead (at t=%.17g) but its dense "
+                   "output interval has length %g (> 0)", cs->t_ahead,
+                   cs->dense_h);
+    if (!(cs->dense_t_old <= time + slack && time <= cs->t_ahead + slack &&
+          fabs(cs->dense_t_old + cs->dense_h - cs->t_ahead) <= slack))
+        CS_INVALID("the embedded solver's dense output [%.17g, %.17g] and its "
+                   "time %.17g do not cover the FMU's time %.17g",
+                   cs->dense_t_old, cs->dense_t_old + cs->dense_h, cs->t_ahead,
+                   time);
+    if (stop_time_defined &&
+        cs->t_ahead > stop_time + fmi2_stop_time_slack(stop_time, cs->dense_h))
+        CS_INVALID("the embedded solver's time %.17g is past the stop time "
+                   "%.17g", cs->t_ahead, stop_time);
+    /* its x (n) and dense output (5 n) are used, f (n) if f_ahead_valid */
+    for (i = 0; i < 7 * n; ++i) {
+        if (i >= n && i < 2 * n && !cs->f_ahead_valid)
+            continue;
+        if (!isfinite(cs_state[i]))
+            CS_INVALID("the embedded solver's %s of %s is not finite (%g)",
+                       i < n ? "state" : i < 2 * n ? "derivative"
+                                               : "dense output",
+                       model_info.state_names[i % n], cs_state[i]);
+    }
+    return 1;
+}
+#undef CS_INVALID
 
 /* ---- the ODE system seen by the solvers ---------------------------------- */
 
@@ -362,6 +525,13 @@ static int cs_rhs(void *user, double t, const double *x, double *dx)
     return model_info.evaluate(&inst->ctx, t, x, dx, NULL) == MODEL_OK
                ? ODE_OK
                : ODE_MODEL_ERROR;
+}
+
+static int cs_accept(void *user, double t, const double *x)
+{
+    Fmi2Instance *inst = (Fmi2Instance *)user;
+    return model_info.accept(&inst->ctx, t, x) == MODEL_OK ? ODE_OK
+                                                          : ODE_MODEL_ERROR;
 }
 
 static int cs_jacobian(void *user, double t, const double *x, double *J)
@@ -380,6 +550,43 @@ static int cs_directional(void *user, double t, const double *x,
                    MODEL_OK
                ? ODE_OK
                : ODE_MODEL_ERROR;
+}
+
+/* The run's budget (cs_max_total_steps, cs_max_wall_time), checked before
+ * every step attempt: stop with an error rather than run on for minutes.
+ * start: the wall clock at the start of this fmi2DoStep. */
+typedef struct CsBudget {
+    Fmi2Instance *inst;
+    double start;
+} CsBudget;
+
+static int cs_budget(void *user, const OdeStatistics *stats, double t)
+{
+    CsBudget *b = (CsBudget *)user;
+    const Fmi2CoSimulationData *cs = &b->inst->cs;
+    if (cs->max_total_steps > 0 &&
+        (long)stats->steps + stats->rejected_steps >= (long)cs->max_total_steps) {
+        log_message(b->inst, fmi2Error, LOG_STATUS_ERROR,
+                    "fmi2DoStep: the run's step budget is exhausted at "
+                    "t=%.17g: cs_max_total_steps = %d internal step attempts "
+                    "since initialization (%d accepted, %d rejected); the "
+                    "design may be stiff (cs_solver = Rosenbrock) or "
+                    "unphysical", t, cs->max_total_steps, stats->steps,
+                    stats->rejected_steps);
+        return 1;
+    }
+    if (cs->max_wall_time > 0.0 &&
+        cs->wall_used + (wall_seconds() - b->start) > cs->max_wall_time) {
+        log_message(b->inst, fmi2Error, LOG_STATUS_ERROR,
+                    "fmi2DoStep: the run's wall-time budget is exhausted at "
+                    "t=%.17g: cs_max_wall_time = %g s spent in fmi2DoStep "
+                    "since initialization (%d steps accepted, %d rejected); "
+                    "the design may be stiff (cs_solver = Rosenbrock) or "
+                    "unphysical", t, cs->max_wall_time, stats->steps,
+                    stats->rejected_steps);
+        return 1;
+    }
+    return 0;
 }
 
 static void cs_log(void *user, const char *fmt, ...)
@@ -412,6 +619,7 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
     OdeStatistics stats;
     OdeHistory history;
     OdeDense dense;
+    CsBudget budget;
     double t, t_end, t_limit, slack, *xa, *fa;
     size_t n;
     int f_valid, status;
@@ -440,8 +648,27 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
                     "fmi2SetFMUstate)", currentCommunicationPoint, inst->time);
         return fmi2_finish(inst, fmi2Error);
     }
+    t_end = currentCommunicationPoint + communicationStepSize;
+    /* FMI 2.0 (fmi2SetupExperiment): computing past a defined stop time is an
+     * error; a step that ends within rounding of it is not */
+    if (inst->stop_time_defined &&
+        t_end > inst->stop_time + fmi2_stop_time_slack(inst->stop_time,
+                                                       communicationStepSize)) {
+        log_message(inst, fmi2Error, LOG_STATUS_ERROR,
+                    "fmi2DoStep: the step from t=%.17g by %.17g ends at "
+                    "t=%.17g, past the stop time %.17g of "
+                    "fmi2SetupExperiment", currentCommunicationPoint,
+                    communicationStepSize, t_end, inst->stop_time);
+        return fmi2_finish(inst, fmi2Error);
+    }
     if (communicationStepSize == 0.0)
         return fmi2OK;
+    if (solver_not_allowed(cs->solver) != NULL) { /* set through a forged state */
+        log_message(inst, fmi2Error, LOG_STATUS_ERROR,
+                    "fmi2DoStep: cs_solver = %d is not allowed: %s", cs->solver,
+                    solver_not_allowed(cs->solver));
+        return fmi2_finish(inst, fmi2Error);
+    }
 
     sys.n = mi->n_states;
     sys.n_block = mi->n_model_states > 0 ? mi->n_model_states : mi->n_states;
@@ -451,9 +678,15 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
     sys.names = mi->state_names;
     sys.user = inst;
     sys.rhs = cs_rhs;
+    sys.accept = mi->accept != NULL ? cs_accept : NULL;
     sys.jacobian = cs_jacobian;
     sys.directional = mi->directional_derivative != NULL ? cs_directional : NULL;
     sys.log = cs_log;
+    budget.inst = inst;
+    budget.start = (cs->max_wall_time > 0.0) ? wall_seconds() : 0.0;
+    sys.budget = (cs->max_total_steps > 0 || cs->max_wall_time > 0.0) ? cs_budget
+                                                                      : NULL;
+    sys.budget_user = &budget;
     set.rtol = cs->rtol;
     set.atol_scale = cs->atol_scale;
     set.max_step = cs->max_step;
@@ -468,7 +701,6 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
     history.h_next = cs->h_next;
     history.err_prev = cs->err_prev;
 
-    t_end = currentCommunicationPoint + communicationStepSize;
     n = sys.n;
     xa = inst->cs_state;
     fa = xa + n;
@@ -510,6 +742,8 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
     cs->lu_decompositions = stats.lu_decompositions;
     cs->h_next = history.h_next;
     cs->err_prev = history.err_prev;
+    if (cs->max_wall_time > 0.0)
+        cs->wall_used += wall_seconds() - budget.start;
 
     if (status != ODE_OK || t <= t_end) {
         /* the integrator stopped at the FMU's time: hand over its state */

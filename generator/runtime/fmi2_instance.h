@@ -89,6 +89,8 @@ typedef enum {
     V(CS_SENSITIVITY_ERROR_CONTROL, "cs_sensitivity_error_control", Boolean) \
     V(CS_INTERPOLATE, "cs_interpolate", Boolean) \
     V(CS_SENSITIVITY_COUPLING, "cs_sensitivity_coupling", Boolean) \
+    V(CS_MAX_TOTAL_STEPS, "cs_max_total_steps", Integer) \
+    V(CS_MAX_WALL_TIME, "cs_max_wall_time", Real) \
     V(CS_STEPS, "cs_steps", Integer) \
     V(CS_REJECTED_STEPS, "cs_rejected_steps", Integer) \
     V(CS_RHS_EVALUATIONS, "cs_rhs_evaluations", Integer) \
@@ -118,6 +120,11 @@ typedef struct Fmi2CoSimulationData {
     int sensitivity_error_control;
     int interpolate; /* step past communication points, interpolate there */
     int sensitivity_coupling; /* Rosenbrock: W with the blocks B_j */
+    /* the run's budget since initialization (0: none): internal step attempts,
+     * and wall time spent in fmi2DoStep (wall_used so far) */
+    int max_total_steps;
+    double max_wall_time;
+    double wall_used;
     /* statistics since initialization */
     int steps, rejected_steps, rhs_evaluations, jacobian_evaluations,
         lu_decompositions;
@@ -160,7 +167,8 @@ typedef struct Fmi2Instance {
     size_t n_reals;
     /* r has n_saved_reals >= n_reals doubles: after the value-referenced
      * reals, a Co-Simulation instance's integrator state (cs_state = r +
-     * n_reals), so that FMU states capture it with the rest. */
+     * n_reals), then the model's memory (model_info.n_memory doubles,
+     * ctx.memory), so that FMU states capture them with the rest. */
     size_t n_saved_reals;
     double *cs_state;
     size_t vr_states, vr_derivatives, vr_outputs;
@@ -276,6 +284,22 @@ fmi2Status fmi2_cs_set_boolean(Fmi2Instance *inst, fmi2ValueReference vr,
  * statistics and the step-size history. */
 fmi2Status fmi2_cs_start(Fmi2Instance *inst, const char *function);
 #endif
+/* Whether the Co-Simulation data and integrator state of a restored FMU state
+ * (fmi2DeSerializeFMUstate) are consistent: enumerations, finite positive
+ * tolerances and step sizes, flags that agree with each other, a finite
+ * integrator state where it is used.  `time` is the FMU's time, `co_simulation`
+ * whether it is a Co-Simulation instance's (only those can be ahead), cs_state
+ * its integrator state (NULL for Model Exchange).  Logs the first problem and
+ * returns 0.  Defined in fmi2_co_simulation.c (fmi2_model_exchange.c without
+ * Co-Simulation checks only that the data is the defaults'). */
+int fmi2_cs_valid_state(Fmi2Instance *inst, const Fmi2CoSimulationData *cs,
+                        const double *cs_state, int co_simulation, double time,
+                        int stop_time_defined, double stop_time, const char *function);
+
+/* How far past a defined stop time the FMU may be asked to compute: a
+ * floating-point slack relative to the stop time (communication points
+ * computed as start + n h). */
+double fmi2_stop_time_slack(double stop_time, double step);
 
 /* Name of the variable with value reference vr (e.g. "m", "x", "der(x)");
  * NULL if vr is out of range. der() names are formatted into buf. */

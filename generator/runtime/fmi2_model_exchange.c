@@ -331,6 +331,29 @@ static int wrong_state_count(Fmi2Instance *inst, const char *function,
     return 1;
 }
 
+/* ---- the stop time ---------------------------------------------------------
+ * FMI 2.0 (fmi2SetupExperiment): with a defined stop time, computing past it
+ * is an error.  Communication points are computed as start + n h, so a step
+ * may end a little past it by rounding. */
+double fmi2_stop_time_slack(double stop_time, double step)
+{
+    return 1e-9 * fmax(1.0, fmax(fabs(stop_time), fabs(step)));
+}
+
+/* In Model Exchange the importer's integrator may evaluate the model past the
+ * stop time inside a step that it then interpolates back to the stop time
+ * (fmpy's CVode does, by up to one step: at most 1/50 of the run with fmpy's
+ * maximum step).  fmi2SetTime allows this fraction of the run beyond the stop
+ * time; a completed integrator step past the stop time is an error. */
+#define FMI2_ME_STOP_TIME_OVERSHOOT 0.05
+
+static double me_time_limit(const Fmi2Instance *inst)
+{
+    return inst->stop_time +
+           FMI2_ME_STOP_TIME_OVERSHOOT * fmax(0.0, inst->stop_time - inst->start_time) +
+           fmi2_stop_time_slack(inst->stop_time, 0.0);
+}
+
 /* ---- model evaluation with caching ---------------------------------------*/
 
 void fmi2_invalidate_results(Fmi2Instance *inst)
@@ -547,6 +570,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType,
     if (fmuType == fmi2CoSimulation)
         inst->n_saved_reals += FMI2_CS_STATE_SIZE(mi->n_states);
 #endif
+    inst->n_saved_reals += mi->n_memory;
 
     /* Everything the instance will ever need is allocated here, once. */
     name_length = strlen(instanceName);
@@ -584,6 +608,9 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType,
     inst->ctx.iwork = inst->iwork;
     inst->ctx.instance = inst;
     inst->ctx.log_error = model_log_error;
+    inst->ctx.memory = mi->n_memory > 0
+                           ? inst->r + inst->n_saved_reals - mi->n_memory
+                           : NULL;
 
     for (i = 0; i < LOG_N_CATEGORIES; ++i)
         inst->log_enabled[i] = loggingOn ? 1 : 0;
@@ -687,10 +714,12 @@ fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined,
         return fmi2_finish(inst, fmi2Error);
     }
     inst->tolerance_defined = toleranceDefined ? fmi2True : fmi2False;
-    inst->tolerance = tolerance;
+    /* undefined values are meaningless: kept as 0, so that an FMU state
+     * holds only finite numbers */
+    inst->tolerance = toleranceDefined ? tolerance : 0.0;
     inst->start_time = startTime;
     inst->stop_time_defined = stopTimeDefined ? fmi2True : fmi2False;
-    inst->stop_time = stopTime;
+    inst->stop_time = stopTimeDefined ? stopTime : 0.0;
     return fmi2OK;
 }
 
@@ -1149,7 +1178,7 @@ fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
     return fmi2OK;
 }
 
-/* Serialized layout, version 4, native byte order (the blob is only read
+/* Serialized layout, version 5, native byte order (the blob is only read
  * back by the same binary):
  *   char     magic[8] = "SYMFMI2S"
  *   uint32   version = BLOB_VERSION
@@ -1165,7 +1194,7 @@ fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
  *   uint64   FNV-1a hash of all preceding bytes
  */
 #define BLOB_MAGIC "SYMFMI2S"
-#define BLOB_VERSION 4u
+#define BLOB_VERSION 5u
 #define BLOB_FIXED_SIZE                                                        \
     (8 + 4 + 4 + 8 + 4 + 4 + 4 * 8 + sizeof(Fmi2CoSimulationData) + 8)
 
@@ -1279,6 +1308,104 @@ static int known_state(int32_t state)
     }
     return 0;
 }
+
+/* The states an instance of `type` can be in when it takes a snapshot. */
+static int possible_state(InstanceState state, fmi2Type type)
+{
+    const unsigned me = STATE_INSTANTIATED | STATE_INITIALIZATION_MODE |
+                        STATE_EVENT_MODE | STATE_CONTINUOUS_TIME_MODE |
+                        STATE_TERMINATED | STATE_ERROR;
+    const unsigned cs = STATE_INSTANTIATED | STATE_INITIALIZATION_MODE |
+                        STATE_STEP_COMPLETE | STATE_TERMINATED | STATE_ERROR;
+    return ((unsigned)state & (type == fmi2CoSimulation ? cs : me)) != 0;
+}
+
+#define STATE_INVALID(...)                                                     \
+    do {                                                                       \
+        char what_[256];                                                       \
+        snprintf(what_, sizeof what_, __VA_ARGS__);                            \
+        log_message(inst, fmi2Error, LOG_STATUS_ERROR,                         \
+                    "%s: the FMU state is not valid: %s", fn, what_);          \
+        return 0;                                                              \
+    } while (0)
+
+/* Every field of a deserialized snapshot, against what this FMU itself can
+ * produce; logs the first problem and returns 0. */
+static int valid_restored_state(Fmi2Instance *inst, const char *fn,
+                                const Snapshot *s, int32_t flags)
+{
+    const ModelInfo *mi = &model_info;
+    const double *r = s->r;
+    size_t i;
+    if (flags & ~63)
+        STATE_INVALID("unknown flags 0x%lx", (unsigned long)(flags & ~63));
+    if (!possible_state(s->state, s->type))
+        STATE_INVALID("a %s instance cannot be in state %s",
+                      s->type == fmi2CoSimulation ? "Co-Simulation"
+                                                  : "Model Exchange",
+                      fmi2_state_name(s->state));
+    if (!isfinite(s->tolerance) || (s->tolerance_defined && !(s->tolerance > 0.0)))
+        STATE_INVALID("tolerance = %g (%s)", s->tolerance,
+                      s->tolerance_defined ? "positive and finite" : "finite");
+    if (!isfinite(s->start_time) || !isfinite(s->stop_time) || !isfinite(s->time))
+        STATE_INVALID("start time %g, stop time %g and time %g must be finite",
+                      s->start_time, s->stop_time, s->time);
+    if (s->stop_time_defined) {
+        double limit = s->stop_time + fmi2_stop_time_slack(s->stop_time, 0.0);
+        if (s->type == fmi2ModelExchange)
+            limit += FMI2_ME_STOP_TIME_OVERSHOOT * fmax(0.0, s->stop_time - s->start_time);
+        if (!(s->stop_time >= s->start_time))
+            STATE_INVALID("stop time %.17g is before the start time %.17g",
+                          s->stop_time, s->start_time);
+        if (s->time > limit)
+            STATE_INVALID("time %.17g is past the stop time %.17g", s->time,
+                          s->stop_time);
+    }
+    if (s->outputs_valid && !s->derivatives_valid)
+        STATE_INVALID("the outputs are marked valid, the derivatives are not");
+    for (i = 0; i < mi->n_parameters; ++i)
+        if (!isfinite(r[i]))
+            STATE_INVALID("parameter %s = %g is not finite", mi->parameter_names[i], r[i]);
+    for (i = 0; i < mi->n_states; ++i)
+        if (!isfinite(r[inst->vr_states + i]))
+            STATE_INVALID("state %s = %g is not finite", mi->state_names[i],
+                          r[inst->vr_states + i]);
+    if (s->derivatives_valid)
+        for (i = 0; i < mi->n_states; ++i)
+            if (!isfinite(r[inst->vr_derivatives + i]))
+                STATE_INVALID("der(%s) = %g is not finite", mi->state_names[i],
+                              r[inst->vr_derivatives + i]);
+    if (s->outputs_valid)
+        for (i = 0; i < mi->n_outputs; ++i)
+            if (!isfinite(r[inst->vr_outputs + i]))
+                STATE_INVALID("output %s = %g is not finite", mi->output_names[i],
+                              r[inst->vr_outputs + i]);
+    for (i = 0; i < mi->n_memory; ++i)
+        if (!isfinite(r[inst->n_saved_reals - mi->n_memory + i]))
+            STATE_INVALID("the model's memory %lu is not finite (%g)",
+                          (unsigned long)i, r[inst->n_saved_reals - mi->n_memory + i]);
+    /* past initialization the parameters must have passed the model's check */
+    if (s->initial_state_valid || !(s->state & (STATE_INSTANTIATED |
+                                                 STATE_INITIALIZATION_MODE))) {
+        ModelContext ctx = inst->ctx;
+        ctx.p = r;
+        if (mi->check_parameters(&ctx) != MODEL_OK)
+            STATE_INVALID("its parameter values are not allowed (see above)");
+    }
+#ifdef FMI2_RUNTIME_CO_SIMULATION
+    return fmi2_cs_valid_state(inst, &s->cs,
+                               s->type == fmi2CoSimulation ? r + inst->n_reals : NULL,
+                               s->type == fmi2CoSimulation, s->time,
+                               s->stop_time_defined, s->stop_time, fn);
+#else
+    /* no Co-Simulation: its data stays as instantiated, all zero */
+    if (s->cs.solver != 0 || s->cs.ahead != 0 || s->cs.f_ahead_valid != 0 ||
+        s->cs.rtol != 0.0 || s->cs.h_next != 0.0 || s->cs.max_steps != 0)
+        STATE_INVALID("Co-Simulation data in a Model Exchange only FMU");
+    return 1;
+#endif
+}
+#undef STATE_INVALID
 
 fmi2Status fmi2DeSerializeFMUstate(fmi2Component c,
                                    const fmi2Byte serializedState[],
@@ -1405,6 +1532,13 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component c,
     p = get(p, &s->cs, sizeof s->cs);
     if (inst->n_saved_reals > 0)
         get(p, s->r, inst->n_saved_reals * sizeof(double));
+    /* a checksum only catches accidents: a forged state (a recomputed
+     * checksum) must not crash or silently mislead the FMU either */
+    if (!valid_restored_state(inst, fn, s, flags)) {
+        s->magic = 0;
+        inst->functions.freeMemory(s);
+        return fmi2_finish(inst, fmi2Error);
+    }
     *FMUstate = s;
     return fmi2OK;
 }
@@ -1582,6 +1716,22 @@ fmi2Status fmi2CompletedIntegratorStep(fmi2Component c,
         return fmi2_finish(inst, fmi2Error);
     *enterEventMode = fmi2False;
     *terminateSimulation = fmi2False;
+    if (model_info.accept != NULL &&
+        model_info.accept(&inst->ctx, inst->time, inst->r + inst->vr_states) !=
+            MODEL_OK) {
+        log_message(inst, fmi2Error, LOG_STATUS_ERROR,
+                    "fmi2CompletedIntegratorStep: the model could not take the "
+                    "step at t=%.17g (see the message above)", inst->time);
+        return fmi2_finish(inst, fmi2Error);
+    }
+    if (inst->stop_time_defined &&
+        inst->time > inst->stop_time + fmi2_stop_time_slack(inst->stop_time, 0.0)) {
+        log_message(inst, fmi2Error, LOG_STATUS_ERROR,
+                    "fmi2CompletedIntegratorStep: the step completed at "
+                    "t=%.17g, past the stop time %.17g of fmi2SetupExperiment",
+                    inst->time, inst->stop_time);
+        return fmi2_finish(inst, fmi2Error);
+    }
     return fmi2OK;
 }
 
@@ -1592,6 +1742,14 @@ fmi2Status fmi2SetTime(fmi2Component c, fmi2Real time)
     if (!isfinite(time)) {
         log_message(inst, fmi2Error, LOG_STATUS_ERROR,
                     "fmi2SetTime: time = %g is not finite", time);
+        return fmi2_finish(inst, fmi2Error);
+    }
+    if (inst->stop_time_defined && time > me_time_limit(inst)) {
+        log_message(inst, fmi2Error, LOG_STATUS_ERROR,
+                    "fmi2SetTime: time = %.17g is past the stop time %.17g of "
+                    "fmi2SetupExperiment (an integrator may evaluate up to "
+                    "%.17g inside a step it interpolates back)", time,
+                    inst->stop_time, me_time_limit(inst));
         return fmi2_finish(inst, fmi2Error);
     }
     if (time != inst->time) {

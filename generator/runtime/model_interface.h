@@ -28,6 +28,8 @@ typedef struct ModelContext {
     double *work;     /* n_work doubles of scratch, owned by the instance   */
     int *iwork;       /* n_iwork ints of scratch (pivots), owned likewise   */
     void *instance;   /* opaque: handed back to log_error                   */
+    double *memory;   /* n_memory doubles the model keeps between calls: part
+                         of the FMU state (saved, restored, serialized)      */
     /* printf-style error message through the importer's logger
      * (category logStatusError).  The model calls it before returning
      * MODEL_ERROR; it never aborts. */
@@ -86,6 +88,18 @@ typedef struct ModelInfo {
     /* 1 if f depends on t explicitly (a prescribed motion, a reference
      * trajectory): the Rosenbrock method then takes df/dt. */
     int time_dependent;
+
+    /* Doubles of model memory (ctx->memory), set by initial_state, kept
+     * between calls and part of the FMU state; 0 for none.  Every entry must
+     * be finite (a restored FMU state is checked). */
+    size_t n_memory;
+
+    /* Called at every accepted point of the integration (Model Exchange:
+     * fmi2CompletedIntegratorStep; Co-Simulation: every accepted internal
+     * step) with its (t, x): the model may update its memory there, never in
+     * evaluate, so that evaluate stays a function of (t, x, p) and the memory.
+     * MODEL_ERROR after logging.  May be NULL. */
+    int (*accept)(const ModelContext *ctx, double t, const double *x);
 } ModelInfo;
 
 /* Defined once by the generated model.c. */
@@ -140,6 +154,10 @@ typedef struct ConstraintSystem {
      * constraints (psi_p + psi_q q_p + Phi_q dq_p) */
     void (*position_sensitivity)(const double *p, double t, const double *x, double *out);
     void (*velocity_sensitivity)(const double *p, double t, const double *x, double *out);
+    /* > 0: give up (MODEL_ERROR, after logging) if max |Phi_i| at the guess
+     * exceeds it: Newton from a guess far off the constraints may converge to
+     * another assembly of the mechanism.  0: no limit. */
+    double max_start_residual;
 } ConstraintSystem;
 
 /* Doubles and ints of scratch that assemble_initial_state needs. */

@@ -554,6 +554,10 @@ int ode_integrate(int method, const OdeSystem *sys, const OdeSettings *set,
             history->h_next = wanted;
             return ODE_FAILED;
         }
+        if (sys->budget != NULL && sys->budget(sys->budget_user, stats, *t)) {
+            history->h_next = h;
+            return ODE_FAILED;
+        }
         if (attempts >= set->max_steps) {
             sys->log(sys->user,
                      "%d steps (the limit per communication step, "
@@ -629,6 +633,10 @@ int ode_integrate(int method, const OdeSystem *sys, const OdeSettings *set,
             history->err_prev = fmax(err, 1e-4);
             last_rejected = 0;
             h = h_new;
+            if (sys->accept != NULL && sys->accept(sys->user, *t, x) != ODE_OK) {
+                history->h_next = h;
+                return ODE_MODEL_ERROR;
+            }
         } else {
             stats->rejected_steps++;
             last_rejected = 1;

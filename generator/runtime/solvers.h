@@ -19,6 +19,8 @@
 #define ODE_NOT_FINITE 2  /* (rhs only) a derivative is not finite: the step is retried smaller */
 #define ODE_FAILED 3      /* the solver failed and has logged why */
 
+struct OdeStatistics;
+
 typedef struct OdeSystem {
     size_t n;       /* states */
     size_t n_block; /* model states: n is a multiple of it, and the Jacobian of
@@ -42,6 +44,14 @@ typedef struct OdeSystem {
         __attribute__((format(printf, 2, 3)))
 #endif
         ;
+    /* the caller's budget, asked before every step attempt with the
+     * statistics so far: nonzero (after logging why) stops the integration
+     * with ODE_FAILED.  NULL: no budget. */
+    int (*budget)(void *budget_user, const struct OdeStatistics *stats, double t);
+    void *budget_user;
+    /* told every accepted point (t, x) after the step; nonzero: the model
+     * failed (and has logged why).  NULL: nobody needs to know. */
+    int (*accept)(void *user, double t, const double *x);
 } OdeSystem;
 
 typedef struct OdeSettings {

@@ -133,4 +133,6 @@ const ModelInfo model_info = {
     state_jacobian,
     directional_derivative,
     0, /* time_dependent: autonomous */
+    0, /* n_memory: none */
+    NULL, /* accept: nothing to remember */
 };
