@@ -86,13 +86,15 @@ def _parse_assignments(items):
 def simulate_command(args):
     from generator.build import generate_fmu
     from generator.loading import load_model
-    from .runner import FMURunner
+    from .runner import FMURunner, check_relative_tolerance
 
+    check_relative_tolerance(args.tolerance, "--tolerance")
     out = Path(args.output_dir)
-    out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     if str(args.model).endswith(".fmu"):
         fmu_path = Path(args.model)
+        if not fmu_path.is_file():
+            raise FileNotFoundError(f"FMU {fmu_path} does not exist")
         gen_s = 0.0
     else:
         model = load_model(args.model, args.variant)
@@ -111,6 +113,7 @@ def simulate_command(args):
         sim_s = time.perf_counter() - t1
         design = {n: float(v.start) for n, v in runner.design_variables.items()}
         used = runner.describe_last_path()
+    _make_output_dir(out)
     _write_csv(out / "trajectories.csv", res)
     final = {n: float(res[n][-1]) for n in res.dtype.names if n != "time"}
     summary = {"fmu": str(fmu_path), "generation_s": gen_s, "simulation_s": sim_s,
@@ -129,6 +132,28 @@ def simulate_command(args):
         png = _plot(res, out / "trajectories.png")
         print(f"wrote {out / 'trajectories.csv'}, {out / 'summary.json'}, {png}")
     return 0
+
+
+def _make_output_dir(out):
+    if out.exists() and not out.is_dir():
+        raise NotADirectoryError(f"--output-dir {out} is an existing file, not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OSError(f"--output-dir {out}: cannot create the folder: "
+                      f"{exc.strerror or exc}") from None
+
+
+def _remove_empty_folders(folder, keep):
+    """Remove `folder` and its empty parents if it is empty, up to `keep`
+    (folders that existed before the command)."""
+    folder = Path(folder)
+    while folder not in keep and folder.is_dir():
+        try:
+            folder.rmdir()
+        except OSError:
+            return
+        folder = folder.parent
 
 
 def _write_csv(path, res):
@@ -287,15 +312,19 @@ def main(argv=None):
 
     from generator.errors import GeneratorError
     from .problem import ProblemError
-    from .runner import SimulationError
+    from .runner import FMUFileError, SimulationError
+    out = Path(args.output_dir)
+    existed = {p for p in [out, *out.parents] if p.exists()}
     try:
         if args.command == "study":
             return study_command(args)
         return simulate_command(args)
-    except (GeneratorError, SimulationError, ProblemError, ValueError, KeyError,
+    except (GeneratorError, SimulationError, ProblemError, FMUFileError, ValueError, KeyError,
             FileNotFoundError, OSError) as exc:
         msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
         print(f"codesign: error: {msg}", file=sys.stderr)
+        _remove_empty_folders(out / "fmu", existed)   # a failed run leaves no empty folder
+        _remove_empty_folders(out, existed)
         return 2
 
 

@@ -9,8 +9,13 @@ the design as a bad point and go on.
 from __future__ import annotations
 
 import ctypes
+import math
 import shutil
+import sys
 import tempfile
+import threading
+import time
+from contextlib import contextmanager
 from multiprocessing import util as _mp_util
 from pathlib import Path
 
@@ -39,6 +44,83 @@ class SimulationError(RuntimeError):
         super().__init__(f"{message}: {detail}" if detail else message)
 
 
+class SimulationBudgetError(SimulationError):
+    """The run's budget (max_wall_time, the FMU's cs_max_total_steps or
+    cs_max_wall_time) was exhausted: a bad point, and no other path is tried."""
+
+
+class FMUFileError(ValueError):
+    """The .fmu file cannot be used: not a zip, no or broken modelDescription.xml,
+    no binary for this platform, a binary that does not load or instantiate."""
+
+
+def check_relative_tolerance(value, what="relative_tolerance"):
+    """`value` as a float if it is a relative tolerance (finite, 0 < value < 1),
+    else ValueError saying what is allowed.  None stays None (the default)."""
+    if value is None:
+        return None
+    try:
+        rtol = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{what} = {value!r} is not a number") from None
+    if not (math.isfinite(rtol) and 0.0 < rtol < 1.0):
+        raise ValueError(f"{what} = {value!r} is not allowed: it must be a relative "
+                         f"tolerance, 0 < {what} < 1 (e.g. 1e-8)")
+    return rtol
+
+
+def _check_budget(value, what="max_wall_time"):
+    if value is None:
+        return None
+    try:
+        seconds = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{what} = {value!r} is not a number of seconds") from None
+    if not (math.isfinite(seconds) and seconds > 0.0):
+        raise ValueError(f"{what} = {value!r} is not allowed: it must be a positive, "
+                         f"finite number of seconds (None: no limit)")
+    return seconds
+
+
+# fmpy's CVode calls the FMU from ctypes callbacks; a failed call there raises
+# in the callback, which Python can only print ("Exception ignored on calling
+# ctypes callback function" with a traceback) before CVode reports the failure.
+# The FMU's message is in the runner's log and the SimulationError, so while the
+# runner drives fmpy these are dropped; any other unraisable exception is not.
+_hook_lock = threading.Lock()
+_hook_users = 0
+_saved_hook = None
+
+
+def _from_fmpy_callback(unraisable):
+    from fmpy.fmi1 import FMICallException
+    return (isinstance(unraisable.exc_value, FMICallException)
+            and "ctypes callback" in str(unraisable.err_msg or ""))
+
+
+def _quiet_hook(unraisable):
+    if not _from_fmpy_callback(unraisable):
+        (_saved_hook or sys.__unraisablehook__)(unraisable)
+
+
+@contextmanager
+def _quiet_fmpy_callbacks():
+    global _hook_users, _saved_hook
+    with _hook_lock:
+        if _hook_users == 0:
+            _saved_hook = sys.unraisablehook
+            sys.unraisablehook = _quiet_hook
+        _hook_users += 1
+    try:
+        yield
+    finally:
+        with _hook_lock:
+            _hook_users -= 1
+            if _hook_users == 0:
+                sys.unraisablehook = _saved_hook
+                _saved_hook = None
+
+
 PATHS = ("me", "cs-dopri", "cs-rosenbrock", "auto")
 # What the optimiser's studies, problems and sweeps use unless told otherwise: the
 # FMU's own solvers, all in C.  At the same rtol they are also the more accurate
@@ -48,6 +130,8 @@ PATHS = ("me", "cs-dopri", "cs-rosenbrock", "auto")
 OPTIMISER_PATH = "auto"
 # failures of an embedded solver after which another path may still succeed
 _STEP_FAILURES = ("cs_max_steps", "step size", "too many steps", "underflow")
+# the FMU's messages when a run's budget (cs_max_total_steps, cs_max_wall_time) is spent
+_BUDGET_EXHAUSTED = "budget is exhausted"
 
 
 class FMURunner:
@@ -63,54 +147,178 @@ class FMURunner:
                              step failure (stiffness) cs-rosenbrock, then me.
             `last_path` says which one the last simulation used.
         solver: fmpy's solver for the 'me' path
-        relative_tolerance: default for every run (None: the FMU's DefaultExperiment)
+        relative_tolerance: default for every run (None: the FMU's DefaultExperiment);
+            0 < relative_tolerance < 1
         output_interval: default output interval (None: stop time / 500)
+        max_wall_time: the budget of one `simulate` call in seconds, over all the
+            paths it tries (None: no limit); when it is spent the run fails with a
+            SimulationBudgetError (a SimulationError) naming it.  On the embedded
+            solvers the FMU enforces it (cs_max_wall_time), on Model Exchange the
+            runner between output points (fmpy's CVode bounds each interval by its
+            500 steps).
+
+    A file that is not a usable FMU raises FMUFileError naming the file and what
+    is wrong with it.
     """
 
     def __init__(self, fmu_path, *, solver="CVode", relative_tolerance=None,
-                 output_interval=None, path="me"):
-        import fmpy
+                 output_interval=None, path="me", max_wall_time=None):
+        self.fmu = self._slave = None
         self.path = Path(fmu_path)
         if not self.path.is_file():
             raise FileNotFoundError(f"FMU {self.path} does not exist")
+        if path not in PATHS:
+            raise ValueError(f"path {path!r} is unknown; allowed: {', '.join(PATHS)}")
+        relative_tolerance = check_relative_tolerance(relative_tolerance)
+        self.max_wall_time = _check_budget(max_wall_time)
         self._tmp, self._remove_tmp = extraction_folder(self, "fmurunner_")
-        self.unzipdir = fmpy.extract(str(self.path), unzipdir=self._tmp)
-        self.model_description = fmpy.read_model_description(self.unzipdir)
+        try:
+            self._load(path)
+        except BaseException:
+            self.close()
+            raise
+        self.solver = solver
+        self.relative_tolerance = relative_tolerance
+        self.output_interval = output_interval
+        self.path_choice = path
+        self.last_path = None
+        self._budget = None         # max_wall_time of the current run
+        self._fresh = {"me": True, "cs": True}
+        self._plans = {}            # Co-Simulation run plans by (inputs, outputs, grid)
+        self._addresses = None      # FMI function addresses of the Co-Simulation instance
+        self.simulations = 0
+
+    def _load(self, path):
+        """Unzip, read the model description and instantiate, each failure as an
+        FMUFileError that says which file and what is wrong."""
+        import zipfile
+        import zlib
+
+        import fmpy
+        name = self.path
+        try:
+            with zipfile.ZipFile(self.path) as zf:
+                if "modelDescription.xml" not in zf.namelist():
+                    raise FMUFileError(f"{name} is not an FMU: the archive has no "
+                                       f"modelDescription.xml")
+            self.unzipdir = fmpy.extract(str(self.path), unzipdir=self._tmp)
+        except (zipfile.BadZipFile, EOFError, zipfile.LargeZipFile, zlib.error) as exc:
+            if self.path.stat().st_size == 0:
+                raise FMUFileError(f"{name} is not an FMU: an empty file") from None
+            raise FMUFileError(f"{name} is not an FMU: the zip archive is truncated or "
+                               f"corrupted ({exc})") from None
+        try:
+            self.model_description = fmpy.read_model_description(self.unzipdir)
+        except Exception as exc:   # lxml's XMLSyntaxError, fmpy's validation Exceptions
+            raise FMUFileError(f"{name}: modelDescription.xml cannot be read: "
+                               f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from None
+        if self.model_description.modelExchange is None:
+            raise FMUFileError(f"{name} has no Model Exchange interface, which the runner "
+                               f"needs")
         self.variables = {v.name: v for v in self.model_description.modelVariables}
         self.parameters = {v.name: v for v in self.model_description.modelVariables
                            if v.causality == "parameter"}
         self.design_variables = {n: v for n, v in self.parameters.items()
                                  if v.min is not None and v.max is not None
                                  and v.nominal is not None}
-        self.solver = solver
-        self.relative_tolerance = relative_tolerance
-        self.output_interval = output_interval
         self._log = []
-        self._logger = self._make_logger()
-        if path not in PATHS:
-            raise ValueError(f"path {path!r} is unknown; allowed: {', '.join(PATHS)}")
+        self._callbacks = self._make_logger()    # must outlive the instances
         self.has_embedded_solvers = (self.model_description.coSimulation is not None
                                      and "cs_solver" in self.variables)
         if path.startswith("cs") and not self.has_embedded_solvers:
             raise ValueError(f"path {path!r}: {self.path.name} has no embedded solvers "
                              f"(no Co-Simulation interface with cs_solver)")
-        self.path_choice = path
-        self.last_path = None
-        self.fmu = fmpy.instantiate_fmu(self.unzipdir, self.model_description,
-                                        fmi_type="ModelExchange", logger=self._logger)
-        self._slave = None
-        self._fresh = {"me": True, "cs": True}
-        self._plans = {}            # Co-Simulation run plans by (inputs, outputs, grid)
-        self._addresses = None      # FMI function addresses of the Co-Simulation instance
-        self.simulations = 0
+        self.fmu = self._instantiate("ModelExchange")
+
+    def _check_binary(self, fmi_type):
+        """A truncated ELF binary makes the dynamic loader fault (SIGBUS) instead of
+        failing: check that its headers and loadable segments lie within the file.
+        (Only the file's integrity: the binary itself is trusted code.)"""
+        import struct
+        iface = (self.model_description.coSimulation if fmi_type == "CoSimulation"
+                 else self.model_description.modelExchange)
+        from fmpy import platform as fmpy_platform, sharedLibraryExtension
+        library = Path(self.unzipdir, "binaries", fmpy_platform,
+                       iface.modelIdentifier + sharedLibraryExtension)
+        if not library.is_file():
+            return                       # fmpy says it is missing
+        data = library.read_bytes()
+        if data[:4] != b"\x7fELF":
+            return
+        where = f"{library.relative_to(self.unzipdir).as_posix()}"
+        bad = FMUFileError(f"{self.path}: its binary {where} is truncated or corrupted "
+                           f"({len(data)} bytes)")
+        if len(data) < 64 or data[4] != 2 or data[5] != 1:     # 64-bit little-endian only
+            if len(data) < 64:
+                raise bad
+            return
+        phoff, shoff = struct.unpack_from("<QQ", data, 32)
+        phentsize, phnum, shentsize, shnum = struct.unpack_from("<HHHH", data, 54)
+        if phoff + phentsize * phnum > len(data) or shoff + shentsize * shnum > len(data):
+            raise bad
+        for k in range(phnum):
+            p_type, _, p_offset = struct.unpack_from("<IIQ", data, phoff + k * phentsize)
+            (p_filesz,) = struct.unpack_from("<Q", data, phoff + k * phentsize + 32)
+            if p_type == 1 and p_offset + p_filesz > len(data):      # PT_LOAD
+                raise bad
+
+    def _instantiate(self, fmi_type):
+        """An instance of the unzipped FMU; a binary that is missing, does not
+        load or refuses to instantiate is an FMUFileError."""
+        import os
+        self._log.clear()
+        self._check_binary(fmi_type)
+        cwd = os.getcwd()
+        from fmpy.fmi2 import FMU2Model, FMU2Slave
+        iface = (self.model_description.coSimulation if fmi_type == "CoSimulation"
+                 else self.model_description.modelExchange)
+        try:
+            fmu = (FMU2Slave if fmi_type == "CoSimulation" else FMU2Model)(
+                guid=self.model_description.guid, unzipDirectory=self.unzipdir,
+                modelIdentifier=iface.modelIdentifier, instanceName=self.path.stem)
+            fmu.instantiate(callbacks=self._callbacks)
+            return fmu
+        except OSError as exc:    # ctypes: not a shared library, or the wrong one
+            raise FMUFileError(f"{self.path}: its binary cannot be loaded: {exc}") from None
+        except Exception as exc:  # fmpy: "Cannot find shared library ...", "Failed to instantiate"
+            text = str(exc)
+            inside = lambda p: Path(p).relative_to(self.unzipdir).as_posix() \
+                if Path(p).is_relative_to(self.unzipdir) else p        # noqa: E731
+            if "Cannot find shared library" in text:
+                library = text.split("Cannot find shared library", 1)[1].strip(" .")
+                raise FMUFileError(f"{self.path} has no binary for this platform: "
+                                   f"{inside(library)} is missing") from None
+            if "Failed to load shared library" in text:
+                library = text.split("Failed to load shared library", 1)[1].split()[0].rstrip(".")
+                reason = text.rsplit(": ", 1)[-1]
+                raise FMUFileError(f"{self.path}: its binary {inside(library)} cannot be "
+                                   f"loaded ({reason})") from None
+            log = "; ".join(m for _, m in self._log if m)
+            raise FMUFileError(f"{self.path}: fmi2Instantiate ({fmi_type}) failed: "
+                               f"{log or text}") from None
+        finally:
+            os.chdir(cwd)    # fmpy stays in the binary's folder if loading it fails
 
     def _make_logger(self):
+        """The FMI logger of this runner's instances, as its own callbacks struct:
+        fmpy's instantiate_fmu(logger=...) routes every FMU's messages through one
+        global proxy, so with two runners in a process the messages of one landed
+        in the other's log, and once that runner was gone a message of any FMU
+        called a freed callback (a segmentation fault).  The FMU passes each
+        message formatted, with '%' doubled for printf-like loggers."""
+        from fmpy import calloc, free
+        from fmpy.fmi2 import (fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                               fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
         log = self._log
 
         def logger(component, instance_name, status, category, message):
             text = message.decode("utf-8", "replace") if isinstance(message, bytes) else str(message)
-            log.append((int(status), text))
-        return logger
+            log.append((int(status), text.replace("%%", "%")))
+        callbacks = fmi2CallbackFunctions()
+        callbacks.logger = fmi2CallbackLoggerTYPE(logger)
+        callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        return callbacks
 
     @property
     def default_experiment(self):
@@ -132,9 +340,13 @@ class FMURunner:
 
     def simulate(self, parameters=None, outputs=None, *, relative_tolerance=None,
                  stop_time=None, output_interval=None, solver=None, step_size=None,
-                 path=None):
+                 path=None, max_wall_time=None):
         """Simulate once; returns fmpy's structured array (field 'time' + outputs).
-        `path` overrides the runner's path for this run (see the class)."""
+        `path` and `max_wall_time` override the runner's for this run (see the
+        class): one budget for the whole call, whichever paths it tries."""
+        relative_tolerance = check_relative_tolerance(relative_tolerance)
+        budget = self._budget = _check_budget(max_wall_time) or self.max_wall_time
+        deadline = time.monotonic() + budget if budget else None
         parameters = dict(parameters or {})
         unknown = [n for n in parameters if n not in self.parameters]
         if unknown:
@@ -144,8 +356,8 @@ class FMURunner:
             self.check_variables(outputs)
         de = self.default_experiment
         stop = float(stop_time if stop_time is not None else de.stopTime)
-        rtol = relative_tolerance or self.relative_tolerance or (
-            float(de.tolerance) if de and de.tolerance else None)
+        rtol = next((r for r in (relative_tolerance, self.relative_tolerance) if r is not None),
+                    float(de.tolerance) if de and de.tolerance else None)
         interval = output_interval or self.output_interval or stop / 500
         if path is not None and path not in PATHS:
             raise ValueError(f"path {path!r} is unknown; allowed: {', '.join(PATHS)}")
@@ -163,7 +375,9 @@ class FMURunner:
         for k, candidate in enumerate(candidates):
             try:
                 result = self._run(candidate, parameters, outputs, rtol, stop, interval,
-                                   solver, step_size)
+                                   solver, step_size, deadline, budget)
+            except SimulationBudgetError:
+                raise                # the budget covers every path: none is left
             except SimulationError as exc:
                 last = k == len(candidates) - 1
                 step_failure = any(w in str(exc) for w in _STEP_FAILURES) or \
@@ -178,19 +392,27 @@ class FMURunner:
         if interface == "me":
             return self.fmu
         if self._slave is None:
-            import fmpy
-            self._slave = fmpy.instantiate_fmu(self.unzipdir, self.model_description,
-                                               fmi_type="CoSimulation", logger=self._logger)
+            self._slave = self._instantiate("CoSimulation")
         return self._slave
 
-    def _run(self, path, parameters, outputs, rtol, stop, interval, solver, step_size):
+    def _run(self, path, parameters, outputs, rtol, stop, interval, solver, step_size,
+             deadline=None, budget=None):
         interface = "me" if path == "me" else "cs"
+        remaining = None
+        if deadline is not None:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0.0:
+                raise SimulationBudgetError(
+                    f"simulation of {self.path.name} ({path}) was not started: the run's "
+                    f"budget max_wall_time = {budget:g} s is exhausted")
         fmu = self._instance(interface)
         reset = not self._fresh[interface]
         self._fresh[interface] = False
         start_values = dict(parameters)
         if interface == "cs":
             start_values["cs_solver"] = 1 if path == "cs-dopri" else 2
+            if remaining is not None and "cs_max_wall_time" in self.variables:
+                start_values["cs_max_wall_time"] = remaining   # enforced between steps
         if interface == "cs" and step_size is None:    # cs_run resets in the same call
             self._log.clear()
             return self._run_co_simulation(path, start_values, outputs, rtol, stop,
@@ -199,16 +421,39 @@ class FMURunner:
         if reset:
             fmu.reset()
         self._log.clear()
+        in_time = None
+        if deadline is not None:
+            # between output points; within one, fmpy's CVode stops after 500 steps
+            def in_time(t, recorder):
+                return time.monotonic() < deadline
         try:
-            return fmpy.simulate_fmu(
-                self.unzipdir, model_description=self.model_description, fmu_instance=fmu,
-                fmi_type="ModelExchange" if interface == "me" else "CoSimulation",
-                solver=solver or self.solver, relative_tolerance=rtol, stop_time=stop,
-                output_interval=interval, step_size=step_size, start_values=start_values,
-                output=outputs, validate=False, terminate=True)
+            with _quiet_fmpy_callbacks():
+                result = fmpy.simulate_fmu(
+                    self.unzipdir, model_description=self.model_description, fmu_instance=fmu,
+                    fmi_type="ModelExchange" if interface == "me" else "CoSimulation",
+                    solver=solver or self.solver, relative_tolerance=rtol, stop_time=stop,
+                    output_interval=interval, step_size=step_size, start_values=start_values,
+                    output=outputs, validate=False, terminate=True, step_finished=in_time)
         except Exception as exc:   # fmpy raises bare Exceptions for failed FMI calls
-            raise SimulationError(f"simulation of {self.path.name} ({path}) failed ({exc})",
-                                  [m for m in self._log if m[0] >= 3]) from None
+            raise self._failure(path, exc) from None
+        reached = float(result["time"][-1]) if len(result) else 0.0
+        if deadline is not None and reached < stop - 1e-9 * max(1.0, abs(stop)):
+            raise SimulationBudgetError(
+                f"simulation of {self.path.name} ({path}) failed: the run's wall-time "
+                f"budget is exhausted at t={reached:.17g}: max_wall_time = {budget:g} s")
+        return result
+
+    def _failure(self, path, what):
+        """The SimulationError of a failed run (`what` failed), with the FMU's
+        error messages; a SimulationBudgetError if they say the budget is spent."""
+        errors = [m for m in self._log if m[0] >= 3]
+        if any(_BUDGET_EXHAUSTED in m for _, m in errors):
+            budget = (f"the run's budget max_wall_time = {self._budget:g} s is exhausted, "
+                      if self._budget else "the run's budget is exhausted, ")
+            return SimulationBudgetError(f"simulation of {self.path.name} ({path}) failed: "
+                                         f"{budget}{what}", errors)
+        return SimulationError(f"simulation of {self.path.name} ({path}) failed ({what})",
+                               errors)
 
     def _fmi_addresses(self, fmu):
         """The FMI functions a Co-Simulation run calls, as plain addresses for
@@ -333,8 +578,7 @@ class FMURunner:
 
     def _cs_failed(self, path, what):
         """A failed Co-Simulation run: `what` failed, the FMU's errors say why."""
-        return SimulationError(f"simulation of {self.path.name} ({path}) failed ({what})",
-                               [m for m in self._log if m[0] >= 3])
+        return self._failure(path, what)
 
     def _raise_cs_failure(self, path, plan):
         """The failed call of cs_run as the exception fmpy's checked calls gave:
@@ -376,14 +620,17 @@ class FMURunner:
                 None: "none yet"}[self.last_path]
 
     def close(self):
-        if self.fmu is not None:
-            try:
-                self.fmu.freeInstance()
-                if self._slave is not None:
-                    self._slave.freeInstance()
-            finally:
-                self.fmu = self._slave = None
-                self._remove_tmp()
+        fmu, slave = getattr(self, "fmu", None), getattr(self, "_slave", None)
+        self.fmu = self._slave = None
+        try:
+            if fmu is not None:
+                fmu.freeInstance()
+            if slave is not None:
+                slave.freeInstance()
+        finally:
+            remove = getattr(self, "_remove_tmp", None)
+            if remove is not None:
+                remove()          # once: a multiprocessing Finalize
 
     def __enter__(self):
         return self

@@ -62,6 +62,13 @@ def test_passing_close_to_the_singular_configuration_stays_accurate(build_fmu):
     assert row["details"]["passed"]
 
 
+# fmpy's CVode calls the FMU from ctypes callbacks; the runner keeps a failed call
+# there from printing a traceback (the SimulationError carries the FMU's message)
+NO_CALLBACK_TRACEBACKS = pytest.mark.filterwarnings(
+    "error::pytest.PytestUnraisableExceptionWarning")
+
+
+@NO_CALLBACK_TRACEBACKS
 def test_running_into_the_singular_configuration_is_never_silent(build_fmu):
     """r = l: the run stops (SimulationError) or keeps energy and constraints."""
     row = stress.singular_crossing(build_fmu(SLIDER_CRANK, "conservative").path, 0.5)
@@ -71,6 +78,7 @@ def test_running_into_the_singular_configuration_is_never_silent(build_fmu):
         assert row["ok"], row["outcome"]
 
 
+@NO_CALLBACK_TRACEBACKS
 def test_running_into_the_singular_configuration_names_it(build_fmu):
     """Since the scaled Schur-complement pivot check (a pivot below 1e-7 is an FMI
     error), the stop names the singular KKT matrix instead of CVode's 'mxstep'."""
