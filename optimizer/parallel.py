@@ -11,6 +11,11 @@ the order of `items`.
                                    worker are re-run by the scheduler
 - `make_map(fmu, workers=None, scheduler=None)` picks one of them
 
+A worker that dies (an FMU that crashes its process) loses no sweep: the
+items it was running are run again on a fresh worker, up to `retries` more
+times each, and an item that kills its worker every time comes back as
+{"error": ...} in its place, the others with their results.
+
 With Dask the FMU path must be readable by the workers (same machine or a
 shared file system).
 """
@@ -19,9 +24,8 @@ from __future__ import annotations
 import os
 import threading
 from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
-
-import numpy as np
 
 from .runner import FMURunner, SimulationError, OPTIMISER_PATH
 
@@ -74,14 +78,33 @@ def _warm(fmu):
     return os.getpid()
 
 
-class ProcessMap(SerialMap):
-    """A local process pool; each worker process loads the FMU once (initializer)."""
+def lost_item(attempts):
+    """The result of an item whose worker process died on every attempt."""
+    return {"error": f"the worker process died while running this item, {attempts} times "
+                     f"(the FMU crashed it or it ran out of memory)"}
 
-    def __init__(self, fmu, workers=None):
+
+class ProcessMap(SerialMap):
+    """A local process pool; each worker process loads the FMU once (initializer).
+    A worker that dies breaks the pool: it is rebuilt, and the items that were
+    lost are run again one at a time (so that the one that kills its worker is
+    known), each up to `retries` more times."""
+
+    def __init__(self, fmu, workers=None, *, retries=2):
         super().__init__(fmu)
         self.workers = workers or os.cpu_count() or 1
-        self._pool = ProcessPoolExecutor(self.workers, initializer=worker_runner,
-                                         initargs=(self.fmu,))
+        self.retries = retries
+        self.lost_workers = 0            # pools broken by a dying worker so far
+        self._pool = self._new_pool()
+
+    def _new_pool(self):
+        return ProcessPoolExecutor(self.workers, initializer=worker_runner,
+                                   initargs=(self.fmu,))
+
+    def _rebuild(self):
+        self.lost_workers += 1
+        self._pool.shutdown(wait=True, cancel_futures=True)
+        self._pool = self._new_pool()
 
     def warm(self):
         """Start every worker (and its FMU) now rather than at the first map."""
@@ -91,12 +114,30 @@ class ProcessMap(SerialMap):
         items = list(items)
         # contiguous chunks, a few per worker: little pickling, still balanced
         n = max(1, min(len(items), self.workers * 4))
-        chunks = [c.tolist() if isinstance(c, np.ndarray) else c
-                  for c in _split(items, n)]
-        futures = [self._pool.submit(_run_chunk, self.fmu, task, c) for c in chunks]
-        out = []
-        for f in futures:
-            out.extend(f.result())
+        out, lost, start = [None] * len(items), [], 0
+        futures = []
+        for chunk in _split(items, n):
+            futures.append((start, len(chunk),
+                            self._pool.submit(_run_chunk, self.fmu, task, chunk)))
+            start += len(chunk)
+        broken = False
+        for first, size, f in futures:
+            try:
+                out[first:first + size] = f.result()
+            except BrokenProcessPool:
+                broken = True
+                lost.extend(range(first, first + size))
+        if broken:
+            self._rebuild()
+        for k in lost:                  # one at a time: whoever breaks the pool is known
+            for attempt in range(1, self.retries + 2):
+                try:
+                    out[k] = self._pool.submit(_run, self.fmu, task, items[k]).result()
+                    break
+                except BrokenProcessPool:
+                    self._rebuild()
+                    if attempt == self.retries + 1:
+                        out[k] = lost_item(attempt)
         return out
 
     def close(self):
@@ -119,7 +160,9 @@ class DaskMap(SerialMap):
 
     A worker lost in the middle of a sweep loses no samples: the scheduler
     re-runs its unfinished (and finished but not yet gathered) tasks on the
-    other workers; `retries` covers tasks that fail for other reasons."""
+    other workers; `retries` covers tasks that fail for other reasons.  A task
+    that kills every worker it runs on (the scheduler gives up after its
+    `allowed-failures`, KilledWorker) comes back as {"error": ...}."""
 
     def __init__(self, fmu, address, *, retries=2, timeout=30):
         super().__init__(fmu)
@@ -131,9 +174,30 @@ class DaskMap(SerialMap):
 
     def map(self, task, items):
         items = list(items)
+        from distributed import KilledWorker
         futures = self.client.map(_run, [self.fmu] * len(items), [task] * len(items), items,
                                   pure=False, retries=self.retries)
-        return self.client.gather(futures)
+        try:
+            return self.client.gather(futures)
+        except KilledWorker:
+            pass
+        out, lost = [], []
+        for k, f in enumerate(futures):
+            try:
+                out.append(f.result())
+            except KilledWorker:
+                out.append(None)
+                lost.append(k)
+        # the scheduler blames every task a dying worker was running or holding:
+        # run each again alone, and only one that kills its worker then is lost
+        for k in lost:
+            try:
+                out[k] = self.client.submit(_run, self.fmu, task, items[k], pure=False,
+                                            retries=self.retries).result()
+            except KilledWorker as exc:
+                out[k] = {"error": f"the task killed the Dask workers it ran on, also when "
+                                   f"it ran alone ({exc})"}
+        return out
 
     def close(self):
         self.client.close()
