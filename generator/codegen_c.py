@@ -258,6 +258,11 @@ def generate_model_c(sens: SensitivitySystem, model_identifier: str, guid: str) 
         assembly_work, assembly_iwork = _emit_constraint_functions(L, sens, smap)
     else:
         assembly_work = assembly_iwork = 0
+    # the maximal form checks at every accepted point that the mechanism did not
+    # pass through a singular configuration since the last one
+    crossing = cons is not None and not reduced and len(cons.phi) > 0
+    if crossing:
+        _emit_crossing_check(L, len(cons.coordinates), len(cons.phi))
     t0 = sp.Symbol("t0", real=True)
     init = [smap(sp.sympify(s.initial).xreplace({base.time: t0})) for s in sens.states]
     init = [e.xreplace({sp.Symbol("t", real=True): t0}) for e in init]
@@ -270,7 +275,13 @@ def generate_model_c(sens: SensitivitySystem, model_identifier: str, guid: str) 
     _emit_assignments(L, rep)
     for i, e in enumerate(red):
         L.append(f"    x[{i}] = {ccode(e)};")
-    if cons is not None:
+    if crossing:
+        L.append("    /* ... made consistent with the constraints; its orientation recorded */")
+        L.append("    if (assemble_initial_state(ctx, &constraint_system, t0, x) != MODEL_OK)")
+        L.append("        return MODEL_ERROR;")
+        L.append("    record_orientation(ctx, t0, x);")
+        L.append("    return MODEL_OK;")
+    elif cons is not None:
         L.append("    /* ... made consistent with the constraints */")
         L.append("    return assemble_initial_state(ctx, &constraint_system, t0, x);")
     else:
@@ -299,7 +310,7 @@ def generate_model_c(sens: SensitivitySystem, model_identifier: str, guid: str) 
     L.append("")
 
     # ---- exact Jacobian of the model states, and directional derivatives --
-    n_memory = 0
+    n_memory = _crossing_memory(len(cons.coordinates), len(cons.phi)) if crossing else 0
     if reduced:
         # the derivatives of the minimal form pass through a Newton solve: no
         # generated Jacobian (yet); importers fall back to finite differences
@@ -324,7 +335,7 @@ def generate_model_c(sens: SensitivitySystem, model_identifier: str, guid: str) 
     L.append(f"    {n_model}, {'NULL' if reduced else 'state_jacobian'}, "
              f"{'NULL' if reduced else 'directional_derivative'},")
     L.append(f"    {int(_depends_on_time(sens))},")
-    L.append(f"    {n_memory}, {'accept' if reduced else 'NULL'}")
+    L.append(f"    {n_memory}, {'accept' if reduced or crossing else 'NULL'}")
     L.append("};")
     return "\n".join(L) + "\n"
 
@@ -446,6 +457,73 @@ def _emit_directional_derivative(L, sens: SensitivitySystem, smap, a_b, factor, 
     L.append("}")
     L.append("")
     return size
+
+
+def _crossing_memory(n, m):
+    """Model memory of the crossing check: Phi_q (m x n) at the last accepted
+    point, and its time."""
+    return m * n + 1
+
+
+def _emit_crossing_check(L, n, m):
+    """accept() of the maximal multibody form: a singular configuration, where
+    Phi_q loses rank, can lie between two evaluations of the derivatives, which
+    then never see it (the KKT condition check fires only close to it: an
+    integrator's large step passes a parallelogram four-bar's collinear pose).
+    Passing through it turns the orientation of Phi_q's row space: det(Phi_q(t1)
+    Phi_q(t0)^T) changes sign between accepted points t0, t1 exactly then
+    (passing close does not), so a negative or vanishing determinant is an
+    error.  Phi_q(t0) is model memory (part of the FMU state); the scratch is
+    assemble_initial_state's."""
+    L.append(f"/* crossing check: memory = Phi_q ({m} x {n}) at the last accepted point, "
+             f"then its time */")
+    L.append("static void record_orientation(const ModelContext *ctx, double t, const double *x) {")
+    L.append(f"    double *phi = ctx->work, *phi_q = phi + {m};")
+    L.append("    constraint_phi(ctx->p, t, x, phi, phi_q);")
+    L.append(f"    for (int i = 0; i < {m * n}; i++) ctx->memory[i] = phi_q[i];")
+    L.append(f"    ctx->memory[{m * n}] = t;")
+    L.append("}")
+    L.append("")
+    L.append("static int accept(const ModelContext *ctx, double t, const double *x) {")
+    L.append(f"    double *phi = ctx->work, *phi_q = phi + {m}, *C = phi_q + {m * n};")
+    L.append("    const double *old = ctx->memory;")
+    L.append(f"    int *piv = ctx->iwork, *row = piv + {m}, info, negative = 0, worst = 0;")
+    L.append("    constraint_phi(ctx->p, t, x, phi, phi_q);")
+    L.append("    /* C = Phi_q(t) Phi_q(t0)^T, over the nonzeros of Phi_q(t) */")
+    L.append(f"    for (int k = 0; k < {m * m}; k++) C[k] = 0.0;")
+    L.append(f"    for (int i = 0; i < {m}; i++)")
+    L.append(f"        for (int c = 0; c < {n}; c++) {{")
+    L.append(f"            const double a = phi_q[i * {n} + c];")
+    L.append("            if (a == 0.0) continue;")
+    L.append(f"            for (int j = 0; j < {m}; j++) C[i * {m} + j] += a * old[j * {n} + c];")
+    L.append("        }")
+    L.append(f"    info = dense_lu_factor({m}, C, piv, 0.0);")
+    L.append(f"    for (int k = 0; k < {m}; k++) row[k] = k;   /* which constraint row is where */")
+    L.append(f"    for (int k = 0; k < (info < 0 ? {m} : info + 1); k++) {{")
+    L.append("        int r = row[k]; row[k] = row[piv[k]]; row[piv[k]] = r;")
+    L.append("    }")
+    L.append("    if (info < 0) {   /* the sign of det C: of the pivots and the interchanges */")
+    L.append(f"        for (int k = 0; k < {m}; k++) {{")
+    L.append(f"            if (C[k * {m} + k] < 0.0) negative = !negative;")
+    L.append("            if (piv[k] != k) negative = !negative;")
+    L.append(f"            if (fabs(C[k * {m} + k]) < fabs(C[worst * {m} + worst])) worst = k;")
+    L.append("        }")
+    L.append("    } else {")
+    L.append("        worst = info;")
+    L.append("    }")
+    L.append("    if (info >= 0 || negative) {")
+    L.append('        ctx->log_error(ctx->instance, "the mechanism passed through a singular '
+             'configuration between t = %.17g and t = %.17g (the constraint Jacobian turned '
+             'over; most involved: %s): the KKT matrix is singular there and the motion past '
+             f'it is not determined by the model", old[{m * n}], t, '
+             'constraint_row_labels[row[worst]]);')
+    L.append("        return MODEL_ERROR;")
+    L.append("    }")
+    L.append(f"    for (int k = 0; k < {m * n}; k++) ctx->memory[k] = phi_q[k];")
+    L.append(f"    ctx->memory[{m * n}] = t;")
+    L.append("    return MODEL_OK;")
+    L.append("}")
+    L.append("")
 
 
 def _emit_constraint_functions(L, sens: SensitivitySystem, smap):

@@ -339,7 +339,7 @@ def write_model_description(sens: SensitivitySystem, model_identifier: str, guid
   numberOfEventIndicators="0">
   <ModelExchange
     modelIdentifier={quoteattr(model_identifier)}
-    completedIntegratorStepNotNeeded="{'false' if sens.is_reduced else 'true'}"
+    completedIntegratorStepNotNeeded="{'true' if base.constraints is None or (not sens.is_reduced and not len(base.constraints.phi)) else 'false'}"
     canNotUseMemoryManagementFunctions="false"
     canGetAndSetFMUstate="true"
     canSerializeFMUstate="true"

@@ -495,18 +495,42 @@ def _check_rank_at_nominal(model, Phi_q, q, rows, inits):
         return   # not numeric at the guess; the FMU checks at initialisation
     if not np.all(np.isfinite(J)):
         return
-    # greedy row selection: a row that adds no rank is redundant with the ones before it
+    found = _dependent_row(J)
+    if found is None:
+        return
+    i, kept = found
+    others = sorted({rows[k].joint for k in kept if np.abs(J[k]).max() > 0})
+    involved = ", ".join(repr(o) for o in others) or "the other joints"
+    # redundant joints lose rank at every configuration, a singular pose only at
+    # some: try the rank at configurations near the guess (not assembled)
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        moved = {**values, **{qi: v + 0.1 * rng.standard_normal() for qi, v in guess.items()}}
+        try:
+            K = np.array(Phi_q.xreplace(moved).evalf(), dtype=float)
+        except (TypeError, ValueError):
+            break
+        if np.all(np.isfinite(K)) and _dependent_row(K) is None:
+            raise ModelDefinitionError(
+                f"the initial pose is singular: {rows[i].label} is a combination of the rows of "
+                f"{involved} there (Phi_q is rank deficient at the initial pose, not in "
+                f"general); start the mechanism away from this configuration")
+    raise ModelDefinitionError(
+        f"the joint set is redundant: {rows[i].label} is a combination of the rows of "
+        f"{involved} at the initial pose (Phi_q is rank deficient)")
+
+
+def _dependent_row(J):
+    """Greedy row selection: (the first row that adds no rank to the ones before
+    it, the rows kept before it), or None if J has full row rank."""
+    import numpy as np
     kept = []
     scale = max(np.max(np.abs(J)), 1.0)
     for i in range(J.shape[0]):
-        trial = J[kept + [i]]
-        if np.linalg.matrix_rank(trial, tol=1e-10 * scale) < len(kept) + 1:
-            others = sorted({rows[k].joint for k in kept if np.abs(J[k]).max() > 0})
-            raise ModelDefinitionError(
-                f"the joint set is redundant: {rows[i].label} is a combination of the rows of "
-                f"{', '.join(repr(o) for o in others) or 'the other joints'} at the initial pose "
-                f"(Phi_q is rank deficient)")
+        if np.linalg.matrix_rank(J[kept + [i]], tol=1e-10 * scale) < len(kept) + 1:
+            return i, kept
         kept.append(i)
+    return None
 
 
 def _choose_independent(model, Phi_q, q, inits, names):
