@@ -132,7 +132,8 @@ class Instance:
                                fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
         callbacks = fmi2CallbackFunctions()
         callbacks.logger = fmi2CallbackLoggerTYPE(
-            lambda env, name, status, category, message: self.log.append(message.decode()))
+            lambda env, name, status, category, message:
+                self.log.append(message.decode("utf-8", "replace")))
         callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(fmpy.calloc)
         callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(fmpy.free)
         self._callbacks = callbacks

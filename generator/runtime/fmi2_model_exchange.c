@@ -1451,15 +1451,19 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component c,
     }
     if (blob_guid_length != guid_length || size < 16 + guid_length ||
         memcmp(p, model_info.guid, guid_length) != 0) {
-        int shown = (size > 16) ? (int)(size - 16) : 0;
+        char guid[101];
+        int shown = (size > 16) ? (int)(size - 16) : 0, k;
         if ((size_t)shown > blob_guid_length)
             shown = (int)blob_guid_length;
         if (shown > 100)
             shown = 100;
+        /* the blob's bytes, printable ASCII only: a message must stay text */
+        for (k = 0; k < shown; ++k)
+            guid[k] = (p[k] >= 0x20 && p[k] < 0x7f) ? (char)p[k] : '?';
+        guid[shown] = '\0';
         log_message(inst, fmi2Error, LOG_STATUS_ERROR,
                     "%s: the serialized FMU state belongs to a different model "
-                    "(GUID \"%.*s\", expected \"%s\")", fn, shown,
-                    (const char *)p, model_info.guid);
+                    "(GUID \"%s\", expected \"%s\")", fn, guid, model_info.guid);
         return fmi2_finish(inst, fmi2Error);
     }
     p += guid_length;
