@@ -1,0 +1,59 @@
+"""The fuzz campaign of benchmarks/fuzz.py in a small setting: random, extreme
+and non-finite parameters on every path, random FMI call sequences, forged
+FMU states and corrupted .fmu files through `codesign simulate`.  Every run
+must be ok or a clear error: no unclear error, silent non-finite result,
+crash or hang.  The larger campaign (>= 1000 runs): python benchmarks/fuzz.py."""
+import random
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+import fuzz  # noqa: E402
+
+from conftest import DOUBLE_SLIDER  # noqa: E402
+
+SLIDER_CRANK = ROOT / "fmus" / "slider_crank.py"
+LOADER = ROOT / "fmus" / "loader.py"
+
+
+@pytest.fixture(scope="module")
+def fmus(build_fmu):
+    # the session's FMUs (other tests build them too)
+    return {"double_slider_lagrange_pd": build_fmu(DOUBLE_SLIDER, "lagrange-pd", "all").path,
+            "double_slider_multibody_minimal_pd":
+                build_fmu(DOUBLE_SLIDER, "multibody-minimal-pd", "all").path,
+            "slider_crank_pd": build_fmu(SLIDER_CRANK, "pd", "all").path,
+            "loader_minimal": build_fmu(LOADER, "minimal", "all").path}
+
+
+def _check(rows):
+    table = fuzz.counts(rows)
+    print("\n" + fuzz.format_table(table))
+    bad = fuzz.failures(rows)
+    assert not bad, "\n".join(f"{r['outcome']}: {r['campaign']} {r['fmu']} {r['case']}: "
+                              f"{r['detail']}" for r in bad[:10])
+    assert table["total"]["clear error"] > 0      # the campaign does try bad input
+    return table
+
+
+def test_parameters_on_every_path(fmus):
+    rows = fuzz.parameter_campaign(fmus, random.Random(11), 12, budget_s=0.5, timeout_s=20)
+    assert _check(rows)["total"]["ok"] > 0
+    assert {r["case"].split()[1] for r in rows} == set(fuzz.PATHS)
+
+
+def test_call_sequences(fmus):
+    _check(fuzz.calls_campaign(fmus, random.Random(12), 8, length=20, timeout_s=20))
+
+
+def test_forged_and_truncated_states(fmus):
+    _check(fuzz.states_campaign(fmus, random.Random(13), 12, timeout_s=20))
+
+
+def test_corrupted_fmu_files_through_the_command_line(fmus, tmp_path):
+    _check(fuzz.files_campaign(fmus, random.Random(14), len(fuzz.CORRUPTIONS), tmp_path,
+                               timeout_s=60))
