@@ -116,13 +116,15 @@ def check_command(args):
 def simulate_command(args):
     from generator.build import generate_fmu
     from generator.loading import load_model
-    from .runner import FMURunner
+    from .runner import FMURunner, check_relative_tolerance
 
+    check_relative_tolerance(args.tolerance, "--tolerance")
     out = Path(args.output_dir)
-    out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     if str(args.model).endswith(".fmu"):
         fmu_path = Path(args.model)
+        if not fmu_path.is_file():
+            raise FileNotFoundError(f"FMU {fmu_path} does not exist")
         gen_s = 0.0
     else:
         model = load_model(args.model, args.variant)
@@ -143,6 +145,7 @@ def simulate_command(args):
         used = runner.describe_last_path()
         runner_units = {n: v.unit for n, v in runner.variables.items()}
         states = [d.variable.derivative.name for d in runner.model_description.derivatives]
+    _make_output_dir(out)
     _write_csv(out / "trajectories.csv", res)
     final = {n: float(res[n][-1]) for n in res.dtype.names if n != "time"}
     summary = {"fmu": str(fmu_path), "generation_s": gen_s, "simulation_s": sim_s,
@@ -170,6 +173,28 @@ SHOWN = 12            # signals printed and drawn by codesign simulate
 
 def _is_sensitivity(name):
     return name.startswith("d(") and ")/d(" in name
+
+
+def _make_output_dir(out):
+    if out.exists() and not out.is_dir():
+        raise NotADirectoryError(f"--output-dir {out} is an existing file, not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OSError(f"--output-dir {out}: cannot create the folder: "
+                      f"{exc.strerror or exc}") from None
+
+
+def _remove_empty_folders(folder, keep):
+    """Remove `folder` and its empty parents if it is empty, up to `keep`
+    (folders that existed before the command)."""
+    folder = Path(folder)
+    while folder not in keep and folder.is_dir():
+        try:
+            folder.rmdir()
+        except OSError:
+            return
+        folder = folder.parent
 
 
 def _write_csv(path, res):
@@ -433,7 +458,9 @@ def main(argv=None):
         return 1
 
     from generator.errors import GeneratorError
-    from .runner import SimulationError
+    from .runner import FMUFileError, SimulationError
+    out = Path(getattr(args, "output_dir", None) or ".")
+    existed = {p for p in [out, *out.parents] if p.exists()}
     try:
         if args.command == "study":
             return study_command(args)
@@ -443,12 +470,14 @@ def main(argv=None):
     except BrokenPipeError:             # the reader went away (| head): not an error
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
-    except (GeneratorError, SimulationError, OptimizerError, ValueError, KeyError,
+    except (GeneratorError, SimulationError, OptimizerError, FMUFileError, ValueError, KeyError,
             FileNotFoundError, OSError) as exc:
         if os.environ.get("CODESIGN_TRACEBACK"):      # for developers: the whole story
             raise
         msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
         print(f"codesign: error: {msg}", file=sys.stderr)
+        _remove_empty_folders(out / "fmu", existed)   # a failed run leaves no empty folder
+        _remove_empty_folders(out, existed)
         return 2
 
 
