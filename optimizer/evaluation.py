@@ -125,8 +125,8 @@ class Evaluator:
         if self.mapper is not None and len(todo) > 1:
             from .parallel import simulate_outputs
             items = [(p, self.outputs, self.relative_tolerance, self.stop_time,
-                      self.output_interval, self.runner.path_choice, str(self.runner.path))
-                     for _, p in todo]
+                      self.output_interval, self.runner.path_choice, str(self.runner.path),
+                      self.runner.max_wall_time) for _, p in todo]
             for (key, p), out in zip(todo, self.mapper.map(simulate_outputs, items)):
                 done[key] = (SimulationError(out["error"]) if "error" in out
                              else Trajectory(dict(p), out["data"]))

@@ -235,15 +235,15 @@ def final_values(runner, item):
 
 def simulate_outputs(runner, item):
     """Simulate `item = (parameters, outputs, relative_tolerance, stop_time,
-    output_interval, path, fmu)`: {"data": {name: array}} (with "time"), or
-    {"error": message} for a design that does not simulate.  `fmu` (None: the
-    map's) lets one pool serve several FMUs of a study."""
-    parameters, outputs, rtol, stop, interval, path, fmu = item
+    output_interval, path, fmu, max_wall_time)`: {"data": {name: array}} (with
+    "time"), or {"error": message} for a design that does not simulate.  `fmu`
+    (None: the map's) lets one pool serve several FMUs of a study."""
+    parameters, outputs, rtol, stop, interval, path, fmu, budget = item
     if fmu is not None:
         runner = worker_runner(fmu, path)
     try:
         res = runner.simulate(parameters, outputs, relative_tolerance=rtol, stop_time=stop,
-                              output_interval=interval, path=path)
+                              output_interval=interval, path=path, max_wall_time=budget)
     except SimulationError as exc:
         return {"error": str(exc)}
     return {"data": {n: np.asarray(res[n], dtype=float) for n in res.dtype.names}}

@@ -138,3 +138,15 @@ def test_double_slider_without_sensitivities_reaches_the_exact_gradient_optimum(
         assert fd["design"][n] == pytest.approx(v, rel=1e-4), n
     assert fd["cost"] == pytest.approx(exact["cost"], rel=1e-6)
     assert fd["simulations"] > 5 * exact["simulations"]    # 2 per variable per gradient
+
+
+def test_a_simulation_over_its_budget_is_a_named_failure(oscillator, tmp_path):
+    """[simulation] max_wall_time reaches every simulation: here no design can
+    simulate in 1 us, so the nominal design fails, naming the budget."""
+    study = oscillator_study(tmp_path, oscillator, "me")
+    study.write_text(study.read_text().replace("relative_tolerance = 1e-10",
+                                               "relative_tolerance = 1e-10\nmax_wall_time = 1e-6"))
+    proc = run("study", str(study), "--output-dir", str(tmp_path / "out"))
+    assert proc.returncode == 2
+    assert "max_wall_time = 1e-06 s" in proc.stderr
+    assert "the nominal design does not simulate" in proc.stderr

@@ -67,7 +67,7 @@ def cost_sample(runner, item):
     of the study's FMUs), or {"error"}."""
     from ..parallel import worker_runner
     from .problems import integrand_of as _integrand
-    params, cost, settings, path, outputs, fmu = item
+    params, cost, settings, path, outputs, fmu, budget = item
     runner = worker_runner(fmu, path)
     final = cost.kind == "final"
     names = ([cost.output] if final else _integrand(cost.integrand).outputs([])) + list(outputs)
@@ -79,7 +79,7 @@ def cost_sample(runner, item):
         res = runner.simulate(params, list(dict.fromkeys(names)),
                               relative_tolerance=settings["relative_tolerance"],
                               stop_time=settings["stop_time"], output_interval=interval,
-                              path=path)
+                              path=path, max_wall_time=budget)
     except SimulationError as exc:
         return {"error": str(exc)}
     if final:
@@ -239,7 +239,7 @@ class StudyContext:
         on the stage's FMU; None for a design that does not simulate."""
         fmu = str(self.problems_for(stage).runner.path) if stage is not None else str(self.fmu)
         items = [({**self.spec.fixed, **d}, self.spec.cost, settings, self.runner.path_choice,
-                  list(outputs), fmu) for d in designs]
+                  list(outputs), fmu, self.spec.simulation.max_wall_time) for d in designs]
         return [None if "error" in r else r for r in self.mapper.map(cost_sample, items)]
 
     def sample_costs(self, designs, settings, stage=None):
@@ -282,7 +282,8 @@ class StudyContext:
                                  output_dir=self.out / "fmu", nominals=m.nominals)
             self.log(f"  generated {built.path} for {stage.name} (sensitivities: "
                      f"{', '.join(need) or 'none'}) in {time.perf_counter() - t0:.1f} s")
-            runner = FMURunner(built.path, path=self.runner.path_choice)
+            runner = FMURunner(built.path, path=self.runner.path_choice,
+                               max_wall_time=self.spec.simulation.max_wall_time)
             self._lean[key] = StudyProblems(self.spec, runner, mapper=_DeferredMap(self),
                                             on_simulation=self._heartbeat)
         return self._lean[key]
@@ -393,7 +394,8 @@ def _run(spec, out, fmu, resume, log, progress, max_iterations, workers, schedul
             raise OptimizerError(f"--resume: {results_path} was written by another study or "
                                  f"FMU (its hash differs); run without --resume, or use "
                                  f"another --output-dir")
-    runner = FMURunner(fmu_path, path=spec.simulation.path)
+    runner = FMURunner(fmu_path, path=spec.simulation.path,
+                       max_wall_time=spec.simulation.max_wall_time)
     ctx = None
     try:
         ctx = StudyContext(spec, out, fmu_path, runner, log=log, progress=progress,
@@ -401,7 +403,10 @@ def _run(spec, out, fmu, resume, log, progress, max_iterations, workers, schedul
                            heartbeat_s=heartbeat_s)
         ctx.fmu_generated = fmu is None and spec.model.fmu is None
         settings = ctx.problems.settings()
-        m0 = ctx.metrics(ctx.nominal)
+        try:
+            m0 = ctx.metrics(ctx.nominal)
+        except SimulationError as exc:
+            raise OptimizerError(f"the nominal design does not simulate: {exc}") from None
         ctx.log(f"simulating with {runner.describe_last_path()} at rtol "
                 f"{settings['relative_tolerance']} (--path, --tolerance); nominal design: "
                 f"{ctx.cost_label} {m0['J']:.6g}" + (

@@ -273,6 +273,8 @@ class SimulationSpec:
                                  "time / 500)")
     stop_time: float = key(_positive, None, "stop time in s (default: the FMU's "
                            "DefaultExperiment)")
+    max_wall_time: float = key(_positive, 60.0, "the budget of one simulation in s: a design "
+                               "whose simulation takes longer is a bad point")
 
 
 @dataclass(frozen=True)

@@ -366,6 +366,7 @@ def pareto_point(runner, item):
     from ..solve import solve
     spec, stage = item["spec"], item["stage"]
     runner = worker_runner(item["fmu"], item["path"])
+    runner.max_wall_time = spec.simulation.max_wall_time     # the study's, in this worker
     problems = StudyProblems(spec, runner)
     margin, ref_cost = item["margin"], item["reference_cost"]
     limit = (1 + margin) * ref_cost
