@@ -109,16 +109,9 @@ def runtime_config(tolerance) -> str:
 
 
 NOMINAL_MODES = ("declared", "probe")
-# a probed nominal never falls below this fraction of the declared one (for a
-# sensitivity, the rule nominal(v) / nominal(p)): a state that stays (nearly)
-# zero keeps a usable absolute tolerance, and a sensitivity far below the rule,
-# which moves its state by little even for a 100 % change of its parameter, is
-# not held to rtol of its own size.  At 1e-3 the minimal loader's steps
-# followed d(xc2)/d(x_A) (440x below the rule) and its states came out 18x more
-# accurate than its sensitivities, at 1.1-1.2x the steps; at 1e-2 the loader's
-# J, d(J)/d(p) and d(th7)/d(pin) on Dormand-Prince are as accurate as at 1e-3
-# (the rule itself, no probe, left the maximal loader's d(J)/d(p) 35 rtol off
-# on Rosenbrock at rtol 1e-4; README, Choices)
+# a probed nominal never falls below this fraction of the rule (declared, or
+# nominal(v) / nominal(p) for a sensitivity), so that a state that stays near
+# zero keeps a usable absolute tolerance (docs/design-notes.md, state nominals)
 PROBE_FLOOR = 1e-2
 
 

@@ -134,18 +134,10 @@ def test_rosenbrock_agrees_with_the_reference(run):
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "measured (runtime of 3f11743, max error norm): at cs_rtol 1e-4 Rosenbrock takes "
-    "5059 + 568 steps (mean 0.59 ms) against Dormand-Prince's 918 + 61 (3.27 ms, "
-    "stability-limited); 640cc72 (RMS norm): 2851 + 265 against 947 + 59.  The 3rd-order "
-    "method's step is accuracy-limited by the ringing ~24 Hz mode (h |Im lambda| 0.09), "
-    "and the stiff pole is only ~7x faster than that mode, so the explicit stability "
-    "limit costs Dormand-Prince little: its 918 steps are ~13 per period of the ~24 Hz "
-    "mode over the run's ~72 periods, and 3x fewer would be ~4 steps per period, which "
-    "no 3rd- or 4th-order method resolves to 100x rtol.  Neither the exact block "
-    "lower-triangular W (the sensitivities' coupling to the states, cs_sensitivity_coupling) "
-    "nor the df/dt term, both on by default since, change this: 5066 + 570 steps against "
-    "Dormand-Prince's 918 + 61 (5059 + 569 without the coupling); with the probe's nominal "
-    "floor at 1e-2 of the rule (7da6522): 4588 + 259 against 917 + 60"))
+    "with the thesis's gains the loader's stiff pole is only ~7x faster than its lightly "
+    "damped ~24 Hz mode: the 3rd-order Rosenbrock step is limited by accuracy on that mode "
+    "(~5000 steps at cs_rtol 1e-4), while Dormand-Prince's stability limit costs it little "
+    "(~920 steps, ~13 per period); docs/design-notes.md, the embedded solvers"))
 def test_rosenbrock_takes_several_times_fewer_steps_at_a_loose_tolerance(run):
     """The issue's claim: where the explicit method is stability-limited the
     Rosenbrock method takes large steps -- several times fewer at cs_rtol 1e-4,
