@@ -77,21 +77,22 @@ def _panel(ax, ctx, panel, tr, corners=()):
     if panel.x and panel.y:
         fx = display_factor(ctx.runner.variables[panel.x].unit, panel.unit)
         fy = display_factor(ctx.runner.variables[panel.y].unit, panel.unit)
-        ax.plot(fx * tr[panel.x], fy * tr[panel.y], label="nominal" if corners else None)
+        ax.plot(fx * tr[panel.x], fy * tr[panel.y],
+                label="nominal" if corners and panel.corners else None)
         for offsets, e in corners if panel.corners else ():
             ax.plot(fx * e[panel.x], fy * e[panel.y], ":", lw=1, label=_tag(offsets))
         ax.set(xlabel=_label(panel.x, _unit_of(ctx, panel.x, panel.unit)),
                ylabel=_label(panel.y, _unit_of(ctx, panel.y, panel.unit)),
                title=panel.title or f"{panel.y} against {panel.x}")
-        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_aspect("equal", adjustable="box")      # the path's shape, axes on the data
     else:
         units = set()
         vspec = ctx.spec.metrics.variability
         for name in panel.signals:
             f = display_factor(ctx.runner.variables[name].unit, panel.unit)
             units.add(_unit_of(ctx, name, panel.unit))
-            line, = ax.plot(tr.time, f * tr[name], label=name if not corners else
-                            f"{name}, nominal")
+            shown = corners and panel.corners
+            line, = ax.plot(tr.time, f * tr[name], label=f"{name}, nominal" if shown else name)
             if panel.band and vspec is not None:
                 vu, vl = variability(tr, Signal(name), ctx.problems.variations(vspec))
                 ax.fill_between(tr.time, f * (tr[name] + vl), f * (tr[name] + vu),
