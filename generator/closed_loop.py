@@ -60,6 +60,8 @@ def build_system(model) -> FirstOrderSystem:
         unknowns=unknowns, unknown_names=unknown_names, system_matrix=A, system_rhs=b,
         system_matrix_name=matrix_name, outputs=outputs, start_time=model.start_time,
         stop_time=model.stop_time_value(), tolerance=model.tolerance, constraints=constraints,
+        stop_time_parameter=(model.stop_time.name if isinstance(model.stop_time, sp.Symbol)
+                             else None),
         reduced_coordinates=reduced, kkt_blocks=getattr(model, "_kkt_blocks", None))
     system.check_symbols()
     return system

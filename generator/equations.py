@@ -60,6 +60,7 @@ class FirstOrderSystem:
     start_time: float
     stop_time: float
     tolerance: float
+    stop_time_parameter: Optional[str] = None    # the parameter the stop time is, if any
     constraints: Optional[object] = None   # multibody: what consistent initialisation needs
     # minimal-coordinate form: indices (among the coordinates) of the independent ones;
     # only they, their velocities and the non-mechanical states are FMU states

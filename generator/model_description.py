@@ -181,6 +181,16 @@ class _Dependencies:
         return sorted(params)
 
 
+def _vendor_annotations(base):
+    """This tool's annotations: the parameter the stop time is (e.g. tf), so that an
+    importer that knows it (FMURunner) stops where that parameter says."""
+    if not base.stop_time_parameter:
+        return ""
+    return (f'  <VendorAnnotations>\n    <Tool name={quoteattr(GENERATION_TOOL)}>\n'
+            f'      <StopTime parameter={quoteattr(base.stop_time_parameter)}/>\n'
+            f'    </Tool>\n  </VendorAnnotations>\n')
+
+
 def write_model_description(sens: SensitivitySystem, model_identifier: str, guid: str,
                             source_files, version: str, *, co_simulation=True,
                             directional_derivatives=True) -> str:
@@ -350,7 +360,7 @@ def write_model_description(sens: SensitivitySystem, model_identifier: str, guid
 {cats}
   </LogCategories>
   <DefaultExperiment startTime={quoteattr(_num(base.start_time))} stopTime={quoteattr(_num(stop))} tolerance={quoteattr(_num(base.tolerance))}/>
-  <ModelVariables>
+{_vendor_annotations(base)}  <ModelVariables>
 {chr(10).join(variables)}
   </ModelVariables>
   <ModelStructure>

@@ -227,7 +227,8 @@ def final_values(runner, item):
         # gives the same steps (see FMURunner.steps_independent_of_the_grid)
         one = runner.steps_independent_of_the_grid(path)
         res = runner.simulate(parameters, outputs, relative_tolerance=rtol,
-                              output_interval=runner.stop_time if one else None, path=path)
+                              output_interval=runner.stop_time_for(parameters) if one else None,
+                              path=path)
     except SimulationError as exc:
         return {"error": str(exc)}
     return {n: float(res[n][-1]) for n in outputs}

@@ -134,6 +134,19 @@ _STEP_FAILURES = ("cs_max_steps", "step size", "too many steps", "underflow")
 _BUDGET_EXHAUSTED = "budget is exhausted"
 
 
+def _stop_time_parameter(unzipdir, parameters):
+    """The parameter this generator's FMUs name as their stop time (a vendor
+    annotation, e.g. tf), if the FMU has one."""
+    import xml.etree.ElementTree as ET
+    try:
+        root = ET.parse(Path(unzipdir) / "modelDescription.xml").getroot()
+    except (OSError, ET.ParseError):
+        return None
+    node = root.find("VendorAnnotations/Tool[@name='codesign-fmi']/StopTime")
+    name = node.get("parameter") if node is not None else None
+    return name if name in parameters else None
+
+
 class FMURunner:
     """One FMU instance, reused for every simulation.
 
@@ -222,6 +235,7 @@ class FMURunner:
         self.variables = {v.name: v for v in self.model_description.modelVariables}
         self.parameters = {v.name: v for v in self.model_description.modelVariables
                            if v.causality == "parameter"}
+        self.stop_time_parameter = _stop_time_parameter(self.unzipdir, self.parameters)
         self.design_variables = {n: v for n, v in self.parameters.items()
                                  if v.min is not None and v.max is not None
                                  and v.nominal is not None}
@@ -369,6 +383,12 @@ class FMURunner:
         de = self.default_experiment
         return float(de.stopTime) if de is not None and de.stopTime is not None else 1.0
 
+    def stop_time_for(self, parameters):
+        """The stop time of a run with these parameter values: the value given to
+        the model's stop-time parameter (e.g. tf), else the DefaultExperiment's."""
+        p = self.stop_time_parameter
+        return float(parameters[p]) if p is not None and p in parameters else self.stop_time
+
     def simulate(self, parameters=None, outputs=None, *, relative_tolerance=None,
                  stop_time=None, output_interval=None, solver=None, step_size=None,
                  path=None, max_wall_time=None):
@@ -386,7 +406,7 @@ class FMURunner:
         if outputs is not None:
             self.check_variables(outputs)
         de = self.default_experiment
-        stop = float(stop_time if stop_time is not None else self.stop_time)
+        stop = float(stop_time if stop_time is not None else self.stop_time_for(parameters))
         rtol = next((r for r in (relative_tolerance, self.relative_tolerance) if r is not None),
                     float(de.tolerance) if de and de.tolerance else None)
         interval = output_interval or self.output_interval or stop / 500

@@ -74,7 +74,7 @@ def cost_sample(runner, item):
     interval = settings["output_interval"]
     if final and runner.steps_independent_of_the_grid(path):
         # only end values: one communication step where that gives the same steps
-        interval = settings["stop_time"] or runner.stop_time
+        interval = settings["stop_time"] or runner.stop_time_for(params)
     try:
         res = runner.simulate(params, list(dict.fromkeys(names)),
                               relative_tolerance=settings["relative_tolerance"],
