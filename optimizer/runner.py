@@ -300,11 +300,11 @@ class FMURunner:
             os.chdir(cwd)    # fmpy stays in the binary's folder if loading it fails
 
     def _make_logger(self):
-        """The FMI logger of this runner's instances, as its own callbacks struct:
-        fmpy's instantiate_fmu(logger=...) routes every FMU's messages through one
-        global proxy, so with two runners in a process the messages of one landed
-        in the other's log, and once that runner was gone a message of any FMU
-        called a freed callback (a segmentation fault).  The FMU passes each
+        """The FMI logger of this runner's instances, as its own callbacks struct.
+        fmpy's instantiate_fmu(logger=...) routes the messages of every FMU through
+        one global proxy: with two runners in a process the messages of one would
+        land in the other's log, and once that runner is gone a message of any FMU
+        would call a freed callback (a segmentation fault).  The FMU passes each
         message formatted, with '%' doubled for printf-like loggers."""
         from fmpy import calloc, free
         from fmpy.fmi2 import (fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
