@@ -575,7 +575,8 @@ static int cs_budget(void *user, const OdeStatistics *stats, double t)
                     stats->rejected_steps);
         return 1;
     }
-    if (cs->max_wall_time > 0.0 &&
+    /* the clock every 16 attempts: reading it costs ~5 % of a small model's step */
+    if (cs->max_wall_time > 0.0 && ((stats->steps + stats->rejected_steps) & 15) == 0 &&
         cs->wall_used + (wall_seconds() - b->start) > cs->max_wall_time) {
         log_message(b->inst, fmi2Error, LOG_STATUS_ERROR,
                     "fmi2DoStep: the run's wall-time budget is exhausted at "
