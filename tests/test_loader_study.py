@@ -20,6 +20,8 @@ from optimizer.objectives import DesignFunction
 from optimizer.problem import ScreenedDesign, SimulationError
 from optimizer.solve import check_gradients, solve
 
+pytestmark = pytest.mark.slow
+
 LOADER = ROOT / "fmus" / "loader.py"
 ENTRY_KEYS = {"design", "cost", "constraints", "simulations", "wall_s"}
 NOMINAL_GAINS = dict(a1=7.4e4, a2=410.0, c1=5.1e11, c2=1.4e10)

@@ -14,6 +14,8 @@ from conftest import DOUBLE_SLIDER, ROOT
 from optimizer import FMURunner
 from optimizer.objectives import SquaredError, variability
 
+pytestmark = pytest.mark.slow
+
 ENTRY_KEYS = {"design", "cost", "constraints", "simulations", "wall_s"}
 STAGES = ["popt", "vopt", "sopt", "topt", "pareto"]
 

@@ -11,6 +11,8 @@ import pytest
 
 from conftest import DOUBLE_SLIDER, ROOT
 
+pytestmark = pytest.mark.slow
+
 QUICK = ["--override", "stage.pareto.margins=[0.05]", "--override", "stage.pareto.chains=1",
          "--samples", "4", "--workers", "1"]
 
