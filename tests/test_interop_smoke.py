@@ -1,0 +1,24 @@
+"""Smoke run of benchmarks/interop.py --quick: every importer is reported
+(ok, failed or missing), and the ones found agree with fmpy."""
+import json
+import subprocess
+import sys
+
+from conftest import ROOT
+
+
+def test_interop_quick(tmp_path):
+    proc = subprocess.run([sys.executable, "benchmarks/interop.py", "--quick", "--output-dir",
+                           str(tmp_path), "--results-file", str(tmp_path / "interop.md")],
+                          capture_output=True, text=True, cwd=ROOT, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    record = json.loads((tmp_path / "results.json").read_text())
+    tools = {r["tool"] for r in record["rows"]}
+    assert {"fmusim", "fmusim-rs", "fmuCheck", "OMSimulator"} <= tools
+    for r in record["rows"]:
+        assert r["status"] in ("ok", "failed", "missing"), r
+        if r["status"] == "ok" and r["difference"] is not None:
+            # an importer's own integrator: fmuCheck's ME is forward Euler
+            limit = 1e-3 if (r["tool"], r["interface"]) == ("fmuCheck", "me") else 1e-4
+            assert r["difference"] < limit, r
+    assert "| importer |" in (tmp_path / "interop.md").read_text()
