@@ -86,8 +86,9 @@ def fmusim_cmd(exe, fmu, interface, out, stop):
 
 
 def fmusim_rs_cmd(exe, fmu, interface, out, stop):
-    return [exe, "--interface-type", interface, "--stop-time", repr(stop), "--output-interval",
-            repr(STOP_DT), "--output-file", str(out), str(fmu)]
+    return [exe, "simulate", "--interface-type", interface, "--stop-time", repr(stop),
+            "--output-interval", repr(STOP_DT), "--tolerance", "1e-8", "--set-tolerance",
+            "--output-file", str(out), str(fmu)]
 
 
 def fmucheck_cmd(exe, fmu, interface, out, stop):
