@@ -100,7 +100,8 @@ def fmucheck_cmd(exe, fmu, interface, out, stop):
 
 def omsimulator_cmd(exe, fmu, interface, out, stop):
     return [exe, f"--mode={interface}", f"--stopTime={stop!r}", f"--intervals="
-            f"{int(round(stop / STOP_DT))}", f"--resultFile={out}", "--tolerance=1e-8", str(fmu)]
+            f"{int(round(stop / STOP_DT))}", f"--resultFile={out}", "--tolerance=1e-8",
+            "--stripRoot=true", f"--tempDir={Path(out).parent / 'oms'}", str(fmu)]
 
 
 TOOLS = [
@@ -130,13 +131,21 @@ def compared_signals(md):
 
 def difference(result, ref, names):
     t = result.get("time", result.get("Time"))
+    # OMSimulator may prefix a column with the model's path (model.root.x)
+    result = {**{k.rsplit(".", 1)[-1]: v for k, v in result.items() if "." in k
+                 and not k.rsplit(".", 1)[-1][:1].isdigit()}, **result}
+    # compare on the reference's grid only (an importer may add its own points,
+    # where interpolating the reference would add an error of its own)
+    k = np.rint(t / STOP_DT)
+    on_grid = np.abs(t / STOP_DT - k) < 1e-6
+    idx = k[on_grid].astype(int)
+    keep = idx < len(ref["time"])
     worst, where = 0.0, None
     for n in names:
         if n not in result:
             continue
-        r = np.interp(t, ref["time"], ref[n])
         size = max(float(np.max(np.abs(ref[n]))), 1e-12)
-        d = float(np.max(np.abs(result[n] - r))) / size
+        d = float(np.max(np.abs(result[n][on_grid][keep] - ref[n][idx[keep]]))) / size
         if d > worst:
             worst, where = d, n
     return worst, where

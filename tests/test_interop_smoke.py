@@ -15,10 +15,12 @@ def test_interop_quick(tmp_path):
     record = json.loads((tmp_path / "results.json").read_text())
     tools = {r["tool"] for r in record["rows"]}
     assert {"fmusim", "fmusim-rs", "fmuCheck", "OMSimulator"} <= tools
+    # an importer's own integrator sets its accuracy: fmuCheck's Model Exchange is
+    # forward Euler; OMSimulator 3.0's Model Exchange passes the start time of its step
+    # to fmi2SetTime (docs/fmu.md, known importer problems)
+    limits = {("fmuCheck", "me"): 1e-3, ("OMSimulator", "me"): 5e-2}
     for r in record["rows"]:
         assert r["status"] in ("ok", "failed", "missing"), r
         if r["status"] == "ok" and r["difference"] is not None:
-            # an importer's own integrator: fmuCheck's ME is forward Euler
-            limit = 1e-3 if (r["tool"], r["interface"]) == ("fmuCheck", "me") else 1e-4
-            assert r["difference"] < limit, r
+            assert r["difference"] < limits.get((r["tool"], r["interface"]), 1e-4), r
     assert "| importer |" in (tmp_path / "interop.md").read_text()
