@@ -48,8 +48,13 @@ def test_a_stiff_design_fails_fast_on_its_wall_time_budget(crank, path):
 
 def test_an_absurd_design_fails_fast_on_rosenbrock(slider):
     with FMURunner(slider, path="cs-rosenbrock") as r:
-        exc, seconds = timed_failure(r, ABSURD_SLIDER, max_wall_time=1.0)
+        # to the DefaultExperiment's stop time, as the issue ran it (tf = 1e12 is the
+        # model's stop-time parameter: without stop_time the run would end there)
+        exc, seconds = timed_failure(r, ABSURD_SLIDER, max_wall_time=1.0, stop_time=2.0)
         assert isinstance(exc, SimulationBudgetError) and seconds < 4.0, (seconds, str(exc))
+        # to tf itself it fails at once, naming the step that failed
+        exc, seconds = timed_failure(r, ABSURD_SLIDER, max_wall_time=1.0)
+        assert seconds < 4.0 and "to t=2000000000" in str(exc), (seconds, str(exc))
         assert r.simulate({"L": 1.2}, max_wall_time=30.0)["J"][-1] > 0   # and the runner goes on
 
 
