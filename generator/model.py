@@ -26,6 +26,11 @@ def _check_name(name, what):
             f"{what} name {name!r} is not allowed: use a letter followed by letters, digits or '_'")
 
 
+def _a(noun):
+    """The noun with its indefinite article: 'a parameter', 'an output'."""
+    return f"{'an' if noun[:1].lower() in 'aeiou' else 'a'} {noun}"
+
+
 def _as_expr(value, what):
     try:
         return sp.sympify(value)
@@ -125,7 +130,7 @@ class Model:
         _check_name(name, what)
         if name in self._names:
             raise ModelDefinitionError(
-                f"{what} name {name!r} is already used by a {self._names[name]}")
+                f"{what} name {name!r} is already used by {_a(self._names[name])}")
         self._names[name] = what
 
     # ---- parameters ----------------------------------------------------
@@ -165,7 +170,7 @@ class Model:
             if existing is None or existing.symbol != name:
                 kind = self._names.get(name.name, "undeclared symbol")
                 raise ModelDefinitionError(
-                    f"design variable {name.name!r} is not a parameter (it is a {kind}); "
+                    f"design variable {name.name!r} is not a parameter (it is {_a(kind)}); "
                     f"declare it with Model.parameter first or pass a new name")
         elif name in self.parameters:
             existing = self.parameters[name]

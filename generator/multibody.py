@@ -445,7 +445,8 @@ def mechanical_part(model: MultibodyModel):
         if len(independent) != n - m:
             raise ModelDefinitionError(
                 f"{len(independent)} independent coordinates declared, but the model has "
-                f"{n} coordinates and {m} constraint rows, so {n - m} degrees of freedom")
+                f"{n} coordinates and {m} constraint rows, so {n - m} degree"
+                f"{'' if n - m == 1 else 's'} of freedom")
     if model.form == "minimal" and independent is None:
         independent = _choose_independent(model, Phi_q, q, inits, names)
     model._constraint_info = ConstraintInfo(Phi, coords, vels, [row.label for _, row in rows],

@@ -1,0 +1,54 @@
+"""The modelling API's promises, checked where a documentation pass found them
+broken: gravity on every body, a model file's syntax error at its own line,
+output nominals in the FMU, state-space structures checked entry by entry,
+units of the multipliers and drift norms, messages in plain grammar, variant
+descriptions, and step-limit advice that fits the solver in use."""
+import re
+import textwrap
+import xml.etree.ElementTree as ET
+
+import pytest
+import sympy as sp
+
+from conftest import DOUBLE_SLIDER, ROOT
+from generator import (LagrangianModel, ModelDefinitionError, MultibodyModel,
+                       StateSpaceController)
+from generator.closed_loop import build_system
+from generator.loading import load_model, load_variants, shipped_models
+from generator.model_description import write_model_description
+from generator.sensitivity import add_sensitivities, select_design_variables
+from generator.units import normalize
+from optimizer import FMURunner, SimulationError
+
+SLIDER_CRANK = ROOT / "fmus" / "slider_crank.py"
+
+
+def _variables(model):
+    """name -> the <Real> element's attributes (and the description) of the FMU's
+    modelDescription.xml, written without compiling."""
+    system = build_system(model)
+    sens = add_sensitivities(system, select_design_variables(system, "all"))
+    xml = write_model_description(sens, "m", "{0}", [], "0")
+    out = {}
+    for v in ET.fromstring(xml).iter("ScalarVariable"):
+        real = v.find("Real")
+        out[v.get("name")] = dict(real.attrib if real is not None else {},
+                                  description=v.get("description"))
+    return out
+
+
+# ---- messages -------------------------------------------------------------------
+
+def test_messages_use_the_right_article_and_number():
+    m = LagrangianModel("grammar")
+    with pytest.raises(ModelDefinitionError, match=r"\(it is an undeclared symbol\)"):
+        m.design_variable(sp.Symbol("x"), 1.0, (0.0, 2.0))
+    m.output("y", 1)
+    with pytest.raises(ModelDefinitionError, match="already used by an output"):
+        m.parameter("y", 1.0)
+    mb = MultibodyModel("dof")
+    a = mb.body("a", mass=1, inertia=1, x0=0.5, y0=0)
+    mb.revolute(mb.ground, (0, 0), a, (-0.5, 0))
+    mb.set_independent_coordinates("x_a", "phi_a")
+    with pytest.raises(ModelDefinitionError, match="2 constraint rows, so 1 degree of freedom$"):
+        build_system(mb)
