@@ -79,7 +79,12 @@ def _short_repr(value):
 
 
 def _describe(exc):
+    """One line: the exception and where in the model file it happened."""
     import traceback
+    if isinstance(exc, SyntaxError):
+        # raised by the compiler, not in a frame of the file: it carries its own place
+        where = f" (line {exc.lineno} of {exc.filename})" if exc.lineno else ""
+        return f"{type(exc).__name__}: {exc.msg}{where}"
     frames = traceback.extract_tb(exc.__traceback__)
     where = f" (line {frames[-1].lineno} of {frames[-1].filename})" if frames else ""
     return f"{type(exc).__name__}: {exc}{where}"

@@ -37,6 +37,19 @@ def _variables(model):
     return out
 
 
+# ---- a model file's Python errors -------------------------------------------
+
+def test_a_syntax_error_is_reported_at_the_model_files_line(tmp_path):
+    path = tmp_path / "broken.py"
+    path.write_text("import sympy as sp\n\nx = sp.cos((1)\n")
+    with pytest.raises(ModelDefinitionError) as exc:
+        load_variants(path)
+    message = str(exc.value)
+    assert message.startswith(f"model file {path}: SyntaxError: ")
+    assert message.endswith(f"(line 3 of {path})"), message
+    assert "frozen" not in message
+
+
 # ---- messages -------------------------------------------------------------------
 
 def test_messages_use_the_right_article_and_number():
