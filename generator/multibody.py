@@ -112,7 +112,7 @@ class MultibodyModel(Model):
         self.bodies: dict[str, Body] = {}
         self.rows: list[ConstraintRow] = []
         self.fixed: dict = {}                 # coordinate symbol -> constant expression
-        self.forces = []                      # (generalized-force builder) callables of q
+        self.forces = []                      # ("work", F, r): virtual work F . dr; ("gravity", ...)
         self.independent_names: Optional[list] = None
         self._joint_names = set()
         alpha, beta = baumgarte
@@ -261,11 +261,13 @@ class MultibodyModel(Model):
 
     # ---- forces -----------------------------------------------------------
     def gravity(self, g, direction=(0, -1)):
+        """mass * g * direction at the centre of mass of every body, those defined
+        after this call included (the forces are formed with the equations)."""
+        if hasattr(self, "_gravity"):
+            raise ModelDefinitionError(f"model {self.name!r}: gravity is set twice")
         d = _vec2(direction, "gravity direction")
-        self._gravity = (sp.sympify(g), d)
-        for b in self.bodies.values():
-            if not b.is_ground:
-                self.point_force(b, (0, 0), b.mass * g * d)
+        self._gravity = (_as_expr(g, "gravity"), d)
+        self.forces.append(("gravity", None, None))   # its place among the forces
 
     def point_force(self, body, point, force, frame="global"):
         """A force at a body-local point; `frame='body'` gives it in body axes."""
@@ -413,7 +415,14 @@ def mechanical_part(model: MultibodyModel):
 
     # generalized forces: virtual work F . d r / dq
     Q = sp.zeros(n, 1)
+    forces = []
     for kind, F, r in model.forces:
+        if kind == "gravity":
+            g, d = model._gravity
+            forces += [(b.mass * g * d, b.r) for b in model._moving()]
+        else:
+            forces.append((F, r))
+    for F, r in forces:
         r = r.xreplace(elim)
         F = F.xreplace(elim)
         Q += r.jacobian(q).T * F

@@ -37,6 +37,36 @@ def _variables(model):
     return out
 
 
+# ---- gravity ---------------------------------------------------------------
+
+def _falling(gravity_first):
+    m = MultibodyModel("fall", stop_time=1.0)
+    g = m.parameter("g", 9.81)
+    if gravity_first:
+        m.gravity(g)
+    a = m.body("a", mass=2, inertia=1, x0=0, y0=0)
+    b = m.body("b", mass=3, inertia=1, x0=1, y0=0)
+    m.revolute(a, (0.5, 0), b, (-0.5, 0))
+    if not gravity_first:
+        m.gravity(g)
+    m.output("energy", m.kinetic_energy() + m.potential_energy())
+    return m
+
+
+def test_gravity_loads_every_body_whatever_the_order():
+    first, last = build_system(_falling(True)), build_system(_falling(False))
+    assert first.system_rhs == last.system_rhs
+    g = sp.Symbol("g", real=True)
+    # the generalized forces on y_a and y_b (rows 1 and 4): -m g, as potential_energy counts
+    assert first.system_rhs[1] == -2 * g and first.system_rhs[4] == -3 * g
+
+
+def test_gravity_twice_is_an_error():
+    m = _falling(True)
+    with pytest.raises(ModelDefinitionError, match="gravity is set twice"):
+        m.gravity(1.0)
+
+
 # ---- a model file's Python errors -------------------------------------------
 
 def test_a_syntax_error_is_reported_at_the_model_files_line(tmp_path):
