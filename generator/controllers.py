@@ -47,13 +47,51 @@ class PDController:
 STRUCTURES = ("full", "controllable", "observable", "strictly-proper")
 
 
+def _differs(entry, expected):
+    return sp.simplify(sp.sympify(entry) - expected) != 0
+
+
+def _structure_problems(structure, A, B, C, D):
+    """What breaks the declared structure, entry by entry (the companion forms
+    of controllable_canonical and observable_canonical; Dc = 0)."""
+    n = A.shape[0]
+    problems = []
+    if structure == "strictly-proper":
+        problems += [f"a strictly proper controller needs Dc = 0, but Dc[{i}, {j}] = {D[i, j]}"
+                     for i in range(D.shape[0]) for j in range(D.shape[1]) if D[i, j] != 0]
+    if structure not in ("controllable", "observable"):
+        return problems
+    if B.shape[1] != 1 or C.shape[0] != 1:
+        return [f"structure {structure!r} is a single-input single-output form, but the "
+                f"controller has {B.shape[1]} input(s) and {C.shape[0]} output(s)"]
+    unit = [1 if k == n - 1 else 0 for k in range(n)]
+    if structure == "controllable":
+        # Ac: ones on the superdiagonal of the first n - 1 rows, the last row free; Bc = e_n
+        problems += [f"structure 'controllable' needs Ac[{i}, {j}] = {int(j == i + 1)} (the "
+                     f"companion form: ones above the diagonal, the last row free), got {A[i, j]}"
+                     for i in range(n - 1) for j in range(n) if _differs(A[i, j], int(j == i + 1))]
+        problems += [f"structure 'controllable' needs Bc = [0, ..., 0, 1]^T, but Bc[{i}, 0] = "
+                     f"{B[i, 0]}" for i in range(n) if _differs(B[i, 0], unit[i])]
+    else:
+        # Ao = Ac^T: ones below the diagonal of the first n - 1 columns, the last column free
+        problems += [f"structure 'observable' needs Ac[{i}, {j}] = {int(i == j + 1)} (the "
+                     f"companion form: ones below the diagonal, the last column free), got "
+                     f"{A[i, j]}"
+                     for i in range(n) for j in range(n - 1) if _differs(A[i, j], int(i == j + 1))]
+        problems += [f"structure 'observable' needs Cc = [0, ..., 0, 1], but Cc[0, {j}] = "
+                     f"{C[0, j]}" for j in range(n) if _differs(C[0, j], unit[j])]
+    return problems
+
+
 class StateSpaceController:
     """Generic linear controller of any order, SISO or MIMO.
 
-    `structure` documents (and checks) the form of the matrices:
-    ``full`` (any entries), ``controllable`` / ``observable`` (SISO
-    companion forms, build them with the class methods), ``strictly-proper``
-    (Dc = 0).
+    `structure` declares the form of the matrices, and the constructor checks
+    it entry by entry: ``full`` (any entries), ``controllable`` (SISO companion
+    form: Ac with ones above the diagonal and a free last row, Bc = [0 .. 0 1]^T),
+    ``observable`` (its dual: Ac with ones below the diagonal and a free last
+    column, Cc = [0 .. 0 1]); build those two with the class methods;
+    ``strictly-proper`` (Dc = 0).
     """
 
     def __init__(self, name, *, inputs, A, B, C, D=None, structure="full",
@@ -79,8 +117,8 @@ class StateSpaceController:
             problems.append(f"Cc must have {n} columns, got {C.shape}")
         if D.shape != (C.shape[0], m):
             problems.append(f"Dc must be {C.shape[0]}x{m}, got {D.shape}")
-        if structure == "strictly-proper" and any(e != 0 for e in D):
-            problems.append("a strictly proper controller needs Dc = 0")
+        if not problems:
+            problems += _structure_problems(structure, A, B, C, D)
         if problems:
             raise ModelDefinitionError([f"controller {name!r}: {p}" for p in problems])
         self.A, self.B, self.C, self.D = A, B, C, D

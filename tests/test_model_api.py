@@ -80,6 +80,46 @@ def test_a_syntax_error_is_reported_at_the_model_files_line(tmp_path):
     assert "frozen" not in message
 
 
+# ---- state-space structures ----------------------------------------------------
+
+A = [[0, 1], [-2, -3]]
+
+
+@pytest.mark.parametrize("matrices, structure, message", [
+    (dict(A=[[1, 1], [-2, -3]], B=[[0], [1]], C=[[4, 5]]), "controllable",
+     "structure 'controllable' needs Ac[0, 0] = 0 (the companion form: ones above the "
+     "diagonal, the last row free), got 1"),
+    (dict(A=A, B=[[1], [1]], C=[[4, 5]]), "controllable",
+     "structure 'controllable' needs Bc = [0, ..., 0, 1]^T, but Bc[0, 0] = 1"),
+    (dict(A=[[0, -2], [0, -3]], B=[[4], [5]], C=[[0, 1]]), "observable",
+     "structure 'observable' needs Ac[1, 0] = 1 (the companion form: ones below the "
+     "diagonal, the last column free), got 0"),
+    (dict(A=[[0, -2], [1, -3]], B=[[4], [5]], C=[[1, 1]]), "observable",
+     "structure 'observable' needs Cc = [0, ..., 0, 1], but Cc[0, 0] = 1"),
+    (dict(A=A, B=[[0], [1]], C=[[4, 5]], D=[[7]]), "strictly-proper",
+     "a strictly proper controller needs Dc = 0, but Dc[0, 0] = 7"),
+    (dict(A=[[-1]], B=[[1, 0]], C=[[1]]), "controllable",
+     "structure 'controllable' is a single-input single-output form, but the controller has "
+     "2 input(s) and 1 output(s)"),
+])
+def test_a_structure_is_checked_entry_by_entry(matrices, structure, message):
+    th = sp.Symbol("th")
+    inputs = [th] * len(matrices["B"][0])
+    with pytest.raises(ModelDefinitionError) as exc:
+        StateSpaceController("k", inputs=inputs, structure=structure, **matrices)
+    assert f"controller 'k': {message}" in str(exc.value), str(exc.value)
+
+
+def test_the_canonical_forms_pass_their_own_check():
+    e = sp.Symbol("e")
+    a1, a2, c1, c2 = sp.symbols("a1 a2 c1 c2")
+    for make in (StateSpaceController.controllable_canonical,
+                 StateSpaceController.observable_canonical):
+        k = make("k", input=e, denominator=[a1, a2], numerator=[c1, c2], feedthrough=3)
+        # and the same matrices given by hand, declared with that structure
+        StateSpaceController("h", inputs=[e], A=k.A, B=k.B, C=k.C, D=k.D, structure=k.structure)
+
+
 # ---- messages -------------------------------------------------------------------
 
 def test_messages_use_the_right_article_and_number():
