@@ -37,7 +37,7 @@ class State:
 class OutputVariable:
     name: str
     expr: sp.Expr             # of states, solved unknowns, time, parameters
-    nominal: float = 1.0
+    nominal: Optional[float] = 1.0   # None: not declared (no nominal in the FMU)
     unit: Optional[str] = None
     description: str = ""
     differentiate: bool = True

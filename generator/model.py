@@ -31,6 +31,16 @@ def _a(noun):
     return f"{'an' if noun[:1].lower() in 'aeiou' else 'a'} {noun}"
 
 
+def _positive(value, what):
+    try:
+        value = float(value)
+    except (TypeError, ValueError):
+        raise ModelDefinitionError(f"{what} {value!r} is not a number") from None
+    if not (math.isfinite(value) and value > 0):
+        raise ModelDefinitionError(f"{what} {value} is not allowed: it must be a positive number")
+    return value
+
+
 def _as_expr(value, what):
     try:
         return sp.sympify(value)
@@ -73,7 +83,7 @@ class Output:
     expr: sp.Expr
     unit: Optional[str] = None
     description: str = ""
-    nominal: float = 1.0
+    nominal: Optional[float] = None   # written to the FMU where declared
     differentiate: bool = True   # False: no d(y)/d(p) (e.g. norms, not differentiable at 0)
 
 
@@ -208,11 +218,16 @@ class Model:
         return [p for p in self.parameters.values() if p.is_design_variable]
 
     # ---- outputs and costs ---------------------------------------------
-    def output(self, name, expr, *, unit=None, description="", nominal=1.0, differentiate=True):
-        """Declare an output: an expression of states, parameters and time."""
+    def output(self, name, expr, *, unit=None, description="", nominal=None, differentiate=True):
+        """Declare an output: an expression of states, parameters and time.
+
+        `nominal`: its typical magnitude, the FMU variable's nominal (and its
+        sensitivities' nominal(output) / nominal(p)); None: not declared."""
+        if nominal is not None:
+            nominal = _positive(nominal, f"output {name!r}: nominal")
         self._claim(name, "output")
         self.outputs.append(Output(name, _as_expr(expr, f"output {name!r}"), unit,
-                                   description, float(nominal), differentiate))
+                                   description, nominal, differentiate))
 
     def cost(self, name, integrand, *, unit=None, description="", nominal=1.0):
         """Declare a cost integral J = int integrand dt; J becomes a state."""

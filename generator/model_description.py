@@ -250,11 +250,12 @@ def write_model_description(sens: SensitivitySystem, model_identifier: str, guid
         vr += 1
     output_index0 = len(variables) + 1
     for o in sens.outputs:
+        nominal = "" if o.nominal is None else f" nominal={quoteattr(_num(o.nominal))}"
         variables.append(
             f'    <ScalarVariable name={quoteattr(o.name)} valueReference="{vr}" '
             f'description={quoteattr(o.description)} causality="output" '
             f'variability="continuous" initial="calculated">\n'
-            f'      <Real{unit_attr(o.unit)}/>\n    </ScalarVariable>')
+            f'      <Real{unit_attr(o.unit)}{nominal}/>\n    </ScalarVariable>')
         vr += 1
     if co_simulation:
         if "s" not in units:      # cs_max_step, cs_initial_step

@@ -121,7 +121,8 @@ def add_sensitivities(system: FirstOrderSystem, design_variables) -> Sensitivity
             dh = H_x * S + H_z * sp.Matrix(dz) + h.diff(p.symbol)
             for i, o in enumerate(differentiable):
                 sens_outputs.append(OutputVariable(
-                    sensitivity_name(o.name, p.name), dh[i], o.nominal / p.scale,
+                    sensitivity_name(o.name, p.name), dh[i],
+                    None if o.nominal is None else o.nominal / p.scale,
                     divide_units(o.unit, p.unit),
                     f"sensitivity of {o.name} to design variable {p.name}"))
     return SensitivitySystem(system, list(design_variables), states, dz_symbols, dz_rhs,

@@ -80,6 +80,24 @@ def test_a_syntax_error_is_reported_at_the_model_files_line(tmp_path):
     assert "frozen" not in message
 
 
+# ---- output nominals ---------------------------------------------------------
+
+def test_an_output_nominal_is_written_with_its_sensitivities():
+    m = LagrangianModel("nom", stop_time=1.0)
+    L = m.design_variable("L", 2.0, (1.0, 4.0))
+    x, dx = m.coordinate("x", initial=L)
+    m.set_kinetic_energy(dx**2 / 2)
+    m.output("y", 1e-3 * x, nominal=1e-3)
+    m.output("z", x)
+    v = _variables(m)
+    assert float(v["y"]["nominal"]) == 1e-3
+    assert float(v["d(y)/d(L)"]["nominal"]) == pytest.approx(1e-3 / 2.0)   # nominal(y)/nominal(L)
+    assert "nominal" not in v["z"] and "nominal" not in v["d(z)/d(L)"]    # not declared
+    for bad in (0, -1, float("nan"), "big"):
+        with pytest.raises(ModelDefinitionError, match="output 'w': nominal"):
+            m.output("w", x, nominal=bad)
+
+
 # ---- state-space structures ----------------------------------------------------
 
 A = [[0, 1], [-2, -3]]
