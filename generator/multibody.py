@@ -474,20 +474,47 @@ def mechanical_part(model: MultibodyModel):
     return states, accelerations + multipliers, unknown_names, A, b, "KKT matrix"
 
 
+def _is_angle_row(row):
+    """An angle row (a translational joint's relative angle, an angle driver, a
+    driver of phi) is in rad; every other row of the joint library is in m."""
+    return row.component in ("angle", "phi")
+
+
+def _norm_output(name, rows, exprs, symbol, per_second):
+    """A drift norm over the constraint rows, with a unit if they share one."""
+    angles = [r for r in rows if _is_angle_row(r)]
+    rate = "/s" if per_second else ""
+    if not angles:
+        unit, mix = f"m{rate}", "position rows, in m" + rate
+    elif len(angles) == len(rows):
+        unit, mix = f"rad{rate}", "angle rows, in rad" + rate
+    else:
+        unit = None
+        def count(k, what):
+            return f"{k} {what} row{'' if k == 1 else 's'}"
+        mix = (f"no unit: it mixes {count(len(rows) - len(angles), 'position')} (m{rate}) and "
+               f"{count(len(angles), 'angle')} (rad{rate}: "
+               f"{', '.join(f'{r.joint}/{r.component}' for r in angles)})")
+    value = sp.sqrt(sum(e**2 for e in exprs)) if len(exprs) else sp.Integer(0)
+    return Output(name, value, unit, f"{symbol} over the constraint rows; {mix}",
+                  differentiate=False)
+
+
 def multibody_outputs(model: MultibodyModel):
     """Outputs every multibody model gets: drift norms and multipliers."""
     info = model._constraint_info
-    dPhi = model._velocity_constraints
-    out = [
-        Output("constraint_norm", sp.sqrt(sum(e**2 for e in info.phi)) if len(info.phi) else sp.Integer(0),
-               description="||Phi(q, t)||_2 over the constraint rows", differentiate=False),
-        Output("constraint_velocity_norm", sp.sqrt(sum(e**2 for e in dPhi)) if len(dPhi) else sp.Integer(0),
-               description="||Phi_q dq + Phi_t||_2", differentiate=False),
-    ]
-    for k, (row, mu) in enumerate(model._multipliers):
-        out.append(Output(f"lambda_{row.joint}_{row.component}", -mu,
-                          description=f"Lagrange multiplier of {row.label} (reaction force or "
-                                      f"torque on its first body)"))
+    rows = [row for row, _ in model._multipliers]
+    out = [_norm_output("constraint_norm", rows, info.phi, "||Phi(q, t)||_2", False),
+           _norm_output("constraint_velocity_norm", rows, model._velocity_constraints,
+                        "||Phi_q dq + Phi_t||_2", True)]
+    for row, mu in model._multipliers:
+        # the multiplier is the generalized force conjugate to its row
+        angle = _is_angle_row(row)
+        what = ("driving " if row.kind == "driver" else "reaction ") + (
+            "torque" if angle else "force")
+        out.append(Output(f"lambda_{row.joint}_{row.component}", -mu, "N.m" if angle else "N",
+                          description=f"Lagrange multiplier of {row.label}: the {what} on "
+                                      f"its first body"))
     return out
 
 

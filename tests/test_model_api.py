@@ -138,6 +138,41 @@ def test_the_canonical_forms_pass_their_own_check():
         StateSpaceController("h", inputs=[e], A=k.A, B=k.B, C=k.C, D=k.D, structure=k.structure)
 
 
+# ---- multibody outputs: units ------------------------------------------------------
+
+def test_multipliers_have_the_unit_of_their_row():
+    v = _variables(load_model(SLIDER_CRANK, "conservative"))
+    for joint in ("O", "A", "B"):
+        for row in ("x", "y"):
+            assert v[f"lambda_{joint}_{row}"]["unit"] == "N"
+            assert v[f"d(lambda_{joint}_{row})/d(r)"]["unit"] == normalize("(N)/(m)")
+    assert v["lambda_slide_normal"]["unit"] == "N"
+    assert v["lambda_slide_angle"]["unit"] == "N.m"
+    assert v["lambda_slide_angle"]["description"] == (
+        "Lagrange multiplier of joint 'slide' (translational) row angle: the reaction torque "
+        "on its first body")
+    # 7 position rows and the slide's angle row: the norms have no unit and say why
+    assert "unit" not in v["constraint_norm"]
+    assert v["constraint_norm"]["description"] == (
+        "||Phi(q, t)||_2 over the constraint rows; no unit: it mixes 7 position rows (m) and "
+        "1 angle row (rad: slide/angle)")
+    assert "rad/s: slide/angle" in v["constraint_velocity_norm"]["description"]
+    # the double slider's rows are all positions: the norms are in m and m/s
+    v = _variables(load_model(DOUBLE_SLIDER, "multibody-pd"))
+    assert v["constraint_norm"]["unit"] == "m"
+    assert v["constraint_velocity_norm"]["unit"] == "m/s"
+
+
+def test_a_driver_multiplier_is_a_driving_torque():
+    m = MultibodyModel("driven", stop_time=1.0)
+    crank = m.body("crank", mass=1, inertia=1, x0=0.5, y0=0)
+    m.revolute(m.ground, (0, 0), crank, (-0.5, 0), name="O")
+    m.angle_driver(crank, m.time, name="motor")
+    v = _variables(m)
+    assert v["lambda_motor_angle"]["unit"] == "N.m"
+    assert v["lambda_motor_angle"]["description"].endswith("the driving torque on its first body")
+
+
 # ---- messages -------------------------------------------------------------------
 
 def test_messages_use_the_right_article_and_number():
