@@ -188,3 +188,32 @@ def test_messages_use_the_right_article_and_number():
     mb.set_independent_coordinates("x_a", "phi_a")
     with pytest.raises(ModelDefinitionError, match="2 constraint rows, so 1 degree of freedom$"):
         build_system(mb)
+
+
+# ---- step limits: advice for the solver in use ----------------------------------------
+
+@pytest.mark.parametrize("variant, path, advice", [
+    ("pd", "cs-dopri", "; the problem may be stiff (cs_solver = Rosenbrock), the tolerance "
+                       "too tight (cs_rtol), or the limit too low for this communication step"),
+    ("pd", "cs-rosenbrock", "; the tolerance may be too tight (cs_rtol), the motion too fast "
+                            "or unstable for this design, or the limit too low for this "
+                            "communication step"),
+    ("conservative-minimal", "cs-dopri", "; the problem may be stiff (this FMU has no "
+                                         "Rosenbrock method: use Model Exchange with an "
+                                         "implicit solver such as CVode)"),
+])
+def test_the_step_limit_advice_fits_the_solver(build_fmu, variant, path, advice):
+    sensitivities = "all" if variant == "pd" else "none"
+    with FMURunner(build_fmu(SLIDER_CRANK, variant, sensitivities).path) as r:
+        with pytest.raises(SimulationError) as exc:
+            r.simulate({"cs_max_steps": 3}, path=path, output_interval=2.0)
+        assert "3 steps (the limit per communication step, cs_max_steps)" in str(exc.value)
+        assert advice in str(exc.value), str(exc.value)
+        with pytest.raises(SimulationError) as exc:
+            r.simulate({"cs_max_total_steps": 3}, path=path, output_interval=2.0)
+    budget = ("the design may be unphysical (a fast or unstable motion) or the tolerance too "
+              "tight (cs_rtol)" if path == "cs-rosenbrock" else
+              "the design may be stiff (cs_solver = Rosenbrock) or unphysical"
+              if variant == "pd" else "the design may be stiff (this FMU has no Rosenbrock")
+    assert "step budget is exhausted" in str(exc.value) and budget in str(exc.value), \
+        str(exc.value)

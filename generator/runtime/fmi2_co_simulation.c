@@ -552,6 +552,18 @@ static int cs_directional(void *user, double t, const double *x,
                : ODE_MODEL_ERROR;
 }
 
+/* What may help a run that needs too many steps, for the solver in use. */
+static const char *stiffness_hint(const Fmi2CoSimulationData *cs)
+{
+    if (cs->solver == CS_SOLVER_ROSENBROCK)
+        return "the design may be unphysical (a fast or unstable motion) or the "
+               "tolerance too tight (cs_rtol)";
+    if (solver_not_allowed(CS_SOLVER_ROSENBROCK) == NULL)
+        return "the design may be stiff (cs_solver = Rosenbrock) or unphysical";
+    return "the design may be stiff (this FMU has no Rosenbrock method: use "
+           "Model Exchange with an implicit solver such as CVode) or unphysical";
+}
+
 /* The run's budget (cs_max_total_steps, cs_max_wall_time), checked before
  * every step attempt: stop with an error rather than run on for minutes.
  * start: the wall clock at the start of this fmi2DoStep. */
@@ -569,10 +581,9 @@ static int cs_budget(void *user, const OdeStatistics *stats, double t)
         log_message(b->inst, fmi2Error, LOG_STATUS_ERROR,
                     "fmi2DoStep: the run's step budget is exhausted at "
                     "t=%.17g: cs_max_total_steps = %d internal step attempts "
-                    "since initialization (%d accepted, %d rejected); the "
-                    "design may be stiff (cs_solver = Rosenbrock) or "
-                    "unphysical", t, cs->max_total_steps, stats->steps,
-                    stats->rejected_steps);
+                    "since initialization (%d accepted, %d rejected); %s", t,
+                    cs->max_total_steps, stats->steps, stats->rejected_steps,
+                    stiffness_hint(cs));
         return 1;
     }
     /* the clock every 16 attempts: reading it costs ~5 % of a small model's step */
@@ -582,9 +593,8 @@ static int cs_budget(void *user, const OdeStatistics *stats, double t)
                     "fmi2DoStep: the run's wall-time budget is exhausted at "
                     "t=%.17g: cs_max_wall_time = %g s spent in fmi2DoStep "
                     "since initialization (%d steps accepted, %d rejected); "
-                    "the design may be stiff (cs_solver = Rosenbrock) or "
-                    "unphysical", t, cs->max_wall_time, stats->steps,
-                    stats->rejected_steps);
+                    "%s", t, cs->max_wall_time, stats->steps,
+                    stats->rejected_steps, stiffness_hint(cs));
         return 1;
     }
     return 0;
@@ -680,7 +690,7 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
     sys.user = inst;
     sys.rhs = cs_rhs;
     sys.accept = mi->accept != NULL ? cs_accept : NULL;
-    sys.jacobian = cs_jacobian;
+    sys.jacobian = solver_not_allowed(CS_SOLVER_ROSENBROCK) == NULL ? cs_jacobian : NULL;
     sys.directional = mi->directional_derivative != NULL ? cs_directional : NULL;
     sys.log = cs_log;
     budget.inst = inst;

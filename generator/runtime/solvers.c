@@ -559,12 +559,24 @@ int ode_integrate(int method, const OdeSystem *sys, const OdeSettings *set,
             return ODE_FAILED;
         }
         if (attempts >= set->max_steps) {
+            /* what may help depends on the method in use and on what the model offers */
+            const char *hint =
+                rosenbrock ? "the tolerance may be too tight (cs_rtol), the motion "
+                             "too fast or unstable for this design, or the limit "
+                             "too low for this communication step"
+                : sys->jacobian != NULL
+                    ? "the problem may be stiff (cs_solver = Rosenbrock), the "
+                      "tolerance too tight (cs_rtol), or the limit too low for "
+                      "this communication step"
+                    : "the problem may be stiff (this FMU has no Rosenbrock "
+                      "method: use Model Exchange with an implicit solver such "
+                      "as CVode), the tolerance too tight (cs_rtol), or the "
+                      "limit too low for this communication step";
             sys->log(sys->user,
                      "%d steps (the limit per communication step, "
                      "cs_max_steps) did not get from t=%.17g to t=%.17g: "
-                     "reached t=%.17g with step size %g; the problem may be "
-                     "stiff (cs_solver = Rosenbrock) or the tolerance too "
-                     "tight", set->max_steps, t0, t_end, *t, h);
+                     "reached t=%.17g with step size %g; %s",
+                     set->max_steps, t0, t_end, *t, h, hint);
             history->h_next = h;
             return ODE_FAILED;
         }

@@ -33,7 +33,8 @@ typedef struct OdeSystem {
     const char *const *names; /* n state names, for messages */
     void *user;
     int (*rhs)(void *user, double t, const double *x, double *dx);
-    /* J (n_block x n_block, row-major) at (t, x); only for ODE_ROSENBROCK */
+    /* J (n_block x n_block, row-major) at (t, x); only for ODE_ROSENBROCK;
+     * NULL if the model has none (messages then suggest no Rosenbrock method) */
     int (*jacobian)(void *user, double t, const double *x, double *J);
     /* dv = (df/dx) v of the whole system at (t, x), exact; for the
      * Rosenbrock method's sensitivity coupling (without it, none) */
