@@ -4,6 +4,9 @@ A crank (uniform rod, length r) is pinned to the ground at the origin; a
 connecting rod (length l) joins the crank tip to a slider that moves along
 the ground's x axis through a translational joint.  Gravity acts in -y.
 
+Specification: docs/models/slider_crank.md.  The crank starts at theta0 with
+the rate omega0 (default 0); the other velocities follow from the joints.
+
 Variants:
 - ``conservative``  no friction, no control: energy is conserved
 - ``pd``            a PD torque on the crank holds it at a reference angle,
@@ -26,14 +29,17 @@ def _mechanism(name, description, *, stop_time=2.0, form="maximal"):
     g = m.parameter("g", 9.81, unit="m/s2", description="gravity in -y")
     th0 = m.parameter("theta0", PI / 3, unit="rad", display_unit="deg",
                       description="initial crank angle")
+    om0 = m.parameter("omega0", 0.0, unit="rad/s", description="initial crank rate")
     r = m.design_variable("r", 0.2, (0.05, 0.5), unit="m", positive=True, description="crank length")
     l = m.design_variable("l", 0.6, (0.3, 1.5), unit="m", positive=True,
                           description="connecting rod length")
     # exact initial pose from the geometry, so the assembly starts consistent
     beta0 = sp.asin(-r * sp.sin(th0) / l)
     ax, ay = r * sp.cos(th0), r * sp.sin(th0)
+    # the crank's rate is given; the rod's and the slider's follow from the joints
     crank = m.body("crank", mass=mc, inertia=mc * r**2 / 12, x0=ax / 2, y0=ay / 2, phi0=th0,
-                   coordinates=("x_crank", "y_crank", "phi_crank"))
+                   coordinates=("x_crank", "y_crank", "phi_crank"),
+                   initial_velocity=(None, None, om0))
     rod = m.body("rod", mass=mr, inertia=mr * l**2 / 12, x0=ax + l / 2 * sp.cos(beta0),
                  y0=ay + l / 2 * sp.sin(beta0), phi0=beta0,
                  coordinates=("x_rod", "y_rod", "phi_rod"))

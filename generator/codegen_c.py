@@ -577,13 +577,22 @@ def _emit_constraint_functions(L, sens: SensitivitySystem, smap):
         ind = cons.independent or [0]
         L.append(f"static const int independent_coordinates[{len(ind)}] = "
                  f"{{{', '.join(str(i) for i in ind)}}};")
+    given = any(cons.given_velocities)
+    if given:   # initial velocities the model gives (body(initial_velocity=...))
+        L.append(f"static const int given_velocity[{n}] = "
+                 f"{{{', '.join(str(int(g)) for g in cons.given_velocities)}}};")
+        L.append(f"static const char *const coordinate_labels[{n}] = {{")
+        for lab in cons.coordinate_labels:
+            L.append(f"    {_c_string(lab)},")
+        L.append("};")
     L.append("static const ConstraintSystem constraint_system = {")
     L.append('    "initial assembly",')
     L.append(f"    {n}, {m}, {nb}, {ns}, constraint_row_labels,")
     L.append(f"    {'independent_coordinates' if cons.independent is not None else 'NULL'},")
     L.append(f"    {cons.tolerance!r}, {cons.max_iterations}, 0,")
     L.append("    constraint_phi, constraint_velocity, constraint_position_sensitivity,")
-    L.append("    constraint_velocity_sensitivity, 0.0")
+    L.append("    constraint_velocity_sensitivity, 0.0,")
+    L.append(f"    {'given_velocity, coordinate_labels' if given else 'NULL, NULL'}")
     L.append("};")
     L.append("")
     work = m * (2 + n + m + max(ns, 1)) + n
@@ -642,7 +651,7 @@ def _emit_minimal_form(L, sens: SensitivitySystem, offset):
         L.append(f"    {n}, {m}, {nb}, {ns}, constraint_row_labels, independent_coordinates,")
         L.append(f"    {cons.tolerance!r}, {iterations}, 1,")
         L.append("    constraint_phi, constraint_velocity, constraint_position_sensitivity,")
-        L.append(f"    constraint_velocity_sensitivity, {start!r}")
+        L.append(f"    constraint_velocity_sensitivity, {start!r}, NULL, NULL")
         L.append("};")
     L.append("")
     L.append("static void quiet_log(void *instance, const char *fmt, ...) {")

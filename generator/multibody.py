@@ -27,6 +27,13 @@ from .errors import ModelDefinitionError
 from .model import Model, Output, _as_expr
 
 
+AXES = ("x", "y", "phi")
+# a given dependent initial velocity disagrees with the velocity constraints when
+# they differ by more than this times max(1, the largest velocity given or solved);
+# the FMU uses the same rule (runtime/assembly.c)
+VELOCITY_MISMATCH = 1e-8
+
+
 def rotation(phi):
     return sp.Matrix([[sp.cos(phi), -sp.sin(phi)], [sp.sin(phi), sp.cos(phi)]])
 
@@ -53,6 +60,9 @@ class Body:
     symbols: tuple = ()          # sympy symbols (x, y, phi); constants for the ground
     velocities: tuple = ()
     is_ground: bool = False
+    # (vx, vy, omega): expressions of parameters, or None (determined by the
+    # velocity constraints for a dependent coordinate, zero for an independent one)
+    initial_velocity: tuple = (None, None, None)
 
     @property
     def r(self):
@@ -90,6 +100,11 @@ class ConstraintInfo:
     independent: Optional[list]    # indices into coordinates, or None (full pivoting)
     tolerance: float = 1e-12
     max_iterations: int = 50
+    # per coordinate: is its initial velocity given (body(initial_velocity=...))?
+    # Such coordinates are kept independent where the constraints allow it, and a
+    # dependent one is checked against the velocity constraints at initialisation
+    given_velocities: list = field(default_factory=list)
+    coordinate_labels: list = field(default_factory=list)   # "body 'rod' coordinate phi (phib)"
 
 
 class MultibodyModel(Model):
@@ -125,17 +140,28 @@ class MultibodyModel(Model):
 
     # ---- bodies ---------------------------------------------------------
     def body(self, name, *, mass, inertia, x0, y0, phi0=0, coordinates=None,
-             nominals=(1.0, 1.0, 1.0), velocity_nominals=(1.0, 1.0, 1.0)):
+             nominals=(1.0, 1.0, 1.0), velocity_nominals=(1.0, 1.0, 1.0),
+             initial_velocity=(None, None, None)):
         """A rigid body with maximal coordinates (x, y, phi) of its centre of mass.
 
         `coordinates` names them in the FMU (default x_NAME, y_NAME, phi_NAME);
-        their velocities are named with a leading 'd'."""
+        their velocities are named with a leading 'd'.  `initial_velocity`
+        (vx, vy, omega): each a number, an expression of parameters, or None:
+        determined by the velocity constraints for a dependent coordinate,
+        zero for an independent one."""
         names = tuple(coordinates or (f"x_{name}", f"y_{name}", f"phi_{name}"))
         if len(names) != 3:
             raise ModelDefinitionError(f"body {name!r}: coordinates needs 3 names (x, y, phi)")
+        if not isinstance(initial_velocity, (tuple, list)) or len(initial_velocity) != 3:
+            raise ModelDefinitionError(
+                f"body {name!r}: initial_velocity needs 3 entries (vx, vy, omega), each a "
+                f"number, an expression of parameters or None, got {initial_velocity!r}")
         body = self._add_body(name, mass, inertia, (x0, y0, phi0), names)
         body.nominals = tuple(float(v) for v in nominals)
         body.velocity_nominals = tuple(float(v) for v in velocity_nominals)
+        body.initial_velocity = tuple(
+            None if v is None else _as_expr(v, f"initial velocity {axis} of body {name!r}")
+            for v, axis in zip(initial_velocity, ("vx", "vy", "omega")))
         return body
 
     def _add_body(self, name, mass, inertia, initial, names, is_ground=False):
@@ -366,10 +392,17 @@ def mechanical_part(model: MultibodyModel):
         raise ModelDefinitionError(problems)
 
     coords, vels, masses, inits, names, vnames, meta = [], [], [], [], [], [], []
+    given, labels = [], []    # the initial velocities given (expression or None), for messages
     for b in model._moving():
         m_of = [b.mass, b.mass, b.inertia]
         for k in range(3):
+            v0 = b.initial_velocity[k]
             if b.symbols[k] in fixed:
+                if v0 is not None and sp.simplify(v0) != 0:
+                    problems.append(
+                        f"body {b.name!r}: the initial velocity of {AXES[k]} "
+                        f"({b.coordinate_names[k]}) is given as {v0}, but the coordinate is "
+                        f"fixed (its velocity is 0); leave it None")
                 continue
             coords.append(b.symbols[k])
             vels.append(b.velocities[k])
@@ -379,6 +412,10 @@ def mechanical_part(model: MultibodyModel):
             vnames.append(f"d{b.coordinate_names[k]}")
             meta.append(("rad" if k == 2 else "m", getattr(b, "nominals", (1, 1, 1))[k],
                          getattr(b, "velocity_nominals", (1, 1, 1))[k], b.name))
+            given.append(v0)
+            labels.append(f"body {b.name!r} coordinate {AXES[k]} ({b.coordinate_names[k]})")
+    if problems:
+        raise ModelDefinitionError(problems)
     if not coords:
         raise ModelDefinitionError(f"model {model.name!r}: nothing moves (every coordinate is fixed)")
     elim = dict(fixed)
@@ -438,8 +475,11 @@ def mechanical_part(model: MultibodyModel):
     multipliers = [sp.Symbol(f"mu_{k}", real=True) for k in range(m)]
     states = [State(nm, s, init, v, mt[1], mt[0], f"coordinate {nm} of body {mt[3]}")
               for nm, s, init, v, mt in zip(names, coords, inits, vels, meta)]
-    states += [State(vn, v, 0, a, mt[2], f"{mt[0]}/s", f"velocity of {nm}")
-               for vn, nm, v, a, mt in zip(vnames, names, vels, accelerations, meta)]
+    # a velocity not given starts at 0: kept for an independent coordinate, replaced
+    # by the velocity constraints' value for a dependent one (runtime/assembly.c)
+    states += [State(vn, v, 0 if v0 is None else v0, a, mt[2], f"{mt[0]}/s",
+                     f"velocity of {nm}")
+               for vn, nm, v, a, mt, v0 in zip(vnames, names, vels, accelerations, meta, given)]
     unknown_names = [a.name for a in accelerations] + [
         f"the multiplier of {row.label}" for _, row in rows]
 
@@ -456,10 +496,14 @@ def mechanical_part(model: MultibodyModel):
                 f"{len(independent)} independent coordinates declared, but the model has "
                 f"{n} coordinates and {m} constraint rows, so {n - m} degree"
                 f"{'' if n - m == 1 else 's'} of freedom")
+    is_given = [v0 is not None for v0 in given]
     if model.form == "minimal" and independent is None:
-        independent = _choose_independent(model, Phi_q, q, inits, names)
+        independent = _choose_independent(model, Phi_q, q, inits, is_given)
+    if m and any(is_given):
+        _check_initial_velocities(model, Phi, q, inits, given, labels, independent)
     model._constraint_info = ConstraintInfo(Phi, coords, vels, [row.label for _, row in rows],
-                                            independent)
+                                            independent, given_velocities=is_given,
+                                            coordinate_labels=labels)
     model._reduced_coordinates = independent if model.form == "minimal" else None
     # the Schur complement of M needs every diagonal entry nonzero (a body with
     # zero inertia on a moving angle keeps the general dense KKT solve)
@@ -570,26 +614,114 @@ def _dependent_row(J):
     return None
 
 
-def _choose_independent(model, Phi_q, q, inits, names):
-    """Independent coordinates for the minimal form, by Gaussian elimination with
-    full pivoting of Phi_q at the initial guess (nominal parameters): the columns
-    that receive no pivot.  They become the FMU's states, so they are fixed here."""
+def _pivot_dependent(J, late):
+    """The dependent columns of J (m x n) in pivot order, by Gaussian elimination
+    with full pivoting in which the columns flagged in `late` (coordinates whose
+    initial velocity is given) are pivots only when no other column can be: the
+    same choice as choose_dependent in runtime/assembly.c.  None if J is rank
+    deficient."""
     import numpy as np
-    values = {p.symbol: p.value for p in model.parameters.values()}
-    values[model.time] = model.start_time
-    values.update({qi: float(sp.sympify(init).xreplace(values)) for qi, init in zip(q, inits)})
-    J = np.array(Phi_q.xreplace(values).evalf(), dtype=float)
-    m, n = J.shape
+    A = np.array(J, dtype=float)
+    m, n = A.shape
+    floor = 1e-10 * np.max(np.abs(A)) if A.size else 0.0
     rows, cols = list(range(m)), list(range(n))
-    A = J.copy()
     dependent = []
     for k in range(m):
-        sub = np.abs(A[np.ix_(rows[k:], cols[k:])])
-        i, j = np.unravel_index(np.argmax(sub), sub.shape)
-        rows[k], rows[k + i] = rows[k + i], rows[k]
-        cols[k], cols[k + j] = cols[k + j], cols[k]
+        for early_only in (True, False):
+            best, at = -1.0, None
+            for i in range(k, m):
+                for j in range(k, n):
+                    if early_only and late[cols[j]]:
+                        continue
+                    v = abs(A[rows[i], cols[j]])
+                    if v > best:
+                        best, at = v, (i, j)
+            if best > floor:
+                break
+        if not best > floor:
+            return None
+        i, j = at
+        rows[k], rows[i] = rows[i], rows[k]
+        cols[k], cols[j] = cols[j], cols[k]
         piv = A[rows[k], cols[k]]
         for r in rows[k + 1:]:
             A[r] -= A[r, cols[k]] / piv * A[rows[k]]
         dependent.append(cols[k])
-    return [j for j in range(n) if j not in dependent]
+    return dependent
+
+
+def _nominal_values(model):
+    values = {p.symbol: p.value for p in model.parameters.values()}
+    values[model.time] = model.start_time
+    return values
+
+
+def _choose_independent(model, Phi_q, q, inits, late):
+    """Independent coordinates for the minimal form, by Gaussian elimination with
+    full pivoting of Phi_q at the initial guess (nominal parameters): the columns
+    that receive no pivot, preferring those whose initial velocity is given.  They
+    become the FMU's states, so they are fixed here."""
+    import numpy as np
+    values = _nominal_values(model)
+    values.update({qi: float(sp.sympify(init).xreplace(values)) for qi, init in zip(q, inits)})
+    J = np.array(Phi_q.xreplace(values).evalf(), dtype=float)
+    dependent = _pivot_dependent(J, late) or []
+    return [j for j in range(J.shape[1]) if j not in dependent]
+
+
+def _check_initial_velocities(model, Phi, q, inits, given, labels, independent):
+    """A dependent coordinate's initial velocity that is given must agree with the
+    velocity constraints.  Decided here at the nominal parameters when the initial
+    assembly converges in Python (the same steps as runtime/assembly.c); otherwise,
+    and for other parameter values, the FMU decides at initialisation."""
+    import numpy as np
+    t = model.time
+    values = _nominal_values(model)
+    params = list(values)
+    try:
+        guess = np.array([float(sp.sympify(e).xreplace(values)) for e in inits])
+        v = np.array([0.0 if e is None else float(sp.sympify(e).xreplace(values))
+                      for e in given])
+    except (TypeError, ValueError):
+        return    # not numbers: check_symbols names what is undefined
+    Phi_q = Phi.jacobian(q)
+    f = sp.lambdify([list(q), params], [Phi, Phi_q, Phi.diff(t)], modules="numpy")
+    args = [values[p] for p in params]
+    n = len(q)
+    phi, J, _ = (np.array(a, dtype=float) for a in f(guess, args))
+    if independent is None:
+        dependent = _pivot_dependent(J, [g is not None for g in given])
+    else:
+        dependent = [j for j in range(n) if j not in independent]
+    if dependent is None:
+        return    # singular at the guess: the rank check or the FMU reports it
+    x = guess.copy()
+    for _ in range(50):
+        phi, J, phi_t = (np.array(a, dtype=float) for a in f(x, args))
+        phi, phi_t = phi.ravel(), phi_t.ravel()
+        if not np.all(np.isfinite(phi)):
+            return
+        if np.max(np.abs(phi)) <= 1e-12:
+            break
+        try:
+            x[dependent] += np.linalg.solve(J[:, dependent], -phi)
+        except np.linalg.LinAlgError:
+            return
+    else:
+        return    # no assembly here: the FMU reports it at initialisation
+    try:
+        delta = np.linalg.solve(J[:, dependent], -(J @ v + phi_t))
+    except np.linalg.LinAlgError:
+        return
+    solved = v.copy()
+    solved[dependent] += delta
+    tol = VELOCITY_MISMATCH * max(1.0, np.max(np.abs(solved)), np.max(np.abs(v)))
+    ind = [labels[j].rsplit("(", 1)[1].rstrip(")") for j in range(n) if j not in dependent]
+    problems = [
+        f"{labels[j]}: the initial velocity is given as {v[j]:.10g}, but the velocity "
+        f"constraints give {solved[j]:.10g} at the nominal parameters; it is a dependent "
+        f"coordinate (its velocity follows from those of "
+        f"{', '.join(ind) or 'the drivers'}): leave it None or give a value the joints allow"
+        for k, j in enumerate(dependent) if given[j] is not None and abs(delta[k]) > tol]
+    if problems:
+        raise ModelDefinitionError(problems)

@@ -10,10 +10,20 @@
 
 #include "model_interface.h"
 
+/* a given dependent initial velocity that differs from the velocity
+ * constraints' value by more than this times max(1, the largest velocity
+ * given or solved) is an error (the generator's multibody.VELOCITY_MISMATCH) */
+#define VELOCITY_MISMATCH 1e-8
+
 /* Choose m dependent columns of Phi_q (m x n) by Gaussian elimination with
- * full pivoting.  Returns -1, or the original index of a row that has no
- * pivot left (the rows are linearly dependent: a redundant joint set). */
-static int choose_dependent(int n, int m, double *a, int *dep, int *rows, int *cols)
+ * full pivoting; the columns flagged in `late` (may be NULL: coordinates whose
+ * initial velocity is given) are pivots only when no other column can be, so
+ * that they stay independent where the constraints allow it (the generator's
+ * _pivot_dependent makes the same choice).  Returns -1, or the original index
+ * of a row that has no pivot left (the rows are linearly dependent: a
+ * redundant joint set). */
+static int choose_dependent(int n, int m, double *a, const int *late, int *dep, int *rows,
+                            int *cols)
 {
     double amax = 0.0;
     for (int i = 0; i < m * n; i++)
@@ -23,11 +33,16 @@ static int choose_dependent(int n, int m, double *a, int *dep, int *rows, int *c
     for (int k = 0; k < m; k++) {
         int pi = k, pj = k;
         double best = -1.0;
-        for (int i = k; i < m; i++)
-            for (int j = k; j < n; j++) {
-                double v = fabs(a[rows[i] * n + cols[j]]);
-                if (v > best) { best = v; pi = i; pj = j; }
-            }
+        for (int early_only = (late != NULL); early_only >= 0; early_only--) {
+            best = -1.0;
+            for (int i = k; i < m; i++)
+                for (int j = k; j < n; j++) {
+                    if (early_only && late[cols[j]]) continue;
+                    double v = fabs(a[rows[i] * n + cols[j]]);
+                    if (v > best) { best = v; pi = i; pj = j; }
+                }
+            if (best > 1e-10 * amax) break;
+        }
         if (!(best > 1e-10 * amax) || !isfinite(best))
             return rows[k];
         int tr = rows[k]; rows[k] = rows[pi]; rows[pi] = tr;
@@ -86,7 +101,7 @@ int assemble_initial_state(const ModelContext *ctx, const ConstraintSystem *cs, 
             if (!held[j]) dep[k++] = j;
     } else {
         /* elimination works in place on Phi_q; evaluate it again afterwards */
-        bad = choose_dependent(n, m, phi_q, dep, piv, cols);
+        bad = choose_dependent(n, m, phi_q, cs->given_velocity, dep, piv, cols);
         if (bad >= 0) {
             ctx->log_error(ctx->instance,
                            "%s: the constraint Jacobian Phi_q is rank deficient "
@@ -153,6 +168,26 @@ int assemble_initial_state(const ModelContext *ctx, const ConstraintSystem *cs, 
     cs->velocity(p, t0, x, rhs);
     for (int i = 0; i < m; i++) rhs[i] = -rhs[i];
     dense_lu_solve(m, B, piv, rhs);
+    if (cs->given_velocity != NULL) {
+        /* a given dependent velocity is the guess, so the correction is its error */
+        double vmax = 1.0;
+        for (int j = 0; j < n; j++)
+            if (fabs(x[n + j]) > vmax) vmax = fabs(x[n + j]);
+        for (int k = 0; k < m; k++)
+            if (fabs(x[n + dep[k]] + rhs[k]) > vmax) vmax = fabs(x[n + dep[k]] + rhs[k]);
+        for (int k = 0; k < m; k++) {
+            if (!cs->given_velocity[dep[k]] || fabs(rhs[k]) <= VELOCITY_MISMATCH * vmax)
+                continue;
+            ctx->log_error(ctx->instance,
+                           "%s: %s: the initial velocity is given as %.10g, but the "
+                           "velocity constraints give %.10g at t = %g; it is a dependent "
+                           "coordinate (its velocity follows from the independent ones): "
+                           "leave it None or give a value the joints allow",
+                           cs->what, cs->coordinate_labels[dep[k]], x[n + dep[k]],
+                           x[n + dep[k]] + rhs[k], t0);
+            return MODEL_ERROR;
+        }
+    }
     for (int k = 0; k < m; k++) x[n + dep[k]] += rhs[k];
 
     /* sensitivities: Phi_q q_p = -Phi_p, then the velocity level, same B */

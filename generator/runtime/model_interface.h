@@ -158,6 +158,12 @@ typedef struct ConstraintSystem {
      * exceeds it: Newton from a guess far off the constraints may converge to
      * another assembly of the mechanism.  0: no limit. */
     double max_start_residual;
+    /* n flags, or NULL: the coordinate's initial velocity is given (kept
+     * independent where the constraints allow it; a dependent one that
+     * disagrees with the velocity constraints is an error).  NULL for the
+     * minimal form's evaluations, which hold the FMU's velocities. */
+    const int *given_velocity;
+    const char *const *coordinate_labels; /* n, for messages */
 } ConstraintSystem;
 
 /* Doubles and ints of scratch that assemble_initial_state needs. */
@@ -170,7 +176,10 @@ typedef struct ConstraintSystem {
  * their given values), then Phi_q dq = -Phi_t for the dependent velocities,
  * then the sensitivities from the differentiated constraints (thesis
  * 3.1.3).  The independent coordinates are those declared, or chosen by
- * Gaussian elimination with full pivoting of Phi_q.  On failure (no
+ * Gaussian elimination with full pivoting of Phi_q (coordinates with a
+ * given initial velocity last).  The guess of an independent velocity is
+ * kept, a dependent one replaced (and checked where given_velocity says it
+ * was given).  On failure (no
  * convergence, rank-deficient Phi_q) logs the worst row and its joint and
  * returns MODEL_ERROR. */
 int assemble_initial_state(const ModelContext *ctx, const ConstraintSystem *cs, double t0,
