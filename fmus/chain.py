@@ -9,7 +9,7 @@ Variants ``n2``, ``n4``, ``n8``, ``n16`` (multibody maximal form).
 """
 import sympy as sp
 
-from generator import MultibodyModel
+from generator import MultibodyModel, Variant
 
 
 def chain(n):
@@ -50,6 +50,8 @@ def chain(n):
     return m
 
 
-VARIANTS = {f"n{n}": (lambda n=n: chain(n)) for n in (2, 4, 8, 16)}
-for _name, _fn in VARIANTS.items():
-    _fn.__doc__ = f"chain of {_name[1:]} links, maximal coordinates"
+VARIANTS = {f"n{n}": Variant(lambda n=n: chain(n), f"""A chain of {n} links hanging from a
+    revolute joint, with a viscous damper at every joint, in maximal coordinates ({3 * n}
+    coordinates, {2 * n} constraint rows), released at rest along +x. Design variables: the
+    link lengths l1 to l{n}.""")
+            for n in (2, 4, 8, 16)}

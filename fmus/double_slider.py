@@ -5,19 +5,13 @@ length L joins slider 1 (horizontal, spring k and damper c to the wall) and
 slider 2 (vertical).  theta is measured from the vertical; a controller
 applies the torque u to the rod to track a quintic reference thetad(t).
 
-Variants (``generate-fmu fmus/double_slider.py --list-variants``):
-
-- ``lagrange-pd``        Lagrangian form, PD controller (design: L, k, c, Kp, Kd)
-- ``lagrange-generic``   Lagrangian form, 2nd-order state-space controller
-                         (design: L, k, c, a1, a2, c1, c2, d)
-- ``multibody-pd``       multibody constrained form (thesis 5.2.2), PD controller
-- ``multibody-generic``  multibody constrained form (thesis 5.2.3), generic controller
-- ``multibody-minimal-pd``  multibody, minimal coordinates (only theta integrated), PD
+Variants: VARIANTS at the end, each with its description
+(``generate-fmu double_slider --list-variants``).
 """
 import sympy as sp
 
 from generator import (LagrangianModel, MultibodyModel, PDController, StateSpaceController,
-                       quintic_blend)
+                       Variant, quintic_blend)
 
 DESCRIPTION = "Double slider (rod between a horizontal and a vertical slider), set A"
 PI = sp.pi.evalf(17)
@@ -160,14 +154,6 @@ def multibody_generic():
                        "generic")
 
 
-VARIANTS = {
-    "lagrange-pd": lagrange_pd,
-    "lagrange-generic": lagrange_generic,
-    "multibody-pd": multibody_pd,
-    "multibody-generic": multibody_generic,
-}
-
-
 def multibody_minimal_pd():
     """Minimal-coordinate multibody form (coordinate partitioning), PD controller."""
     m, P, kin = _multibody("double_slider_multibody_minimal_pd",
@@ -176,4 +162,23 @@ def multibody_minimal_pd():
     return _close_loop(m, P, kin, "pd")
 
 
-VARIANTS["multibody-minimal-pd"] = multibody_minimal_pd
+VARIANTS = {
+    "lagrange-pd": Variant(lagrange_pd, """Lagrangian form: one coordinate, the rod angle
+        theta from the vertical; a PD controller u = -(Kp e + Kd de) on the rod makes theta
+        track the quintic reference thetad. Design variables L, k, c, Kp, Kd."""),
+    "lagrange-generic": Variant(lagrange_generic, """Lagrangian form with the generic
+        second-order controller (c2 s + c1)/(s^2 + a2 s + a1) + d in controllable canonical
+        form (states xc1, xc2) instead of the PD. Design variables L, k, c, a1, a2, c1, c2,
+        d."""),
+    "multibody-pd": Variant(multibody_pd, """Multibody constrained form (thesis 5.2.2): the
+        sliders and the rod as three bodies in maximal coordinates joined by two pins, the
+        index-1 KKT system with Baumgarte stabilisation; PD controller. Design variables L, k,
+        c, Kp, Kd; it agrees with lagrange-pd to the integration tolerance."""),
+    "multibody-generic": Variant(multibody_generic, """Multibody constrained form (thesis
+        5.2.3) with the generic second-order controller of lagrange-generic. Design variables
+        L, k, c, a1, a2, c1, c2, d."""),
+    "multibody-minimal-pd": Variant(multibody_minimal_pd, """Multibody form in minimal
+        coordinates: only the rod angle phib (its rate and the cost) is integrated, the
+        sliders' coordinates follow from the constraints at every evaluation; PD controller.
+        Design variables L, k, c, Kp, Kd."""),
+}

@@ -8,17 +8,13 @@ axis; a strictly proper second-order controller (c2 s + c1)/(s^2 + a2 s + a1)
 regulates the bucket angle th7 to 0.  Design variables: the tilt cylinder's
 ground pin (x_A, y_A) and the controller (a1, a2, c1, c2).
 
-Variants:
-- ``nominal``       the model of the spec, cost J = int th7^2 + dth7^2 + R u^2
-- ``energy-audit``  the same plus the work integrals of the driver torque and
-                    of the actuator force, for the energy balance check
-- ``minimal``       minimal coordinates: only the bucket tilt is integrated
+Variants: VARIANTS at the end, each with its description.
 """
 import math
 
 import sympy as sp
 
-from generator import MultibodyModel, StateSpaceController, quintic_blend
+from generator import MultibodyModel, StateSpaceController, Variant, quintic_blend
 
 # Table: bodies at t = 0 (mass kg, inertia kg m^2, x0 m, y0 m, th0 rad); body 1 is the ground
 BODIES = {
@@ -164,4 +160,17 @@ def minimal():
                    form="minimal")
 
 
-VARIANTS = {"nominal": nominal, "energy-audit": energy_audit, "minimal": minimal}
+VARIANTS = {
+    "nominal": Variant(nominal, """The loader of docs/models/loader.md in maximal
+        coordinates: nine bodies (the ground counted), a quintic boom driver, and a tilt cylinder whose force comes
+        from a strictly proper second-order controller that keeps the bucket level; cost
+        J = int th7^2 + dth7^2 + R u^2. Design variables x_A, y_A (the tilt cylinder's ground
+        pin) and a1, a2, c1, c2 (the controller)."""),
+    "minimal": Variant(minimal, """The same loader in minimal coordinates: only the bucket
+        angle th7, its rate, the controller states and J are integrated, the other
+        coordinates follow from the constraints at every evaluation. Design variables x_A,
+        y_A, a1, a2, c1, c2."""),
+    "energy-audit": Variant(energy_audit, """The nominal loader plus the work integrals of
+        the driver torque (W_driver) and of the tilt actuator force (W_tilt), for the energy
+        balance check. Design variables x_A, y_A, a1, a2, c1, c2."""),
+}

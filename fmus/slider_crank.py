@@ -7,16 +7,13 @@ the ground's x axis through a translational joint.  Gravity acts in -y.
 Specification: docs/models/slider_crank.md.  The crank starts at theta0 with
 the rate omega0 (default 0); the other velocities follow from the joints.
 
-Variants:
-- ``conservative``  no friction, no control: energy is conserved
-- ``pd``            a PD torque on the crank holds it at a reference angle,
-                    with a viscous damper on the slider
-- ``conservative-minimal``  the conservative one in minimal coordinates
-Design variables: r and l (both move the initial pose).
+Variants: VARIANTS at the end, each with its description.  Design variables:
+r and l (both move the initial pose) in every variant, and the gains Kp and
+Kd in ``pd``.
 """
 import sympy as sp
 
-from generator import MultibodyModel, PDController
+from generator import MultibodyModel, PDController, Variant
 
 PI = sp.pi.evalf(17)
 
@@ -87,4 +84,15 @@ def conservative_minimal():
     return m
 
 
-VARIANTS = {"conservative": conservative, "pd": pd, "conservative-minimal": conservative_minimal}
+VARIANTS = {
+    "conservative": Variant(conservative, """Maximal coordinates, no friction and no
+        control: the mechanism swings under gravity from the crank angle theta0 (with the
+        crank rate omega0), and its energy is conserved. Design variables r, l."""),
+    "pd": Variant(pd, """Maximal coordinates; a PD torque on the crank drives it towards
+        theta0 + 0.5 rad, a viscous damper acts on the slider, and the cost J integrates the
+        squared angle error. Design variables r, l, Kp, Kd."""),
+    "conservative-minimal": Variant(conservative_minimal, """The conservative slider-crank in
+        minimal coordinates: the independent coordinate is chosen by full pivoting of Phi_q
+        at the initial pose (phi_crank), the other eight follow from the constraints at every
+        evaluation. Design variables r, l."""),
+}

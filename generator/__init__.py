@@ -1,5 +1,5 @@
-"""SymPy models of controlled mechanisms -> FMI 2.0 Model Exchange FMUs with
-forward sensitivity states.
+"""SymPy models of controlled mechanisms -> FMI 2.0 FMUs (Model Exchange and
+Co-Simulation) with forward sensitivity states.
 
 Pipeline (one module per step):
   model.py / controllers.py    what the user describes
@@ -8,21 +8,23 @@ Pipeline (one module per step):
   codegen_c.py                 -> C code of the model
   model_description.py         -> modelDescription.xml
   build.py                     -> compiled, zipped FMU
+  loading.py                   model files: VARIANTS, Variant
   cli.py                       generate-fmu
 """
 from .errors import BuildError, GeneratorError, ModelDefinitionError, ProbeError, SelectionError
 from .model import LagrangianModel, Model, Parameter, quintic_blend
 from .multibody import MultibodyModel
 from .controllers import PDController, StateSpaceController
+from .loading import Variant
 
 __all__ = [
     "BuildError", "GeneratorError", "ModelDefinitionError", "ProbeError", "SelectionError",
     "LagrangianModel", "Model", "MultibodyModel", "Parameter", "quintic_blend",
-    "PDController", "StateSpaceController", "generate_fmu",
+    "PDController", "StateSpaceController", "Variant", "generate_fmu",
 ]
 
 
-def generate_fmu(model, sensitivities="all", output_dir="build", **kwargs):
+def generate_fmu(model, sensitivities="all", output_dir="fmu-build", **kwargs):
     """Generate, compile and zip one FMU; returns the path of the .fmu."""
     from .build import generate_fmu as _generate
     return _generate(model, sensitivities=sensitivities, output_dir=output_dir, **kwargs)

@@ -115,7 +115,7 @@ NOMINAL_MODES = ("declared", "probe")
 PROBE_FLOOR = 1e-2
 
 
-def generate_fmu(model, sensitivities="all", output_dir="build", *, compile=True,
+def generate_fmu(model, sensitivities="all", output_dir="fmu-build", *, compile=True,
                  extra_cflags=None, nominals=None) -> BuildResult:
     """Generate, compile and package one FMU; returns a `BuildResult`.
 

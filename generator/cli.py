@@ -7,7 +7,9 @@ import textwrap
 
 from .errors import GeneratorError
 
-EPILOG = textwrap.dedent("""\
+DEFAULT_OUTPUT_DIR = "fmu-build"   # not build/: pip and setuptools put build/lib there
+
+EPILOG = textwrap.dedent(f"""\
     examples:
       generate-fmu fmus/double_slider.py --list-variants
       generate-fmu fmus/double_slider.py --variant lagrange-pd
@@ -18,11 +20,21 @@ EPILOG = textwrap.dedent("""\
     integral, plus one sensitivity state d(x)/d(p) per state and selected
     design variable p; outputs get their sensitivities d(y)/d(p) too.  The
     path of the written .fmu is printed on stdout.  Simulate it with fmpy:
-      python -c "import fmpy; print(fmpy.simulate_fmu('build/X.fmu'))"
+      python -c "import fmpy; print(fmpy.simulate_fmu('{DEFAULT_OUTPUT_DIR}/double_slider_lagrange_pd.fmu'))"
     """)
 
 
-def main(argv=None):
+def version():
+    """The installed package's version (the generator's own when not installed)."""
+    from importlib.metadata import PackageNotFoundError, version as installed
+    try:
+        return installed("codesign-fmi")
+    except PackageNotFoundError:
+        from .build import VERSION
+        return VERSION
+
+
+def build_parser():
     parser = argparse.ArgumentParser(
         prog="generate-fmu",
         description="Generate an FMI 2.0 FMU (Model Exchange and Co-Simulation) with forward sensitivity "
@@ -30,13 +42,13 @@ def main(argv=None):
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("model", help="model file (a .py defining VARIANTS), or the name "
                                       "of a shipped model such as double_slider")
-    parser.add_argument("--variant", help="which variant to build (default: the first; "
-                                          "see --list-variants)")
+    parser.add_argument("--variant", help="which variant to build (default: the first in the "
+                                          "model file; see --list-variants)")
     parser.add_argument("--sensitivities", default="all", metavar="all|none|P1,P2,...",
                         help="design variables to differentiate with respect to "
-                             "(default: all)")
-    parser.add_argument("--output-dir", default="build", metavar="DIR",
-                        help="where to write the FMU (default: build)")
+                             "(default: %(default)s)")
+    parser.add_argument("--output-dir", default=DEFAULT_OUTPUT_DIR, metavar="DIR",
+                        help="where to write the FMU; created if missing (default: %(default)s)")
     parser.add_argument("--nominals", choices=["declared", "probe"], default=None,
                         help="state nominals (importers scale absolute tolerances by them): "
                              "'declared' by the model, a sensitivity's = nominal(v)/nominal(p); "
@@ -44,16 +56,21 @@ def main(argv=None):
                              "at least 1e-2 of the declared one "
                              "(default: the model's choice, else declared)")
     parser.add_argument("--list-variants", action="store_true",
-                        help="list the variants of the model file and exit")
-    args = parser.parse_args(argv)
+                        help="list the model file's variants, each with its description, in "
+                             "the file's order, and exit")
+    parser.add_argument("--version", action="version", version=f"generate-fmu {version()}")
+    return parser
 
-    from .loading import load_model, load_variants
+
+def main(argv=None):
+    args = build_parser().parse_args(argv)
+
+    from .loading import describe_variant, load_model, load_variants
     from .build import generate_fmu
     try:
         if args.list_variants:
-            for name, fn in load_variants(args.model).items():
-                doc = (fn.__doc__ or "").strip().splitlines()
-                print(f"{name:24s} {doc[0] if doc else ''}")
+            for name, entry in load_variants(args.model).items():
+                print(f"{name:24s} {describe_variant(entry)}".rstrip())
             return 0
         model = load_model(args.model, args.variant)
         result = generate_fmu(model, sensitivities=args.sensitivities,

@@ -29,8 +29,39 @@ def resolve_model_path(path_or_name) -> Path:
                          f"file (.py) or a shipped model: {', '.join(shipped_models())}")
 
 
+class Variant:
+    """One entry of a model file's VARIANTS: a function without arguments that
+    returns a model, with its description (what --list-variants prints).
+
+    VARIANTS may also hold bare functions: their docstring is the description."""
+
+    def __init__(self, function, description):
+        if not callable(function):
+            raise ModelDefinitionError(
+                f"Variant: {function!r} is not a function returning a model")
+        if not isinstance(description, str):
+            raise ModelDefinitionError(
+                f"Variant: the description must be a string, got {description!r}")
+        self.function = function
+        self.description = description
+
+    def __call__(self):
+        return self.function()
+
+    def __repr__(self):
+        return f"Variant({self.function!r}, {self.description!r})"
+
+
+def describe_variant(entry) -> str:
+    """A variant's description as one paragraph: a Variant's own, else the whole
+    docstring of its function ('' if it has none)."""
+    text = entry.description if isinstance(entry, Variant) else (entry.__doc__ or "")
+    return " ".join(text.split())
+
+
 def load_variants(path_or_name) -> dict:
-    """Import a model file and return its VARIANTS dict (name -> function)."""
+    """Import a model file and return its VARIANTS dict (name -> Variant or
+    function), in the file's order."""
     path = resolve_model_path(path_or_name)
     module_name = f"_codesign_model_{path.stem}"
     spec = importlib.util.spec_from_file_location(module_name, path)
@@ -47,6 +78,11 @@ def load_variants(path_or_name) -> dict:
     if not isinstance(variants, dict) or not variants:
         raise ModelDefinitionError(
             f"model file {path} must define VARIANTS = {{'name': function_returning_a_model, ...}}")
+    bad = [repr(name) for name, entry in variants.items() if not callable(entry)]
+    if bad:
+        raise ModelDefinitionError(
+            f"model file {path}: VARIANTS[{', '.join(bad)}] is not a function returning a model "
+            f"or a generator.Variant(function, description)")
     return variants
 
 

@@ -12,9 +12,9 @@ import sympy as sp
 
 from conftest import DOUBLE_SLIDER, ROOT
 from generator import (LagrangianModel, ModelDefinitionError, MultibodyModel,
-                       StateSpaceController)
+                       StateSpaceController, Variant)
 from generator.closed_loop import build_system
-from generator.loading import load_model, load_variants, shipped_models
+from generator.loading import describe_variant, load_model, load_variants, shipped_models
 from generator.model_description import write_model_description
 from generator.sensitivity import add_sensitivities, select_design_variables
 from generator.units import normalize
@@ -188,6 +188,51 @@ def test_messages_use_the_right_article_and_number():
     mb.set_independent_coordinates("x_a", "phi_a")
     with pytest.raises(ModelDefinitionError, match="2 constraint rows, so 1 degree of freedom$"):
         build_system(mb)
+
+
+# ---- variants ---------------------------------------------------------------------
+
+def test_variant_descriptions(tmp_path):
+    path = tmp_path / "variants.py"
+    path.write_text(textwrap.dedent('''\
+        from generator import LagrangianModel, Variant
+
+        def b():
+            """A model whose docstring runs
+            over two lines.
+
+            And has a second paragraph."""
+            return LagrangianModel("b")
+
+        VARIANTS = {"zeta": Variant(lambda: LagrangianModel("z"), "made by a lambda"),
+                    "b": b, "alpha": lambda: LagrangianModel("a")}
+        '''))
+    variants = load_variants(path)
+    assert list(variants) == ["zeta", "b", "alpha"]          # the file's order
+    assert [describe_variant(v) for v in variants.values()] == [
+        "made by a lambda",
+        "A model whose docstring runs over two lines. And has a second paragraph.", ""]
+    assert load_model(path, "zeta").name == "z"
+    path.write_text("VARIANTS = {'x': 1}\n")
+    with pytest.raises(ModelDefinitionError, match=r"VARIANTS\['x'\] is not a function"):
+        load_variants(path)
+    with pytest.raises(ModelDefinitionError, match="is not a function returning a model"):
+        Variant(3, "three")
+
+
+@pytest.mark.parametrize("name", shipped_models() + ["examples/cart_pole/cart_pole.py"])
+def test_shipped_variants_describe_their_design_variables(name):
+    """Every variant has a description that names each of its design variables."""
+    model_file = ROOT / name if name.endswith(".py") else name
+    for variant, entry in load_variants(model_file).items():
+        text = describe_variant(entry)
+        assert len(text) > 40, (variant, text)
+        words = set(re.findall(r"[A-Za-z_][A-Za-z0-9_]*", text))
+        model = load_model(model_file, variant)
+        missing = [p.name for p in model.design_variables if p.name not in words]
+        if name == "chain":      # "the link lengths l1 to lN"
+            missing = [p for p in missing if not p.startswith("l")]
+        assert not missing, f"{name} {variant}: {text!r} does not name {missing}"
 
 
 # ---- step limits: advice for the solver in use ----------------------------------------

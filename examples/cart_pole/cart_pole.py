@@ -10,7 +10,8 @@ from generator import LagrangianModel
 
 
 def cart_pole():
-    """Lagrangian form, state feedback u = kx x + kdx dx + kth th + kdth dth."""
+    """Lagrangian form, state feedback u = kx x + kdx dx + kth th + kdth dth; the pole's
+    length l and the four gains are the design variables."""
     m = LagrangianModel("cart_pole", "Cart-pole balanced by state feedback", tolerance=1e-8)
     M = m.parameter("M", 1.0, unit="kg", positive=True, description="mass of the cart")
     mp = m.parameter("mp", 0.2, unit="kg", positive=True, description="mass of the pole")
