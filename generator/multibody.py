@@ -665,7 +665,11 @@ def _choose_independent(model, Phi_q, q, inits, late):
     values = _nominal_values(model)
     values.update({qi: float(sp.sympify(init).xreplace(values)) for qi, init in zip(q, inits)})
     J = np.array(Phi_q.xreplace(values).evalf(), dtype=float)
-    dependent = _pivot_dependent(J, late) or []
+    dependent = _pivot_dependent(J, late)
+    if dependent is None:     # _check_rank_at_nominal names the joint first, where it can
+        raise ModelDefinitionError(
+            f"model {model.name!r}: the minimal form cannot choose its independent "
+            f"coordinates: Phi_q is rank deficient at the initial pose")
     return [j for j in range(J.shape[1]) if j not in dependent]
 
 
