@@ -21,9 +21,29 @@ import numpy as np
 from .errors import OptimizerError
 from .objectives import sens
 
+__all__ = ["check_sensitivities", "sensitivity_pairs", "ParameterCheck", "format_report",
+           "passes"]
+
 
 @dataclass
 class ParameterCheck:
+    """The check of every sensitivity output with respect to one parameter.
+
+    Parameters
+    ----------
+    parameter : str
+        The design variable p.
+    step : float
+        The finite-difference step h, in p's unit.
+    worst : float
+        The largest relative difference over its signals.
+    signal : str
+        The sensitivity output where it occurs.
+    time : float
+        And when, in s.
+    signals : dict, optional
+        {sensitivity output: its largest relative difference}.
+    """
     parameter: str
     step: float
     worst: float                  # largest relative difference over its signals
@@ -33,7 +53,28 @@ class ParameterCheck:
 
 
 def sensitivity_pairs(runner, names=None):
-    """{p: [v, ...]} of the FMU's d(v)/d(p) outputs (p among `names`)."""
+    """The FMU's sensitivity outputs, grouped by parameter.
+
+    Parameters
+    ----------
+    runner : optimizer.runner.FMURunner
+        The FMU's runner.
+    names : collection of str, optional
+        Only these parameters (default: every parameter with sensitivity outputs).
+
+    Returns
+    -------
+    dict
+        {p: [v, ...]} for every output ``d(v)/d(p)`` whose v is a variable and
+        p a parameter of the FMU.
+
+    Examples
+    --------
+    >>> from optimizer.runner import FMURunner
+    >>> with FMURunner(fmu_path) as runner:
+    ...     sorted(sensitivity_pairs(runner, ["L"])["L"])[:3]
+    ['J', 'dtheta', 'energy']
+    """
     pairs = {}
     for n in runner.variables:
         if n.startswith("d(") and ")/d(" in n and n.endswith(")"):
@@ -46,10 +87,46 @@ def sensitivity_pairs(runner, names=None):
 
 def check_sensitivities(runner, parameters=None, *, names=None, step=1e-4,
                         relative_tolerance=1e-10, path=None, simulate=None):
-    """A `ParameterCheck` per design variable (see the module docstring).
+    """Check every d(v)/d(p) output against central differences of the FMU itself.
 
-    simulate(params, outputs) -> structured result (default: the runner's
-    simulate at `relative_tolerance` on `path`)."""
+    See the module docstring for the steps and the measure.
+
+    Parameters
+    ----------
+    runner : optimizer.runner.FMURunner
+        The FMU's runner.
+    parameters : dict, optional
+        The checked design, {parameter: value} (default: the start values).
+    names : collection of str, optional
+        Only these design variables (default: every one with sensitivity outputs).
+    step : float, optional
+        The relative step: h = step * max(|p|, nominal(p)) (default 1e-4).
+    relative_tolerance : float, optional
+        The tolerance of the simulations (default 1e-10).
+    path : str, optional
+        The simulation path (default: the runner's).
+    simulate : callable, optional
+        ``simulate(params, outputs)`` returns a structured result (default: the
+        runner's `simulate` at `relative_tolerance` on `path`).
+
+    Returns
+    -------
+    list of ParameterCheck
+        One per design variable.
+
+    Raises
+    ------
+    optimizer.errors.OptimizerError
+        If the FMU has no sensitivity outputs to check.
+
+    Examples
+    --------
+    >>> from optimizer.runner import FMURunner
+    >>> with FMURunner(fmu_path, path="auto") as runner:
+    ...     reports = check_sensitivities(runner, {"L": 1.2}, names=["L", "k"])
+    >>> [r.parameter for r in reports], passes(reports, 1e-5)
+    (['L', 'k'], True)
+    """
     parameters = dict(parameters or {})
     pairs = sensitivity_pairs(runner, names)
     if not pairs:
@@ -90,6 +167,19 @@ def check_sensitivities(runner, parameters=None, *, names=None, step=1e-4,
 
 
 def format_report(reports, threshold):
+    """The checks as a table, one line per parameter, flagging those above the threshold.
+
+    Parameters
+    ----------
+    reports : list of ParameterCheck
+        The checks.
+    threshold : float
+        The largest relative difference allowed.
+
+    Returns
+    -------
+    str
+    """
     lines = [f"{'parameter':12s}{'step':>12s}{'worst rel. diff':>17s}  where"]
     for r in reports:
         flag = "" if r.worst <= threshold else "   ABOVE THE THRESHOLD"
@@ -99,4 +189,17 @@ def format_report(reports, threshold):
 
 
 def passes(reports, threshold):
+    """Whether every check is finite and within the threshold.
+
+    Parameters
+    ----------
+    reports : list of ParameterCheck
+        The checks.
+    threshold : float
+        The largest relative difference allowed.
+
+    Returns
+    -------
+    bool
+    """
     return all(math.isfinite(r.worst) and r.worst <= threshold for r in reports)

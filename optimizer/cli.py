@@ -24,6 +24,8 @@ import numpy as np
 from .errors import OptimizerError, StudyFileError
 from .runner import PATHS
 
+__all__ = ["main", "trajectories_figure", "resolve_study", "shipped_studies", "version"]
+
 EPILOG = textwrap.dedent("""\
     examples:
       codesign simulate double_slider --variant lagrange-pd --output-dir results/sim
@@ -71,7 +73,14 @@ STUDY_EPILOG = textwrap.dedent("""\
 
 
 def version():
-    """The installed package's version (the source tree's when not installed)."""
+    """The installed package's version.
+
+    Returns
+    -------
+    str
+        The version of the installed distribution codesign-fmi, or
+        "(not installed)" when run from a source tree that is not installed.
+    """
     from importlib.metadata import PackageNotFoundError, version as installed
     try:
         return installed("codesign-fmi")
@@ -93,6 +102,23 @@ def _parse_assignments(items):
 
 
 def check_command(args):
+    """Run ``codesign check``: an FMU's sensitivity outputs against finite differences.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed command line.
+
+    Returns
+    -------
+    int
+        The exit status: 0 if every check is within the threshold, else 1.
+
+    Raises
+    ------
+    ValueError
+        If the threshold or the step is not positive, or a ``--set`` is malformed.
+    """
     from .check import check_sensitivities, format_report, passes
     from .runner import FMURunner
     if not args.threshold > 0:
@@ -114,6 +140,31 @@ def check_command(args):
 
 
 def simulate_command(args):
+    """Run ``codesign simulate``: generate (or take) an FMU, simulate it, write the results.
+
+    Writes ``trajectories.csv``, ``summary.json`` and (unless ``--no-plot``)
+    ``trajectories.png`` into the output folder, the generated FMU into its
+    ``fmu`` subfolder, and prints a summary.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed command line.
+
+    Returns
+    -------
+    int
+        The exit status, 0.
+
+    Raises
+    ------
+    ValueError
+        If the tolerance or a ``--set`` is malformed.
+    FileNotFoundError
+        If an .fmu given does not exist.
+    optimizer.runner.SimulationError
+        If the simulation fails.
+    """
     from generator.build import generate_fmu
     from generator.loading import load_model
     from .runner import FMURunner, check_relative_tolerance
@@ -205,9 +256,38 @@ def _write_csv(path, res):
 
 
 def _plot(res, units, states, path, title):
-    """One panel per signal (states and outputs, at most SHOWN - 1), and the
-    sensitivities of the last state (a cost integral comes last), each over
-    its largest size."""
+    """Draw `trajectories_figure` into `path` (a PNG) and close it; returns the path."""
+    fig = trajectories_figure(res, units, states, title)     # selects the Agg backend
+    import matplotlib.pyplot as plt
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def trajectories_figure(res, units, states, title):
+    """The figure of codesign simulate: one panel per signal, and the sensitivities.
+
+    One panel per state and output (at most ``SHOWN - 1`` of them, the
+    sensitivity outputs and the FMU's ``cs_*`` status outputs left out), and
+    one of the sensitivities of the last state (a cost integral comes last),
+    each divided by its largest size.
+
+    Parameters
+    ----------
+    res : numpy.ndarray
+        A structured simulation result, "time" first (`FMURunner.simulate`).
+    units : dict
+        {variable: unit or None}, for the axis labels.
+    states : list of str
+        The FMU's states, in order.
+    title : str
+        The figure's title (followed by ": trajectories").
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        The figure; the caller saves and closes it.
+    """
     import math
     import matplotlib
     matplotlib.use("Agg")
@@ -240,21 +320,45 @@ def _plot(res, units, states, path, title):
         ax.legend(fontsize=7)
     for ax in flat[panels:]:
         ax.set_visible(False)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return fig
 
 
 def shipped_studies():
-    """{short name: path} of the study files shipped in studies/."""
+    """The study files shipped in the package ``studies``.
+
+    Returns
+    -------
+    dict
+        {short name: path}, e.g. {"double-slider": .../studies/double_slider.toml}.
+    """
     import studies
     folder = Path(studies.__file__).parent
     return {p.stem.replace("_", "-"): p for p in sorted(folder.glob("*.toml"))}
 
 
 def resolve_study(name):
-    """A study file: an existing .toml path, or a shipped study's short name
-    (double-slider and double_slider both work)."""
+    """The study file a command line names.
+
+    Parameters
+    ----------
+    name : str
+        An existing .toml path, or a shipped study's short name
+        ("double-slider" and "double_slider" both work).
+
+    Returns
+    -------
+    pathlib.Path
+
+    Raises
+    ------
+    optimizer.errors.StudyFileError
+        If a .toml path does not exist, or the name is no shipped study.
+
+    Examples
+    --------
+    >>> resolve_study("double_slider").name
+    'double_slider.toml'
+    """
     path = Path(name)
     if path.suffix == ".toml" or path.exists():
         if not path.is_file():
@@ -288,6 +392,27 @@ def _study_overrides(args, spec_path):
 
 
 def study_command(args):
+    """Run ``codesign study``: a study file's stages, or ``--list`` or ``--reference``.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed command line.
+
+    Returns
+    -------
+    int
+        The exit status, 0.
+
+    Raises
+    ------
+    optimizer.errors.OptimizerError
+        If the study file is malformed or a stage fails.
+    ValueError
+        If an option is out of range.
+    FileNotFoundError
+        If the ``--fmu`` given does not exist.
+    """
     from .study import load_study, run_study
     from .study.spec import format_reference, stage_keys_reference
     if args.reference:
@@ -356,6 +481,31 @@ def _format_reference(rows, stage_keys):
 
 
 def main(argv=None):
+    """The ``codesign`` command: parse the arguments and run the subcommand.
+
+    Errors of the user's input, of the FMU or of a simulation are printed as
+    one line ``codesign: error: ...`` on stderr (set ``CODESIGN_TRACEBACK`` to
+    see the traceback instead); a failed run removes the empty folders it
+    created.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        The arguments (default: ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        The exit status: 0 on success, 1 for a failed check or no command, 2
+        for an error.
+
+    Examples
+    --------
+    >>> main(["study", "--list"])
+    double-slider    .../studies/double_slider.toml
+    ...
+    0
+    """
     parser = argparse.ArgumentParser(
         prog="codesign", description="Control-structure co-design on FMUs with "
         "exact sensitivities.", epilog=EPILOG,

@@ -15,15 +15,33 @@ import numpy as np
 
 from .runner import FMURunner, SimulationError, OPTIMISER_PATH
 
+__all__ = ["Evaluator", "Trajectory"]
+
 
 @dataclass
 class Trajectory:
-    """The outputs of one simulation, as float arrays by name (plus `time`)."""
+    """The outputs of one simulation, as float arrays by name, with the time.
+
+    Parameters
+    ----------
+    parameters : dict
+        The parameter values it was simulated with.
+    data : dict
+        {name: numpy.ndarray}, one value per output time, including "time".
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> traj = Trajectory({"L": 1.2}, {"time": np.array([0.0, 1.0]), "J": np.array([0.0, 0.5])})
+    >>> float(traj["J"][-1]), "J" in traj, traj.time
+    (0.5, True, array([0., 1.]))
+    """
     parameters: dict
     data: dict = field(repr=False)
 
     @property
     def time(self):
+        """The output times, in s."""
         return self.data["time"]
 
     def __getitem__(self, name):
@@ -34,23 +52,77 @@ class Trajectory:
 
     @classmethod
     def from_result(cls, parameters, result):
+        """A trajectory from fmpy's structured result array.
+
+        Parameters
+        ----------
+        parameters : dict
+            The parameter values of the run.
+        result : numpy.ndarray
+            A structured array with the field "time" and one field per output (as
+            `optimizer.runner.FMURunner.simulate` and ``fmpy.simulate_fmu`` return).
+
+        Returns
+        -------
+        Trajectory
+            Every field as a float array.
+        """
         return cls(dict(parameters), {n: np.asarray(result[n], dtype=float)
                                       for n in result.dtype.names})
 
 
 class Evaluator:
-    """Cached simulations of one FMU with a fixed output set and settings.
+    """Cached, counted simulations of one FMU with a fixed output set and settings.
 
-    Parameters:
-        runner: an `FMURunner`, or the path of an .fmu (then the evaluator owns it)
-        outputs: the variables every simulation records
-        fixed: parameter values set in every run (besides the varying ones)
-        relative_tolerance, stop_time, output_interval: passed to every run
-        cache_size: how many trajectories to keep (least recently used go first)
-        mapper: a `parallel` map whose workers simulate the batches of
-            `trajectories` (None: here, one after the other)
-        on_simulation: called with the evaluator after every simulation run
-            (progress reports)
+    An optimiser asks for several things at one design; they are all read
+    off one trajectory, cached by the exact parameter values (failures too,
+    so a bad point is simulated once).
+
+    Parameters
+    ----------
+    runner : optimizer.runner.FMURunner or str or pathlib.Path
+        The runner to simulate with, or the path of an .fmu (the evaluator
+        then creates a runner on the optimiser's path and closes it in `close`).
+    outputs : list of str
+        The variables every simulation records.
+    fixed : dict, optional
+        Parameter values set in every run, besides the ones asked for.
+    relative_tolerance : float, optional
+        The relative tolerance of every run (default 1e-10).
+    stop_time : float, optional
+        The stop time in s (default: the FMU's, or its stop-time parameter's value).
+    output_interval : float, optional
+        The output interval in s (default: the runner's).
+    cache_size : int, optional
+        How many trajectories to keep; the least recently used go first (default 256).
+    mapper : optional
+        A map of `optimizer.parallel` whose workers simulate the batches of
+        `trajectories` (None: one after the other, here).
+    on_simulation : callable, optional
+        Called with the evaluator after every simulation (progress reports).
+
+    Attributes
+    ----------
+    simulations : int
+        The simulations actually run (cache misses).
+    failures : int
+        How many of them failed.
+    requests : int
+        The trajectories asked for.
+
+    Raises
+    ------
+    KeyError
+        If the FMU has no variable of one of the `outputs`.
+
+    Examples
+    --------
+    >>> ev = Evaluator(fmu_path, ["J"])
+    >>> first = ev.trajectory({"L": 1.2})
+    >>> again = ev.trajectory({"L": 1.2})          # the same design: from the cache
+    >>> again is first, ev.simulations, ev.requests
+    (True, 1, 2)
+    >>> ev.close()
     """
 
     def __init__(self, runner, outputs, *, fixed=None, relative_tolerance=1e-10,
@@ -99,7 +171,22 @@ class Evaluator:
             return exc
 
     def trajectory(self, parameters):
-        """The trajectory at these parameter values; raises `SimulationError`."""
+        """The trajectory at these parameter values, simulated once and cached.
+
+        Parameters
+        ----------
+        parameters : dict
+            {FMU parameter: value}; the `fixed` values are added.
+
+        Returns
+        -------
+        Trajectory
+
+        Raises
+        ------
+        optimizer.runner.SimulationError
+            If the design does not simulate (also when that failure is cached).
+        """
         params = self._params(parameters)
         key = self._key(params)
         self.requests += 1
@@ -114,9 +201,22 @@ class Evaluator:
         return hit
 
     def trajectories(self, parameter_sets):
-        """Trajectories (or the `SimulationError` of a failed one, returned, not
-        raised) for many parameter sets; the ones not cached are simulated as
-        one batch through the mapper when there is one."""
+        """Trajectories for many parameter sets, the missing ones simulated as one batch.
+
+        With a mapper and more than one design to simulate, the batch runs on its
+        workers; the results are cached as if simulated here.
+
+        Parameters
+        ----------
+        parameter_sets : list of dict
+            {FMU parameter: value} per design.
+
+        Returns
+        -------
+        list
+            A `Trajectory` per set, in order, or the `optimizer.runner.SimulationError`
+            of a design that does not simulate (returned, not raised).
+        """
         sets = [self._params(p) for p in parameter_sets]
         keys = [self._key(p) for p in sets]
         self.requests += len(sets)
@@ -138,5 +238,6 @@ class Evaluator:
         return [done[k] for k in keys]
 
     def close(self):
+        """Close the runner if the evaluator created it (else the owner closes it)."""
         if self._owns:
             self.runner.close()

@@ -16,7 +16,10 @@ import numpy as np
 from .objectives import (Epigraph, FinalValue, Linear, SensitivitySamples, Variability)
 from .problem import DesignProblem, ProblemError
 
-BETA = "beta"
+__all__ = ["tracking_problem", "sensitivity_problem", "variability_problem", "tolerance_problem",
+           "tolerance_start", "final_value_of", "LogBands"]
+
+BETA = "beta"           # the name of the bound variable of the min-max problems
 
 
 def _with_design_vars(problem, design_vars, bounds=None, log=(), refs=None):
@@ -29,15 +32,66 @@ def _with_design_vars(problem, design_vars, bounds=None, log=(), refs=None):
 
 
 def final_value_of(cost):
-    """The default cost response: `cost` at the end time, in a given case."""
+    """The default cost response: a factory of `FinalValue(cost)` in a given case.
+
+    Parameters
+    ----------
+    cost : str
+        The output whose final value is the cost (e.g. "J").
+
+    Returns
+    -------
+    callable
+        ``response(case="nominal")`` returns an `optimizer.objectives.FinalValue`.
+
+    Examples
+    --------
+    >>> final_value_of("J")(case="upper_L").describe()
+    'J(tf)'
+    """
     return lambda case="nominal": FinalValue(cost, case=case)
 
 
 def tracking_problem(fmu, design_vars, *, cost="J", bounds=None, log=(), refs=None,
                      name="popt", cost_response=None, **settings):
-    """P-opt: minimise cost(tf) over the design variables (`log`: those optimised
-    in log scale; `cost_response(case)`: another cost response than the final
-    value of `cost`, e.g. an `Integral`)."""
+    """P-opt (thesis 4.1.1): minimise the cost over the design variables.
+
+    Parameters
+    ----------
+    fmu : str or pathlib.Path or optimizer.runner.FMURunner
+        The FMU (see `optimizer.problem.DesignProblem`).
+    design_vars : list of str
+        The FMU parameters optimised.
+    cost : str, optional
+        The cost output (default "J"), read at the end time.
+    bounds : dict, optional
+        {name: (lower, upper)}; None or a missing name: the FMU's min and max.
+    log : collection of str, optional
+        The variables optimised in log scale.
+    refs : dict, optional
+        {name: (ref0, ref)}, the scaling (default: the bounds).
+    name : str, optional
+        The problem's name (default "popt").
+    cost_response : callable, optional
+        ``cost_response(case)`` returns another cost response than the final
+        value of `cost`, e.g. an `optimizer.objectives.Integral`.
+    **settings
+        Keyword arguments of `optimizer.problem.DesignProblem` (fixed,
+        relative_tolerance, output_interval, stop_time, fd_step, gradients,
+        mapper, ...).
+
+    Returns
+    -------
+    optimizer.problem.DesignProblem
+        The declared problem (call `setup`, or pass it to `optimizer.solve.solve`).
+
+    Examples
+    --------
+    >>> p = tracking_problem(fmu_path, ["Kp", "Kd"], bounds={"Kp": (10.0, 500.0)}, log=["Kp"])
+    >>> p.objective.name, [v.log for v in p.variables]
+    ('J', [True, False])
+    >>> p.close()
+    """
     p = DesignProblem(fmu, name=name, **settings)
     _with_design_vars(p, design_vars, bounds, log, refs)
     p.add_objective(cost, (cost_response or final_value_of(cost))())
@@ -62,8 +116,47 @@ def _min_max(name, fmu, design_vars, signals, *, cost, cost_limit, beta_ref, bou
 def sensitivity_problem(fmu, design_vars, signals, *, cost="J", cost_limit, beta_ref=1.0,
                         bounds=None, log=(), refs=None, name="sopt", cost_response=None,
                         **settings):
-    """S-opt: minimise beta s.t. |d(v)/d(p)(t_k)| <= beta for (v, p) in signals,
-    cost <= cost_limit.  Start with beta at the largest signal (feasible)."""
+    """S-opt (thesis 4.1.2-4.1.3): minimise the peak |d(v)/d(p)(t_k)| with the cost bounded.
+
+    Minimises beta subject to |d(v)/d(p)(t_k)| <= beta at every output time,
+    for every (v, p) in `signals`, and cost <= `cost_limit`; beta is the
+    auxiliary design variable `BETA`.  Start it at the largest signal
+    (feasible).
+
+    Parameters
+    ----------
+    fmu : str or pathlib.Path or optimizer.runner.FMURunner
+        The FMU (see `optimizer.problem.DesignProblem`).
+    design_vars : list of str
+        The FMU parameters optimised.
+    signals : list of (str, str)
+        The (output, parameter) pairs whose sensitivities are bounded.
+    cost : str, optional
+        The cost output (default "J").
+    cost_limit : float
+        The largest cost allowed, e.g. 1.05 times P-opt's.
+    beta_ref : float, optional
+        The scale of beta (default 1; the signals' peak at the start is a
+        good one).
+    bounds : dict, optional
+        {name: (lower, upper)}; None or a missing name: the FMU's min and max.
+    log : collection of str, optional
+        The variables optimised in log scale.
+    refs : dict, optional
+        {name: (ref0, ref)}, the scaling (default: the bounds).
+    name : str, optional
+        The problem's name (default "sopt").
+    cost_response : callable, optional
+        As in `tracking_problem`.
+    **settings
+        Keyword arguments of `optimizer.problem.DesignProblem` (fixed,
+        relative_tolerance, output_interval, stop_time, fd_step, gradients,
+        mapper, ...).
+
+    Returns
+    -------
+    optimizer.problem.DesignProblem
+    """
     sig = [(f"|d({v})/d({w})| <= beta", SensitivitySamples(v, w), True) for v, w in signals]
     return _min_max(name, fmu, design_vars, sig, cost=cost, cost_limit=cost_limit,
                     beta_ref=beta_ref, bounds=bounds, settings=settings, log=log, refs=refs,
@@ -73,8 +166,48 @@ def sensitivity_problem(fmu, design_vars, signals, *, cost="J", cost_limit, beta
 def variability_problem(fmu, design_vars, integrand, variations, *, cost="J", cost_limit,
                         beta_ref=1.0, bounds=None, log=(), refs=None, name="vopt",
                         bound="upper", cost_response=None, **settings):
-    """V-opt: minimise beta s.t. V^u(t_k) <= beta (eq. 4.2, 4.4), cost <= cost_limit
-    (`bound="lower"`: -V^l(t_k) <= beta, eq. 4.3, 4.5)."""
+    """V-opt (thesis 4.1.4): minimise the peak variability of an integrand with the cost bounded.
+
+    Minimises beta subject to V^u(t_k) <= beta (eq. 4.2, 4.4), or with
+    ``bound="lower"`` -V^l(t_k) <= beta (eq. 4.3, 4.5), and cost <= `cost_limit`.
+
+    Parameters
+    ----------
+    fmu : str or pathlib.Path or optimizer.runner.FMURunner
+        The FMU (see `optimizer.problem.DesignProblem`).
+    design_vars : list of str
+        The FMU parameters optimised.
+    integrand : optimizer.objectives.Signal or Square or SquaredError
+        The varied function.
+    variations : dict
+        {parameter: (lower, upper)}, lower <= 0 <= upper, in the parameter's unit.
+    cost : str, optional
+        The cost output (default "J").
+    cost_limit : float
+        The largest cost allowed.
+    beta_ref : float, optional
+        The scale of beta (default 1).
+    bounds : dict, optional
+        {name: (lower, upper)}; None or a missing name: the FMU's min and max.
+    log : collection of str, optional
+        The variables optimised in log scale.
+    refs : dict, optional
+        {name: (ref0, ref)}, the scaling (default: the bounds).
+    name : str, optional
+        The problem's name (default "vopt").
+    bound : {"upper", "lower"}, optional
+        Which variability (default "upper").
+    cost_response : callable, optional
+        As in `tracking_problem`.
+    **settings
+        Keyword arguments of `optimizer.problem.DesignProblem` (fixed,
+        relative_tolerance, output_interval, stop_time, fd_step, gradients,
+        mapper, ...).
+
+    Returns
+    -------
+    optimizer.problem.DesignProblem
+    """
     v = Variability(integrand, variations, bound=bound)
     sig = [(f"{v.describe()} <= beta", v, False)]
     return _min_max(name, fmu, design_vars, sig, cost=cost, cost_limit=cost_limit,
@@ -85,24 +218,75 @@ def variability_problem(fmu, design_vars, integrand, variations, *, cost="J", co
 def tolerance_problem(fmu, nominal, toleranced, *, cost="J", nominal_cost, change=0.002,
                       max_fraction=0.25, spans=None, corners=False, points=(), objective="sum",
                       cost_limit=None, cost_response=None, name="topt", **settings):
-    """T-opt: design variables `lower_<p>` in [-span_p, 0] and `upper_<p>` in
-    [0, span_p] around the nominal design (span_p = spans[p], default
-    max_fraction |b_p|); maximise sum(upper - lower) s.t. |cost(b_p + offset) -
-    nominal_cost| <= change * nominal_cost at each end (one simulation per end;
-    exact gradients from d(cost)/d(p) there).  With `corners` (several
-    toleranced variables) also at every corner of the box of bands, where all
-    of them are off nominal at once, and at each of `points`: fractions
-    (a_p in [0, 1] per toleranced variable, in order) of the box, i.e. b_p +
-    (1 - a_p) lower_p + a_p upper_p (interior points where sampling found the
-    cost non-monotone).  Other parameters stay at `nominal`.
+    """T-opt (thesis 4.1.5): the widest box of tolerances around a design with the cost bounded.
 
-    objective: "sum" maximises sum(upper - lower); "log" maximises
-    sum(log(upper - lower)), the log-volume of the box, which widens every band
-    rather than trading one away for another (offsets then stay at least
-    1e-6 span away from 0).
+    The design variables are the offsets ``lower_<p>`` in [-span_p, 0] and
+    ``upper_<p>`` in [0, span_p] of each toleranced variable p around the
+    nominal design; the cost is constrained to |cost - nominal_cost| <=
+    change * nominal_cost at both ends of every band (one case each, exact
+    gradients from d(cost)/d(p) there), at every corner of the box with
+    `corners`, and at each of `points`.  The other parameters stay at `nominal`.
 
-    cost_limit: instead of the band around nominal_cost, the cost at every
-    point must stay below this value (the box a cost budget allows)."""
+    Parameters
+    ----------
+    fmu : str or pathlib.Path or optimizer.runner.FMURunner
+        The FMU.
+    nominal : dict
+        The nominal design, {parameter: value}.
+    toleranced : list of str
+        The variables given tolerances.
+    cost : str, optional
+        The cost output (default "J").
+    nominal_cost : float
+        The cost at the nominal design.
+    change : float, optional
+        The allowed relative change of the cost (default 0.002, 0.2 %).
+    max_fraction : float, optional
+        The default span of a band, as a fraction of |value| (default 0.25).
+    spans : dict, optional
+        {variable: largest offset}, in its unit.
+    corners : bool, optional
+        Also constrain the cost at every corner of the box (default False).
+    points : sequence of tuple, optional
+        Further points, as fractions a_p in [0, 1] of each band, in the order
+        of `toleranced` (b_p + (1 - a_p) lower_p + a_p upper_p).
+    objective : {"sum", "log"}, optional
+        Maximise the sum of the bands (default), or the box's log-volume
+        sum(log(upper - lower)), which widens every band (the offsets then stay
+        at least 1e-6 span from 0).
+    cost_limit : float, optional
+        Instead of the band around `nominal_cost`, keep the cost at every point
+        below this value (the box a cost budget allows).
+    cost_response : callable, optional
+        As in `tracking_problem`.
+    name : str, optional
+        The problem's name (default "topt").
+    **settings
+        Keyword arguments of `optimizer.problem.DesignProblem` (fixed,
+        relative_tolerance, output_interval, stop_time, fd_step, gradients,
+        mapper, ...).
+
+    Returns
+    -------
+    optimizer.problem.DesignProblem
+
+    Raises
+    ------
+    optimizer.errors.ProblemError
+        If `objective` is unknown, a toleranced variable is not in `nominal`, a
+        span is not positive, or a point is not one fraction in [0, 1] per
+        toleranced variable.
+
+    Examples
+    --------
+    >>> p = tolerance_problem(fmu_path, {"L": 1.0, "k": 100.0}, ["L", "k"], nominal_cost=0.01,
+    ...                       corners=True)
+    >>> p.names
+    ['lower_L', 'upper_L', 'lower_k', 'upper_k']
+    >>> len(p.cases), len(p.constraints)        # 4 band ends and 4 corners
+    (8, 8)
+    >>> p.close()
+    """
     if objective not in ("sum", "log"):
         raise ProblemError(f"tolerance objective must be 'sum' or 'log', not {objective!r}")
     import itertools
@@ -163,17 +347,63 @@ def tolerance_problem(fmu, nominal, toleranced, *, cost="J", nominal_cost, chang
 
 
 class LogBands(Linear):
-    """-sum_p log(upper_p - lower_p), of the design vector only; exact gradient."""
+    """Minus the log-volume of a box of bands, -sum_p log(upper_p - lower_p); exact gradient.
+
+    A function of the design vector alone (the T-opt objective with
+    ``objective="log"``).
+
+    Parameters
+    ----------
+    toleranced : list of str
+        The toleranced variables p (the design has ``lower_<p>`` and ``upper_<p>``).
+
+    Examples
+    --------
+    >>> f = LogBands(["L"])
+    >>> x = {"lower_L": -0.5, "upper_L": 0.5}
+    >>> f.value(None, x), f.x_jacobian(x, ["lower_L", "upper_L"], 1)
+    (array([-0.]), array([[ 1., -1.]]))
+    """
     case = None
 
     def __init__(self, toleranced):
         self.toleranced = list(toleranced)
 
     def value(self, traj, x):
+        """-sum_p log(upper_p - lower_p).
+
+        Parameters
+        ----------
+        traj : None
+            Unused (no simulation).
+        x : dict
+            The design, with every ``lower_<p>`` and ``upper_<p>``.
+
+        Returns
+        -------
+        numpy.ndarray
+            Shape (1,).
+        """
         return np.array([-sum(np.log(x[f"upper_{t}"] - x[f"lower_{t}"])
                               for t in self.toleranced)])
 
     def x_jacobian(self, x, names, m):
+        """The derivative in the offsets: +-1 / (upper_p - lower_p).
+
+        Parameters
+        ----------
+        x : dict
+            The design.
+        names : list of str
+            The problem's design variables, in order.
+        m : int
+            The number of values (1).
+
+        Returns
+        -------
+        numpy.ndarray
+            Shape (1, len(names)).
+        """
         jac = np.zeros((1, len(names)))
         for t in self.toleranced:
             w = 1.0 / (x[f"upper_{t}"] - x[f"lower_{t}"])
@@ -182,11 +412,38 @@ class LogBands(Linear):
         return jac
 
     def describe(self):
+        """The label ``-sum log(upper - lower)``.
+
+        Returns
+        -------
+        str
+        """
         return "-sum log(upper - lower)"
 
 
 def tolerance_start(nominal, toleranced, fraction=1e-4):
-    """A small band to start T-opt from (inside the constraints for smooth costs)."""
+    """A small band to start T-opt from, inside the constraints for a smooth cost.
+
+    Parameters
+    ----------
+    nominal : dict
+        The nominal design.
+    toleranced : list of str
+        The toleranced variables.
+    fraction : float, optional
+        The half-width as a fraction of |value| (of 1 for a value of 0),
+        default 1e-4.
+
+    Returns
+    -------
+    dict
+        {``lower_<p>``: -half-width, ``upper_<p>``: +half-width}.
+
+    Examples
+    --------
+    >>> tolerance_start({"L": 2.0, "c": 0.0}, ["L", "c"], fraction=0.01)
+    {'lower_L': -0.02, 'upper_L': 0.02, 'lower_c': -0.01, 'upper_c': 0.01}
+    """
     x = {}
     for t in toleranced:
         s = fraction * (abs(nominal[t]) or 1.0)

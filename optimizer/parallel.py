@@ -31,12 +31,28 @@ import numpy as np
 
 from .runner import FMURunner, SimulationError, OPTIMISER_PATH
 
+__all__ = ["SerialMap", "ProcessMap", "DaskMap", "make_map", "sweep", "final_values",
+           "simulate_outputs", "worker_runner", "lost_item"]
+
 _local = threading.local()
 
 
 def worker_runner(fmu, path=None):
-    """The FMURunner of `fmu` (simulating on `path`, default the optimiser's)
-    for this process and thread, created on first use."""
+    """The runner of an FMU for this process and thread, created on first use.
+
+    Parameters
+    ----------
+    fmu : str or pathlib.Path
+        The .fmu file.
+    path : str, optional
+        The runner's simulation path (default: the optimiser's, "auto").
+
+    Returns
+    -------
+    optimizer.runner.FMURunner
+        The same runner on every call with the same FMU and path in this
+        process and thread.
+    """
     cache = getattr(_local, "runners", None)
     if cache is None:
         cache = _local.runners = {}
@@ -56,17 +72,50 @@ def _run_chunk(fmu, task, items):
 
 
 class SerialMap:
-    """Runs every item here, with one runner."""
+    """A map that runs every item here, one after the other, with one runner.
+
+    The reference of the parallel maps, and the choice on one core.  All maps
+    have the same interface: ``map(task, items)``, `close`, use as a context
+    manager, and the attribute ``workers``.
+
+    Parameters
+    ----------
+    fmu : str or pathlib.Path
+        The .fmu file the tasks' runner simulates.
+
+    Examples
+    --------
+    >>> with SerialMap(fmu_path) as mapper:
+    ...     rows = sweep(mapper, {}, "L", [0.8, 1.0, -1.0])
+    >>> [f"{r['J']:.4f}" if "error" not in r else "failed" for r in rows]
+    ['0.0084', '0.0287', 'failed']
+    """
     workers = 1
 
     def __init__(self, fmu):
         self.fmu = str(fmu)
 
     def map(self, task, items):
+        """Run the task on every item; the results in the order of the items.
+
+        Parameters
+        ----------
+        task : callable
+            A module-level (picklable) function ``task(runner, item)``, where
+            runner is the worker's `optimizer.runner.FMURunner` of the map's FMU.
+        items : iterable
+            The items, each picklable.
+
+        Returns
+        -------
+        list
+            The task's results.
+        """
         runner = worker_runner(self.fmu)
         return [task(runner, item) for item in items]
 
     def close(self):
+        """Release the map's resources (nothing to release for the serial map)."""
         pass
 
     def __enter__(self):
@@ -82,16 +131,50 @@ def _warm(fmu):
 
 
 def lost_item(attempts):
-    """The result of an item whose worker process died on every attempt."""
+    """The result of an item whose worker process died on every attempt.
+
+    Parameters
+    ----------
+    attempts : int
+        How many times it was run.
+
+    Returns
+    -------
+    dict
+        {"error": message}, the form of a failed item's result.
+
+    Examples
+    --------
+    >>> lost_item(3)["error"]
+    'the worker process died while running this item, 3 times (the FMU crashed it or ...)'
+    """
     return {"error": f"the worker process died while running this item, {attempts} times "
                      f"(the FMU crashed it or it ran out of memory)"}
 
 
 class ProcessMap(SerialMap):
-    """A local process pool; each worker process loads the FMU once (initializer).
-    A worker that dies breaks the pool: it is rebuilt, and the items that were
-    lost are run again one at a time (so that the one that kills its worker is
-    known), each up to `retries` more times."""
+    """A map on a local process pool; each worker process loads the FMU once.
+
+    A worker that dies (an FMU that crashes its process) breaks the pool: it
+    is rebuilt, and the items that were lost are run again one at a time (so
+    that the one that kills its worker is known), each up to `retries` more
+    times; an item that kills its worker every time comes back as
+    ``lost_item(...)``.  An exception raised by a task is raised by `map`.
+
+    Parameters
+    ----------
+    fmu : str or pathlib.Path
+        The .fmu file.
+    workers : int, optional
+        The number of processes (default: the number of cores).
+    retries : int, optional
+        How many more times a lost item is run (default 2).
+
+    Attributes
+    ----------
+    lost_workers : int
+        The pools broken by a dying worker so far.
+    """
 
     def __init__(self, fmu, workers=None, *, retries=2):
         super().__init__(fmu)
@@ -110,10 +193,28 @@ class ProcessMap(SerialMap):
         self._pool = self._new_pool()
 
     def warm(self):
-        """Start every worker (and its FMU) now rather than at the first map."""
+        """Start every worker (and load its FMU) now rather than at the first map."""
         list(self._pool.map(_warm, [self.fmu] * self.workers * 2))
 
     def map(self, task, items):
+        """Run the task on every item in the pool; the results in the order of the items.
+
+        The items go out in contiguous chunks, a few per worker.
+
+        Parameters
+        ----------
+        task : callable
+            A module-level (picklable) function ``task(runner, item)``, where
+            runner is the worker's `optimizer.runner.FMURunner` of the map's FMU.
+        items : iterable
+            The items, each picklable.
+
+        Returns
+        -------
+        list
+            The task's results; ``lost_item(n)`` for an item that killed its worker
+            on every attempt.
+        """
         items = list(items)
         # contiguous chunks, a few per worker: little pickling, still balanced
         n = max(1, min(len(items), self.workers * 4))
@@ -144,6 +245,7 @@ class ProcessMap(SerialMap):
         return out
 
     def close(self):
+        """Shut the pool down (its workers remove their unzipped FMUs)."""
         self._pool.shutdown(wait=True, cancel_futures=True)
 
 
@@ -159,13 +261,30 @@ def _split(items, n):
 
 
 class DaskMap(SerialMap):
-    """Items as Dask tasks on the cluster at `address` (e.g. 'tcp://127.0.0.1:8786').
+    """A map whose items are tasks on a Dask distributed cluster.
 
-    A worker lost in the middle of a sweep loses no samples: the scheduler
-    re-runs its unfinished (and finished but not yet gathered) tasks on the
-    other workers; `retries` covers tasks that fail for other reasons.  A task
-    that kills every worker it runs on (the scheduler gives up after its
-    `allowed-failures`, KilledWorker) comes back as {"error": ...}."""
+    A worker lost in the middle of a sweep loses no items: the scheduler runs
+    its unfinished tasks again on other workers; `retries` covers tasks that
+    fail for other reasons.  A task that kills every worker it runs on comes
+    back as {"error": ...}.  The FMU path must be readable by the workers (the
+    same machine or a shared file system).
+
+    Parameters
+    ----------
+    fmu : str or pathlib.Path
+        The .fmu file.
+    address : str
+        The scheduler's address, e.g. "tcp://127.0.0.1:8786".
+    retries : int, optional
+        Dask's retries of a failed task (default 2).
+    timeout : float, optional
+        How long to try to connect to the scheduler, in s (default 30).
+
+    Raises
+    ------
+    OSError
+        If the scheduler cannot be reached within `timeout`.
+    """
 
     def __init__(self, fmu, address, *, retries=2, timeout=30):
         super().__init__(fmu)
@@ -176,6 +295,22 @@ class DaskMap(SerialMap):
         self.workers = max(1, len(self.client.scheduler_info().get("workers", {})))
 
     def map(self, task, items):
+        """Run the task on every item on the cluster; the results in the order of the items.
+
+        Parameters
+        ----------
+        task : callable
+            A module-level (picklable) function ``task(runner, item)``, where
+            runner is the worker's `optimizer.runner.FMURunner` of the map's FMU.
+        items : iterable
+            The items, each picklable.
+
+        Returns
+        -------
+        list
+            The task's results; {"error": ...} for an item that killed the
+            workers it ran on, also when it ran alone.
+        """
         items = list(items)
         from distributed import KilledWorker
         futures = self.client.map(_run, [self.fmu] * len(items), [task] * len(items), items,
@@ -203,11 +338,26 @@ class DaskMap(SerialMap):
         return out
 
     def close(self):
+        """Close the connection to the cluster (the cluster keeps running)."""
         self.client.close()
 
 
 def make_map(fmu, workers=None, scheduler=None):
-    """Dask when a scheduler address is given, else a local pool (serial for 1 worker)."""
+    """The map for a number of workers or a scheduler.
+
+    Parameters
+    ----------
+    fmu : str or pathlib.Path
+        The .fmu file.
+    workers : int, optional
+        The local processes (default: the cores); 1 gives a `SerialMap`.
+    scheduler : str, optional
+        A Dask scheduler address: a `DaskMap` (`workers` is then ignored).
+
+    Returns
+    -------
+    SerialMap or ProcessMap or DaskMap
+    """
     if scheduler:
         return DaskMap(fmu, scheduler)
     if workers == 1:
@@ -218,8 +368,23 @@ def make_map(fmu, workers=None, scheduler=None):
 # ---- tasks ---------------------------------------------------------------------------
 
 def final_values(runner, item):
-    """Simulate `item = (parameters, outputs, relative_tolerance)`; the outputs at
-    the end time, or {"error": message} for a design that does not simulate."""
+    """Task: simulate one design and return its outputs at the end time.
+
+    Parameters
+    ----------
+    runner : optimizer.runner.FMURunner
+        The worker's runner.
+    item : tuple
+        (parameters, outputs, relative_tolerance) or (parameters, outputs,
+        relative_tolerance, path): {parameter: value}, the output names, the
+        tolerance, the simulation path (None: the runner's).
+
+    Returns
+    -------
+    dict
+        {output: final value}, or {"error": message} for a design that does
+        not simulate.
+    """
     parameters, outputs, rtol, *rest = item      # (..., path) optional
     path = rest[0] if rest else None
     try:
@@ -235,10 +400,23 @@ def final_values(runner, item):
 
 
 def simulate_outputs(runner, item):
-    """Simulate `item = (parameters, outputs, relative_tolerance, stop_time,
-    output_interval, path, fmu, max_wall_time)`: {"data": {name: array}} (with
-    "time"), or {"error": message} for a design that does not simulate.  `fmu`
-    (None: the map's) lets one pool serve several FMUs of a study."""
+    """Task: simulate one design and return its whole trajectory.
+
+    Parameters
+    ----------
+    runner : optimizer.runner.FMURunner
+        The worker's runner.
+    item : tuple
+        (parameters, outputs, relative_tolerance, stop_time, output_interval,
+        path, fmu, max_wall_time); `fmu` (None: the map's) lets one pool serve
+        several FMUs of a study.
+
+    Returns
+    -------
+    dict
+        {"data": {name: numpy.ndarray}} with "time", or {"error": message} for
+        a design that does not simulate.
+    """
     parameters, outputs, rtol, stop, interval, path, fmu, budget = item
     if fmu is not None:
         runner = worker_runner(fmu, path)
@@ -251,8 +429,30 @@ def simulate_outputs(runner, item):
 
 
 def sweep(mapper, base, name, values, outputs=("J",), relative_tolerance=1e-10, path=None):
-    """Final outputs for `base` with `name` set to each of `values` (`path`: the
-    runner's simulation path, None: the optimiser's default)."""
+    """The final outputs of a design with one parameter set to each of several values.
+
+    Parameters
+    ----------
+    mapper : SerialMap or ProcessMap or DaskMap
+        The map that runs the simulations.
+    base : dict
+        The other parameter values.
+    name : str
+        The swept parameter.
+    values : iterable of float
+        Its values.
+    outputs : sequence of str, optional
+        The outputs reported (default ("J",)).
+    relative_tolerance : float, optional
+        The tolerance of the simulations (default 1e-10).
+    path : str, optional
+        The runner's simulation path (None: the optimiser's default).
+
+    Returns
+    -------
+    list of dict
+        One `final_values` result per value, in order.
+    """
     items = [({**base, name: float(v)}, list(outputs), relative_tolerance, path)
              for v in values]
     return mapper.map(final_values, items)

@@ -50,16 +50,52 @@ from .evaluation import Evaluator
 from .objectives import Response
 from .runner import FMURunner, SimulationError, OPTIMISER_PATH
 
+__all__ = ["DesignProblem", "DesignVariable", "Case", "Objective", "Constraint", "Point",
+           "ScreenedDesign"]
 
 GRADIENTS = ("auto", "exact", "fd")
 
 
 class ScreenedDesign(SimulationError):
-    """A design refused by a screen before any simulation (a bad point)."""
+    """A design refused by a screen before any simulation: a bad point, never simulated.
+
+    A subclass of `optimizer.runner.SimulationError`, so the solvers treat it as
+    a failed simulation.
+    """
 
 
 @dataclass
 class DesignVariable:
+    """One design variable: its bounds and the scaling the solver sees.
+
+    The solver works in z = (x - ref0) / (ref - ref0), or, with `log`, in
+    z = log(x / ref0) / log(ref / ref0).
+
+    Parameters
+    ----------
+    name : str
+        The variable's name (an FMU parameter's, when `parameter`).
+    lower, upper : float
+        Its bounds, in physical units.
+    ref0 : float
+        The value that maps to z = 0.
+    ref : float
+        The value that maps to z = 1.
+    parameter : bool
+        True if it is the FMU parameter of the same name, False for an
+        auxiliary variable (a bound, an offset).
+    log : bool, optional
+        Optimise in log scale (default False).
+
+    Examples
+    --------
+    >>> v = DesignVariable("L", 0.25, 2.5, ref0=0.25, ref=2.5, parameter=True)
+    >>> v.scale(1.375), v.unscale(0.5), v.dx_dz(1.0)
+    (0.5, 1.375, 2.25)
+    >>> g = DesignVariable("Kp", 1.0, 1000.0, ref0=1.0, ref=1000.0, parameter=True, log=True)
+    >>> round(g.scale(1000.0 ** 0.5), 12)          # half way, in log scale
+    0.5
+    """
     name: str
     lower: float
     upper: float
@@ -70,35 +106,104 @@ class DesignVariable:
 
     @property
     def span(self):
+        """The range of the linear scaling, ref - ref0 (physical units)."""
         return self.ref - self.ref0
 
     @property
     def log_span(self):
+        """The range of the log scaling, log(ref / ref0)."""
         return math.log(self.ref / self.ref0)
 
     def scale(self, x):
+        """The scaled value z of a physical value x.
+
+        Parameters
+        ----------
+        x : float
+            The physical value.
+
+        Returns
+        -------
+        float
+            z; for a log-scaled variable, -inf at x <= 0.
+        """
         if self.log:
             return math.log(x / self.ref0) / self.log_span if x > 0 else -math.inf
         return (x - self.ref0) / self.span
 
     def unscale(self, z):
+        """The physical value x of a scaled value z.
+
+        Parameters
+        ----------
+        z : float
+            The scaled value.
+
+        Returns
+        -------
+        float
+            x in physical units.
+        """
         if self.log:
             return self.ref0 * math.exp(z * self.log_span)
         return self.ref0 + z * self.span
 
     def dx_dz(self, x):
-        """Derivative of the physical value in the scaled variable at x."""
+        """The derivative of the physical value in the scaled one at x.
+
+        Parameters
+        ----------
+        x : float
+            The physical value.
+
+        Returns
+        -------
+        float
+            dx/dz: the span, or x log(ref / ref0) for a log-scaled variable.
+        """
         return x * self.log_span if self.log else self.span
 
 
 @dataclass
 class Case:
-    """One simulation: FMU parameters = base + sum(coefficient * design variable)."""
+    """One simulation of a problem, whose FMU parameters are affine in the design.
+
+    parameters = base + sum over design variables of coefficient * x[variable],
+    per parameter in `terms`; the parameters not in `terms` keep their `base`
+    values (or the problem's fixed and FMU defaults).
+
+    Parameters
+    ----------
+    name : str
+        The case's name, as responses refer to it.
+    base : dict
+        {FMU parameter: value} set in this simulation.
+    terms : dict
+        {FMU parameter: {design variable: coefficient}}.
+
+    Examples
+    --------
+    >>> c = Case("upper_L", base={"L": 1.0, "k": 100.0}, terms={"L": {"upper_L": 1.0}})
+    >>> c.parameters({"upper_L": 0.05}), c.varied
+    ({'L': 1.05, 'k': 100.0}, ['L'])
+    """
     name: str
     base: dict
     terms: dict                 # parameter -> {design variable: coefficient}
 
     def parameters(self, x):
+        """The FMU parameter values of this case at a design.
+
+        Parameters
+        ----------
+        x : dict
+            The design, {design variable: value}.
+
+        Returns
+        -------
+        dict
+            {FMU parameter: value}.
+        """
         params = dict(self.base)
         for p, t in self.terms.items():
             params[p] = self.base.get(p, 0.0) + sum(c * x[v] for v, c in t.items())
@@ -106,11 +211,23 @@ class Case:
 
     @property
     def varied(self):
+        """The FMU parameters that depend on the design (the keys of `terms`)."""
         return list(self.terms)
 
 
 @dataclass
 class Objective:
+    """The objective of a problem: a named response, and the value it is divided by.
+
+    Parameters
+    ----------
+    name : str
+        Its name in reports and in `Point.values`.
+    response : optimizer.objectives.Response
+        The function minimised (its first value).
+    ref : float or None
+        The scale of the objective (None: its absolute value at the start).
+    """
     name: str
     response: Response
     ref: float | None
@@ -118,6 +235,19 @@ class Objective:
 
 @dataclass
 class Constraint:
+    """A constraint of a problem: lower <= response <= upper, each value of the response.
+
+    Parameters
+    ----------
+    name : str
+        Its name in reports and in `Point.values`.
+    response : optimizer.objectives.Response
+        The constrained function.
+    lower, upper : float or None
+        The bounds (None: none on that side).
+    ref : float
+        The positive scale the solver divides the constraint by.
+    """
     name: str
     response: Response
     lower: float | None
@@ -127,7 +257,19 @@ class Constraint:
 
 @dataclass
 class Point:
-    """Everything computed at one design: values (and lazily Jacobians)."""
+    """Everything computed at one design: the values, and the jacobians as asked.
+
+    Parameters
+    ----------
+    x : numpy.ndarray
+        The physical design vector.
+    values : dict
+        {response name: numpy.ndarray of values}.
+    trajectories : dict
+        {case name: optimizer.evaluation.Trajectory} of the simulations read.
+    jacobians : dict, optional
+        {response name: d(values)/d(x)}, filled by `DesignProblem.jacobian`.
+    """
     x: np.ndarray
     values: dict
     trajectories: dict
@@ -135,19 +277,69 @@ class Point:
 
 
 class DesignProblem:
-    """A declared design problem on one FMU (see the module docstring).
+    """A declared design problem on one FMU: minimise f(x) s.t. lower <= g(x) <= upper.
 
-    Parameters:
-        fmu: path of the .fmu or an `FMURunner` (shared, not closed by the problem)
-        name: a label for reports
-        fixed: FMU parameter values set in every simulation
-        relative_tolerance, output_interval, stop_time: simulation settings
-        fd_step: step of the finite differences (second-order responses, and every
-            response with gradients="fd"), as a fraction of each design variable's scale
-        gradients: "exact", "fd" or "auto" (see the module docstring)
-        mapper: a `parallel` map for the perturbed simulations of a gradient
-        enforce_fmu_bounds: refuse bounds outside the FMU's min/max
-        on_simulation: called after every simulation (progress reports)
+    Declare the design variables, optional cases and screens, one objective
+    and the constraints, then `setup` checks everything against the FMU before
+    the first simulation (see the module docstring for scaling and gradients).
+    Every ``add_*`` method returns the problem itself, so that declarations
+    chain; the declared objects are in `variables`, `cases`, `objective`,
+    `constraints` and `screens`.
+
+    Parameters
+    ----------
+    fmu : str or pathlib.Path or optimizer.runner.FMURunner
+        The .fmu (the problem then creates a runner on the optimiser's path),
+        or a runner (shared: `close` closes it too, so pass a runner you do not
+        need afterwards, or do not call `close`).
+    name : str, optional
+        A label for reports and messages (default "problem").
+    fixed : dict, optional
+        FMU parameter values set in every simulation.
+    relative_tolerance : float, optional
+        The relative tolerance of the simulations (default 1e-10).
+    output_interval : float, optional
+        Their output interval in s (default: the runner's; a single step when
+        every response reads only end values on the embedded solvers).
+    stop_time : float, optional
+        Their stop time in s (default: the FMU's).
+    fd_step : float, optional
+        The step of the finite differences (second-order responses, and every
+        response with ``gradients="fd"``), as a fraction of each design
+        variable's scale (default 1e-4).
+    gradients : {"auto", "exact", "fd"}, optional
+        "exact": the FMU's sensitivity outputs; "fd": central differences of
+        simulations (any FMU); "auto" (default): exact when the FMU has every
+        sensitivity output needed.
+    mapper : optional
+        A map of `optimizer.parallel` that runs the independent simulations of
+        one design (the cases, the steps of a gradient) in parallel.
+    enforce_fmu_bounds : bool, optional
+        Refuse bounds outside the FMU's min/max (default True).
+    on_simulation : callable, optional
+        Called with the evaluator after every simulation (progress reports).
+
+    Raises
+    ------
+    optimizer.errors.ProblemError
+        If `gradients` or `fd_step` is not allowed.
+
+    Examples
+    --------
+    >>> from optimizer.objectives import FinalValue
+    >>> p = (DesignProblem(fmu_path, name="popt")
+    ...      .add_design_var("Kp").add_design_var("Kd")
+    ...      .add_objective("J", FinalValue("J"))
+    ...      .setup())
+    >>> p.names, p.gradient_mode
+    (['Kp', 'Kd'], 'exact')
+    >>> x = p.vector({"Kp": 100.0, "Kd": 10.0})
+    >>> J = p.evaluate(x).values["J"]           # one simulation
+    >>> p.jacobian(x, "J").shape                # exact: from the same simulation
+    (1, 2)
+    >>> p.simulations
+    1
+    >>> p.close()
     """
 
     def __init__(self, fmu, *, name="problem", fixed=None, relative_tolerance=1e-10,
@@ -186,9 +378,34 @@ class DesignProblem:
             raise ProblemError(f"design variable {name!r} is declared twice")
 
     def add_design_var(self, name, lower=None, upper=None, *, ref=None, ref0=None, log=False):
-        """An FMU parameter to optimise.  Bounds default to the FMU's min/max.
+        """Declare an FMU parameter to optimise.
 
-        log: optimise log(x) (x > 0 on its bounds; z = log(x/ref0)/log(ref/ref0))."""
+        Parameters
+        ----------
+        name : str
+            A Real parameter of the FMU.
+        lower, upper : float, optional
+            The bounds in the parameter's unit (default: the FMU's min and max).
+        ref, ref0 : float, optional
+            The values that map to 1 and 0 in the solver's scaled variable
+            (default: the bounds).
+        log : bool, optional
+            Optimise log(x) (x > 0 on its bounds), for positive quantities that
+            span decades such as controller gains (default False).
+
+        Returns
+        -------
+        DesignProblem
+            This problem (declarations chain).
+
+        Raises
+        ------
+        optimizer.errors.ProblemError
+            If the FMU has no Real parameter of that name, the name is declared
+            twice, the bounds are not finite, are in the wrong order or leave the
+            FMU's range (with `enforce_fmu_bounds`), or a log-scaled variable's
+            bounds are not positive.
+        """
         self._check_new_name(name)
         params = self.runner.parameters
         if name not in params:
@@ -222,17 +439,53 @@ class DesignProblem:
         return self
 
     def add_screen(self, name, test):
-        """A cheap test of the design alone: `test({name: value})` returns None (or
-        an empty string) to accept, else the reason for refusing the design, which
-        then is a bad point (`ScreenedDesign`) and is not simulated."""
+        """Declare a cheap test of the design alone, applied before any simulation.
+
+        A refused design is a bad point (`ScreenedDesign`) and is not simulated.
+
+        Parameters
+        ----------
+        name : str
+            A label for reports.
+        test : callable
+            ``test({design variable: value})`` returns None (or "") to accept the
+            design, else the reason for refusing it.
+
+        Returns
+        -------
+        DesignProblem
+            This problem (declarations chain).
+        """
         self.screens.append((name, test))
         return self
 
     def add_auxiliary_var(self, name, lower=-math.inf, upper=math.inf, *, ref=None, ref0=None):
-        """A design variable that is not an FMU parameter (a bound, an offset).
+        """Declare a design variable that is not an FMU parameter (a bound, an offset).
 
-        Its name may equal an FMU parameter's (the multibody FMUs have a
-        Baumgarte `beta`): it reaches a simulation only through a case's terms."""
+        It reaches a simulation only through the terms of a case, so its name may
+        equal an FMU parameter's (the multibody FMUs have a Baumgarte `beta`).
+
+        Parameters
+        ----------
+        name : str
+            The variable's name.
+        lower, upper : float, optional
+            Its bounds (default unbounded).
+        ref, ref0 : float, optional
+            The values that map to 1 and 0 in the scaled variable (default: the
+            bounds when both are finite, else 0 and 1).
+
+        Returns
+        -------
+        DesignProblem
+            This problem (declarations chain).
+
+        Raises
+        ------
+        optimizer.errors.ProblemError
+            If the name is declared twice or the bounds are not numbers or in the
+            wrong order.
+        """
         self._check_new_name(name)
         self._check_bounds(name, float(lower), float(upper))
         self.variables.append(self._variable(name, float(lower), float(upper), ref, ref0,
@@ -261,19 +514,85 @@ class DesignProblem:
         return DesignVariable(name, lower, upper, float(ref0), float(ref), parameter)
 
     def add_case(self, name, *, base=None, terms=None):
-        """A simulation whose parameters are base + sum(coeff * x[var]) per parameter."""
+        """Declare a simulation whose parameters are base + sum(coefficient * x[variable]).
+
+        Parameters
+        ----------
+        name : str
+            The case's name, as responses refer to it (`Response.case`).
+        base : dict, optional
+            {FMU parameter: value} set in this simulation.
+        terms : dict, optional
+            {FMU parameter: {design variable: coefficient}}.
+
+        Returns
+        -------
+        DesignProblem
+            This problem (declarations chain).
+
+        Raises
+        ------
+        optimizer.errors.ProblemError
+            If a case of that name exists (`setup` checks the names it uses).
+        """
         if name in self.cases:
             raise ProblemError(f"case {name!r} is declared twice")
         self.cases[name] = Case(name, dict(base or {}), {p: dict(t) for p, t in (terms or {}).items()})
         return self
 
     def add_objective(self, name, response, *, ref=None):
+        """Declare the objective: the first value of `response`, minimised.
+
+        Parameters
+        ----------
+        name : str
+            Its name in reports and in `Point.values`.
+        response : optimizer.objectives.Response
+            The function minimised.
+        ref : float, optional
+            The scale the solver divides it by (default: its absolute value at the
+            start, or 1 if that is 0).
+
+        Returns
+        -------
+        DesignProblem
+            This problem (declarations chain).
+
+        Raises
+        ------
+        optimizer.errors.ProblemError
+            If the problem has an objective already.
+        """
         if self.objective is not None:
             raise ProblemError(f"{self.name}: one objective only ({self.objective.name!r} exists)")
         self.objective = Objective(name, response, ref)
         return self
 
     def add_constraint(self, name, response, *, lower=None, upper=None, ref=1.0):
+        """Declare a constraint lower <= response <= upper on every value of `response`.
+
+        Parameters
+        ----------
+        name : str
+            Its name in reports and in `Point.values`.
+        response : optimizer.objectives.Response
+            The constrained function.
+        lower, upper : float, optional
+            The bounds in the response's unit; at least one.
+        ref : float, optional
+            The scale the solver divides the constraint by (default 1; its size is
+            used).
+
+        Returns
+        -------
+        DesignProblem
+            This problem (declarations chain).
+
+        Raises
+        ------
+        optimizer.errors.ProblemError
+            If no bound is given, lower > upper, or `ref` is 0 or not finite.
+        """
         if lower is None and upper is None:
             raise ProblemError(f"constraint {name!r} needs a lower or an upper bound")
         if lower is not None and upper is not None and lower > upper:
@@ -285,15 +604,37 @@ class DesignProblem:
 
     @property
     def names(self):
+        """The design variables' names, in the order of the design vector."""
         return [v.name for v in self.variables]
 
     @property
     def responses(self):
+        """The objective and the constraints as (name, response) pairs, the objective first."""
         items = [(self.objective.name, self.objective.response)] if self.objective else []
         return items + [(c.name, c.response) for c in self.constraints]
 
     # ---- setup: validate everything before the first simulation ----------------------
     def setup(self):
+        """Check the declarations against the FMU and prepare the simulations.
+
+        Adds the "nominal" case (every parameter design variable at its value)
+        unless declared, checks that every case and response names what exists,
+        that the FMU has every output needed, decides the gradient mode, and
+        creates the cached evaluator.  `solve` and `evaluate` call it when needed.
+
+        Returns
+        -------
+        DesignProblem
+            This problem.
+
+        Raises
+        ------
+        optimizer.errors.ProblemError
+            If there is no design variable or no objective, a case or response
+            names an unknown parameter, variable or case, or the FMU lacks an
+            output the problem needs (sensitivity outputs for exact gradients or
+            for responses built from sensitivities).
+        """
         if not self.variables:
             raise ProblemError(f"{self.name}: no design variables")
         if self.objective is None:
@@ -357,7 +698,12 @@ class DesignProblem:
                                f"{', '.join(missing)} needed by the problem{why}")
 
     def describe_gradients(self):
-        """How gradients are computed, for reports (after setup)."""
+        """How the gradients are computed, in words, for reports (after `setup`).
+
+        Returns
+        -------
+        str
+        """
         if self.gradient_mode == "exact":
             second = any(r.second_order for _, r in self.responses if r.case is not None)
             return ("exact (FMU sensitivity outputs)" + (
@@ -367,15 +713,41 @@ class DesignProblem:
                 f"scale; one-sided where the FMU refuses a step past its min/max)")
 
     def gradient_steps(self, x):
-        """The finite-difference step of each FMU parameter a design variable
-        moves directly, at x (physical units)."""
+        """The finite-difference step of each FMU parameter that a design variable moves directly.
+
+        Parameters
+        ----------
+        x : array_like
+            The physical design vector.
+
+        Returns
+        -------
+        dict
+            {design variable: step} in physical units.
+        """
         local = np.abs(self.dxdz(x))
         return {v.name: self.fd_step * float(s) for v, s in zip(self.variables, local)
                 if v.parameter}
 
     # ---- vectors -------------------------------------------------------------------
     def vector(self, design):
-        """Physical design vector from a {name: value} mapping (all names required)."""
+        """The physical design vector of a {name: value} mapping.
+
+        Parameters
+        ----------
+        design : dict
+            A value for every design variable.
+
+        Returns
+        -------
+        numpy.ndarray
+            The values in the order of `names`.
+
+        Raises
+        ------
+        optimizer.errors.ProblemError
+            If a name is unknown or a design variable has no value.
+        """
         unknown = [n for n in design if n not in self.names]
         if unknown:
             raise ProblemError(f"{self.name}: unknown design variable(s) {', '.join(unknown)}; "
@@ -386,30 +758,97 @@ class DesignProblem:
         return np.array([float(design[n]) for n in self.names])
 
     def check_start(self, x):
+        """Check that a start vector lies within the bounds.
+
+        Parameters
+        ----------
+        x : array_like
+            The physical design vector.
+
+        Raises
+        ------
+        optimizer.errors.ProblemError
+            Naming the first variable outside its bounds.
+        """
         for v, xi in zip(self.variables, x):
             if not (v.lower <= xi <= v.upper):
                 raise ProblemError(f"start value {v.name} = {xi:g} is outside its bounds "
                                    f"[{v.lower:g}, {v.upper:g}]")
 
     def as_dict(self, x):
+        """The {name: value} mapping of a physical design vector.
+
+        Parameters
+        ----------
+        x : array_like
+            The physical design vector.
+
+        Returns
+        -------
+        dict
+        """
         return dict(zip(self.names, map(float, x)))
 
     def scale(self, x):
+        """The scaled vector z of a physical design vector (see `DesignVariable.scale`).
+
+        Parameters
+        ----------
+        x : array_like
+            The physical design vector.
+
+        Returns
+        -------
+        numpy.ndarray
+        """
         return np.array([v.scale(xi) for v, xi in zip(self.variables, x)])
 
     def unscale(self, z):
+        """The physical design vector of a scaled vector z.
+
+        Parameters
+        ----------
+        z : array_like
+            The scaled vector.
+
+        Returns
+        -------
+        numpy.ndarray
+        """
         return np.array([v.unscale(zi) for v, zi in zip(self.variables, z)])
 
     @property
     def spans(self):
+        """The spans ref - ref0 of the design variables, in order."""
         return np.array([v.span for v in self.variables])
 
     def dxdz(self, x):
-        """d(x)/d(z) per variable at x: the span, or x log(ref/ref0) if log-scaled."""
+        """The derivative dx/dz of each variable at x: its span, or x log(ref/ref0) if log-scaled.
+
+        Parameters
+        ----------
+        x : array_like
+            The physical design vector.
+
+        Returns
+        -------
+        numpy.ndarray
+        """
         return np.array([v.dx_dz(float(xi)) for v, xi in zip(self.variables, x)])
 
     def case_matrix(self, case):
-        """d(parameters)/d(x) of a case: (len(case.varied), n)."""
+        """The derivative of a case's parameters in the design vector.
+
+        Parameters
+        ----------
+        case : Case
+            One of the problem's cases.
+
+        Returns
+        -------
+        numpy.ndarray
+            Shape (len(case.varied), number of design variables).
+        """
         A = np.zeros((len(case.varied), len(self.variables)))
         for i, p in enumerate(case.varied):
             for v, c in case.terms[p].items():
@@ -418,7 +857,28 @@ class DesignProblem:
 
     # ---- evaluation ----------------------------------------------------------------
     def evaluate(self, x):
-        """Values of every response at x (one simulation per case); cached."""
+        """The values of every response at x, one simulation per case (cached).
+
+        Screens are applied first; the cases' simulations are one batch (parallel
+        with a mapper).
+
+        Parameters
+        ----------
+        x : array_like
+            The physical design vector.
+
+        Returns
+        -------
+        Point
+            The values, and the trajectories the jacobians are read from.
+
+        Raises
+        ------
+        ScreenedDesign
+            If a screen refuses the design.
+        optimizer.runner.SimulationError
+            If a case's simulation fails.
+        """
         if self.evaluator is None:
             self.setup()
         x = np.asarray(x, dtype=float)
@@ -446,7 +906,30 @@ class DesignProblem:
         return self._point
 
     def jacobian(self, x, name):
-        """d(response)/d(x) (physical units), exact or by FD of the sensitivities."""
+        """The derivative of a response in the physical design vector.
+
+        Exact, from the FMU's sensitivity outputs through the case's affine map,
+        or by central differences (responses built from sensitivities, and with
+        ``gradients="fd"``); cached with the point.
+
+        Parameters
+        ----------
+        x : array_like
+            The physical design vector.
+        name : str
+            The objective's or a constraint's name.
+
+        Returns
+        -------
+        numpy.ndarray
+            Shape (number of values, number of design variables).
+
+        Raises
+        ------
+        optimizer.runner.SimulationError
+            If a simulation the gradient needs fails (a step past the FMU's
+            min/max is taken one-sided instead).
+        """
         point = self.evaluate(x)
         if name in point.jacobians:
             return point.jacobians[name]
@@ -507,6 +990,18 @@ class DesignProblem:
 
     # ---- scaled interface for the solvers -------------------------------------------
     def objective_ref(self, x0):
+        """The scale of the objective: its `ref`, else its size at `x0`.
+
+        Parameters
+        ----------
+        x0 : array_like
+            The physical start vector.
+
+        Returns
+        -------
+        float
+            The declared ref, else |f(x0)| (1 where that is 0 or not finite).
+        """
         ref = self.objective.ref
         if ref is None:
             f0 = float(self.evaluate(x0).values[self.objective.name][0])
@@ -514,7 +1009,18 @@ class DesignProblem:
         return ref
 
     def constraint_rows(self, point):
-        """Scaled constraints c >= 0 (scipy's convention), one block per bound."""
+        """The scaled constraints in scipy's convention c >= 0, one block per bound.
+
+        Parameters
+        ----------
+        point : Point
+            A point from `evaluate`.
+
+        Returns
+        -------
+        numpy.ndarray
+            (upper - g) / ref and (g - lower) / ref for each constraint, in order.
+        """
         out = []
         for c in self.constraints:
             g = point.values[c.name]
@@ -525,6 +1031,18 @@ class DesignProblem:
         return np.concatenate(out) if out else np.zeros(0)
 
     def constraint_jacobian_rows(self, x):
+        """The derivative of `constraint_rows` in the scaled variables z.
+
+        Parameters
+        ----------
+        x : array_like
+            The physical design vector.
+
+        Returns
+        -------
+        numpy.ndarray
+            Shape (number of rows, number of design variables).
+        """
         out = []
         spans = self.dxdz(x)
         for c in self.constraints:
@@ -536,12 +1054,34 @@ class DesignProblem:
         return np.vstack(out) if out else np.zeros((0, len(self.variables)))
 
     def violation(self, point):
-        """Largest constraint violation (physical units / ref), 0 if feasible."""
+        """The largest scaled constraint violation at a point, 0 if it is feasible.
+
+        Parameters
+        ----------
+        point : Point
+            A point from `evaluate`.
+
+        Returns
+        -------
+        float
+        """
         rows = self.constraint_rows(point)
         return float(max(0.0, -rows.min())) if rows.size else 0.0
 
     def constraint_report(self, point):
-        """{name: max(g - upper, lower - g)} per constraint, <= 0 when satisfied."""
+        """How far each constraint is from its bounds, <= 0 when it holds.
+
+        Parameters
+        ----------
+        point : Point
+            A point from `evaluate`.
+
+        Returns
+        -------
+        dict
+            {constraint name: max(g - upper, lower - g)} over its values, in the
+            response's unit.
+        """
         out = {}
         for c in self.constraints:
             g = point.values[c.name]
@@ -555,11 +1095,9 @@ class DesignProblem:
 
     @property
     def simulations(self):
+        """The simulations run so far (cache misses of the evaluator)."""
         return self.evaluator.simulations if self.evaluator else 0
 
     def close(self):
+        """Close the problem's runner (also a runner it was given)."""
         self.runner.close()
-
-
-__all__ = ["DesignProblem", "DesignVariable", "ProblemError", "ScreenedDesign",
-           "SimulationError"]

@@ -23,20 +23,54 @@ import numpy as np
 
 from . import native
 
+__all__ = ["FMURunner", "SimulationError", "SimulationBudgetError", "FMUFileError",
+           "check_relative_tolerance", "extraction_folder", "as_array"]
+
 
 def extraction_folder(owner, prefix):
-    """A temporary folder for `owner`'s unzipped FMU, and the callable that
-    removes it (once).  It is also removed when `owner` is garbage-collected
-    and when the process exits -- also a multiprocessing worker, which leaves
-    through os._exit without running atexit handlers; only multiprocessing's
-    own finalizers run there."""
+    """A temporary folder for an object's unzipped FMU, and the callable that removes it.
+
+    The folder is removed once: by the callable, when `owner` is garbage
+    collected, or when the process exits (also a multiprocessing worker, which
+    leaves through os._exit without running atexit handlers; only
+    multiprocessing's own finalizers run there).
+
+    Parameters
+    ----------
+    owner : object
+        The object the folder belongs to (its lifetime bounds the folder's).
+    prefix : str
+        The prefix of the folder's name.
+
+    Returns
+    -------
+    tuple
+        (path of the folder as str, a callable that removes it).
+    """
     folder = tempfile.mkdtemp(prefix=prefix)
     return folder, _mp_util.Finalize(owner, shutil.rmtree, args=(folder,),
                                      kwargs={"ignore_errors": True}, exitpriority=0)
 
 
 class SimulationError(RuntimeError):
-    """The FMU could not simulate this design (its log says why)."""
+    """The FMU could not simulate this design; the message carries the FMU's log.
+
+    A recoverable failure: an optimiser treats the design as a bad point and
+    goes on.
+
+    Parameters
+    ----------
+    message : str
+        What failed.
+    log : sequence of (int, str), optional
+        The FMU's log messages as (status, text); kept as the attribute ``log``
+        and appended to the message.
+
+    Examples
+    --------
+    >>> str(SimulationError("simulation failed", [(3, "parameter L = -1 is not allowed")]))
+    'simulation failed: parameter L = -1 is not allowed'
+    """
 
     def __init__(self, message, log=()):
         self.log = list(log)
@@ -45,18 +79,50 @@ class SimulationError(RuntimeError):
 
 
 class SimulationBudgetError(SimulationError):
-    """The run's budget (max_wall_time, the FMU's cs_max_total_steps or
-    cs_max_wall_time) was exhausted: a bad point, and no other path is tried."""
+    """The run's budget was exhausted: a bad point, and no other path is tried.
+
+    The budget is the runner's or the call's ``max_wall_time``, or the FMU's
+    ``cs_max_total_steps`` or ``cs_max_wall_time``.
+    """
 
 
 class FMUFileError(ValueError):
-    """The .fmu file cannot be used: not a zip, no or broken modelDescription.xml,
-    no binary for this platform, a binary that does not load or instantiate."""
+    """The .fmu file cannot be used; the message names the file and what is wrong.
+
+    Not a zip archive, no or a broken modelDescription.xml, no binary for this
+    platform, a binary that does not load or does not instantiate.
+    """
 
 
 def check_relative_tolerance(value, what="relative_tolerance"):
-    """`value` as a float if it is a relative tolerance (finite, 0 < value < 1),
-    else ValueError saying what is allowed.  None stays None (the default)."""
+    """Check a relative tolerance: a finite number with 0 < value < 1.
+
+    Parameters
+    ----------
+    value : float or str or None
+        The tolerance; None stays None (the default of the caller).
+    what : str, optional
+        The name used in the message (default "relative_tolerance").
+
+    Returns
+    -------
+    float or None
+        The value as a float.
+
+    Raises
+    ------
+    ValueError
+        Saying what is allowed, if it is not a number or out of range.
+
+    Examples
+    --------
+    >>> check_relative_tolerance("1e-8")
+    1e-08
+    >>> check_relative_tolerance(2.0, "--tolerance")
+    Traceback (most recent call last):
+    ...
+    ValueError: --tolerance = 2.0 is not allowed: it must be a relative tolerance, 0 < ...
+    """
     if value is None:
         return None
     try:
@@ -150,31 +216,76 @@ def _stop_time_parameter(unzipdir, parameters):
 class FMURunner:
     """One FMU instance, reused for every simulation.
 
-    Parameters:
-        fmu_path: the .fmu file
-        path: how to simulate --
-            'me'             Model Exchange, integrated by fmpy (`solver`: 'CVode' or 'Euler');
-            'cs-dopri'       Co-Simulation, the FMU's embedded Dormand-Prince 5(4) (all in C);
-            'cs-rosenbrock'  Co-Simulation, the FMU's embedded Rosenbrock-W (stiff problems);
-            'cs'             Co-Simulation with the FMU's own solver, for any FMU;
-            'auto'           the fastest that meets the tolerance: cs-dopri, then on a
-                             step failure (stiffness) cs-rosenbrock, then me; for an FMU
-                             without this generator's embedded solvers, me (or cs when
-                             it has no Model Exchange interface).
-            `last_path` says which one the last simulation used.
-        solver: fmpy's solver for the 'me' path
-        relative_tolerance: default for every run (None: the FMU's DefaultExperiment);
-            0 < relative_tolerance < 1
-        output_interval: default output interval (None: stop time / 500)
-        max_wall_time: the budget of one `simulate` call in seconds, over all the
-            paths it tries (None: no limit); when it is spent the run fails with a
-            SimulationBudgetError (a SimulationError) naming it.  On the embedded
-            solvers the FMU enforces it (cs_max_wall_time), on Model Exchange the
-            runner between output points (fmpy's CVode bounds each interval by its
-            500 steps).
+    The FMU is unzipped, its model description read and one instance created
+    once; each `simulate` resets the instance, sets the design and integrates.
+    Use it as a context manager, or call `close`.
 
-    A file that is not a usable FMU raises FMUFileError naming the file and what
-    is wrong with it.
+    Parameters
+    ----------
+    fmu_path : str or pathlib.Path
+        The .fmu file (any FMI 2.0 FMU).
+    solver : {"CVode", "Euler"}, optional
+        fmpy's solver on the "me" path (default "CVode").
+    relative_tolerance : float, optional
+        The default of every run, 0 < value < 1 (None: the FMU's DefaultExperiment).
+    output_interval : float, optional
+        The default output interval in s (None: stop time / 500).
+    path : {"me", "cs-dopri", "cs-rosenbrock", "cs", "auto"}, optional
+        How to simulate (default "me"):
+
+        - "me": Model Exchange, integrated by fmpy (`solver`);
+        - "cs-dopri": Co-Simulation, the FMU's embedded Dormand-Prince 5(4), all in C;
+        - "cs-rosenbrock": Co-Simulation, the FMU's embedded Rosenbrock-W (stiff problems);
+        - "cs": Co-Simulation with the FMU's own solver, for any FMU;
+        - "auto": the fastest that meets the tolerance: cs-dopri, then on a step
+          failure (stiffness) cs-rosenbrock, then me; for an FMU without this
+          generator's embedded solvers, me (or cs without Model Exchange).
+
+        `last_path` says which one the last simulation used.
+    max_wall_time : float, optional
+        The budget of one `simulate` call in s, over all the paths it tries
+        (None: no limit); when it is spent the run fails with a
+        `SimulationBudgetError`.  On the embedded solvers the FMU enforces it
+        between steps, on Model Exchange the runner between output points.
+
+    Attributes
+    ----------
+    variables : dict
+        {name: fmpy ScalarVariable} of every model variable.
+    parameters : dict
+        The variables of causality "parameter".
+    design_variables : dict
+        The parameters with min, max and nominal: the ones a study can optimise.
+    model_description : fmpy.model_description.ModelDescription
+        The FMU's model description.
+    last_path : str or None
+        The path of the last simulation.
+    simulations : int
+        The `simulate` calls so far.
+
+    Raises
+    ------
+    FileNotFoundError
+        If the file does not exist.
+    FMUFileError
+        If the file is not a usable FMU.
+    ValueError
+        If the path is unknown or the FMU lacks the interface it needs.
+
+    Examples
+    --------
+    >>> runner = FMURunner(fmu_path, path="auto")
+    >>> res = runner.simulate({"L": 1.2}, outputs=["J", "d(J)/d(L)"])
+    >>> res.dtype.names, len(res), runner.last_path
+    (('time', 'J', 'd(J)/d(L)'), 501, 'cs-dopri')
+    >>> f"J = {res['J'][-1]:.4f} m2/s, dJ/dL = {res['d(J)/d(L)'][-1]:.4f} m/s"
+    'J = 0.0871 m2/s, dJ/dL = 0.4433 m/s'
+    >>> try:
+    ...     runner.simulate({"L": -1.0}, outputs=["J"])
+    ... except SimulationError as exc:
+    ...     print("a bad point:", "parameter L = -1 is not allowed" in str(exc))
+    a bad point: True
+    >>> runner.close()
     """
 
     def __init__(self, fmu_path, *, solver="CVode", relative_tolerance=None,
@@ -353,48 +464,150 @@ class FMURunner:
 
     @property
     def default_experiment(self):
+        """The FMU's DefaultExperiment (fmpy's object; None if it declares none)."""
         return self.model_description.defaultExperiment
 
     def sensitivity_names(self, variable, design_variables=None):
+        """The names of the sensitivity outputs of a variable.
+
+        Parameters
+        ----------
+        variable : str
+            A state or output.
+        design_variables : list of str, optional
+            The parameters (default: every design variable of the FMU).
+
+        Returns
+        -------
+        list of str
+            ``d(variable)/d(p)`` for each p (whether or not the FMU has them).
+
+        Examples
+        --------
+        >>> with FMURunner(fmu_path) as runner:
+        ...     runner.sensitivity_names("J", ["L", "k"])
+        ['d(J)/d(L)', 'd(J)/d(k)']
+        """
         names = design_variables or list(self.design_variables)
         return [f"d({variable})/d({p})" for p in names]
 
     def steps_independent_of_the_grid(self, path=None):
-        """True when `path` (default: the runner's) runs this generator's embedded
-        solvers, whose steps do not depend on the output grid (they interpolate
-        at communication points): a run that needs only end values can then take
-        one communication step.  Not so for fmpy's CVode, nor for another FMU's
-        own Co-Simulation, which may integrate with the communication step."""
+        """Whether the solver's steps on a path do not depend on the output grid.
+
+        True on this generator's embedded solvers, which interpolate at
+        communication points: a run that needs only end values may then take a
+        single communication step.  Not so for fmpy's CVode, nor for another
+        FMU's own Co-Simulation.
+
+        Parameters
+        ----------
+        path : str, optional
+            A path (default: the runner's).
+
+        Returns
+        -------
+        bool
+        """
         choice = path or self.path_choice
         return self.has_embedded_solvers and choice in ("cs-dopri", "cs-rosenbrock", "auto")
 
     def missing(self, names):
-        """The names, in order and once each, that are not variables of the FMU."""
+        """The names that are not variables of the FMU, in order and once each.
+
+        Parameters
+        ----------
+        names : iterable of str
+            Variable names.
+
+        Returns
+        -------
+        list of str
+        """
         return [n for n in dict.fromkeys(names) if n not in self.variables]
 
     def check_variables(self, names):
+        """Check that the FMU has every named variable.
+
+        Parameters
+        ----------
+        names : iterable of str
+            Variable names.
+
+        Raises
+        ------
+        KeyError
+            Naming the unknown ones.
+        """
         unknown = [n for n in names if n not in self.variables]
         if unknown:
             raise KeyError(f"the FMU {self.path.name} has no variable(s) {', '.join(unknown)}")
 
     @property
     def stop_time(self):
-        """The DefaultExperiment's stop time (1 s, as fmpy, where it has none)."""
+        """The DefaultExperiment's stop time in s (1 s, as fmpy, where it has none)."""
         de = self.default_experiment
         return float(de.stopTime) if de is not None and de.stopTime is not None else 1.0
 
     def stop_time_for(self, parameters):
-        """The stop time of a run with these parameter values: the value given to
-        the model's stop-time parameter (e.g. tf), else the DefaultExperiment's."""
+        """The stop time of a run with these parameter values.
+
+        Parameters
+        ----------
+        parameters : dict
+            The run's parameter values.
+
+        Returns
+        -------
+        float
+            The value given to the model's stop-time parameter (e.g. tf, named by
+            this generator's FMUs), else `stop_time`.
+        """
         p = self.stop_time_parameter
         return float(parameters[p]) if p is not None and p in parameters else self.stop_time
 
     def simulate(self, parameters=None, outputs=None, *, relative_tolerance=None,
                  stop_time=None, output_interval=None, solver=None, step_size=None,
                  path=None, max_wall_time=None):
-        """Simulate once; returns fmpy's structured array (field 'time' + outputs).
-        `path` and `max_wall_time` override the runner's for this run (see the
-        class): one budget for the whole call, whichever paths it tries."""
+        """Simulate once.
+
+        Parameters
+        ----------
+        parameters : dict, optional
+            {parameter: value} for this run (the others keep their start values).
+        outputs : list of str, optional
+            The variables recorded (default: fmpy's, the FMU's outputs).
+        relative_tolerance : float, optional
+            0 < value < 1 (default: the runner's, else the FMU's DefaultExperiment).
+        stop_time : float, optional
+            In s (default: `stop_time_for` the parameters).
+        output_interval : float, optional
+            In s (default: the runner's, else stop time / 500).
+        solver : str, optional
+            fmpy's solver; any other than "CVode" means the "me" path.
+        step_size : float, optional
+            fmpy's fixed step (Euler), or a Co-Simulation communication step
+            through fmpy.
+        path : str, optional
+            The path of this run (default: the runner's; see the class).
+        max_wall_time : float, optional
+            The budget of this call in s (default: the runner's), over every path
+            it tries.
+
+        Returns
+        -------
+        numpy.ndarray
+            fmpy's structured array: the field "time", then the outputs.
+
+        Raises
+        ------
+        SimulationError
+            If the FMU cannot simulate the design (its log says why);
+            `SimulationBudgetError` when the budget is spent.
+        KeyError
+            If a parameter or output is not a variable of the FMU.
+        ValueError
+            If the tolerance, budget or path is not allowed.
+        """
         relative_tolerance = check_relative_tolerance(relative_tolerance)
         budget = self._budget = _check_budget(max_wall_time) or self.max_wall_time
         deadline = time.monotonic() + budget if budget else None
@@ -666,6 +879,14 @@ class FMURunner:
         return flat.view(plan["result_dtype"]).reshape(-1)
 
     def describe_last_path(self):
+        """The last simulation's path in words.
+
+        Returns
+        -------
+        str
+            E.g. "Co-Simulation, embedded Dormand-Prince 5(4)"; "none yet" before
+            the first simulation.
+        """
         return {"me": "Model Exchange, fmpy " + self.solver,
                 "cs-dopri": "Co-Simulation, embedded Dormand-Prince 5(4)",
                 "cs-rosenbrock": "Co-Simulation, embedded Rosenbrock-W ROS34PW2",
@@ -673,6 +894,7 @@ class FMURunner:
                 None: "none yet"}[self.last_path]
 
     def close(self):
+        """Free the FMU instances and remove the unzipped files (safe to call twice)."""
         fmu, slave = getattr(self, "fmu", None), getattr(self, "_slave", None)
         self.fmu = self._slave = None
         try:
@@ -799,5 +1021,18 @@ def _cs_run_python(run):
 
 
 def as_array(result, names):
-    """Columns of a structured result as a 2-D float array (time x names)."""
+    """Columns of a structured result as a 2-D float array.
+
+    Parameters
+    ----------
+    result : numpy.ndarray
+        A structured result (`FMURunner.simulate`).
+    names : list of str
+        The fields, in order.
+
+    Returns
+    -------
+    numpy.ndarray
+        Shape (number of output times, len(names)).
+    """
     return np.column_stack([result[n] for n in names])

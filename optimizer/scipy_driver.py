@@ -12,9 +12,33 @@ from scipy.integrate import solve_ivp
 
 from .runner import SimulationError, extraction_folder
 
+__all__ = ["ScipyFMUIntegrator"]
+
 
 class ScipyFMUIntegrator:
-    """One instance of an FMU whose states scipy integrates."""
+    """One Model Exchange instance of an FMU whose states scipy's solvers integrate.
+
+    Parameters
+    ----------
+    fmu_path : str or pathlib.Path
+        The .fmu file (with a Model Exchange interface).
+
+    Attributes
+    ----------
+    state_names : list of str
+        The states, in the FMU's order.
+    evaluations : int
+        The right-hand side evaluations of the last `simulate`.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> with ScipyFMUIntegrator(fmu_path) as s:
+    ...     X = s.simulate(np.linspace(0.0, 2.0, 5), {"L": 1.2}, rtol=1e-10)
+    ...     names = s.state_names
+    >>> X.shape == (5, len(names)), names[:3]
+    (True, ['theta', 'dtheta', 'J'])
+    """
 
     def __init__(self, fmu_path):
         import fmpy
@@ -66,7 +90,26 @@ class ScipyFMUIntegrator:
         return self._xv.copy()
 
     def rhs(self, t, x):
-        """dx/dt through fmi2SetTime / fmi2SetContinuousStates / fmi2GetDerivatives."""
+        """The derivatives dx/dt at (t, x), through the FMU's Model Exchange calls.
+
+        fmi2SetTime, fmi2SetContinuousStates, then fmi2GetDerivatives.
+
+        Parameters
+        ----------
+        t : float
+            The time in s.
+        x : numpy.ndarray
+            The states, in the FMU's order.
+
+        Returns
+        -------
+        numpy.ndarray
+
+        Raises
+        ------
+        optimizer.runner.SimulationError
+            If fmi2GetDerivatives fails.
+        """
         self.evaluations += 1
         self.fmu.fmi2SetTime(self.fmu.component, t)
         self._xv[:] = x
@@ -77,11 +120,41 @@ class ScipyFMUIntegrator:
         return self._dxv.copy()
 
     def nominals(self):
+        """The states' nominals, from the model description (1 where none is declared).
+
+        Returns
+        -------
+        numpy.ndarray
+        """
         return np.array([float(v.derivative.nominal or 1.0) for v in
                          (d.variable for d in self.md.derivatives)])
 
     def simulate(self, t_eval, parameters=None, method="DOP853", rtol=1e-10, atol=None):
-        """States at t_eval (rows) in FMU state order; atol defaults to rtol * nominal."""
+        """Integrate the states with scipy's `solve_ivp` and return them at `t_eval`.
+
+        Parameters
+        ----------
+        t_eval : array_like
+            The output times in s, from the start time to the stop time.
+        parameters : dict, optional
+            {parameter: value} (Real parameters).
+        method : str, optional
+            scipy's method: "RK45", "DOP853" (default), "Radau", "BDF" or "LSODA".
+        rtol : float, optional
+            The relative tolerance (default 1e-10).
+        atol : float or array_like, optional
+            The absolute tolerance (default rtol times each state's nominal).
+
+        Returns
+        -------
+        numpy.ndarray
+            Shape (len(t_eval), number of states), in the FMU's state order.
+
+        Raises
+        ------
+        optimizer.runner.SimulationError
+            If the initialisation or the integration fails.
+        """
         t_eval = np.asarray(t_eval, dtype=float)
         x0 = self._initialise(parameters or {}, t_eval[0], t_eval[-1])
         if atol is None:
@@ -94,13 +167,28 @@ class ScipyFMUIntegrator:
         return sol.y.T
 
     def outputs_at(self, t, x, names):
-        """Values of output variables at a given (t, x)."""
+        """The values of output variables at a given time and state.
+
+        Parameters
+        ----------
+        t : float
+            The time in s.
+        x : numpy.ndarray
+            The states.
+        names : list of str
+            The variables.
+
+        Returns
+        -------
+        list of float
+        """
         self.fmu.fmi2SetTime(self.fmu.component, t)
         self._xv[:] = x
         self.fmu.fmi2SetContinuousStates(self.fmu.component, self._x, self.nx)
         return self.fmu.getReal([self.vr[n] for n in names])
 
     def close(self):
+        """Free the instance and remove the unzipped files."""
         if self.fmu is not None:
             self.fmu.freeInstance()
             self.fmu = None

@@ -23,11 +23,31 @@ from scipy import optimize
 from .problem import DesignProblem, ProblemError, ScreenedDesign
 from .runner import SimulationError
 
+__all__ = ["solve", "OptimizationResult", "Iteration", "BadPoint", "kkt", "KKTReport",
+           "check_gradients", "reference_jacobian", "GradientCheck", "scaled_bounds"]
+
 METHODS = ("SLSQP", "trust-constr")
 
 
 @dataclass
 class Iteration:
+    """One solver iteration, as reported to `progress`.
+
+    Parameters
+    ----------
+    iteration : int
+        Its number, from 1.
+    objective : float
+        The objective at the iterate, in physical units (nan at a bad point).
+    violation : float
+        The largest scaled constraint violation (inf at a bad point).
+    elapsed_s : float
+        The wall time since the solve began, in s.
+    simulations : int
+        The simulations run since the solve began.
+    note : str, optional
+        Why the reported point is bad, if it is.
+    """
     iteration: int
     objective: float          # physical units
     violation: float          # largest scaled constraint violation
@@ -38,12 +58,60 @@ class Iteration:
 
 @dataclass
 class BadPoint:
+    """A design the solver tried whose simulation failed (or that a screen refused).
+
+    Parameters
+    ----------
+    design : dict
+        The design, {design variable: value}.
+    message : str
+        The failure's message.
+    """
     design: dict
     message: str
 
 
 @dataclass
 class OptimizationResult:
+    """The outcome of `solve`: the design found, its values, and how it was found.
+
+    Parameters
+    ----------
+    problem : str
+        The problem's name.
+    method : str
+        The scipy method used.
+    gradients : str
+        "exact" or "fd".
+    design : dict
+        The design found, {design variable: value} in physical units.
+    objective : float
+        The objective there, in physical units.
+    constraints : dict
+        `optimizer.problem.DesignProblem.constraint_report` there (<= 0: holds).
+    values : dict
+        Every response's values there.
+    success : bool
+        The solver converged and the design is feasible.
+    feasible : bool
+        The design satisfies the constraints (to 1e-6, scaled).
+    message : str
+        The solver's message (and a note if the best feasible point is reported).
+    iterations : int
+        The iterations reported (one `progress` call each).
+    solver_iterations : int
+        scipy's count (SLSQP's may skip a report).
+    simulations : int
+        The simulations run.
+    wall_s : float
+        The wall time, in s.
+    history : list of Iteration
+        Every reported iteration.
+    bad_points : list of BadPoint
+        The designs tried that did not simulate.
+    start : dict
+        The start design.
+    """
     problem: str
     method: str
     gradients: str
@@ -63,17 +131,45 @@ class OptimizationResult:
     start: dict = field(default_factory=dict, repr=False)
 
     def to_dict(self):
+        """The result as plain data (arrays as lists), for JSON.
+
+        Returns
+        -------
+        dict
+        """
         d = asdict(self)
         d["values"] = {k: (v.tolist() if isinstance(v, np.ndarray) else v)
                        for k, v in self.values.items()}
         return d
 
     def to_json(self, **kw):
+        """The result as a JSON text.
+
+        Parameters
+        ----------
+        **kw
+            Keyword arguments of `json.dumps` (e.g. ``indent=2``).
+
+        Returns
+        -------
+        str
+        """
         return json.dumps(self.to_dict(), **kw)
 
 
 def scaled_bounds(problem):
-    """Bounds of the scaled variables (a negative ref - ref0 swaps them)."""
+    """The bounds of the scaled variables (a negative ref - ref0 swaps a pair).
+
+    Parameters
+    ----------
+    problem : optimizer.problem.DesignProblem
+        A declared problem.
+
+    Returns
+    -------
+    tuple of numpy.ndarray
+        (lower, upper) in the solver's scaled variables.
+    """
     a = np.array([v.scale(v.lower) for v in problem.variables])
     b = np.array([v.scale(v.upper) for v in problem.variables])
     return np.minimum(a, b), np.maximum(a, b)
@@ -162,10 +258,59 @@ class _Scaled:
 
 def solve(problem: DesignProblem, start, *, method="SLSQP", gradients="exact",
           maxiter=300, tol=1e-14, fd_step=1e-4, progress=None) -> OptimizationResult:
-    """Optimise from `start` ({name: value}); returns an `OptimizationResult`.
+    """Optimise a declared problem from a start design with scipy.
 
-    method: 'SLSQP' or 'trust-constr'; gradients: 'exact' (sensitivities) or 'fd';
-    progress: called with an `Iteration` after every iteration (None: quiet)."""
+    The solver sees scaled variables and functions.  A design whose
+    simulation fails is a bad point: a penalty for the objective and violated
+    constraints, so the line search steps back; the failure is recorded.  If
+    the solver stops on a bad or infeasible point, the best feasible point it
+    saw is reported.
+
+    Parameters
+    ----------
+    problem : optimizer.problem.DesignProblem
+        The problem (`setup` is called if needed).
+    start : dict
+        A start value for every design variable, within its bounds.
+    method : {"SLSQP", "trust-constr"}, optional
+        The scipy method (default "SLSQP").
+    gradients : {"exact", "fd"}, optional
+        "exact" (default): the problem's jacobians; "fd": central differences
+        of the scaled function values with step `fd_step` (the reference the
+        exact gradients are measured by).
+    maxiter : int, optional
+        The iteration limit (default 300).
+    tol : float, optional
+        SLSQP's ftol, or trust-constr's gtol and xtol, on the scaled problem
+        (default 1e-14).
+    fd_step : float, optional
+        The step of ``gradients="fd"`` in the scaled variables (default 1e-4).
+    progress : callable, optional
+        Called with an `Iteration` after every iteration (None: quiet).
+
+    Returns
+    -------
+    OptimizationResult
+
+    Raises
+    ------
+    optimizer.errors.ProblemError
+        If `method` or `gradients` is unknown, or the start is incomplete or
+        outside the bounds.
+    optimizer.runner.SimulationError
+        If the start design does not simulate, or no design simulates after it.
+
+    Examples
+    --------
+    >>> from optimizer.formulations import tracking_problem
+    >>> p = tracking_problem(fmu_path, ["L", "c"])
+    >>> result = solve(p, {"L": 1.0, "c": 10.0})
+    >>> result.success, round(result.design["L"], 9), f"{result.design['c']:.4g}"
+    (True, 0.25, '28.12')
+    >>> kkt(p, p.vector(result.design)).active       # the rod as short as allowed
+    ['L >= 0.25']
+    >>> p.close()
+    """
     if method not in METHODS:
         raise ProblemError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
     if gradients not in ("exact", "fd"):
@@ -253,6 +398,23 @@ def solve(problem: DesignProblem, start, *, method="SLSQP", gradients="exact",
 
 @dataclass
 class KKTReport:
+    """First-order optimality at a design: the stationarity residual and the multipliers.
+
+    Parameters
+    ----------
+    residual : float
+        ||grad f - sum lambda_i grad c_i||_inf in the scaled problem.
+    gradient_norm_start : float
+        ||grad f||_inf at the start (or at the design, without a start).
+    relative_residual : float
+        residual / gradient_norm_start.
+    active : list of str
+        The active bounds and constraint rows, as labels such as "L >= 0.25".
+    multipliers : dict
+        {active label: multiplier >= 0}.
+    projected_gradient : numpy.ndarray
+        The residual vector.
+    """
     residual: float            # || grad f - sum lambda grad c ||_inf (scaled)
     gradient_norm_start: float
     relative_residual: float   # residual / ||grad f(start)||_inf
@@ -262,11 +424,28 @@ class KKTReport:
 
 
 def kkt(problem: DesignProblem, x, start=None, *, active_tol=1e-6) -> KKTReport:
-    """First-order optimality at x in the scaled problem.
+    """Check first-order optimality at x in the scaled problem.
 
-    Active bounds (z within active_tol of a bound) and active constraint rows
-    (scaled c <= active_tol) enter the stationarity condition
-    grad f = sum lambda_i grad c_i with lambda_i >= 0 (found by NNLS)."""
+    Active bounds (z within `active_tol` of a bound) and active constraint
+    rows (scaled c <= `active_tol`) enter grad f = sum lambda_i grad c_i with
+    lambda_i >= 0, solved by non-negative least squares.
+
+    Parameters
+    ----------
+    problem : optimizer.problem.DesignProblem
+        A set-up problem.
+    x : array_like
+        The physical design vector.
+    start : array_like, optional
+        The start vector: the objective's scale, and the gradient the residual
+        is relative to.
+    active_tol : float, optional
+        The activity threshold in scaled units (default 1e-6).
+
+    Returns
+    -------
+    KKTReport
+    """
     x = np.asarray(x, dtype=float)
     spans = problem.dxdz(x)
     fref = problem.objective_ref(start if start is not None else x)
@@ -322,6 +501,19 @@ def kkt(problem: DesignProblem, x, start=None, *, active_tol=1e-6) -> KKTReport:
 
 @dataclass
 class GradientCheck:
+    """How one response's gradient compares with its reference.
+
+    Parameters
+    ----------
+    name : str
+        The response's name.
+    kind : str
+        "exact" or "second-order FD" (a response built from sensitivities).
+    relative_error : float
+        max |gradient - reference| / `largest`.
+    largest : float
+        The largest entry of the reference that comes through the simulation.
+    """
     name: str
     kind: str                  # 'exact' or 'second-order FD'
     relative_error: float      # max |exact - reference| / max |reference|
@@ -329,8 +521,28 @@ class GradientCheck:
 
 
 def reference_jacobian(problem, x, name, step=1e-3):
-    """Richardson-extrapolated central differences of a response's values in the
-    scaled variables: (4 D(h/2) - D(h)) / 3, error O(h^4).  Physical units."""
+    """Richardson-extrapolated central differences of a response, error O(h^4).
+
+    (4 D(h/2) - D(h)) / 3 of the response's values in the scaled variables,
+    converted to physical units: an independent reference for
+    `optimizer.problem.DesignProblem.jacobian`.
+
+    Parameters
+    ----------
+    problem : optimizer.problem.DesignProblem
+        A set-up problem.
+    x : array_like
+        The physical design vector.
+    name : str
+        The objective's or a constraint's name.
+    step : float, optional
+        h in the scaled variables (default 1e-3).
+
+    Returns
+    -------
+    numpy.ndarray
+        Shape (number of values, number of design variables), physical units.
+    """
     x = np.asarray(x, dtype=float)
     z = problem.scale(x)
     spans = problem.dxdz(x)
@@ -355,8 +567,32 @@ def check_gradients(problem: DesignProblem, x, *, step=1e-3):
 
     The error is relative to the largest entry of the reference that comes
     through the simulation: a direct, trivially exact dependence on the design
-    vector (the -1 of beta in an epigraph row) is left out of the scale, so
-    it cannot hide an error in the sensitivity part."""
+    vector (the -1 of beta in an epigraph row) is left out of the scale, so it
+    cannot hide an error in the sensitivity part.
+
+    Parameters
+    ----------
+    problem : optimizer.problem.DesignProblem
+        A set-up problem.
+    x : array_like
+        The physical design vector.
+    step : float, optional
+        The reference's step in the scaled variables (default 1e-3).
+
+    Returns
+    -------
+    list of GradientCheck
+        One per response, the objective first.
+
+    Examples
+    --------
+    >>> from optimizer.formulations import tracking_problem
+    >>> p = tracking_problem(fmu_path, ["L", "Kp"])
+    >>> [(c.name, c.kind, c.relative_error < 1e-5)
+    ...  for c in check_gradients(p, p.vector({"L": 1.0, "Kp": 100.0}))]
+    [('J', 'exact', True)]
+    >>> p.close()
+    """
     x = np.asarray(x, dtype=float)
     out = []
     for name, r in problem.responses:

@@ -14,6 +14,8 @@ import subprocess
 import tempfile
 from pathlib import Path
 
+__all__ = ["cs_run"]
+
 _SOURCE = Path(__file__).with_name("cs_loop.c")
 _loaded = {}
 
@@ -44,8 +46,22 @@ def _build(source, library):
 
 
 def cs_run():
-    """The C function cs_run (its one argument: the address of a runner._CsRun),
-    or None (no compiler, not writable, ...)."""
+    """The compiled C function that runs one whole Co-Simulation, if it can be built.
+
+    The first call compiles ``cs_loop.c`` (once per source hash, into
+    ``$CODESIGN_CACHE``, the user's cache folder or the temporary folder) and
+    loads it; later calls return the same function.  Setting the environment
+    variable ``CODESIGN_NO_NATIVE`` disables it.
+
+    Returns
+    -------
+    ctypes function or None
+        ``cs_run(address) -> int``, whose one argument is the address of the
+        runner's run plan (a ``ctypes`` structure) and whose result is 0 on
+        success, else the index of the FMI call that failed; None where it
+        cannot be compiled or loaded (no C compiler, no writable folder): the
+        runner then makes the same calls from Python.
+    """
     if "cs_run" not in _loaded:
         fn = None
         if os.environ.get("CODESIGN_NO_NATIVE") is None:

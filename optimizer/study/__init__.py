@@ -8,6 +8,13 @@
   report.py    trajectory CSVs, tables, the Pareto CSV
   plots.py     the figures
   hooks.py     user functions named by the file (screens, design constraints)
+
+Examples
+--------
+>>> from optimizer.cli import resolve_study
+>>> spec = load_study(resolve_study("double-slider"), ["stage.topt.sampling.samples=8"])
+>>> spec.stage("topt").sampling.samples
+8
 """
 from .engine import run_study
 from .spec import load_study, parse_study

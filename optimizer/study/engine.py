@@ -30,10 +30,24 @@ from .problems import StudyProblems
 from .spec import STAGE_TITLES, SamplingSpec
 from .stages import STAGES
 
+__all__ = ["run_study", "StudyContext", "obtain_fmu", "cost_sample", "file_sha256"]
+
 HEARTBEAT_S = 10.0          # a progress line at least this often during long silences
 
 
 def file_sha256(path):
+    """The SHA-256 digest of a file's bytes.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The file.
+
+    Returns
+    -------
+    str
+        The hexadecimal digest.
+    """
     h = hashlib.sha256()
     with open(path, "rb") as f:
         for block in iter(lambda: f.read(1 << 20), b""):
@@ -42,8 +56,29 @@ def file_sha256(path):
 
 
 def obtain_fmu(spec, out, log, fmu=None):
-    """The study's FMU: `fmu` (an override), the file's `fmu`, or one generated
-    from its model file into out/fmu."""
+    """The study's FMU: an override, the file's ``fmu``, or one generated from its model file.
+
+    Parameters
+    ----------
+    spec : optimizer.study.spec.StudySpec
+        The study.
+    out : pathlib.Path
+        The output folder; a generated FMU goes into ``out/fmu``.
+    log : callable
+        Called with a line when an FMU is generated.
+    fmu : str or pathlib.Path, optional
+        An .fmu that replaces the study file's model.
+
+    Returns
+    -------
+    pathlib.Path
+        The .fmu file.
+
+    Raises
+    ------
+    optimizer.errors.StudyFileError
+        If the named .fmu does not exist.
+    """
     if fmu is not None or spec.model.fmu is not None:
         path = Path(fmu) if fmu is not None else spec.resolve(spec.model.fmu)
         if not path.is_file():
@@ -63,8 +98,23 @@ def obtain_fmu(spec, out, log, fmu=None):
 
 
 def cost_sample(runner, item):
-    """Task: the cost (and end values of `outputs`) of one design on `fmu` (one
-    of the study's FMUs), or {"error"}."""
+    """Task: the cost (and end values of outputs) of one design on one of the study's FMUs.
+
+    Parameters
+    ----------
+    runner : optimizer.runner.FMURunner
+        The worker's runner (unused: the item names the FMU).
+    item : tuple
+        (parameters, cost, settings, path, outputs, fmu, max_wall_time): the
+        design's parameter values, the [cost] table, the simulation settings,
+        the path, the outputs reported, the .fmu, the budget in s.
+
+    Returns
+    -------
+    dict
+        {"cost": value, output: end value, ...}, or {"error": message} for a
+        design that does not simulate.
+    """
     from ..parallel import worker_runner
     from .problems import integrand_of as _integrand
     params, cost, settings, path, outputs, fmu, budget = item
@@ -101,8 +151,50 @@ class _DeferredMap:
 
 
 class StudyContext:
-    """What the stages share: the spec, the FMU's runner and problems, the
-    results so far, evaluators, the parallel map, logging."""
+    """What the stages of a study share: the spec, the runner, the problems, the results.
+
+    It also holds the evaluators (cached simulations per output set and
+    settings), the lean FMUs, the parallel map (created on first use) and the
+    logging.
+
+    Parameters
+    ----------
+    spec : optimizer.study.spec.StudySpec
+        The study.
+    out : str or pathlib.Path
+        The output folder.
+    fmu : str or pathlib.Path
+        The study's .fmu.
+    runner : optimizer.runner.FMURunner
+        A runner of it (owned by the caller).
+    log : callable
+        ``log(line)`` gets every line of the report.
+    progress : callable or None
+        ``progress(label, Iteration)`` gets every solver iteration.
+    max_iterations : int, optional
+        A cap on every solve's iterations.
+    workers : int, optional
+        The local pool's processes (default: [parallel] workers).
+    scheduler : str, optional
+        A Dask scheduler address (default: [parallel] scheduler).
+    heartbeat_s : float, optional
+        During a stage, a progress line at least this often (default 10 s).
+
+    Attributes
+    ----------
+    results : dict
+        {stage name: results.json entry} of the finished stages.
+    problems : optimizer.study.problems.StudyProblems
+        The problems on the study's FMU.
+    nominal : dict
+        The nominal design.
+
+    Raises
+    ------
+    optimizer.errors.StudyFileError
+        If [metrics] or [report] name outputs the FMU does not have, or a
+        panel's unit does not convert.
+    """
 
     def __init__(self, spec, out, fmu, runner, *, log, progress, max_iterations=None,
                  workers=None, scheduler=None, heartbeat_s=HEARTBEAT_S):
@@ -128,6 +220,13 @@ class StudyContext:
 
     # ---- logging -----------------------------------------------------------------------------
     def log(self, message):
+        """Report a line (and note the time, for the heartbeat).
+
+        Parameters
+        ----------
+        message : str
+            The line.
+        """
         self._last_line = time.perf_counter()
         self.log_line(message)
 
@@ -140,19 +239,46 @@ class StudyContext:
                      f"simulations so far, {now - self._stage_t0:.0f} s")
 
     def begin(self, stage):
+        """Mark the start of a stage (for the heartbeat's counts).
+
+        Parameters
+        ----------
+        stage : optimizer.study.spec.StageSpec
+            The stage.
+        """
         self._stage, self._stage_t0 = stage, time.perf_counter()
         self._stage_sims0 = self._simulations
 
     @staticmethod
     def default_sampling():
+        """The sampling of a topt stage that declares none.
+
+        Returns
+        -------
+        optimizer.study.spec.SamplingSpec
+            The defaults of the ``sampling`` table.
+        """
         return SamplingSpec()
 
     # ---- names -------------------------------------------------------------------------------
     @property
     def cost_label(self):
+        """The cost's label in the report: its output's name, or "cost" for an integral."""
         return self.problems.cost_name() if self.spec.cost.kind == "final" else "cost"
 
     def title(self, stage):
+        """A stage's title in tables and figures.
+
+        Parameters
+        ----------
+        stage : optimizer.study.spec.StageSpec or str
+            The stage, its name, or "nominal".
+
+        Returns
+        -------
+        str
+            The stage's ``title``, else its type's (P-opt, V-opt, ...).
+        """
         if isinstance(stage, str):
             if stage == "nominal":
                 return "nominal"
@@ -160,16 +286,54 @@ class StudyContext:
         return stage.title or STAGE_TITLES[stage.type]
 
     def last_design_stage(self, stage):
-        """The last popt/vopt/sopt stage before `stage`."""
+        """The name of the last popt, vopt or sopt stage before a stage.
+
+        Parameters
+        ----------
+        stage : optimizer.study.spec.StageSpec
+            The stage.
+
+        Returns
+        -------
+        str
+
+        Raises
+        ------
+        IndexError
+            If there is none (the study file's checks prevent it).
+        """
         before = self.spec.stages[:self.spec.stages.index(stage)]
         return [s.name for s in before if s.type in ("popt", "vopt", "sopt")][-1]
 
     def design_of(self, name):
+        """The design of a finished stage, or the nominal design.
+
+        Parameters
+        ----------
+        name : str
+            A finished stage's name, or "nominal".
+
+        Returns
+        -------
+        dict
+            A copy of the design.
+        """
         if name == "nominal":
             return dict(self.nominal)
         return dict(self.results[name]["design"])
 
     def cost_of(self, name):
+        """The cost of a finished stage's design, or of the nominal design.
+
+        Parameters
+        ----------
+        name : str
+            A finished stage's name, or "nominal".
+
+        Returns
+        -------
+        float
+        """
         if name == "nominal":
             return self.metrics(self.nominal)["J"]
         return float(self.results[name]["cost"])
@@ -195,13 +359,41 @@ class StudyContext:
         return list(dict.fromkeys(names))
 
     def require(self, outputs, why):
-        """Refuse a stage whose outputs the FMU does not have, saying why it needs them."""
+        """Refuse a stage whose outputs the FMU does not have, saying why it needs them.
+
+        Parameters
+        ----------
+        outputs : list of str
+            The outputs needed.
+        why : str
+            Why, for the message.
+
+        Raises
+        ------
+        optimizer.errors.ProblemError
+            Naming the missing outputs.
+        """
         missing = self.runner.missing(outputs)
         if missing:
             raise ProblemError(f"{self.runner.path.name} lacks the output(s) "
                                f"{', '.join(missing)} ({why})")
 
     def evaluator(self, outputs, settings=None, runner=None):
+        """The cached evaluator of a set of outputs and settings (one per combination).
+
+        Parameters
+        ----------
+        outputs : list of str
+            The outputs recorded.
+        settings : dict, optional
+            The simulation settings (default: the study's).
+        runner : optimizer.runner.FMURunner, optional
+            The runner (default: the study's).
+
+        Returns
+        -------
+        optimizer.evaluation.Evaluator
+        """
         settings = settings or self.problems.settings()
         runner = runner or self.runner
         key = (str(runner.path), tuple(outputs), tuple(sorted(settings.items())))
@@ -212,44 +404,141 @@ class StudyContext:
         return self._evaluators[key]
 
     def trajectory(self, design, outputs=None):
-        """A design's trajectory at the study's settings (the metrics' evaluator
-        when it records `outputs`)."""
+        """A design's trajectory at the study's settings.
+
+        Parameters
+        ----------
+        design : dict
+            The design.
+        outputs : list of str, optional
+            The outputs needed (default: those of the metrics and the report, whose
+            evaluator is used whenever it records them).
+
+        Returns
+        -------
+        optimizer.evaluation.Trajectory
+
+        Raises
+        ------
+        optimizer.runner.SimulationError
+            If the design does not simulate.
+        """
         if outputs is None or set(outputs) <= set(self.inspect_outputs):
             return self.evaluator(self.inspect_outputs).trajectory(design)
         return self.evaluator(list(outputs)).trajectory(design)
 
     def plot_trajectory(self, design):
-        """A design's trajectory on the figures' grid ([report] plot_interval)."""
+        """A design's trajectory on the figures' grid ([report] plot_interval).
+
+        Parameters
+        ----------
+        design : dict
+            The design.
+
+        Returns
+        -------
+        optimizer.evaluation.Trajectory
+        """
         settings = self.problems.settings()
         if self.spec.report.plot_interval:
             settings["output_interval"] = self.spec.report.plot_interval
         return self.evaluator(self.inspect_outputs, settings).trajectory(design)
 
     def metrics(self, design):
+        """The metrics of a design (`StudyProblems.metrics` of its trajectory).
+
+        Parameters
+        ----------
+        design : dict
+            The design.
+
+        Returns
+        -------
+        dict
+        """
         return self.problems.metrics(self.trajectory(design), design)
 
     def cost_at(self, design, settings, stage=None):
-        """The cost of a design at `settings`, on the stage's FMU."""
+        """The cost of a design at given settings, on a stage's FMU.
+
+        Parameters
+        ----------
+        design : dict
+            The design.
+        settings : dict
+            The simulation settings.
+        stage : optimizer.study.spec.StageSpec, optional
+            The stage (its lean FMU; default: the study's FMU).
+
+        Returns
+        -------
+        float
+        """
         runner = self.problems_for(stage).runner if stage is not None else self.runner
         return self.problems.cost_value(
             self.evaluator(self.problems.cost_outputs(), settings, runner).trajectory(design))
 
     def sample_values(self, designs, settings, outputs=(), stage=None):
-        """The cost (and end values of `outputs`) of many designs through the map,
-        on the stage's FMU; None for a design that does not simulate."""
+        """The cost (and end values of some outputs) of many designs, through the parallel map.
+
+        Parameters
+        ----------
+        designs : list of dict
+            The designs.
+        settings : dict
+            The simulation settings.
+        outputs : sequence of str, optional
+            Outputs reported besides the cost.
+        stage : optimizer.study.spec.StageSpec, optional
+            The stage (its lean FMU; default: the study's FMU).
+
+        Returns
+        -------
+        list
+            {"cost": ..., output: ...} per design, None for one that does not simulate.
+        """
         fmu = str(self.problems_for(stage).runner.path) if stage is not None else str(self.fmu)
         items = [({**self.spec.fixed, **d}, self.spec.cost, settings, self.runner.path_choice,
                   list(outputs), fmu, self.spec.simulation.max_wall_time) for d in designs]
         return [None if "error" in r else r for r in self.mapper.map(cost_sample, items)]
 
     def sample_costs(self, designs, settings, stage=None):
+        """The costs of many designs, through the parallel map.
+
+        Parameters
+        ----------
+        designs : list of dict
+            The designs.
+        settings : dict
+            The simulation settings.
+        stage : optimizer.study.spec.StageSpec, optional
+            The stage (its lean FMU).
+
+        Returns
+        -------
+        list
+            The cost per design, None for one that does not simulate.
+        """
         return [None if r is None else r["cost"]
                 for r in self.sample_values(designs, settings, stage=stage)]
 
     # ---- lean FMUs ---------------------------------------------------------------------------
     def lean_sensitivities(self, stage):
-        """The sensitivities a stage needs, when it can run on a leaner FMU than
-        the study's (topt, sampling, a tolerance front); None: the study's FMU."""
+        """The sensitivities a stage needs, when it can run on a leaner FMU than the study's.
+
+        Only for a generated FMU with [model] lean: topt and tolerance fronts need
+        the toleranced variables' sensitivities, sampling none.
+
+        Parameters
+        ----------
+        stage : optimizer.study.spec.StageSpec
+            The stage.
+
+        Returns
+        -------
+        list of str or None
+            The design variables, or None: the study's FMU.
+        """
         if not (self.spec.model.lean and self.spec.model.file is not None
                 and self.fmu_generated):
             return None
@@ -265,8 +554,17 @@ class StudyContext:
         return None if need == have else need
 
     def problems_for(self, stage):
-        """The StudyProblems of a stage: on a lean FMU where it can (generated
-        once, cached), else the study's."""
+        """The problems of a stage: on a lean FMU where it can (generated once), else the study's.
+
+        Parameters
+        ----------
+        stage : optimizer.study.spec.StageSpec or None
+            The stage (None: the study's problems).
+
+        Returns
+        -------
+        optimizer.study.problems.StudyProblems
+        """
         need = None if stage is None else self.lean_sensitivities(stage)
         if need is None:
             return self.problems
@@ -290,6 +588,7 @@ class StudyContext:
 
     @property
     def mapper(self):
+        """The study's parallel map (`optimizer.parallel.make_map`), created on first use."""
         if self._mapper is None:
             from ..parallel import make_map
             self._mapper = make_map(self.fmu, workers=self._workers, scheduler=self._scheduler)
@@ -297,9 +596,11 @@ class StudyContext:
 
     @property
     def workers(self):
+        """The number of workers of the map (the planned number before it exists)."""
         return self._mapper.workers if self._mapper is not None else (self._workers or 1)
 
     def close(self):
+        """Close the map and the runners of the lean FMUs."""
         if self._mapper is not None:
             self._mapper.close()
             self._mapper = None
@@ -309,10 +610,38 @@ class StudyContext:
 
     # ---- solving -----------------------------------------------------------------------------
     def maxiter(self, stage):
+        """A stage's iteration limit, capped by ``max_iterations``.
+
+        Parameters
+        ----------
+        stage : optimizer.study.spec.StageSpec
+            The stage.
+
+        Returns
+        -------
+        int
+        """
         n = self.spec.stage_option(stage, "maxiter")
         return min(n, self.max_iterations) if self.max_iterations else n
 
     def solve(self, stage, problem, start, label=None):
+        """Solve a stage's problem with the stage's solver options, reporting progress.
+
+        Parameters
+        ----------
+        stage : optimizer.study.spec.StageSpec
+            The stage.
+        problem : optimizer.problem.DesignProblem
+            The problem.
+        start : dict
+            The start design.
+        label : str, optional
+            The label of the progress lines (default: the stage's name).
+
+        Returns
+        -------
+        optimizer.solve.OptimizationResult
+        """
         label = label or stage.name
 
         def progress(it):
@@ -324,6 +653,15 @@ class StudyContext:
 
     # ---- files -------------------------------------------------------------------------------
     def write_csv(self, name, rows):
+        """Write rows of dicts as a CSV file in the output folder.
+
+        Parameters
+        ----------
+        name : str
+            The file's name.
+        rows : list of dict
+            The rows; the columns are every key, in order of first appearance.
+        """
         keys = list(dict.fromkeys(k for r in rows for k in r))
         with open(self.out / name, "w", newline="") as f:
             w = csv.DictWriter(f, fieldnames=keys)
@@ -332,6 +670,15 @@ class StudyContext:
                 w.writerow({k: r.get(k, "") for k in keys})
 
     def write_pareto(self, stage, entry):
+        """Write a Pareto stage's CSV and figure.
+
+        Parameters
+        ----------
+        stage : optimizer.study.spec.StageSpec
+            The stage.
+        entry : dict
+            The stage's results entry.
+        """
         from .report import write_pareto_csv
         write_pareto_csv(self.out / f"{stage.name}.csv", entry, self.spec)
         from .plots import plot_pareto
@@ -357,11 +704,74 @@ def _kept(old, spec, digest):
 
 def run_study(spec, output_dir, *, fmu=None, resume=False, log=print, progress=None,
               max_iterations=None, workers=None, scheduler=None, heartbeat_s=HEARTBEAT_S):
-    """Run every stage of `spec`; returns (results, wall_s, files written, tables).
+    """Run every stage of a study in order; results.json is written after each.
 
-    log(line) gets every line of the report; progress(stage, Iteration) every
-    solver iteration; during a stage, a line at least every `heartbeat_s`
-    seconds says how many simulations it has run."""
+    Each stage's entry goes to ``OUTPUT_DIR/results.json`` as soon as it is
+    finished, with the study's hash (of the file after overrides and of the
+    FMU): `resume` keeps the finished stages of an earlier run with the same
+    hash.  At the end come the trajectory CSVs, the tables (tables.txt) and
+    the figures.  A study that fails before its first stage's results leaves
+    no folder it created.
+
+    Parameters
+    ----------
+    spec : optimizer.study.spec.StudySpec
+        The study (`optimizer.study.spec.load_study`).
+    output_dir : str or pathlib.Path
+        The output folder (created).
+    fmu : str or pathlib.Path, optional
+        An .fmu that replaces the study file's model.
+    resume : bool, optional
+        Keep the finished stages of an earlier run (default False).
+    log : callable, optional
+        ``log(line)`` gets every line of the report (default `print`).
+    progress : callable, optional
+        ``progress(stage name, Iteration)`` gets every solver iteration.
+    max_iterations : int, optional
+        A cap on every solve's iterations.
+    workers : int, optional
+        The local pool's processes (default: [parallel] workers).
+    scheduler : str, optional
+        A Dask scheduler address (default: [parallel] scheduler).
+    heartbeat_s : float, optional
+        During a stage, a line at least this often says how many simulations
+        it has run (default 10 s).
+
+    Returns
+    -------
+    tuple
+        (results, wall_s, files, tables): {stage name: entry}, the wall time
+        in s, the CSV and PNG files written, the tables as text.
+
+    Raises
+    ------
+    optimizer.errors.StageError
+        If a stage fails (the finished ones are in results.json).
+    optimizer.errors.OptimizerError
+        If the output folder cannot be created, the nominal design does not
+        simulate, or `resume` finds another study's results.
+    optimizer.errors.StudyFileError
+        If the study does not fit its FMU.
+
+    Examples
+    --------
+    >>> from optimizer.study.spec import parse_study
+    >>> spec = parse_study('''
+    ... [model]
+    ... fmu = "double_slider.fmu"
+    ... [design]
+    ... k = {}
+    ... [[stage]]
+    ... name = "popt"
+    ... type = "popt"
+    ... ''', "mine.toml")
+    >>> results, wall_s, files, tables = run_study(spec, "out", fmu=fmu_path,
+    ...                                            log=lambda line: None)
+    >>> results["popt"]["cost"] < results["popt"]["start_cost"]
+    True
+    >>> sorted(f.name for f in files)
+    ['popt.png', 'trajectories_popt.csv']
+    """
     out = Path(output_dir)
     created = None if out.exists() else out      # the first folder this run creates
     while created is not None and not created.parent.exists():

@@ -17,6 +17,8 @@ from pathlib import Path
 
 from ..errors import StudyFileError
 
+__all__ = ["resolve"]
+
 _modules = {}
 
 
@@ -38,8 +40,42 @@ def _load_file(path):
 
 
 def resolve(reference, folder, where):
-    """The callable `reference` names ("file.py:name" relative to `folder`, or
-    "module:name"); a StudyFileError naming `where` if it cannot be found."""
+    """Find the function a study file names.
+
+    A Python file is imported once per process (under a private module
+    name); an importable module by its name.
+
+    Parameters
+    ----------
+    reference : str
+        ``"file.py:name"`` (a file, relative to `folder` unless absolute) or
+        ``"package.module:name"``.
+    folder : str or pathlib.Path
+        The study file's folder.
+    where : str
+        What names the function (e.g. ``"study.toml: [[screen]] 'stable'"``),
+        for the message of an error.
+
+    Returns
+    -------
+    callable
+        The named function.
+
+    Raises
+    ------
+    optimizer.errors.StudyFileError
+        If the reference is malformed, the file or module does not exist or
+        fails to import, or it has no callable of that name.
+
+    Examples
+    --------
+    >>> resolve("math:hypot", ".", "an example")(3.0, 4.0)
+    5.0
+    >>> resolve("math:nothing", ".", "an example")
+    Traceback (most recent call last):
+    ...
+    optimizer.errors.StudyFileError: an example: 'math:nothing': math has no function 'nothing'
+    """
     target, sep, attr = str(reference).rpartition(":")
     if not sep or not target or not attr:
         raise StudyFileError(f"{where}: {reference!r} must be \"file.py:function\" or "

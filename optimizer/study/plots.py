@@ -20,6 +20,9 @@ from ..errors import StudyFileError
 from ..objectives import Signal, sens, variability
 from .report import corner_designs, design_stages
 
+__all__ = ["design_figure", "comparison_figure", "pareto_figure", "plot_study", "plot_pareto",
+           "display_factor", "check_units", "default_panels"]
+
 
 def _plt():
     import matplotlib
@@ -32,7 +35,30 @@ PREFIXES = {"m": 1e3, "u": 1e6, "k": 1e-3, "M": 1e-6}
 
 
 def display_factor(unit, display):
-    """The factor from `unit` (the FMU's) to `display`; None if not convertible."""
+    """The factor from an FMU's unit to a panel's display unit.
+
+    Handles the prefixes m, u, k, M of the unit (also of a quotient's
+    numerator, m/s to mm/s) and rad to deg or mrad.
+
+    Parameters
+    ----------
+    unit : str or None
+        The FMU's unit of the variable.
+    display : str or None
+        The display unit (None: the FMU's).
+
+    Returns
+    -------
+    float or None
+        The factor, None if the units do not convert.
+
+    Examples
+    --------
+    >>> display_factor("m/s", "mm/s"), display_factor("rad", "mrad"), display_factor("N", "kN")
+    (1000.0, 1000.0, 0.001)
+    >>> display_factor("m", "deg") is None
+    True
+    """
     unit = unit or ""
     if display is None or display == unit:
         return 1.0
@@ -51,7 +77,18 @@ def display_factor(unit, display):
 
 
 def check_units(ctx):
-    """Every panel's display unit converts from its signals' FMU units."""
+    """Check that every panel's display unit converts from its signals' FMU units.
+
+    Parameters
+    ----------
+    ctx : optimizer.study.engine.StudyContext
+        The study's context.
+
+    Raises
+    ------
+    optimizer.errors.StudyFileError
+        Naming the panel, the signal and both units.
+    """
     for k, panel in enumerate(ctx.spec.report.plots):
         for name in list(panel.signals) + [n for n in (panel.x, panel.y) if n]:
             unit = ctx.runner.variables[name].unit
@@ -113,7 +150,17 @@ def _tag(offsets):
 
 
 def default_panels(ctx):
-    """Without [report] plots: the cost output and the metrics' sensitivities."""
+    """The panels of a study without [report] plots: the cost, the metrics' sensitivities.
+
+    Parameters
+    ----------
+    ctx : optimizer.study.engine.StudyContext
+        The study's context.
+
+    Returns
+    -------
+    list of optimizer.study.spec.PlotPanel
+    """
     from .spec import PlotPanel
     panels = [PlotPanel(title="cost", signals=(ctx.problems.cost_outputs()[0],))]
     sens_names = tuple(sens(v, p) for v, p in ctx.spec.metrics.sensitivities)
@@ -135,7 +182,25 @@ def _grid(ctx, n, what):
 
 
 def design_figure(ctx, stage, tr, corners=()):
-    """One design's figure: the [report] panels, two per row."""
+    """One design's figure: the [report] panels, two per row.
+
+    Parameters
+    ----------
+    ctx : optimizer.study.engine.StudyContext
+        The study's context.
+    stage : optimizer.study.spec.StageSpec or str
+        The stage whose design it shows (for the title).
+    tr : optimizer.evaluation.Trajectory
+        The design's trajectory.
+    corners : sequence of tuple, optional
+        (offsets, trajectory) of the corners of a T-opt box, drawn dotted on
+        the panels with ``corners = true``.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        The figure (the caller saves and closes it).
+    """
     panels = list(ctx.spec.report.plots) or default_panels(ctx)
     fig, axes = _grid(ctx, len(panels), f"{ctx.title(stage)} design")
     for ax, panel in zip(axes, panels):
@@ -144,7 +209,19 @@ def design_figure(ctx, stage, tr, corners=()):
 
 
 def comparison_figure(ctx, trajs):
-    """The compare signals of every design stage, as differences to the first."""
+    """The [report] compare signals of every design, as differences to the first one.
+
+    Parameters
+    ----------
+    ctx : optimizer.study.engine.StudyContext
+        The study's context.
+    trajs : dict
+        {label: optimizer.evaluation.Trajectory}, the first the reference.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
     names = list(ctx.spec.report.compare) or [ctx.problems.cost_outputs()[0]]
     labels = list(trajs)
     ref_label = labels[0]
@@ -165,6 +242,21 @@ def comparison_figure(ctx, trajs):
 
 
 def pareto_figure(entry, ctx):
+    """A Pareto front: the second objective against the cost above the reference.
+
+    The marked stages are drawn as symbols.
+
+    Parameters
+    ----------
+    entry : dict
+        The pareto stage's results entry.
+    ctx : optimizer.study.engine.StudyContext
+        The study's context.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
     plt = _plt()
     fig, ax = plt.subplots(figsize=(7, 5), constrained_layout=True)
     pts = [p for p in entry["points"] if "error" not in p]
@@ -188,6 +280,22 @@ def pareto_figure(entry, ctx):
 
 
 def plot_pareto(path, entry, ctx):
+    """Draw `pareto_figure` into a PNG file and close it.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The file to write.
+    entry : dict
+        The pareto stage's results entry.
+    ctx : optimizer.study.engine.StudyContext
+        The study's context.
+
+    Returns
+    -------
+    str or pathlib.Path
+        `path`.
+    """
     fig = pareto_figure(entry, ctx)
     fig.savefig(path, dpi=100)
     _plt().close(fig)
@@ -195,7 +303,19 @@ def plot_pareto(path, entry, ctx):
 
 
 def plot_study(ctx):
-    """Every design's figure and the comparison; returns the files written."""
+    """Write every design's figure and the comparison figure as PNG files.
+
+    Parameters
+    ----------
+    ctx : optimizer.study.engine.StudyContext
+        The study's context.
+
+    Returns
+    -------
+    list of pathlib.Path
+        The files written: ``<stage>.png`` per design stage, and
+        ``comparison.png`` when there are several designs.
+    """
     plt = _plt()
     check_units(ctx)
     files, trajs = [], {}

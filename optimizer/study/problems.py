@@ -17,9 +17,27 @@ from ..objectives import (DesignFunction, FinalValue, Integral, Samples, Signal,
 from . import hooks
 from .spec import DESIGN_STAGES
 
+__all__ = ["StudyProblems", "integrand_of"]
+
 
 def integrand_of(spec_integrand):
-    """The objectives.py integrand of a study file's integrand table."""
+    """The `optimizer.objectives` integrand of a study file's integrand table.
+
+    Parameters
+    ----------
+    spec_integrand : optimizer.study.spec.Integrand
+        The parsed table.
+
+    Returns
+    -------
+    optimizer.objectives.Signal or Square or SquaredError
+
+    Examples
+    --------
+    >>> from optimizer.study.spec import Integrand
+    >>> integrand_of(Integrand("squared_error", ("v1", "v1d"))).describe()
+    '(v1 - v1d)^2'
+    """
     kind, names = spec_integrand.kind, spec_integrand.names
     if kind == "squared_error":
         return SquaredError(*names)
@@ -27,7 +45,40 @@ def integrand_of(spec_integrand):
 
 
 class StudyProblems:
-    """The study's problems on one runner (an `FMURunner` of the study's FMU)."""
+    r"""The design problems of a study's stages on one runner.
+
+    It knows the study's design variables, cost, screens and constraints, and
+    builds each stage's `optimizer.problem.DesignProblem` with the builders of
+    `optimizer.formulations`.  It holds nothing a worker process could not
+    rebuild: the Pareto stage builds its problems in the workers with it.
+
+    Parameters
+    ----------
+    spec : optimizer.study.spec.StudySpec
+        The study.
+    runner : optimizer.runner.FMURunner
+        A runner of the study's FMU (or of a lean FMU of it).
+    mapper : optional
+        The map for the problems' simulations (with [parallel] simulations).
+    on_simulation : callable, optional
+        Called after every simulation of its problems.
+
+    Raises
+    ------
+    optimizer.errors.StudyFileError
+        If [design] or [fixed] names something that is not a parameter of the FMU.
+
+    Examples
+    --------
+    >>> from optimizer.runner import FMURunner
+    >>> from optimizer.study.spec import parse_study
+    >>> spec = parse_study("[model]\nfmu = 'x.fmu'\n[design]\nL = {}\nKp = { start = 200.0 }\n"
+    ...                    "[[stage]]\nname = 'popt'\ntype = 'popt'\n", "study.toml")
+    >>> with FMURunner(fmu_path, path="auto") as runner:
+    ...     problems = StudyProblems(spec, runner)
+    ...     problems.nominal(), problems.cost_name()
+    ({'L': 1.0, 'Kp': 200.0}, 'J')
+    """
 
     def __init__(self, spec, runner, *, mapper=None, on_simulation=None):
         self.spec, self.runner = spec, runner
@@ -46,10 +97,21 @@ class StudyProblems:
 
     @property
     def design_names(self):
+        """The [design] variables, in the file's order."""
         return list(self.spec.design)
 
     def nominal(self):
-        """The nominal design: [design] start values, else the FMU's start values."""
+        """The nominal design: the [design] start values, else the FMU's start values.
+
+        Returns
+        -------
+        dict
+
+        Raises
+        ------
+        optimizer.errors.StudyFileError
+            If a variable has neither.
+        """
         out = {}
         for n, d in self.spec.design.items():
             if d.start is not None:
@@ -62,11 +124,23 @@ class StudyProblems:
         return out
 
     def cost_name(self):
+        """The cost's label: the output's name, or ``integral of <integrand>``.
+
+        Returns
+        -------
+        str
+        """
         c = self.spec.cost
         return c.output if c.kind == "final" else f"integral of {c.integrand.describe()}"
 
     def cost_response(self):
-        """case -> the cost response in that case."""
+        """The cost response of the study, as a factory of the case it reads.
+
+        Returns
+        -------
+        callable
+            ``response(case="nominal")``: a `FinalValue` or an `Integral`.
+        """
         c = self.spec.cost
         if c.kind == "final":
             return F.final_value_of(c.output)
@@ -74,16 +148,51 @@ class StudyProblems:
         return lambda case="nominal": Integral(integrand, case=case)
 
     def cost_outputs(self):
+        """The outputs the cost reads.
+
+        Returns
+        -------
+        list of str
+        """
         c = self.spec.cost
         return [c.output] if c.kind == "final" else integrand_of(c.integrand).outputs([])
 
     def cost_value(self, traj):
+        """The cost of one trajectory.
+
+        Parameters
+        ----------
+        traj : optimizer.evaluation.Trajectory
+            A simulation with the `cost_outputs`.
+
+        Returns
+        -------
+        float
+        """
         if self.spec.cost.kind == "final":
             return float(traj[self.spec.cost.output][-1])
         return float(self.cost_response()().value(traj, {})[0])
 
     def variations(self, vspec):
-        """{parameter: (lower, upper)} in absolute units."""
+        """A variability's variations in absolute units.
+
+        Parameters
+        ----------
+        vspec : optimizer.study.spec.VariabilitySpec
+            The variability (relative variations are fractions of the FMU's
+            nominal of each parameter).
+
+        Returns
+        -------
+        dict
+            {parameter: (lower, upper)} in the parameter's unit.
+
+        Raises
+        ------
+        optimizer.errors.StudyFileError
+            If a varied name is not a parameter, or a relative variation's
+            parameter has no nominal.
+        """
         out = {}
         for p, (lo, hi) in vspec.variations.items():
             if p not in self.runner.parameters:
@@ -101,8 +210,19 @@ class StudyProblems:
         return out
 
     def settings(self, stage=None):
-        """Simulation settings of a stage (the [simulation] table, then the
-        stage's own overrides): relative_tolerance, output_interval, stop_time."""
+        """The simulation settings of a stage: [simulation], then the stage's own overrides.
+
+        Parameters
+        ----------
+        stage : optimizer.study.spec.StageSpec, optional
+            The stage (None: the study's settings).
+
+        Returns
+        -------
+        dict
+            relative_tolerance (for the runner's kind of path), output_interval
+            and stop_time.
+        """
         sim = self.spec.simulation
         rtol, interval = sim.relative_tolerance, sim.output_interval
         if stage is not None:
@@ -136,6 +256,17 @@ class StudyProblems:
         return dict(bounds=bounds, log=log, refs=refs)
 
     def stage_design(self, stage):
+        """The design variables a stage optimises (default: all of [design]).
+
+        Parameters
+        ----------
+        stage : optimizer.study.spec.StageSpec
+            The stage.
+
+        Returns
+        -------
+        list of str
+        """
         return list(stage.design or self.spec.design)
 
     def _applies(self, entry, stage):
@@ -173,6 +304,22 @@ class StudyProblems:
 
     # ---- the problems --------------------------------------------------------------------
     def popt(self, stage, base):
+        """The P-opt problem of a stage: minimise the cost.
+
+        Parameters
+        ----------
+        stage : optimizer.study.spec.StageSpec
+            The stage.
+        base : dict
+            The start design: every design variable's value; those the stage does
+            not optimise are held there.
+
+        Returns
+        -------
+        optimizer.problem.DesignProblem
+            The declared problem, with the study's screens and constraints that
+            apply to the stage.
+        """
         names = self.stage_design(stage)
         p = F.tracking_problem(self.runner, names, cost=self.cost_name(), name=stage.name,
                                cost_response=self.cost_response(), **self._variables(names),
@@ -180,12 +327,54 @@ class StudyProblems:
         return self._finish(p, stage, base)
 
     def signals(self, stage):
+        """The (output, parameter) pairs of a sensitivity stage (default: [metrics] sensitivities).
+
+        Parameters
+        ----------
+        stage : optimizer.study.spec.StageSpec
+            The stage.
+
+        Returns
+        -------
+        list of tuple
+        """
         return list(stage.signals or self.spec.metrics.sensitivities)
 
     def variability_spec(self, stage):
+        """The variability of a vopt stage (default: [metrics.variability]).
+
+        Parameters
+        ----------
+        stage : optimizer.study.spec.StageSpec
+            The stage.
+
+        Returns
+        -------
+        optimizer.study.spec.VariabilitySpec or None
+        """
         return stage.variability or self.spec.metrics.variability
 
     def sopt(self, stage, base, cost_limit, beta_ref):
+        """The S-opt problem of a stage: minimise the peak sensitivity with the cost bounded.
+
+        Parameters
+        ----------
+        stage : optimizer.study.spec.StageSpec
+            The stage.
+        base : dict
+            The start design: every design variable's value; those the stage does
+            not optimise are held there.
+        cost_limit : float
+            The largest cost allowed.
+        beta_ref : float
+            The scale of the bound beta (the peak at the start).
+
+        Returns
+        -------
+        optimizer.problem.DesignProblem
+            The declared problem, with the study's screens and constraints that
+            apply to the stage.
+        """
         names = self.stage_design(stage)
         p = F.sensitivity_problem(self.runner, names, self.signals(stage),
                                   cost=self.cost_name(), cost_limit=cost_limit,
@@ -195,6 +384,26 @@ class StudyProblems:
         return self._finish(p, stage, base)
 
     def vopt(self, stage, base, cost_limit, beta_ref):
+        """The V-opt problem of a stage: minimise the peak variability with the cost bounded.
+
+        Parameters
+        ----------
+        stage : optimizer.study.spec.StageSpec
+            The stage.
+        base : dict
+            The start design: every design variable's value; those the stage does
+            not optimise are held there.
+        cost_limit : float
+            The largest cost allowed.
+        beta_ref : float
+            The scale of the bound beta (the peak at the start).
+
+        Returns
+        -------
+        optimizer.problem.DesignProblem
+            The declared problem, with the study's screens and constraints that
+            apply to the stage.
+        """
         names = self.stage_design(stage)
         v = self.variability_spec(stage)
         p = F.variability_problem(self.runner, names, integrand_of(v.integrand),
@@ -206,7 +415,26 @@ class StudyProblems:
         return self._finish(p, stage, base)
 
     def topt(self, stage, nominal, nominal_cost, points=(), cost_limit=None):
-        """The tolerance box around `nominal` (a full design)."""
+        """The T-opt problem of a stage: the widest tolerance box around a design.
+
+        Parameters
+        ----------
+        stage : optimizer.study.spec.StageSpec
+            The stage.
+        nominal : dict
+            The full design at the centre of the box.
+        nominal_cost : float
+            The cost there.
+        points : sequence of tuple, optional
+            Further constraint points, as fractions of the bands.
+        cost_limit : float, optional
+            A cost budget instead of the band around the nominal cost (a
+            tolerance front).
+
+        Returns
+        -------
+        optimizer.problem.DesignProblem
+        """
         toleranced = list(stage.toleranced)
         n = len(toleranced)
         settings = self._problem_settings(stage, nominal, [])
@@ -219,7 +447,20 @@ class StudyProblems:
             **settings)
 
     def band_start(self, stage, nominal):
-        """The small box T-opt starts from: start_band, else 1e-4 of each value."""
+        """The small box T-opt starts from: ``start_band``, else 1e-4 of each value.
+
+        Parameters
+        ----------
+        stage : optimizer.study.spec.StageSpec
+            The stage.
+        nominal : dict
+            The design at the centre of the box.
+
+        Returns
+        -------
+        dict
+            {``lower_<p>``: -half-width, ``upper_<p>``: +half-width}.
+        """
         start = {}
         for t in stage.toleranced:
             s = stage.start_band.get(t, 1e-4 * (abs(nominal[t]) or 1.0))
@@ -228,6 +469,12 @@ class StudyProblems:
 
     # ---- what every design is reported with ------------------------------------------------
     def metric_outputs(self):
+        """The outputs every design is reported with: the cost's and the [metrics]'.
+
+        Returns
+        -------
+        list of str
+        """
         m = self.spec.metrics
         outs = list(self.cost_outputs())
         outs += [sens(v, p) for v, p in m.sensitivities]
@@ -237,8 +484,22 @@ class StudyProblems:
         return list(dict.fromkeys(outs))
 
     def metrics(self, traj, design):
-        """The figures of one design's trajectory: cost, sensitivities, variability,
-        peaks, reported functions."""
+        """The figures of one design: cost, sensitivities, variability, peaks, functions.
+
+        Parameters
+        ----------
+        traj : optimizer.evaluation.Trajectory
+            The design's simulation, with the `metric_outputs`.
+        design : dict
+            The design (passed to the reported functions).
+
+        Returns
+        -------
+        dict
+            "J" (the cost), and as [metrics] asks: "max_sensitivity" and
+            "peak_sensitivities", "max_variability", "max_abs_<name>", and each
+            function's value under its name.
+        """
         spec = self.spec.metrics
         out = {"J": self.cost_value(traj)}
         if spec.sensitivities:

@@ -12,15 +12,42 @@ from ..objectives import variability
 from .problems import integrand_of
 from .stages import at_fractions, corner_fractions
 
+__all__ = ["write_trajectories", "format_tables", "table_rows", "write_pareto_csv",
+           "design_stages", "corner_designs", "corner_tag"]
+
 
 def design_stages(ctx):
-    """The stages whose entry is one design to show: popt, vopt, sopt, topt."""
+    """The finished stages whose entry is one design to show: popt, vopt, sopt, topt.
+
+    Parameters
+    ----------
+    ctx : optimizer.study.engine.StudyContext
+        The study's context, with the finished stages' results.
+
+    Returns
+    -------
+    list of optimizer.study.spec.StageSpec
+    """
     return [s for s in ctx.spec.stages if s.type in ("popt", "vopt", "sopt", "topt")
             and s.name in ctx.results]
 
 
 def corner_designs(ctx, name):
-    """The corners of a topt stage's box: [(offsets, design)]."""
+    """The corners of a topt stage's box.
+
+    Parameters
+    ----------
+    ctx : optimizer.study.engine.StudyContext
+        The study's context, with the finished stages' results.
+    name : str
+        The topt stage's name.
+
+    Returns
+    -------
+    list of tuple
+        (offsets, design) per corner: {variable: offset from the centre} and
+        the full design.
+    """
     entry = ctx.results[name]
     tol = entry["tolerances"]
     d = entry["design"]
@@ -31,6 +58,22 @@ def corner_designs(ctx, name):
 
 
 def corner_tag(offsets):
+    """A corner's offsets as a compact tag for column names.
+
+    Parameters
+    ----------
+    offsets : dict
+        {variable: offset}.
+
+    Returns
+    -------
+    str
+
+    Examples
+    --------
+    >>> corner_tag({"L": -0.01, "k": 2.5})
+    'L-0.01,k+2.5'
+    """
     return ",".join(f"{p}{v:+.6g}" for p, v in offsets.items())
 
 
@@ -39,9 +82,21 @@ def _csv_header(names):
 
 
 def write_trajectories(ctx):
-    """trajectories_<stage>.csv per design stage: every recorded output, the
-    variability band of the metrics' integrand, and for a topt stage the
-    corners of its box."""
+    """Write ``trajectories_<stage>.csv`` for each design stage.
+
+    Each holds every recorded output, the variability band of the metrics'
+    integrand, and for a topt stage the shown signals at the corners of its box.
+
+    Parameters
+    ----------
+    ctx : optimizer.study.engine.StudyContext
+        The study's context, with the finished stages' results.
+
+    Returns
+    -------
+    list of pathlib.Path
+        The files written.
+    """
     files = []
     vspec = ctx.spec.metrics.variability
     shown = list(dict.fromkeys([ctx.problems.cost_outputs()[0]] + [
@@ -69,8 +124,18 @@ def write_trajectories(ctx):
 
 
 def table_rows(ctx):
-    """A `table` row per entry: the design and its figures (design stages), the
-    bands (topt)."""
+    """A ``table`` row per results entry: the design and its figures, or a topt stage's bands.
+
+    Parameters
+    ----------
+    ctx : optimizer.study.engine.StudyContext
+        The study's context, with the finished stages' results.
+
+    Returns
+    -------
+    dict
+        {stage name: row}.
+    """
     rows = {}
     names = list(ctx.spec.design)
     for stage in ctx.spec.stages:
@@ -99,7 +164,17 @@ def table_rows(ctx):
 
 
 def format_tables(ctx):
-    """The designs table and one tolerances table per topt stage, as text."""
+    """The designs table, one tolerances table per topt stage and one per Pareto front, as text.
+
+    Parameters
+    ----------
+    ctx : optimizer.study.engine.StudyContext
+        The study's context, with the finished stages' results.
+
+    Returns
+    -------
+    str
+    """
     spec = ctx.spec
     names = list(spec.design)
     stages = [s for s in spec.stages if s.type in ("popt", "vopt", "sopt")
@@ -170,7 +245,20 @@ def format_tables(ctx):
 
 
 def write_pareto_csv(path, entry, spec):
-    """One row per margin: the cost, the second objective, the design."""
+    """Write a Pareto front as CSV, one row per margin.
+
+    Each row has the margin, the cost limit, the cost, the second objective and
+    the design.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The file to write.
+    entry : dict
+        The pareto stage's results entry.
+    spec : optimizer.study.spec.StudySpec
+        The study (its design variables are the columns).
+    """
     names = list(spec.design)
     header = ["margin", "cost_limit", "cost", "relative_cost", entry["objective"], "success",
               "iterations", "simulations"] + names

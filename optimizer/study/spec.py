@@ -3,8 +3,8 @@
     spec = load_study("studies/double_slider.toml", ["stage.topt.sampling.samples=8"])
 
 Every key of the format is declared once below, with its type, default and
-a one-line description (`describe_format()` prints them; the user guide's
-reference is checked against them).  An unknown key, a value of the wrong
+a one-line description (`format_reference()` lists them, `reference_markdown()`
+is the user guide's reference).  An unknown key, a value of the wrong
 type or a reference to an undeclared stage or variable is one
 `StudyFileError` that names the file, the table and the key.
 
@@ -28,6 +28,12 @@ if sys.version_info >= (3, 11):
     import tomllib
 else:                                  # pragma: no cover - Python 3.10
     import tomli as tomllib
+
+__all__ = ["parse_study", "load_study", "StudySpec", "StageSpec", "Integrand", "StudyInfo",
+           "ModelSpec", "SimulationSpec", "DesignVarSpec", "CostSpec", "VariabilitySpec",
+           "FunctionSpec", "MetricsSpec", "ScreenSpec", "ConstraintSpec", "OptimizerSpec",
+           "ParallelSpec", "SamplingSpec", "PlotPanel", "ReportSpec", "format_reference",
+           "stage_keys_reference", "reference_markdown", "key", "kind_name"]
 
 REQUIRED = object()
 PATHS = ("auto", "me", "cs-dopri", "cs-rosenbrock", "cs")
@@ -195,7 +201,23 @@ def _integrand(v):
 
 
 def key(convert, default=REQUIRED, doc=""):
-    """A declared key of a table: its converter, default and description."""
+    """Declare a key of a study-file table: a field with its converter, default and description.
+
+    Parameters
+    ----------
+    convert : callable
+        Converts and checks the TOML value (raises on a value that does not
+        fit, which the reader turns into a `StudyFileError` naming the key).
+    default : object, optional
+        The default; the module's ``REQUIRED`` (the default) makes the key
+        required.  A dict or list default is copied for each instance.
+    doc : str, optional
+        The one-line description shown by ``codesign study --reference``.
+
+    Returns
+    -------
+    dataclasses.Field
+    """
     if isinstance(default, (dict, list)):
         return field(default_factory=lambda d=default: type(d)(d),
                      metadata={"convert": convert, "doc": doc, "required": False})
@@ -212,6 +234,18 @@ KIND_NAMES = {_string: "string", _boolean: "boolean", _number: "number", _positi
 
 
 def kind_name(convert):
+    """The name of a key's kind, for messages and the reference.
+
+    Parameters
+    ----------
+    convert : callable
+        A key's converter.
+
+    Returns
+    -------
+    str
+        E.g. "number > 0", "string", or the allowed values ("SLSQP" | "trust-constr").
+    """
     if convert in KIND_NAMES:
         return KIND_NAMES[convert]
     if hasattr(convert, "allowed"):
@@ -228,11 +262,30 @@ def _named(convert, name):
 
 @dataclass(frozen=True)
 class Integrand:
-    """The integrand of a cost integral or of a variability: y, y^2 or (a - b)^2."""
+    """The integrand of a cost integral or of a variability: y, y^2 or (a - b)^2.
+
+    Parameters
+    ----------
+    kind : {"output", "square", "squared_error"}
+        Which of the three.
+    names : tuple of str
+        (y,), or (a, b) for a squared error.
+
+    Examples
+    --------
+    >>> Integrand("squared_error", ("v1", "v1d")).describe()
+    '(v1 - v1d)^2'
+    """
     kind: str                 # "output" | "square" | "squared_error"
     names: tuple
 
     def describe(self):
+        """The integrand as a formula, e.g. ``(v1 - v1d)^2``.
+
+        Returns
+        -------
+        str
+        """
         if self.kind == "squared_error":
             return f"({self.names[0]} - {self.names[1]})^2"
         return f"{self.names[0]}^2" if self.kind == "square" else self.names[0]
@@ -240,6 +293,11 @@ class Integrand:
 
 @dataclass(frozen=True)
 class StudyInfo:
+    """The keys of the [study] table, as parsed and validated.
+
+    Each key is declared below with its kind, default and description
+    (``codesign study --reference`` prints them, `format_reference` returns them).
+    """
     name: str = key(_string, "", "short name (default: the file's name)")
     title: str = key(_string, "", "a line printed with the results and on the plots")
     description: str = key(_string, "", "what the study shows (free text)")
@@ -247,6 +305,12 @@ class StudyInfo:
 
 @dataclass(frozen=True)
 class ModelSpec:
+    """The keys of the [model] table, as parsed and validated.
+
+    Each key is declared below with its kind, default and description
+    (``codesign study --reference`` prints them, `format_reference` returns them).
+    Exactly one of `fmu` and `file` is given.
+    """
     fmu: str = key(_string, None, "an existing .fmu (any FMI 2.0 FMU), relative to the study "
                    "file; or give `file`")
     file: str = key(_string, None, "a model file (.py defining VARIANTS) or a shipped model "
@@ -264,6 +328,11 @@ class ModelSpec:
 
 @dataclass(frozen=True)
 class SimulationSpec:
+    """The keys of the [simulation] table, as parsed and validated.
+
+    Each key is declared below with its kind, default and description
+    (``codesign study --reference`` prints them, `format_reference` returns them).
+    """
     path: str = key(_one_of(*PATHS), "auto", "how the FMU is simulated: auto (the FMU's "
                     "embedded solvers, then Model Exchange), me (fmpy's CVode), cs-dopri, "
                     "cs-rosenbrock, cs (the FMU's own Co-Simulation, any FMU)")
@@ -279,6 +348,12 @@ class SimulationSpec:
 
 @dataclass(frozen=True)
 class DesignVarSpec:
+    """The keys of the ``[design] NAME = {...}`` table, as parsed and validated.
+
+    Each key is declared below with its kind, default and description
+    (``codesign study --reference`` prints them, `format_reference` returns them).
+    One design variable: an FMU parameter of that name.
+    """
     lower: float = key(_number, None, "lower bound (default: the FMU's min)")
     upper: float = key(_number, None, "upper bound (default: the FMU's max)")
     start: float = key(_number, None, "value of the nominal design (default: the FMU's start)")
@@ -290,6 +365,11 @@ class DesignVarSpec:
 
 @dataclass(frozen=True)
 class CostSpec:
+    """The keys of the [cost] table, as parsed and validated.
+
+    Each key is declared below with its kind, default and description
+    (``codesign study --reference`` prints them, `format_reference` returns them).
+    """
     kind: str = key(_one_of("final", "integral"), "final", "final: the value of `output` at "
                     "the stop time (a cost integral the FMU integrates, such as J); integral: "
                     "the trapezoidal integral of `integrand` over the output grid")
@@ -300,6 +380,11 @@ class CostSpec:
 
 @dataclass(frozen=True)
 class VariabilitySpec:
+    """The keys of the [metrics.variability] table (and of a stage's ``variability``).
+
+    Each key is declared below with its kind, default and description
+    (``codesign study --reference`` prints them, `format_reference` returns them).
+    """
     integrand: Integrand = key(_integrand, REQUIRED, "the varied signal: {output = \"y\"}, "
                                "{square = \"y\"} or {squared_error = [\"a\", \"b\"]}")
     variations: dict = key(_table_of(_offsets, "offsets"), REQUIRED, "{parameter = d} "
@@ -310,6 +395,12 @@ class VariabilitySpec:
 
 @dataclass(frozen=True)
 class FunctionSpec:
+    """The keys of the ``[metrics] functions = [{...}]`` table, as parsed and validated.
+
+    Each key is declared below with its kind, default and description
+    (``codesign study --reference`` prints them, `format_reference` returns them).
+    One reported function of the design.
+    """
     name: str = key(_string, REQUIRED, "the key it is reported under")
     function: str = key(_string, REQUIRED, "\"file.py:name\" (relative to the study file) or "
                         "\"module:name\": called with the design (a dict) and `options`")
@@ -318,6 +409,11 @@ class FunctionSpec:
 
 @dataclass(frozen=True)
 class MetricsSpec:
+    """The keys of the [metrics] table, as parsed and validated.
+
+    Each key is declared below with its kind, default and description
+    (``codesign study --reference`` prints them, `format_reference` returns them).
+    """
     sensitivities: tuple = key(_list_of(_pair, "pairs"), (), "[[output, parameter], ...]: "
                                "reported as max_sensitivity (the largest |d(output)/d(p)| over "
                                "time) and peak_sensitivities; default signals of sopt stages")
@@ -330,6 +426,12 @@ class MetricsSpec:
 
 @dataclass(frozen=True)
 class ScreenSpec:
+    """The keys of the [[screen]] table, as parsed and validated.
+
+    Each key is declared below with its kind, default and description
+    (``codesign study --reference`` prints them, `format_reference` returns them).
+    One screen: a cheap test of the design before it is simulated.
+    """
     name: str = key(_string, REQUIRED, "a label for reports")
     function: str = key(_string, REQUIRED, "\"file.py:name\" or \"module:name\": called with "
                         "the design (a dict) and `options`; returns None to accept, else the "
@@ -341,6 +443,12 @@ class ScreenSpec:
 
 @dataclass(frozen=True)
 class ConstraintSpec:
+    """The keys of the [[constraint]] table, as parsed and validated.
+
+    Each key is declared below with its kind, default and description
+    (``codesign study --reference`` prints them, `format_reference` returns them).
+    One constraint of the design stages.
+    """
     name: str = key(_string, REQUIRED, "a label for reports and results.json")
     kind: str = key(_one_of("final", "samples", "peak", "function"), REQUIRED,
                     "final: an output at the stop time; samples: an output at every output "
@@ -364,6 +472,12 @@ class ConstraintSpec:
 
 @dataclass(frozen=True)
 class OptimizerSpec:
+    """The keys of the [optimizer] table, as parsed and validated.
+
+    Each key is declared below with its kind, default and description
+    (``codesign study --reference`` prints them, `format_reference` returns them).
+    The solver defaults of every stage.
+    """
     method: str = key(_one_of(*METHODS), "SLSQP", "scipy solver")
     maxiter: int = key(_positive_integer, 300, "iterations per solve")
     tol: float = key(_positive, 1e-14, "SLSQP ftol / trust-constr gtol and xtol, on the scaled "
@@ -377,6 +491,11 @@ class OptimizerSpec:
 
 @dataclass(frozen=True)
 class ParallelSpec:
+    """The keys of the [parallel] table, as parsed and validated.
+
+    Each key is declared below with its kind, default and description
+    (``codesign study --reference`` prints them, `format_reference` returns them).
+    """
     workers: int = key(_positive_integer, None, "processes of the local pool (default: the "
                        "cores; 1: serial)")
     scheduler: str = key(_string, None, "a Dask scheduler address (tcp://host:port) instead "
@@ -389,6 +508,12 @@ class ParallelSpec:
 
 @dataclass(frozen=True)
 class SamplingSpec:
+    """The keys of the ``sampling = {...}`` table, as parsed and validated.
+
+    Each key is declared below with its kind, default and description
+    (``codesign study --reference`` prints them, `format_reference` returns them).
+    The samples that check a box (topt and sampling stages).
+    """
     samples: int = key(_positive_integer, 32, "number of samples (corners included)")
     method: str = key(_one_of("grid", "halton"), None, "grid: evenly spaced (one toleranced "
                       "variable) or a full grid; halton: the corners, the face centres, then "
@@ -399,6 +524,12 @@ class SamplingSpec:
 
 @dataclass(frozen=True)
 class PlotPanel:
+    """The keys of the ``[report] plots = [{...}]`` table, as parsed and validated.
+
+    Each key is declared below with its kind, default and description
+    (``codesign study --reference`` prints them, `format_reference` returns them).
+    One panel of each design's figure: signals against time, or a path y(x).
+    """
     title: str = key(_string, "", "panel title")
     signals: tuple = key(_list_of(_string, "names"), (), "outputs drawn against time")
     x: str = key(_string, None, "for a path plot: the output on the x axis (with `y`)")
@@ -412,6 +543,11 @@ class PlotPanel:
 
 @dataclass(frozen=True)
 class ReportSpec:
+    """The keys of the [report] table, as parsed and validated.
+
+    Each key is declared below with its kind, default and description
+    (``codesign study --reference`` prints them, `format_reference` returns them).
+    """
     designs_title: str = key(_string, "optimal designs", "title of the designs table")
     tolerances_title: str = key(_string, "tolerances", "title of the tolerances table")
     outputs: tuple = key(_list_of(_string, "names"), (), "extra outputs written to the "
@@ -426,7 +562,11 @@ class ReportSpec:
 
 @dataclass(frozen=True)
 class StageSpec:
-    """One stage of the chain; which keys it takes depends on its type."""
+    """One stage of the chain, a ``[[stage]]`` table; which keys it takes depends on its type.
+
+    Each key is declared below with its kind, default and description;
+    `stage_keys_reference` lists the keys of each type.
+    """
     name: str = key(_string, REQUIRED, "unique name: the stage's key in results.json")
     type: str = key(_one_of(*STAGE_TYPES), REQUIRED, "popt, vopt, sopt, topt, sampling or "
                     "pareto")
@@ -521,7 +661,35 @@ STAGE_KEYS = {
 
 @dataclass(frozen=True)
 class StudySpec:
-    """A parsed, validated study file."""
+    """A parsed, validated study file: a tree of frozen dataclasses.
+
+    Nothing in it changes after loading (overrides are applied to the TOML
+    table first).  Paths in the file are relative to the file's folder
+    (`resolve`).
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        The study file (or the name given to `parse_study`).
+    raw : dict
+        The TOML table after overrides, for the hash.
+    study : StudyInfo
+    model : ModelSpec
+    simulation : SimulationSpec
+    design : dict
+        {name: DesignVarSpec}, in the file's order.
+    fixed : dict
+        {parameter: value} set in every simulation.
+    cost : CostSpec
+    metrics : MetricsSpec
+    screens : tuple of ScreenSpec
+    constraints : tuple of ConstraintSpec
+    optimizer : OptimizerSpec
+    parallel : ParallelSpec
+    stages : tuple of StageSpec
+        In the order they run.
+    report : ReportSpec
+    """
     path: Path
     raw: dict = field(repr=False)          # the table after overrides (for the hash)
     study: StudyInfo
@@ -540,26 +708,72 @@ class StudySpec:
 
     @property
     def folder(self):
+        """The study file's folder, which the paths in it are relative to."""
         return self.path.parent
 
     def stage(self, name):
+        """The stage of a name.
+
+        Parameters
+        ----------
+        name : str
+            A stage's name.
+
+        Returns
+        -------
+        StageSpec
+
+        Raises
+        ------
+        KeyError
+            If no stage has that name.
+        """
         for s in self.stages:
             if s.name == name:
                 return s
         raise KeyError(name)
 
     def resolve(self, relative):
-        """A path named in the file, relative to the file's folder."""
+        """A path named in the file, relative to the file's folder unless absolute.
+
+        Parameters
+        ----------
+        relative : str or pathlib.Path
+            The path as written in the file.
+
+        Returns
+        -------
+        pathlib.Path
+        """
         p = Path(relative)
         return p if p.is_absolute() else (self.folder / p)
 
     def content_hash(self):
-        """A hash of what decides the results (not [parallel])."""
+        """A hash of what decides the results: the table after overrides, without [parallel].
+
+        Returns
+        -------
+        str
+            A hexadecimal SHA-256 digest.
+        """
         table = {k: v for k, v in self.raw.items() if k != "parallel"}
         return hashlib.sha256(json.dumps(table, sort_keys=True, default=str).encode()).hexdigest()
 
     def stage_option(self, stage, name):
-        """A stage's solver option, else the [optimizer] default."""
+        """A stage's solver option, else the [optimizer] default.
+
+        Parameters
+        ----------
+        stage : StageSpec
+            The stage.
+        name : str
+            "method", "maxiter", "tol", "gradients" or "fd_step".
+
+        Returns
+        -------
+        object
+            The stage's value, or the [optimizer] table's when the stage gives none.
+        """
         value = getattr(stage, name)
         return getattr(self.optimizer, name) if value is None else value
 
@@ -631,8 +845,52 @@ def _apply_override(table, item, path):
 
 
 def parse_study(text, path, overrides=()):
-    """A StudySpec from TOML text (`path`: where it came from, for messages and
-    relative paths)."""
+    """Parse and validate a study file's text.
+
+    Parameters
+    ----------
+    text : str
+        The TOML text.
+    path : str or pathlib.Path
+        Where it came from: named in the messages, and the folder of its
+        relative paths.
+    overrides : sequence of str, optional
+        ``KEY=VALUE`` items applied to the table before it is validated: KEY is
+        dotted (``stage.NAME.key`` addresses a stage by its name), VALUE a TOML
+        value (a bare word is a string).
+
+    Returns
+    -------
+    StudySpec
+
+    Raises
+    ------
+    optimizer.errors.StudyFileError
+        Naming the file, the table and the key, for invalid TOML, an unknown
+        key, a value of the wrong kind, a missing required key, or a reference
+        to an undeclared stage or variable.
+
+    Examples
+    --------
+    >>> text = '''
+    ... [model]
+    ... fmu = "slider.fmu"
+    ... [design]
+    ... L = { lower = 0.5, upper = 2.0 }
+    ... [[stage]]
+    ... name = "popt"
+    ... type = "popt"
+    ... '''
+    >>> spec = parse_study(text, "studies/slider.toml", ["optimizer.maxiter=20"])
+    >>> spec.study.name, spec.design["L"].upper, spec.stage_option(spec.stages[0], "maxiter")
+    ('slider', 2.0, 20)
+    >>> spec.resolve(spec.model.fmu).as_posix()
+    'studies/slider.fmu'
+    >>> parse_study(text.replace("upper = 2.0", "upper = 'two'"), "slider.toml")
+    Traceback (most recent call last):
+    ...
+    optimizer.errors.StudyFileError: slider.toml: [design] L: key 'upper' must be a number, ...
+    """
     path = Path(path)
     try:
         raw = tomllib.loads(text)
@@ -834,7 +1092,31 @@ def _check_references(r, spec):
 
 
 def load_study(path, overrides=()):
-    """Read and validate a study file; `overrides` are KEY=VALUE strings."""
+    """Read and validate a study file.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The .toml file.
+    overrides : sequence of str, optional
+        ``KEY=VALUE`` items, as in `parse_study`.
+
+    Returns
+    -------
+    StudySpec
+
+    Raises
+    ------
+    optimizer.errors.StudyFileError
+        If the file does not exist or is malformed (see `parse_study`).
+
+    Examples
+    --------
+    >>> from optimizer.cli import resolve_study
+    >>> spec = load_study(resolve_study("double-slider"))
+    >>> spec.stages[0].type, spec.model.file
+    ('popt', '../fmus/double_slider.py')
+    """
     path = Path(path)
     if not path.is_file():
         raise StudyFileError(f"study file {path} does not exist")
@@ -844,7 +1126,14 @@ def load_study(path, overrides=()):
 # ---- the reference of the format, from the declarations ------------------------------------
 
 def format_reference():
-    """Every table and key of the format: [(table, key, kind, default, doc)]."""
+    """Every table and key of the format, from the declarations.
+
+    Returns
+    -------
+    list of tuple
+        (table, key, kind, default, description) per key; the default is
+        "required" for a required key.
+    """
     rows = []
     tables = [("[study]", StudyInfo), ("[model]", ModelSpec), ("[simulation]", SimulationSpec),
               ("[design] NAME = {...}", DesignVarSpec), ("[cost]", CostSpec),
@@ -872,12 +1161,23 @@ def format_reference():
 
 
 def stage_keys_reference():
-    """Which [[stage]] keys each stage type takes."""
+    """Which ``[[stage]]`` keys each stage type takes.
+
+    Returns
+    -------
+    dict
+        {stage type: tuple of keys}, the common ones (name, type, title) first.
+    """
     return {t: COMMON_STAGE_KEYS + keys for t, keys in STAGE_KEYS.items()}
 
 
 def reference_markdown():
-    """The format's reference as Markdown tables (docs/studies.md includes it)."""
+    """The format's reference as Markdown tables (the user guide includes it).
+
+    Returns
+    -------
+    str
+    """
     lines, table = [], None
     for title, key_name, kind, default, doc in format_reference():
         if title != table:

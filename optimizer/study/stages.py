@@ -26,9 +26,37 @@ from ..objectives import sens, variability
 from ..solve import kkt
 from .problems import StudyProblems, integrand_of
 
+__all__ = ["run_popt", "run_sopt", "run_vopt", "run_topt", "run_sampling", "run_pareto",
+           "pareto_point", "solver_entry", "peak_sensitivity", "peak_variability",
+           "corner_fractions", "face_centre_fractions", "sample_fractions", "at_fractions"]
+
 
 def solver_entry(result, design, cost, metrics, problem, extra=None):
-    """The fields every optimising stage reports."""
+    """The fields every optimising stage reports in its results.json entry.
+
+    Parameters
+    ----------
+    result : optimizer.solve.OptimizationResult
+        The solve's result.
+    design : dict
+        The full design found (every [design] variable).
+    cost : float
+        Its cost.
+    metrics : dict
+        Its metrics (`StudyProblems.metrics`); all but "J" are added.
+    problem : optimizer.problem.DesignProblem
+        The problem solved (its screens and gradient mode are reported).
+    extra : dict, optional
+        Further fields.
+
+    Returns
+    -------
+    dict
+        "design", "cost", "constraints", "simulations", "wall_s",
+        "iterations", "solver_iterations", "success", "message", "objective",
+        "bad_points", "screened", "gradients" (and "gradient_steps" with
+        finite differences), the metrics and `extra`.
+    """
     entry = {"design": {k: float(v) for k, v in design.items()}, "cost": float(cost),
              "constraints": result.constraints, "simulations": int(result.simulations),
              "wall_s": float(result.wall_s), "iterations": result.iterations,
@@ -53,12 +81,40 @@ def _start_of(ctx, stage, default):
 
 
 def peak_sensitivity(tr, signals):
-    """The largest |d(v)/d(p)(t)| over the signals and the output times."""
+    """The largest |d(v)/d(p)(t)| over the signals and the output times.
+
+    Parameters
+    ----------
+    tr : optimizer.evaluation.Trajectory
+        A simulation with the sensitivity outputs.
+    signals : list of (str, str)
+        The (v, p) pairs.
+
+    Returns
+    -------
+    float
+    """
     return max(float(np.max(np.abs(tr[sens(v, p)]))) for v, p in signals)
 
 
 def peak_variability(tr, problems, vspec, bound):
-    """The largest V^u(t) (bound "upper") or -V^l(t) ("lower") of a variability."""
+    """The largest V^u(t) (bound "upper") or -V^l(t) (bound "lower") of a variability.
+
+    Parameters
+    ----------
+    tr : optimizer.evaluation.Trajectory
+        A simulation with the integrand's outputs and sensitivities.
+    problems : optimizer.study.problems.StudyProblems
+        The study's problems (they convert the variations to absolute units).
+    vspec : optimizer.study.spec.VariabilitySpec
+        The variability.
+    bound : {"upper", "lower"}
+        Which one.
+
+    Returns
+    -------
+    float
+    """
     vu, vl = variability(tr, integrand_of(vspec.integrand), problems.variations(vspec))
     return float(np.max(vu)) if bound == "upper" else float(np.max(-vl))
 
@@ -80,6 +136,22 @@ def _peak_variability(ctx, design, vspec, bound):
 # ---- P-opt ------------------------------------------------------------------------------
 
 def run_popt(ctx, stage):
+    """Run a popt stage: minimise the cost from its start design.
+
+    Parameters
+    ----------
+    ctx : optimizer.study.engine.StudyContext
+        The study's context: runner, problems, the earlier stages' results.
+    stage : optimizer.study.spec.StageSpec
+        The stage's declaration.
+
+    Returns
+    -------
+    dict
+        The stage's results.json entry: "design", "cost", "constraints",
+        "simulations", "wall_s", the solver's report (`solver_entry`), the
+        design's metrics, and "start", "start_cost", the KKT residual and the active bounds.
+    """
     start_name, base = _start_of(ctx, stage, "nominal")
     names = ctx.problems.stage_design(stage)
     problem = ctx.problems_for(stage).popt(stage, base).setup()
@@ -137,23 +209,92 @@ def _min_max(ctx, stage, kind):
 
 
 def run_sopt(ctx, stage):
+    """Run a sopt stage: minimise the peak sensitivity, the cost within a margin.
+
+    The cost is bounded by (1 + margin) times the reference stage's.
+
+    Parameters
+    ----------
+    ctx : optimizer.study.engine.StudyContext
+        The study's context: runner, problems, the earlier stages' results.
+    stage : optimizer.study.spec.StageSpec
+        The stage's declaration.
+
+    Returns
+    -------
+    dict
+        The stage's results.json entry: "design", "cost", "constraints",
+        "simulations", "wall_s", the solver's report (`solver_entry`), the
+        design's metrics, and the bound beta, the cost limit, the peak before and after.
+    """
     return _min_max(ctx, stage, "sopt")
 
 
 def run_vopt(ctx, stage):
+    """Run a vopt stage: minimise the peak variability, the cost within a margin.
+
+    The cost is bounded by (1 + margin) times the reference stage's.
+
+    Parameters
+    ----------
+    ctx : optimizer.study.engine.StudyContext
+        The study's context: runner, problems, the earlier stages' results.
+    stage : optimizer.study.spec.StageSpec
+        The stage's declaration.
+
+    Returns
+    -------
+    dict
+        The stage's results.json entry: "design", "cost", "constraints",
+        "simulations", "wall_s", the solver's report (`solver_entry`), the
+        design's metrics, and the bound beta, the cost limit, the peak before and after.
+    """
     return _min_max(ctx, stage, "vopt")
 
 
 # ---- T-opt: the widest tolerance box, checked by sampling ----------------------------------
 
 def corner_fractions(n):
+    """The corners of the unit box, as fractions of each band.
+
+    Parameters
+    ----------
+    n : int
+        The number of dimensions.
+
+    Returns
+    -------
+    list of tuple
+        2^n tuples of 0.0 and 1.0, in ``itertools.product`` order.
+
+    Examples
+    --------
+    >>> corner_fractions(2)
+    [(0.0, 0.0), (0.0, 1.0), (1.0, 0.0), (1.0, 1.0)]
+    """
     return [tuple(float(a) for a in c) for c in itertools.product((0.0, 1.0), repeat=n)]
 
 
 def face_centre_fractions(n, last_first=False):
-    """The centre of every face of the unit box: one coordinate at 0 or 1, the
-    others at 1/2 (in 2-D the edge midpoints), by coordinate (the last one
-    first with `last_first`)."""
+    """The centre of every face of the unit box: one coordinate at 0 or 1, the others at 1/2.
+
+    Parameters
+    ----------
+    n : int
+        The number of dimensions.
+    last_first : bool, optional
+        Order the faces by the last coordinate first (default False).
+
+    Returns
+    -------
+    list of tuple
+        2n points, by coordinate (in 2-D the edge midpoints).
+
+    Examples
+    --------
+    >>> face_centre_fractions(2)
+    [(0.0, 0.5), (1.0, 0.5), (0.5, 0.0), (0.5, 1.0)]
+    """
     out = []
     for j in (reversed(range(n)) if last_first else range(n)):
         for end in (0.0, 1.0):
@@ -162,8 +303,32 @@ def face_centre_fractions(n, last_first=False):
 
 
 def sample_fractions(n_dim, count, method, seed):
-    """`count` points of the unit box.  grid: evenly spaced (1-D) or a full grid;
-    halton: the corners, the face centres, then scrambled Halton points."""
+    """Points of the unit box that check a tolerance box.
+
+    Parameters
+    ----------
+    n_dim : int
+        The number of dimensions.
+    count : int
+        The number of points.
+    method : {"grid", "halton"}
+        "grid": `count` evenly spaced points (one dimension), or a full grid
+        of about count^(1/n) points per axis; "halton": the corners, the face
+        centres, then scrambled Halton points, `count` in all.
+    seed : int
+        The seed of the Halton sequence.
+
+    Returns
+    -------
+    list of tuple
+
+    Examples
+    --------
+    >>> sample_fractions(1, 3, "grid", 0)
+    [(0.0,), (0.5,), (1.0,)]
+    >>> len(sample_fractions(2, 10, "halton", 6)), sample_fractions(2, 10, "halton", 6)[:4]
+    (10, [(0.0, 0.0), (0.0, 1.0), (1.0, 0.0), (1.0, 1.0)])
+    """
     if method == "grid":
         per = max(2, int(round(count ** (1.0 / n_dim))))
         axis = np.linspace(0.0, 1.0, per if n_dim > 1 else count)
@@ -179,7 +344,30 @@ def sample_fractions(n_dim, count, method, seed):
 
 
 def at_fractions(nominal, tolerances, fractions):
-    """Designs at fractions a_p of the box nominal_p + [lower_p, upper_p]."""
+    """The designs at fractions of a box of tolerances around a design.
+
+    Parameters
+    ----------
+    nominal : dict
+        The design at the box's centre.
+    tolerances : dict
+        {variable: (lower, upper)} offsets, lower <= 0 <= upper.
+    fractions : list of tuple
+        Fractions a_p in [0, 1] per toleranced variable, in the order of
+        `tolerances`.
+
+    Returns
+    -------
+    list of dict
+        ``nominal`` with each p at nominal_p + lower_p + a_p (upper_p - lower_p).
+
+    Examples
+    --------
+    >>> designs = at_fractions({"L": 1.0, "k": 100.0}, {"L": (-0.1, 0.2)},
+    ...                        [(0.0,), (0.5,), (1.0,)])
+    >>> [round(d["L"], 12) for d in designs], designs[0]["k"]
+    ([0.9, 1.05, 1.2], 100.0)
+    """
     names = list(tolerances)
     return [{**nominal, **{p: nominal[p] + tolerances[p][0] + a * (tolerances[p][1]
                                                                    - tolerances[p][0])
@@ -200,6 +388,26 @@ def _solve_box(ctx, stage, nominal, nominal_cost, points=(), start=None, cost_li
 
 
 def run_topt(ctx, stage):
+    """Run a topt stage: the widest tolerance box around a design, checked by sampling.
+
+    The box is solved, sampled, and (with ``refine_rounds``) solved again with
+    the worst samples beyond the bound added as constraint points.
+
+    Parameters
+    ----------
+    ctx : optimizer.study.engine.StudyContext
+        The study's context: runner, problems, the earlier stages' results.
+    stage : optimizer.study.spec.StageSpec
+        The stage's declaration.
+
+    Returns
+    -------
+    dict
+        The stage's results.json entry: "design", "cost", "constraints",
+        "simulations", "wall_s", the solver's report (`solver_entry`), the
+        design's metrics, and "tolerances", "bands", "sampling" (the samples' check),
+    "rounds", the cost at the corners, and the boxes of the `compare` stages.
+    """
     around = stage.around or ctx.last_design_stage(stage)
     d = ctx.design_of(around)
     toleranced = list(stage.toleranced)
@@ -300,6 +508,23 @@ def run_topt(ctx, stage):
 # ---- sampling: the cost over a box around a design ----------------------------------------
 
 def run_sampling(ctx, stage):
+    """Run a sampling stage: the cost at samples of a box around a design.
+
+    Writes ``samples_<stage>.csv``.
+
+    Parameters
+    ----------
+    ctx : optimizer.study.engine.StudyContext
+        The study's context: runner, problems, the earlier stages' results.
+    stage : optimizer.study.spec.StageSpec
+        The stage's declaration.
+
+    Returns
+    -------
+    dict
+        The stage's results.json entry: the box, the samples ("points"), the
+        cost's range, mean and spread, the largest relative cost change.
+    """
     around = stage.around or ctx.last_design_stage(stage)
     d = ctx.design_of(around)
     if stage.box is not None:
@@ -360,8 +585,25 @@ def _split(items, n):
 
 
 def pareto_point(runner, item):
-    """One point of a front, solved in a worker: the problem of `item["stage"]`
-    at `item["margin"]`, from `item["start"]`; returns a plain dict."""
+    """Task: one point of a Pareto front, solved in a worker.
+
+    Parameters
+    ----------
+    runner : optimizer.runner.FMURunner
+        The worker's runner (the item names the FMU it uses).
+    item : dict
+        "spec", "stage", "fmu", "path", "margin", "reference_cost", "base",
+        "start", "maxiter", "outputs", and for a sensitivity or variability
+        front "beta_ref" and "beta_start", for a tolerance front
+        "around_design".
+
+    Returns
+    -------
+    dict
+        "margin", "cost_limit", "design", "cost", "value" (the second
+        objective), "success", "message", "iterations", "simulations",
+        "wall_s"; a point that fails has "error" instead of the results.
+    """
     from ..parallel import worker_runner
     from ..solve import solve
     spec, stage = item["spec"], item["stage"]
@@ -420,6 +662,30 @@ FRONT_LABELS = {"sensitivity": "peak sensitivity", "variability": "peak variabil
 
 
 def run_pareto(ctx, stage):
+    """Run a pareto stage: one problem per cost margin, in warm-started chains.
+
+    The margins are split into ``chains`` runs, each warm-started from its
+    previous margin and solved in parallel through the study's map; writes
+    ``<stage>.csv`` and ``<stage>.png``.
+
+    Parameters
+    ----------
+    ctx : optimizer.study.engine.StudyContext
+        The study's context: runner, problems, the earlier stages' results.
+    stage : optimizer.study.spec.StageSpec
+        The stage's declaration.
+
+    Returns
+    -------
+    dict
+        The stage's results.json entry: "points" (one per margin), "marks"
+        (the marked stages' cost and value), the front's kind and labels.
+
+    Raises
+    ------
+    optimizer.errors.StageError
+        If no point of the front could be solved.
+    """
     t0 = time.perf_counter()
     ref_cost = ctx.cost_of(stage.reference)
     start_name, base = _start_of(ctx, stage, stage.reference)

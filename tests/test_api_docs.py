@@ -1,0 +1,248 @@
+"""The optimizer's public API is documented, and its examples run.
+
+- Every public module, class, function, method and property of `optimizer/`
+  has a numpydoc docstring: a one-line summary ending with a period; a
+  Parameters section naming every parameter of a function, method or
+  constructor (a dataclass's fields); a Returns (or Yields) section where a
+  function returns a value.  Checked on the source (ast), so that a new
+  definition without one fails here.
+- Each module has a curated `__all__`: its names exist, a module lists only
+  what it defines (the packages re-export), and `help(optimizer)` shows each
+  of them with its summary.
+- The Examples sections run as doctests.  The examples that simulate use
+  `fmu_path`, the double slider's FMU (variant lagrange-pd, every
+  sensitivity); their generation line is marked to skip, and the suite's
+  session fixture builds that FMU with the same call.
+"""
+import ast
+import doctest
+import importlib
+import pkgutil
+import pydoc
+import re
+from pathlib import Path
+
+import pytest
+
+import optimizer
+from conftest import DOUBLE_SLIDER, ROOT
+
+PACKAGE = ROOT / "optimizer"
+SOURCES = sorted(p for p in PACKAGE.rglob("*.py"))
+# words that describe a history, not the code (the project's standard)
+BANNED = re.compile(r"\b(this session|previously)\b|shared/", re.I)
+SECTION = re.compile(r"^(\w[\w ]*)\n-{3,}$", re.M)
+
+
+def _modules():
+    names = [optimizer.__name__]
+    for info in pkgutil.walk_packages(optimizer.__path__, optimizer.__name__ + "."):
+        if not info.name.endswith("__main__"):          # runs the command line on import
+            names.append(info.name)
+    return sorted(names)
+
+
+MODULES = _modules()
+
+
+def _sections(doc):
+    """{section title: its text} of a numpydoc docstring."""
+    doc = doc or ""
+    heads = list(SECTION.finditer(doc))
+    return {m.group(1): doc[m.end():heads[k + 1].start() if k + 1 < len(heads) else len(doc)]
+            for k, m in enumerate(heads)}
+
+
+def _documented_names(section):
+    """The names a Parameters section documents (``a, b : float`` gives a and b)."""
+    names = set()
+    for line in section.splitlines():
+        if line.strip() and not line.startswith(" "):
+            head = line.split(" : ", 1)[0]
+            names.update(n.strip().lstrip("*") for n in head.split(","))
+    return names
+
+
+def _parameters(fn):
+    args = fn.args
+    names = [a.arg for a in args.posonlyargs + args.args + args.kwonlyargs]
+    names += [a.arg for a in (args.vararg, args.kwarg) if a is not None]
+    return [n for n in names if n not in ("self", "cls")]
+
+
+def _returns_a_value(fn):
+    """True if `fn` itself (not a nested function) returns something other than None."""
+    todo = list(fn.body)
+    while todo:
+        node = todo.pop()
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda, ast.ClassDef)):
+            continue
+        if isinstance(node, ast.Return) and node.value is not None and not (
+                isinstance(node.value, ast.Constant) and node.value.value is None):
+            return True
+        todo.extend(ast.iter_child_nodes(node))
+    return False
+
+
+def _is_property(fn):
+    return any(isinstance(d, ast.Name) and d.id == "property"
+               or isinstance(d, ast.Attribute) and d.attr in ("setter", "cached_property")
+               for d in fn.decorator_list)
+
+
+def _is_dataclass(cls):
+    return any((d.func if isinstance(d, ast.Call) else d).__dict__.get("id") == "dataclass"
+               for d in cls.decorator_list)
+
+
+def _declared_doc(value):
+    """The description a study-file key carries: ``key(convert, default, "doc")``."""
+    if isinstance(value, ast.Call) and getattr(value.func, "id", None) == "key":
+        docs = value.args[2:3] + [k.value for k in value.keywords if k.arg == "doc"]
+        return any(isinstance(d, ast.Constant) and str(d.value).strip() for d in docs)
+    return False
+
+
+def _constructor_parameters(cls):
+    """The constructor's parameters; a dataclass's fields, but for those that
+    carry their own description (the study file's keys, `spec.key`)."""
+    for node in cls.body:
+        if isinstance(node, ast.FunctionDef) and node.name == "__init__":
+            return _parameters(node)
+    if _is_dataclass(cls):
+        return [n.target.id for n in cls.body if isinstance(n, ast.AnnAssign)
+                and isinstance(n.target, ast.Name) and not _declared_doc(n.value)]
+    return []
+
+
+def _problems(path):
+    """What is missing from the docstrings of one source file, as messages."""
+    tree = ast.parse(path.read_text())
+    where = path.relative_to(ROOT).as_posix() if path.is_relative_to(ROOT) else path.name
+    out = []
+    if not ast.get_docstring(tree):
+        out.append(f"{where}: the module has no docstring")
+
+    def check(node, qualname, params, returns):
+        doc = ast.get_docstring(node)
+        if not doc:
+            out.append(f"{where}: {qualname} has no docstring")
+            return
+        lines = doc.splitlines()
+        if not lines[0].strip().endswith(".") or (len(lines) > 1 and lines[1].strip()):
+            out.append(f"{where}: {qualname}: the summary is not one line ending with a period")
+        sections = _sections(doc)
+        if params:
+            documented = set()
+            for title in ("Parameters", "Attributes", "Other Parameters"):
+                documented |= _documented_names(sections.get(title, ""))
+            missing = [p for p in params if p not in documented]
+            if missing:
+                out.append(f"{where}: {qualname}: Parameters does not document "
+                           f"{', '.join(missing)}")
+        if returns and not ({"Returns", "Yields"} & set(sections)):
+            out.append(f"{where}: {qualname} returns a value but has no Returns section")
+        if BANNED.search(doc):
+            out.append(f"{where}: {qualname}: the docstring tells a history or names shared/")
+
+    def walk(body, prefix):
+        for node in body:
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and \
+                    not node.name.startswith("_"):
+                prop = _is_property(node)
+                check(node, prefix + node.name, [] if prop else _parameters(node),
+                      not prop and _returns_a_value(node))
+            elif isinstance(node, ast.ClassDef) and not node.name.startswith("_"):
+                check(node, prefix + node.name, _constructor_parameters(node), False)
+                walk(node.body, prefix + node.name + ".")
+    walk(tree.body, "")
+    return out
+
+
+def test_every_public_definition_has_a_numpydoc_docstring():
+    problems = [p for path in SOURCES for p in _problems(path)]
+    assert not problems, "\n".join(problems)
+
+
+def test_the_docstring_check_can_fail(tmp_path):
+    """The check finds each kind of omission it claims to find."""
+    bad = tmp_path / "bad.py"
+    bad.write_text('''
+def undocumented(a):
+    return a
+
+
+def no_sections(a, b):
+    """Adds.
+
+    Nothing else.
+    """
+    return a + b
+
+
+class Thing:
+    """Two lines
+    of summary."""
+
+    def __init__(self, size):
+        self.size = size
+
+    @property
+    def area(self):
+        """The area (a property needs no sections)."""
+        return self.size ** 2
+
+    def _private(self):
+        return 1
+''')
+    assert _problems(bad) == [
+        "bad.py: the module has no docstring",
+        "bad.py: undocumented has no docstring",
+        "bad.py: no_sections: Parameters does not document a, b",
+        "bad.py: no_sections returns a value but has no Returns section",
+        "bad.py: Thing: the summary is not one line ending with a period",
+        "bad.py: Thing: Parameters does not document size",
+    ]
+
+
+def test_each_module_has_a_curated_all():
+    for name in MODULES:
+        module = importlib.import_module(name)
+        assert hasattr(module, "__all__"), f"{name} has no __all__"
+        names = list(module.__all__)
+        assert len(names) == len(set(names)), f"{name}.__all__ repeats a name"
+        for n in names:
+            assert hasattr(module, n), f"{name}.__all__ lists {n!r}, which it does not have"
+            obj = getattr(module, n)
+            if not hasattr(module, "__path__"):           # a module lists what it defines
+                assert getattr(obj, "__module__", name) == name, \
+                    f"{name}.__all__ re-exports {n} from {obj.__module__}"
+            assert (getattr(obj, "__doc__", None) or "").strip(), f"{name}.{n} has no docstring"
+
+
+def test_help_shows_a_documented_api():
+    text = pydoc.plain(pydoc.render_doc(optimizer))
+    for n in optimizer.__all__:
+        summary = getattr(optimizer, n).__doc__.strip().splitlines()[0]
+        assert n in text and summary in text, f"help(optimizer) does not show {n}: {summary}"
+    # what the README and the user guide import from the package
+    assert {"FMURunner", "SimulationError", "DesignProblem", "solve", "load_study",
+            "run_study", "FinalValue"} <= set(optimizer.__all__)
+
+
+@pytest.fixture(scope="module")
+def fmu_path(build_fmu):
+    return str(build_fmu(DOUBLE_SLIDER, "lagrange-pd", "all").path)
+
+
+@pytest.mark.parametrize("name", MODULES)
+def test_the_examples_run(name, fmu_path, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)                        # examples that write files write here
+    module = importlib.import_module(name)
+    finder = doctest.DocTestFinder(exclude_empty=True)
+    runner = doctest.DocTestRunner(optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
+    tests = finder.find(module, name, globs={**vars(module), "fmu_path": fmu_path})
+    for test in tests:
+        runner.run(test)
+    result = runner.summarize(verbose=False)
+    assert result.failed == 0, f"{result.failed} example(s) of {name} failed (output above)"
