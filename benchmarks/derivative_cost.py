@@ -332,6 +332,15 @@ def main(argv=None):
 
 
 def _plot(rows, path):
+    fig = figure(rows)
+    import matplotlib.pyplot as plt
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def figure(rows):
+    """The time per derivative evaluation against the number of states: the C
+    evaluation and the call through fmpy, without and with sensitivities."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -347,8 +356,7 @@ def _plot(rows, path):
     ax.set(xlabel="states", ylabel="us per derivative evaluation", title="derivative cost")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    return fig
 
 
 if __name__ == "__main__":

@@ -123,6 +123,17 @@ def _timed(fn):
 
 
 def _plot(row, path):
+    fig = figure(row)
+    import matplotlib.pyplot as plt
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def figure(row):
+    """Two bar panels: one simulation through the runner and through
+    fmpy.simulate_fmu (ms), and the sweep serial, on the pool and with its
+    start-up (s)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -135,9 +146,7 @@ def _plot(row, path):
           color=["C0", "C2", "C3"])
     b.set(title=f"{row['sweep_samples']}-sample sweep (speed-up {row['speedup']:.2f})",
           ylabel="s")
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return fig
 
 
 if __name__ == "__main__":

@@ -549,6 +549,14 @@ def main(argv=None):
 
 
 def _plot(rows, path):
+    fig = figure(rows)
+    import matplotlib.pyplot as plt
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def figure(rows):
+    """The wall time of every scenario as a bar, green if it was ok, red if not."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -559,8 +567,7 @@ def _plot(rows, path):
     ax.invert_yaxis()
     ax.set(xscale="log", xlabel="wall time of the scenario (s); green ok, red not ok",
            title="stress scenarios")
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    return fig
 
 
 if __name__ == "__main__":

@@ -456,6 +456,17 @@ SENS_SUMMARIES = (("size", "every path", None, "sens_accuracy"),
 
 
 def plot(m, rows, path):
+    """Draw `figure` into `path` (a PNG) and close it."""
+    fig = figure(m, rows)
+    import matplotlib.pyplot as plt
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def figure(m, rows):
+    """The work-precision figure of one mechanism (its results entry `m` and
+    rows): ms per simulation against the error, one line per path, in three
+    panels (states without and with sensitivities, sensitivities)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -484,8 +495,7 @@ def plot(m, rows, path):
     axes[0].set_ylabel("ms per simulation")
     axes[2].legend(fontsize=7, loc="best")
     fig.suptitle(f"work-precision: {m['name']} ({m['n_states']} states with sensitivities)")
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    return fig
 
 
 def main(argv=None):

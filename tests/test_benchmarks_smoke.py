@@ -1,15 +1,28 @@
 """Smoke tests of the benchmarks of issue 6: each runs with --quick into a
 temporary folder, exits 0, prints its table and writes results.json and its
 plots (conventions.md).  FMUs are shared through one cache folder."""
+import importlib
 import json
 import math
 import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
+from matplotlib.colors import to_rgba
 
 ROOT = Path(__file__).resolve().parent.parent
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+def benchmark(name):
+    """A benchmark script as a module: its figure function draws what its PNG shows."""
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        return importlib.import_module(name)
+    finally:
+        sys.path.remove(str(ROOT / "benchmarks"))
 
 
 @pytest.fixture(scope="module")
@@ -33,15 +46,56 @@ def test_work_precision_quick(tmp_path, cache):
             "scipy BDF", "scipy LSODA"} <= paths
     assert mech["ref_error"][0] < 1e-9
     assert mech["sens_accuracy"]["runs"] > 10
-    # the nominal scale is at least the size scale, so its errors are never larger
     assert mech["sens_accuracy_nominal"]["runs"] == mech["sens_accuracy"]["runs"]
+    # every path converges: 4 decades of tolerance take its error down by 2 at least;
+    # fmpy's fixed-step Euler ("h 0.02") is of order 1 in its step, CasADi's rk4
+    # ("100 steps") of order 4
+    groups = {}
     for r in mech["rows"]:
-        if r.get("state_error") is not None and math.isfinite(r["state_error"]):
-            assert r["state_error_nominal"] <= r["state_error"] * (1 + 1e-12), r
-            if r.get("sens_error") is not None:
-                assert r["sens_error_nominal"] <= r["sens_error"] * (1 + 1e-12), r
+        if "time_s" in r and math.isfinite(r.get("state_error", math.inf)):
+            a, b = r["knob"].split()
+            kind, h = ("rtol", float(b)) if a == "rtol" else ("h", float(b)) if a == "h" \
+                else ("steps", 1.0 / float(a))            # the tolerance, or the step
+            groups.setdefault((r["path"], r["fmu"], kind), []).append((h, r))
+    assert len(groups) >= 16 and {k for _, _, k in groups} >= {"rtol", "h"}
+    for (path, fmu, kind), runs in groups.items():
+        assert len(runs) >= 2, (path, fmu)
+        (loose, a), (tight, b) = max(runs, key=lambda v: v[0]), min(runs, key=lambda v: v[0])
+        for key in ("state_error", "sens_error"):
+            if a.get(key) is None:
+                continue
+            ratio = b[key] / a[key]
+            if kind == "rtol":
+                assert loose / tight >= 1e4 and ratio < 1e-2, (path, fmu, key, ratio)
+            else:
+                order = 1 if kind == "h" else 4
+                expected = (tight / loose) ** order
+                assert 0.5 * expected < ratio < 2 * expected, (path, fmu, key, ratio)
+    # the FMU's nominals are read: where a sensitivity stays below its nominal, the
+    # nominal scale gives a smaller error
+    assert any(r["sens_error_nominal"] < 0.5 * r["sens_error"] for r in mech["rows"]
+               if r.get("sens_error"))
     assert "sensitivities as accurate as states" in out
-    assert (tmp_path / "work_precision_double_slider_lagrange_pd.png").stat().st_size > 0
+    png = tmp_path / "work_precision_double_slider_lagrange_pd.png"
+    assert png.read_bytes()[:8] == PNG
+    fig = benchmark("work_precision").figure(mech, mech["rows"])
+    assert [a.get_title() for a in fig.axes] == [
+        "states, FMU without sensitivities / CasADi without",
+        "states, FMU with sensitivities / CasADi with", "sensitivities"]
+    assert "double_slider_lagrange_pd" in fig.get_suptitle()
+    assert fig.axes[0].get_ylabel() == "ms per simulation"
+    for ax, sels, key in zip(fig.axes, [("none", "casadi"), ("all", "casadi+sens"),
+                                        ("all", "casadi+sens")],
+                             ["state_error", "state_error", "sens_error"]):
+        expected = {}
+        for r in mech["rows"]:
+            if r["fmu"] in sels and "time_s" in r and r.get(key) and math.isfinite(r[key]):
+                expected.setdefault(r["path"], []).append((r[key], 1e3 * r["time_s"]))
+        assert {line.get_label() for line in ax.lines} == set(expected), ax.get_title()
+        for line in ax.lines:         # one point per run of the path: error, ms
+            assert sorted(zip(line.get_xdata(), line.get_ydata())) == sorted(
+                expected[line.get_label()])
+        assert ax.get_xlabel() == "max error / signal scale"
     try:
         import casadi  # noqa: F401
     except ImportError:
@@ -62,7 +116,17 @@ def test_stress_quick(tmp_path, cache):
     names = [s["scenario"] for s in data["scenarios"]]
     assert any(n.startswith("long horizon") for n in names)
     assert any(n.startswith("random") for n in names)
-    assert (tmp_path / "stress.png").exists()
+    assert (tmp_path / "stress.png").read_bytes()[:8] == PNG
+    fig = benchmark("stress").figure(data["scenarios"])
+    (ax,) = fig.axes
+    bars = ax.patches
+    assert [b.get_width() for b in bars] == [s["wall_s"] for s in data["scenarios"]]
+    assert all(b.get_width() > 0 for b in bars)
+    green, red = to_rgba("tab:green"), to_rgba("tab:red")
+    assert [b.get_facecolor() for b in bars] == [green if s["ok"] else red
+                                                 for s in data["scenarios"]]
+    assert [t.get_text() for t in ax.get_yticklabels()] == [n[:70] for n in names]
+    assert ax.get_xscale() == "log" and ax.get_title() == "stress scenarios"
 
 
 def test_derivative_cost_quick(tmp_path, cache):
@@ -70,4 +134,18 @@ def test_derivative_cost_quick(tmp_path, cache):
     row = data["rows"][0]
     assert row["c_eval_ns"] > 0 and row["derivative_evaluations"] > 0
     assert "time per derivative evaluation" in out
-    assert (tmp_path / "derivative_cost.png").exists()
+    assert (tmp_path / "derivative_cost.png").read_bytes()[:8] == PNG
+    fig = benchmark("derivative_cost").figure(data["rows"])
+    (ax,) = fig.axes
+    lines = {line.get_label(): line for line in ax.lines}
+    for sel in {r["sensitivities"] for r in data["rows"]}:
+        rows = sorted((r for r in data["rows"] if r["sensitivities"] == sel),
+                      key=lambda r: r["n_states"])
+        for label, key in ((f"C eval, sens {sel}", "c_eval_ns"),
+                           (f"through fmpy, sens {sel}", "fmpy_wrappers_ns")):
+            line = lines.pop(label)
+            assert list(line.get_xdata()) == [r["n_states"] for r in rows]
+            assert list(line.get_ydata()) == [r[key] / 1e3 for r in rows]
+            assert np.all(np.asarray(line.get_ydata()) > 0)
+    assert not lines                                     # no other curve
+    assert ax.get_ylabel() == "us per derivative evaluation"
