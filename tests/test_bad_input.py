@@ -103,8 +103,14 @@ def test_non_physical_parameter_is_an_fmi_error_naming_it(runner, name, value, r
     assert math.isfinite(res["theta"][-1])
 
 
-def test_fmpy_raises_on_bad_parameter(build_fmu):
+def test_fmpy_raises_on_bad_parameter(build_fmu, capfd):
+    """Through fmpy alone: the FMU refuses the value at fmi2ExitInitializationMode
+    with fmi2Error, and its log (which fmpy prints) names the parameter."""
     import fmpy
+    from fmpy.fmi1 import FMICallException
     path = build_fmu(DOUBLE_SLIDER, "lagrange-pd", "L").path
-    with pytest.raises(Exception):
+    with pytest.raises(FMICallException) as info:
         fmpy.simulate_fmu(str(path), start_values={"L": 0.0})
+    assert (info.value.function, info.value.status) == ("fmi2ExitInitializationMode", 3)
+    printed = "".join(capfd.readouterr())
+    assert "parameter L = 0 is not allowed: it must be positive" in printed

@@ -1,7 +1,8 @@
 """The CasADi peer's MX form (numeric linear solve inside the graph) gives the
 same trajectories and sensitivities as its SX form (symbolic solve) on the
-double slider, in both formulations.  CasADi is optional (the `bench` extra),
-so without it this module is skipped."""
+double slider, in both formulations.  CasADi is in the `test` extra (and the
+`bench` one); where it is not installed this module is skipped.  Every run is
+bounded: CVODES by max_num_steps, RK4 by its 200 steps (the module takes ~4 s)."""
 import sys
 from pathlib import Path
 

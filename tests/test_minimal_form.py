@@ -33,10 +33,25 @@ def test_minimal_and_maximal_forms_agree(build_fmu):
 
 def test_no_drift_over_1000_s(build_fmu):
     built = build_fmu(SLIDER_CRANK, "conservative-minimal", "none")
+    outputs = ["constraint_norm", "constraint_velocity_norm", "energy", "phi_crank"]
     with FMURunner(built.path) as r:
-        res = r.simulate(outputs=["constraint_norm", "constraint_velocity_norm", "energy"],
-                         relative_tolerance=1e-8, stop_time=1000.0, output_interval=1.0)
+        res = r.simulate(outputs=outputs, relative_tolerance=1e-8, stop_time=1000.0,
+                         output_interval=1.0)
+        coarse = r.simulate(outputs=["energy"], relative_tolerance=1e-6, stop_time=100.0,
+                            output_interval=1.0)
     assert res["time"][-1] == pytest.approx(1000.0)
     # at the Newton tolerance (1e-12) all along, whatever the integration error
     assert np.max(res["constraint_norm"]) < 1e-12
     assert np.max(res["constraint_velocity_norm"]) < 1e-10
+    # no friction, no control: the energy changes only by the integration error,
+    # which falls with the tolerance (by ~80 from 1e-6 to 1e-8 over 100 s) and
+    # accumulates no faster than linearly in time (~9 from 100 s to 1000 s)
+    assert np.ptp(res["phi_crank"]) > 1.0                      # it swings
+    e0 = res["energy"][0]
+    assert coarse["energy"][0] == pytest.approx(e0, rel=1e-12)
+
+    def drift(e):
+        return float(np.max(np.abs(e - e0)) / abs(e0))
+    assert drift(res["energy"][:101]) < drift(coarse["energy"]) / 20
+    assert drift(res["energy"]) < 20 * drift(res["energy"][:101])
+    assert drift(res["energy"]) < 1e-2

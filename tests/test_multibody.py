@@ -171,24 +171,25 @@ def test_rank_deficient_joint_set_is_a_generation_error(tmp_path):
         generate_fmu(m, sensitivities="none", output_dir=tmp_path)
 
 
-def test_parameter_that_makes_the_joints_singular_is_an_fmi_error(tmp_path):
-    """Pin at the origin plus y_a held: fine unless the rod points straight up
-    (cos phi0 = 0), where the two rows are dependent.  Checked in the FMU at
-    initialisation, naming the row and its joint."""
-    m = MultibodyModel("singular_at_init", stop_time=0.5)
+@pytest.mark.parametrize("hold", ["fix_coordinate", "coordinate_driver"])
+def test_parameter_that_makes_the_joints_singular_is_an_fmi_error(tmp_path, hold):
+    """Pin at the origin plus y held: fine unless the rod points straight up
+    (cos phi0 = 0), where the rows are dependent.  Checked in the FMU at
+    initialisation, naming the row and its joint; y held by an eliminated
+    coordinate (fix_coordinate) and by a constraint row (coordinate_driver)."""
+    m = MultibodyModel(f"singular_at_init_{hold}", stop_time=0.5)
     phi0 = m.parameter("phi0", 0.3, unit="rad")
-    a = m.body("a", mass=1, inertia=0.1, x0=0.5 * sp.cos(phi0), y0=0.5 * sp.sin(phi0), phi0=phi0)
-    m.revolute(m.ground, (0, 0), a, (-0.5, 0), name="pin")
-    m.fix_coordinate(a, "y", name="hold_y")          # eliminated: y_a constant
+    b = m.body("b", mass=1, inertia=0.1, x0=0.5 * sp.cos(phi0), y0=0.5 * sp.sin(phi0), phi0=phi0)
+    m.revolute(m.ground, (0, 0), b, (-0.5, 0), name="pin")
+    if hold == "fix_coordinate":
+        m.fix_coordinate(b, "y", name="hold_y")           # eliminated: y_b constant
+    else:
+        m.coordinate_driver(b, "y", 0.5 * sp.sin(phi0), name="hold_y")
     m.gravity(9.81)
-    m2 = MultibodyModel("singular_at_init2", stop_time=0.5)
-    phi0 = m2.parameter("phi0", 0.3, unit="rad")
-    b = m2.body("b", mass=1, inertia=0.1, x0=0.5 * sp.cos(phi0), y0=0.5 * sp.sin(phi0), phi0=phi0)
-    m2.revolute(m2.ground, (0, 0), b, (-0.5, 0), name="pin")
-    m2.coordinate_driver(b, "y", 0.5 * sp.sin(phi0), name="hold_y")
-    built = generate_fmu(m2, sensitivities="none", output_dir=tmp_path)
+    built = generate_fmu(m, sensitivities="none", output_dir=tmp_path)
     with FMURunner(built.path) as r:
-        r.simulate(outputs=["phi_b"])
+        res = r.simulate(outputs=["phi_b"])
+        assert res["phi_b"][-1] == pytest.approx(0.3, abs=1e-9)     # held: no motion
         with pytest.raises(SimulationError) as info:
             r.simulate({"phi0": float(np.pi / 2)}, outputs=["phi_b"])
     text = str(info.value)
