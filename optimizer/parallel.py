@@ -282,6 +282,8 @@ class DaskMap(SerialMap):
 
     Raises
     ------
+    ValueError
+        If the address is malformed (an unknown scheme, no port).
     OSError
         If the scheduler cannot be reached within `timeout`.
     """
@@ -289,6 +291,15 @@ class DaskMap(SerialMap):
     def __init__(self, fmu, address, *, retries=2, timeout=30):
         super().__init__(fmu)
         from distributed import Client
+        from distributed.comm.addressing import parse_address
+        from distributed.comm.registry import get_backend
+        # a malformed address is refused before a Client is made: one that fails
+        # on it stays half-built, and its finalizer then blocks the exit for 2 x
+        # its timeout
+        scheme, location = parse_address(address)
+        backend = get_backend(scheme)                      # an unknown scheme
+        if scheme != "inproc":
+            backend.get_address_host_port(location)        # no host:port
         self.address = address
         self.retries = retries
         self.client = Client(address, timeout=timeout, set_as_default=False)
