@@ -290,8 +290,7 @@ class DesignProblem:
     ----------
     fmu : str or pathlib.Path or optimizer.runner.FMURunner
         The .fmu (the problem then creates a runner on the optimiser's path),
-        or a runner (shared: `close` closes it too, so pass a runner you do not
-        need afterwards, or do not call `close`).
+        or a runner to share (the problem's `close` closes it too).
     name : str, optional
         A label for reports and messages (default "problem").
     fixed : dict, optional

@@ -246,3 +246,23 @@ def test_the_examples_run(name, fmu_path, tmp_path, monkeypatch):
         runner.run(test)
     result = runner.summarize(verbose=False)
     assert result.failed == 0, f"{result.failed} example(s) of {name} failed (output above)"
+
+
+def test_every_builder_returns_the_problem(fmu_path):
+    """The documented rule of DesignProblem: each add_* method returns the
+    problem itself, so that declarations chain."""
+    from optimizer import DesignProblem, FinalValue, Samples
+    problem = DesignProblem(fmu_path)
+    builders = sorted(n for n in dir(problem) if n.startswith("add_"))
+    assert builders == ["add_auxiliary_var", "add_case", "add_constraint", "add_design_var",
+                        "add_objective", "add_screen"]
+    calls = {"add_design_var": lambda: problem.add_design_var("L"),
+             "add_auxiliary_var": lambda: problem.add_auxiliary_var("beta", 0.0, 1.0),
+             "add_case": lambda: problem.add_case("long", base={"L": 2.0}),
+             "add_objective": lambda: problem.add_objective("J", FinalValue("J")),
+             "add_constraint": lambda: problem.add_constraint("x1", Samples("x1"), upper=3.0),
+             "add_screen": lambda: problem.add_screen("any", lambda design: None)}
+    for name in builders:
+        assert calls[name]() is problem, name
+    problem.setup()
+    problem.close()
