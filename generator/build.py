@@ -124,7 +124,7 @@ def generate_fmu(model, sensitivities="all", output_dir="fmu-build", *, compile=
     every state and its nominal becomes max |x(t)|, at least PROBE_FLOOR (1e-2) of
     the declared one; a probe that fails is a `ProbeError`, never a silent fallback
     to other nominals).  Default: the model's `nominals` attribute, else 'declared'."""
-    nominals = nominals or getattr(model, "nominals", "declared")
+    nominals = nominals or model.nominals
     if nominals not in NOMINAL_MODES:
         raise BuildError(f"nominals {nominals!r} is unknown; allowed: {', '.join(NOMINAL_MODES)}")
     timings = {}

@@ -22,9 +22,10 @@ def build_system(model) -> FirstOrderSystem:
         raise ModelDefinitionError(
             f"model {model.name!r}: formulation {model.formulation!r} is unknown; "
             f"known: {', '.join(FORMULATIONS)}") from None
-    states, unknowns, unknown_names, A, b, matrix_name = mechanical_part(model)
+    part = mechanical_part(model)
+    states = list(part.states)
     # coordinates a formulation eliminated (fixed by trivial constraints) become constants
-    elim = getattr(model, "_elimination", {})
+    elim = part.elimination
 
     def sub(expr):
         return sp.sympify(expr).xreplace(elim) if elim else sp.sympify(expr)
@@ -39,12 +40,10 @@ def build_system(model) -> FirstOrderSystem:
 
     outputs = [OutputVariable(o.name, sub(o.expr), o.nominal, o.unit, o.description,
                               o.differentiate) for o in model.outputs]
-    constraints = None
-    if model.formulation == "multibody":
+    if part.constraints is not None:
         outputs += [OutputVariable(o.name, o.expr, o.nominal, o.unit, o.description,
-                                   o.differentiate) for o in multibody.multibody_outputs(model)]
-        constraints = model._constraint_info
-    reduced = getattr(model, "_reduced_coordinates", None)
+                                   o.differentiate) for o in multibody.multibody_outputs(part)]
+    constraints, reduced = part.constraints, part.reduced_coordinates
     if reduced is not None:
         # minimal form: the dependent coordinates and velocities are not states, but
         # they stay visible (with their sensitivities) as outputs of the same name
@@ -57,11 +56,12 @@ def build_system(model) -> FirstOrderSystem:
     system = FirstOrderSystem(
         name=model.name, description=model.description, formulation=model.formulation,
         time=model.time, parameters=list(model.parameters.values()), states=states,
-        unknowns=unknowns, unknown_names=unknown_names, system_matrix=A, system_rhs=b,
-        system_matrix_name=matrix_name, outputs=outputs, start_time=model.start_time,
+        unknowns=part.unknowns, unknown_names=part.unknown_names,
+        system_matrix=part.system_matrix, system_rhs=part.system_rhs,
+        system_matrix_name=part.system_matrix_name, outputs=outputs, start_time=model.start_time,
         stop_time=model.stop_time_value(), tolerance=model.tolerance, constraints=constraints,
         stop_time_parameter=(model.stop_time.name if isinstance(model.stop_time, sp.Symbol)
                              else None),
-        reduced_coordinates=reduced, kkt_blocks=getattr(model, "_kkt_blocks", None))
+        reduced_coordinates=reduced, kkt_blocks=part.kkt_blocks)
     system.check_symbols()
     return system

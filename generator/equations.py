@@ -22,6 +22,28 @@ from .model import Parameter
 
 
 @dataclass
+class MechanicalPart:
+    """What a formulation derives from a model description (the description
+    itself is left as declared): the mechanical states, the linear system
+    A z = b of the solved unknowns, and, for the multibody form, what the
+    closed loop, the outputs and the consistent initialisation need."""
+    states: list                       # State, coordinates then velocities
+    unknowns: list                     # z
+    unknown_names: list
+    system_matrix: sp.Matrix           # A
+    system_rhs: sp.Matrix              # b
+    system_matrix_name: str            # "mass matrix", "KKT matrix"
+    # coordinates fixed by trivial constraints, and multipliers used in outputs and
+    # costs, as the expressions that replace them everywhere else
+    elimination: dict = field(default_factory=dict)
+    constraints: Optional[object] = None          # multibody: a ConstraintInfo
+    reduced_coordinates: Optional[list] = None    # minimal form: the independent ones
+    kkt_blocks: Optional[tuple] = None            # (n, m) when the Schur solve applies
+    multipliers: list = field(default_factory=list)    # (ConstraintRow, unknown)
+    velocity_constraints: list = field(default_factory=list)   # Phi_q dq + Phi_t
+
+
+@dataclass
 class State:
     name: str
     symbol: sp.Symbol

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import sympy as sp
 
-from .equations import State
+from .equations import MechanicalPart, State
 from .errors import ModelDefinitionError
 from .model import LagrangianModel
 
@@ -46,7 +46,8 @@ def mechanical_part(model: LagrangianModel):
     states += [State(c.velocity_name, c.velocity, c.initial_velocity, a, c.velocity_nominal,
                      c.velocity_unit, f"velocity of {c.name}")
                for c, a in zip(model.coordinates, accelerations)]
-    return states, accelerations, [a.name for a in accelerations], M, f, "mass matrix"
+    return MechanicalPart(states, accelerations, [a.name for a in accelerations], M, f,
+                          "mass matrix")
 
 
 def _check_energy_symbols(model):

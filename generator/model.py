@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Optional
 
 import sympy as sp
@@ -129,6 +129,9 @@ class Model:
         self.start_time = float(start_time)
         self.stop_time = stop_time  # a number or a Parameter (e.g. tf)
         self.tolerance = float(tolerance)
+        # state nominals of the FMU: "declared" (the rule), or "probe" (one simulation at
+        # the nominal design measures them; generator/build.py)
+        self.nominals = "declared"
         self.parameters: dict[str, Parameter] = {}
         self.outputs: list[Output] = []
         self.costs: list[CostIntegral] = []

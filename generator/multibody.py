@@ -22,7 +22,7 @@ from typing import Optional
 
 import sympy as sp
 
-from .equations import State
+from .equations import MechanicalPart, State
 from .errors import ModelDefinitionError
 from .model import Model, Output, _as_expr
 
@@ -63,6 +63,8 @@ class Body:
     # (vx, vy, omega): expressions of parameters, or None (determined by the
     # velocity constraints for a dependent coordinate, zero for an independent one)
     initial_velocity: tuple = (None, None, None)
+    nominals: tuple = (1.0, 1.0, 1.0)            # of x, y, phi (importers' absolute tolerances)
+    velocity_nominals: tuple = (1.0, 1.0, 1.0)
 
     @property
     def r(self):
@@ -129,6 +131,8 @@ class MultibodyModel(Model):
         self.fixed: dict = {}                 # coordinate symbol -> constant expression
         self.forces = []                      # ("work", F, r): virtual work F . dr; ("gravity", ...)
         self.independent_names: Optional[list] = None
+        self.gravity_field = None             # (g, direction) once gravity() is called
+        self.multiplier_symbols = {}          # symbol -> constraint row (multiplier())
         self._joint_names = set()
         alpha, beta = baumgarte
         self.alpha = self.parameter("alpha", alpha, unit="1/s", nonnegative=True,
@@ -277,8 +281,7 @@ class MultibodyModel(Model):
             raise ModelDefinitionError(
                 f"multiplier: no constraint row {joint}/{component} (rows: {known})")
         symbol = sp.Symbol(f"lambda_{joint}_{component}", real=True)
-        self._multiplier_symbols = getattr(self, "_multiplier_symbols", {})
-        self._multiplier_symbols[symbol] = row
+        self.multiplier_symbols[symbol] = row
         return symbol
 
     def set_independent_coordinates(self, *names):
@@ -289,10 +292,10 @@ class MultibodyModel(Model):
     def gravity(self, g, direction=(0, -1)):
         """mass * g * direction at the centre of mass of every body, those defined
         after this call included (the forces are formed with the equations)."""
-        if hasattr(self, "_gravity"):
+        if self.gravity_field is not None:
             raise ModelDefinitionError(f"model {self.name!r}: gravity is set twice")
         d = _vec2(direction, "gravity direction")
-        self._gravity = (_as_expr(g, "gravity"), d)
+        self.gravity_field = (_as_expr(g, "gravity"), d)
         self.forces.append(("gravity", None, None))   # its place among the forces
 
     def point_force(self, body, point, force, frame="global"):
@@ -363,9 +366,9 @@ class MultibodyModel(Model):
 
     def potential_energy(self):
         """Gravity potential (springs add their own terms)."""
-        if not hasattr(self, "_gravity"):
+        if self.gravity_field is None:
             return sp.Integer(0)
-        g, d = self._gravity
+        g, d = self.gravity_field
         return -sum(b.mass * g * (d.T * b.r)[0] for b in self._moving())
 
     def position(self, body, point=(0, 0)):
@@ -410,8 +413,8 @@ def mechanical_part(model: MultibodyModel):
             inits.append(b.initial[k])
             names.append(b.coordinate_names[k])
             vnames.append(f"d{b.coordinate_names[k]}")
-            meta.append(("rad" if k == 2 else "m", getattr(b, "nominals", (1, 1, 1))[k],
-                         getattr(b, "velocity_nominals", (1, 1, 1))[k], b.name))
+            meta.append(("rad" if k == 2 else "m", b.nominals[k], b.velocity_nominals[k],
+                         b.name))
             given.append(v0)
             labels.append(f"body {b.name!r} coordinate {AXES[k]} ({b.coordinate_names[k]})")
     if problems:
@@ -455,7 +458,7 @@ def mechanical_part(model: MultibodyModel):
     forces = []
     for kind, F, r in model.forces:
         if kind == "gravity":
-            g, d = model._gravity
+            g, d = model.gravity_field
             forces += [(b.mass * g * d, b.r) for b in model._moving()]
         else:
             forces.append((F, r))
@@ -501,21 +504,22 @@ def mechanical_part(model: MultibodyModel):
         independent = _choose_independent(model, Phi_q, q, inits, is_given)
     if m and any(is_given):
         _check_initial_velocities(model, Phi, q, inits, given, labels, independent)
-    model._constraint_info = ConstraintInfo(Phi, coords, vels, [row.label for _, row in rows],
-                                            independent, given_velocities=is_given,
-                                            coordinate_labels=labels)
-    model._reduced_coordinates = independent if model.form == "minimal" else None
+    constraints = ConstraintInfo(Phi, coords, vels, [row.label for _, row in rows],
+                                 independent, given_velocities=is_given,
+                                 coordinate_labels=labels)
     # the Schur complement of M needs every diagonal entry nonzero (a body with
     # zero inertia on a moving angle keeps the general dense KKT solve)
-    model._kkt_blocks = (n, m) if m and all(sp.sympify(mk) != 0 for mk in masses) else None
-    model._multipliers = [(row, z) for (_, row), z in zip(rows, multipliers)]
+    kkt_blocks = (n, m) if m and all(sp.sympify(mk) != 0 for mk in masses) else None
+    row_multipliers = [(row, z) for (_, row), z in zip(rows, multipliers)]
     # multipliers used in outputs and costs: lambda = -mu (the KKT unknown is -lambda)
-    for symbol, row in getattr(model, "_multiplier_symbols", {}).items():
-        mu = next(z for r, z in model._multipliers if r is row)
+    for symbol, row in model.multiplier_symbols.items():
+        mu = next(z for r, z in row_multipliers if r is row)
         elim[symbol] = -mu
-    model._elimination = elim
-    model._velocity_constraints = dPhi
-    return states, accelerations + multipliers, unknown_names, A, b, "KKT matrix"
+    return MechanicalPart(
+        states, accelerations + multipliers, unknown_names, A, b, "KKT matrix",
+        elimination=elim, constraints=constraints,
+        reduced_coordinates=independent if model.form == "minimal" else None,
+        kkt_blocks=kkt_blocks, multipliers=row_multipliers, velocity_constraints=dPhi)
 
 
 def _is_angle_row(row):
@@ -544,14 +548,15 @@ def _norm_output(name, rows, exprs, symbol, per_second):
                   differentiate=False)
 
 
-def multibody_outputs(model: MultibodyModel):
-    """Outputs every multibody model gets: drift norms and multipliers."""
-    info = model._constraint_info
-    rows = [row for row, _ in model._multipliers]
-    out = [_norm_output("constraint_norm", rows, info.phi, "||Phi(q, t)||_2", False),
-           _norm_output("constraint_velocity_norm", rows, model._velocity_constraints,
+def multibody_outputs(part):
+    """Outputs every multibody model gets (from its MechanicalPart): drift norms
+    and multipliers."""
+    rows = [row for row, _ in part.multipliers]
+    out = [_norm_output("constraint_norm", rows, part.constraints.phi, "||Phi(q, t)||_2",
+                        False),
+           _norm_output("constraint_velocity_norm", rows, part.velocity_constraints,
                         "||Phi_q dq + Phi_t||_2", True)]
-    for row, mu in model._multipliers:
+    for row, mu in part.multipliers:
         # the multiplier is the generalized force conjugate to its row
         angle = _is_angle_row(row)
         what = ("driving " if row.kind == "driver" else "reaction ") + (
