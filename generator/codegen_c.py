@@ -1,15 +1,19 @@
 """C code of one model: the part of an FMU that differs between models.
 
 Emits `model.c` implementing `ModelInfo` (runtime/model_interface.h).  One
-global common-subexpression pass over all derivative expressions; the
-temporaries are emitted in stages around the numeric linear solves:
+common-subexpression pass per function; the temporaries are emitted in
+stages around the numeric linear solves:
 
-    stage 0: A and b                  (of x, t, p)      -> LU factor, solve z
-    stage 1: sensitivity right sides  (also of z)       -> solve dz_j, same LU
-    stage 2: derivatives dx           (also of dz)
+    stage 0: A and b                     (of x, t, p)  -> LU factor, solve z
+    stage 1: the Jacobian blocks' entries (also of z), applied to every
+             sensitivity column S_j in a loop           -> solve dz_j, same LU
+    stage 2: derivatives dx, and dS_j/dt in a loop over j
 
-No matrix is ever inverted symbolically.  The output is a pure function of
-the model, so the same model gives the same bytes.
+The sensitivity systems are never expanded per design variable: each entry
+of r_x, g_x, g_z, r_p, ... (sensitivity.JacobianBlocks) is one local, and
+the code grows with the blocks' nonzeros.  No matrix is ever inverted
+symbolically.  The output is a pure function of the model, so the same
+model gives the same bytes.
 """
 from __future__ import annotations
 
@@ -17,7 +21,7 @@ import sympy as sp
 from sympy.printing.c import C99CodePrinter
 
 from .schur_c import SchurSolve
-from .sensitivity import SensitivitySystem
+from .sensitivity import SensitivitySystem, sparse_jacobian
 
 SINGULAR_PIVOT_TOLERANCE = 1e-14
 
@@ -125,20 +129,6 @@ class _DenseSolve:
 
 def _linear_solver(base, smap):
     return SchurSolve(base, smap) if getattr(base, "kkt_blocks", None) else _DenseSolve(base, smap)
-
-
-def _emit_optional_outputs(L, target, exprs, prefix):
-    """`if (target != NULL) { target[i] = ...; }`, with its own CSE pass: outputs
-    are read far less often than derivatives are evaluated."""
-    if not exprs:
-        L.append(f"    (void){target};")
-        return
-    rep, red = _cse(exprs, prefix)
-    L.append(f"    if ({target} != NULL) {{")
-    _emit_assignments(L, rep, indent="        ")
-    for i, e in enumerate(red):
-        L.append(f"        {target}[{i}] = {'NAN' if e is sp.nan else ccode(e)};")
-    L.append("    }")
 
 
 def _emit_workspace(L, nz, ns, extra=(), solver=None):
@@ -267,9 +257,12 @@ def generate_model_c(sens: SensitivitySystem, model_identifier: str, guid: str) 
     L.append("    (void)p; (void)t0;")
     if cons is not None:
         L.append("    /* a guess from the model's initial-value expressions ... */")
+    # most initial values (of sensitivities, velocities) are 0: one loop, then the others
+    L.append(f"    for (int i = 0; i < {len(red)}; i++) x[i] = 0.0;")
     _emit_assignments(L, rep)
     for i, e in enumerate(red):
-        L.append(f"    x[{i}] = {ccode(e)};")
+        if e != 0:
+            L.append(f"    x[{i}] = {ccode(e)};")
     if cons is not None:
         L.append("    /* ... made consistent with the constraints */")
         L.append("    return assemble_initial_state(ctx, &constraint_system, t0, x);")
@@ -283,17 +276,18 @@ def generate_model_c(sens: SensitivitySystem, model_identifier: str, guid: str) 
     L.extend(solver.file_scope_lines())
     factor = solver.factor_lines()
     a_b = solver.matrix_targets + [(f"z[{k}]", smap(e)) for k, e in enumerate(base.system_rhs)]
-    solve_dz = [solver.solve("dz", ns)]
-    dz_rhs = [(f"dz[{k}]", smap(e)) for k, e in
-              enumerate(e for rhs in sens.unknown_sensitivity_rhs for e in rhs)]
-    dx = [(f"dx[{i}]", smap(s.derivative)) for i, s in enumerate(sens.states)]
+    blocks = _BlockCode(sens, smap)
+    dx = [(f"dx[{i}]", smap(s.derivative)) for i, s in enumerate(base.states)]
     L.append(f"static int evaluate{full_suffix}(const ModelContext *ctx, double t, const double *x,")
     L.append("                    double *dx, double *y) {")
     _emit_workspace(L, nz, ns, solver=solver)
     _emit_staged(L, [(f"{base.system_matrix_name} and right-hand side", a_b, factor),
-                     ("right-hand sides of the sensitivity systems, same matrix", dz_rhs, solve_dz),
-                     ("derivatives", dx, [])], {**smap.level})
-    _emit_optional_outputs(L, "y", [smap(o.expr) for o in sens.outputs], "v")
+                     ("Jacobian blocks; sensitivity right-hand sides, same matrix",
+                      blocks.targets(*blocks.SENSITIVITY_KEYS) if ns else [],
+                      blocks.sensitivity_lines("x", "dz", solver)),
+                     ("derivatives", dx, blocks.derivative_lines("x", "dz", "dx"))],
+                 dict(smap.level))
+    blocks.emit_outputs(L, "y")
     L.append("    return MODEL_OK;")
     L.append("}")
     L.append("")
@@ -306,9 +300,8 @@ def generate_model_c(sens: SensitivitySystem, model_identifier: str, guid: str) 
         n_work = _emit_minimal_form(L, sens, max(n_work, assembly_work,
                                                  nz * nz + nz + nz * ns))
     else:
-        jac_work = _emit_state_jacobian(L, sens, smap, a_b, factor, solver)
-        tangent_work = _emit_directional_derivative(L, sens, smap, a_b, factor, dz_rhs, solve_dz,
-                                                    solver)
+        jac_work = _emit_state_jacobian(L, sens, smap, a_b, factor, solver, blocks)
+        tangent_work = _emit_directional_derivative(L, sens, smap, a_b, factor, solver, blocks)
     n_work = max(n_work, jac_work, tangent_work)
 
     L.append("const ModelInfo model_info = {")
@@ -354,96 +347,269 @@ def _directional(expr, symbols, directions):
     return sp.Add(*[sp.diff(expr, s) * d for s, d in zip(symbols, directions) if s in present])
 
 
-def _emit_state_jacobian(L, sens: SensitivitySystem, smap, a_b, factor, solver):
+def _emit_state_jacobian(L, sens: SensitivitySystem, smap, a_b, factor, solver, blocks):
     """J = dg/dx of the model states (no sensitivity states): every diagonal
-    block of the sensitivity system's Jacobian is this matrix (Rosenbrock)."""
+    block of the sensitivity system's Jacobian is this matrix (Rosenbrock).
+    Column i: A zx_i = -r_x e_i, then J e_i = g_x e_i + g_z zx_i."""
     base = sens.base
     nb, nz, ns = len(base.states), len(base.unknowns), len(sens.design_variables)
-    x = [s.symbol for s in base.states]
-    z = list(base.unknowns)
-    residual = base.system_matrix * sp.Matrix(z) - base.system_rhs
-    g = [s.derivative for s in base.states]
-    zx = [[sp.Symbol(f"zx[{i * nz + k}]", real=True) for k in range(nz)] for i in range(nb)]
-    level = dict(smap.level)
-    for col in zx:
-        for sym in col:
-            level[sym] = 2
-    # column i: A zx_i = -dr/dx_i, then J[:, i] = dg/dx_i + dg/dz zx_i
-    rhs, jac = [], []
-    for i in range(nb):
-        for k in range(nz):
-            rhs.append((f"zx[{i * nz + k}]", smap(-sp.diff(residual[k], x[i]))))
-    for r in range(nb):
-        for i in range(nb):
-            e = sp.diff(g[r], x[i]) + _directional(g[r], z, [sp.Symbol(f"__z{k}") for k in range(nz)])
-            e = e.xreplace({sp.Symbol(f"__z{k}"): zx[i][k] for k in range(nz)})
-            jac.append((f"J[{r * nb + i}]", smap(e)))
+    lines = [f"    for (int i = 0; i < {nz * nb}; i++) zx[i] = 0.0;"]
+    lines += [f"    zx[{c * nz + r}] = -{name};" for r, c, name in blocks.names("rx")]
+    lines.append(solver.solve("zx", nb))
+    lines.append(f"    for (int i = 0; i < {nb * nb}; i++) J[i] = 0.0;")
+    lines += [f"    J[{r * nb + c}] = {name};" for r, c, name in blocks.names("gx")]
+    rows = _row_sums(blocks.names("gz"), "col")
+    if rows:
+        lines.append(f"    for (int i = 0; i < {nb}; i++) {{")
+        lines.append(f"        const double *col = zx + (size_t){nz} * i;")
+        lines += [f"        J[{r * nb} + i] += {terms};" for r, terms in rows.items()]
+        lines.append("    }")
     L.append("static int state_jacobian(const ModelContext *ctx, double t, const double *x,")
     L.append("                          double *J) {")
     size = _emit_workspace(L, nz, ns, [("zx", nz * nb, f"dz/dx, {nb} columns")], solver)
     _emit_staged(L, [("system matrix and right-hand side", a_b, factor),
-                     ("dz/dx by the same factorization", rhs,
-                      [solver.solve("zx", nb)]),
-                     ("the Jacobian", jac, [])], level)
+                     ("the Jacobian blocks; dz/dx by the same factorization, then J",
+                      blocks.targets("rx", "gx", "gz"), lines)], dict(smap.level))
     L.append("    return MODEL_OK;")
     L.append("}")
     L.append("")
     return size
 
 
-def _emit_directional_derivative(L, sens: SensitivitySystem, smap, a_b, factor, dz_rhs, solve_dz,
-                                 solver):
+def _emit_directional_derivative(L, sens: SensitivitySystem, smap, a_b, factor, solver, blocks):
     """dv = (d f / d x) v and dy = (d h / d x) v for the whole state vector,
     sensitivity states included (fmi2GetDirectionalDerivative with the states
-    as knowns).  Forward mode through the solves: z' = -A^-1 (dr/dx v),
-    dz_j' = -A^-1 (dr_j/dx v + dr_j/dz z') with r_j = A dz_j - rhs_j."""
+    as knowns).  Forward mode through the solves.  With the blocks E_x, E_z,
+    E_p of E = (r, g, h) (sensitivity.JacobianBlocks) and K the derivative of
+    each of their entries along e = (v_0 on the model states, tz on z):
+
+        A tz    = -r_x v_0,                     dv_0 = g_x v_0 + g_z tz
+        A tdz_j = -(K_rx S_j + K_rz dz_j + r_x v_j + K_rp e_j)
+        dv_j    = K_gx S_j + K_gz dz_j + g_x v_j + g_z tdz_j + K_gp e_j
+
+    (v_j, S_j: column j of v and of the sensitivity states), so each entry is
+    differentiated once, not the expanded sensitivity system a second time."""
     base = sens.base
-    nx, nz, ns = len(sens.states), len(base.unknowns), len(sens.design_variables)
-    X = [s.symbol for s in sens.states]
-    V = [sp.Symbol(f"v[{i}]", real=True) for i in range(nx)]
-    z = list(base.unknowns)
-    tz = [sp.Symbol(f"tz[{k}]", real=True) for k in range(nz)]
-    tdz = [[sp.Symbol(f"tdz[{j * nz + k}]", real=True) for k in range(nz)] for j in range(ns)]
+    nb, nz, ns = len(base.states), len(base.unknowns), len(sens.design_variables)
     level = dict(smap.level)
+    tz = [sp.Symbol(f"tz[{k}]", real=True) for k in range(nz)]
     for sym in tz:
         level[sym] = 3
-    for col in tdz:
-        for sym in col:
-            level[sym] = 4
-    residual = base.system_matrix * sp.Matrix(z) - base.system_rhs
-    tz_rhs = [(f"tz[{k}]", smap(-_directional(residual[k], X, V))) for k in range(nz)]
-    tdz_rhs = []
-    for j in range(ns):
-        dzj = sens.unknown_sensitivities[j]
-        rj = base.system_matrix * sp.Matrix(dzj) - sens.unknown_sensitivity_rhs[j]
-        for k in range(nz):
-            e = _directional(rj[k], X, V) + _directional(rj[k], z, tz)
-            tdz_rhs.append((f"tdz[{j * nz + k}]", smap(-e)))
-    all_dz = [d for dzj in sens.unknown_sensitivities for d in dzj]
-    all_tdz = [d for col in tdz for d in col]
-
-    def tangent(e):
-        return _directional(e, X, V) + _directional(e, z, tz) + _directional(e, all_dz, all_tdz)
-
-    dv = [(f"dv[{i}]", smap(tangent(s.derivative))) for i, s in enumerate(sens.states)]
+    if ns:
+        blocks.add_tangents([sp.Symbol(f"v[{i}]", real=True) for i in range(nb)], tz)
+    rx_v = _row_sums(blocks.names("rx"), "v")
+    tz_lines = [f"    tz[{r}] = {_negated(rx_v.get(r))};" for r in range(nz)]
+    tz_lines.append(solver.solve("tz"))
+    dv_lines = [f"    dv[{r}] = {t};" for r, t in
+                _sum_rows(nb, _row_sums(blocks.names("gx"), "v"),
+                          _row_sums(blocks.names("gz"), "tz")).items()]
+    tdz_lines = []
+    if ns:
+        rows = _sum_rows(nz, _row_sums(blocks.names("Krx"), "S"),
+                         _row_sums(blocks.names("Krz"), "d"), _row_sums(blocks.names("rx"), "vj"),
+                         empty=None)
+        tdz_lines += _column_loop(ns, [("S", "x", nb, 1), ("d", "dz", nz, 0), ("vj", "v", nb, 1),
+                                       ("o", "tdz", nz, 0)],
+                                  [f"o[{r}] = {_negated(t)};" for r, t in rows.items()])
+        tdz_lines += [f"    tdz[{c * nz + r}] -= {name};" for r, c, name in blocks.names("Krp")]
+        tdz_lines.append(solver.solve("tdz", ns))
+        rows = _sum_rows(nb, _row_sums(blocks.names("Kgx"), "S"),
+                         _row_sums(blocks.names("Kgz"), "d"), _row_sums(blocks.names("gx"), "vj"),
+                         _row_sums(blocks.names("gz"), "td"))
+        dv_lines += _column_loop(ns, [("S", "x", nb, 1), ("d", "dz", nz, 0), ("vj", "v", nb, 1),
+                                      ("td", "tdz", nz, 0), ("o", "dv", nb, 1)],
+                                 [f"o[{r}] = {t};" for r, t in rows.items()])
+        dv_lines += [f"    dv[{(c + 1) * nb + r}] += {name};" for r, c, name in blocks.names("Kgp")]
     L.append("static int directional_derivative(const ModelContext *ctx, double t, const double *x,")
     L.append("                                  const double *v, double *dv, double *dy) {")
     size = _emit_workspace(L, nz, ns, [("tz", nz, "dz/dx v"), ("tdz", nz * ns, "d(dz_j)/dx v")],
                            solver)
+    tangents = ["Krx", "Krz", "Krp", "Kgx", "Kgz", "Kgp"] if ns else []
     _emit_staged(L, [("system matrix and right-hand side", a_b, factor),
-                     ("sensitivity right-hand sides", dz_rhs, solve_dz if ns else []),
-                     ("tangent of the solved unknowns", tz_rhs,
-                      [solver.solve("tz")]),
-                     ("tangent of their sensitivities", tdz_rhs,
-                      [solver.solve("tdz", ns)] if ns else []),
-                     ("directional derivative of the right-hand side", dv, [])], level)
-    # a norm is not differentiable where it vanishes: NAN, which the FMI layer reports
-    _emit_optional_outputs(L, "dy", [smap(tangent(o.expr)) if o.differentiate else sp.nan
-                                     for o in sens.outputs], "u")
+                     ("Jacobian blocks; sensitivity right-hand sides, same matrix",
+                      blocks.targets(*(blocks.SENSITIVITY_KEYS if ns else ("rx", "gx", "gz"))),
+                      blocks.sensitivity_lines("x", "dz", solver)),
+                     ("tangent of the solved unknowns", [], tz_lines),
+                     ("the blocks' derivatives along (v_0, tz); tangent of the sensitivities' "
+                      "unknowns", blocks.targets(*tangents), tdz_lines),
+                     ("directional derivative of the right-hand side", [], dv_lines)], level)
+    blocks.emit_output_tangents(L, "dy")
     L.append("    return MODEL_OK;")
     L.append("}")
     L.append("")
     return size
+
+
+def _row_sums(entries, vector):
+    """{row: "a*vector[c] + b*vector[c'] ..."} of [(row, column, C name)]."""
+    out = {}
+    for r, c, name in entries:
+        out.setdefault(r, []).append(f"{name}*{vector}[{c}]")
+    return {r: " + ".join(terms) for r, terms in out.items()}
+
+
+def _sum_rows(size, *row_sums, empty="0.0"):
+    """Rows 0 .. size-1 of the sum of several _row_sums (`empty` where all are)."""
+    return {r: " + ".join(rs[r] for rs in row_sums if r in rs) or empty for r in range(size)}
+
+
+def _negated(terms):
+    return f"-({terms})" if terms else "0.0"
+
+
+# a loop over the design variables with a short body is written out column by
+# column: with constant offsets the compiler schedules across columns (rolled,
+# the Lagrangian double slider's evaluation took 706 instead of 633 instructions)
+UNROLL_STATEMENTS = 256
+
+
+def _column_loop(ns, pointers, body, indent="    "):
+    """For each design variable j, the pointers [(name, array, stride, block
+    offset)], name = array + stride * (j + offset) ('o' is written, the others
+    read), then `body`, statements on them."""
+    if not ns or not body:
+        return []
+    text = "\n".join(body)
+    used = [p for p in pointers if f"{p[0]}[" in text]
+
+    def declarations(j):
+        return [f"{'' if name == 'o' else 'const '}double *{name} = {array} + "
+                f"{stride * (j + offset) if isinstance(j, int) else f'(size_t){stride} * ({j} + {offset})'};"
+                for name, array, stride, offset in used]
+
+    inner = indent + "    "
+    if ns * len(body) <= UNROLL_STATEMENTS:
+        out = []
+        for j in range(ns):
+            out += [indent + "{"] + [inner + d for d in declarations(j)] + [inner + b for b in body]
+            out.append(indent + "}")
+        return out
+    return ([f"{indent}for (int j = 0; j < {ns}; j++) {{"] + [inner + d for d in declarations("j")]
+            + [inner + b for b in body] + [indent + "}"])
+
+
+class _BlockCode:
+    """The C of the Jacobian blocks (sensitivity.JacobianBlocks): each
+    structural nonzero becomes one named local (`rx_12`: entry 12 of d r / d x),
+    and the sensitivity systems apply them to every column S_j in a loop, so
+    the code grows with the blocks' nonzeros, not with them times the design
+    variables."""
+
+    SENSITIVITY_KEYS = ("rx", "rp", "gx", "gz", "gp")
+
+    def __init__(self, sens: SensitivitySystem, smap):
+        self.sens, self.smap = sens, smap
+        b = sens.blocks
+        self.nb, self.nz, self.nd = b.nb, b.nz, b.nd
+        self.ns = len(sens.design_variables)
+        self.entries = {part + block: b.entries(block, part)
+                        for block in ("x", "z", "p") for part in ("r", "g", "h")}
+
+    def names(self, key):
+        """[(row, column, C name)] of block `key` ('rx', 'gz', 'Krx', ...)."""
+        return [(r, c, f"{key}_{n}") for n, (r, c, _) in enumerate(self.entries[key])]
+
+    def targets(self, *keys):
+        """The blocks' entries as declarations for _emit_staged."""
+        return [(f"const double {key}_{n}", self.smap(e))
+                for key in keys for n, (_, _, e) in enumerate(self.entries[key])]
+
+    def add_tangents(self, v0, tz):
+        """Blocks 'K<key>': each entry's derivative along v0 (on the model
+        states) and tz (on the solved unknowns)."""
+        x = self.sens.base.state_symbols
+        z = list(self.sens.base.unknowns)
+        for key in [k for k in self.entries if not k.startswith("K")]:
+            tangents = []
+            for r, c, e in self.entries[key]:
+                d = _directional(e, x, v0) + _directional(e, z, tz)
+                if d != 0:
+                    tangents.append((r, c, d))
+            self.entries["K" + key] = tangents
+
+    def sensitivity_lines(self, x, dz, solver):
+        """A dz_j = -(r_x S_j + r_p e_j), solved; S_j at x + nb (j + 1)."""
+        if not self.ns:
+            return []
+        nb, nz = self.nb, self.nz
+        rows = _row_sums(self.names("rx"), "S")
+        L = _column_loop(self.ns, [("S", x, nb, 1), ("o", dz, nz, 0)],
+                         [f"o[{r}] = {_negated(rows.get(r))};" for r in range(nz)])
+        L += [f"    {dz}[{c * nz + r}] -= {name};" for r, c, name in self.names("rp")]
+        return L + [solver.solve(dz, self.ns)]
+
+    def derivative_lines(self, x, dz, dx):
+        """dS_j/dt = g_x S_j + g_z dz_j + g_p e_j."""
+        if not self.ns:
+            return []
+        nb, nz = self.nb, self.nz
+        rows = _sum_rows(nb, _row_sums(self.names("gx"), "S"), _row_sums(self.names("gz"), "d"))
+        L = _column_loop(self.ns, [("S", x, nb, 1), ("d", dz, nz, 0), ("o", dx, nb, 1)],
+                         [f"o[{r}] = {t};" for r, t in rows.items()])
+        return L + [f"    {dx}[{(c + 1) * nb + r}] += {name};" for r, c, name in self.names("gp")]
+
+    def _sensitivity_output_lines(self, target, rows, add_key, pointers):
+        """target[n_outputs + j nd + i], i < nd: the sensitivities of the
+        differentiated outputs, from `rows` in the column loop, plus `add_key`."""
+        n0 = len(self.sens.base.outputs)
+        L = _column_loop(self.ns, pointers + [("o", f"{target} + {n0}", self.nd, 0)], [f"o[{r}] = {t};" for r, t in rows.items()],
+                         indent="        ")
+        return L + [f"        {target}[{n0 + c * self.nd + r}] += {name};"
+                    for r, c, name in self.names(add_key)]
+
+    def _emit_declared(self, L, keys, exprs, prefix):
+        """One CSE pass over `exprs` and the entries of `keys`: returns the
+        reduced exprs after emitting the temporaries and the entries."""
+        extra = self.targets(*keys)
+        rep, red = _cse(exprs + [e for _, e in extra], prefix)
+        _emit_assignments(L, rep, indent="        ")
+        for (decl, _), e in zip(extra, red[len(exprs):]):
+            L.append(f"        {decl} = {ccode(e)};")
+        return red[:len(exprs)]
+
+    def emit_outputs(self, L, target):
+        """y: the outputs and their sensitivities, with their own CSE pass:
+        outputs are read far less often than derivatives are evaluated."""
+        outputs = self.sens.base.outputs
+        if not outputs:
+            L.append(f"    (void){target};")
+            return
+        sensitivities = bool(self.ns and self.nd)
+        L.append(f"    if ({target} != NULL) {{")
+        red = self._emit_declared(L, ["hx", "hz", "hp"] if sensitivities else [],
+                                  [self.smap(o.expr) for o in outputs], "v")
+        for i, e in enumerate(red):
+            L.append(f"        {target}[{i}] = {ccode(e)};")
+        if sensitivities:
+            rows = _sum_rows(self.nd, _row_sums(self.names("hx"), "S"),
+                             _row_sums(self.names("hz"), "d"))
+            L += self._sensitivity_output_lines(target, rows, "hp",
+                                                [("S", "x", self.nb, 1), ("d", "dz", self.nz, 0)])
+        L.append("    }")
+
+    def emit_output_tangents(self, L, target):
+        """dy: the outputs' directional derivative (NAN where an output is not
+        differentiable: a norm where it vanishes, which the FMI layer reports)."""
+        outputs = self.sens.base.outputs
+        if not outputs:
+            L.append(f"    (void){target};")
+            return
+        L.append(f"    if ({target} != NULL) {{")
+        if self.nd:
+            self._emit_declared(L, ["hx", "hz"] + (["Khx", "Khz", "Khp"] if self.ns else []), [], "u")
+        base_rows = _sum_rows(self.nd, _row_sums(self.names("hx"), "v"),
+                              _row_sums(self.names("hz"), "tz"))
+        row = iter(range(self.nd))
+        for k, o in enumerate(outputs):
+            L.append(f"        {target}[{k}] = {base_rows[next(row)] if o.differentiate else 'NAN'};")
+        if self.ns and self.nd:
+            rows = _sum_rows(self.nd, _row_sums(self.names("Khx"), "S"),
+                             _row_sums(self.names("Khz"), "d"), _row_sums(self.names("hx"), "vj"),
+                             _row_sums(self.names("hz"), "td"))
+            L += self._sensitivity_output_lines(
+                target, rows, "Khp", [("S", "x", self.nb, 1), ("d", "dz", self.nz, 0),
+                                      ("vj", "v", self.nb, 1), ("td", "tdz", self.nz, 0)])
+        L.append("    }")
 
 
 def _emit_constraint_functions(L, sens: SensitivitySystem, smap):
@@ -455,39 +621,54 @@ def _emit_constraint_functions(L, sens: SensitivitySystem, smap):
     q = sp.Matrix(cons.coordinates)
     dq = sp.Matrix(cons.velocities)
     n, m, ns, nb = len(q), len(cons.phi), len(sens.design_variables), len(base.states)
-    phi = cons.phi
-    phi_q = phi.jacobian(q)
-    psi = phi_q * dq + phi.diff(t)
+    phi = list(cons.phi)
+    # Phi_q and psi = Phi_q dq + Phi_t, their q- and p-derivatives: structural nonzeros
+    phi_q = sparse_jacobian(phi, list(q))
+    psi = [sp.Add(*[e * dq[k] for (r, k), e in phi_q.items() if r == i]) + sp.diff(phi[i], t)
+           for i in range(m)]
+    design = [d.symbol for d in sens.design_variables]
+    entries = {"pq": phi_q, "vq": sparse_jacobian(psi, list(q)),
+               "pp": sparse_jacobian(phi, design), "vp": sparse_jacobian(psi, design)}
 
-    def block(j, offset):
-        return sp.Matrix([sens.states[nb * (j + 1) + offset + i].symbol for i in range(n)])
+    def names(key):
+        return [(r, c, f"{key}_{k}") for k, (r, c) in enumerate(entries[key])]
 
-    pos_sens, vel_sens = [], []
-    psi_q = psi.jacobian(q)
-    for j, p in enumerate(sens.design_variables):
-        Sq, Sdq = block(j, 0), block(j, n)
-        pos_sens.extend(phi.diff(p.symbol) + phi_q * Sq)
-        vel_sens.extend(psi.diff(p.symbol) + psi_q * Sq + phi_q * Sdq)
-
-    def function(name, signature, targets):
+    def function(name, signature, targets, before=(), after=()):
         rep, red = _cse([smap(e) for _, e in targets], "w")
         L.append(f"static void {name}({signature}) {{")
         L.append("    (void)p; (void)t; (void)x;")
+        L.extend(before)
         _emit_assignments(L, rep)
         for (target, _), e in zip(targets, red):
             L.append(f"    {target} = {ccode(e)};")
+        L.extend(after)
         L.append("}")
         L.append("")
+
+    def declared(*keys):
+        if not ns:
+            return []
+        return [(f"const double {key}_{k}", e) for key in keys
+                for k, e in enumerate(entries[key].values())]
 
     sig = "const double *p, double t, const double *x, double *"
     function("constraint_phi", sig + "phi, double *phi_q",
              [(f"phi[{i}]", phi[i]) for i in range(m)]
-             + [(f"phi_q[{i * n + k}]", phi_q[i, k]) for i in range(m) for k in range(n)])
+             + [(f"phi_q[{r * n + c}]", e) for (r, c), e in phi_q.items()],
+             before=[f"    for (int i = 0; i < {m * n}; i++) phi_q[i] = 0.0;"])
     function("constraint_velocity", sig + "psi", [(f"psi[{i}]", psi[i]) for i in range(m)])
-    function("constraint_position_sensitivity", sig + "out",
-             [(f"out[{k}]", e) for k, e in enumerate(pos_sens)])
-    function("constraint_velocity_sensitivity", sig + "out",
-             [(f"out[{k}]", e) for k, e in enumerate(vel_sens)])
+    # per design variable j: out[j m + i] = Phi_q S_j + Phi_p e_j (positions), and
+    # psi_q S_j + Phi_q dS_j + psi_p e_j (velocities), S_j, dS_j from block j of x
+    rows = _row_sums(names("pq"), "S")
+    function("constraint_position_sensitivity", sig + "out", declared("pq", "pp"), after=(
+        _column_loop(ns, [("S", "x", nb, 1), ("o", "out", m, 0)],
+                     [f"o[{i}] = {rows.get(i, '0.0')};" for i in range(m)])
+        + [f"    out[{c * m + r}] += {name};" for r, c, name in names("pp")]))
+    rows = _sum_rows(m, _row_sums(names("vq"), "S"), _row_sums(names("pq"), "Sv"))
+    function("constraint_velocity_sensitivity", sig + "out", declared("vq", "pq", "vp"), after=(
+        _column_loop(ns, [("S", "x", nb, 1), ("Sv", f"x + {n}", nb, 1), ("o", "out", m, 0)],
+                     [f"o[{i}] = {t};" for i, t in rows.items()])
+        + [f"    out[{c * m + r}] += {name};" for r, c, name in names("vp")]))
     labels = cons.row_labels or ["(none)"]
     L.append(f"static const char *const constraint_row_labels[{len(labels)}] = {{")
     for lab in labels:

@@ -13,6 +13,12 @@ For the Lagrangian form this is exactly M ddq_p = f_p + f_q q_p + f_dq dq_p
 sensitivities follow from the chain rule on h(x, z, t, p).  Only the
 selected design variables are differentiated, so a smaller selection
 generates none of the others' work.
+
+The equations' first derivatives are taken once, as sparse blocks
+(`JacobianBlocks`: r_x, r_z = A, r_p, g_x, g_z, g_p, h_x, ...); the C code
+applies them to each S_j.  The per-design-variable expressions above are
+also formed (sums over the blocks' nonzeros), for the FMU's dependency
+lists only.
 """
 from __future__ import annotations
 
@@ -44,6 +50,7 @@ class SensitivitySystem:
     unknown_sensitivities: list[list[sp.Symbol]]   # dz[j][k]
     unknown_sensitivity_rhs: list[sp.Matrix]       # A dz_j = rhs_j
     outputs: list[OutputVariable]       # base outputs, then their sensitivities
+    blocks: "JacobianBlocks" = None     # what the C code applies to every S_j
 
     @property
     def state_symbols(self):
@@ -87,42 +94,109 @@ def select_design_variables(system: FirstOrderSystem, selection) -> list[Paramet
     return [p for p in design if p.name in names]
 
 
+@dataclass
+class JacobianBlocks:
+    """The first derivatives of the model's equations, structural nonzeros only.
+
+    Rows: the residual r = A z - b (nz rows), the state derivatives g (nb), the
+    differentiated outputs h (nd), in that order (`row_offsets`).  `x`, `z`,
+    `p`: {(row, column): expression} of dE/dx (model states), dE/dz (for the
+    residual rows that is A) and dE/dp_j (selected design variables).  The
+    sensitivity right-hand side is these blocks applied to each column S_j, so
+    the C code evaluates every entry once and applies it in a loop over j
+    instead of expanding r_x S_j + r_p per design variable."""
+    rows: list
+    nz: int
+    nb: int
+    nd: int
+    x: dict
+    z: dict
+    p: dict
+
+    @property
+    def row_offsets(self):
+        return {"r": 0, "g": self.nz, "h": self.nz + self.nb}
+
+    def entries(self, block, part):
+        """[(row within the part, column, expression)] of block 'x'|'z'|'p' and
+        part 'r'|'g'|'h', in row-major order."""
+        lo = self.row_offsets[part]
+        hi = lo + {"r": self.nz, "g": self.nb, "h": self.nd}[part]
+        table = getattr(self, block)
+        return [(r - lo, c, e) for (r, c), e in sorted(table.items()) if lo <= r < hi]
+
+
+def sparse_jacobian(rows, symbols) -> dict:
+    """{(row, column): d rows[row] / d symbols[column]}, structural nonzeros only:
+    each row is differentiated only by the symbols it has, in index order (so
+    the same equations always give the same entries in the same order)."""
+    out = {}
+    for r, e in enumerate(rows):
+        present = sp.sympify(e).free_symbols
+        for c, s in enumerate(symbols):
+            if s in present:
+                d = sp.diff(e, s)
+                if d != 0:
+                    out[(r, c)] = d
+    return out
+
+
+def jacobian_blocks(system: FirstOrderSystem, design_variables) -> JacobianBlocks:
+    z = list(system.unknowns)
+    residual = list(system.system_matrix * sp.Matrix(z) - system.system_rhs)
+    g = [s.derivative for s in system.states]
+    h = [o.expr for o in system.outputs if o.differentiate]
+    rows = [sp.sympify(e) for e in residual + g + h]
+    return JacobianBlocks(rows, len(z), len(system.states), len(h),
+                          sparse_jacobian(rows, system.state_symbols), sparse_jacobian(rows, z),
+                          sparse_jacobian(rows, [d.symbol for d in design_variables]))
+
+
+def _sparse_product(entries, vector):
+    """{row: sum of expr * vector[column]} of [(row, column, expr)]."""
+    out = {}
+    for r, c, e in entries:
+        out.setdefault(r, []).append(e * vector[c])
+    return {r: sp.Add(*terms) for r, terms in out.items()}
+
+
 def add_sensitivities(system: FirstOrderSystem, design_variables) -> SensitivitySystem:
-    x = sp.Matrix(system.state_symbols)
-    z = sp.Matrix(system.unknowns)
-    g = sp.Matrix([s.derivative for s in system.states])
     differentiable = [o for o in system.outputs if o.differentiate]
-    h = sp.Matrix([o.expr for o in differentiable])
-    residual = system.system_matrix * z - system.system_rhs
-    nz = len(system.unknowns)
+    nz, nb = len(system.unknowns), len(system.states)
+    blocks = jacobian_blocks(system, design_variables)
 
     states = list(system.states)
     outputs = list(system.outputs)
     dz_symbols, dz_rhs = [], []
-    if design_variables:
-        R_x = residual.jacobian(x)
-        G_x, G_z = g.jacobian(x), g.jacobian(z)
-        H_x = h.jacobian(x) if len(h) else None
-        H_z = h.jacobian(z) if len(h) else None
-
     sens_outputs = []
+    zero = sp.Integer(0)
+
+    def column(part, S, dz, j):
+        """part's rows of E_x S + E_z dz + E_p e_j (the symbolic form, for the
+        FMU's dependency lists)."""
+        terms = [_sparse_product(blocks.entries("x", part), S),
+                 _sparse_product(blocks.entries("z", part), dz) if dz is not None else {},
+                 {r: e for r, c, e in blocks.entries("p", part) if c == j}]
+        size = {"r": nz, "g": nb, "h": len(differentiable)}[part]
+        return [sp.Add(*[t.get(r, zero) for t in terms]) for r in range(size)]
+
     for j, p in enumerate(design_variables):
-        S = sp.Matrix([sp.Symbol(f"S_{i}_{j}", real=True) for i in range(len(system.states))])
+        S = [sp.Symbol(f"S_{i}_{j}", real=True) for i in range(nb)]
         dz = [sp.Symbol(f"dz_{k}_{j}", real=True) for k in range(nz)]
         dz_symbols.append(dz)
-        dz_rhs.append(-(residual.diff(p.symbol) + R_x * S))
-        dS = G_x * S + G_z * sp.Matrix(dz) + g.diff(p.symbol)
+        dz_rhs.append(-sp.Matrix(column("r", S, None, j)))
+        dS = column("g", S, dz, j)
         for i, s in enumerate(system.states):
             states.append(State(
                 sensitivity_name(s.name, p.name), S[i], sp.diff(s.initial, p.symbol), dS[i],
                 s.nominal / p.scale, divide_units(s.unit, p.unit),
                 f"sensitivity of {s.name} to design variable {p.name}"))
-        if len(h):
-            dh = H_x * S + H_z * sp.Matrix(dz) + h.diff(p.symbol)
+        if differentiable:
+            dh = column("h", S, dz, j)
             for i, o in enumerate(differentiable):
                 sens_outputs.append(OutputVariable(
                     sensitivity_name(o.name, p.name), dh[i], o.nominal / p.scale,
                     divide_units(o.unit, p.unit),
                     f"sensitivity of {o.name} to design variable {p.name}"))
     return SensitivitySystem(system, list(design_variables), states, dz_symbols, dz_rhs,
-                             outputs + sens_outputs)
+                             outputs + sens_outputs, blocks)
