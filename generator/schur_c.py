@@ -123,6 +123,10 @@ class SchurSolve:
         return f"    kkt_solve(Minv, Phi, S, kkt_scale, {vector}, {columns});"
 
     def _factor_function(self):
+        """The factorization on locals s<k> (entry k of the packed S / L) and d<k>,
+        loaded once and stored once: the compiler need not reload an entry after
+        each store through S[] (the loader: 4431 instead of 4710 instructions,
+        the same operations in the same order)."""
         m, ix, plan = self.m, self.index, self.plan
         L = ["/* S~ = D S D (unit diagonal, D = diag(S)^-1/2) = L diag(d) L^T in place, "
              f"{plan.factor_nonzeros} entries of L",
@@ -132,32 +136,42 @@ class SchurSolve:
              "is too small. */",
              "static int kkt_factor(double *S, double *D, double *tmp, double *rcond) {",
              "    *rcond = 0.0;"]
+        count = len(ix)
+        for start in range(0, count, 8):
+            L.append("    double " + ", ".join(f"s{k} = S[{k}]" for k in range(start, min(count, start + 8)))
+                     + ";")
+        for start in range(0, m, 8):
+            L.append("    double " + ", ".join(f"d{k}" for k in range(start, min(m, start + 8))) + ";")
         for k in range(m):
-            L.append(f"    if (!(S[{k}] > 0.0 && isfinite(S[{k}]))) return {k};")
-            L.append(f"    D[{k}] = 1.0 / sqrt(S[{k}]); S[{k}] = 1.0;")
+            L.append(f"    if (!(s{k} > 0.0 && isfinite(s{k}))) return {k};")
+            L.append(f"    d{k} = 1.0 / sqrt(s{k}); s{k} = 1.0;")
         for a, b in sorted(self.original, key=ix.get):
-            L.append(f"    S[{ix[(a, b)]}] *= D[{a}] * D[{b}];")
+            L.append(f"    s{ix[(a, b)]} *= d{a} * d{b};")
         # the 1-norm of S~ (symmetric: row sums of the stored lower half and its mirror)
         L.append("    double norm1 = 0.0, row;")
         for a in range(m):
-            terms = [f"fabs(S[{ix[(a, b)] if (a, b) in ix else ix[(b, a)]}])"
+            terms = [f"fabs(s{ix[(a, b)] if (a, b) in ix else ix[(b, a)]})"
                      for b in range(m) if (max(a, b), min(a, b)) in self.original]
             L.append(f"    row = {' + '.join(['1.0'] + terms)}; if (!(row <= norm1)) norm1 = row;")
         # right-looking: column k scaled by its pivot, its old values u kept for the update
         for k, rows in enumerate(plan.columns):
             if k:
-                L.append(f"    if (!(S[{k}] > 0.0 && isfinite(S[{k}]))) return {k};")
+                L.append(f"    if (!(s{k} > 0.0 && isfinite(s{k}))) return {k};")
             if not rows:
                 continue
             L.append("    {")
-            L.append("        const double " + ", ".join(f"u{i} = S[{ix[(i, k)]}]" for i in rows) + ";")
-            L.append(f"        const double inverse = 1.0 / S[{k}];")
+            L.append("        const double " + ", ".join(f"u{i} = s{ix[(i, k)]}" for i in rows) + ";")
+            L.append(f"        const double inverse = 1.0 / s{k};")
             for i in rows:
-                L.append(f"        S[{ix[(i, k)]}] = u{i} * inverse;")
+                L.append(f"        s{ix[(i, k)]} = u{i} * inverse;")
             for p, i in enumerate(rows):
                 for j in rows[:p + 1]:
-                    L.append(f"        S[{ix[(i, j)]}] -= S[{ix[(i, k)]}] * u{j};")
+                    L.append(f"        s{ix[(i, j)]} -= s{ix[(i, k)]} * u{j};")
             L.append("    }")
+        for k in range(count):
+            L.append(f"    S[{k}] = s{k};")
+        for k in range(m):
+            L.append(f"    D[{k}] = d{k};")
         L.extend(self._condition_bound_lines())
         L.append(f"    return kkt_condition_check({m}, S, kkt_solve_scaled, norm1, "
                  f"{KKT_MIN_RCOND!r}, tmp, rcond);")
@@ -178,14 +192,14 @@ class SchurSolve:
                 rows_of[i].append(k)
         L = ["    /* the estimate only where a cheap bound does not already clear it */"]
         for i in range(m):
-            terms = "".join(f" + fabs(S[{ix[(i, k)]}]) * a{k}" for k in rows_of[i])
+            terms = "".join(f" + fabs(s{ix[(i, k)]}) * a{k}" for k in rows_of[i])
             L.append(f"    const double a{i} = 1.0{terms};")
         for k in reversed(range(m)):
-            terms = "".join(f" + fabs(S[{ix[(i, k)]}]) * b{i}" for i in cols[k])
+            terms = "".join(f" + fabs(s{ix[(i, k)]}) * b{i}" for i in cols[k])
             L.append(f"    const double b{k} = 1.0{terms};")
-        L.append("    double amax = a0, bmax = b0, dmin = S[0];")
+        L.append("    double amax = a0, bmax = b0, dmin = s0;")
         for k in range(1, m):
-            L.append(f"    amax = fmax(amax, a{k}); bmax = fmax(bmax, b{k}); dmin = fmin(dmin, S[{k}]);")
+            L.append(f"    amax = fmax(amax, a{k}); bmax = fmax(bmax, b{k}); dmin = fmin(dmin, s{k});")
         L.append("    const double bound = amax * bmax / dmin;")
         L.append(f"    if (norm1 * bound * {KKT_MIN_RCOND!r} <= 1.0) {{")
         L.append("        *rcond = 1.0 / (norm1 * bound);   /* a lower bound of the true one */")
