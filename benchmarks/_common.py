@@ -271,3 +271,69 @@ class IsolatedSimulator:
 
     def __exit__(self, *exc):
         self.close()
+
+
+# ---- the record of a run ---------------------------------------------------------
+RESULTS_DIR = ROOT / "benchmarks" / "results"
+
+
+def run_metadata(argv=None):
+    """Command, date, machine and versions: what a results file must say about
+    the run it comes from."""
+    import datetime
+    import os
+    import platform
+    import subprocess
+    versions = {"python": platform.python_version()}
+    for module in ("numpy", "scipy", "sympy", "fmpy", "casadi"):
+        try:
+            versions[module] = __import__(module).__version__
+        except Exception:       # an optional peer missing
+            versions[module] = None
+    try:
+        from generator.build import find_c_compiler
+        cc = subprocess.run([find_c_compiler(), "--version"], capture_output=True, text=True)
+        versions["cc"] = cc.stdout.splitlines()[0] if cc.stdout else None
+    except Exception:
+        versions["cc"] = None
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                            text=True, cwd=ROOT).stdout.strip() or None
+    dirty = bool(subprocess.run(["git", "status", "--porcelain", "--", "generator", "benchmarks"],
+                                capture_output=True, text=True, cwd=ROOT).stdout.strip())
+    return {"command": " ".join(["python"] + list(sys.argv if argv is None else argv)),
+            "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
+            "machine": {"system": platform.platform(), "cpu": cpu, "cores": os.cpu_count(),
+                        "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg")
+                        else None},
+            "versions": versions, "git_commit": commit, "work_tree_modified": dirty}
+
+
+def metadata_markdown(meta):
+    v = ", ".join(f"{k} {val}" for k, val in meta["versions"].items() if val)
+    m = meta["machine"]
+    load = (" (load average at the start " + " / ".join(f"{x:.2f}" for x in m["load_average"]) + ")"
+            if m.get("load_average") else "")
+    commit = meta["git_commit"] or "?"
+    if meta["work_tree_modified"]:
+        commit += " + uncommitted changes"
+    return (f"- command: `{meta['command']}`\n- date: {meta['date']}\n"
+            f"- machine: {m['cpu']}, {m['cores']} cores, {m['system']}{load}\n"
+            f"- versions: {v}\n- commit: {commit}\n")
+
+
+def write_record(name, title, meta, markdown, data, directory=RESULTS_DIR):
+    """`directory`/name.md (title, how the run was made, then `markdown`) and
+    name.json (meta + data)."""
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    (directory / f"{name}.md").write_text(f"# {title}\n\n{metadata_markdown(meta)}\n{markdown}")
+    write_json(directory / f"{name}.json", {"meta": meta, **data})
+    return directory / f"{name}.md", directory / f"{name}.json"
