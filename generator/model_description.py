@@ -44,6 +44,8 @@ CS_SOLVER_ITEMS = [
     ("DormandPrince", 1, "explicit Runge-Kutta Dormand-Prince 5(4), FSAL, PI step-size control"),
     ("Rosenbrock", 2, "linearly implicit Rosenbrock-W method ROS34PW2 (order 3(2), L-stable) "
                       "with the exact state Jacobian, for stiff cases"),
+    ("DOP853", 3, "explicit Runge-Kutta DOP853 of Hairer (order 8, error estimators of "
+                  "orders 5 and 3, dense output of order 7), for tight tolerances"),
 ]
 CS_VARIABLES = [
     ("cs_rtol", "Real", "parameter", "tolerance",
@@ -56,7 +58,7 @@ CS_VARIABLES = [
     ("cs_initial_step", "Real", "parameter", 0.0,
      "Co-Simulation only: first internal step size (0: estimated)"),
     ("cs_solver", "Enumeration", "parameter", 1,
-     "Co-Simulation only: embedded solver (1 DormandPrince, 2 Rosenbrock)"),
+     "Co-Simulation only: embedded solver (1 DormandPrince, 2 Rosenbrock, 3 DOP853)"),
     ("cs_max_steps", "Integer", "parameter", 100000,
      "Co-Simulation only: largest number of internal steps per fmi2DoStep (then an error)"),
     ("cs_sensitivity_error_control", "Boolean", "parameter", True,

@@ -39,7 +39,7 @@ class SimulationError(RuntimeError):
         super().__init__(f"{message}: {detail}" if detail else message)
 
 
-PATHS = ("me", "cs-dopri", "cs-rosenbrock", "auto")
+PATHS = ("me", "cs-dopri", "cs-rosenbrock", "cs-dop853", "auto")
 # What the optimiser's studies, problems and sweeps use unless told otherwise: the
 # FMU's own solvers, all in C.  At the same rtol they are also the more accurate
 # path: their max error norm holds the cost J and every gradient entry to the
@@ -59,6 +59,7 @@ class FMURunner:
             'me'             Model Exchange, integrated by fmpy (`solver`: 'CVode' or 'Euler');
             'cs-dopri'       Co-Simulation, the FMU's embedded Dormand-Prince 5(4) (all in C);
             'cs-rosenbrock'  Co-Simulation, the FMU's embedded Rosenbrock-W (stiff problems);
+            'cs-dop853'      Co-Simulation, the FMU's embedded DOP853 (tight tolerances);
             'auto'           the fastest that meets the tolerance: cs-dopri, then on a
                              step failure (stiffness) cs-rosenbrock, then me.
             `last_path` says which one the last simulation used.
@@ -190,7 +191,7 @@ class FMURunner:
         self._fresh[interface] = False
         start_values = dict(parameters)
         if interface == "cs":
-            start_values["cs_solver"] = 1 if path == "cs-dopri" else 2
+            start_values["cs_solver"] = {"cs-dopri": 1, "cs-rosenbrock": 2, "cs-dop853": 3}[path]
         if interface == "cs" and step_size is None:    # cs_run resets in the same call
             self._log.clear()
             return self._run_co_simulation(path, start_values, outputs, rtol, stop,
@@ -373,6 +374,7 @@ class FMURunner:
         return {"me": "Model Exchange, fmpy " + self.solver,
                 "cs-dopri": "Co-Simulation, embedded Dormand-Prince 5(4)",
                 "cs-rosenbrock": "Co-Simulation, embedded Rosenbrock-W ROS34PW2",
+                "cs-dop853": "Co-Simulation, embedded DOP853",
                 None: "none yet"}[self.last_path]
 
     def close(self):

@@ -20,6 +20,8 @@ from _common import scaled_error, signal_scales  # noqa: E402
 
 DORMAND_PRINCE, ROSENBROCK = 1, 2
 SOLVERS = {"DormandPrince": DORMAND_PRINCE, "Rosenbrock": ROSENBROCK}
+# the enumeration's items; DOP853 is tested in tests/test_dop853.py
+ENUMERATION = {**SOLVERS, "DOP853": 3}
 STATS = ["cs_steps", "cs_rejected_steps", "cs_rhs_evaluations", "cs_jacobian_evaluations"]
 
 
@@ -65,7 +67,7 @@ def test_one_fmu_declares_both_interfaces(fmus):
         v = fmu.var[name]
         assert (v.valueReference, v.type) == (n_reals + k, typ)
     assert fmu.var["cs_rtol"].start == fmu.md.defaultExperiment.tolerance
-    assert [i.name for i in fmu.var["cs_solver"].declaredType.items] == list(SOLVERS)
+    assert [i.name for i in fmu.var["cs_solver"].declaredType.items] == list(ENUMERATION)
 
 
 @pytest.mark.parametrize("variant", ["lagrange-pd", "multibody-pd"])
@@ -221,7 +223,7 @@ def test_tolerance_sources_and_bad_parameters(fmus):
     bad = [("setReal", "cs_rtol", -1.0, "parameter cs_rtol = -1 is not allowed"),
            ("setReal", "cs_atol_scale", float("nan"), "parameter cs_atol_scale = nan"),
            ("setReal", "cs_max_step", -0.5, "parameter cs_max_step = -0.5 is not allowed"),
-           ("setInteger", "cs_solver", 3, "parameter cs_solver = 3 is not allowed"),
+           ("setInteger", "cs_solver", 4, "parameter cs_solver = 4 is not allowed"),
            ("setInteger", "cs_max_steps", 0, "parameter cs_max_steps = 0 is not allowed"),
            ("setInteger", "cs_steps", 5, "cs_steps is not settable"),
            ("setReal", "cs_solver", 1.0, "cs_solver (value reference")]

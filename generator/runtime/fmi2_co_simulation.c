@@ -10,7 +10,8 @@
  * FMI2_CS_VARIABLES in fmi2_instance.h), all parameters fixed (set before
  * fmi2ExitInitializationMode or after fmi2Reset):
  *   cs_solver            1 = Dormand-Prince 5(4) (default), 2 = Rosenbrock-W
- *                        ROS34PW2 with the exact state Jacobian
+ *                        ROS34PW2 with the exact state Jacobian, 3 = DOP853
+ *                        (order 8: fewer steps at tight tolerances)
  *   cs_rtol              relative tolerance; default: the tolerance of
  *                        fmi2SetupExperiment if defined, else the model's
  *                        DefaultExperiment tolerance.  Set explicitly, it
@@ -265,11 +266,12 @@ fmi2Status fmi2_cs_set_integer(Fmi2Instance *inst, fmi2ValueReference vr,
     if (k < 0 || !cs_settable(inst, k, function))
         return fmi2Error;
     if (k == CS_SOLVER) {
-        if (value != CS_SOLVER_DORMAND_PRINCE && value != CS_SOLVER_ROSENBROCK) {
+        if (value != CS_SOLVER_DORMAND_PRINCE && value != CS_SOLVER_ROSENBROCK &&
+            value != CS_SOLVER_DOP853) {
             log_message(inst, fmi2Error, LOG_STATUS_ERROR,
                         "%s: parameter cs_solver = %d is not allowed: it must "
-                        "be 1 (DormandPrince) or 2 (Rosenbrock)", function,
-                        (int)value);
+                        "be 1 (DormandPrince), 2 (Rosenbrock) or 3 (DOP853)",
+                        function, (int)value);
             return fmi2Error;
         }
         if (value == CS_SOLVER_ROSENBROCK &&
@@ -491,9 +493,9 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
     inst->outputs_valid = 0;
     status = ODE_OK;
     if (n > 0 && t_end > t)
-        status = ode_integrate(cs->solver == CS_SOLVER_ROSENBROCK
-                                   ? ODE_ROSENBROCK
-                                   : ODE_DORMAND_PRINCE,
+        status = ode_integrate(cs->solver == CS_SOLVER_ROSENBROCK ? ODE_ROSENBROCK
+                               : cs->solver == CS_SOLVER_DOP853  ? ODE_DOP853
+                                                                 : ODE_DORMAND_PRINCE,
                                &sys, &set, &t, t_end, t_limit, xa, fa, &f_valid,
                                &history, &stats, &dense, inst->cs_work,
                                inst->cs_iwork);

@@ -103,6 +103,7 @@ typedef enum { FMI2_CS_VARIABLES(FMI2_CS_VARIABLE_ENUM_) CS_N_VARIABLES } CsVari
 /* Values of the cs_solver enumeration. */
 #define CS_SOLVER_DORMAND_PRINCE 1
 #define CS_SOLVER_ROSENBROCK 2
+#define CS_SOLVER_DOP853 3
 
 /* Everything of the Co-Simulation layer that an FMU state must capture:
  * plain data, copied and serialized as a whole. */
@@ -133,8 +134,8 @@ typedef struct Fmi2CoSimulationData {
 } Fmi2CoSimulationData;
 
 /* doubles of the integrator state of a Co-Simulation instance with n states:
- * x (n), f (n), dense-output coefficients (5 n) */
-#define FMI2_CS_STATE_SIZE(n) (7 * (n))
+ * x (n), f (n), dense-output coefficients (8 n, ODE_DENSE_VECTORS of solvers.h) */
+#define FMI2_CS_STATE_SIZE(n) (10 * (n))
 
 typedef struct Fmi2Instance {
     /* From fmi2Instantiate; copied so that the FMU does not depend on the

@@ -23,6 +23,17 @@
  * Dormand-Prince 5(4) (Hairer, Norsett, Wanner I, II.5): 7 stages, FSAL,
  * so 6 right-hand sides per step.
  *
+ * DOP853 (Hairer, Norsett, Wanner I, II.10, and the coefficients of Hairer's
+ * dop853.f): order 8, 12 stages, f at the new point only once a step is
+ * accepted (FSAL): 12 right-hand sides per accepted step, 11 per rejected
+ * one.  Its error estimate combines the embedded estimators of orders 5 and
+ * 3 as dop853.f does, h err5^2 / sqrt(err5^2 + 0.01 err3^2), of their max
+ * norms (so every sensitivity is held to the tolerance, as with
+ * Dormand-Prince 5(4)).  Its dense output has order 7 (contd8) and
+ * costs 3 more right-hand sides, taken only for a step that covers a
+ * communication point.  At tight tolerances it takes far fewer right-hand
+ * sides than Dormand-Prince 5(4) for the same error.
+ *
  * ROS34PW2 (Rang & Angermann, BIT 45 (2005) 761-787): a Rosenbrock-W method
  * of order 3 with an embedded method of order 2, 4 stages, stiffly accurate
  * and L-stable.  Chosen because it is a W-method: its order conditions hold
@@ -96,6 +107,163 @@ static const double DP_D1 = -12715105075.0 / 11282082432.0,
 static const double DP_E1 = 71.0 / 57600.0, DP_E3 = -71.0 / 16695.0,
                     DP_E4 = 71.0 / 1920.0, DP_E5 = -17253.0 / 339200.0,
                     DP_E6 = 22.0 / 525.0, DP_E7 = -1.0 / 40.0;
+
+/* ---- DOP853 -------------------------------------------------------------- */
+/* nodes c_i, i = 1..16 (stages 14..16: the dense output's) */
+static const double D8_C[16] = {
+    0.0, 0.526001519587677318785587544488e-01,
+    0.789002279381515978178381316732e-01, 0.118350341907227396726757197510,
+    0.281649658092772603273242802490, 0.333333333333333333333333333333,
+    0.25, 0.307692307692307692307692307692,
+    0.651282051282051282051282051282, 0.6,
+    0.857142857142857142857142857142, 1.0,
+    1.0, 0.1,
+    0.2, 0.777777777777777777777777777778,
+};
+/* A[i][j], stage i + 1 from stage j + 1 (only the nonzeros are used below) */
+static const double D8_A2_1 = 5.26001519587677318785587544488e-2;
+static const double D8_A3_1 = 1.97250569845378994544595329183e-2;
+static const double D8_A3_2 = 5.91751709536136983633785987549e-2;
+static const double D8_A4_1 = 2.95875854768068491816892993775e-2;
+static const double D8_A4_3 = 8.87627564304205475450678981324e-2;
+static const double D8_A5_1 = 2.41365134159266685502369798665e-1;
+static const double D8_A5_3 = -8.84549479328286085344864962717e-1;
+static const double D8_A5_4 = 9.24834003261792003115737966543e-1;
+static const double D8_A6_1 = 3.7037037037037037037037037037e-2;
+static const double D8_A6_4 = 1.70828608729473871279604482173e-1;
+static const double D8_A6_5 = 1.25467687566822425016691814123e-1;
+static const double D8_A7_1 = 3.7109375e-2;
+static const double D8_A7_4 = 1.70252211019544039314978060272e-1;
+static const double D8_A7_5 = 6.02165389804559606850219397283e-2;
+static const double D8_A7_6 = -1.7578125e-2;
+static const double D8_A8_1 = 3.70920001185047927108779319836e-2;
+static const double D8_A8_4 = 1.70383925712239993810214054705e-1;
+static const double D8_A8_5 = 1.07262030446373284651809199168e-1;
+static const double D8_A8_6 = -1.53194377486244017527936158236e-2;
+static const double D8_A8_7 = 8.27378916381402288758473766002e-3;
+static const double D8_A9_1 = 6.24110958716075717114429577812e-1;
+static const double D8_A9_4 = -3.36089262944694129406857109825;
+static const double D8_A9_5 = -8.68219346841726006818189891453e-1;
+static const double D8_A9_6 = 2.75920996994467083049415600797e1;
+static const double D8_A9_7 = 2.01540675504778934086186788979e1;
+static const double D8_A9_8 = -4.34898841810699588477366255144e1;
+static const double D8_A10_1 = 4.77662536438264365890433908527e-1;
+static const double D8_A10_4 = -2.48811461997166764192642586468;
+static const double D8_A10_5 = -5.90290826836842996371446475743e-1;
+static const double D8_A10_6 = 2.12300514481811942347288949897e1;
+static const double D8_A10_7 = 1.52792336328824235832596922938e1;
+static const double D8_A10_8 = -3.32882109689848629194453265587e1;
+static const double D8_A10_9 = -2.03312017085086261358222928593e-2;
+static const double D8_A11_1 = -9.3714243008598732571704021658e-1;
+static const double D8_A11_4 = 5.18637242884406370830023853209;
+static const double D8_A11_5 = 1.09143734899672957818500254654;
+static const double D8_A11_6 = -8.14978701074692612513997267357;
+static const double D8_A11_7 = -1.85200656599969598641566180701e1;
+static const double D8_A11_8 = 2.27394870993505042818970056734e1;
+static const double D8_A11_9 = 2.49360555267965238987089396762;
+static const double D8_A11_10 = -3.0467644718982195003823669022;
+static const double D8_A12_1 = 2.27331014751653820792359768449;
+static const double D8_A12_4 = -1.05344954667372501984066689879e1;
+static const double D8_A12_5 = -2.00087205822486249909675718444;
+static const double D8_A12_6 = -1.79589318631187989172765950534e1;
+static const double D8_A12_7 = 2.79488845294199600508499808837e1;
+static const double D8_A12_8 = -2.85899827713502369474065508674;
+static const double D8_A12_9 = -8.87285693353062954433549289258;
+static const double D8_A12_10 = 1.23605671757943030647266201528e1;
+static const double D8_A12_11 = 6.43392746015763530355970484046e-1;
+static const double D8_A13_1 = 5.42937341165687622380535766363e-2;
+static const double D8_A13_6 = 4.45031289275240888144113950566;
+static const double D8_A13_7 = 1.89151789931450038304281599044;
+static const double D8_A13_8 = -5.8012039600105847814672114227;
+static const double D8_A13_9 = 3.1116436695781989440891606237e-1;
+static const double D8_A13_10 = -1.52160949662516078556178806805e-1;
+static const double D8_A13_11 = 2.01365400804030348374776537501e-1;
+static const double D8_A13_12 = 4.47106157277725905176885569043e-2;
+static const double D8_A14_1 = 5.61675022830479523392909219681e-2;
+static const double D8_A14_7 = 2.53500210216624811088794765333e-1;
+static const double D8_A14_8 = -2.46239037470802489917441475441e-1;
+static const double D8_A14_9 = -1.24191423263816360469010140626e-1;
+static const double D8_A14_10 = 1.5329179827876569731206322685e-1;
+static const double D8_A14_11 = 8.20105229563468988491666602057e-3;
+static const double D8_A14_12 = 7.56789766054569976138603589584e-3;
+static const double D8_A14_13 = -8.298e-3;
+static const double D8_A15_1 = 3.18346481635021405060768473261e-2;
+static const double D8_A15_6 = 2.83009096723667755288322961402e-2;
+static const double D8_A15_7 = 5.35419883074385676223797384372e-2;
+static const double D8_A15_8 = -5.49237485713909884646569340306e-2;
+static const double D8_A15_11 = -1.08347328697249322858509316994e-4;
+static const double D8_A15_12 = 3.82571090835658412954920192323e-4;
+static const double D8_A15_13 = -3.40465008687404560802977114492e-4;
+static const double D8_A15_14 = 1.41312443674632500278074618366e-1;
+static const double D8_A16_1 = -4.28896301583791923408573538692e-1;
+static const double D8_A16_6 = -4.69762141536116384314449447206;
+static const double D8_A16_7 = 7.68342119606259904184240953878;
+static const double D8_A16_8 = 4.06898981839711007970213554331;
+static const double D8_A16_9 = 3.56727187455281109270669543021e-1;
+static const double D8_A16_13 = -1.39902416515901462129418009734e-3;
+static const double D8_A16_14 = 2.9475147891527723389556272149;
+static const double D8_A16_15 = -9.15095847217987001081870187138;
+/* 5th-order error estimator E5 and 3rd-order E3 = b - bhat3 (bhat3 at stages 1, 9, 12) */
+static const double D8_E5_1 = 0.1312004499419488073250102996e-1;
+static const double D8_E5_6 = -0.1225156446376204440720569753e+1;
+static const double D8_E5_7 = -0.4957589496572501915214079952;
+static const double D8_E5_8 = 0.1664377182454986536961530415e+1;
+static const double D8_E5_9 = -0.3503288487499736816886487290;
+static const double D8_E5_10 = 0.3341791187130174790297318841;
+static const double D8_E5_11 = 0.8192320648511571246570742613e-1;
+static const double D8_E5_12 = -0.2235530786388629525884427845e-1;
+static const double D8_BHH_1 = 0.244094488188976377952755905512;
+static const double D8_BHH_9 = 0.733846688281611857341361741547;
+static const double D8_BHH_12 = 0.220588235294117647058823529412e-1;
+/* dense output (contd8): rows 5..8 of the interpolant, over the 16 stages */
+static const double D8_D5_1 = -0.84289382761090128651353491142e+1;
+static const double D8_D5_6 = 0.56671495351937776962531783590;
+static const double D8_D5_7 = -0.30689499459498916912797304727e+1;
+static const double D8_D5_8 = 0.23846676565120698287728149680e+1;
+static const double D8_D5_9 = 0.21170345824450282767155149946e+1;
+static const double D8_D5_10 = -0.87139158377797299206789907490;
+static const double D8_D5_11 = 0.22404374302607882758541771650e+1;
+static const double D8_D5_12 = 0.63157877876946881815570249290;
+static const double D8_D5_13 = -0.88990336451333310820698117400e-1;
+static const double D8_D5_14 = 0.18148505520854727256656404962e+2;
+static const double D8_D5_15 = -0.91946323924783554000451984436e+1;
+static const double D8_D5_16 = -0.44360363875948939664310572000e+1;
+static const double D8_D6_1 = 0.10427508642579134603413151009e+2;
+static const double D8_D6_6 = 0.24228349177525818288430175319e+3;
+static const double D8_D6_7 = 0.16520045171727028198505394887e+3;
+static const double D8_D6_8 = -0.37454675472269020279518312152e+3;
+static const double D8_D6_9 = -0.22113666853125306036270938578e+2;
+static const double D8_D6_10 = 0.77334326684722638389603898808e+1;
+static const double D8_D6_11 = -0.30674084731089398182061213626e+2;
+static const double D8_D6_12 = -0.93321305264302278729567221706e+1;
+static const double D8_D6_13 = 0.15697238121770843886131091075e+2;
+static const double D8_D6_14 = -0.31139403219565177677282850411e+2;
+static const double D8_D6_15 = -0.93529243588444783865713862664e+1;
+static const double D8_D6_16 = 0.35816841486394083752465898540e+2;
+static const double D8_D7_1 = 0.19985053242002433820987653617e+2;
+static const double D8_D7_6 = -0.38703730874935176555105901742e+3;
+static const double D8_D7_7 = -0.18917813819516756882830838328e+3;
+static const double D8_D7_8 = 0.52780815920542364900561016686e+3;
+static const double D8_D7_9 = -0.11573902539959630126141871134e+2;
+static const double D8_D7_10 = 0.68812326946963000169666922661e+1;
+static const double D8_D7_11 = -0.10006050966910838403183860980e+1;
+static const double D8_D7_12 = 0.77771377980534432092869265740;
+static const double D8_D7_13 = -0.27782057523535084065932004339e+1;
+static const double D8_D7_14 = -0.60196695231264120758267380846e+2;
+static const double D8_D7_15 = 0.84320405506677161018159903784e+2;
+static const double D8_D7_16 = 0.11992291136182789328035130030e+2;
+static const double D8_D8_1 = -0.25693933462703749003312586129e+2;
+static const double D8_D8_6 = -0.15418974869023643374053993627e+3;
+static const double D8_D8_7 = -0.23152937917604549567536039109e+3;
+static const double D8_D8_8 = 0.35763911791061412378285349910e+3;
+static const double D8_D8_9 = 0.93405324183624310003907691704e+2;
+static const double D8_D8_10 = -0.37458323136451633156875139351e+2;
+static const double D8_D8_11 = 0.10409964950896230045147246184e+3;
+static const double D8_D8_12 = 0.29840293426660503123344363579e+2;
+static const double D8_D8_13 = -0.43533456590011143754432175058e+2;
+static const double D8_D8_14 = 0.96324553959188282948394950600e+2;
+static const double D8_D8_15 = -0.39177261675615439165231486172e+2;
+static const double D8_D8_16 = -0.14972683625798562581422125276e+3;
 
 /* ---- ROS34PW2 in transformed form -----------------------------------------
  * Published (Rang & Angermann 2005, Table 4): gamma = 0.435866521508459,
@@ -246,22 +414,20 @@ static int starting_step(Integrator *it, double t, double t_end, double hmax,
 }
 
 typedef struct Controller {
-    double expo1, beta, shrink_limit, grow_limit;
+    double expo1, beta, shrink_limit, grow_limit, safety;
 } Controller;
-
-#define SAFETY 0.9
 
 static double accepted_step(const Controller *c, double h, double err,
                             double err_prev)
 {
-    double fac = pow(err, c->expo1) / pow(err_prev, c->beta) / SAFETY;
+    double fac = pow(err, c->expo1) / pow(err_prev, c->beta) / c->safety;
     fac = fmax(1.0 / c->grow_limit, fmin(1.0 / c->shrink_limit, fac));
     return h / fac;
 }
 
 static double rejected_step(const Controller *c, double h, double err)
 {
-    return h / fmin(1.0 / c->shrink_limit, pow(err, c->expo1) / SAFETY);
+    return h / fmin(1.0 / c->shrink_limit, pow(err, c->expo1) / c->safety);
 }
 
 /* ---- one trial step of each method ---------------------------------------
@@ -306,6 +472,89 @@ static int dopri_trial(Integrator *it, double t, double h, double t1, const doub
         e[i] = h * (DP_E1 * k1[i] + DP_E3 * k3[i] + DP_E4 * k4[i] +
                     DP_E5 * k5[i] + DP_E6 * k6[i] + DP_E7 * k7[i]);
     *err = error_norm(it, x, x1, e);
+done:
+    *finite = s != ODE_NOT_FINITE;
+    return s == ODE_NOT_FINITE ? ODE_OK : s;
+}
+
+/* DOP853: stages k2..k12 and y in work (12 n), the solution x1 and, if the
+ * error is at most 1 (the step will be accepted), k13 = f(t1, x1). */
+static int dop853_trial(Integrator *it, double t, double h, double t1,
+                        const double *x, const double *k1, double *work,
+                        double *x1, double *k13, double *err, int *finite)
+{
+    size_t i, n = it->sys->n, ne = it->sys->n_error;
+    double *k2 = work, *k3 = k2 + n, *k4 = k3 + n, *k5 = k4 + n, *k6 = k5 + n,
+           *k7 = k6 + n, *k8 = k7 + n, *k9 = k8 + n, *k10 = k9 + n,
+           *k11 = k10 + n, *k12 = k11 + n, *y = k12 + n;
+    double err5 = 0.0, err3 = 0.0, den;
+    int s;
+#define D8_STAGE(out, time, expr)                                              \
+    for (i = 0; i < n; ++i)                                                    \
+        y[i] = x[i] + h * (expr);                                              \
+    s = rhs(it, time, y, out);                                                 \
+    if (s != ODE_OK)                                                           \
+        goto done;
+    D8_STAGE(k2, t + D8_C[1] * h, D8_A2_1 * k1[i])
+    D8_STAGE(k3, t + D8_C[2] * h, D8_A3_1 * k1[i] + D8_A3_2 * k2[i])
+    D8_STAGE(k4, t + D8_C[3] * h, D8_A4_1 * k1[i] + D8_A4_3 * k3[i])
+    D8_STAGE(k5, t + D8_C[4] * h,
+             D8_A5_1 * k1[i] + D8_A5_3 * k3[i] + D8_A5_4 * k4[i])
+    D8_STAGE(k6, t + D8_C[5] * h,
+             D8_A6_1 * k1[i] + D8_A6_4 * k4[i] + D8_A6_5 * k5[i])
+    D8_STAGE(k7, t + D8_C[6] * h,
+             D8_A7_1 * k1[i] + D8_A7_4 * k4[i] + D8_A7_5 * k5[i] +
+                 D8_A7_6 * k6[i])
+    D8_STAGE(k8, t + D8_C[7] * h,
+             D8_A8_1 * k1[i] + D8_A8_4 * k4[i] + D8_A8_5 * k5[i] +
+                 D8_A8_6 * k6[i] + D8_A8_7 * k7[i])
+    D8_STAGE(k9, t + D8_C[8] * h,
+             D8_A9_1 * k1[i] + D8_A9_4 * k4[i] + D8_A9_5 * k5[i] +
+                 D8_A9_6 * k6[i] + D8_A9_7 * k7[i] + D8_A9_8 * k8[i])
+    D8_STAGE(k10, t + D8_C[9] * h,
+             D8_A10_1 * k1[i] + D8_A10_4 * k4[i] + D8_A10_5 * k5[i] +
+                 D8_A10_6 * k6[i] + D8_A10_7 * k7[i] + D8_A10_8 * k8[i] +
+                 D8_A10_9 * k9[i])
+    D8_STAGE(k11, t + D8_C[10] * h,
+             D8_A11_1 * k1[i] + D8_A11_4 * k4[i] + D8_A11_5 * k5[i] +
+                 D8_A11_6 * k6[i] + D8_A11_7 * k7[i] + D8_A11_8 * k8[i] +
+                 D8_A11_9 * k9[i] + D8_A11_10 * k10[i])
+    D8_STAGE(k12, t1,
+             D8_A12_1 * k1[i] + D8_A12_4 * k4[i] + D8_A12_5 * k5[i] +
+                 D8_A12_6 * k6[i] + D8_A12_7 * k7[i] + D8_A12_8 * k8[i] +
+                 D8_A12_9 * k9[i] + D8_A12_10 * k10[i] + D8_A12_11 * k11[i])
+#undef D8_STAGE
+    /* y = the weighted sum of the stages (b . k), kept for the 3rd-order estimator */
+    for (i = 0; i < n; ++i) {
+        y[i] = D8_A13_1 * k1[i] + D8_A13_6 * k6[i] + D8_A13_7 * k7[i] +
+               D8_A13_8 * k8[i] + D8_A13_9 * k9[i] + D8_A13_10 * k10[i] +
+               D8_A13_11 * k11[i] + D8_A13_12 * k12[i];
+        x1[i] = x[i] + h * y[i];
+    }
+    if (first_nonfinite(n, x1, &it->bad_index)) {
+        s = ODE_NOT_FINITE;
+        goto done;
+    }
+    for (i = 0; i < ne; ++i) {
+        double sk = atol_of(it, i) + it->set->rtol * fmax(fabs(x[i]), fabs(x1[i]));
+        double e5 = (D8_E5_1 * k1[i] + D8_E5_6 * k6[i] + D8_E5_7 * k7[i] +
+                     D8_E5_8 * k8[i] + D8_E5_9 * k9[i] + D8_E5_10 * k10[i] +
+                     D8_E5_11 * k11[i] + D8_E5_12 * k12[i]) / sk;
+        double e3 = (y[i] - D8_BHH_1 * k1[i] - D8_BHH_9 * k9[i] -
+                     D8_BHH_12 * k12[i]) / sk;
+        err5 = fmax(err5, fabs(e5));
+        err3 = fmax(err3, fabs(e3));
+    }
+    /* dop853.f's combination of the two estimators' norms.  Combined per
+     * state instead, a 3rd-order estimate passing through 0 makes the result
+     * jump with h: its apparent order came out 6 to 15 (not 8) on chain
+     * N = 4, and a third of the steps were rejected */
+    den = err5 * err5 + 0.01 * err3 * err3;
+    *err = den > 0.0 ? fabs(h) * err5 * err5 / sqrt(den) : 0.0;
+    if (*err <= 1.0)
+        s = rhs(it, t1, x1, k13);
+    else
+        s = ODE_OK;
 done:
     *finite = s != ODE_NOT_FINITE;
     return s == ODE_NOT_FINITE ? ODE_OK : s;
@@ -439,9 +688,10 @@ done:
 
 size_t ode_work_size(size_t n, size_t n_block)
 {
-    /* DOPRI: k2..k6, y, e, x1, k7 (9n); ROS: u1..u4, y, fy, x1 (7n) + J, LU,
-     * df/dt (n) */
-    return 10 * n + 2 * n_block * n_block + 1;
+    /* all: x1, k7 (2n) first; then DOPRI: k2..k6, y, e (7n); ROS: u1..u4, y,
+     * fy (6n), LU, J, df/dt (n); DOP853: k2..k12, y (12n) */
+    size_t ros = 10 * n + 2 * n_block * n_block, dop853 = 14 * n;
+    return (ros > dop853 ? ros : dop853) + 1;
 }
 
 size_t ode_iwork_size(size_t n_block) { return n_block + 1; }
@@ -449,14 +699,22 @@ size_t ode_iwork_size(size_t n_block) { return n_block + 1; }
 void ode_dense_evaluate(const OdeDense *d, size_t n, double t, double *out)
 {
     const double *c0 = d->c, *c1 = c0 + n, *c2 = c1 + n, *c3 = c2 + n,
-                 *c4 = c3 + n;
+                 *c4 = c3 + n, *c5 = c4 + n, *c6 = c5 + n, *c7 = c6 + n;
     double theta = d->h > 0.0 ? (t - d->t_old) / d->h : 1.0, theta1;
     size_t i;
     theta = fmin(1.0, fmax(0.0, theta));
     theta1 = 1.0 - theta;
+    /* c5..c7 are 0 for the methods of lower order: the same value as their
+     * 5-term form, bit for bit */
     for (i = 0; i < n; ++i)
-        out[i] = c0[i] + theta * (c1[i] + theta1 * (c2[i] + theta * (c3[i] +
-                                                     theta1 * c4[i])));
+        out[i] = c0[i] +
+                 theta * (c1[i] +
+                          theta1 * (c2[i] +
+                                    theta * (c3[i] +
+                                             theta1 * (c4[i] +
+                                                       theta * (c5[i] +
+                                                                theta1 * (c6[i] +
+                                                                          theta * c7[i]))))));
 }
 
 /* The interpolant of an accepted step from (t, x, f) to x1 over h.  DOPRI:
@@ -485,6 +743,70 @@ static void dense_start(OdeDense *d, int rosenbrock, size_t n, double t,
                          DP_D5 * k5[i] + DP_D6 * k6[i] + DP_D7 * k7[i]);
         }
     }
+    memset(c4 + n, 0, 3 * n * sizeof(double)); /* c5..c7: a 5-term interpolant */
+}
+
+/* DOP853's interpolant of order 7 (Hairer's contd8) of an accepted step from
+ * (t, x, k1 = f) to (t + h, x1, k13): three more stages k14..k16 (into the
+ * slots of k2..k4, which it does not need).  ODE_OK, ODE_MODEL_ERROR, or
+ * ODE_FAILED (logged) if a stage is not finite. */
+static int dop853_dense(Integrator *it, OdeDense *d, double t, double h,
+                        const double *x, const double *x1, const double *k1,
+                        double *stages, const double *k13)
+{
+    size_t i, n = it->sys->n;
+    double *k14 = stages, *k15 = k14 + n, *k16 = k15 + n;
+    const double *k6 = stages + 4 * n, *k7 = k6 + n, *k8 = k7 + n,
+                 *k9 = k8 + n, *k10 = k9 + n, *k11 = k10 + n, *k12 = k11 + n;
+    double *y = stages + 11 * n;
+    double *c0 = d->c, *c1 = c0 + n, *c2 = c1 + n, *c3 = c2 + n, *c4 = c3 + n,
+           *c5 = c4 + n, *c6 = c5 + n, *c7 = c6 + n;
+    int s;
+    d->t_old = t;
+    d->h = h;
+    for (i = 0; i < n; ++i) {
+        double diff = x1[i] - x[i], b = h * k1[i] - diff;
+        c0[i] = x[i];
+        c1[i] = diff;
+        c2[i] = b;
+        c3[i] = diff - h * k13[i] - b;
+        c4[i] = D8_D5_1 * k1[i] + D8_D5_6 * k6[i] + D8_D5_7 * k7[i] +
+                D8_D5_8 * k8[i] + D8_D5_9 * k9[i] + D8_D5_10 * k10[i] +
+                D8_D5_11 * k11[i] + D8_D5_12 * k12[i] + D8_D5_13 * k13[i];
+        c5[i] = D8_D6_1 * k1[i] + D8_D6_6 * k6[i] + D8_D6_7 * k7[i] +
+                D8_D6_8 * k8[i] + D8_D6_9 * k9[i] + D8_D6_10 * k10[i] +
+                D8_D6_11 * k11[i] + D8_D6_12 * k12[i] + D8_D6_13 * k13[i];
+        c6[i] = D8_D7_1 * k1[i] + D8_D7_6 * k6[i] + D8_D7_7 * k7[i] +
+                D8_D7_8 * k8[i] + D8_D7_9 * k9[i] + D8_D7_10 * k10[i] +
+                D8_D7_11 * k11[i] + D8_D7_12 * k12[i] + D8_D7_13 * k13[i];
+        c7[i] = D8_D8_1 * k1[i] + D8_D8_6 * k6[i] + D8_D8_7 * k7[i] +
+                D8_D8_8 * k8[i] + D8_D8_9 * k9[i] + D8_D8_10 * k10[i] +
+                D8_D8_11 * k11[i] + D8_D8_12 * k12[i] + D8_D8_13 * k13[i];
+    }
+#define D8_DENSE_STAGE(out, c, expr)                                               for (i = 0; i < n; ++i)                                                            y[i] = x[i] + h * (expr);                                                  s = rhs(it, t + (c) * h, y, out);                                              if (s == ODE_NOT_FINITE)                                                           it->sys->log(it->sys->user,                                                                 "der(%s) is not finite at t=%.17g (a stage of the dense "                      "output of the step from t=%.17g)",                                            it->sys->names[it->bad_index], t + (c) * h, t);               if (s != ODE_OK)                                                                   return s == ODE_NOT_FINITE ? ODE_FAILED : s;
+    D8_DENSE_STAGE(k14, D8_C[13],
+                   D8_A14_1 * k1[i] + D8_A14_7 * k7[i] + D8_A14_8 * k8[i] +
+                       D8_A14_9 * k9[i] + D8_A14_10 * k10[i] +
+                       D8_A14_11 * k11[i] + D8_A14_12 * k12[i] +
+                       D8_A14_13 * k13[i])
+    D8_DENSE_STAGE(k15, D8_C[14],
+                   D8_A15_1 * k1[i] + D8_A15_6 * k6[i] + D8_A15_7 * k7[i] +
+                       D8_A15_8 * k8[i] + D8_A15_11 * k11[i] +
+                       D8_A15_12 * k12[i] + D8_A15_13 * k13[i] +
+                       D8_A15_14 * k14[i])
+    D8_DENSE_STAGE(k16, D8_C[15],
+                   D8_A16_1 * k1[i] + D8_A16_6 * k6[i] + D8_A16_7 * k7[i] +
+                       D8_A16_8 * k8[i] + D8_A16_9 * k9[i] +
+                       D8_A16_13 * k13[i] + D8_A16_14 * k14[i] +
+                       D8_A16_15 * k15[i])
+#undef D8_DENSE_STAGE
+    for (i = 0; i < n; ++i) {
+        c4[i] = h * (c4[i] + D8_D5_14 * k14[i] + D8_D5_15 * k15[i] + D8_D5_16 * k16[i]);
+        c5[i] = h * (c5[i] + D8_D6_14 * k14[i] + D8_D6_15 * k15[i] + D8_D6_16 * k16[i]);
+        c6[i] = h * (c6[i] + D8_D7_14 * k14[i] + D8_D7_15 * k15[i] + D8_D7_16 * k16[i]);
+        c7[i] = h * (c7[i] + D8_D8_14 * k14[i] + D8_D8_15 * k15[i] + D8_D8_16 * k16[i]);
+    }
+    return ODE_OK;
 }
 
 int ode_integrate(int method, const OdeSystem *sys, const OdeSettings *set,
@@ -492,11 +814,18 @@ int ode_integrate(int method, const OdeSystem *sys, const OdeSettings *set,
                   int *f_valid, OdeHistory *history, OdeStatistics *stats,
                   OdeDense *dense, double *work, int *iwork)
 {
-    static const Controller dopri_control = {0.2 - 0.75 * 0.04, 0.04, 0.2, 10.0};
+    static const Controller dopri_control = {0.2 - 0.75 * 0.04, 0.04, 0.2, 10.0, 0.9};
     static const Controller rosw_control = {1.0 / 3.0 - 0.75 * 0.04, 0.04, 0.2,
-                                            6.0};
-    const int rosenbrock = method == ODE_ROSENBROCK;
-    const Controller *control = rosenbrock ? &rosw_control : &dopri_control;
+                                            6.0, 0.9};
+    /* dop853.f's defaults: no PI term (beta = 0), h / 3 <= h_new <= 6 h */
+    /* dop853.f's limits (h / 3 <= h_new <= 6 h) with a PI term: beta = 0.05
+     * (dop853.f: 0) cut the rejected steps on the chains from 20 % to 8 % and
+     * the right-hand sides at matched error by 5-10 % */
+    static const Controller dop853_control = {1.0 / 8.0 - 0.2 * 0.05, 0.05, 0.333, 6.0, 0.9};
+    const int rosenbrock = method == ODE_ROSENBROCK, dop853 = method == ODE_DOP853;
+    const Controller *control = rosenbrock ? &rosw_control
+                                : dop853   ? &dop853_control
+                                           : &dopri_control;
     size_t n = sys->n, nb = sys->n_block;
     /* work: [x1 | k7 | trial scratch | J | df/dt] */
     double *x1 = work, *k7 = x1 + n, *scratch = k7 + n;
@@ -523,8 +852,8 @@ int ode_integrate(int method, const OdeSystem *sys, const OdeSettings *set,
         if (set->initial_step > 0.0) {
             h = set->initial_step;
         } else {
-            s = starting_step(&it, *t, t_limit, hmax, x, f, rosenbrock ? 3.0 : 5.0,
-                              x1, k7, &h);
+            s = starting_step(&it, *t, t_limit, hmax, x, f,
+                              rosenbrock ? 3.0 : dop853 ? 8.0 : 5.0, x1, k7, &h);
             if (s != ODE_OK)
                 return s;
         }
@@ -591,6 +920,9 @@ int ode_integrate(int method, const OdeSystem *sys, const OdeSettings *set,
             }
             s = rosw_trial(&it, *t, h, last ? t_limit : *t + h, x, f, ft, J,
                            scratch, iwork, x1, &err, &finite);
+        } else if (dop853) {
+            s = dop853_trial(&it, *t, h, last ? t_limit : *t + h, x, f, scratch,
+                             x1, k7, &err, &finite);
         } else {
             s = dopri_trial(&it, *t, h, last ? t_limit : *t + h, x, f, scratch,
                             x1, k7, &err, &finite);
@@ -613,10 +945,19 @@ int ode_integrate(int method, const OdeSystem *sys, const OdeSettings *set,
                 h_new = fmin(h_new, h);
             if (last && wanted > h_new)
                 h_new = wanted; /* clipped to the limit: keep the step size */
-            stats->steps++;
-            if (dense != NULL && t1 >= t_end) /* the call's last step */
+            if (dop853) {
+                /* its interpolant costs 3 right-hand sides: only where the
+                 * caller will interpolate, a step that ends past t_end */
+                if (dense != NULL && t1 > t_end) {
+                    s = dop853_dense(&it, dense, *t, t1 - *t, x, x1, f, scratch, k7);
+                    if (s != ODE_OK)
+                        return s;
+                }
+            } else if (dense != NULL && t1 >= t_end) { /* the call's last step */
                 dense_start(dense, rosenbrock, n, *t, t1 - *t, x, x1, f,
                             scratch, k7);
+            }
+            stats->steps++;
             *t = t1;
             memcpy(x, x1, n * sizeof(double));
             if (rosenbrock) {

@@ -1,6 +1,7 @@
 /*
  * solvers.h -- the embedded ODE solvers of the Co-Simulation layer
- * (solvers.c): Dormand-Prince 5(4) and the Rosenbrock-W method ROS34PW2.
+ * (solvers.c): Dormand-Prince 5(4), the Rosenbrock-W method ROS34PW2 and
+ * DOP853.
  * Independent of FMI: the system is reached through callbacks, and all
  * memory is the caller's (sized by ode_work_size / ode_iwork_size and
  * allocated once).  Internal to the FMU (hidden visibility).
@@ -12,6 +13,7 @@
 
 #define ODE_DORMAND_PRINCE 1
 #define ODE_ROSENBROCK 2
+#define ODE_DOP853 3
 
 /* Return codes of the callbacks and of ode_integrate. */
 #define ODE_OK 0
@@ -66,11 +68,14 @@ typedef struct OdeHistory {
 } OdeHistory;
 
 /* Dense output of the last accepted step, from t_old over h (Hairer's form,
- * theta = (t - t_old) / h):
- *   x(t) = c0 + theta (c1 + (1 - theta) (c2 + theta (c3 + (1 - theta) c4)))
- * c = 5 n doubles, c_k = c + k n.  Dormand-Prince: its 4th-order continuous
- * extension; Rosenbrock: the cubic Hermite interpolant (c4 = 0), which has
- * the method's order 3. */
+ * theta = (t - t_old) / h, theta1 = 1 - theta):
+ *   x(t) = c0 + theta (c1 + theta1 (c2 + theta (c3 + theta1 (c4 + theta (c5
+ *          + theta1 (c6 + theta c7))))))
+ * c = ODE_DENSE_VECTORS n doubles, c_k = c + k n.  Dormand-Prince: its
+ * 4th-order continuous extension (c5 = c6 = c7 = 0); Rosenbrock: the cubic
+ * Hermite interpolant (c4 = ... = 0), which has the method's order 3;
+ * DOP853: its 7th-order one. */
+#define ODE_DENSE_VECTORS 8
 typedef struct OdeDense {
     double t_old, h;
     double *c;
@@ -89,7 +94,8 @@ size_t ode_iwork_size(size_t n_block);
  * on success t_end <= *t <= t_limit, *t == t_end exactly when t_limit ==
  * t_end, and if dense != NULL it holds the dense output of the last step
  * (which covers t_end; the Rosenbrock method then evaluates f at the new
- * point, *f_valid = 1).  On failure (ODE_MODEL_ERROR, ODE_FAILED) *t and x
+ * point, *f_valid = 1; DOP853 only when that step ends past t_end, the one
+ * case where a caller interpolates).  On failure (ODE_MODEL_ERROR, ODE_FAILED) *t and x
  * are the last accepted point. */
 int ode_integrate(int method, const OdeSystem *sys, const OdeSettings *settings,
                   double *t, double t_end, double t_limit, double *x, double *f,
