@@ -13,8 +13,17 @@ RK) integrate the result, in one of two forms:
   mx  A, b and g as SX Functions and `z = casadi.solve(A, b, linsol)` a
       numeric sparse linear solve in an MX graph (CasADi differentiates
       through it); size linear in the equations
+  schur  (multibody models, whose KKT matrix [M Phi^T; Phi 0] has a diagonal
+      M) everything in SX, the KKT system solved as the generated C solves
+      it: the Schur complement S = Phi M^-1 Phi^T of the mass matrix,
+      factored L diag(d) L^T on its structural nonzeros in the same
+      fill-reducing order (generator/elimination.py), so the peer's
+      right-hand side costs what ours does, and CasADi differentiates it
 
-`form="auto"` picks mx above MX_ABOVE_NZ unknowns.
+`form="auto"` picks mx above MX_ABOVE_NZ unknowns, `form="best"` schur for
+a multibody model and auto otherwise.  With `jit` CasADi compiles the SX forms' right-hand side (and the
+derivatives its integrators ask for) to C with the system compiler: its best
+formulation, which the benchmark compares against.
 Forward sensitivities come from CasADi itself (the Jacobian of the output
 grid with respect to the design variables: forward sensitivity equations
 inside the integrator), not from the generator's sensitivity equations.
@@ -174,12 +183,15 @@ class CasadiPeer:
     x0, s0: the FMU's initial model states and their sensitivities
             (n_states, and n_states x n_design, FMU order)
     parameters: FMU parameter values that differ from the model's start values
-    form: "sx" (symbolic solve), "mx" (numeric solve in MX) or "auto" (mx above
-          MX_ABOVE_NZ unknowns); `self.form` says which was built
+    form: "sx" (symbolic solve), "mx" (numeric solve in MX), "schur" (the KKT
+          system through the Schur complement of the mass matrix, in SX) or
+          "auto" (mx above MX_ABOVE_NZ unknowns) or "best" (schur for a
+          multibody model, else auto); `self.form` says which was built
     linsol: the MX form's CasADi linear solver plugin (default MX_LINSOL)
+    jit: have CasADi compile the SX forms' right-hand side to C (JIT_OPTIONS)
     """
 
-    def __init__(self, model, x0, s0, parameters=None, form="sx", linsol=None):
+    def __init__(self, model, x0, s0, parameters=None, form="sx", linsol=None, jit=False):
         if ca is None:
             raise RuntimeError("casadi is not installed (pip install '.[bench]')")
         from generator.closed_loop import build_system
@@ -211,32 +223,46 @@ class CasadiPeer:
             else:
                 env[p.symbol] = float(parameters.get(p.name, p.value))
         nz = len(system.unknowns)
+        if form == "best":
+            form = "schur" if system.kkt_blocks else "auto"
         if form == "auto":
             form = "mx" if nz > MX_ABOVE_NZ else "sx"
-        if form not in ("sx", "mx"):
-            raise ValueError(f"form {form!r}: expected 'sx', 'mx' or 'auto'")
+        if form not in ("sx", "mx", "schur"):
+            raise ValueError(f"form {form!r}: expected 'sx', 'mx', 'schur', 'auto' or 'best'")
+        if form == "schur" and not system.kkt_blocks:
+            raise ValueError(f"form 'schur': {system.name} has no KKT matrix with a diagonal "
+                             f"mass matrix")
         self.form, self.linsol = form, ((linsol or MX_LINSOL) if form == "mx" else None)
         self.nx, self.np, self.nz = nx, npar, nz
-        if form == "sx":
-            self.dae, self.dae_augmented = self._build_sx(system, env, xs, ps, t)
-        else:
+        if form == "mx":
             self.dae, self.dae_augmented = self._build_mx(system, env, xs, ps, t, self.linsol)
+        else:
+            self.dae, self.dae_augmented = self._build_sx(system, env, xs, ps, t,
+                                                          schur=form == "schur")
+        self.jit = bool(jit) and form != "mx"
+        if self.jit:
+            self.dae, self.dae_augmented = _compiled(self.dae), _compiled(self.dae_augmented)
         self.build_s = time.perf_counter() - t_build
         self._functions = {}
 
-    def _build_sx(self, system, env, xs, ps, t):
-        """Everything in SX, `z = solve(A, b)` formed symbolically: the fastest
-        right-hand side for small systems; the expression grows too fast with nz."""
+    def _build_sx(self, system, env, xs, ps, t, schur=False):
+        """Everything in SX: `z = solve(A, b)` formed symbolically (the fastest
+        right-hand side for small systems; the expression grows too fast with
+        nz), or with `schur` through the Schur complement of the diagonal mass
+        matrix (kkt_solve_sx)."""
         nx, npar, nz = self.nx, self.np, self.nz
         cache = {}
-        A = ca.SX(nz, nz)
-        for i in range(nz):
-            for j in range(nz):
-                e = system.system_matrix[i, j]
-                if e != 0:
-                    A[i, j] = to_casadi(e, env, cache)
         b = ca.vertcat(*[to_casadi(e, env, cache) for e in system.system_rhs])
-        z = ca.solve(A, b)
+        if schur:
+            z = kkt_solve_sx(system, b, lambda e: to_casadi(e, env, cache))
+        else:
+            A = ca.SX(nz, nz)
+            for i in range(nz):
+                for j in range(nz):
+                    e = system.system_matrix[i, j]
+                    if e != 0:
+                        A[i, j] = to_casadi(e, env, cache)
+            z = ca.solve(A, b)
         for k, zk in enumerate(system.unknowns):
             env[zk] = z[k]
         g = ca.vertcat(*[to_casadi(sp.sympify(s.derivative), env, cache) / self.nominal[i]
@@ -353,6 +379,94 @@ class CasadiPeer:
         return X, S
 
 
+JIT_OPTIONS = {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O2"]}}
+
+
+def _compiled(dae):
+    """An SX ODE as a call of a Function that CasADi compiles to C (and its
+    derivatives, built when the integrator first asks for them); 3x (chain
+    N = 4) to 6x (N = 8) faster cvodes runs with sensitivities than CasADi's
+    SX virtual machine, the same numbers bit for bit, after a one-time
+    compilation of ~10 s (N = 4) to ~60 s (N = 8)."""
+    f = ca.Function("ode", [dae["x"], dae["p"], dae["t"]], [dae["ode"]], ["x", "p", "t"],
+                    ["ode"], JIT_OPTIONS)
+    x = ca.MX.sym("x", dae["x"].shape[0])
+    p = ca.MX.sym("p", dae["p"].shape[0])
+    t = ca.MX.sym("t")
+    return {"x": x, "p": p, "t": t, "ode": f(x, p, t)}
+
+
+def jit_available():
+    """Whether CasADi can compile with the system C compiler."""
+    import shutil
+    return ca is not None and shutil.which("cc") is not None
+
+
+def kkt_solve_sx(system, b, convert):
+    """[M Phi^T; Phi 0] [a; mu] = [b1; b2] in SX, as the generated C does
+    (generator/schur_c.py): S = Phi M^-1 Phi^T on its structural nonzeros,
+    S = L diag(d) L^T in the fill-reducing order of the constraints, then
+    S mu = Phi M^-1 b1 - b2 and a = M^-1 (b1 - Phi^T mu).  (Without the
+    C's scaling to a unit diagonal, which only serves its condition check.)
+    `convert`: SymPy -> SX."""
+    from generator.elimination import minimum_degree_plan
+    n, m = system.kkt_blocks
+    A = system.system_matrix
+    minv = [1.0 / convert(A[k, k]) for k in range(n)]
+    rows = [[k for k in range(n) if A[n + i, k] != 0] for i in range(m)]
+    phi = {(i, k): convert(A[n + i, k]) for i in range(m) for k in rows[i]}
+    coupled = [(i, j) for i in range(m) for j in range(i) if set(rows[i]) & set(rows[j])]
+    plan = minimum_degree_plan(m, coupled)
+    order, pairs = plan.order, set(coupled)
+    # S in elimination positions: the lower triangle of its pattern and the fill
+    S = {}
+    for a_ in range(m):
+        for c in [a_] + [c for c in range(a_) if (order[a_], order[c]) in pairs
+                         or (order[c], order[a_]) in pairs]:
+            i, j = order[a_], order[c]
+            S[a_, c] = sum((phi[i, k] * phi[j, k] * minv[k] for k in rows[i] if k in rows[j]),
+                           ca.SX(0))
+    for k, col in enumerate(plan.columns):
+        for i in col:
+            S.setdefault((i, k), ca.SX(0))
+            for j in col:
+                if j <= i:
+                    S.setdefault((i, j), ca.SX(0))
+    # right-looking L diag(d) L^T on the pattern
+    for k, col in enumerate(plan.columns):
+        u = {i: S[i, k] for i in col}
+        for i in col:
+            S[i, k] = u[i] / S[k, k]
+        for p_, i in enumerate(col):
+            for j in col[:p_ + 1]:
+                S[i, j] = S[i, j] - S[i, k] * u[j]
+    b1, b2 = [b[k] for k in range(n)], [b[n + i] for i in range(m)]
+    y = [sum((phi[order[k], c] * minv[c] * b1[c] for c in rows[order[k]]), ca.SX(0))
+         - b2[order[k]] for k in range(m)]
+    for k, col in enumerate(plan.columns):      # L y' = y, diag, L^T mu = y''
+        for i in col:
+            y[i] = y[i] - S[i, k] * y[k]
+    y = [y[k] / S[k, k] for k in range(m)]
+    for k in reversed(range(m)):
+        for i in plan.columns[k]:
+            y[k] = y[k] - S[i, k] * y[i]
+    mu = [None] * m
+    for k in range(m):
+        mu[order[k]] = y[k]
+    acc = [b1[c] - sum((phi[i, c] * mu[i] for i in range(m) if (i, c) in phi), ca.SX(0))
+           for c in range(n)]
+    return ca.vertcat(*[minv[c] * acc[c] for c in range(n)], *mu)
+
+
+# CVODES' two families: BDF with Newton iterations (its default; for stiff
+# problems) and Adams with fixed-point iterations (no Jacobian: the nonstiff
+# choice)
+CVODES_METHODS = {
+    "bdf": {"linear_multistep_method": "bdf", "nonlinear_solver_iteration": "newton"},
+    "adams": {"linear_multistep_method": "adams", "nonlinear_solver_iteration": "functional"},
+}
+
+
 def modes(quick=False, n_intervals=100):
     """CasADi integrator settings to sweep: (label, plugin, [(knob, opts)]); the knob
     is the tolerance, or for the fixed-step RK4 the total number of steps."""
@@ -360,8 +474,10 @@ def modes(quick=False, n_intervals=100):
     # the loader and the chains, and the 1e-8 column of the ratios needs a CasADi point
     tols = [1e-4, 1e-6, 1e-8] if quick else [1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10,
                                               1e-11, 1e-12]
-    out = [("casadi cvodes", "cvodes",
-            [(tol, {"reltol": tol, "abstol": tol, "max_num_steps": 200000}) for tol in tols])]
+    out = [(f"casadi cvodes {method}", "cvodes",
+            [(tol, {"reltol": tol, "abstol": tol, "max_num_steps": 200000,
+                    **CVODES_METHODS[method]}) for tol in tols])
+           for method in ("bdf", "adams")]
     if not quick:
         out.append(("casadi idas", "idas",
                     [(tol, {"reltol": tol, "abstol": tol, "max_num_steps": 200000})

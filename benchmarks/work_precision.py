@@ -10,12 +10,14 @@ For each mechanism:
   our paths   fmpy CVode (rtol 1e-4 .. 1e-10), fmpy fixed-step Euler (a few
               steps; fmpy steps Euler from output point to output point, so
               its output interval is the step), scipy RK45, DOP853, Radau, BDF, LSODA through FMI,
-              the FMU's embedded Dormand-Prince and Rosenbrock (Co-Simulation); each on
+              the FMU's embedded Dormand-Prince, DOP853 and Rosenbrock (Co-Simulation); each on
               the FMU with all sensitivities and on the one without
-  peer        CasADi on the same symbolic equations (generator.closed_loop):
-              cvodes, idas, fixed-step rk4; with sensitivities: cvodes' own
-              forward sensitivities ("fsens"), and the sensitivity ODE written
-              out with CasADi's AD and integrated with the states ("augmented")
+  peer        CasADi on the same symbolic equations (generator.closed_loop), in
+              its best form (casadi_peer.py: the multibody KKT system through
+              the Schur complement in SX, compiled to C): cvodes BDF and Adams,
+              idas, fixed-step rk4; with sensitivities: the integrator's forward
+              sensitivities ("fsens"), and the sensitivity ODE written out with
+              CasADi's AD and integrated with the states ("augmented")
 
 Errors are the largest error over the output grid (101 points) and over the
 signals, each signal divided by its scale; states and sensitivities
@@ -38,8 +40,18 @@ without; states + sensitivities: max of both errors), and the check
 per run, which should stay within 10, in both scales (a run whose error is
 below the reference's own is counted apart: it measures the reference).
 
+The floor: at each error target, the fewest right-hand-side evaluations any
+path of the benchmark needed to reach it (scipy's RK45, DOP853, Radau, BDF,
+LSODA through FMI and the FMU's Dormand-Prince and DOP853, interpolated on
+each path's work-precision front) times our C cost of one evaluation; our
+fastest path's time over it is printed per target, with the evaluations of
+every counted path at matched error and where DOP853 overtakes
+Dormand-Prince.  (A path's time over its own evaluations is its "overhead".)
+--record writes these tables, and how the run was made, to
+benchmarks/results/work_precision.md and .json.
+
     python benchmarks/work_precision.py [--quick] [--output-dir DIR]
-        [--mechanisms a,b] [--with-n16] [--no-casadi]
+        [--mechanisms a,b] [--with-n16] [--no-casadi] [--record]
 """
 from __future__ import annotations
 
@@ -52,8 +64,8 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import (ROOT, cached_fmu, fmt, median_time, scaled_error,  # noqa: E402
-                     signal_scales, time_at_error, write_json)
+from _common import (ROOT, cached_fmu, fmt, median_time, run_metadata,  # noqa: E402
+                     scaled_error, signal_scales, time_at_error, write_json, write_record)
 
 from optimizer import FMURunner, SimulationError  # noqa: E402
 from optimizer.scipy_driver import ScipyFMUIntegrator  # noqa: E402
@@ -162,10 +174,11 @@ def our_paths(quick, n_states):
              ("fmpy Euler", [(k, "euler") for k in substeps])]
     paths += [(f"scipy {m}", [(t, m) for t in scipy_tols]) for m in SCIPY_METHODS]
     # the FMU's own solvers through Co-Simulation (all in C), timed as the optimiser's
-    # runner calls them; their RHS evaluation counts give the floor (evals x C cost)
-    # down to 1e-12 in the full run: the error targets go down to 1e-10
+    # runner calls them, down to 1e-12 in the full run: the error targets go down
+    # to 1e-10
     cs_tols = scipy_tols if quick else scipy_tols + [1e-11, 1e-12]
     paths += [("FMU Dormand-Prince (co-sim)", [(t, "cs-dopri") for t in cs_tols]),
+              ("FMU DOP853 (co-sim)", [(t, "cs-dop853") for t in cs_tols]),
               ("FMU Rosenbrock (co-sim)", [(t, "cs-rosenbrock") for t in cs_tols])]
     return paths
 
@@ -233,6 +246,8 @@ def run_ours(mech, selection, quick):
                         return scipy.simulate(mech.grid, method=method, rtol=tol)
                     knob_label = f"rtol {knob:g}"
                 row = dict(path=label, fmu=selection, knob=knob_label, n_states=fmu.n_states)
+                if kind != "euler":
+                    row["rtol"] = knob
                 try:
                     t, n, res = median_time(fn)
                 except SimulationError as exc:
@@ -248,8 +263,9 @@ def run_ours(mech, selection, quick):
                     evals = int(res["cs_rhs_evaluations"][-1])
                     row["rhs_evaluations"] = evals
                     if c_cost:
-                        row.update(c_cost_s=c_cost, floor_s=evals * c_cost,
-                                   over_floor=t / (evals * c_cost))
+                        # over its own evaluations x their C cost: the overhead of
+                        # the path (the floor of the benchmark is floors() below)
+                        row.update(c_cost_s=c_cost, overhead=t / (evals * c_cost))
                 elif kind not in ("cvode", "euler"):
                     row["rhs_evaluations"] = scipy.evaluations
                 rows.append(row)
@@ -293,9 +309,12 @@ def run_casadi(mech, quick, cache):
     t0 = time.perf_counter()
     try:
         variant, x0, s0, columns = peer_start(mech, cache)
-        # auto: symbolic solve (SX) for few unknowns, numeric solve in MX beyond
+        # best: the Schur complement in SX for multibody models, else a symbolic
+        # solve (SX) for few unknowns and a numeric one in MX beyond; compiled to C
+        # (not in --quick: a compilation takes 10-60 s)
         peer = casadi_peer.CasadiPeer(load_model(ROOT / mech.model_file, variant),
-                                      x0, s0, form="auto")
+                                      x0, s0, form="best",
+                                      jit=not quick and casadi_peer.jit_available())
         if peer.design_names != mech.design:
             raise ValueError(f"design variables differ: {peer.design_names} vs {mech.design}")
     except Exception as exc:   # a translation gap is a note, not a crash
@@ -303,9 +322,10 @@ def run_casadi(mech, quick, cache):
         return rows, info
     info["variant"] = variant
     info["build_s"] = time.perf_counter() - t0
-    info.update(form=peer.form, linsol=peer.linsol, nz=peer.nz)
+    info.update(form=peer.form, linsol=peer.linsol, nz=peer.nz, jit=peer.jit)
     log(f"  CasADi peer: {peer.form} form, {peer.nz} unknowns"
-        + (f", linear solver {peer.linsol}" if peer.linsol else ""))
+        + (f", linear solver {peer.linsol}" if peer.linsol else "")
+        + (", compiled to C" if peer.jit else ""))
     n_int = len(mech.grid) - 1
     modes = casadi_peer.modes(quick, n_int)
     for label, plugin, knobs in modes:
@@ -389,7 +409,7 @@ def print_mechanism(m, rows, ratio_rows, casadi_info):
               f"compared on this form's states {', '.join(m['base_names'])}")
     header = (f"{'path':28s} {'fmu':11s} {'knob':14s} {'ms/run':>10s} {'runs':>4s} "
               f"{'state err':>9s} {'sens err':>9s} {'sens/state':>10s} {'(nominal)':>10s} "
-              f"{'x floor':>8s}")
+              f"{'overhead':>8s}")
     print(header)
     print("-" * len(header))
     for r in rows:
@@ -400,11 +420,11 @@ def print_mechanism(m, rows, ratio_rows, casadi_info):
         cells = [f"{fmt(v, '.2f'):>8s}{'  ' if v is None or v <= 10 else ' !'}" for v in ratios_]
         print(f"{r['path']:28s} {r['fmu']:11s} {r['knob']:14s} {r['time_s'] * 1e3:10.2f} "
               f"{r['runs']:4d} {fmt(r['state_error']):>9s} {fmt(r['sens_error']):>9s} "
-              f"{cells[0]} {cells[1]} {fmt(r.get('over_floor'), '.2f'):>8s}")
-    floors = [r for r in rows if r.get("over_floor")]
-    if floors:
-        print("x floor: time per simulation / (RHS evaluations x C cost of one evaluation, "
-              f"{floors[0]['c_cost_s'] * 1e6:.2f} us measured in C)")
+              f"{cells[0]} {cells[1]} {fmt(r.get('overhead'), '.2f'):>8s}")
+    costs = [r for r in rows if r.get("overhead")]
+    if costs:
+        print("overhead: time per simulation / (its own RHS evaluations x the C cost of one "
+              f"evaluation, {costs[0]['c_cost_s'] * 1e6:.2f} us measured in C)")
     for scale in ("size", "nominal"):
         if not any(r["scale"] == scale for r in ratio_rows):
             continue
@@ -420,6 +440,169 @@ def print_mechanism(m, rows, ratio_rows, casadi_info):
                 vals = {r["target_error"]: r["ratio"] for r in sub if r["path"] == label}
                 print(f"    {label:22s} " + "  ".join(f"{fmt(vals.get(t), '.3g'):>8s}"
                                                     for t in TARGETS))
+
+
+# the paths whose work the benchmark counts in right-hand-side evaluations (scipy's
+# implicit methods' finite-difference Jacobians included: ScipyFMUIntegrator counts
+# every call).  Not the Rosenbrock method, whose count leaves out its Jacobians, LU
+# factorizations and directional derivatives, nor fmpy's CVode (not counted).
+FLOOR_PATHS = tuple(f"scipy {m}" for m in SCIPY_METHODS) + ("FMU Dormand-Prince (co-sim)",
+                                                            "FMU DOP853 (co-sim)")
+OURS = ("FMU Dormand-Prince (co-sim)", "FMU DOP853 (co-sim)", "FMU Rosenbrock (co-sim)")
+
+
+def _front(rows, selection, path, value):
+    """(error, value) of one path's runs on one FMU; the error of a run with
+    sensitivities is the larger of its state and sensitivity errors."""
+    pts = []
+    for r in rows:
+        if r["path"] != path or r["fmu"] != selection or "time_s" not in r:
+            continue
+        err = r["state_error"] if selection == "none" else max(r["state_error"], r["sens_error"])
+        if math.isfinite(err) and r.get(value) is not None:
+            pts.append((err, r[value]))
+    return pts
+
+
+def evaluations_at_error(rows, selection="all"):
+    """{path: [RHS evaluations at each of TARGETS (None: not reached)]}, for the
+    paths that count them."""
+    paths = [p for p in FLOOR_PATHS if any(r["path"] == p for r in rows)]
+    return {p: [time_at_error(_front(rows, selection, p, "rhs_evaluations"), t) for t in TARGETS]
+            for p in paths}
+
+
+def floors(rows):
+    """The floor at each error target: the fewest RHS evaluations any path of the
+    benchmark needed to reach it (interpolated on its work-precision front) times
+    our C cost of one evaluation; our fastest path's time over it."""
+    out = []
+    for selection in ("all", "none"):
+        costs = [r["c_cost_s"] for r in rows if r["fmu"] == selection and r.get("c_cost_s")]
+        if not costs:
+            continue
+        evals = evaluations_at_error(rows, selection)
+        for k, target in enumerate(TARGETS):
+            reached = [(n[k], p) for p, n in evals.items() if n[k] is not None]
+            if not reached:
+                continue
+            n, by = min(reached)
+            floor_s = n * costs[0]
+            times = {p: time_at_error(_front(rows, selection, p, "time_s"), target) for p in OURS}
+            times = {p: t for p, t in times.items() if t is not None}
+            best = min(times.items(), key=lambda kv: kv[1]) if times else (None, None)
+            out.append(dict(fmu=selection, target_error=target, floor_evaluations=n,
+                            floor_path=by, c_cost_s=costs[0], floor_s=floor_s,
+                            best_path=best[0], best_time_s=best[1],
+                            over_floor=best[1] / floor_s if best[1] else None,
+                            over_floor_by_path={p: t / floor_s for p, t in times.items()}))
+    return out
+
+
+def crossover(rows, selection="all"):
+    """The loosest error from which DOP853 is faster than Dormand-Prince 5(4) at
+    every tighter error the two reach (log-spaced levels from 1e-3 to 1e-11),
+    and the rtol at which DOP853 reaches it; None if it never is."""
+    a = _front(rows, selection, "FMU DOP853 (co-sim)", "time_s")
+    b = _front(rows, selection, "FMU Dormand-Prince (co-sim)", "time_s")
+    levels = [10.0 ** (-3 - 0.25 * k) for k in range(33)]
+    faster = []
+    for e in levels:
+        ta, tb = time_at_error(a, e), time_at_error(b, e)
+        if ta is not None and tb is not None:
+            faster.append((e, ta < tb, tb / ta))
+    if not faster or not faster[-1][1]:
+        return None
+    k = len(faster) - 1
+    while k > 0 and faster[k - 1][1]:
+        k -= 1
+    e = faster[k][0]
+    rtol = time_at_error(_front(rows, selection, "FMU DOP853 (co-sim)", "rtol"), e)
+    return dict(error=e, rtol=rtol, speedup_at_tightest=faster[-1][2],
+                tightest_error=faster[-1][0])
+
+
+def print_floors(m):
+    print(f"\ntime over the floor (the fewest RHS evaluations any path needed for the error, "
+          f"x the C cost of one evaluation; paths counted: {', '.join(FLOOR_PATHS)})")
+    header = (f"  {'fmu':4s} {'error':>7s} {'floor evals':>11s} {'by':28s} {'floor ms':>9s} "
+              f"{'ours ms':>9s} {'over floor':>10s}  fastest of ours")
+    print(header)
+    for f in m["floors"]:
+        print(f"  {f['fmu']:4s} {f['target_error']:7.0e} {f['floor_evaluations']:11.0f} "
+              f"{f['floor_path']:28s} {f['floor_s'] * 1e3:9.3f} "
+              f"{fmt(f['best_time_s'] * 1e3 if f['best_time_s'] else None, '.3f'):>9s} "
+              f"{fmt(f['over_floor'], '.2f'):>10s}  {f['best_path'] or '-'}")
+    print("RHS evaluations at matched error (states and sensitivities), targets "
+          + ", ".join(f"{t:g}" for t in TARGETS))
+    for p, ns in m["evaluations_at_error"].items():
+        print(f"  {p:28s} " + "  ".join(f"{fmt(n, '.0f'):>8s}" for n in ns))
+    c = m.get("crossover")
+    print("DOP853 faster than Dormand-Prince 5(4) " + (
+        f"from error {c['error']:.1e} on (DOP853 at rtol {fmt(c['rtol'], '.1e')}), "
+        f"{c['speedup_at_tightest']:.2f}x at {c['tightest_error']:.0e}" if c else
+        "at no error level both reach"))
+
+
+def record_markdown(report):
+    """The results file's tables: per mechanism the time over the floor, the RHS
+    evaluations at matched error, the crossover of DOP853 and Dormand-Prince,
+    and our fastest path over CasADi's best mode (states and sensitivities)."""
+    targets = report["targets"]
+    cols = " | ".join(f"{t:g}" for t in targets)
+    out = ["Errors: the largest over the 101-point grid and over the signals, each "
+           "divided by its size in the reference (scipy DOP853 at rtol 1e-13 on the same "
+           "FMU); with sensitivities, the larger of the state and the sensitivity error.  "
+           "Floor: the fewest RHS evaluations any path needed for the error (scipy RK45, "
+           "DOP853, Radau, BDF, LSODA through FMI and the FMU's Dormand-Prince and DOP853; "
+           "their counts include every evaluation) times our C cost of one evaluation.\n"]
+    out.append(f"## Time of our fastest path over the floor, states and sensitivities "
+               f"(error {cols})\n")
+    out.append(f"| mechanism | states | {cols} | floor set by |")
+    out.append("|---|---|" + "---|" * len(targets) + "---|")
+    for name, m in report["mechanisms"].items():
+        f = {x["target_error"]: x for x in m["floors"] if x["fmu"] == "all"}
+        cells = [f"{f[t]['over_floor']:.2f} ({f[t]['best_path'].split()[1]})"
+                 if t in f and f[t]["over_floor"] else "-" for t in targets]
+        by = sorted({f[t]["floor_path"] for t in f})
+        out.append(f"| {name} | {m['n_states']} | " + " | ".join(cells) + f" | {', '.join(by)} |")
+    out.append(f"\n## RHS evaluations at matched error, states and sensitivities (error {cols})\n")
+    out.append(f"| mechanism | path | {cols} |")
+    out.append("|---|---|" + "---|" * len(targets))
+    for name, m in report["mechanisms"].items():
+        for p, ns in m["evaluations_at_error"].items():
+            out.append(f"| {name} | {p} | " + " | ".join(fmt(n, ".0f") for n in ns) + " |")
+    out.append("\n## DOP853 against Dormand-Prince 5(4), at matched error\n")
+    out.append("| mechanism | DOP853 faster from error | DOP853's rtol there | "
+               "speed-up at the tightest error both reach |")
+    out.append("|---|---|---|---|")
+    for name, m in report["mechanisms"].items():
+        c = m.get("crossover")
+        out.append(f"| {name} | " + (f"{c['error']:.1e} | {fmt(c['rtol'], '.1e')} | "
+                                     f"{c['speedup_at_tightest']:.2f}x at {c['tightest_error']:.0e}"
+                                     if c else "never | - | -") + " |")
+    if not report.get("casadi"):
+        out.append(f"\n## CasADi's best mode over our fastest path, states and sensitivities "
+                   f"(time at matched error; > 1: ours faster) (error {cols})\n")
+        out.append(f"| mechanism | CasADi form | {cols} |")
+        out.append("|---|---|" + "---|" * len(targets))
+        for name, m in report["mechanisms"].items():
+            sub = [r for r in m["ratios"] if r["kind"] == "states+sens" and r["scale"] == "size"
+                   and r["path"] in OURS and r["ratio"] is not None]
+            cells = []
+            for t in targets:
+                best = min((r for r in sub if r["target_error"] == t), key=lambda r: r["ratio"],
+                           default=None)
+                cells.append(f"{1 / best['ratio']:.1f}x ({best['path'].split()[1]} vs "
+                             f"{best['casadi_best'].replace('casadi ', '')})" if best else "-")
+            info = m.get("casadi") or {}
+            form = info.get("failed") and "not run" or (
+                f"{info.get('form')}{', compiled' if info.get('jit') else ''}")
+            out.append(f"| {name} | {form} | " + " | ".join(cells) + " |")
+    else:
+        out.append(f"\nCasADi: {report['casadi']}")
+    out.append(f"\nWall time of the run: {report.get('wall_s', 0):.0f} s.")
+    return "\n".join(out) + "\n"
 
 
 def sens_accuracy_summary(rows, ref_error, scale="size", paths=None):
@@ -500,6 +683,8 @@ def main(argv=None):
     parser.add_argument("--no-casadi", action="store_true", help="skip the CasADi peer")
     parser.add_argument("--fmu-cache", help="folder of cached FMUs (default OUTPUT/fmus)")
     parser.add_argument("--points", type=int, default=101, help="output grid points")
+    parser.add_argument("--record", action="store_true",
+                        help="also write benchmarks/results/work_precision.md and .json")
     args = parser.parse_args(argv)
     out = Path(args.output_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -521,8 +706,9 @@ def main(argv=None):
         print(casadi_note)
     ref_rtol, check_rtol = (1e-12, 1e-11) if args.quick else (1e-13, 1e-12)
     t_start = time.perf_counter()
-    report = {"quick": args.quick, "points": args.points, "targets": TARGETS,
-              "casadi": None if use_casadi else casadi_note, "mechanisms": {}}
+    report = {"meta": run_metadata(argv), "quick": args.quick, "points": args.points,
+              "targets": TARGETS, "casadi": None if use_casadi else casadi_note,
+              "mechanisms": {}}
     for name in names:
         mech = Mechanism(name, cache, args.points, ref_rtol, check_rtol)
         m = dict(name=name, n_states=mech.fmu["all"].n_states, n_base=mech.nb,
@@ -543,10 +729,12 @@ def main(argv=None):
             crow, casadi_info = run_casadi(mech, args.quick, cache)
             rows += crow
         ratio_rows = (ratios(rows) + ratios(rows, "nominal")) if use_casadi else []
-        m.update(rows=rows, ratios=ratio_rows, casadi=casadi_info)
+        m.update(rows=rows, ratios=ratio_rows, casadi=casadi_info, floors=floors(rows),
+                 evaluations_at_error=evaluations_at_error(rows), crossover=crossover(rows))
         for scale, which, paths, key in SENS_SUMMARIES:
             m[key] = sens_accuracy_summary(rows, mech.ref_errors[scale], scale, paths)
         print_mechanism(m, rows, ratio_rows, casadi_info)
+        print_floors(m)
         for scale, which, paths, key in SENS_SUMMARIES:
             s = m[key]
             if s:
@@ -561,6 +749,11 @@ def main(argv=None):
         write_json(out / "results.json", report)
     report["wall_s"] = time.perf_counter() - t_start
     write_json(out / "results.json", report)
+    if args.record:
+        md, js = write_record("work_precision", "Work-precision benchmark", report["meta"],
+                              record_markdown(report),
+                              {k: v for k, v in report.items() if k != "meta"})
+        print(f"wrote {md} and {js}")
     print(f"\nwrote {out / 'results.json'} and {len(names)} plot(s) in {out} "
           f"({report['wall_s']:.0f} s)")
     return 0
