@@ -188,7 +188,8 @@ def c_cost_per_evaluation(fmu_path):
     (benchmarks/derivative_cost.py's driver): the least of 5 runs of ~10 ms each,
     since a floor is what an evaluation costs undisturbed (one 2000-evaluation run,
     ~1 ms on a small model, once came out 2x high on this shared machine); None if
-    it cannot be built."""
+    it cannot be built.  run_ours measures it before and after its runs and keeps
+    the lesser."""
     import tempfile
     try:
         from derivative_cost import Driver
@@ -196,7 +197,7 @@ def c_cost_per_evaluation(fmu_path):
             driver = Driver(fmu_path, tmp)
             probe_ns = driver.time("eval", 2000)
             n = max(2000, int(1e7 / max(probe_ns, 1.0)))
-            return min(driver.time("eval", n) for _ in range(5)) * 1e-9
+            return min(driver.time("eval", n) for _ in range(7)) * 1e-9
     except Exception as exc:   # a missing compiler etc.: report, do not stop the benchmark
         log(f"  C cost per evaluation not measured ({exc})")
         return None
@@ -274,6 +275,15 @@ def run_ours(mech, selection, quick):
                     break
     for r in cs_runners.values():
         r.close()
+    if c_cost:
+        # once more after the runs: the lesser of the two is nearer the undisturbed
+        # cost on a shared machine (measured under load, one came out 2.5x high)
+        later = c_cost_per_evaluation(fmu.path)
+        if later and later < c_cost:
+            for row in rows:
+                if row.get("c_cost_s"):
+                    row["overhead"] *= row["c_cost_s"] / later
+                    row["c_cost_s"] = later
     return rows
 
 
@@ -499,6 +509,17 @@ def floors(rows):
     return out
 
 
+def _loglog_at(points, target):
+    """The value at `target` error, interpolated log-log between the two runs
+    whose errors bracket it; None outside them."""
+    pts = sorted(p for p in points if p[0] > 0 and p[1] > 0)
+    for (e0, v0), (e1, v1) in zip(pts, pts[1:]):
+        if e0 <= target <= e1 and e1 > e0:
+            w = (math.log(target) - math.log(e0)) / (math.log(e1) - math.log(e0))
+            return math.exp(math.log(v0) + w * (math.log(v1) - math.log(v0)))
+    return None
+
+
 def crossover(rows, selection="all"):
     """The loosest error from which DOP853 is faster than Dormand-Prince 5(4) at
     every tighter error the two reach (log-spaced levels from 1e-3 to 1e-11),
@@ -517,7 +538,7 @@ def crossover(rows, selection="all"):
     while k > 0 and faster[k - 1][1]:
         k -= 1
     e = faster[k][0]
-    rtol = time_at_error(_front(rows, selection, "FMU DOP853 (co-sim)", "rtol"), e)
+    rtol = _loglog_at(_front(rows, selection, "FMU DOP853 (co-sim)", "rtol"), e)
     return dict(error=e, rtol=rtol, speedup_at_tightest=faster[-1][2],
                 tightest_error=faster[-1][0])
 
