@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .closed_loop import build_system
-from .codegen_c import generate_model_c, generate_model_meta_c
+from .codegen_c import generate_model_meta_c, generate_model_sources
 from .errors import BuildError
 from .model_description import write_model_description
 from .sensitivity import add_sensitivities, select_design_variables
@@ -143,8 +143,9 @@ def generate_fmu(model, sensitivities="all", output_dir="build", *, compile=True
     identifier = model_identifier_for(model.name, selected,
                                       [p for p in system.parameters if p.is_design_variable])
     t1 = time.perf_counter()
-    model_c = generate_model_c(sens, identifier, GUID_PLACEHOLDER)
-    sources = ["model.c", "model_meta.c"] + RUNTIME_SOURCES
+    generated = generate_model_sources(sens, identifier, GUID_PLACEHOLDER)
+    model_c = "".join(generated.values())
+    sources = list(generated) + ["model_meta.c"] + RUNTIME_SOURCES
     config = runtime_config(system.tolerance)
     runtime_text = [(RUNTIME_DIR / f).read_text() for f in RUNTIME_SOURCES + RUNTIME_HEADERS]
     timings["codegen_s"] = time.perf_counter() - t1
@@ -155,7 +156,8 @@ def generate_fmu(model, sensitivities="all", output_dir="build", *, compile=True
         shutil.rmtree(stage)
     src = stage / "sources"
     src.mkdir(parents=True)
-    (src / "model.c").write_text(model_c)
+    for name, text in generated.items():
+        (src / name).write_text(text)
     (src / CONFIG_HEADER).write_text(config)
     for f in RUNTIME_SOURCES + RUNTIME_HEADERS:
         shutil.copyfile(RUNTIME_DIR / f, src / f)
@@ -215,11 +217,16 @@ def _probe_nominals(stage, sens) -> bool:
     return True
 
 
-# the embedded solvers' loops over all states (stages, error norm, dense output)
-# vectorize at -O3: ~8 % of a small model's run (slider-crank, 137 -> 126 us),
-# bitwise the same results (no reassociation, and no FMA contraction in ISO C
-# mode); the large generated model.c stays at -O2
-VECTORIZED_SOURCES = {"solvers.c"}
+# Optimisation levels other than -O2, all bitwise the same results (no
+# reassociation, and no FMA contraction in ISO C mode).  The embedded solvers'
+# loops over all states (stages, error norm, dense output) vectorize at -O3:
+# ~8 % of a small model's run (slider-crank, 137 -> 126 us).  The generated
+# exact Jacobian and directional derivative (the Rosenbrock method,
+# fmi2GetDirectionalDerivative; not the explicit methods' right-hand side) at
+# -O1, compiled beside model.c: the maximal loader's C compiles in 3.3 s
+# instead of 4.2-7.5 s (2 shared cores).  model.c stays at -O2: at -O1 one
+# evaluation took up to 9 % longer (the minimal loader; the chains 0-5 %).
+SOURCE_LEVELS = {"solvers.c": ["-O3"], "model_derivatives.c": ["-O1"]}
 
 
 def compile_library(include_dir, sources, library, extra_cflags=None, object_dir=None):
@@ -238,7 +245,7 @@ def compile_library(include_dir, sources, library, extra_cflags=None, object_dir
         text = source.read_bytes()
         if obj.exists() and stamp.exists() and stamp.read_bytes() == text:
             continue
-        level = ["-O3"] if source.name in VECTORIZED_SOURCES else []
+        level = SOURCE_LEVELS.get(source.name, [])
         cmd = [cc, *flags, *level, "-c", str(source), "-o", str(obj)]
         jobs.append((cmd, subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                            text=True), stamp, text))

@@ -277,7 +277,8 @@ def test_state_jacobian_is_the_exact_jacobian(build_fmu, loaded, tmp_path, model
     lib = tmp_path / "harness.so"
     cc = shutil.which("gcc") or shutil.which("cc")
     proc = subprocess.run([cc, "-std=c99", "-O1", "-fPIC", "-shared", f"-I{src}",
-                           str(src / "model.c"), str(src / "dense_lu.c"), str(src / "assembly.c"),
+                           str(src / "model.c"), str(src / "model_derivatives.c"),
+                           str(src / "dense_lu.c"), str(src / "assembly.c"),
                            str(src / "kkt.c"), str(src / "model_meta.c"),
                            str(tmp_path / "harness.c"), "-o", str(lib), "-lm"],
                           capture_output=True, text=True)

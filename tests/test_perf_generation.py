@@ -28,7 +28,7 @@ CHAIN = ROOT / "fmus" / "chain.py"
 
 
 def _function(c_text, name):
-    match = re.search(r"\nstatic \w+ " + name + r"\(.*?\n}\n", c_text, re.S)
+    match = re.search(r"\n(?:static )?\w+ (?:model_)?" + name + r"\(.*?\n}\n", c_text, re.S)
     assert match, name
     return match.group(0)
 
@@ -44,7 +44,7 @@ def test_sensitivity_code_grows_with_the_nonzeros_not_with_the_design_variables(
     size = {}
     for selection in ("l1", "all"):
         sens = add_sensitivities(system, select_design_variables(system, selection))
-        c_text = codegen_c.generate_model_c(sens, "chain_4", "{guid}")
+        c_text = "".join(codegen_c.generate_model_sources(sens, "chain_4", "{guid}").values())
         size[selection] = {name: len(_function(c_text, name)) for name in (
             "evaluate", "directional_derivative", "constraint_position_sensitivity",
             "constraint_velocity_sensitivity")}
