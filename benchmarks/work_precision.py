@@ -172,7 +172,11 @@ def our_paths(quick, n_states):
     substeps = [1, 10] if quick else ([1, 10, 100] if n_states <= 150 else [1, 10])
     paths = [("fmpy CVode", [(t, "cvode") for t in cvode_tols]),
              ("fmpy Euler", [(k, "euler") for k in substeps])]
-    paths += [(f"scipy {m}", [(t, m) for t in scipy_tols]) for m in SCIPY_METHODS]
+    # scipy's DOP853 as far as the FMU's own solvers: the evaluations of the two
+    # DOP853 at matched error down to 1e-10
+    paths += [(f"scipy {m}", [(t, m) for t in scipy_tols
+                              + ([1e-11, 1e-12] if m == "DOP853" and not quick else [])])
+              for m in SCIPY_METHODS]
     # the FMU's own solvers through Co-Simulation (all in C), timed as the optimiser's
     # runner calls them, down to 1e-12 in the full run: the error targets go down
     # to 1e-10

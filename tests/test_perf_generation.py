@@ -36,9 +36,9 @@ def _function(c_text, name):
 def test_sensitivity_code_grows_with_the_nonzeros_not_with_the_design_variables(monkeypatch):
     """Chain N = 4 with its 4 design variables against 1, loops kept rolled:
     the functions that carry the sensitivities grow by the few entries of
-    d(equations)/d(p) only.  Expanded per design variable (the generator
-    before the blocks) evaluate grew 1.7x, directional_derivative 2.1x and
-    constraint_velocity_sensitivity 3x."""
+    d(equations)/d(p) only.  Expanded per design variable instead, evaluate
+    grows 1.7x, directional_derivative 2.1x and constraint_velocity_sensitivity
+    3x."""
     monkeypatch.setattr(codegen_c, "UNROLL_STATEMENTS", 0)
     system = build_system(load_model(CHAIN, "n4"))
     size = {}
