@@ -187,7 +187,9 @@ def _quiet_fmpy_callbacks():
                 _saved_hook = None
 
 
-PATHS = ("me", "cs-dopri", "cs-rosenbrock", "cs", "auto")
+PATHS = ("me", "cs-dopri", "cs-rosenbrock", "cs-dop853", "cs", "auto")
+# the paths on this generator's embedded solvers: their cs_solver value
+EMBEDDED_SOLVERS = {"cs-dopri": 1, "cs-rosenbrock": 2, "cs-dop853": 3}
 # What the optimiser's studies, problems and sweeps use unless told otherwise: the
 # FMU's own solvers, all in C.  At the same rtol they are also the more accurate
 # path: their max error norm holds the cost J and every gradient entry to the
@@ -230,12 +232,14 @@ class FMURunner:
         The default of every run, 0 < value < 1 (None: the FMU's DefaultExperiment).
     output_interval : float, optional
         The default output interval in s (None: stop time / 500).
-    path : {"me", "cs-dopri", "cs-rosenbrock", "cs", "auto"}, optional
+    path : {"me", "cs-dopri", "cs-rosenbrock", "cs-dop853", "cs", "auto"}, optional
         How to simulate (default "me"):
 
         - "me": Model Exchange, integrated by fmpy (`solver`);
         - "cs-dopri": Co-Simulation, the FMU's embedded Dormand-Prince 5(4), all in C;
         - "cs-rosenbrock": Co-Simulation, the FMU's embedded Rosenbrock-W (stiff problems);
+        - "cs-dop853": Co-Simulation, the FMU's embedded DOP853 of order 8 (tight
+          tolerances on non-stiff models);
         - "cs": Co-Simulation with the FMU's own solver, for any FMU;
         - "auto": the fastest that meets the tolerance: cs-dopri, then on a step
           failure (stiffness) cs-rosenbrock, then me; for an FMU without this
@@ -363,7 +367,7 @@ class FMURunner:
     def _check_path(self, path):
         if path not in PATHS:
             raise ValueError(f"path {path!r} is unknown; allowed: {', '.join(PATHS)}")
-        if path in ("cs-dopri", "cs-rosenbrock") and not self.has_embedded_solvers:
+        if path in EMBEDDED_SOLVERS and not self.has_embedded_solvers:
             raise ValueError(f"path {path!r}: {self.path.name} has no embedded solvers "
                              f"(no Co-Simulation interface with cs_solver); use 'me', 'cs' "
                              f"or 'auto'")
@@ -509,7 +513,7 @@ class FMURunner:
         bool
         """
         choice = path or self.path_choice
-        return self.has_embedded_solvers and choice in ("cs-dopri", "cs-rosenbrock", "auto")
+        return self.has_embedded_solvers and (choice in EMBEDDED_SOLVERS or choice == "auto")
 
     def missing(self, names):
         """The names that are not variables of the FMU, in order and once each.
@@ -673,8 +677,8 @@ class FMURunner:
         reset = not self._fresh[interface]
         self._fresh[interface] = False
         start_values = dict(parameters)
-        if path in ("cs-dopri", "cs-rosenbrock"):
-            start_values["cs_solver"] = 1 if path == "cs-dopri" else 2
+        if path in EMBEDDED_SOLVERS:
+            start_values["cs_solver"] = EMBEDDED_SOLVERS[path]
         if interface == "cs":
             if remaining is not None and "cs_max_wall_time" in self.variables:
                 start_values["cs_max_wall_time"] = remaining   # enforced between steps
@@ -890,6 +894,7 @@ class FMURunner:
         return {"me": "Model Exchange, fmpy " + self.solver,
                 "cs-dopri": "Co-Simulation, embedded Dormand-Prince 5(4)",
                 "cs-rosenbrock": "Co-Simulation, embedded Rosenbrock-W ROS34PW2",
+                "cs-dop853": "Co-Simulation, embedded DOP853",
                 "cs": "Co-Simulation, the FMU's own solver",
                 None: "none yet"}[self.last_path]
 

@@ -5,7 +5,7 @@ A forged state (every field of a serialized state mutated, with its checksum
 recomputed) must be refused by fmi2DeSerializeFMUstate with fmi2Error and a
 message; never a crash (each case runs in a child process) and never a bad
 field accepted.  `Blob` mirrors the serialized layout (fmi2_model_exchange.c,
-version 5) so that a test can change one field and re-sign it.
+version 6) so that a test can change one field and re-sign it.
 """
 import ctypes
 import math
@@ -22,7 +22,7 @@ from fmpy.fmi2 import FMU2Model, FMU2Slave
 
 from conftest import DOUBLE_SLIDER
 
-BLOB_VERSION = 5
+BLOB_VERSION = 6
 c_int, c_double = ctypes.c_int, ctypes.c_double
 
 
@@ -240,7 +240,7 @@ CS_FIELD_MUTATIONS = [
     ("cs_atol_scale -1", _set("atol_scale", -1.0)), ("cs_atol_scale inf", _set("atol_scale", math.inf)),
     ("cs_max_step NaN", _set("max_step", NAN)), ("cs_max_step -1", _set("max_step", -1.0)),
     ("cs_initial_step -inf", _set("initial_step", -math.inf)),
-    ("cs_solver 0", _set("solver", 0)), ("cs_solver 3", _set("solver", 3)),
+    ("cs_solver 0", _set("solver", 0)), ("cs_solver 4", _set("solver", 4)),
     ("cs_max_steps 0", _set("max_steps", 0)),
     ("cs_sensitivity_error_control 2", _set("sensitivity_error_control", 2)),
     ("cs_interpolate -1", _set("interpolate", -1)),

@@ -10,7 +10,8 @@
  * FMI2_CS_VARIABLES in fmi2_instance.h), all parameters fixed (set before
  * fmi2ExitInitializationMode or after fmi2Reset):
  *   cs_solver            1 = Dormand-Prince 5(4) (default), 2 = Rosenbrock-W
- *                        ROS34PW2 with the exact state Jacobian
+ *                        ROS34PW2 with the exact state Jacobian, 3 = DOP853
+ *                        (order 8: fewer steps at tight tolerances)
  *   cs_rtol              relative tolerance; default: the tolerance of
  *                        fmi2SetupExperiment if defined, else the model's
  *                        DefaultExperiment tolerance.  Set explicitly, it
@@ -136,8 +137,9 @@ static double wall_seconds(void)
 /* NULL if cs_solver = `solver` is possible for this model, else why not */
 static const char *solver_not_allowed(int solver)
 {
-    if (solver != CS_SOLVER_DORMAND_PRINCE && solver != CS_SOLVER_ROSENBROCK)
-        return "it must be 1 (DormandPrince) or 2 (Rosenbrock)";
+    if (solver != CS_SOLVER_DORMAND_PRINCE && solver != CS_SOLVER_ROSENBROCK &&
+        solver != CS_SOLVER_DOP853)
+        return "it must be 1 (DormandPrince), 2 (Rosenbrock) or 3 (DOP853)";
     if (solver == CS_SOLVER_ROSENBROCK &&
         (model_info.state_jacobian == NULL || model_info.n_model_states == 0 ||
          model_info.n_states % model_info.n_model_states != 0))
@@ -503,8 +505,8 @@ int fmi2_cs_valid_state(Fmi2Instance *inst, const Fmi2CoSimulationData *cs,
         cs->t_ahead > stop_time + fmi2_stop_time_slack(stop_time, cs->dense_h))
         CS_INVALID("the embedded solver's time %.17g is past the stop time "
                    "%.17g", cs->t_ahead, stop_time);
-    /* its x (n) and dense output (5 n) are used, f (n) if f_ahead_valid */
-    for (i = 0; i < 7 * n; ++i) {
+    /* its x (n) and dense output (ODE_DENSE_VECTORS n) are used, f (n) if f_ahead_valid */
+    for (i = 0; i < FMI2_CS_STATE_SIZE(n); ++i) {
         if (i >= n && i < 2 * n && !cs->f_ahead_valid)
             continue;
         if (!isfinite(cs_state[i]))
@@ -734,9 +736,9 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
     inst->outputs_valid = 0;
     status = ODE_OK;
     if (n > 0 && t_end > t)
-        status = ode_integrate(cs->solver == CS_SOLVER_ROSENBROCK
-                                   ? ODE_ROSENBROCK
-                                   : ODE_DORMAND_PRINCE,
+        status = ode_integrate(cs->solver == CS_SOLVER_ROSENBROCK ? ODE_ROSENBROCK
+                               : cs->solver == CS_SOLVER_DOP853  ? ODE_DOP853
+                                                                 : ODE_DORMAND_PRINCE,
                                &sys, &set, &t, t_end, t_limit, xa, fa, &f_valid,
                                &history, &stats, &dense, inst->cs_work,
                                inst->cs_iwork);
