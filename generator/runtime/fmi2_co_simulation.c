@@ -1,10 +1,11 @@
 /*
- * fmi2_co_simulation.c -- FMI 2.0 Co-Simulation on top of the Model
- * Exchange layer (fmi2_model_exchange.c): fmi2DoStep integrates the model
- * (states and sensitivity states) with an embedded solver (solvers.c).
- * Compiled into an FMU together with fmi2_model_exchange.c, which then
- * (FMI2_RUNTIME_CO_SIMULATION) accepts fmi2CoSimulation instances and leaves
- * the Co-Simulation functions to this file.
+ * fmi2_co_simulation.c -- FMI 2.0 Co-Simulation on top of the shared layer
+ * (fmi2_common.c): fmi2DoStep integrates the model (states and sensitivity
+ * states) with an embedded solver (solvers.c).  It owns the Co-Simulation
+ * functions of the FMI API and the hooks that the shared code calls
+ * (fmi2_instance.h): compiled into an FMU, it makes fmi2Instantiate accept
+ * fmi2CoSimulation instances (fmi2_no_co_simulation.c instead: Model
+ * Exchange only).
  *
  * Runtime variables (value references after the model's Reals, see
  * FMI2_CS_VARIABLES in fmi2_instance.h), all parameters fixed (set before
@@ -148,6 +149,8 @@ static const char *solver_not_allowed(int solver)
                "needs";
     return NULL;
 }
+
+int fmi2_cs_available(void) { return 1; }
 
 void fmi2_cs_set_defaults(Fmi2Instance *inst)
 {

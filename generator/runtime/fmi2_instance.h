@@ -1,16 +1,18 @@
 /*
- * fmi2_instance.h -- the FMI 2.0 instance shared by the hand-written
- * Model Exchange layer (fmi2_model_exchange.c) and the Co-Simulation
- * layer (fmi2_co_simulation.c).  Internal to the FMU: nothing declared here
- * is part of the FMI API, and the functions below should not be exported
- * from the shared library (build with -fvisibility=hidden; the fmi2*
- * functions carry their own export attribute).
+ * fmi2_instance.h -- the FMI 2.0 instance shared by the files of the
+ * hand-written FMI layer: fmi2_common.c (what both interfaces share),
+ * fmi2_fmu_state.c (the FMU state), fmi2_model_exchange.c (Model Exchange
+ * only) and the Co-Simulation layer, fmi2_co_simulation.c (or, in an FMU
+ * without Co-Simulation, fmi2_no_co_simulation.c).  Internal to the FMU:
+ * nothing declared here is part of the FMI API, and the functions below
+ * should not be exported from the shared library (build with
+ * -fvisibility=hidden; the fmi2* functions carry their own export
+ * attribute).  Their link names get the FMI2_FUNCTION_PREFIX too
+ * (fmi2_prefix.h), so that two FMUs can be linked into one program.
  *
- * A Co-Simulation build defines FMI2_RUNTIME_CO_SIMULATION: then
- * fmi2Instantiate also accepts fmi2CoSimulation, fmi2ExitInitializationMode
- * enters STATE_STEP_COMPLETE for such instances, and fmi2_model_exchange.c
- * omits its Co-Simulation stubs so that fmi2_co_simulation.c can define
- * fmi2DoStep & co.
+ * Which interfaces an FMU has is decided by the files compiled into it, not
+ * by a macro: the shared code calls the Co-Simulation layer's hooks below
+ * (fmi2_cs_available() says whether fmi2CoSimulation is supported).
  */
 #ifndef FMI2_INSTANCE_H
 #define FMI2_INSTANCE_H
@@ -20,11 +22,23 @@
 /* The build configuration of this FMU, written next to the sources by
  * generator/build.py, so that rebuilding the binary from the FMU's sources
  * (FMI 2.0 source FMUs carry no compiler flags) gives the same FMU: it
- * defines FMI2_RUNTIME_CO_SIMULATION for an FMU with Co-Simulation and
- * FMI2_CS_DEFAULT_TOLERANCE (the DefaultExperiment tolerance). */
+ * defines FMI2_CS_DEFAULT_TOLERANCE (the DefaultExperiment tolerance). */
 #include "fmi2_runtime_config.h"
 
+#include "fmi2_prefix.h"
 #include "fmi2Functions.h"
+/* FMI2_FUNCTION_PREFIX: fmi2Functions.h names every FMI function
+ * fmi2FullName(fmi2Xxx); the copy that fmpy ships (and this FMU carries)
+ * defines fmi2FullName(name) as name whatever the prefix, the standard's
+ * copy as PREFIX##name.  Defined here as the standard's, so that the
+ * definitions below this point get the prefix with either header (the
+ * prefixed functions then lack fmi2Functions.h's export attribute, as with
+ * the standard header, whose FMI2_Export is empty with a prefix: a prefixed
+ * build is for static linking). */
+#ifdef FMI2_FUNCTION_PREFIX
+#undef fmi2FullName
+#define fmi2FullName(name) FMI2_PREFIX_PASTE(FMI2_FUNCTION_PREFIX, name)
+#endif
 #include "model_interface.h"
 
 /* ---- log categories ------------------------------------------------------
@@ -46,10 +60,6 @@
 typedef enum { FMI2_LOG_CATEGORIES(FMI2_LOG_CATEGORY_ENUM_) LOG_N_CATEGORIES } LogCategory;
 #undef FMI2_LOG_CATEGORY_ENUM_
 
-/* Indexed by LogCategory; defined in fmi2_model_exchange.c. */
-extern const char *const fmi2_log_category_names[LOG_N_CATEGORIES];
-extern const char *const fmi2_log_category_descriptions[LOG_N_CATEGORIES];
-
 /* ---- states of the FMI 2.0 calling sequence ------------------------------
  * One bit each, so that every function can state the set of states it may
  * be called in as a bitmask.  The Co-Simulation states are here so that
@@ -67,6 +77,18 @@ typedef enum {
     STATE_ERROR = 1 << 9,
     STATE_FATAL = 1 << 10
 } InstanceState;
+
+/* Every state but Fatal. */
+#define ALL_LIVE_STATES                                                        \
+    (STATE_INSTANTIATED | STATE_INITIALIZATION_MODE | STATE_EVENT_MODE |       \
+     STATE_CONTINUOUS_TIME_MODE | STATE_STEP_COMPLETE |                        \
+     STATE_STEP_IN_PROGRESS | STATE_STEP_FAILED | STATE_STEP_CANCELED |        \
+     STATE_TERMINATED | STATE_ERROR)
+/* Values are usable (for debugging only in Error). */
+#define READABLE_STATES                                                        \
+    (STATE_INITIALIZATION_MODE | STATE_EVENT_MODE |                            \
+     STATE_CONTINUOUS_TIME_MODE | STATE_STEP_COMPLETE | STATE_STEP_FAILED |    \
+     STATE_STEP_CANCELED | STATE_TERMINATED | STATE_ERROR)
 
 #define FMI2_LOG_BUFFER_SIZE 1024
 
@@ -204,7 +226,7 @@ typedef struct Fmi2Instance {
     char log_escaped[FMI2_LOG_BUFFER_SIZE]; /* '%' doubled: importers printf it */
 } Fmi2Instance;
 
-/* ---- internal API shared with fmi2_co_simulation.c ---------------------- */
+/* ---- internal API of fmi2_common.c, for the other files of the layer ---- */
 
 /* Format a message and pass it to the importer's logger.  Error and fatal
  * messages always go through; others only if `category` (or logAll) is
@@ -238,6 +260,16 @@ fmi2Status fmi2_finish(Fmi2Instance *inst, fmi2Status status);
 /* The worse of two statuses. */
 fmi2Status fmi2_worst(fmi2Status a, fmi2Status b);
 
+/* 1 (after logging "<function>: argument <argument> must not be NULL") if
+ * pointer is NULL, else 0. */
+int fmi2_null_argument(Fmi2Instance *inst, const char *function,
+                       const char *argument, const void *pointer);
+
+/* Logs why vr is not the value reference of a Real variable: a runtime
+ * variable of another type, or unknown (naming the valid range). */
+void fmi2_log_unknown_vr(Fmi2Instance *inst, const char *function,
+                         fmi2ValueReference vr);
+
 /* Drop the cached derivatives and outputs (after a change of t or x). */
 void fmi2_invalidate_results(Fmi2Instance *inst);
 
@@ -253,10 +285,14 @@ fmi2Status fmi2_ensure_initial_state(Fmi2Instance *inst, const char *function);
 fmi2Status fmi2_ensure_results(Fmi2Instance *inst, int with_outputs,
                                const char *function);
 
-/* ---- hooks of the Co-Simulation layer (fmi2_co_simulation.c) ------------
- * Called by fmi2_model_exchange.c in a build with
- * FMI2_RUNTIME_CO_SIMULATION. */
-#ifdef FMI2_RUNTIME_CO_SIMULATION
+/* ---- hooks of the Co-Simulation layer ---------------------------------------
+ * Called by fmi2_common.c and fmi2_fmu_state.c; defined by
+ * fmi2_co_simulation.c, or by fmi2_no_co_simulation.c in an FMU without
+ * Co-Simulation (there: no runtime variables, every value reference past the
+ * model's Reals unknown). */
+/* 1 if this FMU has Co-Simulation (fmi2Instantiate accepts
+ * fmi2CoSimulation, the runtime variables exist), 0 if not. */
+int fmi2_cs_available(void);
 /* Start values of the runtime variables (instantiate, reset). */
 void fmi2_cs_set_defaults(Fmi2Instance *inst);
 /* Allocate the solver scratch of a CoSimulation instance; 0 if out of
@@ -284,15 +320,14 @@ fmi2Status fmi2_cs_set_boolean(Fmi2Instance *inst, fmi2ValueReference vr,
  * settings against the model (fmi2Error naming the parameter) and reset the
  * statistics and the step-size history. */
 fmi2Status fmi2_cs_start(Fmi2Instance *inst, const char *function);
-#endif
 /* Whether the Co-Simulation data and integrator state of a restored FMU state
  * (fmi2DeSerializeFMUstate) are consistent: enumerations, finite positive
  * tolerances and step sizes, flags that agree with each other, a finite
  * integrator state where it is used.  `time` is the FMU's time, `co_simulation`
  * whether it is a Co-Simulation instance's (only those can be ahead), cs_state
  * its integrator state (NULL for Model Exchange).  Logs the first problem and
- * returns 0.  Defined in fmi2_co_simulation.c (fmi2_model_exchange.c without
- * Co-Simulation checks only that the data is the defaults'). */
+ * returns 0.  (fmi2_no_co_simulation.c checks only that the data is all
+ * zero, as instantiated.) */
 int fmi2_cs_valid_state(Fmi2Instance *inst, const Fmi2CoSimulationData *cs,
                         const double *cs_state, int co_simulation, double time,
                         int stop_time_defined, double stop_time, const char *function);
@@ -301,6 +336,13 @@ int fmi2_cs_valid_state(Fmi2Instance *inst, const Fmi2CoSimulationData *cs,
  * floating-point slack relative to the stop time (communication points
  * computed as start + n h). */
 double fmi2_stop_time_slack(double stop_time, double step);
+
+/* In Model Exchange the importer's integrator may evaluate the model past the
+ * stop time inside a step that it then interpolates back to the stop time
+ * (fmpy's CVode does, by up to one step: at most 1/50 of the run with fmpy's
+ * maximum step).  fmi2SetTime allows this fraction of the run beyond the stop
+ * time; a completed integrator step past the stop time is an error. */
+#define FMI2_ME_STOP_TIME_OVERSHOOT 0.05
 
 /* Name of the variable with value reference vr (e.g. "m", "x", "der(x)");
  * NULL if vr is out of range. der() names are formatted into buf. */

@@ -1,7 +1,7 @@
 /*
  * model_interface.h -- the contract between the hand-written FMI 2.0 layer
- * (fmi2_model_exchange.c, shared by every model) and the code the generator
- * emits for one model (model.c).
+ * (fmi2_common.c and its neighbours, shared by every model) and the code
+ * the generator emits for one model (model.c).
  *
  * Value references are laid out in one contiguous block of reals:
  *
@@ -18,6 +18,9 @@
 #define MODEL_INTERFACE_H
 
 #include <stddef.h>
+
+/* link names: FMI2_FUNCTION_PREFIX prefixes every global symbol */
+#include "fmi2_prefix.h"
 
 /* Status codes returned by the generated functions. */
 #define MODEL_OK 0

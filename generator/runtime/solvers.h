@@ -11,6 +11,8 @@
 
 #include <stddef.h>
 
+#include "fmi2_prefix.h" /* link names: ode_integrate & co. get FMI2_FUNCTION_PREFIX */
+
 #define ODE_DORMAND_PRINCE 1
 #define ODE_ROSENBROCK 2
 #define ODE_DOP853 3

@@ -92,7 +92,8 @@ def fmu_dir(tmp_path_factory):
     # hidden visibility: only the fmi2* functions (FMI2_Export) are exported,
     # so two FMUs in one process cannot clash on internal symbols
     compile_shared(bindir / (MODEL_IDENTIFIER + fmpy.sharedLibraryExtension),
-                   [RUNTIME / "fmi2_model_exchange.c",
+                   [RUNTIME / "fmi2_common.c", RUNTIME / "fmi2_fmu_state.c",
+                    RUNTIME / "fmi2_model_exchange.c", RUNTIME / "fmi2_no_co_simulation.c",
                     RUNTIME / "dense_lu.c", HERE / "fake_model.c"],
                    extra=["-fvisibility=hidden"])
     return root
@@ -720,9 +721,10 @@ def cs_fmu_dir(tmp_path_factory):
     bindir.mkdir(parents=True)
     shutil.copy(HERE / "modelDescription.xml", root / "modelDescription.xml")
     compile_shared(bindir / (MODEL_IDENTIFIER + fmpy.sharedLibraryExtension),
-                   [RUNTIME / "fmi2_model_exchange.c", RUNTIME / "fmi2_co_simulation.c",
+                   [RUNTIME / "fmi2_common.c", RUNTIME / "fmi2_fmu_state.c",
+                    RUNTIME / "fmi2_model_exchange.c", RUNTIME / "fmi2_co_simulation.c",
                     RUNTIME / "solvers.c", RUNTIME / "dense_lu.c", HERE / "fake_model.c"],
-                   extra=["-fvisibility=hidden", "-DFMI2_RUNTIME_CO_SIMULATION"])
+                   extra=["-fvisibility=hidden"])
     return root
 
 
