@@ -4,7 +4,7 @@ time, the wrong setter for a variable.
 A forged state (every field of a serialized state mutated, with its checksum
 recomputed) must be refused by fmi2DeSerializeFMUstate with fmi2Error and a
 message; never a crash (each case runs in a child process) and never a bad
-field accepted.  `Blob` mirrors the serialized layout (fmi2_model_exchange.c,
+field accepted.  `Blob` mirrors the serialized layout (fmi2_fmu_state.c,
 version 6) so that a test can change one field and re-sign it.
 """
 import ctypes
