@@ -47,6 +47,21 @@ CS_SOLVER_ITEMS = [
     ("DOP853", 3, "explicit Runge-Kutta DOP853 of Hairer (order 8, error estimators of "
                   "orders 5 and 3, dense output of order 7), for tight tolerances"),
 ]
+# cs_failure: why the last fmi2DoStep failed (CS_FAILURE_* of runtime/fmi2_instance.h)
+CS_FAILURE_TYPE = "CoSimulationFailure"
+CS_FAILURE_ITEMS = [
+    ("none", 0, "the last fmi2DoStep did not fail"),
+    ("step_limit", 1, "cs_max_steps internal steps did not reach the communication point, "
+                      "and the steps were not stability-limited"),
+    ("stiff", 2, "cs_max_steps internal steps did not reach the communication point: the "
+                 "explicit method's steps were limited by its stability (stiffness detected)"),
+    ("step_size", 3, "the internal step size fell below rounding"),
+    ("budget", 4, "the run's budget (cs_max_total_steps or cs_max_wall_time) is spent"),
+    ("model", 5, "the model could not be evaluated (see the log)"),
+    ("solver", 6, "the solver failed: a Jacobian or a stage that is not finite, a singular "
+                  "matrix"),
+]
+ENUMERATION_TYPES = {"cs_solver": CS_SOLVER_TYPE, "cs_failure": CS_FAILURE_TYPE}
 CS_VARIABLES = [
     ("cs_rtol", "Real", "parameter", "tolerance",
      "Co-Simulation only: relative tolerance of the embedded solver (default: the "
@@ -89,6 +104,16 @@ CS_VARIABLES = [
      "Co-Simulation statistics: evaluations of the state Jacobian (Rosenbrock)"),
     ("cs_lu_decompositions", "Integer", "local", None,
      "Co-Simulation statistics: LU factorizations of I - gamma h J (Rosenbrock)"),
+    ("cs_stability_limited_steps", "Integer", "local", None,
+     "Co-Simulation statistics: accepted steps of the explicit method limited by its "
+     "stability (h |lambda| at the stability boundary), since initialization"),
+    ("cs_failure", "Enumeration", "local", None,
+     "Co-Simulation only: why the last fmi2DoStep failed (0 none, 1 step_limit, 2 stiff, "
+     "3 step_size, 4 budget, 5 model, 6 solver)"),
+    ("cs_stiff", "Boolean", "local", None,
+     "Co-Simulation only: the explicit method detected stiffness: its last steps, or most "
+     "of its steps since initialization, were limited by its stability, not by the "
+     "tolerance (h |lambda| at the stability boundary)"),
 ]
 
 
@@ -109,7 +134,7 @@ def _cs_variables_xml(first_vr, tolerance):
             head = 'causality="local" variability="discrete" initial="calculated"'
             value = ""
         if typ == "Enumeration":
-            value = f' declaredType="{CS_SOLVER_TYPE}"' + value
+            value = f' declaredType="{ENUMERATION_TYPES[name]}"' + value
         if typ == "Real" and name in ("cs_max_step", "cs_initial_step", "cs_max_wall_time"):
             value = ' unit="s"' + value
         out.append(f'    <ScalarVariable name={quoteattr(name)} valueReference="{first_vr + k}" '
@@ -331,12 +356,18 @@ def write_model_description(sens: SensitivitySystem, model_identifier: str, guid
     providesDirectionalDerivative="{dd}">
 {source_block}
   </CoSimulation>"""
-        items = "\n".join(f'        <Item name="{n}" value="{v}" description={quoteattr(d)}/>'
-                          for n, v, d in CS_SOLVER_ITEMS)
+        def items(entries):
+            return "\n".join(f'        <Item name="{n}" value="{v}" description={quoteattr(d)}/>'
+                             for n, v, d in entries)
         type_block = f"""  <TypeDefinitions>
     <SimpleType name="{CS_SOLVER_TYPE}" description="embedded solver of fmi2DoStep">
       <Enumeration>
-{items}
+{items(CS_SOLVER_ITEMS)}
+      </Enumeration>
+    </SimpleType>
+    <SimpleType name="{CS_FAILURE_TYPE}" description="why the last fmi2DoStep failed">
+      <Enumeration>
+{items(CS_FAILURE_ITEMS)}
       </Enumeration>
     </SimpleType>
   </TypeDefinitions>

@@ -52,13 +52,17 @@ from .objectives import (DesignFunction, Epigraph, FinalValue, Integral, Linear,
                          variability)
 from .parallel import DaskMap, ProcessMap, SerialMap, make_map
 from .problem import DesignProblem, ScreenedDesign
-from .runner import FMUFileError, FMURunner, SimulationBudgetError, SimulationError
+from .runner import (FMUFileError, FMURunner, InitializationError, InvalidSettingError,
+                     ModelEvaluationError, SimulationBudgetError, SimulationError,
+                     StepLimitError, StepSizeError, StiffnessError)
 from .solve import OptimizationResult, check_gradients, kkt, solve
 from .study import load_study, parse_study, run_study
 
 __all__ = [
     # simulating an FMU
-    "FMURunner", "SimulationError", "SimulationBudgetError", "FMUFileError",
+    "FMURunner", "SimulationError", "SimulationBudgetError", "StepLimitError",
+    "StiffnessError", "StepSizeError", "ModelEvaluationError", "InitializationError",
+    "InvalidSettingError", "FMUFileError",
     "Evaluator", "Trajectory", "check_sensitivities",
     # responses and integrands
     "FinalValue", "Samples", "SensitivitySamples", "Integral", "Variability", "Epigraph",

@@ -23,8 +23,10 @@ import numpy as np
 
 from . import native
 
-__all__ = ["FMURunner", "SimulationError", "SimulationBudgetError", "FMUFileError",
-           "check_relative_tolerance", "extraction_folder", "as_array"]
+__all__ = ["FMURunner", "SimulationError", "SimulationBudgetError", "StepLimitError",
+           "StiffnessError", "StepSizeError", "ModelEvaluationError", "InitializationError",
+           "InvalidSettingError", "FMUFileError", "check_relative_tolerance",
+           "extraction_folder", "as_array"]
 
 
 def extraction_folder(owner, prefix):
@@ -84,6 +86,65 @@ class SimulationBudgetError(SimulationError):
     The budget is the runner's or the call's ``max_wall_time``, or the FMU's
     ``cs_max_total_steps`` or ``cs_max_wall_time``.
     """
+
+
+class StepLimitError(SimulationError):
+    """An embedded solver reached its step limit before the communication point.
+
+    ``cs_max_steps`` per communication step, and the steps were not limited by
+    the method's stability: the tolerance is tight for this motion, or the
+    motion fast; an implicit method would not step further.  The FMU's
+    ``cs_failure`` is step_limit.
+    """
+
+
+class StiffnessError(StepLimitError):
+    """The explicit method reached its step limit, its steps limited by its stability.
+
+    Its stiffness detection (as Hairer's dopri5 and dop853) found h |lambda| at
+    the stability boundary: an implicit method (``cs-rosenbrock``, or Model
+    Exchange with CVode) steps past that limit.  The FMU's ``cs_failure`` is
+    stiff.
+    """
+
+
+class StepSizeError(SimulationError):
+    """An embedded solver's step size fell below rounding.
+
+    The error estimate stayed above the tolerance, or the derivatives were not
+    finite for every step tried (a singularity, a discontinuity).  The FMU's
+    ``cs_failure`` is step_size.
+    """
+
+
+class ModelEvaluationError(SimulationError):
+    """The model could not be evaluated during the run.
+
+    A singular KKT matrix or configuration, a failed Newton solve of the
+    minimal form, ...; the FMU's log says where.  The FMU's ``cs_failure`` is
+    model, or a Model Exchange call failed.
+    """
+
+
+class InitializationError(SimulationError):
+    """The FMU refused to initialise at this design.
+
+    A parameter out of its allowed range, or no consistent initial state
+    (fmi2EnterInitializationMode or fmi2ExitInitializationMode failed).
+    """
+
+
+class InvalidSettingError(SimulationError):
+    """The FMU refused a value before the run: a setting to change, not a bad design.
+
+    A start value (fmi2Set*), the experiment's setup (fmi2SetupExperiment, e.g.
+    its tolerance), or an embedded solver that this FMU does not have.
+    """
+
+
+# cs_failure (CoSimulationFailure of the FMUs' modelDescription.xml) -> the error
+_CS_FAILURE_ERRORS = {1: StepLimitError, 2: StiffnessError, 3: StepSizeError,
+                      4: SimulationBudgetError, 5: ModelEvaluationError}
 
 
 class FMUFileError(ValueError):
@@ -160,8 +221,7 @@ _saved_hook = None
 
 def _from_fmpy_callback(unraisable):
     from fmpy.fmi1 import FMICallException
-    return (isinstance(unraisable.exc_value, FMICallException)
-            and "ctypes callback" in str(unraisable.err_msg or ""))
+    return isinstance(unraisable.exc_value, FMICallException)
 
 
 def _quiet_hook(unraisable):
@@ -190,16 +250,26 @@ def _quiet_fmpy_callbacks():
 PATHS = ("me", "cs-dopri", "cs-rosenbrock", "cs-dop853", "cs", "auto")
 # the paths on this generator's embedded solvers: their cs_solver value
 EMBEDDED_SOLVERS = {"cs-dopri": 1, "cs-rosenbrock": 2, "cs-dop853": 3}
+# `auto` integrates with DOP853 instead of Dormand-Prince 5(4) at this relative
+# tolerance and below: where it needs fewer evaluations on every shipped mechanism
+# (benchmarks/work_precision.py: "DOP853 against Dormand-Prince"; the stability-
+# limited maximal loader is the last to cross over)
+AUTO_DOP853_BELOW = 1e-9
+# `auto` gives the explicit method this many step attempts; past them it takes
+# the Rosenbrock method if the explicit one detected stiffness, else it runs the
+# explicit one again without the cap (a stiff design took Dormand-Prince 5
+# million steps, 10 s, where Rosenbrock needed 7 ms)
+AUTO_EXPLICIT_STEPS = 100_000
 # What the optimiser's studies, problems and sweeps use unless told otherwise: the
 # FMU's own solvers, all in C.  At the same rtol they are also the more accurate
 # path: their max error norm holds the cost J and every gradient entry to the
 # tolerance, where CVode's RMS norm over ~100 states let J of the double-slider
 # optimum (~1e-7) be ~1e-6 relative off at rtol 1e-10.
 OPTIMISER_PATH = "auto"
-# failures of an embedded solver after which another path may still succeed
-_STEP_FAILURES = ("cs_max_steps", "step size", "too many steps", "underflow")
-# the FMU's messages when a run's budget (cs_max_total_steps, cs_max_wall_time) is spent
-_BUDGET_EXHAUSTED = "budget is exhausted"
+# the FMI calls whose failure means the FMU refused a setting, or the design at
+# initialisation; any other failed call is a failure of the run itself
+_SETTING_CALLS = ("fmi2Set", "fmi2SetupExperiment")
+_INITIALIZATION_CALLS = ("fmi2EnterInitializationMode", "fmi2ExitInitializationMode")
 
 
 def _stop_time_parameter(unzipdir, parameters):
@@ -241,8 +311,10 @@ class FMURunner:
         - "cs-dop853": Co-Simulation, the FMU's embedded DOP853 of order 8 (tight
           tolerances on non-stiff models);
         - "cs": Co-Simulation with the FMU's own solver, for any FMU;
-        - "auto": the fastest that meets the tolerance: cs-dopri, then on a step
-          failure (stiffness) cs-rosenbrock, then me; for an FMU without this
+        - "auto": the fastest that meets the tolerance: cs-dopri (cs-dop853 at
+          tolerances up to AUTO_DOP853_BELOW); if it detects stiffness
+          (`StiffnessError`) cs-rosenbrock, and if a solver gives up otherwise
+          (`StepLimitError`, `StepSizeError`) me; for an FMU without this
           generator's embedded solvers, me (or cs without Model Exchange).
 
         `last_path` says which one the last simulation used.
@@ -357,6 +429,12 @@ class FMURunner:
         self._log = []
         self._callbacks = self._make_logger()    # must outlive the instances
         self.has_embedded_solvers = self.has_co_simulation and "cs_solver" in self.variables
+        self.embedded_solver_names = _enumeration_items(self.model_description, "cs_solver")
+        # the Rosenbrock method needs the generated state Jacobian, which the FMUs
+        # that have it declare as directional derivatives (the minimal form has none)
+        self.has_rosenbrock = (self.has_embedded_solvers and "Rosenbrock" in
+                               self.embedded_solver_names and
+                               bool(self.model_description.coSimulation.providesDirectionalDerivative))
         self._check_path(path)
         # instantiate now, so that a broken binary is an error here and not in a run
         if self.has_model_exchange:
@@ -605,8 +683,11 @@ class FMURunner:
         Raises
         ------
         SimulationError
-            If the FMU cannot simulate the design (its log says why);
-            `SimulationBudgetError` when the budget is spent.
+            If the FMU cannot simulate the design (its log says why); the
+            subclass says why: `SimulationBudgetError` (the budget is spent),
+            `StepLimitError`, `StiffnessError`, `StepSizeError` (the solver gave
+            up), `ModelEvaluationError`, `InitializationError` (the design),
+            `InvalidSettingError` (a value the FMU refused).
         KeyError
             If a parameter or output is not a variable of the FMU.
         ValueError
@@ -632,27 +713,51 @@ class FMURunner:
         choice = path or self.path_choice
         if solver is not None and solver != "CVode":
             choice = "me"            # an explicit fmpy solver means Model Exchange
-        if choice == "auto":
-            candidates = (["cs-dopri", "cs-rosenbrock", "me"] if self.has_embedded_solvers
-                          else ["me"] if self.has_model_exchange else ["cs"])
-        else:
-            candidates = [choice]
+        candidates = self._auto_candidates(rtol) if choice == "auto" else [choice]
         self.simulations += 1
-        for k, candidate in enumerate(candidates):
+        # auto caps the explicit method's steps, so that a stiff design costs it
+        # little before the implicit method takes over
+        user_cap = int(parameters.get("cs_max_total_steps") or 0)
+        cap = (AUTO_EXPLICIT_STEPS if choice == "auto" and len(candidates) > 1
+               and candidates[0] in ("cs-dopri", "cs-dop853") and "cs_stiff" in self.variables
+               and not 0 < user_cap <= AUTO_EXPLICIT_STEPS else None)
+        while True:
+            candidate = candidates.pop(0)
+            run_cap, cap = cap, None       # the first attempt only
             try:
-                result = self._run(candidate, parameters, outputs, rtol, stop, interval,
+                result = self._run(candidate, dict(parameters, cs_max_total_steps=run_cap)
+                                   if run_cap else parameters, outputs, rtol, stop, interval,
                                    solver, step_size, deadline, budget)
             except SimulationBudgetError:
-                raise                # the budget covers every path: none is left
-            except SimulationError as exc:
-                last = k == len(candidates) - 1
-                step_failure = any(w in str(exc) for w in _STEP_FAILURES) or \
-                    "not allowed: this model does not provide" in str(exc)
-                if last or not step_failure:
+                if not run_cap or (self._cs_value("cs_steps") + self._cs_value("cs_rejected_steps")
+                                   < run_cap):
+                    raise            # the caller's budget: it covers every path
+                # auto's cap: stiff -> the implicit method, else the explicit one
+                # again without the cap
+                if not self._cs_value("cs_stiff"):
+                    candidates.insert(0, candidate)
+                continue
+            except (StiffnessError, StepLimitError, StepSizeError) as exc:
+                # other failures are the design's or the settings': only a solver
+                # that gave up leaves others to try
+                if not isinstance(exc, StiffnessError):   # an implicit method would
+                    candidates = [c for c in candidates if c != "cs-rosenbrock"]  # not help
+                if not candidates:
                     raise
                 continue
             self.last_path = candidate
             return result
+
+    def _auto_candidates(self, rtol):
+        """The paths `auto` tries in order: the explicit embedded method for the
+        tolerance, the Rosenbrock method if the FMU has it (taken only when the
+        explicit one detected stiffness), then Model Exchange."""
+        if not self.has_embedded_solvers:
+            return ["me"] if self.has_model_exchange else ["cs"]
+        explicit = ("cs-dop853" if rtol is not None and rtol <= AUTO_DOP853_BELOW
+                    and "DOP853" in self.embedded_solver_names else "cs-dopri")
+        return ([explicit] + (["cs-rosenbrock"] if self.has_rosenbrock else [])
+                + (["me"] if self.has_model_exchange else []))
 
     def _instance(self, interface):
         if interface == "me":
@@ -712,17 +817,45 @@ class FMURunner:
                 f"budget is exhausted at t={reached:.17g}: max_wall_time = {budget:g} s")
         return result
 
-    def _failure(self, path, what):
-        """The SimulationError of a failed run (`what` failed), with the FMU's
-        error messages; a SimulationBudgetError if they say the budget is spent."""
+    def _failure(self, path, what, function=None):
+        """The SimulationError of a failed run (`what` failed, in the FMI call
+        `function` if known), with the FMU's error messages; its class says why,
+        from which call failed and, for fmi2DoStep on the embedded solvers, from
+        the FMU's cs_failure -- never from the messages' text."""
         errors = [m for m in self._log if m[0] >= 3]
-        if any(_BUDGET_EXHAUSTED in m for _, m in errors):
+        if function is None:
+            function = getattr(what, "function", None)
+        cls = SimulationError
+        if function == "fmi2DoStep":
+            cls = _CS_FAILURE_ERRORS.get(self._cs_failure(), SimulationError)
+        elif function is not None and function.startswith(_SETTING_CALLS):
+            cls = InvalidSettingError
+        elif function in _INITIALIZATION_CALLS:
+            cls = InitializationError
+        elif function is not None and path == "me" and function != "fmi2Terminate":
+            cls = ModelEvaluationError   # a call of fmpy's integration loop
+        if cls is SimulationBudgetError:
             budget = (f"the run's budget max_wall_time = {self._budget:g} s is exhausted, "
                       if self._budget else "the run's budget is exhausted, ")
-            return SimulationBudgetError(f"simulation of {self.path.name} ({path}) failed: "
-                                         f"{budget}{what}", errors)
-        return SimulationError(f"simulation of {self.path.name} ({path}) failed ({what})",
-                               errors)
+            return cls(f"simulation of {self.path.name} ({path}) failed: {budget}{what}", errors)
+        return cls(f"simulation of {self.path.name} ({path}) failed ({what})", errors)
+
+    def _cs_failure(self):
+        """cs_failure of the Co-Simulation instance after a failed fmi2DoStep
+        (0 if the FMU has none: not one of this generator's)."""
+        return self._cs_value("cs_failure")
+
+    def _cs_value(self, name):
+        """An Integer, Enumeration or Boolean runtime variable of the
+        Co-Simulation instance as an int (0 if the FMU has no such variable)."""
+        variable = self.variables.get(name)
+        if variable is None or self._slave is None:
+            return 0
+        get = self._slave.getBoolean if variable.type == "Boolean" else self._slave.getInteger
+        try:
+            return int(get([variable.valueReference])[0])
+        except Exception:          # an FMU in a state where it answers nothing
+            return 0
 
     def _fmi_addresses(self, fmu):
         """The FMI functions a Co-Simulation run calls, as plain addresses for
@@ -833,7 +966,7 @@ class FMURunner:
             for buffer, positions, convert in plan["fills"]:
                 buffer[:] = [convert(values[k]) for k in positions]
         except Exception as exc:   # a value of the wrong type, as fmpy's setters would raise
-            raise self._cs_failed(path, exc) from None
+            raise self._failure(path, exc, "fmi2Set") from None
         run.do_reset = reset
         run.tolerance_defined = rtol is not None
         run.tolerance = rtol or 0.0
@@ -845,10 +978,6 @@ class FMURunner:
             return plan["table"].copy()
         return self._cs_result(plan)
 
-    def _cs_failed(self, path, what):
-        """A failed Co-Simulation run: `what` failed, the FMU's errors say why."""
-        return self._failure(path, what)
-
     def _raise_cs_failure(self, path, plan):
         """The failed call of cs_run as the exception fmpy's checked calls gave:
         fmi2Reset and fmi2Terminate its FMICallException (they were outside the
@@ -859,14 +988,16 @@ class FMURunner:
         if call in (_CS_RESET, _CS_TERMINATE):
             raise FMICallException(_CS_CALLS[call], status)
         if call == _CS_DO_STEP:
+            name = "fmi2DoStep"
             what = f"fmi2DoStep from t={plan['times'][index]:g} returned status {status}"
         elif call == _CS_GET:
+            name = "fmi2Get*"
             what = f"fmi2Get* at t={plan['times'][index]:g} returned status {status}"
         else:
             name = ("fmi2Set" + plan["sets"][index]["kind"] if call == _CS_SET
                     else _CS_CALLS[call])
             what = FMICallException(name, status)
-        raise self._cs_failed(path, what)
+        raise self._failure(path, what, name)
 
     def _cs_result(self, plan):
         """This run's results with Integer or Boolean outputs, copied out of the
@@ -950,6 +1081,13 @@ _SET_TYPES = {"Real": ("Real", ctypes.c_double, float),
               "String": ("String", ctypes.c_char_p, lambda x: str(x).encode("utf-8"))}
 
 _vp, _size = ctypes.c_void_p, ctypes.c_size_t
+
+
+def _enumeration_items(model_description, name):
+    """The item names of the Enumeration variable `name` ([] if there is none)."""
+    variable = next((v for v in model_description.modelVariables if v.name == name), None)
+    declared = getattr(variable, "declaredType", None)
+    return [item.name for item in getattr(declared, "items", None) or []]
 
 
 def _columns(cols):

@@ -37,7 +37,9 @@ class CsData(ctypes.Structure):
                 ("rhs_evaluations", c_int), ("jacobian_evaluations", c_int),
                 ("lu_decompositions", c_int), ("h_next", c_double), ("err_prev", c_double),
                 ("ahead", c_int), ("f_ahead_valid", c_int), ("t_ahead", c_double),
-                ("dense_t_old", c_double), ("dense_h", c_double)]
+                ("dense_t_old", c_double), ("dense_h", c_double),
+                ("stiff_steps", c_int), ("nonstiff_steps", c_int),
+                ("stability_limited_steps", c_int), ("failure", c_int)]
 
 
 STATES = {"Instantiated": 1, "InitializationMode": 2, "EventMode": 4,
@@ -255,6 +257,11 @@ CS_FIELD_MUTATIONS = [
     ("ahead with dense_h 0", _set("dense_h", 0.0)),
     ("dense_h NaN", _set("dense_h", NAN)), ("t_ahead NaN", _set("t_ahead", NAN)),
     ("t_ahead behind the time", _set("t_ahead", 0.01)),
+    ("stiff_steps -1", _set("stiff_steps", -1)), ("stiff_steps 16", _set("stiff_steps", 16)),
+    ("nonstiff_steps 7", _set("nonstiff_steps", 7)),
+    ("stability_limited_steps -1", _set("stability_limited_steps", -1)),
+    ("stability_limited_steps > steps", lambda b: setattr(b.cs, "stability_limited_steps", b.cs.steps + 1)),
+    ("cs_failure -1", _set("failure", -1)), ("cs_failure 7", _set("failure", 7)),
     ("dense output past the stop time",
      lambda b: [setattr(b.cs, "t_ahead", 3.0), setattr(b.cs, "dense_t_old", 3.0 - b.cs.dense_h)]),
 ]

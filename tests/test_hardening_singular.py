@@ -10,7 +10,7 @@ import pytest
 import sympy as sp
 
 from generator import ModelDefinitionError, MultibodyModel, generate_fmu
-from optimizer import FMURunner, SimulationError
+from optimizer import FMURunner, ModelEvaluationError
 
 CRANK, COUPLER = 0.3, 1.0
 
@@ -45,7 +45,7 @@ def fmu(tmp_path_factory):
 def test_every_path_stops_at_the_singular_pose(fmu, path):
     with FMURunner(fmu, path=path) as r:
         # the crank reaches theta = 0 at t ~ 0.35 s and theta = -pi at t ~ 0.64 s
-        with pytest.raises(SimulationError) as info:
+        with pytest.raises(ModelEvaluationError) as info:
             r.simulate(relative_tolerance=1e-8, outputs=["phi_crank"])
     message = str(info.value)
     assert "singular" in message, message

@@ -237,17 +237,21 @@ def test_shipped_variants_describe_their_design_variables(name):
 
 # ---- step limits: advice for the solver in use ----------------------------------------
 
+NOT_STIFF = ("; the tolerance may be too tight (cs_rtol), the motion too fast for this design, "
+             "or the limit too low for this communication step (the steps were not "
+             "stability-limited: the problem is not stiff)")
+
+
 @pytest.mark.parametrize("variant, path, advice", [
-    ("pd", "cs-dopri", "; the problem may be stiff (cs_solver = Rosenbrock), the tolerance "
-                       "too tight (cs_rtol), or the limit too low for this communication step"),
+    ("pd", "cs-dopri", NOT_STIFF),
     ("pd", "cs-rosenbrock", "; the tolerance may be too tight (cs_rtol), the motion too fast "
                             "or unstable for this design, or the limit too low for this "
                             "communication step"),
-    ("conservative-minimal", "cs-dopri", "; the problem may be stiff (this FMU has no "
-                                         "Rosenbrock method: use Model Exchange with an "
-                                         "implicit solver such as CVode)"),
+    ("conservative-minimal", "cs-dopri", NOT_STIFF),
 ])
 def test_the_step_limit_advice_fits_the_solver(build_fmu, variant, path, advice):
+    """A limit of 3 steps: too few to detect stiffness, so the explicit method's
+    advice is not to switch methods (the stiff advice: test_stiffness.py)."""
     sensitivities = "all" if variant == "pd" else "none"
     with FMURunner(build_fmu(SLIDER_CRANK, variant, sensitivities).path) as r:
         with pytest.raises(SimulationError) as exc:
@@ -257,8 +261,8 @@ def test_the_step_limit_advice_fits_the_solver(build_fmu, variant, path, advice)
         with pytest.raises(SimulationError) as exc:
             r.simulate({"cs_max_total_steps": 3}, path=path, output_interval=2.0)
     budget = ("the design may be unphysical (a fast or unstable motion) or the tolerance too "
-              "tight (cs_rtol)" if path == "cs-rosenbrock" else
-              "the design may be stiff (cs_solver = Rosenbrock) or unphysical"
-              if variant == "pd" else "the design may be stiff (this FMU has no Rosenbrock")
+              "tight (cs_rtol)" + ("" if path == "cs-rosenbrock" else
+                                   "; the explicit method's steps were not stability-limited "
+                                   "(the problem is not stiff)"))
     assert "step budget is exhausted" in str(exc.value) and budget in str(exc.value), \
         str(exc.value)

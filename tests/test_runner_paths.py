@@ -17,10 +17,12 @@ def test_every_path_gives_the_same_states_and_sensitivities(fmu):
     names = ["theta", "J", "d(theta)/d(L)", "d(J)/d(Kp)"]
     with FMURunner(fmu) as r:
         ref = r.simulate(outputs=names, relative_tolerance=1e-12, output_interval=0.02)
-    for path in ["me", "cs-dopri", "cs-rosenbrock", "auto"]:
+    from optimizer.runner import AUTO_DOP853_BELOW
+    for path in ["me", "cs-dopri", "cs-rosenbrock", "cs-dop853", "auto"]:
         with FMURunner(fmu, path=path) as r:
             res = r.simulate(outputs=names, relative_tolerance=1e-8, output_interval=0.02)
-            assert r.last_path == (path if path != "auto" else "cs-dopri")
+            auto = "cs-dop853" if 1e-8 <= AUTO_DOP853_BELOW else "cs-dopri"
+            assert r.last_path == (path if path != "auto" else auto)
             assert r.describe_last_path()
         for n in names:
             scale = np.max(np.abs(ref[n]))

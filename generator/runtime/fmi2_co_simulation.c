@@ -52,9 +52,12 @@
  *                        accurate; false: the block-diagonal W (cheaper per
  *                        step, for runs where the sensitivities are not in
  *                        the error norm and their accuracy matters less)
- * and the statistics since initialization (local Integers): cs_steps,
+ * the statistics since initialization (local Integers): cs_steps,
  * cs_rejected_steps, cs_rhs_evaluations, cs_jacobian_evaluations,
- * cs_lu_decompositions.
+ * cs_lu_decompositions, cs_stability_limited_steps; cs_failure (local Enumeration, CS_FAILURE_* of
+ * fmi2_instance.h): why the last fmi2DoStep failed, 0 if it did not; and
+ * cs_stiff (local Boolean): the explicit method's stiffness detection
+ * (ode_stiff of solvers.h).
  *
  * The step-size history, the integrator's own state when it is ahead of the
  * communication point, and its dense output live in the instance (cs and
@@ -149,6 +152,17 @@ static const char *solver_not_allowed(int solver)
     return NULL;
 }
 
+/* the explicit method's stiffness detection (ode_stiff of solvers.h) */
+static int cs_stiff(const Fmi2CoSimulationData *cs)
+{
+    OdeHistory h;
+    OdeStatistics st;
+    h.stiff_steps = cs->stiff_steps;
+    st.steps = cs->steps;
+    st.stability_limited_steps = cs->stability_limited_steps;
+    return ode_stiff(&h, &st);
+}
+
 void fmi2_cs_set_defaults(Fmi2Instance *inst)
 {
     Fmi2CoSimulationData *cs = &inst->cs;
@@ -227,8 +241,9 @@ static int cs_settable(Fmi2Instance *inst, int k, const char *function)
 {
     if (k >= CS_STEPS) {
         log_message(inst, fmi2Error, LOG_STATUS_ERROR,
-                    "%s: %s is not settable: it is a statistic of the "
-                    "embedded solver", function, cs_names[k]);
+                    "%s: %s is not settable: it is %s of the embedded "
+                    "solver", function, cs_names[k],
+                    k == CS_FAILURE || k == CS_STIFF ? "an output" : "a statistic");
         return 0;
     }
     if (!(inst->state & (STATE_INSTANTIATED | STATE_INITIALIZATION_MODE))) {
@@ -318,6 +333,8 @@ fmi2Status fmi2_cs_get_integer(Fmi2Instance *inst, fmi2ValueReference vr,
     case CS_RHS_EVALUATIONS: *value = cs->rhs_evaluations; break;
     case CS_JACOBIAN_EVALUATIONS: *value = cs->jacobian_evaluations; break;
     case CS_LU_DECOMPOSITIONS: *value = cs->lu_decompositions; break;
+    case CS_STABILITY_LIMITED_STEPS: *value = cs->stability_limited_steps; break;
+    case CS_FAILURE: *value = cs->failure; break;
     default: return fmi2Error;
     }
     return fmi2OK;
@@ -377,6 +394,8 @@ fmi2Status fmi2_cs_get_boolean(Fmi2Instance *inst, fmi2ValueReference vr,
         *value = inst->cs.interpolate ? fmi2True : fmi2False;
     else if (k == CS_SENSITIVITY_COUPLING)
         *value = inst->cs.sensitivity_coupling ? fmi2True : fmi2False;
+    else if (k == CS_STIFF)
+        *value = cs_stiff(&inst->cs) ? fmi2True : fmi2False;
     else
         return fmi2Error;
     return fmi2OK;
@@ -420,6 +439,8 @@ fmi2Status fmi2_cs_start(Fmi2Instance *inst, const char *function)
     cs->f_ahead_valid = 0;
     cs->t_ahead = cs->dense_t_old = cs->dense_h = 0.0;
     cs->wall_used = 0.0;
+    cs->stiff_steps = cs->nonstiff_steps = cs->stability_limited_steps = 0;
+    cs->failure = CS_FAILURE_NONE;
     return fmi2OK;
 }
 
@@ -472,8 +493,17 @@ int fmi2_cs_valid_state(Fmi2Instance *inst, const Fmi2CoSimulationData *cs,
                    cs->interpolate, cs->sensitivity_coupling, cs->ahead,
                    cs->f_ahead_valid);
     if (cs->steps < 0 || cs->rejected_steps < 0 || cs->rhs_evaluations < 0 ||
-        cs->jacobian_evaluations < 0 || cs->lu_decompositions < 0)
+        cs->jacobian_evaluations < 0 || cs->lu_decompositions < 0 ||
+        cs->stability_limited_steps < 0 ||
+        cs->stability_limited_steps > cs->steps)
         CS_INVALID("a statistic of the embedded solver is negative");
+    if (!(cs->stiff_steps >= 0 && cs->stiff_steps <= ODE_STIFF_STEPS &&
+          cs->nonstiff_steps >= 0 && cs->nonstiff_steps <= ODE_NONSTIFF_STEPS))
+        CS_INVALID("the stiffness detection's counts %d and %d (0 to %d and "
+                   "0 to %d)", cs->stiff_steps, cs->nonstiff_steps,
+                   ODE_STIFF_STEPS, ODE_NONSTIFF_STEPS);
+    if (!(cs->failure >= CS_FAILURE_NONE && cs->failure <= CS_FAILURE_LAST))
+        CS_INVALID("cs_failure = %d (0 to %d)", cs->failure, CS_FAILURE_LAST);
     if (!(isfinite(cs->h_next) && cs->h_next >= 0.0))
         CS_INVALID("the next step size %g (>= 0 and finite)", cs->h_next);
     if (!(isfinite(cs->err_prev) && cs->err_prev >= 0.0))
@@ -555,15 +585,21 @@ static int cs_directional(void *user, double t, const double *x,
 }
 
 /* What may help a run that needs too many steps, for the solver in use. */
-static const char *stiffness_hint(const Fmi2CoSimulationData *cs)
+static const char *stiffness_hint(const Fmi2CoSimulationData *cs, int stiff)
 {
     if (cs->solver == CS_SOLVER_ROSENBROCK)
         return "the design may be unphysical (a fast or unstable motion) or the "
                "tolerance too tight (cs_rtol)";
+    if (!stiff)
+        return "the design may be unphysical (a fast or unstable motion) or the "
+               "tolerance too tight (cs_rtol); the explicit method's steps were "
+               "not stability-limited (the problem is not stiff)";
     if (solver_not_allowed(CS_SOLVER_ROSENBROCK) == NULL)
-        return "the design may be stiff (cs_solver = Rosenbrock) or unphysical";
-    return "the design may be stiff (this FMU has no Rosenbrock method: use "
-           "Model Exchange with an implicit solver such as CVode) or unphysical";
+        return "the design is stiff: the explicit method's steps were limited "
+               "by its stability (cs_solver = Rosenbrock steps past that limit)";
+    return "the design is stiff: the explicit method's steps were limited by "
+           "its stability (this FMU has no Rosenbrock method: use Model "
+           "Exchange with an implicit solver such as CVode)";
 }
 
 /* The run's budget (cs_max_total_steps, cs_max_wall_time), checked before
@@ -572,12 +608,14 @@ static const char *stiffness_hint(const Fmi2CoSimulationData *cs)
 typedef struct CsBudget {
     Fmi2Instance *inst;
     double start;
+    const OdeHistory *history; /* whether the explicit method detected stiffness */
 } CsBudget;
 
 static int cs_budget(void *user, const OdeStatistics *stats, double t)
 {
     CsBudget *b = (CsBudget *)user;
     const Fmi2CoSimulationData *cs = &b->inst->cs;
+    const int stiff = ode_stiff(b->history, stats);
     if (cs->max_total_steps > 0 &&
         (long)stats->steps + stats->rejected_steps >= (long)cs->max_total_steps) {
         log_message(b->inst, fmi2Error, LOG_STATUS_ERROR,
@@ -585,7 +623,7 @@ static int cs_budget(void *user, const OdeStatistics *stats, double t)
                     "t=%.17g: cs_max_total_steps = %d internal step attempts "
                     "since initialization (%d accepted, %d rejected); %s", t,
                     cs->max_total_steps, stats->steps, stats->rejected_steps,
-                    stiffness_hint(cs));
+                    stiffness_hint(cs, stiff));
         return 1;
     }
     /* the clock every 16 attempts: reading it costs ~5 % of a small model's step */
@@ -596,7 +634,7 @@ static int cs_budget(void *user, const OdeStatistics *stats, double t)
                     "t=%.17g: cs_max_wall_time = %g s spent in fmi2DoStep "
                     "since initialization (%d steps accepted, %d rejected); "
                     "%s", t, cs->max_wall_time, stats->steps,
-                    stats->rejected_steps, stiffness_hint(cs));
+                    stats->rejected_steps, stiffness_hint(cs, stiff));
         return 1;
     }
     return 0;
@@ -696,6 +734,7 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
     sys.directional = mi->directional_derivative != NULL ? cs_directional : NULL;
     sys.log = cs_log;
     budget.inst = inst;
+    budget.history = &history;
     budget.start = (cs->max_wall_time > 0.0) ? wall_seconds() : 0.0;
     sys.budget = (cs->max_total_steps > 0 || cs->max_wall_time > 0.0) ? cs_budget
                                                                       : NULL;
@@ -711,8 +750,11 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
     stats.rhs_evaluations = cs->rhs_evaluations;
     stats.jacobian_evaluations = cs->jacobian_evaluations;
     stats.lu_decompositions = cs->lu_decompositions;
+    stats.stability_limited_steps = cs->stability_limited_steps;
     history.h_next = cs->h_next;
     history.err_prev = cs->err_prev;
+    history.stiff_steps = cs->stiff_steps;
+    history.nonstiff_steps = cs->nonstiff_steps;
 
     n = sys.n;
     xa = inst->cs_state;
@@ -753,8 +795,18 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
     cs->rhs_evaluations = stats.rhs_evaluations;
     cs->jacobian_evaluations = stats.jacobian_evaluations;
     cs->lu_decompositions = stats.lu_decompositions;
+    cs->stability_limited_steps = stats.stability_limited_steps;
     cs->h_next = history.h_next;
     cs->err_prev = history.err_prev;
+    cs->stiff_steps = history.stiff_steps;
+    cs->nonstiff_steps = history.nonstiff_steps;
+    cs->failure = status == ODE_OK               ? CS_FAILURE_NONE
+                  : status == ODE_STEP_LIMIT     ? CS_FAILURE_STEP_LIMIT
+                  : status == ODE_STIFF          ? CS_FAILURE_STIFF
+                  : status == ODE_STEP_UNDERFLOW ? CS_FAILURE_STEP_SIZE
+                  : status == ODE_BUDGET         ? CS_FAILURE_BUDGET
+                  : status == ODE_MODEL_ERROR    ? CS_FAILURE_MODEL
+                                                 : CS_FAILURE_SOLVER;
     if (cs->max_wall_time > 0.0)
         cs->wall_used += wall_seconds() - budget.start;
 

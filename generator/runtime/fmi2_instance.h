@@ -95,7 +95,10 @@ typedef enum {
     V(CS_REJECTED_STEPS, "cs_rejected_steps", Integer) \
     V(CS_RHS_EVALUATIONS, "cs_rhs_evaluations", Integer) \
     V(CS_JACOBIAN_EVALUATIONS, "cs_jacobian_evaluations", Integer) \
-    V(CS_LU_DECOMPOSITIONS, "cs_lu_decompositions", Integer)
+    V(CS_LU_DECOMPOSITIONS, "cs_lu_decompositions", Integer) \
+    V(CS_STABILITY_LIMITED_STEPS, "cs_stability_limited_steps", Integer) \
+    V(CS_FAILURE, "cs_failure", Enumeration) \
+    V(CS_STIFF, "cs_stiff", Boolean)
 /* clang-format on */
 
 #define FMI2_CS_VARIABLE_ENUM_(id, name, type) id,
@@ -106,6 +109,18 @@ typedef enum { FMI2_CS_VARIABLES(FMI2_CS_VARIABLE_ENUM_) CS_N_VARIABLES } CsVari
 #define CS_SOLVER_DORMAND_PRINCE 1
 #define CS_SOLVER_ROSENBROCK 2
 #define CS_SOLVER_DOP853 3
+
+/* Values of the cs_failure enumeration: why the last fmi2DoStep failed, so
+ * that an importer can react without reading the message (which says more).
+ * Mirrored by CS_FAILURE_ITEMS of generator/model_description.py. */
+#define CS_FAILURE_NONE 0
+#define CS_FAILURE_STEP_LIMIT 1 /* cs_max_steps did not reach the communication point */
+#define CS_FAILURE_STIFF 2      /* the same, the explicit method stability-limited */
+#define CS_FAILURE_STEP_SIZE 3  /* the step size fell below rounding */
+#define CS_FAILURE_BUDGET 4     /* cs_max_total_steps or cs_max_wall_time spent */
+#define CS_FAILURE_MODEL 5      /* the model could not be evaluated */
+#define CS_FAILURE_SOLVER 6     /* a non-finite Jacobian or stage, a singular matrix */
+#define CS_FAILURE_LAST 6
 
 /* Everything of the Co-Simulation layer that an FMU state must capture:
  * plain data, copied and serialized as a whole. */
@@ -138,6 +153,9 @@ typedef struct Fmi2CoSimulationData {
     int ahead;
     int f_ahead_valid;
     double t_ahead, dense_t_old, dense_h;
+    /* stiffness detection of the explicit methods (OdeHistory) */
+    int stiff_steps, nonstiff_steps, stability_limited_steps;
+    int failure; /* cs_failure: CS_FAILURE_* of the last fmi2DoStep */
 } Fmi2CoSimulationData;
 
 /* doubles of the integrator state of a Co-Simulation instance with n states:

@@ -1194,7 +1194,7 @@ fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
  *   uint64   FNV-1a hash of all preceding bytes
  */
 #define BLOB_MAGIC "SYMFMI2S"
-#define BLOB_VERSION 6u   /* 6: dense output of DOP853, 8 vectors */
+#define BLOB_VERSION 6u /* 6: DOP853 (its dense output: 8 vectors), stiffness counts, cs_failure */
 #define BLOB_FIXED_SIZE                                                        \
     (8 + 4 + 4 + 8 + 4 + 4 + 4 * 8 + sizeof(Fmi2CoSimulationData) + 8)
 

@@ -306,7 +306,32 @@ typedef struct Integrator {
     OdeStatistics *stats;
     size_t bad_index; /* first non-finite component of the last bad trial */
     int bad;          /* the last rejection was a non-finite trial */
+    double h_lambda;  /* explicit methods: the last trial's estimate of h |lambda|
+                         (negative: none) */
 } Integrator;
+
+/* h |lambda| at which the explicit methods count a step as stability-limited
+ * (dopri5.f's and dop853.f's values) */
+#ifndef ODE_DOPRI_BOUNDARY
+#define ODE_DOPRI_BOUNDARY 3.25
+#endif
+#ifndef ODE_DOP853_BOUNDARY
+#define ODE_DOP853_BOUNDARY 6.1
+#endif
+
+/* h |lambda| from two evaluations at t + h: h |f(a) - f(b)| / |a - b| over the
+ * model states (dopri5.f's stiffness test); -1 if a == b */
+static double lambda_estimate(size_t nb, double h, const double *fa,
+                              const double *fb, const double *a, const double *b)
+{
+    double num = 0.0, den = 0.0;
+    size_t i;
+    for (i = 0; i < nb; ++i) {
+        num += (fa[i] - fb[i]) * (fa[i] - fb[i]);
+        den += (a[i] - b[i]) * (a[i] - b[i]);
+    }
+    return den > 0.0 ? fabs(h) * sqrt(num / den) : -1.0;
+}
 
 static int first_nonfinite(size_t n, const double *v, size_t *index)
 {
@@ -468,6 +493,8 @@ static int dopri_trial(Integrator *it, double t, double h, double t1, const doub
     s = rhs(it, t1, x1, k7);
     if (s != ODE_OK)
         goto done;
+    /* k6 = f(t1, y) with y the 6th stage's argument, k7 = f(t1, x1) */
+    it->h_lambda = lambda_estimate(it->sys->n_block, h, k7, k6, x1, y);
     for (i = 0; i < n; ++i)
         e[i] = h * (DP_E1 * k1[i] + DP_E3 * k3[i] + DP_E4 * k4[i] +
                     DP_E5 * k5[i] + DP_E6 * k6[i] + DP_E7 * k7[i]);
@@ -487,7 +514,7 @@ static int dop853_trial(Integrator *it, double t, double h, double t1,
     double *k2 = work, *k3 = k2 + n, *k4 = k3 + n, *k5 = k4 + n, *k6 = k5 + n,
            *k7 = k6 + n, *k8 = k7 + n, *k9 = k8 + n, *k10 = k9 + n,
            *k11 = k10 + n, *k12 = k11 + n, *y = k12 + n;
-    double err5 = 0.0, err3 = 0.0, den;
+    double err5 = 0.0, err3 = 0.0, den, y12_dist = 0.0;
     int s;
 #define D8_STAGE(out, time, expr)                                              \
     for (i = 0; i < n; ++i)                                                    \
@@ -526,10 +553,13 @@ static int dop853_trial(Integrator *it, double t, double h, double t1,
 #undef D8_STAGE
     /* y = the weighted sum of the stages (b . k), kept for the 3rd-order estimator */
     for (i = 0; i < n; ++i) {
+        const double y12 = y[i]; /* the 12th stage's argument, for h |lambda| */
         y[i] = D8_A13_1 * k1[i] + D8_A13_6 * k6[i] + D8_A13_7 * k7[i] +
                D8_A13_8 * k8[i] + D8_A13_9 * k9[i] + D8_A13_10 * k10[i] +
                D8_A13_11 * k11[i] + D8_A13_12 * k12[i];
         x1[i] = x[i] + h * y[i];
+        if (i < it->sys->n_block)
+            y12_dist += (x1[i] - y12) * (x1[i] - y12);
     }
     if (first_nonfinite(n, x1, &it->bad_index)) {
         s = ODE_NOT_FINITE;
@@ -551,10 +581,18 @@ static int dop853_trial(Integrator *it, double t, double h, double t1,
      * N = 4, and a third of the steps were rejected */
     den = err5 * err5 + 0.01 * err3 * err3;
     *err = den > 0.0 ? fabs(h) * err5 * err5 / sqrt(den) : 0.0;
-    if (*err <= 1.0)
+    it->h_lambda = -1.0;
+    if (*err <= 1.0) {
         s = rhs(it, t1, x1, k13);
-    else
+        if (s == ODE_OK && y12_dist > 0.0) { /* k12 = f(t1, y12), k13 = f(t1, x1) */
+            double d = 0.0;
+            for (i = 0; i < it->sys->n_block; ++i)
+                d += (k13[i] - k12[i]) * (k13[i] - k12[i]);
+            it->h_lambda = fabs(h) * sqrt(d / y12_dist);
+        }
+    } else {
         s = ODE_OK;
+    }
 done:
     *finite = s != ODE_NOT_FINITE;
     return s == ODE_NOT_FINITE ? ODE_OK : s;
@@ -783,7 +821,17 @@ static int dop853_dense(Integrator *it, OdeDense *d, double t, double h,
                 D8_D8_8 * k8[i] + D8_D8_9 * k9[i] + D8_D8_10 * k10[i] +
                 D8_D8_11 * k11[i] + D8_D8_12 * k12[i] + D8_D8_13 * k13[i];
     }
-#define D8_DENSE_STAGE(out, c, expr)                                               for (i = 0; i < n; ++i)                                                            y[i] = x[i] + h * (expr);                                                  s = rhs(it, t + (c) * h, y, out);                                              if (s == ODE_NOT_FINITE)                                                           it->sys->log(it->sys->user,                                                                 "der(%s) is not finite at t=%.17g (a stage of the dense "                      "output of the step from t=%.17g)",                                            it->sys->names[it->bad_index], t + (c) * h, t);               if (s != ODE_OK)                                                                   return s == ODE_NOT_FINITE ? ODE_FAILED : s;
+#define D8_DENSE_STAGE(out, c, expr)                                            \
+    for (i = 0; i < n; ++i)                                                     \
+        y[i] = x[i] + h * (expr);                                               \
+    s = rhs(it, t + (c) * h, y, out);                                           \
+    if (s == ODE_NOT_FINITE)                                                    \
+        it->sys->log(it->sys->user,                                             \
+                     "der(%s) is not finite at t=%.17g (a stage of the dense "  \
+                     "output of the step from t=%.17g)",                        \
+                     it->sys->names[it->bad_index], t + (c) * h, t);            \
+    if (s != ODE_OK)                                                            \
+        return s == ODE_NOT_FINITE ? ODE_FAILED : s;
     D8_DENSE_STAGE(k14, D8_C[13],
                    D8_A14_1 * k1[i] + D8_A14_7 * k7[i] + D8_A14_8 * k8[i] +
                        D8_A14_9 * k9[i] + D8_A14_10 * k10[i] +
@@ -840,6 +888,7 @@ int ode_integrate(int method, const OdeSystem *sys, const OdeSettings *set,
     it.stats = stats;
     it.bad = 0;
     it.bad_index = 0;
+    it.h_lambda = -1.0;
 
     if (!(t_end > *t))
         return ODE_OK;
@@ -881,33 +930,40 @@ int ode_integrate(int method, const OdeSystem *sys, const OdeSettings *set,
                          "step size underflow at t=%.17g (h=%g): the error "
                          "estimate stays above the tolerance", *t, h);
             history->h_next = wanted;
-            return ODE_FAILED;
+            return ODE_STEP_UNDERFLOW;
         }
         if (sys->budget != NULL && sys->budget(sys->budget_user, stats, *t)) {
             history->h_next = h;
-            return ODE_FAILED;
+            return ODE_BUDGET;
         }
         if (attempts >= set->max_steps) {
-            /* what may help depends on the method in use and on what the model offers */
+            /* what may help depends on the method in use, on what the model
+             * offers and on whether the steps were stability-limited */
+            const int stiff = !rosenbrock && ode_stiff(history, stats);
             const char *hint =
                 rosenbrock ? "the tolerance may be too tight (cs_rtol), the motion "
                              "too fast or unstable for this design, or the limit "
                              "too low for this communication step"
-                : sys->jacobian != NULL
-                    ? "the problem may be stiff (cs_solver = Rosenbrock), the "
-                      "tolerance too tight (cs_rtol), or the limit too low for "
-                      "this communication step"
-                    : "the problem may be stiff (this FMU has no Rosenbrock "
-                      "method: use Model Exchange with an implicit solver such "
-                      "as CVode), the tolerance too tight (cs_rtol), or the "
-                      "limit too low for this communication step";
+                : stiff && sys->jacobian != NULL
+                    ? "the problem is stiff: the explicit method's steps were "
+                      "limited by its stability, not by the tolerance "
+                      "(cs_solver = Rosenbrock steps past that limit)"
+                : stiff
+                    ? "the problem is stiff: the explicit method's steps were "
+                      "limited by its stability, not by the tolerance (this "
+                      "FMU has no Rosenbrock method: use Model Exchange with "
+                      "an implicit solver such as CVode)"
+                : "the tolerance may be too tight (cs_rtol), the motion too "
+                  "fast for this design, or the limit too low for this "
+                  "communication step (the steps were not stability-limited: "
+                  "the problem is not stiff)";
             sys->log(sys->user,
                      "%d steps (the limit per communication step, "
                      "cs_max_steps) did not get from t=%.17g to t=%.17g: "
                      "reached t=%.17g with step size %g; %s",
                      set->max_steps, t0, t_end, *t, h, hint);
             history->h_next = h;
-            return ODE_FAILED;
+            return stiff ? ODE_STIFF : ODE_STEP_LIMIT;
         }
         ++attempts;
 
@@ -972,6 +1028,18 @@ int ode_integrate(int method, const OdeSystem *sys, const OdeSettings *set,
             } else if (dense != NULL && t1 >= t_end) { /* the call's last step */
                 dense_start(dense, rosenbrock, n, *t, t1 - *t, x, x1, f,
                             scratch, k7);
+            }
+            if (!rosenbrock && it.h_lambda >= 0.0) { /* stiffness detection */
+                /* both counts saturate: they stay in [0, ODE_*_STEPS] */
+                if (it.h_lambda > (dop853 ? ODE_DOP853_BOUNDARY : ODE_DOPRI_BOUNDARY)) {
+                    stats->stability_limited_steps++;
+                    if (history->stiff_steps < ODE_STIFF_STEPS)
+                        history->stiff_steps++;
+                    history->nonstiff_steps = 0;
+                } else if (history->nonstiff_steps < ODE_NONSTIFF_STEPS &&
+                           ++history->nonstiff_steps == ODE_NONSTIFF_STEPS) {
+                    history->stiff_steps = 0;
+                }
             }
             stats->steps++;
             *t = t1;

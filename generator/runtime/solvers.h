@@ -19,7 +19,22 @@
 #define ODE_OK 0
 #define ODE_MODEL_ERROR 1 /* the model failed and has logged why */
 #define ODE_NOT_FINITE 2  /* (rhs only) a derivative is not finite: the step is retried smaller */
-#define ODE_FAILED 3      /* the solver failed and has logged why */
+#define ODE_FAILED 3      /* the solver failed and has logged why (a Jacobian
+                             or a stage that is not finite, a singular W) */
+/* ode_integrate only; each logged, so that the caller can say which failure it
+ * was without reading the message (fmi2_co_simulation.c: cs_failure) */
+#define ODE_STEP_LIMIT 4     /* max_steps attempts did not reach t_end */
+#define ODE_STIFF 5          /* the same, and the explicit method's steps were
+                                stability-limited (stiffness detected) */
+#define ODE_STEP_UNDERFLOW 6 /* the step size fell below rounding */
+#define ODE_BUDGET 7         /* the caller's budget said stop */
+
+/* Stiffness detection of the explicit methods (Hairer's dopri5.f, dop853.f):
+ * after every accepted step h |lambda| is estimated from the last two stages
+ * at t + h; ODE_STIFF_STEPS estimates at the method's stability boundary,
+ * without ODE_NONSTIFF_STEPS below it in a row in between, mean stiff. */
+#define ODE_STIFF_STEPS 15
+#define ODE_NONSTIFF_STEPS 6
 
 struct OdeStatistics;
 
@@ -49,7 +64,7 @@ typedef struct OdeSystem {
         ;
     /* the caller's budget, asked before every step attempt with the
      * statistics so far: nonzero (after logging why) stops the integration
-     * with ODE_FAILED.  NULL: no budget. */
+     * with ODE_BUDGET.  NULL: no budget. */
     int (*budget)(void *budget_user, const struct OdeStatistics *stats, double t);
     void *budget_user;
     /* told every accepted point (t, x) after the step; nonzero: the model
@@ -70,12 +85,16 @@ typedef struct OdeSettings {
 typedef struct OdeStatistics {
     int steps, rejected_steps, rhs_evaluations, jacobian_evaluations,
         lu_decompositions;
+    int stability_limited_steps; /* accepted explicit steps at the stability boundary */
 } OdeStatistics;
 
 /* Carried from one ode_integrate call to the next (part of the FMU state). */
 typedef struct OdeHistory {
     double h_next;   /* next step size; 0: estimate it */
     double err_prev; /* last accepted error norm, for the PI controller */
+    /* stiffness detection: accepted steps at the stability boundary, and
+     * below it in a row since the last one */
+    int stiff_steps, nonstiff_steps;
 } OdeHistory;
 
 /* Dense output of the last accepted step, from t_old over h (Hairer's form,
@@ -95,6 +114,13 @@ typedef struct OdeDense {
 /* x at t (t_old <= t <= t_old + h) into out (n doubles) */
 void ode_dense_evaluate(const OdeDense *dense, size_t n, double t, double *out);
 
+/* Stiff: the last steps were stability-limited (dopri5.f's test), or most of
+ * the accepted steps so far were (at tight tolerances the local test flickers
+ * while accuracy and stability limit the steps in turn). */
+#define ode_stiff(history, stats)                                              \
+    ((history)->stiff_steps >= ODE_STIFF_STEPS ||                              \
+     2L * (stats)->stability_limited_steps > (long)(stats)->steps)
+
 size_t ode_work_size(size_t n, size_t n_block);
 size_t ode_iwork_size(size_t n_block);
 
@@ -106,8 +132,8 @@ size_t ode_iwork_size(size_t n_block);
  * t_end, and if dense != NULL it holds the dense output of the last step
  * (which covers t_end; the Rosenbrock method then evaluates f at the new
  * point, *f_valid = 1; DOP853 only when that step ends past t_end, the one
- * case where a caller interpolates).  On failure (ODE_MODEL_ERROR, ODE_FAILED) *t and x
- * are the last accepted point. */
+ * case where a caller interpolates).  On failure (any other code than
+ * ODE_OK, logged) *t and x are the last accepted point. */
 int ode_integrate(int method, const OdeSystem *sys, const OdeSettings *settings,
                   double *t, double t_end, double t_limit, double *x, double *f,
                   int *f_valid, OdeHistory *history, OdeStatistics *stats,
