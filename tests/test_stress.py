@@ -2,7 +2,9 @@
 
 Each checks that the FMU either simulates accurately (against a tight
 reference or an invariant) or stops with an error that says what is wrong:
-never silent garbage, a crash or a hang.
+never silent garbage, a crash or a hang.  Legal extreme parameters must
+simulate (a refusal fails), against the hand-derived double slider of
+tests/reference_double_slider.py as well as against scipy on the same FMU.
 """
 import math
 import sys
@@ -16,6 +18,9 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 import stress  # noqa: E402
 from _common import IsolatedSimulator  # noqa: E402
+
+import reference_double_slider as ref  # noqa: E402
+from optimizer import FMURunner  # noqa: E402
 
 hypothesis = pytest.importorskip("hypothesis")
 from hypothesis import HealthCheck, given, settings, strategies as st  # noqa: E402
@@ -86,25 +91,75 @@ def test_running_into_the_singular_configuration_names_it(build_fmu):
     assert row["details"].get("names_singularity"), row["outcome"]
 
 
-CVODE_GIVES_UP = pytest.mark.xfail(
-    reason="m2 = 1e6: the heavy slider swings the rod through 90 deg at speed; fmpy's CVode "
-           "stops with 'mxstep steps taken' at t ~ 0.62 s while scipy DOP853 simulates it "
-           "and so does the FMU's own Dormand-Prince (state err 8.9e-10, sens err 9.6e-6 at "
-           "rtol 1e-10; an importer-side limit, reported by benchmarks/stress.py)", strict=False)
-EXTREME = [pytest.param(p, marks=CVODE_GIVES_UP) if p == {"m2": 1e6} else p for p in stress.EXTREME]
+def hand_reference_errors(fmu_path, parameters, path="me", rtol=1e-10):
+    """theta, dtheta and J of the FMU (on `path`) against the hand-derived double
+    slider of tests/reference_double_slider.py (scipy DOP853 at 1e-12 on its own
+    numpy right-hand side): max |FMU - reference| / max |reference| of each.
+
+    A refusal of the parameters is a SimulationError here, so a legal extreme
+    that the FMU does not simulate fails the test."""
+    with FMURunner(fmu_path) as r:
+        res = r.simulate(parameters, outputs=["theta", "dtheta", "J"], relative_tolerance=rtol,
+                         output_interval=0.04, path=path)
+    assert res["time"][-1] == pytest.approx(2.0)
+    expected = ref.simulate(res["time"], "pd", **parameters)
+    errors = {}
+    for i, name in enumerate(["theta", "dtheta", "J"]):
+        assert np.all(np.isfinite(res[name])), name
+        errors[name] = float(np.max(np.abs(res[name] - expected[:, i]))
+                             / np.max(np.abs(expected[:, i])))
+    return errors
 
 
-@pytest.mark.parametrize("parameters", EXTREME, ids=lambda p: ",".join(f"{k}={v:g}" for k, v in p.items()))
-def test_extreme_legal_parameters_lagrange(build_fmu, parameters):
-    row = stress.extreme(build_fmu(DOUBLE_SLIDER, "lagrange-pd").path, parameters)
+# CVode at rtol 1e-10 against the hand reference: at most 4.1e-8 (J at L = 0.25)
+HAND_BOUND = 1e-6
+HEAVY_SLIDER = {"m2": 1e6}
+LEGAL_EXTREMES = [p for p in stress.EXTREME if p != HEAVY_SLIDER]
+
+
+def extreme_ids(p):
+    return ",".join(f"{k}={v:g}" for k, v in p.items())
+
+
+def assert_simulates_accurately(fmu_path, parameters):
+    """A legal extreme must simulate: against DOP853 on the same FMU (states and
+    sensitivities, benchmarks/stress.py) and against the hand-derived reference."""
+    row = stress.extreme(fmu_path, parameters)
     assert row["ok"], row["outcome"]
+    # stress.extreme counts a refusal with a message as ok; here it is not
+    assert "state_error" in row["details"], row["outcome"]
+    errors = hand_reference_errors(fmu_path, parameters)
+    assert max(errors.values()) < HAND_BOUND, errors
+
+
+@pytest.mark.parametrize("parameters", LEGAL_EXTREMES, ids=extreme_ids)
+def test_extreme_legal_parameters_lagrange(build_fmu, parameters):
+    assert_simulates_accurately(build_fmu(DOUBLE_SLIDER, "lagrange-pd").path, parameters)
 
 
 @pytest.mark.parametrize("parameters", [{"m1": 1e-6}, {"mb": 1e6}, {"L": 0.25}, {"L": 2.5}],
-                         ids=lambda p: ",".join(f"{k}={v:g}" for k, v in p.items()))
+                         ids=extreme_ids)
 def test_extreme_legal_parameters_multibody(build_fmu, parameters):
-    row = stress.extreme(build_fmu(DOUBLE_SLIDER, "multibody-pd").path, parameters)
-    assert row["ok"], row["outcome"]
+    assert_simulates_accurately(build_fmu(DOUBLE_SLIDER, "multibody-pd").path, parameters)
+
+
+@NO_CALLBACK_TRACEBACKS
+def test_heaviest_slider_cvode_gives_up_and_the_embedded_solver_is_accurate(build_fmu):
+    """m2 = 1e6: the heavy slider swings the rod through 90 deg at speed.  fmpy's
+    CVode stops with 'mxstep steps taken' (at t ~ 0.62 s: an importer-side limit,
+    reported by benchmarks/stress.py); the FMU's own Dormand-Prince simulates it:
+    against scipy DOP853 at 1e-12 on the same FMU (measured: states 9.1e-10,
+    sensitivities 1.1e-5, that reference's own error 2.1e-6) and against the
+    hand-derived reference (measured: 1.5e-9, dtheta)."""
+    path = build_fmu(DOUBLE_SLIDER, "lagrange-pd").path
+    row = stress.extreme(path, HEAVY_SLIDER)
+    details = row["details"]
+    assert details.get("cvode_only_failure"), row["outcome"]
+    assert "mxstep steps taken before reaching tout" in details["message"], details["message"]
+    assert details["embedded_state_error"] < 1e-7, row["outcome"]
+    assert details["embedded_sens_error"] < 1e-4, row["outcome"]
+    errors = hand_reference_errors(path, HEAVY_SLIDER, path="cs-dopri")
+    assert max(errors.values()) < 1e-7, errors
 
 
 BOX = {"L": (0.25, 2.5), "k": (0.0, 500.0), "c": (0.0, 500.0), "Kp": (0.0, 500.0),
