@@ -42,8 +42,15 @@ class _Printer(C99CodePrinter):
             return f"(1.0/{b})"
         return super()._print_Pow(expr)
 
+    def _print_NumberSymbol(self, expr):
+        """pi, E, ...: a double literal; strict C99's math.h has no M_PI or M_E."""
+        return repr(float(expr))
 
-_printer = _Printer()
+    _print_Pi = _print_Exp1 = _print_NumberSymbol
+
+
+# no math.h macros (M_PI, M_SQRT2, M_LN2, ...): -std=c99 does not declare them
+_printer = _Printer({"math_macros": {}})
 
 
 def ccode(expr):
