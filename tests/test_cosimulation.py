@@ -70,6 +70,7 @@ def test_one_fmu_declares_both_interfaces(fmus):
     assert [i.name for i in fmu.var["cs_solver"].declaredType.items] == list(ENUMERATION)
 
 
+@pytest.mark.solver_check        # Co-Simulation against Model Exchange of the same FMU
 @pytest.mark.parametrize("variant", ["lagrange-pd", "multibody-pd"])
 @pytest.mark.parametrize("solver", list(SOLVERS))
 def test_co_simulation_matches_model_exchange(fmus, variant, solver):
@@ -164,6 +165,7 @@ def test_rosenbrock_is_tolerance_proportional_on_a_time_dependent_model(fmus):
 STIFF = {"a1": 1e6, "a2": 1e4, "c2": 1e7}   # closed-loop eigenvalue ~ -1e4
 
 
+@pytest.mark.solver_check        # Co-Simulation against Model Exchange of the same FMU
 def test_rosenbrock_handles_the_stiff_case(fmus):
     """Stiff controller gains on lagrange-generic (with every sensitivity):
     the explicit method is stability-limited (its step count does not fall at

@@ -70,6 +70,7 @@ def test_sensitivities_match_finite_differences_with_reassembly(loader):
             assert err < 1e-5, f"d({s})/d({p}): {err:.2e}"
 
 
+@pytest.mark.solver_check        # CVode against scipy on the same FMU
 def test_thesis_gains_simulate_with_cvode_and_match_a_tight_reference(build_fmu):
     """Lightly damped, a pole near -1000 1/s: CVode still gives the bucket angle of
     a tight independent reference (scipy DOP853 at rtol 1e-12 on the same FMU)."""

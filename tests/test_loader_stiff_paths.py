@@ -24,6 +24,9 @@ from optimizer.scipy_driver import ScipyFMUIntegrator
 sys.path.insert(0, str(ROOT / "benchmarks"))
 from _common import scaled_error, signal_scales  # noqa: E402
 
+# against scipy on the same FMU's right-hand side: checks of the solvers, not of the model
+pytestmark = pytest.mark.solver_check
+
 LOADER = ROOT / "fmus" / "loader.py"
 THESIS_GAINS = dict(a1=31011.0, a2=1008.9, c1=3.594e11, c2=5.193e10)
 STATS = ["cs_steps", "cs_rejected_steps", "cs_rhs_evaluations", "cs_lu_decompositions"]

@@ -13,6 +13,7 @@ def fmu(build_fmu):
     return build_fmu(DOUBLE_SLIDER, "lagrange-pd", "all").path
 
 
+@pytest.mark.solver_check        # every path of the same FMU against one another
 def test_every_path_gives_the_same_states_and_sensitivities(fmu):
     names = ["theta", "J", "d(theta)/d(L)", "d(J)/d(Kp)"]
     with FMURunner(fmu) as r:

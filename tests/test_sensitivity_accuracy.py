@@ -25,6 +25,9 @@ from _common import scaled_error, signal_scales  # noqa: E402
 from optimizer import FMURunner  # noqa: E402
 from optimizer.scipy_driver import ScipyFMUIntegrator  # noqa: E402
 
+# against scipy on the same FMU's right-hand side: checks of the solvers, not of the model
+pytestmark = pytest.mark.solver_check
+
 DOUBLE_SLIDER = ROOT / "fmus" / "double_slider.py"
 LOADER = ROOT / "fmus" / "loader.py"
 TOLERANCES = [1e-4, 1e-6, 1e-8]

@@ -42,12 +42,14 @@ def test_long_horizon_baumgarte_keeps_constraints_and_energy(build_fmu):
     assert off["details"]["constraint_norm"] > 10 * on["details"]["constraint_norm"]
 
 
+@pytest.mark.solver_check        # against scipy on the same FMU, and the other form
 def test_stiff_double_slider_gains_at_the_bounds(build_fmu):
     row = stress.stiff_slider(build_fmu(DOUBLE_SLIDER, "lagrange-pd").path,
                               build_fmu(DOUBLE_SLIDER, "multibody-pd").path)
     assert row["ok"], row["outcome"]
 
 
+@pytest.mark.solver_check        # the FMU's paths against scipy on the same FMU
 def test_stiff_loader_thesis_gains(build_fmu):
     # states only here (the FMU test_loader builds too); with sensitivities: benchmarks/stress.py
     row = stress.stiff_loader(build_fmu(LOADER, "nominal", "none").path, rtol=1e-10)
