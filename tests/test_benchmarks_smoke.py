@@ -106,8 +106,13 @@ def test_work_precision_quick(tmp_path, cache):
 
 
 def test_work_precision_without_casadi_notes_the_skip(tmp_path, cache):
+    """--no-casadi with CasADi installed (without it, test_work_precision_quick is
+    this same run and checks the note: a second run would add nothing)."""
+    pytest.importorskip("casadi", reason="without CasADi test_work_precision_quick covers it")
     out, data = run("work_precision.py", tmp_path, cache, "--no-casadi")
     assert "CasADi peer skipped" in out and data["casadi"].startswith("CasADi peer skipped")
+    rows = data["mechanisms"]["double_slider_lagrange_pd"]["rows"]
+    assert rows and not any(r["path"].startswith("casadi") for r in rows)
 
 
 def test_stress_quick(tmp_path, cache):
