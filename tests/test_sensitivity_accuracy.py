@@ -59,17 +59,16 @@ def reference(request, build_fmu):
 
 
 @pytest.mark.parametrize("path_kind", ["cvode", "cs-dopri", "cs-rosenbrock"])
-def test_sensitivities_are_as_accurate_as_states(request, reference, path_kind):
+def test_sensitivities_are_as_accurate_as_states(reference, path_kind):
     case, path, grid, names, errors, ref_error = reference
     if path_kind not in CASES[case]:
         pytest.skip(f"{case[1]}: no {path_kind} path")
-    if (case, path_kind) == ((LOADER, "minimal"), "cvode"):
-        # fmpy's CVode, not the FMU's error control: on the minimal loader its state
-        # error at rtol ~1e-6 swings with rounding-level changes of the right-hand
-        # side (rtol 0.9e-6, 0.95e-6, 1e-6, 1.02e-6 on one FMU: sens/state 14, 6.4,
-        # 1.3, 10.9, the state error 2.7 to 23 rtol, the sensitivities' 30 to 48)
-        request.applymarker(pytest.mark.xfail(
-            reason="CVode's state error on the minimal loader is erratic", strict=False))
+    # fmpy's CVode on the minimal loader: its state error is erratic (from 1 to 45
+    # times the tolerance between neighbouring tolerances), so a ratio to it says
+    # nothing; its sensitivities are held to the tolerance instead, within what an
+    # RMS error norm over 245 states allows: sqrt(245) ~ 16 times it, a few times
+    # more for the global error's growth
+    absolute = (case, path_kind) == ((LOADER, "minimal"), "cvode")
     kw = {} if path_kind == "cvode" else {"path": path_kind}
     ratios = []
     with FMURunner(path, **kw) as runner:
@@ -82,6 +81,11 @@ def test_sensitivities_are_as_accurate_as_states(request, reference, path_kind):
             # own error (the maximal loader's sensitivities at rtol 1e-8: 8x)
             assert ex > 5 * ref_error[0] and es > 5 * ref_error[1], (tol, ex, es, ref_error)
             ratios.append((tol, es / ex, ex / tol, es / tol))
+    if absolute:
+        worst = max(r[3] for r in ratios)
+        assert worst <= 100.0, (f"{case[1]} {path_kind}: sensitivity error / tolerance "
+                                f"(tol, ratio, state err/tol, sens err/tol) = {ratios}")
+        return
     worst = max(r[1] for r in ratios)
     assert worst <= 10.0, (f"{case[1]} {path_kind}: sensitivity error / state error "
                            f"(tol, ratio, state err/tol, sens err/tol) = {ratios}")
