@@ -101,7 +101,7 @@ def _loader(name, description, energy_audit=False, form="maximal"):
         m.revolute(bodies[i], si, bodies[j], sj, name=jname)
     m.translational(bodies[9], bodies[8], axis=(1, 0), name="lift")
     m.translational(bodies[3], bodies[4], axis=(1, 0), name="tilt")
-    m.angle_driver(bodies[2], quintic_blend(m.time, 0, tf, 0, dth), name="driver")
+    driver = m.angle_driver(bodies[2], quintic_blend(m.time, 0, tf, 0, dth), name="driver")
     m.set_independent_coordinates("th7")
     m.gravity(g)
 
@@ -129,7 +129,7 @@ def _loader(name, description, energy_audit=False, form="maximal"):
     m.output("L_lift", L_lift, unit="m", description="lift actuator length, pin F to pin P")
     m.output("energy", m.kinetic_energy() + m.potential_energy(), unit="J",
              description="kinetic + potential energy of the linkage")
-    driver_torque = m.multiplier("driver", "angle")
+    driver_torque = driver.multiplier("angle")
     m.output("driver_torque", driver_torque, unit="N.m",
              description="the driver's multiplier: the torque the lift cylinders supply")
     m.cost("J", th7**2 + dth7**2 + R * u**2, nominal=1e-4,

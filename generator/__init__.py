@@ -12,14 +12,15 @@ Pipeline (one module per step):
   cli.py                       generate-fmu
 """
 from .errors import BuildError, GeneratorError, ModelDefinitionError, ProbeError, SelectionError
-from .model import LagrangianModel, Model, Parameter, quintic_blend
-from .multibody import MultibodyModel
+from .model import Coordinate, CostIntegral, LagrangianModel, Model, Output, Parameter, quintic_blend
+from .multibody import Body, Joint, MultibodyModel
 from .controllers import PDController, StateSpaceController
 from .loading import Variant
 
 __all__ = [
     "BuildError", "GeneratorError", "ModelDefinitionError", "ProbeError", "SelectionError",
     "LagrangianModel", "Model", "MultibodyModel", "Parameter", "quintic_blend",
+    "Body", "Coordinate", "CostIntegral", "Joint", "Output",
     "PDController", "StateSpaceController", "Variant", "generate_fmu",
 ]
 

@@ -79,6 +79,24 @@ class Parameter:
 
 @dataclass
 class Output:
+    """An output of the model: an expression the FMU computes at every evaluation.
+
+    Parameters
+    ----------
+    name : str
+        The FMU variable's name.
+    expr : sympy.Expr
+        An expression of states, parameters, time and multipliers.
+    unit : str, optional
+        Its unit.
+    description : str
+        The FMU variable's description.
+    nominal : float, optional
+        Its typical magnitude, written to the FMU where given.
+    differentiate : bool
+        False: no sensitivity outputs d(name)/d(p) (a norm, not differentiable at 0).
+    """
+
     name: str
     expr: sp.Expr
     unit: Optional[str] = None
@@ -89,7 +107,21 @@ class Output:
 
 @dataclass
 class CostIntegral:
-    """J = integral of `integrand` dt from the start time; J is a state."""
+    """J = integral of `integrand` dt from the start time; J is a state.
+
+    Parameters
+    ----------
+    name : str
+        The name of J in the FMU.
+    integrand : sympy.Expr
+        A scalar expression of states, parameters, time and multipliers.
+    unit : str, optional
+        The unit of J.
+    description : str
+        The FMU variable's description.
+    nominal : float
+        The typical magnitude of J.
+    """
 
     name: str
     integrand: sp.Expr
@@ -100,7 +132,30 @@ class CostIntegral:
 
 @dataclass
 class Coordinate:
-    """A generalized coordinate q with its velocity dq/dt, both states."""
+    """A generalized coordinate q with its velocity dq/dt, both states.
+
+    `LagrangianModel.coordinate` returns it; it unpacks as its two symbols,
+    ``q, dq = m.coordinate("q")``.
+
+    Parameters
+    ----------
+    name : str
+        The coordinate's name in the FMU.
+    symbol : sympy.Symbol
+        q.
+    velocity_name : str
+        The velocity's name in the FMU.
+    velocity : sympy.Symbol
+        dq/dt.
+    initial, initial_velocity : sympy.Expr
+        The initial values, expressions of parameters.
+    unit, velocity_unit : str, optional
+        Their units.
+    description : str
+        The FMU variable's description.
+    nominal, velocity_nominal : float
+        Their typical magnitudes.
+    """
 
     name: str
     symbol: sp.Symbol
@@ -113,6 +168,17 @@ class Coordinate:
     description: str = ""
     nominal: float = 1.0
     velocity_nominal: float = 1.0
+
+    def __iter__(self):
+        """The symbols q and dq, so that ``q, dq = m.coordinate(...)`` unpacks.
+
+        Yields
+        ------
+        sympy.Symbol
+            q, then dq.
+        """
+        yield self.symbol
+        yield self.velocity
 
 
 class Model:
@@ -149,7 +215,30 @@ class Model:
     # ---- parameters ----------------------------------------------------
     def parameter(self, name: str, value: float, *, unit=None, description="",
                   positive=False, nonnegative=False, display_unit=None) -> sp.Symbol:
-        """Declare a fixed parameter and return its symbol."""
+        """Declare a fixed parameter and return its symbol.
+
+        Parameters
+        ----------
+        name : str
+            The FMU parameter's name.
+        value : float
+            Its start value.
+        unit : str, optional
+            Its unit.
+        description : str
+            The FMU variable's description.
+        positive, nonnegative : bool
+            The value is physically meaningful only if > 0 (>= 0); the FMU
+            refuses another at initialisation.
+        display_unit : str, optional
+            A unit for people, such as ``deg``.
+
+        Returns
+        -------
+        sympy.Symbol
+            The symbol to write expressions with; the `Parameter` record is
+            ``model.parameters[name]``.
+        """
         self._claim(name, "parameter")
         try:
             value = float(value)
@@ -224,16 +313,56 @@ class Model:
     def output(self, name, expr, *, unit=None, description="", nominal=None, differentiate=True):
         """Declare an output: an expression of states, parameters and time.
 
-        `nominal`: its typical magnitude, the FMU variable's nominal (and its
-        sensitivities' nominal(output) / nominal(p)); None: not declared."""
+        Parameters
+        ----------
+        name : str
+            The FMU variable's name.
+        expr : expression
+            What it computes.
+        unit : str, optional
+            Its unit.
+        description : str
+            The FMU variable's description.
+        nominal : float, optional
+            Its typical magnitude, the FMU variable's nominal (and its
+            sensitivities' nominal(output) / nominal(p)); None: not declared.
+        differentiate : bool
+            False: no sensitivity outputs.
+
+        Returns
+        -------
+        Output
+            The output declared.
+        """
         if nominal is not None:
             nominal = _positive(nominal, f"output {name!r}: nominal")
         self._claim(name, "output")
-        self.outputs.append(Output(name, _as_expr(expr, f"output {name!r}"), unit,
-                                   description, nominal, differentiate))
+        output = Output(name, _as_expr(expr, f"output {name!r}"), unit, description, nominal,
+                        differentiate)
+        self.outputs.append(output)
+        return output
 
     def cost(self, name, integrand, *, unit=None, description="", nominal=1.0):
-        """Declare a cost integral J = int integrand dt; J becomes a state."""
+        """Declare a cost integral J = int integrand dt; J becomes a state.
+
+        Parameters
+        ----------
+        name : str
+            The name of J in the FMU.
+        integrand : expression
+            A scalar expression (a 1x1 matrix is accepted).
+        unit : str, optional
+            The unit of J.
+        description : str
+            The FMU variable's description.
+        nominal : float
+            The typical magnitude of J.
+
+        Returns
+        -------
+        CostIntegral
+            The cost integral declared.
+        """
         self._claim(name, "cost")
         if isinstance(integrand, (sp.MatrixBase, list, tuple)):
             shape = getattr(integrand, "shape", (len(integrand),))
@@ -241,11 +370,24 @@ class Model:
                 raise ModelDefinitionError(
                     f"cost {name!r}: the integrand must be a scalar expression, got shape {shape}")
             integrand = sp.Matrix(integrand)[0]
-        self.costs.append(CostIntegral(name, _as_expr(integrand, f"cost {name!r}"), unit,
-                                       description, float(nominal)))
+        cost = CostIntegral(name, _as_expr(integrand, f"cost {name!r}"), unit, description,
+                            float(nominal))
+        self.costs.append(cost)
+        return cost
 
     def add_controller(self, controller):
-        """Attach a controller block; its states join the FMU state."""
+        """Attach a controller block; its states join the FMU state.
+
+        Parameters
+        ----------
+        controller : PDController or StateSpaceController
+            The block.
+
+        Returns
+        -------
+        PDController or StateSpaceController
+            `controller` itself, so that ``ctrl = m.add_controller(...)`` reads its outputs.
+        """
         for state in controller.states:
             self._claim(state.name, "controller state")
         self.controllers.append(controller)
@@ -279,7 +421,31 @@ class LagrangianModel(Model):
 
     def coordinate(self, name, *, velocity=None, initial=0, initial_velocity=0, unit=None,
                    velocity_unit=None, description="", nominal=1.0, velocity_nominal=1.0):
-        """Declare a generalized coordinate; returns (q, dq) symbols."""
+        """Declare a generalized coordinate and its velocity, both states.
+
+        Parameters
+        ----------
+        name : str
+            The coordinate's name in the FMU.
+        velocity : str, optional
+            The velocity's name; default ``d<name>``.
+        initial, initial_velocity : expression
+            The initial values, expressions of parameters.
+        unit : str, optional
+            The coordinate's unit.
+        velocity_unit : str, optional
+            The velocity's unit; default ``<unit>/s``.
+        description : str
+            The FMU variable's description.
+        nominal, velocity_nominal : float
+            Their typical magnitudes.
+
+        Returns
+        -------
+        Coordinate
+            The coordinate declared; it unpacks as its symbols,
+            ``q, dq = m.coordinate("q")``.
+        """
         velocity = velocity or f"d{name}"
         self._claim(name, "coordinate")
         self._claim(velocity, "velocity")
@@ -287,11 +453,12 @@ class LagrangianModel(Model):
         dq = sp.Symbol(velocity, real=True)
         if velocity_unit is None and unit is not None:
             velocity_unit = f"{unit}/s"
-        self.coordinates.append(Coordinate(
+        coordinate = Coordinate(
             name, q, velocity, dq, _as_expr(initial, f"initial value of {name!r}"),
             _as_expr(initial_velocity, f"initial velocity of {name!r}"), unit, velocity_unit,
-            description, float(nominal), float(velocity_nominal)))
-        return q, dq
+            description, float(nominal), float(velocity_nominal))
+        self.coordinates.append(coordinate)
+        return coordinate
 
     def set_kinetic_energy(self, T):
         self.kinetic_energy = _as_expr(T, "kinetic energy")

@@ -17,6 +17,7 @@ with gamma = -(Phi_q dq)_q dq - 2 Phi_qt dq - Phi_tt, dPhi = Phi_q dq + Phi_t.
 """
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 from typing import Optional
 
@@ -52,6 +53,31 @@ def _vec2(value, what):
 
 @dataclass
 class Body:
+    """A rigid body of a multibody model, as `MultibodyModel.body` returns it.
+
+    Parameters
+    ----------
+    name : str
+        The body's name.
+    mass, inertia : sympy.Expr
+        Its mass and its inertia about the centre of mass.
+    initial : tuple
+        The initial pose (x0, y0, phi0), expressions of parameters.
+    coordinate_names : tuple of str
+        The names of x, y, phi in the FMU.
+    symbols, velocities : tuple
+        The SymPy symbols of (x, y, phi) and of their velocities; constants
+        for the ground.
+    is_ground : bool
+        True for the model's ground.
+    initial_velocity : tuple
+        (vx, vy, omega): expressions of parameters, or None (determined by
+        the velocity constraints for a dependent coordinate, zero for an
+        independent one).
+    nominals, velocity_nominals : tuple of float
+        Typical magnitudes of the coordinates and of their velocities.
+    """
+
     name: str
     mass: sp.Expr
     inertia: sp.Expr
@@ -89,6 +115,85 @@ class ConstraintRow:
     @property
     def label(self):
         return f"joint {self.joint!r} ({self.kind}) row {self.component}"
+
+
+@dataclass(frozen=True, eq=False)
+class Joint:
+    """A joint of a multibody model, as the joint methods return it.
+
+    A joint is referenced through this handle, never by its name: its
+    multipliers come from `multiplier`.
+
+    Parameters
+    ----------
+    name : str
+        The joint's name, unique in the model (given, or made up by the model:
+        ``revolute1``, ``fix_<body>``, ...).  It names the FMU outputs
+        ``lambda_<name>_<row>``.
+    kind : str
+        ``"fix"``, ``"revolute"``, ``"translational"`` or ``"driver"``.
+    rows : tuple of str
+        The names of its constraint rows, in order: ``("x", "y")`` for a
+        revolute joint, ``("angle", "normal")`` for a translational one,
+        ``("angle",)`` for an angle driver, the coordinate's name for a
+        coordinate driver, none for `fix` and `fix_coordinate` (their
+        coordinates are substituted away).
+    model : MultibodyModel
+        The model the joint belongs to.
+
+    Examples
+    --------
+    >>> from generator import MultibodyModel
+    >>> m = MultibodyModel("pendulum")
+    >>> rod = m.body("rod", mass=1, inertia=0.1, x0=0.5, y0=0)
+    >>> pin = m.revolute(m.ground, (0, 0), rod, (-0.5, 0), name="pin")
+    >>> pin.rows
+    ('x', 'y')
+    >>> pin.multiplier("y")
+    lambda_pin_y
+    """
+
+    name: str
+    kind: str
+    rows: tuple
+    model: "MultibodyModel" = field(repr=False)
+
+    def multiplier(self, row):
+        """The Lagrange multiplier of one constraint row of the joint.
+
+        It is the reaction force (a torque for an angle row) of the row on the
+        joint's first body, or the driving force or torque of a driver.
+
+        Parameters
+        ----------
+        row : str
+            One of `rows`.
+
+        Returns
+        -------
+        sympy.Symbol
+            ``lambda_<joint>_<row>``, usable in outputs and cost integrands;
+            the equations replace it with the multiplier.
+
+        Raises
+        ------
+        ModelDefinitionError
+            If the joint has no row `row` (the message names the joint and
+            its rows).
+        """
+        if row not in self.rows:
+            if not self.rows:
+                raise ModelDefinitionError(
+                    f"joint {self.name!r} ({self.kind}) has no constraint rows, so no "
+                    f"multiplier: its coordinates are substituted away")
+            raise ModelDefinitionError(
+                f"joint {self.name!r} ({self.kind}) has no row {row!r}; its rows: "
+                f"{', '.join(self.rows)}")
+        constraint = next(r for r in self.model.rows if r.joint == self.name
+                          and r.component == row)
+        symbol = sp.Symbol(f"lambda_{self.name}_{row}", real=True)
+        self.model.multiplier_symbols[symbol] = constraint
+        return symbol
 
 
 @dataclass
@@ -133,7 +238,7 @@ class MultibodyModel(Model):
         self.independent_names: Optional[list] = None
         self.gravity_field = None             # (g, direction) once gravity() is called
         self.multiplier_symbols = {}          # symbol -> constraint row (multiplier())
-        self._joint_names = set()
+        self.joints: dict[str, Joint] = {}    # name -> the joint's handle
         alpha, beta = baumgarte
         self.alpha = self.parameter("alpha", alpha, unit="1/s", nonnegative=True,
                                     description="Baumgarte damping of the constraint drift")
@@ -152,7 +257,14 @@ class MultibodyModel(Model):
         their velocities are named with a leading 'd'.  `initial_velocity`
         (vx, vy, omega): each a number, an expression of parameters, or None:
         determined by the velocity constraints for a dependent coordinate,
-        zero for an independent one."""
+        zero for an independent one.
+
+        Returns
+        -------
+        Body
+            The body declared: `symbols`, `velocities`, `phi`, `r` and
+            `point(s)` give its coordinates for expressions.
+        """
         names = tuple(coordinates or (f"x_{name}", f"y_{name}", f"phi_{name}"))
         if len(names) != 3:
             raise ModelDefinitionError(f"body {name!r}: coordinates needs 3 names (x, y, phi)")
@@ -196,47 +308,122 @@ class MultibodyModel(Model):
 
     def _joint(self, name, kind):
         if not name:
-            name = f"{kind}{len(self._joint_names) + 1}"
-        if name in self._joint_names:
+            name = f"{kind}{len(self.joints) + 1}"
+        if name in self.joints:
             raise ModelDefinitionError(f"joint name {name!r} is used twice")
-        self._joint_names.add(name)
         return name
 
+    def _add_joint(self, name, kind, exprs=(), labels=()):
+        """Store the rows of a joint named by `_joint`; returns its handle."""
+        for e, lab in zip(exprs, labels):
+            self.rows.append(ConstraintRow(e, name, kind, lab))
+        joint = Joint(name, kind, tuple(labels), self)
+        self.joints[name] = joint
+        return joint
+
     # ---- joints -----------------------------------------------------------
+    # Every joint method returns the joint's handle (a `Joint`); its multipliers
+    # come from `joint.multiplier(row)`.
     def fix(self, body, name=None):
-        """Weld a body to the ground at its initial pose (3 trivial rows)."""
+        """Weld a body to the ground at its initial pose.
+
+        Parameters
+        ----------
+        body : Body
+            The body (or its name).
+        name : str, optional
+            The joint's name; default ``fix_<body>``.
+
+        Returns
+        -------
+        Joint
+            The joint, with no constraint rows: the body's three coordinates
+            become constants.
+        """
         b = self._body(body, "fix")
-        self._joint(name or f"fix_{b.name}", "fix")
+        name = self._joint(name or f"fix_{b.name}", "fix")
         for sym, value in zip(b.symbols, b.initial):
             self.fixed[sym] = value
+        return self._add_joint(name, "fix")
 
     def fix_coordinate(self, body, coordinate, value=None, name=None):
-        """A simple coordinate constraint x, y or phi = value (default: its initial value)."""
+        """A simple coordinate constraint: x, y or phi of a body = value.
+
+        Parameters
+        ----------
+        body : Body
+            The body (or its name).
+        coordinate : {"x", "y", "phi"}
+            The coordinate fixed.
+        value : expression, optional
+            Its value, an expression of parameters; default its initial value.
+        name : str, optional
+            The joint's name; default ``fix_<body>_<coordinate>``.
+
+        Returns
+        -------
+        Joint
+            The joint, with no constraint rows: the coordinate becomes a
+            constant.
+        """
         b = self._body(body, "fix_coordinate")
         index = {"x": 0, "y": 1, "phi": 2}.get(coordinate)
         if index is None:
             raise ModelDefinitionError(
                 f"fix_coordinate on {b.name!r}: coordinate {coordinate!r} must be 'x', 'y' or 'phi'")
-        self._joint(name or f"fix_{b.name}_{coordinate}", "fix")
-        if b.is_ground:
-            return
-        self.fixed[b.symbols[index]] = _as_expr(b.initial[index] if value is None else value,
-                                                "fixed coordinate value")
+        name = self._joint(name or f"fix_{b.name}_{coordinate}", "fix")
+        if not b.is_ground:
+            self.fixed[b.symbols[index]] = _as_expr(b.initial[index] if value is None else value,
+                                                    "fixed coordinate value")
+        return self._add_joint(name, "fix")
 
     def revolute(self, body_i, point_i, body_j, point_j, name=None):
-        """Pin joint: body-local point s'_i of body i coincides with s'_j of body j."""
+        """Pin joint: body-local point s'_i of body i coincides with s'_j of body j.
+
+        Parameters
+        ----------
+        body_i, body_j : Body
+            The two bodies (or their names); the multipliers act on body i.
+        point_i, point_j : 2-vector
+            The pin in each body's local frame.
+        name : str, optional
+            The joint's name; default ``revolute<k>``.
+
+        Returns
+        -------
+        Joint
+            The joint, with rows ``x`` and ``y``.
+        """
         name = self._joint(name, "revolute")
         bi = self._body(body_i, f"revolute {name!r}")
         bj = self._body(body_j, f"revolute {name!r}")
         si = _vec2(point_i, f"revolute {name!r}: point on {bi.name}")
         sj = _vec2(point_j, f"revolute {name!r}: point on {bj.name}")
         d = bi.point(si) - bj.point(sj)
-        self._add_rows(name, "revolute", d, ("x", "y"))
+        return self._add_joint(name, "revolute", d, ("x", "y"))
 
     def translational(self, body_i, body_j, *, axis=(1, 0), point_i=(0, 0), point_j=(0, 0),
                       name=None):
-        """Prismatic joint: body j slides along the body-local `axis` of body i;
-        the relative angle stays at its initial value."""
+        """Prismatic joint: body j slides along the body-local axis of body i.
+
+        The relative angle of the two bodies stays at its initial value.
+
+        Parameters
+        ----------
+        body_i, body_j : Body
+            The two bodies (or their names); the multipliers act on body i.
+        axis : 2-vector, optional
+            The sliding direction in body i's local frame.
+        point_i, point_j : 2-vector, optional
+            A point of the sliding line on each body, in its local frame.
+        name : str, optional
+            The joint's name; default ``translational<k>``.
+
+        Returns
+        -------
+        Joint
+            The joint, with rows ``angle`` and ``normal``.
+        """
         name = self._joint(name, "translational")
         bi = self._body(body_i, f"translational {name!r}")
         bj = self._body(body_j, f"translational {name!r}")
@@ -247,42 +434,97 @@ class MultibodyModel(Model):
         n = rotation(bi.phi) * normal_local
         d = bj.point(sj) - bi.point(si)
         rel0 = bi.initial[2] - bj.initial[2]
-        self._add_rows(name, "translational",
-                       sp.Matrix([bi.phi - bj.phi - rel0, (n.T * d)[0]]), ("angle", "normal"))
+        return self._add_joint(name, "translational",
+                               sp.Matrix([bi.phi - bj.phi - rel0, (n.T * d)[0]]),
+                               ("angle", "normal"))
 
     def angle_driver(self, body, motion, relative_to=None, name=None):
-        """Rheonomic driver: phi_body - phi_other = motion(t)."""
+        """Rheonomic driver: phi_body - phi_other = motion(t).
+
+        Parameters
+        ----------
+        body : Body
+            The driven body (or its name).
+        motion : expression
+            The prescribed angle, an expression of time and parameters.
+        relative_to : Body, optional
+            The other body; default the ground.
+        name : str, optional
+            The joint's name; default ``driver<k>``.
+
+        Returns
+        -------
+        Joint
+            The joint, with the row ``angle`` (its multiplier is the driving
+            torque).
+        """
         name = self._joint(name, "driver")
         b = self._body(body, f"driver {name!r}")
         other = self._body(relative_to, f"driver {name!r}") if relative_to is not None else self.ground
         expr = b.phi - other.phi - _as_expr(motion, f"driver {name!r} motion")
-        self._add_rows(name, "driver", sp.Matrix([expr]), ("angle",))
+        return self._add_joint(name, "driver", sp.Matrix([expr]), ("angle",))
 
     def coordinate_driver(self, body, coordinate, motion, name=None):
-        """Rheonomic driver: x, y or phi of a body = motion(t)."""
+        """Rheonomic driver: x, y or phi of a body = motion(t).
+
+        Parameters
+        ----------
+        body : Body
+            The driven body (or its name).
+        coordinate : {"x", "y", "phi"}
+            The coordinate driven.
+        motion : expression
+            Its prescribed value, an expression of time and parameters.
+        name : str, optional
+            The joint's name; default ``driver<k>``.
+
+        Returns
+        -------
+        Joint
+            The joint, with one row named after the coordinate.
+        """
         name = self._joint(name, "driver")
         b = self._body(body, f"driver {name!r}")
         index = {"x": 0, "y": 1, "phi": 2}.get(coordinate)
         if index is None:
             raise ModelDefinitionError(f"driver {name!r}: coordinate must be 'x', 'y' or 'phi'")
-        self._add_rows(name, "driver", sp.Matrix([b.symbols[index] - _as_expr(motion, "motion")]),
-                       (coordinate,))
-
-    def _add_rows(self, name, kind, exprs, labels):
-        for e, lab in zip(exprs, labels):
-            self.rows.append(ConstraintRow(e, name, kind, lab))
+        return self._add_joint(name, "driver",
+                               sp.Matrix([b.symbols[index] - _as_expr(motion, "motion")]),
+                               (coordinate,))
 
     def multiplier(self, joint, component):
-        """The Lagrange multiplier of a joint row (a reaction force or driver torque),
-        as a symbol usable in outputs and cost integrands."""
-        row = next((r for r in self.rows if r.joint == joint and r.component == component), None)
-        if row is None:
-            known = ", ".join(f"{r.joint}/{r.component}" for r in self.rows)
+        """The Lagrange multiplier of a joint row, by the joint's handle or name.
+
+        Kept for compatibility: ``joint.multiplier(row)`` on the handle a joint
+        method returns is the way; a joint referenced by its name (a string)
+        is deprecated.
+
+        Parameters
+        ----------
+        joint : Joint or str
+            The joint, or (deprecated) its name.
+        component : str
+            One of the joint's rows.
+
+        Returns
+        -------
+        sympy.Symbol
+            The same symbol as ``joint.multiplier(component)``.
+        """
+        if isinstance(joint, str):
+            warnings.warn(
+                "MultibodyModel.multiplier(name, row) references a joint by its name; use the "
+                "handle the joint method returns: joint.multiplier(row)",
+                DeprecationWarning, stacklevel=2)
+            if joint not in self.joints:
+                raise ModelDefinitionError(
+                    f"multiplier: there is no joint {joint!r} (joints: "
+                    f"{', '.join(self.joints) or 'none'})")
+            joint = self.joints[joint]
+        elif not isinstance(joint, Joint) or self.joints.get(joint.name) is not joint:
             raise ModelDefinitionError(
-                f"multiplier: no constraint row {joint}/{component} (rows: {known})")
-        symbol = sp.Symbol(f"lambda_{joint}_{component}", real=True)
-        self.multiplier_symbols[symbol] = row
-        return symbol
+                f"multiplier: {joint!r} is not a joint of model {self.name!r}")
+        return joint.multiplier(component)
 
     def set_independent_coordinates(self, *names):
         """Coordinates held at their given initial values during assembly."""
