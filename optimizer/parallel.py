@@ -37,7 +37,7 @@ __all__ = ["SerialMap", "ProcessMap", "DaskMap", "make_map", "sweep", "final_val
 _local = threading.local()
 
 
-def worker_runner(fmu, path=None):
+def worker_runner(fmu, path=None, max_wall_time=None):
     """The runner of an FMU for this process and thread, created on first use.
 
     Parameters
@@ -46,19 +46,22 @@ def worker_runner(fmu, path=None):
         The .fmu file.
     path : str, optional
         The runner's simulation path (default: the optimiser's, "auto").
+    max_wall_time : float, optional
+        The runner's budget of one simulation in s (default: none).
 
     Returns
     -------
     optimizer.runner.FMURunner
-        The same runner on every call with the same FMU and path in this
-        process and thread.
+        The same runner on every call with the same FMU, path and budget in
+        this process and thread (a caller never changes a shared runner's
+        settings: another budget is another runner).
     """
     cache = getattr(_local, "runners", None)
     if cache is None:
         cache = _local.runners = {}
-    key = (str(Path(fmu).resolve()), path or OPTIMISER_PATH)
+    key = (str(Path(fmu).resolve()), path or OPTIMISER_PATH, max_wall_time)
     if key not in cache:
-        cache[key] = FMURunner(key[0], path=key[1])
+        cache[key] = FMURunner(key[0], path=key[1], max_wall_time=max_wall_time)
     return cache[key]
 
 

@@ -40,6 +40,7 @@ parallel when the problem has a `mapper`.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -48,7 +49,7 @@ import numpy as np
 from .errors import ProblemError
 from .evaluation import Evaluator
 from .objectives import Response
-from .runner import FMURunner, SimulationError, OPTIMISER_PATH
+from .runner import FMURunner, SimulationError, OPTIMISER_PATH, check_relative_tolerance
 
 __all__ = ["DesignProblem", "DesignVariable", "Case", "Objective", "Constraint", "Point",
            "ScreenedDesign"]
@@ -64,7 +65,7 @@ class ScreenedDesign(SimulationError):
     """
 
 
-@dataclass
+@dataclass(frozen=True)
 class DesignVariable:
     """One design variable: its bounds and the scaling the solver sees.
 
@@ -95,6 +96,10 @@ class DesignVariable:
     >>> g = DesignVariable("Kp", 1.0, 1000.0, ref0=1.0, ref=1000.0, parameter=True, log=True)
     >>> round(g.scale(1000.0 ** 0.5), 12)          # half way, in log scale
     0.5
+    >>> DesignVariable("L", 2.5, 0.25, ref0=0.25, ref=2.5, parameter=True)
+    Traceback (most recent call last):
+    ...
+    optimizer.errors.ProblemError: design variable 'L': lower 2.5 > upper 0.25
     """
     name: str
     lower: float
@@ -103,6 +108,21 @@ class DesignVariable:
     ref: float
     parameter: bool            # True: an FMU parameter of the same name
     log: bool = False          # z = log(x / ref0) / log(ref / ref0)
+
+    def __post_init__(self):
+        what = f"design variable {self.name!r}"
+        if math.isnan(self.lower) or math.isnan(self.upper):
+            raise ProblemError(f"{what}: bounds [{self.lower:g}, {self.upper:g}] are not numbers")
+        if self.lower > self.upper:
+            raise ProblemError(f"{what}: lower {self.lower:g} > upper {self.upper:g}")
+        if not (math.isfinite(self.ref0) and math.isfinite(self.ref)) or self.ref == self.ref0:
+            raise ProblemError(f"{what}: the scaling needs finite ref0 and ref that differ, got "
+                               f"ref0 = {self.ref0!r}, ref = {self.ref!r}")
+        if self.log and not (self.lower > 0 and self.ref0 > 0 and self.ref > 0
+                             and math.isfinite(self.upper)):
+            raise ProblemError(f"log-scaled {self.name!r} needs finite positive bounds and "
+                               f"references, got [{self.lower:g}, {self.upper:g}] "
+                               f"(ref0 = {self.ref0:g}, ref = {self.ref:g})")
 
     @property
     def span(self):
@@ -232,6 +252,11 @@ class Objective:
     response: Response
     ref: float | None
 
+    def __post_init__(self):
+        if self.ref is not None and not (math.isfinite(self.ref) and self.ref != 0):
+            raise ProblemError(f"objective {self.name!r}: ref must be finite and non-zero "
+                               f"(None: the objective's size at the start), got {self.ref!r}")
+
 
 @dataclass
 class Constraint:
@@ -253,6 +278,15 @@ class Constraint:
     lower: float | None
     upper: float | None
     ref: float
+
+    def __post_init__(self):
+        what = f"constraint {self.name!r}"
+        if self.lower is None and self.upper is None:
+            raise ProblemError(f"{what} needs a lower or an upper bound")
+        if self.lower is not None and self.upper is not None and self.lower > self.upper:
+            raise ProblemError(f"{what}: lower {self.lower:g} > upper {self.upper:g}")
+        if not (math.isfinite(self.ref) and self.ref > 0):
+            raise ProblemError(f"{what}: ref must be a positive finite number, got {self.ref!r}")
 
 
 @dataclass
@@ -321,7 +355,8 @@ class DesignProblem:
     Raises
     ------
     optimizer.errors.ProblemError
-        If `gradients` or `fd_step` is not allowed.
+        If a setting (`gradients`, `fd_step`, `relative_tolerance`,
+        `output_interval`, `stop_time`) is not allowed; before the FMU is opened.
 
     Examples
     --------
@@ -349,6 +384,15 @@ class DesignProblem:
                                f"{gradients!r}")
         if not (fd_step > 0 and math.isfinite(fd_step)):
             raise ProblemError(f"fd_step must be a positive number, got {fd_step!r}")
+        try:
+            relative_tolerance = check_relative_tolerance(relative_tolerance)
+        except ValueError as exc:
+            raise ProblemError(str(exc)) from None
+        for what, value in (("output_interval", output_interval), ("stop_time", stop_time)):
+            if value is not None and not (isinstance(value, (int, float))
+                                          and math.isfinite(value) and value > 0):
+                raise ProblemError(f"{what} = {value!r} is not allowed: it must be a positive "
+                                   f"number of seconds (None: the FMU's default)")
         self.runner = fmu if isinstance(fmu, FMURunner) else FMURunner(fmu, path=OPTIMISER_PATH)
         self.name = name
         self.fixed = dict(fixed or {})
@@ -430,10 +474,7 @@ class DesignProblem:
         nominal = float(v.nominal) if v.nominal is not None else None
         var = self._variable(name, lower, upper, ref, ref0, nominal, True)
         if log:
-            if not (lower > 0 and var.ref0 > 0 and var.ref > 0 and math.isfinite(upper)):
-                raise ProblemError(f"log-scaled {name!r} needs finite positive bounds and "
-                                   f"references, got [{lower:g}, {upper:g}]")
-            var.log = True
+            var = dataclasses.replace(var, log=True)      # refused unless it can be log-scaled
         self.variables.append(var)
         return self
 
@@ -592,11 +633,7 @@ class DesignProblem:
         optimizer.errors.ProblemError
             If no bound is given, lower > upper, or `ref` is 0 or not finite.
         """
-        if lower is None and upper is None:
-            raise ProblemError(f"constraint {name!r} needs a lower or an upper bound")
-        if lower is not None and upper is not None and lower > upper:
-            raise ProblemError(f"constraint {name!r}: lower {lower:g} > upper {upper:g}")
-        if not ref or not math.isfinite(ref):
+        if not ref or not math.isfinite(ref):       # its size is the scale
             raise ProblemError(f"constraint {name!r}: ref must be finite and non-zero")
         self.constraints.append(Constraint(name, response, lower, upper, abs(float(ref))))
         return self

@@ -373,7 +373,7 @@ class FMURunner:
         if path not in PATHS:
             raise ValueError(f"path {path!r} is unknown; allowed: {', '.join(PATHS)}")
         relative_tolerance = check_relative_tolerance(relative_tolerance)
-        self.max_wall_time = _check_budget(max_wall_time)
+        self._max_wall_time = _check_budget(max_wall_time)
         self._tmp, self._remove_tmp = extraction_folder(self, "fmurunner_")
         try:
             self._load(path)
@@ -623,6 +623,15 @@ class FMURunner:
         unknown = [n for n in names if n not in self.variables]
         if unknown:
             raise KeyError(f"the FMU {self.path.name} has no variable(s) {', '.join(unknown)}")
+
+    @property
+    def max_wall_time(self):
+        """The budget of one `simulate` call in s (None: no limit); checked when set."""
+        return self._max_wall_time
+
+    @max_wall_time.setter
+    def max_wall_time(self, value):
+        self._max_wall_time = _check_budget(value)
 
     @property
     def stop_time(self):

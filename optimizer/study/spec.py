@@ -10,7 +10,10 @@ type or a reference to an undeclared stage or variable is one
 
 The parsed study is a tree of frozen dataclasses (`StudySpec`); nothing in
 it is changed after loading (overrides are applied to the TOML text's
-table first).  Paths in the file are relative to the file's folder.
+table first; a changed copy is `dataclasses.replace`).  Each table's
+dataclass checks its keys where it is created (``__post_init__``), so one
+built in Python, or replaced, gets the messages a file gets, without the
+file's name.  Paths in the file are relative to the file's folder.
 """
 from __future__ import annotations
 
@@ -258,6 +261,62 @@ def _named(convert, name):
     return convert
 
 
+def _invalid(table, detail):
+    """The StudyFileError of a table's dataclass built with a value it does not allow:
+    "TABLE: DETAIL", with `detail` kept for the reader (which names the file)."""
+    exc = StudyFileError(f"{table}: {detail}")
+    exc.detail = detail
+    return exc
+
+
+def _as_toml(value):
+    """A parsed value as the TOML value it was converted from, for re-checking:
+    tuples as arrays, an Integrand as its table, a nested table's dataclass as a
+    table (it checked itself when it was built)."""
+    if isinstance(value, Integrand):
+        return {value.kind: list(value.names) if value.kind == "squared_error"
+                else value.names[0]}
+    if dataclasses.is_dataclass(value):
+        return {}
+    if isinstance(value, tuple):
+        return [_as_toml(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _as_toml(v) for k, v in value.items()}
+    return value
+
+
+class _Checked:
+    """The tables' dataclasses check their values where they are created.
+
+    Every key declared with `key` is checked with its converter, whether the
+    dataclass comes from a study file or is constructed directly; `_check`
+    adds the rules that relate keys.  A value that does not fit is a
+    `StudyFileError` naming the table, the key, the value and what is allowed.
+    """
+
+    def __post_init__(self):
+        table = type(self).__name__
+        for f in dataclasses.fields(self):
+            convert = f.metadata.get("convert")
+            value = getattr(self, f.name)
+            if convert is None or value is None:
+                continue
+            if convert is _sensitivities and isinstance(value, str) and \
+                    value not in ("all", "none"):
+                value = value.split(",")            # as parsed: the names joined by commas
+            try:
+                convert(_as_toml(value))
+            except _Bad as exc:
+                raise _invalid(table, f"key {f.name!r} {exc}") from None
+        problem = self._check()
+        if problem:
+            raise _invalid(table, problem)
+
+    def _check(self):
+        """What is wrong across keys (None: nothing)."""
+        return None
+
+
 # ---- the tables ---------------------------------------------------------------------------
 
 @dataclass(frozen=True)
@@ -292,7 +351,7 @@ class Integrand:
 
 
 @dataclass(frozen=True)
-class StudyInfo:
+class StudyInfo(_Checked):
     """The keys of the [study] table, as parsed and validated.
 
     Each key is declared below with its kind, default and description
@@ -304,7 +363,7 @@ class StudyInfo:
 
 
 @dataclass(frozen=True)
-class ModelSpec:
+class ModelSpec(_Checked):
     """The keys of the [model] table, as parsed and validated.
 
     Each key is declared below with its kind, default and description
@@ -325,9 +384,15 @@ class ModelSpec:
                      "generated with only the sensitivities they need (the toleranced "
                      "variables', or none), cached in OUTPUT_DIR/fmu; with `file` only")
 
+    def _check(self):
+        if (self.fmu is None) == (self.file is None):
+            return ("give exactly one of `fmu` (an existing .fmu) and `file` (a model file to "
+                    "generate it from)")
+        return None
+
 
 @dataclass(frozen=True)
-class SimulationSpec:
+class SimulationSpec(_Checked):
     """The keys of the [simulation] table, as parsed and validated.
 
     Each key is declared below with its kind, default and description
@@ -347,7 +412,7 @@ class SimulationSpec:
 
 
 @dataclass(frozen=True)
-class DesignVarSpec:
+class DesignVarSpec(_Checked):
     """The keys of the ``[design] NAME = {...}`` table, as parsed and validated.
 
     Each key is declared below with its kind, default and description
@@ -362,9 +427,14 @@ class DesignVarSpec:
     ref0: float = key(_number, None, "scaling: the value that maps to 0 (default: lower)")
     ref: float = key(_number, None, "scaling: the value that maps to 1 (default: upper)")
 
+    def _check(self):
+        if self.lower is not None and self.upper is not None and self.lower > self.upper:
+            return f"lower {self.lower:g} > upper {self.upper:g}"
+        return None
+
 
 @dataclass(frozen=True)
-class CostSpec:
+class CostSpec(_Checked):
     """The keys of the [cost] table, as parsed and validated.
 
     Each key is declared below with its kind, default and description
@@ -377,9 +447,15 @@ class CostSpec:
     integrand: Integrand = key(_integrand, None, "kind = integral: {output = \"y\"}, "
                                "{square = \"y\"} or {squared_error = [\"a\", \"b\"]}")
 
+    def _check(self):
+        if self.kind == "integral" and self.integrand is None:
+            return ("kind = \"integral\" needs an integrand, e.g. integrand = "
+                    "{squared_error = [\"y\", \"y_ref\"]}")
+        return None
+
 
 @dataclass(frozen=True)
-class VariabilitySpec:
+class VariabilitySpec(_Checked):
     """The keys of the [metrics.variability] table (and of a stage's ``variability``).
 
     Each key is declared below with its kind, default and description
@@ -394,7 +470,7 @@ class VariabilitySpec:
 
 
 @dataclass(frozen=True)
-class FunctionSpec:
+class FunctionSpec(_Checked):
     """The keys of the ``[metrics] functions = [{...}]`` table, as parsed and validated.
 
     Each key is declared below with its kind, default and description
@@ -408,7 +484,7 @@ class FunctionSpec:
 
 
 @dataclass(frozen=True)
-class MetricsSpec:
+class MetricsSpec(_Checked):
     """The keys of the [metrics] table, as parsed and validated.
 
     Each key is declared below with its kind, default and description
@@ -425,7 +501,7 @@ class MetricsSpec:
 
 
 @dataclass(frozen=True)
-class ScreenSpec:
+class ScreenSpec(_Checked):
     """The keys of the [[screen]] table, as parsed and validated.
 
     Each key is declared below with its kind, default and description
@@ -442,7 +518,7 @@ class ScreenSpec:
 
 
 @dataclass(frozen=True)
-class ConstraintSpec:
+class ConstraintSpec(_Checked):
     """The keys of the [[constraint]] table, as parsed and validated.
 
     Each key is declared below with its kind, default and description
@@ -469,9 +545,29 @@ class ConstraintSpec:
     stages: tuple = key(_list_of(_string, "stage names"), None, "stages it applies to (default: "
                         "every popt, vopt, sopt and pareto stage)")
 
+    def _check(self):
+        if self.lower is None and self.upper is None:
+            return "needs a lower or an upper bound"
+        if self.lower is not None and self.upper is not None and self.lower > self.upper:
+            return f"lower {self.lower:g} > upper {self.upper:g}"
+        if self.kind == "function":
+            if self.function is None:
+                return "kind = \"function\" needs `function = \"file.py:name\"`"
+            if self.output is not None:
+                return "kind = \"function\" reads no output; remove `output`"
+        else:
+            if self.output is None:
+                return f"kind = {self.kind!r} needs `output`"
+            if self.function is not None or self.gradient is not None:
+                return f"kind = {self.kind!r} takes no `function` or `gradient`"
+        if self.kind == "peak" and (self.lower is not None or self.upper is None
+                                    or self.upper <= 0):
+            return "kind = \"peak\" bounds |output| from above: give a positive `upper` only"
+        return None
+
 
 @dataclass(frozen=True)
-class OptimizerSpec:
+class OptimizerSpec(_Checked):
     """The keys of the [optimizer] table, as parsed and validated.
 
     Each key is declared below with its kind, default and description
@@ -490,7 +586,7 @@ class OptimizerSpec:
 
 
 @dataclass(frozen=True)
-class ParallelSpec:
+class ParallelSpec(_Checked):
     """The keys of the [parallel] table, as parsed and validated.
 
     Each key is declared below with its kind, default and description
@@ -507,7 +603,7 @@ class ParallelSpec:
 
 
 @dataclass(frozen=True)
-class SamplingSpec:
+class SamplingSpec(_Checked):
     """The keys of the ``sampling = {...}`` table, as parsed and validated.
 
     Each key is declared below with its kind, default and description
@@ -523,7 +619,7 @@ class SamplingSpec:
 
 
 @dataclass(frozen=True)
-class PlotPanel:
+class PlotPanel(_Checked):
     """The keys of the ``[report] plots = [{...}]`` table, as parsed and validated.
 
     Each key is declared below with its kind, default and description
@@ -542,7 +638,7 @@ class PlotPanel:
 
 
 @dataclass(frozen=True)
-class ReportSpec:
+class ReportSpec(_Checked):
     """The keys of the [report] table, as parsed and validated.
 
     Each key is declared below with its kind, default and description
@@ -561,7 +657,7 @@ class ReportSpec:
 
 
 @dataclass(frozen=True)
-class StageSpec:
+class StageSpec(_Checked):
     """One stage of the chain, a ``[[stage]]`` table; which keys it takes depends on its type.
 
     Each key is declared below with its kind, default and description;
@@ -639,6 +735,20 @@ class StageSpec:
                       "warm-started chains, solved in parallel")
     mark: tuple = key(_list_of(_string, "stage names"), None, "pareto: stages marked on the "
                       "front's plot (default: reference and every vopt/sopt stage)")
+
+    # the [simulation] keys a stage may override, and their kinds
+    SIMULATION_KEYS = {"relative_tolerance": _tolerance, "output_interval": _positive}
+
+    def _check(self):
+        for k, value in self.simulation.items():
+            if k not in self.SIMULATION_KEYS:
+                return (f"key 'simulation' may set relative_tolerance and output_interval, "
+                        f"not {k!r}")
+            try:
+                self.SIMULATION_KEYS[k](value)
+            except _Bad as exc:
+                return f"key 'simulation': {k} {exc}"
+        return None
 
 
 # which stage keys each type takes (besides the common ones)
@@ -812,7 +922,10 @@ class _Reader:
                 values[name] = f.metadata["convert"](table[name])
             except _Bad as exc:
                 self.fail(where, f"key {name!r} {exc}")
-        return cls(**values)
+        try:
+            return cls(**values)
+        except StudyFileError as exc:     # a rule across keys (_Checked._check)
+            self.fail(where, getattr(exc, "detail", str(exc)))
 
 
 def _apply_override(table, item, path):
@@ -910,18 +1023,12 @@ def parse_study(text, path, overrides=()):
     if not info.name:
         info = dataclasses.replace(info, name=path.stem)
     model = section("model", ModelSpec)
-    if (model.fmu is None) == (model.file is None):
-        r.fail("[model]", "give exactly one of `fmu` (an existing .fmu) and `file` (a model "
-                          "file to generate it from)")
     simulation = section("simulation", SimulationSpec)
     design_table = raw.get("design", {})
     if not isinstance(design_table, dict) or not design_table:
         r.fail("[design]", "declare at least one design variable, e.g. [design] L = {} "
                            "(bounds from the FMU) or L = {lower = 0.25, upper = 2.5}")
     design = {n: r.build(DesignVarSpec, v, f"[design] {n}") for n, v in design_table.items()}
-    for n, d in design.items():
-        if d.lower is not None and d.upper is not None and d.lower > d.upper:
-            r.fail(f"[design] {n}", f"lower {d.lower:g} > upper {d.upper:g}")
     fixed_table = raw.get("fixed", {})
     if not isinstance(fixed_table, dict):
         r.fail("[fixed]", "must be a table of parameter = value")
@@ -934,9 +1041,6 @@ def parse_study(text, path, overrides=()):
         if n in design:
             r.fail("[fixed]", f"{n!r} is also a design variable")
     cost = section("cost", CostSpec)
-    if cost.kind == "integral" and cost.integrand is None:
-        r.fail("[cost]", "kind = \"integral\" needs an integrand, e.g. integrand = "
-                         "{squared_error = [\"y\", \"y_ref\"]}")
     metrics = section("metrics", MetricsSpec)
     if metrics.variability is not None:
         metrics = dataclasses.replace(metrics, variability=r.build(
@@ -946,10 +1050,8 @@ def parse_study(text, path, overrides=()):
         for k, f in enumerate(metrics.functions)))
     screens = tuple(r.build(ScreenSpec, s, f"[[screen]] {k + 1}")
                     for k, s in enumerate(_array(r, raw, "screen")))
-    constraints = tuple(r.build(ConstraintSpec, c, f"[[constraint]] {k + 1}")
+    constraints = tuple(r.build(ConstraintSpec, c, _constraint_where(c, k))
                         for k, c in enumerate(_array(r, raw, "constraint")))
-    for k, c in enumerate(constraints):
-        _check_constraint(r, c, f"[[constraint]] {c.name!r}")
     optimizer = section("optimizer", OptimizerSpec)
     parallel = section("parallel", ParallelSpec)
     report = section("report", ReportSpec)
@@ -991,23 +1093,11 @@ def _array(r, raw, name):
     return items
 
 
-def _check_constraint(r, c, where):
-    if c.lower is None and c.upper is None:
-        r.fail(where, "needs a lower or an upper bound")
-    if c.lower is not None and c.upper is not None and c.lower > c.upper:
-        r.fail(where, f"lower {c.lower:g} > upper {c.upper:g}")
-    if c.kind == "function":
-        if c.function is None:
-            r.fail(where, "kind = \"function\" needs `function = \"file.py:name\"`")
-        if c.output is not None:
-            r.fail(where, "kind = \"function\" reads no output; remove `output`")
-    else:
-        if c.output is None:
-            r.fail(where, f"kind = {c.kind!r} needs `output`")
-        if c.function is not None or c.gradient is not None:
-            r.fail(where, f"kind = {c.kind!r} takes no `function` or `gradient`")
-    if c.kind == "peak" and (c.lower is not None or c.upper is None or c.upper <= 0):
-        r.fail(where, "kind = \"peak\" bounds |output| from above: give a positive `upper` only")
+def _constraint_where(table, k):
+    """A [[constraint]] in messages: by its name once it has one."""
+    if isinstance(table, dict) and isinstance(table.get("name"), str):
+        return f"[[constraint]] {table['name']!r}"
+    return f"[[constraint]] {k + 1}"
 
 
 def _check_references(r, spec):
@@ -1045,10 +1135,6 @@ def _check_references(r, spec):
                     r.fail(where, f"key {what!r} names {n!r}, which is not in [design]")
                 if what != "box" and n not in (stage.toleranced or ()):
                     r.fail(where, f"key {what!r} names {n!r}, which is not toleranced")
-        for k in stage.simulation:
-            if k not in ("relative_tolerance", "output_interval"):
-                r.fail(where, f"key 'simulation' may set relative_tolerance and "
-                              f"output_interval, not {k!r}")
         if stage.start is not None:
             earlier(stage.start, "start", DESIGN_STAGES + ("topt",))
         if stage.type in ("vopt", "sopt", "pareto"):

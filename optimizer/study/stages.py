@@ -607,8 +607,7 @@ def pareto_point(runner, item):
     from ..parallel import worker_runner
     from ..solve import solve
     spec, stage = item["spec"], item["stage"]
-    runner = worker_runner(item["fmu"], item["path"])
-    runner.max_wall_time = spec.simulation.max_wall_time     # the study's, in this worker
+    runner = worker_runner(item["fmu"], item["path"], spec.simulation.max_wall_time)
     problems = StudyProblems(spec, runner)
     margin, ref_cost = item["margin"], item["reference_cost"]
     limit = (1 + margin) * ref_cost
