@@ -631,6 +631,7 @@ class FMURunner:
 
     @max_wall_time.setter
     def max_wall_time(self, value):
+        """Set the budget: a positive, finite number of seconds, or None (a ValueError otherwise)."""
         self._max_wall_time = _check_budget(value)
 
     @property
