@@ -263,8 +263,23 @@ class Model:
                         display_unit=None) -> sp.Symbol:
         """Declare a design variable (a parameter with bounds and a nominal).
 
-        `name` is a new name, or the symbol/name of a parameter declared
-        before, which is then promoted to a design variable.
+        Parameters
+        ----------
+        name : str or sympy.Symbol
+            A new name, or the symbol/name of a parameter declared before,
+            which is then promoted to a design variable.
+        nominal : float, optional
+            Its start value (required for a new name; for a promoted one it
+            replaces the value).
+        bounds : tuple of float
+            (lower, upper), lower < upper, with the nominal inside.
+        unit, description, positive, nonnegative, display_unit
+            As for `parameter` (a new name only).
+
+        Returns
+        -------
+        sympy.Symbol
+            The parameter's symbol; the record is ``model.parameters[name]``.
         """
         existing = None
         if isinstance(name, sp.Symbol):

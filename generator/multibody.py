@@ -253,11 +253,23 @@ class MultibodyModel(Model):
              initial_velocity=(None, None, None)):
         """A rigid body with maximal coordinates (x, y, phi) of its centre of mass.
 
-        `coordinates` names them in the FMU (default x_NAME, y_NAME, phi_NAME);
-        their velocities are named with a leading 'd'.  `initial_velocity`
-        (vx, vy, omega): each a number, an expression of parameters, or None:
-        determined by the velocity constraints for a dependent coordinate,
-        zero for an independent one.
+        Parameters
+        ----------
+        name : str
+            The body's name.
+        mass, inertia : expression
+            Its mass and its inertia about the centre of mass.
+        x0, y0, phi0 : expression
+            The initial pose of its centre of mass, expressions of parameters.
+        coordinates : tuple of str, optional
+            The names of x, y, phi in the FMU (default ``x_NAME``, ``y_NAME``,
+            ``phi_NAME``); their velocities are named with a leading ``d``.
+        nominals, velocity_nominals : tuple of float
+            Typical magnitudes of the coordinates and of their velocities.
+        initial_velocity : tuple
+            (vx, vy, omega): each a number, an expression of parameters, or
+            None: determined by the velocity constraints for a dependent
+            coordinate, zero for an independent one.
 
         Returns
         -------
