@@ -5,6 +5,23 @@ mechanical part (here: Lagrangian, with generalized coordinates and energies;
 the multibody layer adds bodies and joints), controller blocks, outputs and
 cost integrals.  Everything is a SymPy expression; nothing is evaluated or
 simplified here.  `generator.closed_loop` turns a model into equations.
+
+Examples
+--------
+A pendulum of length ``L`` whose length is a design variable:
+
+>>> import sympy as sp
+>>> from generator import LagrangianModel
+>>> m = LagrangianModel("pendulum", "a point mass on a rod", stop_time=2.0)
+>>> g = m.parameter("g", 9.81, unit="m/s2")
+>>> L = m.design_variable("L", 1.0, (0.5, 2.0), unit="m", positive=True)
+>>> th, dth = m.coordinate("th", initial=0.3, unit="rad")
+>>> m.set_kinetic_energy(L**2 * dth**2 / 2)
+>>> m.set_potential_energy(-g * L * sp.cos(th))
+>>> m.output("x", L * sp.sin(th), unit="m").name
+'x'
+>>> [p.name for p in m.design_variables]
+['L']
 """
 from __future__ import annotations
 
@@ -16,6 +33,9 @@ from typing import Optional
 import sympy as sp
 
 from .errors import ModelDefinitionError
+
+__all__ = ["Parameter", "Output", "CostIntegral", "Coordinate", "Model", "LagrangianModel",
+           "quintic_blend"]
 
 _NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
 
@@ -50,7 +70,35 @@ def _as_expr(value, what):
 
 @dataclass
 class Parameter:
-    """A named model constant; an FMU parameter of the same name."""
+    """A named model constant; an FMU parameter of the same name.
+
+    `Model.parameter` and `Model.design_variable` create it; it is kept in
+    ``model.parameters[name]``.
+
+    Parameters
+    ----------
+    name : str
+        The FMU parameter's name.
+    symbol : sympy.Symbol
+        The symbol the model's expressions use.
+    value : float
+        The start value, in `unit`.
+    unit : str, optional
+        Its unit (``kg``, ``m/s2``, ...).
+    description : str
+        The FMU variable's description.
+    positive, nonnegative : bool
+        The value is physically meaningful only if > 0 (>= 0), such as a mass
+        or a length; the FMU refuses another value at initialisation.
+    display_unit : str, optional
+        A unit for people, such as ``deg``.
+    is_design_variable : bool
+        True for a design variable: the FMU has sensitivities with respect to it.
+    bounds : tuple of float, optional
+        A design variable's (lower, upper) bounds, in `unit`.
+    nominal : float, optional
+        A design variable's nominal value (its start value), in `unit`.
+    """
 
     name: str
     symbol: sp.Symbol
@@ -182,7 +230,32 @@ class Coordinate:
 
 
 class Model:
-    """What every formulation shares: parameters, time, controllers, outputs, costs."""
+    """What every formulation shares: parameters, time, controllers, outputs, costs.
+
+    A base class: use `LagrangianModel` or `generator.MultibodyModel`, which
+    add the mechanical part.
+
+    Parameters
+    ----------
+    name : str
+        The model's name: the FMU's model name and identifier (a letter, then
+        letters, digits or ``_``).
+    description : str
+        The FMU's description.
+    start_time : float
+        The default experiment's start time, in s.
+    stop_time : float or sympy.Symbol
+        Its stop time, in s: a number, or the symbol of a parameter (such as
+        ``tf``) so that the run's length can be designed.  May be set later
+        as ``model.stop_time = tf``.
+    tolerance : float
+        The default experiment's relative tolerance.
+
+    Raises
+    ------
+    ModelDefinitionError
+        If `name` is not a valid name.
+    """
 
     formulation = "abstract"
 
@@ -322,6 +395,7 @@ class Model:
 
     @property
     def design_variables(self) -> list[Parameter]:
+        """The design variables, `Parameter` records in the order declared."""
         return [p for p in self.parameters.values() if p.is_design_variable]
 
     # ---- outputs and costs ---------------------------------------------
@@ -410,9 +484,23 @@ class Model:
 
     # ---- helpers for the formulations ----------------------------------
     def state_symbols(self) -> list:
+        """The mechanical part's state symbols, positions first, then velocities.
+
+        Returns
+        -------
+        list of sympy.Symbol
+            The states, in the order of the FMU's state vector.
+        """
         raise NotImplementedError
 
     def stop_time_value(self) -> float:
+        """The stop time as a number, in s, the start value of its parameter if it has one.
+
+        Returns
+        -------
+        float
+            The default experiment's stop time.
+        """
         if isinstance(self.stop_time, sp.Symbol):
             return self.parameters[self.stop_time.name].value
         return float(self.stop_time)
@@ -423,6 +511,32 @@ class LagrangianModel(Model):
 
     Equations follow from Lagrange's equations (thesis eq. 2.19):
     d/dt(dL/d dq) - dL/dq = Q_nc, assembled to M(q) ddq = f(q, dq, t).
+    Declare the coordinates with `coordinate`, then the energies and the
+    non-conservative forces.
+
+    Parameters
+    ----------
+    name : str
+        The model's name (see `Model`).
+    description : str
+        The FMU's description.
+    **kwargs
+        ``start_time``, ``stop_time``, ``tolerance``, as for `Model`.
+
+    Examples
+    --------
+    A mass on a spring, pushed by a constant force ``F``:
+
+    >>> from generator import LagrangianModel
+    >>> m = LagrangianModel("oscillator")
+    >>> k = m.parameter("k", 4.0, unit="N/m", positive=True)
+    >>> F = m.parameter("F", 1.0, unit="N")
+    >>> x, dx = m.coordinate("x", unit="m")
+    >>> m.set_kinetic_energy(dx**2 / 2)
+    >>> m.set_potential_energy(k * x**2 / 2)
+    >>> m.add_generalized_force(x, F)
+    >>> m.state_symbols()
+    [x, dx]
     """
 
     formulation = "lagrange"
@@ -476,13 +590,53 @@ class LagrangianModel(Model):
         return coordinate
 
     def set_kinetic_energy(self, T):
+        """Set the kinetic energy T(q, dq), in J.
+
+        Parameters
+        ----------
+        T : expression
+            An expression of the coordinates, their velocities and parameters.
+
+        Raises
+        ------
+        ModelDefinitionError
+            If `T` is not a SymPy expression.
+        """
         self.kinetic_energy = _as_expr(T, "kinetic energy")
 
     def set_potential_energy(self, V):
+        """Set the potential energy V(q), in J (gravity, springs).
+
+        Parameters
+        ----------
+        V : expression
+            An expression of the coordinates and parameters.
+
+        Raises
+        ------
+        ModelDefinitionError
+            If `V` is not a SymPy expression.
+        """
         self.potential_energy = _as_expr(V, "potential energy")
 
     def add_generalized_force(self, coordinate, Q):
-        """Add a non-conservative generalized force acting on `coordinate`."""
+        """Add a non-conservative generalized force acting on `coordinate`.
+
+        Forces on the same coordinate add up.
+
+        Parameters
+        ----------
+        coordinate : sympy.Symbol
+            A coordinate's symbol q.
+        Q : expression
+            The generalized force, in N for a length, N.m for an angle; an
+            expression of states, parameters, time and controller outputs.
+
+        Raises
+        ------
+        ModelDefinitionError
+            If `coordinate` is not a coordinate of the model.
+        """
         names = {c.symbol: c for c in self.coordinates}
         if coordinate not in names:
             raise ModelDefinitionError(
@@ -492,26 +646,80 @@ class LagrangianModel(Model):
             self.generalized_forces.get(coordinate, 0) + _as_expr(Q, f"force on {coordinate}"))
 
     def add_force(self, force, point):
-        """Virtual work of a force: `force` acts along the scalar position
-        expression `point` (e.g. x1 = L sin theta); adds F * d point/dq to Q."""
+        """Add a force acting along a scalar position, by its virtual work.
+
+        `force` acts along the position expression `point` (such as
+        ``x1 = L sin theta``); F * d(point)/dq is added to each coordinate's
+        generalized force.
+
+        Parameters
+        ----------
+        force : expression
+            The force F, in N.
+        point : expression
+            The position it acts along, an expression of the coordinates, in m.
+        """
         force = _as_expr(force, "force")
         point = _as_expr(point, "point of application")
         for c in self.coordinates:
             self.add_generalized_force(c.symbol, force * sp.diff(point, c.symbol))
 
     def velocity_of(self, expr):
-        """Total time derivative of a position expression along the motion."""
+        """Total time derivative of a position expression along the motion.
+
+        Parameters
+        ----------
+        expr : expression
+            An expression of the coordinates, parameters and time.
+
+        Returns
+        -------
+        sympy.Expr
+            d(expr)/dt = sum of d(expr)/dq * dq, plus its explicit time derivative.
+        """
         expr = _as_expr(expr, "position")
         return sum((sp.diff(expr, c.symbol) * c.velocity for c in self.coordinates),
                    sp.diff(expr, self.time))
 
     def state_symbols(self):
+        """The coordinates, then their velocities.
+
+        Returns
+        -------
+        list of sympy.Symbol
+            q1, ..., qn, dq1, ..., dqn.
+        """
         return [c.symbol for c in self.coordinates] + [c.velocity for c in self.coordinates]
 
 
 def quintic_blend(t, t0, t1, y0, y1):
-    """Rest-to-rest quintic from y0 at t0 to y1 at t1 (zero velocity and
-    acceleration at both ends), held constant outside [t0, t1]."""
+    """Rest-to-rest quintic from y0 at t0 to y1 at t1, held constant outside [t0, t1].
+
+    Its velocity and acceleration are zero at both ends: a smooth reference
+    trajectory for a controller.
+
+    Parameters
+    ----------
+    t : sympy.Symbol
+        Time (``model.time``), in s.
+    t0, t1 : expression
+        The start and the end of the move, in s, t0 < t1.
+    y0, y1 : expression
+        The values before and after the move.
+
+    Returns
+    -------
+    sympy.Piecewise
+        y(t).
+
+    Examples
+    --------
+    >>> import sympy as sp
+    >>> t = sp.Symbol("t")
+    >>> y = quintic_blend(t, 0, 2, 0, 1)
+    >>> [y.subs(t, v) for v in (-1, 1, 3)]
+    [0, 1/2, 1]
+    """
     s = (t - t0) / (t1 - t0)
     poly = y0 + (y1 - y0) * (10 * s**3 - 15 * s**4 + 6 * s**5)
     return sp.Piecewise((y0, t <= t0), (poly, t < t1), (y1, True))
