@@ -3,6 +3,18 @@
 The formulation-specific part (Lagrangian or multibody) supplies the
 mechanical states and the linear system A z = b; this module adds what every
 formulation shares and returns one `FirstOrderSystem`.
+
+Examples
+--------
+>>> from generator import LagrangianModel
+>>> m = LagrangianModel("oscillator")
+>>> x, dx = m.coordinate("x", initial=1)
+>>> m.set_kinetic_energy(dx**2 / 2)
+>>> m.set_potential_energy(x**2 / 2)
+>>> J = m.cost("J", x**2)
+>>> system = build_system(m)
+>>> [s.name for s in system.states], system.unknown_names
+(['x', 'dx', 'J'], ['ddx'])
 """
 from __future__ import annotations
 
@@ -12,10 +24,31 @@ from . import lagrange, multibody
 from .equations import FirstOrderSystem, OutputVariable, State
 from .errors import ModelDefinitionError
 
+__all__ = ["build_system"]
+
 FORMULATIONS = {"lagrange": lagrange.mechanical_part, "multibody": multibody.mechanical_part}
 
 
 def build_system(model) -> FirstOrderSystem:
+    """The closed-loop equations of a model: mechanics, controllers, costs and outputs.
+
+    Parameters
+    ----------
+    model : LagrangianModel or MultibodyModel
+        The model described.
+
+    Returns
+    -------
+    FirstOrderSystem
+        Its states (mechanical, then controller states, then cost integrals),
+        the linear system for its unknowns, and its outputs, its symbols checked.
+
+    Raises
+    ------
+    ModelDefinitionError
+        If the formulation is unknown or the model is inconsistent (every
+        problem found is listed).
+    """
     try:
         mechanical_part = FORMULATIONS[model.formulation]
     except KeyError:

@@ -9,22 +9,42 @@ heuristic) and the pattern of the factor L (S's pattern plus the fill of
 that order); runtime/kkt.c then touches only those entries.
 
 Pure Python on index sets: m is a few dozen to a few hundred constraints.
+
+Examples
+--------
+An arrow matrix: row 0 couples to every other row.  Eliminating it first
+would fill the whole factor; minimum degree eliminates the leaves first,
+and the factor has no fill (3 entries below the diagonal, as in the matrix).
+
+>>> plan = minimum_degree_plan(4, [(0, 1), (0, 2), (0, 3)])
+>>> plan.order, plan.factor_nonzeros
+((1, 2, 0, 3), 3)
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+__all__ = ["EliminationPlan", "minimum_degree_plan"]
+
 
 @dataclass(frozen=True)
 class EliminationPlan:
-    """`order[k]`: the original row eliminated k-th.  `columns[k]`: the rows
-    (in elimination positions, ascending, all > k) where column k of L is
-    structurally nonzero."""
+    """The elimination order of a sparse symmetric matrix and the pattern of its factor L.
+
+    Parameters
+    ----------
+    order : tuple of int
+        ``order[k]``: the original row eliminated k-th.
+    columns : tuple of tuple of int
+        ``columns[k]``: the rows (in elimination positions, ascending, all > k)
+        where column k of L is structurally nonzero.
+    """
     order: tuple
     columns: tuple
 
     @property
     def size(self):
+        """The order of the matrix."""
         return len(self.order)
 
     @property
@@ -39,10 +59,29 @@ class EliminationPlan:
 
 
 def minimum_degree_plan(size, pattern):
-    """Elimination plan for a symmetric matrix of order `size` whose
-    structural nonzeros off the diagonal are `pattern` (pairs (i, j), either
-    or both orientations).  Ties in degree go to the lowest original index, so
-    the same structure always gives the same plan (and the same C code)."""
+    """The greedy minimum-degree elimination plan of a sparse symmetric matrix.
+
+    Ties in degree go to the lowest original index, so that the same
+    structure always gives the same plan (and the same C code).
+
+    Parameters
+    ----------
+    size : int
+        The order of the matrix.
+    pattern : iterable of (int, int)
+        Its structural nonzeros off the diagonal, pairs (i, j) in either or
+        both orientations (entries on the diagonal are ignored).
+
+    Returns
+    -------
+    EliminationPlan
+        The order and the pattern of the factor (with its fill).
+
+    Raises
+    ------
+    ValueError
+        If an entry of `pattern` is outside the matrix.
+    """
     neighbours = [set() for _ in range(size)]
     for i, j in pattern:
         if not (0 <= i < size and 0 <= j < size):

@@ -1,8 +1,21 @@
 """Typed errors of the generator.
 
 Every message names the offending item, its value and what is allowed, so a
-user can fix the model without reading a traceback.
+user can fix the model without reading a traceback.  Catch `GeneratorError`
+for any of them.
+
+Examples
+--------
+>>> from generator import LagrangianModel, ModelDefinitionError
+>>> try:
+...     LagrangianModel("2wheels")
+... except ModelDefinitionError as error:
+...     print(error.problems[0])
+model name '2wheels' is not allowed: use a letter followed by letters, digits or '_'
 """
+
+__all__ = ["GeneratorError", "ModelDefinitionError", "SelectionError", "BuildError",
+           "ProbeError"]
 
 
 class GeneratorError(Exception):
@@ -13,6 +26,17 @@ class ModelDefinitionError(GeneratorError):
     """The model description is inconsistent (unknown symbol, bad bounds, ...).
 
     ``problems`` lists every problem found, not only the first.
+
+    Parameters
+    ----------
+    problems : str or list of str
+        One message, or every problem found; the error's message is the one
+        message, or a numbered list of them.
+
+    Attributes
+    ----------
+    problems : list of str
+        The messages, one per problem.
     """
 
     def __init__(self, problems):
@@ -36,5 +60,8 @@ class BuildError(GeneratorError):
 
 
 class ProbeError(BuildError):
-    """The probe simulation that measures the state nominals (--nominals probe)
-    failed; the FMU is not written with other nominals instead."""
+    """The probe simulation that measures the state nominals (``--nominals probe``) failed.
+
+    The FMU is not written with other nominals instead: fix the model, or
+    declare the nominals (``nominals="declared"``).
+    """

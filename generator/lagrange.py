@@ -5,6 +5,8 @@ With p = dT/d(dq):  d/dt p = M ddq + (dp/dq) dq + dp/dt, so
     M = d2T / d(dq)2,     f = Q_nc + dL/dq - (dp/dq) dq - dp/dt.
 
 M is kept as a matrix; the C code solves with it numerically.
+`generator.closed_loop.build_system` calls `mechanical_part` for a
+`LagrangianModel`.
 """
 from __future__ import annotations
 
@@ -14,9 +16,29 @@ from .equations import MechanicalPart, State
 from .errors import ModelDefinitionError
 from .model import LagrangianModel
 
+__all__ = ["mechanical_part"]
+
 
 def mechanical_part(model: LagrangianModel):
-    """States, solved unknowns (accelerations), M and f of a Lagrangian model."""
+    """The states, the solved unknowns (the accelerations), M and f of a Lagrangian model.
+
+    Parameters
+    ----------
+    model : LagrangianModel
+        The model, its coordinates, energies and generalized forces declared.
+
+    Returns
+    -------
+    MechanicalPart
+        The coordinates and velocities as states, the accelerations ``dd<q>``
+        as unknowns, M as the system matrix and f as its right-hand side.
+
+    Raises
+    ------
+    ModelDefinitionError
+        If the model has no coordinates, an energy or force uses an undefined
+        symbol, or T is not quadratic in the velocities.
+    """
     if not model.coordinates:
         raise ModelDefinitionError(f"model {model.name!r} has no coordinates")
     q = [c.symbol for c in model.coordinates]

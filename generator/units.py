@@ -5,12 +5,21 @@ integer exponents written directly ('m2', 's-2') or with '^', one '/' with an
 optional parenthesised denominator ('N.m/(rad.s)'), and '1' for
 dimensionless.  Composite units of sensitivities, "(rad)/(m)", are reduced
 to a canonical name from their exponents ("rad/m").
+
+Examples
+--------
+>>> parse("N.m/(rad.s)")
+(1.0, {'kg': 1, 'm': 2, 's': -3, 'rad': -1})
+>>> normalize("(m)/(kg)")
+'m/kg'
 """
 from __future__ import annotations
 
 import re
 
 from .errors import ModelDefinitionError
+
+__all__ = ["parse", "canonical_name", "normalize"]
 
 BASE = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")
 
@@ -45,7 +54,25 @@ def _split_top(text):
 
 
 def parse(unit: str):
-    """Return (factor, exponents dict) of a unit string; raises on unknown units."""
+    """Return the factor to SI and the base-unit exponents of a unit string.
+
+    Parameters
+    ----------
+    unit : str
+        A unit string, such as ``N.m/(rad.s)``, ``m/s2`` or ``deg``.
+
+    Returns
+    -------
+    factor : float
+        The value in base units of 1 `unit` (``deg``: pi/180).
+    exponents : dict
+        {base unit: nonzero integer exponent}, base units from `BASE`.
+
+    Raises
+    ------
+    ModelDefinitionError
+        If a factor of `unit` is not a known unit.
+    """
     text = unit.strip()
     if text.startswith("(") and text.endswith(")") and _balanced(text[1:-1]):
         return parse(text[1:-1])
@@ -95,7 +122,23 @@ def _parse_product(text, whole):
 
 
 def canonical_name(exps) -> str:
-    """'kg.m2/(s2.rad)' style name for an exponent dict ('1' if empty)."""
+    """The name of a unit given by its base-unit exponents, as ``kg.m2/(s2.rad)``.
+
+    Parameters
+    ----------
+    exps : dict
+        {base unit: integer exponent}, as `parse` returns.
+
+    Returns
+    -------
+    str
+        The name, base units in the order of `BASE`; ``'1'`` if dimensionless.
+
+    Examples
+    --------
+    >>> canonical_name({"kg": 1, "m": 2, "s": -2})
+    'kg.m2/s2'
+    """
     def part(items):
         return ".".join(k if v == 1 else f"{k}{v}" for k, v in items)
     pos = [(k, exps[k]) for k in BASE if exps.get(k, 0) > 0]
@@ -110,10 +153,25 @@ def canonical_name(exps) -> str:
 
 
 def normalize(unit):
-    """Unit name to declare in the FMU, or None for no unit.
+    """The unit name to declare in the FMU, or None for no unit.
 
     Plain unit strings keep the user's spelling; composite ones (from
-    sensitivities) get their canonical name.
+    sensitivities, in parentheses) get their canonical name.
+
+    Parameters
+    ----------
+    unit : str or None
+        A unit string, or a sensitivity's composite unit such as ``(rad)/(m)``.
+
+    Returns
+    -------
+    str or None
+        The name to declare; None if `unit` is None or dimensionless.
+
+    Raises
+    ------
+    ModelDefinitionError
+        If `unit` is not a known unit.
     """
     if unit is None:
         return None
