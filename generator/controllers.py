@@ -6,7 +6,20 @@ forces).  A dynamic controller has states xc that join the FMU state:
 
     dxc/dt = Ac xc + Bc y,      u = Cc xc + Dc y
 
-The matrix entries may be numbers, parameters or design variables.
+The matrix entries may be numbers, parameters or design variables.  Attach a
+block to a model with `Model.add_controller`; its outputs are expressions to
+use in the forces.
+
+Examples
+--------
+A PI controller, 1/s (kp s + ki), of the position error of a cart:
+
+>>> import sympy as sp
+>>> x, kp, ki = sp.symbols("x kp ki")
+>>> pi = StateSpaceController.controllable_canonical(
+...     "pi", input=1 - x, denominator=[0], numerator=[ki], feedthrough=kp)
+>>> [s.name for s in pi.states], pi.output
+(['pi1'], ki*pi1 + kp*(1 - x))
 """
 from __future__ import annotations
 
@@ -17,9 +30,30 @@ import sympy as sp
 
 from .errors import ModelDefinitionError
 
+__all__ = ["ControllerState", "PDController", "StateSpaceController"]
+
 
 @dataclass
 class ControllerState:
+    """A state xc of a controller block, an FMU state.
+
+    Parameters
+    ----------
+    name : str
+        The FMU variable's name.
+    symbol : sympy.Symbol
+        xc.
+    initial : sympy.Expr
+        Its initial value, an expression of parameters.
+    derivative : sympy.Expr
+        dxc/dt.
+    nominal : float
+        Its typical magnitude.
+    unit : str, optional
+        Its unit.
+    description : str
+        The FMU variable's description.
+    """
     name: str
     symbol: sp.Symbol
     initial: sp.Expr
@@ -30,7 +64,26 @@ class ControllerState:
 
 
 class PDController:
-    """u = kp * e + kd * de; stateless."""
+    """A proportional-derivative controller, u = kp * e + kd * de; stateless.
+
+    Parameters
+    ----------
+    name : str
+        The block's name.
+    kp, kd : expression
+        The gains: numbers, parameters or design variables.
+    error : expression
+        e, such as ``reference - x``.
+    error_rate : expression
+        de/dt, such as ``-dx`` (pass the velocity: no derivative is taken).
+
+    Examples
+    --------
+    >>> import sympy as sp
+    >>> x, dx, kp, kd = sp.symbols("x dx kp kd")
+    >>> PDController("pd", kp=kp, kd=kd, error=1 - x, error_rate=-dx).output
+    -dx*kd + kp*(1 - x)
+    """
 
     def __init__(self, name, *, kp, kd, error, error_rate):
         self.name = name
@@ -41,6 +94,7 @@ class PDController:
 
     @property
     def output(self):
+        """u, the block's one output (an expression)."""
         return self.outputs[0]
 
 
@@ -92,6 +146,44 @@ class StateSpaceController:
     ``observable`` (its dual: Ac with ones below the diagonal and a free last
     column, Cc = [0 .. 0 1]); build those two with the class methods;
     ``strictly-proper`` (Dc = 0).
+
+    Parameters
+    ----------
+    name : str
+        The block's name; the states are ``<name>1``, ``<name>2``, ... by default.
+    inputs : expression or list of expressions
+        y, the measured signals.
+    A, B, C : matrix-like
+        Ac (n x n), Bc (n x m), Cc (k x n), entries numbers or expressions of parameters.
+    D : matrix-like, optional
+        Dc (k x m); default zero.
+    structure : str
+        One of ``STRUCTURES``: ``full``, ``controllable``, ``observable``,
+        ``strictly-proper``.
+    state_names : list of str, optional
+        The states' names.
+    initial : list, optional
+        The states' initial values; default zero.
+    state_nominals : list of float, optional
+        Their typical magnitudes; default 1.
+    state_unit : str, optional
+        The states' unit.
+
+    Raises
+    ------
+    ModelDefinitionError
+        If the shapes do not match, the structure is unknown or the matrices
+        break it (every offending entry is listed).
+
+    Examples
+    --------
+    A first-order lag, dxc/dt = -xc + y, u = 2 xc:
+
+    >>> import sympy as sp
+    >>> y = sp.Symbol("y")
+    >>> lag = StateSpaceController("lag", inputs=y, A=[[-1]], B=[[1]], C=[[2]])
+    >>> lag.states[0].derivative, lag.output
+    (-lag1 + y, 2*lag1)
     """
 
     def __init__(self, name, *, inputs, A, B, C, D=None, structure="full",
@@ -144,6 +236,7 @@ class StateSpaceController:
 
     @property
     def output(self):
+        """u, the output of a single-output block (``outputs[i]`` of a MIMO one)."""
         if len(self.outputs) != 1:
             raise ModelDefinitionError(
                 f"controller {self.name!r} has {len(self.outputs)} outputs; use .outputs[i]")
@@ -151,11 +244,37 @@ class StateSpaceController:
 
     @classmethod
     def controllable_canonical(cls, name, *, input, denominator, numerator, feedthrough=0, **kw):
-        """Transfer function (c_n s^(n-1) + ... + c_1) / (s^n + a_n s^(n-1) + ... + a_1) + d.
+        """A SISO transfer function in the controllable canonical (companion) form.
 
-        ``denominator = [a_1, ..., a_n]``, ``numerator = [c_1, ..., c_n]``:
-        Ac = [[0, 1, 0..], ..., [-a_1, ..., -a_n]], Bc = [0, ..., 0, 1]^T,
-        Cc = [c_1, ..., c_n], Dc = [d].
+        The transfer function (c_n s^(n-1) + ... + c_1) / (s^n + a_n s^(n-1)
+        + ... + a_1) + d is Ac = [[0, 1, 0..], ..., [-a_1, ..., -a_n]],
+        Bc = [0, ..., 0, 1]^T, Cc = [c_1, ..., c_n], Dc = [d].
+
+        Parameters
+        ----------
+        name : str
+            The block's name.
+        input : expression
+            y, the measured signal.
+        denominator : list
+            [a_1, ..., a_n], the coefficients below s^n, lowest power first.
+        numerator : list
+            [c_1, ..., c_n], lowest power first.
+        feedthrough : expression
+            d.
+        **kw
+            ``state_names``, ``initial``, ``state_nominals``, ``state_unit``,
+            as for the constructor.
+
+        Returns
+        -------
+        StateSpaceController
+            The block, of structure ``controllable``.
+
+        Raises
+        ------
+        ModelDefinitionError
+            If `numerator` and `denominator` differ in length.
         """
         n = len(denominator)
         if len(numerator) != n:
@@ -175,8 +294,36 @@ class StateSpaceController:
 
     @classmethod
     def observable_canonical(cls, name, *, input, denominator, numerator, feedthrough=0, **kw):
-        """The same transfer function as `controllable_canonical`, in the dual
-        (observable) form: Ao = Ac^T, Bo = Cc^T, Co = Bc^T."""
+        """A SISO transfer function in the observable canonical form (the dual one).
+
+        Ao = Ac^T, Bo = Cc^T, Co = Bc^T of `controllable_canonical`.
+
+        Parameters
+        ----------
+        name : str
+            The block's name.
+        input : expression
+            y, the measured signal.
+        denominator : list
+            [a_1, ..., a_n], lowest power first.
+        numerator : list
+            [c_1, ..., c_n], lowest power first.
+        feedthrough : expression
+            d.
+        **kw
+            ``state_names``, ``initial``, ``state_nominals``, ``state_unit``,
+            as for the constructor.
+
+        Returns
+        -------
+        StateSpaceController
+            The block, of structure ``observable``.
+
+        Raises
+        ------
+        ModelDefinitionError
+            If `numerator` and `denominator` differ in length.
+        """
         ctrl = cls.controllable_canonical(name, input=input, denominator=denominator,
                                           numerator=numerator, feedthrough=feedthrough)
         return cls(name, inputs=[input], A=ctrl.A.T, B=ctrl.C.T, C=ctrl.B.T, D=ctrl.D,

@@ -9,6 +9,8 @@ evaluates without ever inverting a matrix symbolically:
 where z are the "solved unknowns": the accelerations of the Lagrangian form
 (A = M, the mass matrix) or accelerations and multipliers of the multibody
 form (A = the KKT matrix).  Outputs are h(x, z, t, p).
+`generator.closed_loop.build_system` builds it from a model;
+`generator.sensitivity.add_sensitivities` adds the sensitivity equations.
 """
 from __future__ import annotations
 
@@ -20,13 +22,47 @@ import sympy as sp
 from .errors import ModelDefinitionError
 from .model import Parameter
 
+__all__ = ["MechanicalPart", "State", "OutputVariable", "FirstOrderSystem"]
+
 
 @dataclass
 class MechanicalPart:
-    """What a formulation derives from a model description (the description
-    itself is left as declared): the mechanical states, the linear system
-    A z = b of the solved unknowns, and, for the multibody form, what the
-    closed loop, the outputs and the consistent initialisation need."""
+    """What a formulation derives from a model description, the description left as declared.
+
+    The mechanical states, the linear system A z = b of the solved unknowns,
+    and, for the multibody form, what the closed loop, the outputs and the
+    consistent initialisation need.
+
+    Parameters
+    ----------
+    states : list of State
+        The coordinates, then the velocities.
+    unknowns : list of sympy.Symbol
+        z: the accelerations (and the multipliers of the multibody form).
+    unknown_names : list of str
+        Their names, for messages (``ddtheta``, ``lambda_3``).
+    system_matrix : sympy.Matrix
+        A, of the states, parameters and time.
+    system_rhs : sympy.Matrix
+        b.
+    system_matrix_name : str
+        What A is, for messages: ``"mass matrix"``, ``"KKT matrix"``.
+    elimination : dict
+        {symbol: expression}: coordinates fixed by trivial constraints, and
+        multipliers used in outputs and costs, as the expressions that replace
+        them everywhere else.
+    constraints : ConstraintInfo, optional
+        Multibody only: the constraints, for the consistent initialisation.
+    reduced_coordinates : list of int, optional
+        Minimal form only: the indices of the independent coordinates.
+    kkt_blocks : tuple of int, optional
+        (n, m) when the KKT system can be solved through the Schur complement
+        of a diagonal mass matrix.
+    multipliers : list of tuple
+        (ConstraintRow, unknown) pairs: each constraint row's multiplier.
+    velocity_constraints : list of sympy.Expr
+        Phi_q dq + Phi_t, one per constraint row.
+    """
     states: list                       # State, coordinates then velocities
     unknowns: list                     # z
     unknown_names: list
@@ -45,6 +81,27 @@ class MechanicalPart:
 
 @dataclass
 class State:
+    """A state x of the FMU with its initial value and its derivative dx/dt.
+
+    Parameters
+    ----------
+    name : str
+        The FMU variable's name.
+    symbol : sympy.Symbol
+        x.
+    initial : sympy.Expr
+        x at the start time, an expression of parameters and the start time.
+    derivative : sympy.Expr
+        dx/dt, of states, solved unknowns, time and parameters.
+    nominal : float
+        Its typical magnitude.
+    unit : str, optional
+        Its unit.
+    description : str
+        The FMU variable's description.
+    is_output : bool
+        True: the FMU also reports the state as an output.
+    """
     name: str
     symbol: sp.Symbol
     initial: sp.Expr          # of parameters and the start time
@@ -57,6 +114,23 @@ class State:
 
 @dataclass
 class OutputVariable:
+    """An output y = h(x, z, t, p) of the FMU.
+
+    Parameters
+    ----------
+    name : str
+        The FMU variable's name.
+    expr : sympy.Expr
+        h, of states, solved unknowns, time and parameters.
+    nominal : float, optional
+        Its typical magnitude; None: none is declared in the FMU.
+    unit : str, optional
+        Its unit.
+    description : str
+        The FMU variable's description.
+    differentiate : bool
+        False: the FMU has no sensitivity outputs of it.
+    """
     name: str
     expr: sp.Expr             # of states, solved unknowns, time, parameters
     nominal: Optional[float] = 1.0   # None: not declared (no nominal in the FMU)
@@ -67,6 +141,49 @@ class OutputVariable:
 
 @dataclass
 class FirstOrderSystem:
+    """The closed-loop equations of a model: A z = b, dx/dt = g(x, z, t, p).
+
+    Parameters
+    ----------
+    name, description : str
+        The model's name and description.
+    formulation : str
+        ``"lagrange"`` or ``"multibody"``.
+    time : sympy.Symbol
+        t.
+    parameters : list of Parameter
+        Every parameter, design variables included.
+    states : list of State
+        Mechanical states, then controller states, then cost integrals.
+    unknowns : list of sympy.Symbol
+        z.
+    unknown_names : list of str
+        Their names, for messages (``ddtheta``, ``lambda_3``).
+    system_matrix : sympy.Matrix
+        A.
+    system_rhs : sympy.Matrix
+        b.
+    system_matrix_name : str
+        What A is: ``"mass matrix"``, ``"KKT matrix"``.
+    outputs : list of OutputVariable
+        The outputs.
+    start_time, stop_time : float
+        The default experiment, in s.
+    tolerance : float
+        Its relative tolerance.
+    stop_time_parameter : str, optional
+        The parameter the stop time is, if any.
+    constraints : ConstraintInfo, optional
+        Multibody: what the consistent initialisation needs.
+    reduced_coordinates : list of int, optional
+        Minimal-coordinate form: the indices (among the coordinates) of the
+        independent ones; only they, their velocities and the non-mechanical
+        states are FMU states.
+    kkt_blocks : tuple of int, optional
+        (n, m) of a multibody KKT matrix [M Phi_q^T; Phi_q 0] with a diagonal,
+        nonsingular M, so that the C code can solve through the Schur
+        complement of M.
+    """
     name: str
     description: str
     formulation: str
@@ -92,7 +209,14 @@ class FirstOrderSystem:
     kkt_blocks: Optional[tuple] = None
 
     def kept_model_states(self):
-        """Indices of the model states that are FMU states."""
+        """The indices of the model states that are FMU states.
+
+        Returns
+        -------
+        list of int
+            Every index, but for the dependent coordinates and velocities of
+            the minimal form.
+        """
         if self.reduced_coordinates is None:
             return list(range(len(self.states)))
         n = len(self.constraints.coordinates)
@@ -101,14 +225,23 @@ class FirstOrderSystem:
 
     @property
     def state_symbols(self):
+        """The symbols of the states, in order."""
         return [s.symbol for s in self.states]
 
     @property
     def parameter_symbols(self):
+        """The symbols of the parameters, in order."""
         return [p.symbol for p in self.parameters]
 
     def check_symbols(self):
-        """Every expression may only use known symbols: gather all offenders."""
+        """Check that every expression uses only known symbols, and list all offenders.
+
+        Raises
+        ------
+        ModelDefinitionError
+            One problem per offending place (an initial value, a derivative,
+            A, b or an output) and its undefined symbols.
+        """
         params = set(self.parameter_symbols)
         states = set(self.state_symbols)
         z = set(self.unknowns)
