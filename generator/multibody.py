@@ -14,6 +14,20 @@ Dynamics in the index-1 form with Baumgarte stabilisation:
     [Phi_q  0  ] [ -lam] = [ gamma - 2 alpha dPhi - beta^2 Phi    ]
 
 with gamma = -(Phi_q dq)_q dq - 2 Phi_qt dq - Phi_tt, dPhi = Phi_q dq + Phi_t.
+
+Examples
+--------
+A pendulum: a rod pinned to the ground at one end, under gravity.
+
+>>> from generator import MultibodyModel
+>>> m = MultibodyModel("pendulum", stop_time=2.0)
+>>> L = m.design_variable("L", 1.0, (0.5, 2.0), unit="m", positive=True)
+>>> rod = m.body("rod", mass=1, inertia=L**2 / 12, x0=L / 2, y0=0)
+>>> pin = m.revolute(m.ground, (0, 0), rod, (-L / 2, 0), name="pin")
+>>> m.gravity(9.81)
+>>> tip = m.output("tip_y", m.position(rod, (L / 2, 0))[1], unit="m")
+>>> m.state_symbols()
+[x_rod, y_rod, phi_rod]
 """
 from __future__ import annotations
 
@@ -27,6 +41,8 @@ from .equations import MechanicalPart, State
 from .errors import ModelDefinitionError
 from .model import Model, Output, _as_expr
 
+__all__ = ["Body", "ConstraintRow", "Joint", "ConstraintInfo", "MultibodyModel",
+           "mechanical_part", "multibody_outputs"]
 
 AXES = ("x", "y", "phi")
 # a given dependent initial velocity disagrees with the velocity constraints when
@@ -35,7 +51,8 @@ AXES = ("x", "y", "phi")
 VELOCITY_MISMATCH = 1e-8
 
 
-def rotation(phi):
+def _rotation(phi):
+    """The 2 x 2 rotation matrix by the angle `phi`."""
     return sp.Matrix([[sp.cos(phi), -sp.sin(phi)], [sp.sin(phi), sp.cos(phi)]])
 
 
@@ -94,19 +111,46 @@ class Body:
 
     @property
     def r(self):
+        """The position (x, y) of the centre of mass, a 2 x 1 matrix of symbols."""
         return sp.Matrix(self.symbols[:2])
 
     @property
     def phi(self):
+        """The body's angle, a symbol (rad)."""
         return self.symbols[2]
 
     def point(self, s_local):
-        """Global position of the body-local point s'."""
-        return self.r + rotation(self.phi) * s_local
+        """The global position of a body-local point s', r + A(phi) s'.
+
+        Parameters
+        ----------
+        s_local : sympy.Matrix
+            The point in the body's frame, a 2 x 1 matrix, in m.
+
+        Returns
+        -------
+        sympy.Matrix
+            Its global position (2 x 1), an expression of the body's coordinates.
+        """
+        return self.r + _rotation(self.phi) * s_local
 
 
 @dataclass
 class ConstraintRow:
+    """One row Phi_k(q, t, p) = 0 of a joint's constraint equations.
+
+    Parameters
+    ----------
+    expr : sympy.Expr
+        Phi_k, of the coordinates, time and parameters.
+    joint : str
+        The name of the joint it belongs to, for messages.
+    kind : str
+        The joint's kind: ``revolute``, ``translational``, ``driver``.
+    component : str
+        The row's name in the joint: ``x``, ``y``, ``angle``, ``normal``, ...
+    """
+
     expr: sp.Expr
     joint: str       # the joint it belongs to, for messages
     kind: str        # revolute, translational, driver
@@ -114,6 +158,7 @@ class ConstraintRow:
 
     @property
     def label(self):
+        """The row as messages name it: ``joint 'pin' (revolute) row x``."""
         return f"joint {self.joint!r} ({self.kind}) row {self.component}"
 
 
@@ -198,7 +243,35 @@ class Joint:
 
 @dataclass
 class ConstraintInfo:
-    """What consistent initialisation needs (generator/codegen_c.py)."""
+    """The constraints as consistent initialisation needs them (generator/codegen_c.py).
+
+    Parameters
+    ----------
+    phi : sympy.Matrix
+        The rows of Phi(q, t, p) that remain after the elimination of fixed
+        coordinates.
+    coordinates : list of sympy.Symbol
+        q, the first n states.
+    velocities : list of sympy.Symbol
+        dq, the next n states.
+    row_labels : list of str
+        The rows' labels, for messages.
+    independent : list of int, optional
+        The indices into `coordinates` of the independent ones; None: chosen
+        at initialisation by full pivoting.
+    tolerance : float
+        The residual at which the assembly's Newton iteration stops, in the
+        constraints' units (m, rad).
+    max_iterations : int
+        Its iteration limit.
+    given_velocities : list of bool
+        Per coordinate: is its initial velocity given
+        (``body(initial_velocity=...)``)?  Such coordinates are kept
+        independent where the constraints allow it, and a dependent one is
+        checked against the velocity constraints at initialisation.
+    coordinate_labels : list of str
+        Per coordinate, for messages: ``body 'rod' coordinate phi (phib)``.
+    """
 
     phi: sp.Matrix                 # rows of Phi(q, t, p) that remain after elimination
     coordinates: list              # q symbols (first n states)
@@ -215,17 +288,55 @@ class ConstraintInfo:
 
 
 class MultibodyModel(Model):
-    """A planar mechanism of rigid bodies, joints and forces."""
+    """A planar mechanism of rigid bodies, joints and forces.
+
+    Declare the bodies with `body` (the model has a `ground`), connect them
+    with joints (`fix`, `fix_coordinate`, `revolute`, `translational`,
+    `angle_driver`, `coordinate_driver`), and add the forces (`gravity`,
+    `point_force`, `torque`, `spring_damper`, `actuator`, `add_force`).
+    The equations follow from the joint library (see the module's docstring).
+
+    Parameters
+    ----------
+    name : str
+        The model's name (see `generator.model.Model`).
+    description : str
+        The FMU's description.
+    baumgarte : tuple of float
+        (alpha, beta), in 1/s: the Baumgarte damping and stiffness of the
+        constraint drift of the maximal form; they become the parameters
+        ``alpha`` and ``beta``.
+    form : {"maximal", "minimal"}
+        ``maximal`` integrates every moving coordinate (index-1 KKT form with
+        Baumgarte stabilisation); ``minimal`` integrates only the independent
+        coordinates and solves the constraints for the others at every
+        evaluation (generalized coordinate partitioning, thesis 2.7.1.2): no
+        drift by construction.
+    **kwargs
+        ``start_time``, ``stop_time``, ``tolerance``, as for `Model`.
+
+    Raises
+    ------
+    ModelDefinitionError
+        If `form` is unknown or `name` is not a valid name.
+
+    Examples
+    --------
+    A slider on a horizontal rail, pulled by a spring to the origin:
+
+    >>> m = MultibodyModel("slider", form="minimal")
+    >>> block = m.body("block", mass=2, inertia=0.1, x0=0.1, y0=0)
+    >>> rail = m.translational(m.ground, block, name="rail")
+    >>> m.spring_damper(m.ground, (0, 0), block, (0, 0), k=50, c=1, length0=0)
+    >>> rail.rows, m.all_coordinates()
+    (('angle', 'normal'), [x_block, y_block, phi_block])
+    """
 
     formulation = "multibody"
 
     FORMS = ("maximal", "minimal")
 
     def __init__(self, name, description="", *, baumgarte=(10.0, 10.0), form="maximal", **kwargs):
-        """`form`: 'maximal' integrates every moving coordinate (index-1 KKT form with
-        Baumgarte stabilisation); 'minimal' integrates only the independent
-        coordinates and solves the constraints for the others at every evaluation
-        (generalized coordinate partitioning, thesis 2.7.1.2): no drift by construction."""
         super().__init__(name, description, **kwargs)
         if form not in self.FORMS:
             raise ModelDefinitionError(
@@ -443,7 +554,7 @@ class MultibodyModel(Model):
         si = _vec2(point_i, f"translational {name!r}: point on {bi.name}")
         sj = _vec2(point_j, f"translational {name!r}: point on {bj.name}")
         normal_local = sp.Matrix([-a[1], a[0]])
-        n = rotation(bi.phi) * normal_local
+        n = _rotation(bi.phi) * normal_local
         d = bj.point(sj) - bi.point(si)
         rel0 = bi.initial[2] - bj.initial[2]
         return self._add_joint(name, "translational",
@@ -539,13 +650,37 @@ class MultibodyModel(Model):
         return joint.multiplier(component)
 
     def set_independent_coordinates(self, *names):
-        """Coordinates held at their given initial values during assembly."""
+        """Choose the independent coordinates, held at their given initial values during assembly.
+
+        Without this call they are chosen by full pivoting of Phi_q at the
+        initial pose.  The minimal form integrates exactly these.
+
+        Parameters
+        ----------
+        *names : str
+            The coordinates' FMU names, as many as the degrees of freedom.
+        """
         self.independent_names = list(names)
 
     # ---- forces -----------------------------------------------------------
     def gravity(self, g, direction=(0, -1)):
-        """mass * g * direction at the centre of mass of every body, those defined
-        after this call included (the forces are formed with the equations)."""
+        """Add gravity, mass * g * direction at the centre of mass of every body.
+
+        Bodies defined after this call are included (the forces are formed
+        with the equations).
+
+        Parameters
+        ----------
+        g : expression
+            The acceleration of gravity, in m/s2 (a number or a parameter).
+        direction : 2-vector
+            Its direction in the global frame; default (0, -1), down.
+
+        Raises
+        ------
+        ModelDefinitionError
+            If gravity is set twice.
+        """
         if self.gravity_field is not None:
             raise ModelDefinitionError(f"model {self.name!r}: gravity is set twice")
         d = _vec2(direction, "gravity direction")
@@ -553,28 +688,76 @@ class MultibodyModel(Model):
         self.forces.append(("gravity", None, None))   # its place among the forces
 
     def point_force(self, body, point, force, frame="global"):
-        """A force at a body-local point; `frame='body'` gives it in body axes."""
+        """Add a force acting at a body-local point.
+
+        Parameters
+        ----------
+        body : Body
+            The body (or its name).
+        point : 2-vector
+            The point of application in the body's frame, in m.
+        force : 2-vector
+            The force (Fx, Fy), in N: expressions of states, parameters, time
+            and controller outputs.
+        frame : {"global", "body"}
+            The axes `force` is given in: the global ones, or the body's (a
+            follower force).
+        """
         b = self._body(body, "point_force")
         s = _vec2(point, f"point_force on {b.name}: point")
         F = _vec2(force, f"point_force on {b.name}: force")
         if frame == "body":
-            F = rotation(b.phi) * F
+            F = _rotation(b.phi) * F
         elif frame != "global":
             raise ModelDefinitionError(f"point_force: frame must be 'global' or 'body', got {frame!r}")
         r = b.point(s)
         self.forces.append(("work", F, r))
 
     def torque(self, body, tau):
+        """Add a torque acting on a body.
+
+        Parameters
+        ----------
+        body : Body
+            The body (or its name).
+        tau : expression
+            The torque, in N.m, counterclockwise positive.
+        """
         b = self._body(body, "torque")
         self.forces.append(("work", sp.Matrix([_as_expr(tau, "torque")]), sp.Matrix([b.phi])))
 
     def add_force(self, force, position):
-        """Virtual work of a scalar force along a scalar position expression."""
+        """Add a scalar force along a scalar position expression, by its virtual work.
+
+        Parameters
+        ----------
+        force : expression
+            The force, in N (N.m along an angle).
+        position : expression
+            The position it acts along, an expression of the coordinates.
+        """
         self.forces.append(("work", sp.Matrix([_as_expr(force, "force")]),
                             sp.Matrix([_as_expr(position, "position")])))
 
     def spring_damper(self, body_i, point_i, body_j, point_j, *, k=0, c=0, length0=None):
-        """Linear spring and damper between two body-local points."""
+        """Add a linear spring and damper between two body-local points.
+
+        The force along the line between the points is
+        -k (length - length0) - c d(length)/dt.
+
+        Parameters
+        ----------
+        body_i, body_j : Body
+            The two bodies (or their names).
+        point_i, point_j : 2-vector
+            The attachment points in each body's frame, in m.
+        k : expression
+            The stiffness, in N/m.
+        c : expression
+            The damping, in N.s/m.
+        length0 : expression, optional
+            The unstretched length, in m; default the length at the initial pose.
+        """
         bi = self._body(body_i, "spring_damper")
         bj = self._body(body_j, "spring_damper")
         d = bi.point(_vec2(point_i, "spring point")) - bj.point(_vec2(point_j, "spring point"))
@@ -585,11 +768,23 @@ class MultibodyModel(Model):
         self.forces.append(("work", sp.Matrix([f]), sp.Matrix([length])))
 
     def actuator(self, body_i, body_j, force, axis=(1, 0)):
-        """Force `force` along body i's local axis: +f on body j's centre, -f on body i's
-        (a hydraulic cylinder along a translational joint)."""
+        """Add an actuator force along body i's local axis, between the two centres of mass.
+
+        +f acts on body j's centre, -f on body i's: a hydraulic cylinder along
+        a translational joint.
+
+        Parameters
+        ----------
+        body_i, body_j : Body
+            The two bodies (or their names).
+        force : expression
+            f, in N: typically a controller's output.
+        axis : 2-vector
+            The direction in body i's frame.
+        """
         bi = self._body(body_i, "actuator")
         bj = self._body(body_j, "actuator")
-        e = rotation(bi.phi) * _vec2(axis, "actuator axis")
+        e = _rotation(bi.phi) * _vec2(axis, "actuator axis")
         self.point_force(bj, (0, 0), force * e)
         self.point_force(bi, (0, 0), -force * e)
 
@@ -598,9 +793,28 @@ class MultibodyModel(Model):
         return [b for b in self.bodies.values() if not b.is_ground]
 
     def all_coordinates(self):
+        """The coordinates (x, y, phi) of every moving body, fixed ones included.
+
+        Returns
+        -------
+        list of sympy.Symbol
+            Three per body, in the order of declaration.
+        """
         return [s for b in self._moving() for s in b.symbols]
 
     def velocity_of(self, expr):
+        """The total time derivative of an expression of the coordinates along the motion.
+
+        Parameters
+        ----------
+        expr : expression
+            An expression of the coordinates, parameters and time.
+
+        Returns
+        -------
+        sympy.Expr
+            d(expr)/dt, of the coordinates, their velocities and time.
+        """
         expr = sp.sympify(expr)
         out = sp.diff(expr, self.time)
         for b in self._moving():
@@ -615,26 +829,82 @@ class MultibodyModel(Model):
         return sub
 
     def kinetic_energy(self):
+        """The kinetic energy of the moving bodies, in J.
+
+        Returns
+        -------
+        sympy.Expr
+            Sum of (m (vx^2 + vy^2) + J omega^2) / 2.
+        """
         return sum((b.mass * (b.velocities[0]**2 + b.velocities[1]**2) + b.inertia * b.velocities[2]**2) / 2
                    for b in self._moving())
 
     def potential_energy(self):
-        """Gravity potential (springs add their own terms)."""
+        """The potential energy of gravity, in J (springs are not included).
+
+        Returns
+        -------
+        sympy.Expr
+            -sum of m g (direction . r); zero without gravity.
+        """
         if self.gravity_field is None:
             return sp.Integer(0)
         g, d = self.gravity_field
         return -sum(b.mass * g * (d.T * b.r)[0] for b in self._moving())
 
     def position(self, body, point=(0, 0)):
-        """Global position (2-vector) of a body-local point, for outputs and forces."""
+        """The global position of a body-local point, for outputs and forces.
+
+        Parameters
+        ----------
+        body : Body
+            The body (or its name).
+        point : 2-vector
+            The point in the body's frame, in m; default its centre of mass.
+
+        Returns
+        -------
+        sympy.Matrix
+            (x, y), 2 x 1, in m.
+        """
         return self._body(body, "position").point(_vec2(point, "point"))
 
     def state_symbols(self):
+        """The coordinates of every moving body (see `all_coordinates`).
+
+        Returns
+        -------
+        list of sympy.Symbol
+            x, y, phi of each body, in the order of declaration.
+        """
         return self.all_coordinates()
 
 
 def mechanical_part(model: MultibodyModel):
-    """Coordinates after elimination, KKT matrix and right-hand side."""
+    """The moving coordinates, the KKT matrix and its right-hand side of a multibody model.
+
+    Fixed coordinates are substituted away; the rank of Phi_q and the given
+    initial velocities are checked at the nominal parameters.
+
+    Parameters
+    ----------
+    model : MultibodyModel
+        The model, its bodies, joints and forces declared.
+
+    Returns
+    -------
+    MechanicalPart
+        The coordinates and velocities as states, the accelerations and the
+        multipliers as unknowns, the KKT matrix and its right-hand side, and
+        the constraints for the initialisation.
+
+    Raises
+    ------
+    ModelDefinitionError
+        If nothing moves, a joint is redundant or unsatisfiable, the initial
+        pose is singular, or the independent coordinates or initial
+        velocities do not fit the constraints.
+    """
     t = model.time
     fixed = dict(model.fixed)
     # fixed values may only depend on parameters (and time for none of them)
@@ -803,8 +1073,19 @@ def _norm_output(name, rows, exprs, symbol, per_second):
 
 
 def multibody_outputs(part):
-    """Outputs every multibody model gets (from its MechanicalPart): drift norms
-    and multipliers."""
+    """The outputs every multibody model gets: the drift norms and the multipliers.
+
+    Parameters
+    ----------
+    part : MechanicalPart
+        What `mechanical_part` returned.
+
+    Returns
+    -------
+    list of Output
+        ``constraint_norm``, ``constraint_velocity_norm`` (no sensitivities),
+        then ``lambda_<joint>_<row>`` for each constraint row.
+    """
     rows = [row for row, _ in part.multipliers]
     out = [_norm_output("constraint_norm", rows, part.constraints.phi, "||Phi(q, t)||_2",
                         False),
