@@ -1,4 +1,19 @@
-"""Load a model file (a Python file defining VARIANTS) and pick a variant."""
+"""Load a model file (a Python file defining VARIANTS) and pick a variant.
+
+A model file defines ``VARIANTS``, a dict from variant names to functions
+without arguments that return a model (or `Variant` entries, which add a
+description).  The generator's command line and the optimizer's study files
+name a model by its file (or the name of a shipped one, in ``fmus/``) and a
+variant.
+
+Examples
+--------
+>>> "lagrange-pd" in load_variants("double_slider")
+True
+>>> model = load_model("double_slider", "lagrange-pd")
+>>> model.name, model.formulation
+('double_slider_lagrange_pd', 'lagrange')
+"""
 from __future__ import annotations
 
 import importlib.util
@@ -7,18 +22,30 @@ from pathlib import Path
 
 from .errors import GeneratorError, ModelDefinitionError, SelectionError
 
+__all__ = ["shipped_models", "Variant", "describe_variant", "load_variants", "load_model"]
+
 SHIPPED_MODELS = Path(__file__).resolve().parent.parent / "fmus"
 
 
 def shipped_models():
-    """The names of the shipped model files (fmus/*.py that define VARIANTS)."""
+    """The names of the shipped model files (the files of fmus/ that define VARIANTS).
+
+    Returns
+    -------
+    list of str
+        The file names without ``.py``, sorted: what `load_model` accepts as
+        a name.
+    """
     return sorted(p.stem for p in SHIPPED_MODELS.glob("*.py")
                   if not p.stem.startswith("_") and "VARIANTS" in p.read_text())
 
 
-def resolve_model_path(path_or_name) -> Path:
-    """A path to a model file, or the name of a shipped model ('double_slider';
-    'double-slider' too, as the shipped studies are named)."""
+def _resolve_model_path(path_or_name) -> Path:
+    """The model file's path: `path_or_name` if it is a file, else the shipped model of that name.
+
+    A shipped model may be named ``double_slider`` or ``double-slider`` (as
+    the shipped studies are named).  Raises SelectionError if neither exists.
+    """
     path = Path(path_or_name)
     if path.is_file():
         return path
@@ -30,10 +57,32 @@ def resolve_model_path(path_or_name) -> Path:
 
 
 class Variant:
-    """One entry of a model file's VARIANTS: a function without arguments that
-    returns a model, with its description (what --list-variants prints).
+    """One entry of a model file's VARIANTS: a function that returns a model, and its description.
 
-    VARIANTS may also hold bare functions: their docstring is the description."""
+    The description is what ``generate-fmu --list-variants`` prints.
+    VARIANTS may also hold bare functions: their docstring is the description.
+    Calling the variant calls the function.
+
+    Parameters
+    ----------
+    function : callable
+        A function without arguments that returns a `LagrangianModel` or a
+        `MultibodyModel`.
+    description : str
+        What the variant is.
+
+    Raises
+    ------
+    ModelDefinitionError
+        If `function` is not callable or `description` not a string.
+
+    Examples
+    --------
+    >>> from generator import LagrangianModel
+    >>> VARIANTS = {"small": Variant(lambda: LagrangianModel("small"), "the small one")}
+    >>> VARIANTS["small"]().name, describe_variant(VARIANTS["small"])
+    ('small', 'the small one')
+    """
 
     def __init__(self, function, description):
         if not callable(function):
@@ -53,16 +102,45 @@ class Variant:
 
 
 def describe_variant(entry) -> str:
-    """A variant's description as one paragraph: a Variant's own, else the whole
-    docstring of its function ('' if it has none)."""
+    """A variant's description as one paragraph.
+
+    Parameters
+    ----------
+    entry : Variant or callable
+        An entry of VARIANTS.
+
+    Returns
+    -------
+    str
+        A `Variant`'s description, else the whole docstring of the function
+        (``''`` if it has none), its whitespace collapsed to single spaces.
+    """
     text = entry.description if isinstance(entry, Variant) else (entry.__doc__ or "")
     return " ".join(text.split())
 
 
 def load_variants(path_or_name) -> dict:
-    """Import a model file and return its VARIANTS dict (name -> Variant or
-    function), in the file's order."""
-    path = resolve_model_path(path_or_name)
+    """Import a model file and return its VARIANTS.
+
+    Parameters
+    ----------
+    path_or_name : str or pathlib.Path
+        A model file, or the name of a shipped model (`shipped_models`).
+
+    Returns
+    -------
+    dict
+        {variant name: Variant or function}, in the file's order.
+
+    Raises
+    ------
+    SelectionError
+        If there is no such file or shipped model.
+    ModelDefinitionError
+        If the file fails to import (the message gives the error and its
+        line) or does not define a valid VARIANTS.
+    """
+    path = _resolve_model_path(path_or_name)
     module_name = f"_codesign_model_{path.stem}"
     spec = importlib.util.spec_from_file_location(module_name, path)
     module = importlib.util.module_from_spec(spec)
@@ -87,6 +165,28 @@ def load_variants(path_or_name) -> dict:
 
 
 def load_model(path_or_name, variant=None):
+    """Load a model file and build one of its variants' models.
+
+    Parameters
+    ----------
+    path_or_name : str or pathlib.Path
+        A model file, or the name of a shipped model (`shipped_models`).
+    variant : str, optional
+        The variant's name; default the first of VARIANTS.
+
+    Returns
+    -------
+    Model
+        The model the variant's function returns.
+
+    Raises
+    ------
+    SelectionError
+        If there is no such file, shipped model or variant.
+    ModelDefinitionError
+        If the file or the variant's function fails (the message says where),
+        or the function does not return a model.
+    """
     variants = load_variants(path_or_name)
     if variant is None:
         variant = next(iter(variants))

@@ -19,6 +19,22 @@ The equations' first derivatives are taken once, as sparse blocks
 applies them to each S_j.  The per-design-variable expressions above are
 also formed (sums over the blocks' nonzeros), for the FMU's dependency
 lists only.
+
+Examples
+--------
+>>> from generator import LagrangianModel
+>>> from generator.closed_loop import build_system
+>>> m = LagrangianModel("oscillator")
+>>> k = m.design_variable("k", 4.0, (1.0, 10.0), unit="N/m")
+>>> x, dx = m.coordinate("x", initial=1, unit="m")
+>>> m.set_kinetic_energy(dx**2 / 2)
+>>> m.set_potential_energy(k * x**2 / 2)
+>>> system = build_system(m)
+>>> sens = add_sensitivities(system, select_design_variables(system, "all"))
+>>> [s.name for s in sens.states]
+['x', 'dx', 'd(x)/d(k)', 'd(dx)/d(k)']
+>>> sens.states[3].unit
+'(m/s)/(N/m)'
 """
 from __future__ import annotations
 
@@ -30,13 +46,35 @@ from .equations import FirstOrderSystem, OutputVariable, State
 from .errors import SelectionError
 from .model import Parameter
 
+__all__ = ["sensitivity_name", "SensitivitySystem", "select_design_variables", "JacobianBlocks",
+           "sparse_jacobian", "add_sensitivities"]
+
 
 def sensitivity_name(variable: str, parameter: str) -> str:
-    """The FMU name of d(variable)/d(parameter) (conventions.md)."""
+    """The FMU name of the sensitivity d(variable)/d(parameter).
+
+    Parameters
+    ----------
+    variable : str
+        A state's or an output's name.
+    parameter : str
+        A design variable's name.
+
+    Returns
+    -------
+    str
+        ``d(variable)/d(parameter)``.
+
+    Examples
+    --------
+    >>> sensitivity_name("J", "L")
+    'd(J)/d(L)'
+    """
     return f"d({variable})/d({parameter})"
 
 
-def divide_units(unit, parameter_unit):
+def _divide_units(unit, parameter_unit):
+    """The composite unit of a sensitivity, ``(unit)/(parameter_unit)``, or None."""
     if unit is None and parameter_unit is None:
         return None
     return f"({unit or '1'})/({parameter_unit or '1'})"
@@ -44,6 +82,25 @@ def divide_units(unit, parameter_unit):
 
 @dataclass
 class SensitivitySystem:
+    """A closed-loop system extended with its forward sensitivity equations.
+
+    Parameters
+    ----------
+    base : FirstOrderSystem
+        The equations of the model.
+    design_variables : list of Parameter
+        The selected design variables p_j, in the model's order.
+    states : list of State
+        The base states, then d(x)/d(p_j) of every base state for each j.
+    unknown_sensitivities : list of list of sympy.Symbol
+        dz[j][k], the sensitivities of the solved unknowns.
+    unknown_sensitivity_rhs : list of sympy.Matrix
+        rhs_j of A dz_j = rhs_j.
+    outputs : list of OutputVariable
+        The base outputs, then their sensitivities.
+    blocks : JacobianBlocks
+        The first derivatives the C code applies to every S_j.
+    """
     base: FirstOrderSystem
     design_variables: list[Parameter]
     states: list[State]                 # base states, then d(x)/d(p_j) for each j
@@ -54,6 +111,7 @@ class SensitivitySystem:
 
     @property
     def state_symbols(self):
+        """The symbols of every state, sensitivities included."""
         return [s.symbol for s in self.states]
 
     @property
@@ -65,15 +123,37 @@ class SensitivitySystem:
 
     @property
     def fmu_states(self):
+        """The states of the FMU: `states` at the indices `kept`."""
         return [self.states[i] for i in self.kept]
 
     @property
     def is_reduced(self):
+        """True for the minimal-coordinate form (some model states are not FMU states)."""
         return self.base.reduced_coordinates is not None
 
 
 def select_design_variables(system: FirstOrderSystem, selection) -> list[Parameter]:
-    """`selection`: 'all', 'none', or a list/comma string of design variable names."""
+    """The design variables a selection names, in the model's order.
+
+    Parameters
+    ----------
+    system : FirstOrderSystem
+        The model's equations.
+    selection : str or list of str or None
+        ``"all"`` (or None), ``"none"`` (or ``""``), or the names of design
+        variables, a list or a comma-separated string.
+
+    Returns
+    -------
+    list of Parameter
+        The design variables selected, in the model's order (so that FMUs are
+        deterministic whatever the order typed).
+
+    Raises
+    ------
+    SelectionError
+        If a name is not a design variable of the model, or is repeated.
+    """
     design = [p for p in system.parameters if p.is_design_variable]
     if selection is None or selection == "all":
         return design
@@ -104,7 +184,18 @@ class JacobianBlocks:
     residual rows that is A) and dE/dp_j (selected design variables).  The
     sensitivity right-hand side is these blocks applied to each column S_j, so
     the C code evaluates every entry once and applies it in a loop over j
-    instead of expanding r_x S_j + r_p per design variable."""
+    instead of expanding r_x S_j + r_p per design variable.
+
+    Parameters
+    ----------
+    rows : list of sympy.Expr
+        The rows differentiated: r, then g, then h.
+    nz, nb, nd : int
+        The numbers of residual rows, of state derivatives and of
+        differentiated outputs.
+    x, z, p : dict
+        {(row, column): expression}: dE/dx, dE/dz and dE/dp_j.
+    """
     rows: list
     nz: int
     nb: int
@@ -115,11 +206,24 @@ class JacobianBlocks:
 
     @property
     def row_offsets(self):
+        """{part: its first row}, for the parts ``r``, ``g`` and ``h``."""
         return {"r": 0, "g": self.nz, "h": self.nz + self.nb}
 
     def entries(self, block, part):
-        """[(row within the part, column, expression)] of block 'x'|'z'|'p' and
-        part 'r'|'g'|'h', in row-major order."""
+        """The nonzero entries of one block of one part of the Jacobian, in row-major order.
+
+        Parameters
+        ----------
+        block : {"x", "z", "p"}
+            The derivative: by the states, the unknowns or the design variables.
+        part : {"r", "g", "h"}
+            The rows: the residual, the state derivatives or the outputs.
+
+        Returns
+        -------
+        list of tuple
+            (row within the part, column, expression).
+        """
         lo = self.row_offsets[part]
         hi = lo + {"r": self.nz, "g": self.nb, "h": self.nd}[part]
         table = getattr(self, block)
@@ -127,9 +231,30 @@ class JacobianBlocks:
 
 
 def sparse_jacobian(rows, symbols) -> dict:
-    """{(row, column): d rows[row] / d symbols[column]}, structural nonzeros only:
-    each row is differentiated only by the symbols it has, in index order (so
-    the same equations always give the same entries in the same order)."""
+    """The structural nonzeros of the Jacobian of `rows` by `symbols`.
+
+    Each row is differentiated only by the symbols it has, in index order, so
+    that the same equations always give the same entries in the same order.
+
+    Parameters
+    ----------
+    rows : list of sympy.Expr
+        The expressions differentiated.
+    symbols : list of sympy.Symbol
+        The variables.
+
+    Returns
+    -------
+    dict
+        {(row, column): d rows[row] / d symbols[column]}, nonzero entries only.
+
+    Examples
+    --------
+    >>> import sympy as sp
+    >>> x, y = sp.symbols("x y")
+    >>> sparse_jacobian([x * y, y**2], [x, y])
+    {(0, 0): y, (0, 1): x, (1, 1): 2*y}
+    """
     out = {}
     for r, e in enumerate(rows):
         present = sp.sympify(e).free_symbols
@@ -141,7 +266,8 @@ def sparse_jacobian(rows, symbols) -> dict:
     return out
 
 
-def jacobian_blocks(system: FirstOrderSystem, design_variables) -> JacobianBlocks:
+def _jacobian_blocks(system: FirstOrderSystem, design_variables) -> JacobianBlocks:
+    """The `JacobianBlocks` of a system by its states, unknowns and `design_variables`."""
     z = list(system.unknowns)
     residual = list(system.system_matrix * sp.Matrix(z) - system.system_rhs)
     g = [s.derivative for s in system.states]
@@ -161,9 +287,25 @@ def _sparse_product(entries, vector):
 
 
 def add_sensitivities(system: FirstOrderSystem, design_variables) -> SensitivitySystem:
+    """Add the forward sensitivity equations of the selected design variables.
+
+    Parameters
+    ----------
+    system : FirstOrderSystem
+        The model's equations (`generator.closed_loop.build_system`).
+    design_variables : list of Parameter
+        The design variables to differentiate by (`select_design_variables`).
+
+    Returns
+    -------
+    SensitivitySystem
+        The system with the states d(x)/d(p_j) (initial values dx0/dp_j,
+        nominals nominal(x) / scale(p_j)) and the outputs d(y)/d(p_j) of
+        every differentiable output.
+    """
     differentiable = [o for o in system.outputs if o.differentiate]
     nz, nb = len(system.unknowns), len(system.states)
-    blocks = jacobian_blocks(system, design_variables)
+    blocks = _jacobian_blocks(system, design_variables)
 
     states = list(system.states)
     outputs = list(system.outputs)
@@ -189,7 +331,7 @@ def add_sensitivities(system: FirstOrderSystem, design_variables) -> Sensitivity
         for i, s in enumerate(system.states):
             states.append(State(
                 sensitivity_name(s.name, p.name), S[i], sp.diff(s.initial, p.symbol), dS[i],
-                s.nominal / p.scale, divide_units(s.unit, p.unit),
+                s.nominal / p.scale, _divide_units(s.unit, p.unit),
                 f"sensitivity of {s.name} to design variable {p.name}"))
         if differentiable:
             dh = column("h", S, dz, j)
@@ -197,7 +339,7 @@ def add_sensitivities(system: FirstOrderSystem, design_variables) -> Sensitivity
                 sens_outputs.append(OutputVariable(
                     sensitivity_name(o.name, p.name), dh[i],
                     None if o.nominal is None else o.nominal / p.scale,
-                    divide_units(o.unit, p.unit),
+                    _divide_units(o.unit, p.unit),
                     f"sensitivity of {o.name} to design variable {p.name}"))
     return SensitivitySystem(system, list(design_variables), states, dz_symbols, dz_rhs,
                              outputs + sens_outputs, blocks)
