@@ -1,4 +1,13 @@
-"""generate-fmu: build one FMI 2.0 FMU (Model Exchange + Co-Simulation) from a model file."""
+"""generate-fmu: build one FMI 2.0 FMU (Model Exchange + Co-Simulation) from a model file.
+
+``python -m generator`` runs the same command.
+
+Examples
+--------
+>>> main(["double_slider", "--list-variants"])
+lagrange-pd ...
+0
+"""
 from __future__ import annotations
 
 import argparse
@@ -6,6 +15,8 @@ import sys
 import textwrap
 
 from .errors import GeneratorError
+
+__all__ = ["version", "build_parser", "main"]
 
 DEFAULT_OUTPUT_DIR = "fmu-build"   # not build/: pip and setuptools put build/lib there
 
@@ -25,7 +36,13 @@ EPILOG = textwrap.dedent(f"""\
 
 
 def version():
-    """The installed package's version (the generator's own when not installed)."""
+    """The installed package's version (the generator's own when not installed).
+
+    Returns
+    -------
+    str
+        The version of ``codesign-fmi``, else `generator.build.VERSION`.
+    """
     from importlib.metadata import PackageNotFoundError, version as installed
     try:
         return installed("codesign-fmi")
@@ -35,6 +52,13 @@ def version():
 
 
 def build_parser():
+    """The command line's parser.
+
+    Returns
+    -------
+    argparse.ArgumentParser
+        The parser of ``generate-fmu``'s arguments.
+    """
     parser = argparse.ArgumentParser(
         prog="generate-fmu",
         description="Generate an FMI 2.0 FMU (Model Exchange and Co-Simulation) with forward sensitivity "
@@ -63,6 +87,22 @@ def build_parser():
 
 
 def main(argv=None):
+    """The ``generate-fmu`` command: build the FMU of a model file's variant, or list the variants.
+
+    The path of the .fmu written is printed on stdout; an error of the model
+    or of the build is printed as one line ``generate-fmu: error: ...`` on
+    stderr.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        The arguments (default: ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        The exit status: 0 on success, 2 for an error.
+    """
     args = build_parser().parse_args(argv)
 
     from .loading import describe_variant, load_model, load_variants

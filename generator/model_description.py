@@ -13,6 +13,8 @@ through the initial state.
 """
 from __future__ import annotations
 
+__all__ = ["write_model_description"]
+
 from xml.sax.saxutils import quoteattr
 
 import sympy as sp
@@ -221,9 +223,32 @@ def _vendor_annotations(base):
 def write_model_description(sens: SensitivitySystem, model_identifier: str, guid: str,
                             source_files, version: str, *, co_simulation=True,
                             directional_derivatives=True) -> str:
-    """co_simulation: also declare <CoSimulation> and the runtime's solver
-    variables (the binary is built with fmi2_co_simulation.c);
-    directional_derivatives: the model provides them (generated code does)."""
+    """The modelDescription.xml of a generated FMU, as text.
+
+    Parameters
+    ----------
+    sens : SensitivitySystem
+        The model's equations with their sensitivities.
+    model_identifier : str
+        The FMU's model identifier (its binary's name).
+    guid : str
+        The FMU's GUID.
+    source_files : list of str
+        The C files listed under <SourceFiles>.
+    version : str
+        The generator's version, written as the generation tool's.
+    co_simulation : bool
+        Also declare <CoSimulation> and the runtime's solver variables (the
+        binary is built with fmi2_co_simulation.c).
+    directional_derivatives : bool
+        Declare that the model provides directional derivatives (the
+        generated code does).
+
+    Returns
+    -------
+    str
+        The XML document.
+    """
     base = sens.base
     nP, nX, nY = len(base.parameters), len(sens.fmu_states), len(sens.outputs)
     deps = _Dependencies(sens)

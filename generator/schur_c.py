@@ -26,6 +26,8 @@ import sympy as sp
 
 from .elimination import minimum_degree_plan
 
+__all__ = ["SchurSolve"]
+
 # reciprocal condition (1-norm estimate) of the unit-diagonal Schur complement
 # below which the constraints are numerically dependent (a singular
 # configuration): the accelerations would be garbage, so the FMU stops with an
@@ -34,9 +36,33 @@ KKT_MIN_RCOND = 1e-7
 
 
 class SchurSolve:
-    """Emits the KKT factorization and solves of one multibody model; the
-    interface codegen_c uses for its linear solves (matrix_targets,
-    file_scope_lines, declarations, factor_lines, solve)."""
+    """The C of the KKT factorization and solves of one multibody model.
+
+    The interface generator/codegen_c.py uses for its linear solves:
+    `matrix_targets`, `file_scope_lines`, `declarations`, `factor_lines`,
+    `solve`.
+
+    Parameters
+    ----------
+    base : FirstOrderSystem
+        The model's equations; its ``kkt_blocks`` (n, m) must be set (a
+        diagonal, nonsingular mass matrix).
+    smap : callable
+        Maps an expression of the model's symbols to the C code's symbols.
+
+    Attributes
+    ----------
+    matrix_targets : list of tuple
+        (C lvalue, expression): what the generated code assigns before the
+        factorization (M^-1, Phi_q's nonzeros, S).
+    plan : EliminationPlan
+        The elimination order of the constraints and the factor's pattern.
+
+    Raises
+    ------
+    ValueError
+        If the sparse factor does not fit the KKT workspace.
+    """
 
     def __init__(self, base, smap):
         n, m = base.kkt_blocks
@@ -79,12 +105,26 @@ class SchurSolve:
 
     # ---- the C ---------------------------------------------------------------
     def file_scope_lines(self):
+        """The C at file scope: the elimination order and the factor and solve functions.
+
+        Returns
+        -------
+        list of str
+            Lines of C.
+        """
         return (["/* elimination order of the constraints: position k is constraint kkt_order[k] */",
                  _ints("kkt_order", self.plan.order), ""]
                 + self._scaled_solve_function() + [""] + self._factor_function() + [""]
                 + self._kkt_solve_function() + [""])
 
     def declarations(self):
+        """The C declarations of the workspace's views (M^-1, Phi, S, L) in a function.
+
+        Returns
+        -------
+        list of str
+            Lines of C.
+        """
         n, m = self.n, self.m
         return [f"    double *Minv = A;              /* diagonal of M^-1 */",
                 f"    double *Phi = A + {n};         /* Phi_q, {len(self.phi)} nonzeros */",
@@ -96,6 +136,14 @@ class SchurSolve:
                 "    (void)Minv; (void)Phi; (void)S; (void)kkt_scale; (void)kkt_tmp; (void)kkt_rcond;"]
 
     def factor_lines(self):
+        """The C that checks the mass matrix, factors S, checks its condition and solves for z.
+
+        Returns
+        -------
+        list of str
+            Lines of C; they return MODEL_ERROR (with a message naming the
+            coordinate or the constraint) on a zero mass or a singular KKT matrix.
+        """
         n = self.n
         return [
             f"    for (int k = 0; k < {n}; k++) {{",
@@ -119,7 +167,20 @@ class SchurSolve:
         ]
 
     def solve(self, vector, columns=1):
-        """Solve in place for `columns` vectors nz apart, starting at `vector`."""
+        """The C line that solves in place for `columns` vectors nz apart, starting at `vector`.
+
+        Parameters
+        ----------
+        vector : str
+            The C expression of the first right-hand side's address.
+        columns : int or str
+            How many right-hand sides (a number or a C expression).
+
+        Returns
+        -------
+        str
+            One line of C.
+        """
         return f"    kkt_solve(Minv, Phi, S, kkt_scale, {vector}, {columns});"
 
     def _factor_function(self):
