@@ -4,6 +4,17 @@ The binary is compiled with the system C compiler against the FMI 2 headers
 that fmpy ships; the sources (generated model.c, the shared runtime and the
 headers) go into the FMU and are listed in modelDescription.xml, so
 `fmpy compile` or any other tool can rebuild the binary.
+
+`generate_fmu` is the entry point; the other public functions say where the
+build finds its tools and what it names the binary.
+
+Examples
+--------
+>>> from generator.loading import load_model
+>>> result = generate_fmu(load_model("double_slider", "lagrange-pd"),
+...                       output_dir="fmu-build")        # doctest: +SKIP
+>>> result.path.name                                     # doctest: +SKIP
+'double_slider_lagrange_pd.fmu'
 """
 from __future__ import annotations
 
@@ -23,6 +34,9 @@ from .codegen_c import generate_model_meta_c, generate_model_sources
 from .errors import BuildError, ProbeError
 from .model_description import write_model_description
 from .sensitivity import add_sensitivities, select_design_variables
+
+__all__ = ["BuildResult", "generate_fmu", "find_c_compiler", "fmi2_header_dir",
+           "platform_folder", "shared_library_suffix"]
 
 VERSION = "0.1.0"
 RUNTIME_DIR = Path(__file__).parent / "runtime"
@@ -44,6 +58,27 @@ _ZIP_DATE = (2000, 1, 1, 0, 0, 0)
 
 @dataclass
 class BuildResult:
+    """What `generate_fmu` built: the .fmu's path and what it holds.
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        The .fmu written.
+    model_identifier : str
+        Its model identifier: the model's name, with ``_nosens`` or
+        ``_sens_<p1>_<p2>...`` for a selection of sensitivities other than all.
+    n_states : int
+        The FMU's states, sensitivities included.
+    n_outputs : int
+        Its outputs, sensitivities included.
+    design_variables : list of str
+        The design variables it has sensitivities for.
+    timings : dict
+        Seconds per stage: ``equations_s``, ``codegen_s``, ``compile_s``
+        (and ``probe_s``).
+    c_source_bytes : int
+        The size of the generated C.
+    """
     path: Path
     model_identifier: str
     n_states: int
@@ -54,10 +89,23 @@ class BuildResult:
 
     @property
     def size_bytes(self):
+        """The size of the .fmu, in bytes."""
         return self.path.stat().st_size
 
 
 def fmi2_header_dir() -> Path:
+    """The folder of the FMI 2 headers the binary is compiled against (fmpy's copy).
+
+    Returns
+    -------
+    pathlib.Path
+        The folder holding ``fmi2Functions.h``.
+
+    Raises
+    ------
+    BuildError
+        If fmpy's folder has no FMI 2 headers.
+    """
     import fmpy
     path = Path(fmpy.__file__).parent / "c-code"
     if not (path / "fmi2Functions.h").exists():
@@ -66,6 +114,18 @@ def fmi2_header_dir() -> Path:
 
 
 def find_c_compiler() -> str:
+    """The C compiler to build with: $CC, else cc, gcc or clang on the PATH.
+
+    Returns
+    -------
+    str
+        The compiler's full path.
+
+    Raises
+    ------
+    BuildError
+        If none is found (the message says how to install one).
+    """
     candidates = [os.environ.get("CC")] if os.environ.get("CC") else []
     candidates += ["cc", "gcc", "clang"]
     for c in candidates:
@@ -78,12 +138,26 @@ def find_c_compiler() -> str:
 
 
 def platform_folder() -> str:
+    """The FMU's binaries folder for this platform: ``linux64``, ``darwin64``, ``win64``, ...
+
+    Returns
+    -------
+    str
+        The folder's name under ``binaries/``.
+    """
     system = platform.system()
     bits = "64" if platform.architecture()[0] == "64bit" else "32"
     return {"Linux": "linux", "Darwin": "darwin", "Windows": "win"}.get(system, system.lower()) + bits
 
 
 def shared_library_suffix() -> str:
+    """The file suffix of a shared library on this platform: ``.so``, ``.dylib`` or ``.dll``.
+
+    Returns
+    -------
+    str
+        The suffix, with its dot.
+    """
     return {"Darwin": ".dylib", "Windows": ".dll"}.get(platform.system(), ".so")
 
 
@@ -121,13 +195,51 @@ PROBE_FLOOR = 1e-2
 
 def generate_fmu(model, sensitivities="all", output_dir="fmu-build", *, compile=True,
                  extra_cflags=None, nominals=None) -> BuildResult:
-    """Generate, compile and package one FMU; returns a `BuildResult`.
+    """Generate, compile and package one FMU.
 
-    nominals: 'declared' (the model's nominals; a sensitivity's is nominal(v) /
-    nominal(p)) or 'probe' (then one simulation at the nominal design measures
-    every state and its nominal becomes max |x(t)|, at least PROBE_FLOOR (1e-2) of
-    the declared one; a probe that fails is a `ProbeError`, never a silent fallback
-    to other nominals).  Default: the model's `nominals` attribute, else 'declared'."""
+    The model's equations, their sensitivities, the C code and the
+    modelDescription.xml are generated; the C is compiled and everything is
+    zipped into ``<output_dir>/<model identifier>.fmu``.  The same model gives
+    the same bytes.  A failed build leaves nothing behind in the folders it
+    created.
+
+    Parameters
+    ----------
+    model : LagrangianModel or MultibodyModel
+        The model.
+    sensitivities : str or list of str
+        The design variables to differentiate by: ``"all"``, ``"none"``, or
+        their names (a list or a comma-separated string).
+    output_dir : str or pathlib.Path
+        Where to write the FMU; created if missing.
+    compile : bool
+        False: package the sources without a binary (a source FMU).
+    extra_cflags : list of str, optional
+        More flags for the C compiler.
+    nominals : {"declared", "probe"}, optional
+        The state nominals: ``declared`` (the model's; a sensitivity's is
+        nominal(v) / nominal(p)) or ``probe`` (one simulation at the nominal
+        design measures every state, and its nominal becomes max |x(t)|, at
+        least PROBE_FLOOR (1e-2) of the declared one).  Default: the model's
+        ``nominals`` attribute, else ``declared``.
+
+    Returns
+    -------
+    BuildResult
+        The .fmu's path, its model identifier, its sizes and the time per stage.
+
+    Raises
+    ------
+    ModelDefinitionError
+        If the model is inconsistent.
+    SelectionError
+        If `sensitivities` names something that is not a design variable.
+    BuildError
+        If `nominals` is unknown, no compiler is found, compiling fails or the
+        output folder cannot be written.
+    ProbeError
+        If the probe simulation fails (never a silent fallback to other nominals).
+    """
     nominals = nominals or model.nominals
     if nominals not in NOMINAL_MODES:
         raise BuildError(f"nominals {nominals!r} is unknown; allowed: {', '.join(NOMINAL_MODES)}")
