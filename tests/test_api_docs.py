@@ -1,15 +1,18 @@
-"""The optimizer's public API is documented, and its examples run.
+"""The public API of the generator and of the optimizer is documented, and its examples run.
 
-- Every public module, class, function, method and property of `optimizer/`
-  has a numpydoc docstring: a one-line summary ending with a period; a
+- Every public module, class, function, method and property of `generator/`
+  and `optimizer/` has a numpydoc docstring: a one-line summary ending with a period; a
   Parameters section naming every parameter of a function, method or
   constructor (a dataclass's fields); a Returns (or Yields) section where a
   function returns a value.  Checked on the source (ast), so that a new
-  definition without one fails here.
+  definition without one fails here.  Public: at a module's top level, the
+  names its `__all__` lists (every name without a leading underscore where
+  it has none); in a class, every name without a leading underscore.
 - Each module has a curated `__all__`: its names exist, a module lists only
-  what it defines (the packages re-export), and `help(optimizer)` shows each
-  of them with its summary.
-- The Examples sections run as doctests.  The examples that simulate use
+  what it defines (the packages re-export), and `help(generator)` and
+  `help(optimizer)` show each of them with its summary.
+- The Examples sections run as doctests.  Examples that compile an FMU are
+  marked to skip.  The examples that simulate use
   `fmu_path`, the double slider's FMU (variant lagrange-pd, every
   sensitivity); their generation line is marked to skip, and the suite's
   session fixture builds that FMU with the same call.
@@ -24,25 +27,26 @@ from pathlib import Path
 
 import pytest
 
+import generator
 import optimizer
 from conftest import DOUBLE_SLIDER, ROOT
 
-PACKAGE = ROOT / "optimizer"
-SOURCES = sorted(p for p in PACKAGE.rglob("*.py"))
+PACKAGES = [generator, optimizer]
+SOURCES = sorted(p for package in PACKAGES for p in (ROOT / package.__name__).rglob("*.py"))
 # words that describe a history, not the code (the project's standard)
 BANNED = re.compile(r"\b(this session|previously)\b|shared/", re.I)
 SECTION = re.compile(r"^(\w[\w ]*)\n-{3,}$", re.M)
 
 
-def _modules():
-    names = [optimizer.__name__]
-    for info in pkgutil.walk_packages(optimizer.__path__, optimizer.__name__ + "."):
+def _modules(package):
+    names = [package.__name__]
+    for info in pkgutil.walk_packages(package.__path__, package.__name__ + "."):
         if not info.name.endswith("__main__"):          # runs the command line on import
             names.append(info.name)
     return sorted(names)
 
 
-MODULES = _modules()
+MODULES = [name for package in PACKAGES for name in _modules(package)]
 
 
 def _sections(doc):
@@ -115,9 +119,19 @@ def _constructor_parameters(cls):
     return []
 
 
+def _declared_all(tree):
+    """The names a module's literal ``__all__`` lists, or None if it has none."""
+    for node in tree.body:
+        if isinstance(node, ast.Assign) and any(
+                isinstance(t, ast.Name) and t.id == "__all__" for t in node.targets):
+            return set(ast.literal_eval(node.value))
+    return None
+
+
 def _problems(path):
     """What is missing from the docstrings of one source file, as messages."""
     tree = ast.parse(path.read_text())
+    exported = _declared_all(tree)
     where = path.relative_to(ROOT).as_posix() if path.is_relative_to(ROOT) else path.name
     out = []
     if not ast.get_docstring(tree):
@@ -145,14 +159,18 @@ def _problems(path):
         if BANNED.search(doc):
             out.append(f"{where}: {qualname}: the docstring tells a history or names shared/")
 
+    def public(node, prefix):
+        if not prefix and exported is not None:          # the module's __all__ decides
+            return node.name in exported
+        return not node.name.startswith("_")
+
     def walk(body, prefix):
         for node in body:
-            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and \
-                    not node.name.startswith("_"):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and public(node, prefix):
                 prop = _is_property(node)
                 check(node, prefix + node.name, [] if prop else _parameters(node),
                       not prop and _returns_a_value(node))
-            elif isinstance(node, ast.ClassDef) and not node.name.startswith("_"):
+            elif isinstance(node, ast.ClassDef) and public(node, prefix):
                 check(node, prefix + node.name, _constructor_parameters(node), False)
                 walk(node.body, prefix + node.name + ".")
     walk(tree.body, "")
@@ -205,6 +223,31 @@ class Thing:
     ]
 
 
+def test_the_docstring_check_follows_all(tmp_path):
+    """Where a module has an ``__all__``, its top-level names outside it are
+    internal; the members of a class it lists are checked all the same."""
+    module = tmp_path / "listed.py"
+    module.write_text('''"""A module."""
+__all__ = ["Listed"]
+
+
+def helper(a):
+    return a
+
+
+class Listed:
+    """Listed."""
+
+    def method(self, b):
+        """Without sections."""
+        return b
+''')
+    assert _problems(module) == [
+        "listed.py: Listed.method: Parameters does not document b",
+        "listed.py: Listed.method returns a value but has no Returns section",
+    ]
+
+
 def test_each_module_has_a_curated_all():
     for name in MODULES:
         module = importlib.import_module(name)
@@ -220,14 +263,28 @@ def test_each_module_has_a_curated_all():
             assert (getattr(obj, "__doc__", None) or "").strip(), f"{name}.{n} has no docstring"
 
 
-def test_help_shows_a_documented_api():
-    text = pydoc.plain(pydoc.render_doc(optimizer))
-    for n in optimizer.__all__:
-        summary = getattr(optimizer, n).__doc__.strip().splitlines()[0]
-        assert n in text and summary in text, f"help(optimizer) does not show {n}: {summary}"
-    # what the README and the user guide import from the package
-    assert {"FMURunner", "SimulationError", "DesignProblem", "solve", "load_study",
-            "run_study", "FinalValue"} <= set(optimizer.__all__)
+# what the README, the user guide and the model files import from each package
+ENTRY_POINTS = {
+    "generator": {"LagrangianModel", "MultibodyModel", "PDController", "StateSpaceController",
+                  "Variant", "quintic_blend", "load_model", "generate_fmu",
+                  "ModelDefinitionError"},
+    "optimizer": {"FMURunner", "SimulationError", "DesignProblem", "solve", "load_study",
+                  "run_study", "FinalValue"},
+}
+
+
+@pytest.mark.parametrize("package", PACKAGES, ids=lambda p: p.__name__)
+def test_help_shows_a_documented_api(package):
+    name = package.__name__
+    text = pydoc.plain(pydoc.render_doc(package))
+    for n in package.__all__:
+        summary = getattr(package, n).__doc__.strip().splitlines()[0]
+        assert n in text and summary in text, f"help({name}) does not show {n}: {summary}"
+    assert ENTRY_POINTS[name] <= set(package.__all__)
+    # the module docstring names the entry points
+    for n in ENTRY_POINTS[name] & {"LagrangianModel", "MultibodyModel", "generate_fmu",
+                                   "load_model", "DesignProblem", "run_study"}:
+        assert n in package.__doc__, f"{name}'s docstring does not name {n}"
 
 
 @pytest.fixture(scope="module")
