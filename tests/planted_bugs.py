@@ -80,9 +80,10 @@ PLANTS = {
         "the minimal loader's gravity off by 1e-6"),
     "auto-skips-rosenbrock": Plant(
         "optimizer/runner.py",
-        'candidates = (["cs-dopri", "cs-rosenbrock", "me"] if self.has_embedded_solvers',
-        'candidates = (["cs-dopri", "me"] if self.has_embedded_solvers',
-        [f"{INDEPENDENT}::test_auto_falls_back_to_rosenbrock_on_a_stiff_design"],
+        '+ (["cs-rosenbrock"] if self.has_rosenbrock else [])',
+        '+ ([] if self.has_rosenbrock else [])',
+        [f"{INDEPENDENT}::test_auto_falls_back_to_rosenbrock_on_a_stiff_design",
+         "tests/test_failure_kinds.py::test_auto_takes_rosenbrock_on_a_stiff_design_and_is_right"],
         "auto goes from Dormand-Prince straight to Model Exchange"),
     "chain-damper-sign": Plant(
         "fmus/chain.py",
