@@ -8,10 +8,13 @@ headers) go into the FMU and are listed in modelDescription.xml, so
 from __future__ import annotations
 
 import hashlib
+import heapq
 import os
 import platform
 import shutil
 import subprocess
+import tempfile
+import threading
 import time
 import uuid
 import zipfile
@@ -135,29 +138,87 @@ def generate_fmu(model, sensitivities="all", output_dir="fmu-build", *, compile=
     t0 = time.perf_counter()
     system = build_system(model)
     selected = select_design_variables(system, sensitivities)
-    sens = add_sensitivities(system, selected)
-    timings["equations_s"] = time.perf_counter() - t0
-
     identifier = model_identifier_for(model.name, selected,
                                       [p for p in system.parameters if p.is_design_variable])
-    t1 = time.perf_counter()
-    generated = generate_model_sources(sens, identifier, GUID_PLACEHOLDER)
-    model_c = "".join(generated.values())
-    sources = list(generated) + ["model_meta.c"] + RUNTIME_SOURCES
     config = runtime_config(system.tolerance)
-    runtime_text = [(RUNTIME_DIR / f).read_text() for f in RUNTIME_SOURCES + RUNTIME_HEADERS]
-    timings["codegen_s"] = time.perf_counter() - t1
+    # the runtime compiles while the sensitivities and the C are generated, and
+    # model.c while the derivatives are (_Compiler); in a private folder, so that
+    # the output folder is touched only once everything is generated
+    with _Workshop(identifier, config, compile, extra_cflags) as workshop:
+        sens = add_sensitivities(system, selected)
+        timings["equations_s"] = time.perf_counter() - t0
 
-    output_dir = Path(output_dir)
-    created = _make_output_dir(output_dir)
-    try:
-        return _write_fmu(sens, selected, identifier, generated, model_c, sources, config, runtime_text,
-                          output_dir, compile, extra_cflags, nominals, timings)
-    except BaseException:
-        # a failed build leaves nothing behind in folders it created
-        for folder in created:
-            shutil.rmtree(folder, ignore_errors=True)
-        raise
+        t1 = time.perf_counter()
+        generated = generate_model_sources(sens, identifier, GUID_PLACEHOLDER,
+                                           emit=workshop.add_generated)
+        model_c = "".join(generated.values())
+        sources = list(generated) + ["model_meta.c"] + RUNTIME_SOURCES
+        runtime_text = [(RUNTIME_DIR / f).read_text() for f in RUNTIME_SOURCES + RUNTIME_HEADERS]
+        timings["codegen_s"] = time.perf_counter() - t1
+
+        output_dir = Path(output_dir)
+        created = _make_output_dir(output_dir)
+        try:
+            return _write_fmu(sens, selected, identifier, generated, model_c, sources, config,
+                              runtime_text, output_dir, workshop, nominals, timings)
+        except BaseException:
+            # a failed build leaves nothing behind in folders it created
+            for folder in created:
+                shutil.rmtree(folder, ignore_errors=True)
+            raise
+
+
+class _Workshop:
+    """The private build folder of one FMU (a temporary folder): the runtime and
+    the headers, then each generated source as it is complete, compiled in the
+    background by a _Compiler (nothing is compiled with compile=False)."""
+
+    def __init__(self, identifier, config, compile, extra_cflags):
+        self.compiler = None
+        self.library_name = identifier + shared_library_suffix()
+        self.folder = Path(tempfile.mkdtemp(prefix=f"codesign-fmi-{identifier}-"))
+        try:
+            self.src = self.folder / "sources"
+            self.src.mkdir()
+            if not compile:
+                return
+            (self.src / CONFIG_HEADER).write_text(config)
+            for f in RUNTIME_SOURCES + RUNTIME_HEADERS:
+                shutil.copyfile(RUNTIME_DIR / f, self.src / f)
+            headers = fmi2_header_dir()
+            for f in FMI2_HEADERS:
+                shutil.copyfile(headers / f, self.src / f)
+            self.compiler = _Compiler(self.src, self.folder / "objects", extra_cflags,
+                                      self.library_name)
+            for f in RUNTIME_SOURCES:
+                self.compiler.add(self.src / f)
+        except BaseException:
+            self.close()
+            raise
+
+    def add_generated(self, name, text):
+        """A generated source, written and (with compile=True) queued first."""
+        if self.compiler is not None:
+            (self.src / name).write_text(text)
+            self.compiler.add(self.src / name, priority=0)
+
+    def link(self, sources, library):
+        """Compile what is left (`sources` by name: the link order) and link."""
+        for name in sources:
+            if not self.compiler.has(name):
+                raise BuildError(f"{name} was never compiled")
+        self.compiler.link([Path(n).stem for n in sources], library)
+
+    def close(self):
+        if self.compiler is not None:
+            self.compiler.close()
+        shutil.rmtree(self.folder, ignore_errors=True)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
 
 
 def _make_output_dir(output_dir) -> list:
@@ -178,7 +239,7 @@ def _make_output_dir(output_dir) -> list:
 
 
 def _write_fmu(sens, selected, identifier, generated, model_c, sources, config, runtime_text, output_dir,
-               compile, extra_cflags, nominals, timings):
+               workshop, nominals, timings):
     stage = output_dir / identifier
     if stage.exists():
         shutil.rmtree(stage)
@@ -196,7 +257,7 @@ def _write_fmu(sens, selected, identifier, generated, model_c, sources, config, 
     headers = fmi2_header_dir()
     for f in FMI2_HEADERS:
         shutil.copyfile(headers / f, src / f)
-    objects = stage.parent / f".{identifier}.objects"
+    compile = workshop.compiler is not None
 
     def package():
         """XML and model_meta.c from the current nominals, link, zip."""
@@ -205,30 +266,32 @@ def _write_fmu(sens, selected, identifier, generated, model_c, sources, config, 
         states = [s.nominal for s in sens.fmu_states]
         guid = content_guid(model_c, xml, repr(states), config, *runtime_text)
         (stage / "modelDescription.xml").write_text(xml.replace(GUID_PLACEHOLDER, guid))
-        (src / "model_meta.c").write_text(generate_model_meta_c(guid, states))
+        meta = generate_model_meta_c(guid, states)
+        (src / "model_meta.c").write_text(meta)
         if compile:
             binary_dir = stage / "binaries" / platform_folder()
             binary_dir.mkdir(parents=True, exist_ok=True)
-            library = binary_dir / (identifier + shared_library_suffix())
-            compile_library(src, [src / f for f in sources], library, extra_cflags, objects)
+            workshop.add_generated("model_meta.c", meta)
+            workshop.link(sources, binary_dir / workshop.library_name)
         fmu_path = output_dir / f"{identifier}.fmu"
         zip_directory(stage, fmu_path)
         return fmu_path
 
     t2 = time.perf_counter()
     fmu_path = package()
+    # from the end of the C generation: what the compiles that ran beside it left
     timings["compile_s"] = time.perf_counter() - t2
+    if compile:
+        timings["cc_jobs_s"] = workshop.compiler.job_seconds
     if nominals == "probe" and compile:
         t3 = time.perf_counter()
         try:
             _probe_nominals(stage, sens, fmu_path)
         except ProbeError:
             fmu_path.unlink(missing_ok=True)   # it has the declared nominals
-            shutil.rmtree(objects, ignore_errors=True)
             raise
         fmu_path = package()      # recompiles model_meta.c only
         timings["probe_s"] = time.perf_counter() - t3
-    shutil.rmtree(objects, ignore_errors=True)
     return BuildResult(fmu_path, identifier, len(sens.fmu_states), len(sens.outputs),
                        [p.name for p in selected], timings, len(model_c.encode()))
 
@@ -295,35 +358,138 @@ def _probe_nominals(stage, sens, fmu_path):
 SOURCE_LEVELS = {"solvers.c": ["-O3"], "model_derivatives.c": ["-O1"]}
 
 
+def usable_cpus() -> int:
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
+class _Compiler:
+    """Compiles sources to objects in background threads, the lowest priority
+    number first and at most `jobs` at a time (default: one CPU less than there
+    are, since the generator itself runs on one, until `link`, which uses all);
+    then links.  Each source is compiled in its own folder under its bare name,
+    so that no build path ends up in an object.  An object whose source is
+    unchanged since the last compile into object_dir (a stamp beside it) is not
+    compiled again."""
+
+    def __init__(self, include_dir, object_dir, extra_cflags=None, library_name="library",
+                 jobs=None):
+        self.cc = find_c_compiler()
+        self.flags = [*(extra_cflags or []), "-std=c99", "-O2", "-fPIC", "-fvisibility=hidden",
+                      f"-I{Path(include_dir).resolve()}"]
+        self.object_dir = Path(object_dir)
+        self.object_dir.mkdir(parents=True, exist_ok=True)
+        self.library_name = library_name
+        self.max_jobs = usable_cpus()
+        self.jobs = jobs or max(1, self.max_jobs - 1)
+        self.job_seconds = 0.0
+        self._compiled = set()             # stems with an object (or one on its way)
+        self._pending = []                 # heap of (priority, sequence, command, stamp, text)
+        self._sequence = 0
+        self._running = set()              # Popen objects
+        self._failure = None
+        self._closed = False
+        self._cond = threading.Condition()
+        self._threads = [threading.Thread(target=self._work, daemon=True)
+                         for _ in range(self.max_jobs)]
+        for thread in self._threads:
+            thread.start()
+
+    def has(self, name):
+        return Path(name).stem in self._compiled
+
+    def add(self, source, priority=1):
+        source = Path(source)
+        obj = self.object_dir / (source.stem + ".o")
+        stamp = self.object_dir / (source.stem + ".src")
+        text = source.read_bytes()
+        self._compiled.add(source.stem)
+        if obj.exists() and stamp.exists() and stamp.read_bytes() == text:
+            return
+        stamp.unlink(missing_ok=True)
+        cmd = [self.cc, *self.flags, *SOURCE_LEVELS.get(source.name, []), "-c", source.name,
+               "-o", str(obj.resolve())]
+        with self._cond:
+            heapq.heappush(self._pending, (priority, self._sequence, cmd, source.parent, stamp,
+                                           text))
+            self._sequence += 1
+            self._cond.notify_all()
+
+    def _work(self):
+        while True:
+            with self._cond:
+                while not self._closed and (not self._pending or len(self._running) >= self.jobs):
+                    self._cond.wait()
+                if self._closed:
+                    return
+                _, _, cmd, cwd, stamp, text = heapq.heappop(self._pending)
+                t0 = time.perf_counter()
+                try:
+                    proc = subprocess.Popen(cmd, cwd=cwd, stdout=subprocess.PIPE,
+                                            stderr=subprocess.PIPE, text=True)
+                except OSError as exc:
+                    self._failure = self._failure or (cmd, str(exc))
+                    self._cond.notify_all()
+                    continue
+                self._running.add(proc)
+            _, err = proc.communicate()
+            with self._cond:
+                self._running.discard(proc)
+                self.job_seconds += time.perf_counter() - t0
+                if proc.returncode == 0:
+                    stamp.write_bytes(text)
+                elif not self._closed:
+                    self._failure = self._failure or (cmd, err)
+                self._cond.notify_all()
+
+    def wait(self):
+        """Every queued source compiled (all CPUs from now on); a failure is a BuildError."""
+        with self._cond:
+            self.jobs = self.max_jobs
+            self._cond.notify_all()
+            while self._failure is None and (self._pending or self._running):
+                self._cond.wait()
+            failure = self._failure
+        if failure is not None:
+            cmd, err = failure
+            raise BuildError(f"compiling {self.library_name} failed ({' '.join(cmd)}):\n"
+                             f"{err[-4000:]}")
+
+    def link(self, stems, library):
+        self.wait()
+        objects = [str(self.object_dir / (stem + ".o")) for stem in stems]
+        cmd = [self.cc, *self.flags, "-shared", *objects, "-o", str(library), "-lm"]
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise BuildError(f"linking {Path(library).name} failed ({' '.join(cmd)}):\n"
+                             f"{proc.stderr[-4000:]}")
+
+    def close(self):
+        """Stop: queued sources are dropped, running compilers killed."""
+        with self._cond:
+            self._closed = True
+            self._pending.clear()
+            for proc in self._running:
+                proc.kill()
+            self._cond.notify_all()
+        for thread in self._threads:
+            thread.join()
+
+
 def compile_library(include_dir, sources, library, extra_cflags=None, object_dir=None):
     """Compile each source to an object (in parallel; kept in object_dir so that a
     second call recompiles only what changed), then link the shared library."""
-    cc = find_c_compiler()
-    flags = [*(extra_cflags or []), "-std=c99", "-O2", "-fPIC", "-fvisibility=hidden",
-             f"-I{include_dir}"]
-    object_dir = Path(object_dir or Path(library).parent / ".objects")
-    object_dir.mkdir(parents=True, exist_ok=True)
-    jobs, objects = [], []
-    for source in map(Path, sources):
-        obj = object_dir / (source.stem + ".o")
-        objects.append(obj)
-        stamp = object_dir / (source.stem + ".src")
-        text = source.read_bytes()
-        if obj.exists() and stamp.exists() and stamp.read_bytes() == text:
-            continue
-        level = SOURCE_LEVELS.get(source.name, [])
-        cmd = [cc, *flags, *level, "-c", str(source), "-o", str(obj)]
-        jobs.append((cmd, subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                           text=True), stamp, text))
-    for cmd, proc, stamp, text in jobs:
-        _, err = proc.communicate()
-        if proc.returncode != 0:
-            raise BuildError(f"compiling {library.name} failed ({' '.join(cmd)}):\n{err[-4000:]}")
-        stamp.write_bytes(text)
-    cmd = [cc, *flags, "-shared", *map(str, objects), "-o", str(library), "-lm"]
-    proc = subprocess.run(cmd, capture_output=True, text=True)
-    if proc.returncode != 0:
-        raise BuildError(f"linking {library.name} failed ({' '.join(cmd)}):\n{proc.stderr[-4000:]}")
+    sources = [Path(s) for s in sources]
+    compiler = _Compiler(include_dir, object_dir or Path(library).parent / ".objects",
+                         extra_cflags, Path(library).name, jobs=usable_cpus())
+    try:
+        for source in sources:
+            compiler.add(source)
+        compiler.link([s.stem for s in sources], library)
+    finally:
+        compiler.close()
 
 
 def zip_directory(directory: Path, target: Path):

@@ -186,11 +186,16 @@ def _emit_staged(L, stages, level):
 DERIVATIVES_FILE = "model_derivatives.c"
 
 
-def generate_model_sources(sens: SensitivitySystem, model_identifier: str, guid: str) -> dict:
+def generate_model_sources(sens: SensitivitySystem, model_identifier: str, guid: str,
+                           emit=None) -> dict:
     """{file name: C}: model.c and, unless the model is in minimal form (no
     generated Jacobian), DERIVATIVES_FILE with state_jacobian and
     directional_derivative: a separate translation unit, so that it compiles
-    beside model.c and with its own flags."""
+    beside model.c and with its own flags.
+
+    emit(name, text), if given, is called with each file as soon as it is
+    complete, model.c first: the build compiles model.c while the
+    derivatives are generated."""
     base = sens.base
     smap = _SymbolMap(sens)
     nz, ns = smap.nz, smap.ns
@@ -331,17 +336,10 @@ def generate_model_sources(sens: SensitivitySystem, model_identifier: str, guid:
         n_work, n_memory = _emit_minimal_form(L, sens, max(n_work, assembly_work,
                                                            nz * nz + nz + nz * ns))
     else:
-        # the derivatives file: what its functions' error messages and solves use
-        D = [line.replace("*/", f"\n * The exact state Jacobian and directional derivative. */")
-             if k == 2 else line for k, line in enumerate(head)]
-        table("char *const", "unknown_names", base.unknown_names, _c_string, D)
-        if getattr(base, "kkt_blocks", None):
-            table("char *const", "coordinate_names",
-                  [c.name for c in base.constraints.coordinates], _c_string, D)
-        D.append("")
-        D.extend(solver.file_scope_lines())
-        jac_work = _emit_state_jacobian(D, sens, smap, a_b, factor, solver, blocks)
-        tangent_work = _emit_directional_derivative(D, sens, smap, a_b, factor, solver, blocks)
+        # workspace of the derivatives file's functions (_emit_workspace: the
+        # common part, then zx; tz and tdz)
+        jac_work = nz * nz + nz + nz * ns + nz * len(base.states)
+        tangent_work = nz * nz + nz + nz * ns + nz + nz * ns
         L.append(f"/* in {DERIVATIVES_FILE} */")
         L.append(_STATE_JACOBIAN + ";")
         L.append(_DIRECTIONAL_DERIVATIVE + ";")
@@ -363,8 +361,25 @@ def generate_model_sources(sens: SensitivitySystem, model_identifier: str, guid:
     L.append(f"    {n_memory}, {'accept' if reduced or crossing else 'NULL'}")
     L.append("};")
     files = {"model.c": "\n".join(L) + "\n"}
+    if emit is not None:
+        emit("model.c", files["model.c"])
     if not reduced:
+        # the derivatives file: what its functions' error messages and solves use
+        D = [line.replace("*/", f"\n * The exact state Jacobian and directional derivative. */")
+             if k == 2 else line for k, line in enumerate(head)]
+        table("char *const", "unknown_names", base.unknown_names, _c_string, D)
+        if getattr(base, "kkt_blocks", None):
+            table("char *const", "coordinate_names",
+                  [c.name for c in base.constraints.coordinates], _c_string, D)
+        D.append("")
+        D.extend(solver.file_scope_lines())
+        sizes = (_emit_state_jacobian(D, sens, smap, a_b, factor, solver, blocks),
+                 _emit_directional_derivative(D, sens, smap, a_b, factor, solver, blocks))
+        if sizes != (jac_work, tangent_work):
+            raise AssertionError(f"workspace {sizes} != {(jac_work, tangent_work)}")
         files[DERIVATIVES_FILE] = "\n".join(D) + "\n"
+        if emit is not None:
+            emit(DERIVATIVES_FILE, files[DERIVATIVES_FILE])
     return files
 
 
