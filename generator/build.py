@@ -191,7 +191,7 @@ class _Workshop:
             self.compiler = _Compiler(self.src, self.folder / "objects", extra_cflags,
                                       self.library_name)
             for f in RUNTIME_SOURCES:
-                self.compiler.add(self.src / f)
+                self.compiler.add(self.src / f, cache=True)
         except BaseException:
             self.close()
             raise
@@ -358,6 +358,34 @@ def _probe_nominals(stage, sens, fmu_path):
 SOURCE_LEVELS = {"solvers.c": ["-O3"], "model_derivatives.c": ["-O1"]}
 
 
+def object_cache_dir():
+    """Where compiled runtime objects are kept between builds (they are the same
+    for every model: only the compiler, the flags, the runtime's sources and the
+    headers, tolerance included, decide them, and all of that is the key):
+    $CODESIGN_CACHE/objects, else the user's cache folder; None (no cache) if
+    $CODESIGN_NO_OBJECT_CACHE is set."""
+    if os.environ.get("CODESIGN_NO_OBJECT_CACHE") is not None:
+        return None
+    if os.environ.get("CODESIGN_CACHE"):
+        return Path(os.environ["CODESIGN_CACHE"]) / "objects"
+    home = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(home) / "codesign" / "objects"
+
+
+_COMPILER_IDENTITY = {}
+
+
+def _compiler_identity(cc):
+    """What names the compiler in a cache key: its resolved path, size, time
+    stamp and --version."""
+    if cc not in _COMPILER_IDENTITY:
+        real = os.path.realpath(cc)
+        st = os.stat(real)
+        proc = subprocess.run([cc, "--version"], capture_output=True, text=True)
+        _COMPILER_IDENTITY[cc] = f"{real}\0{st.st_size}\0{st.st_mtime_ns}\0{proc.stdout}"
+    return _COMPILER_IDENTITY[cc]
+
+
 def usable_cpus() -> int:
     try:
         return max(1, len(os.sched_getaffinity(0)))
@@ -390,6 +418,7 @@ class _Compiler:
         self._sequence = 0
         self._running = set()              # Popen objects
         self._failure = None
+        self._headers = None
         self._closed = False
         self._cond = threading.Condition()
         self._threads = [threading.Thread(target=self._work, daemon=True)
@@ -400,7 +429,9 @@ class _Compiler:
     def has(self, name):
         return Path(name).stem in self._compiled
 
-    def add(self, source, priority=1):
+    def add(self, source, priority=1, cache=False):
+        """Queue `source`; cache=True: take its object from object_cache_dir() if
+        it is there, and put it there once compiled (the runtime's sources)."""
         source = Path(source)
         obj = self.object_dir / (source.stem + ".o")
         stamp = self.object_dir / (source.stem + ".src")
@@ -409,13 +440,37 @@ class _Compiler:
         if obj.exists() and stamp.exists() and stamp.read_bytes() == text:
             return
         stamp.unlink(missing_ok=True)
-        cmd = [self.cc, *self.flags, *SOURCE_LEVELS.get(source.name, []), "-c", source.name,
-               "-o", str(obj.resolve())]
+        level = SOURCE_LEVELS.get(source.name, [])
+        cached = self._cached_object(source, text, level) if cache else None
+        if cached is not None and cached.is_file():
+            try:
+                shutil.copyfile(cached, obj)
+                stamp.write_bytes(text)
+                return
+            except OSError:
+                pass
+        cmd = [self.cc, *self.flags, *level, "-c", source.name, "-o", str(obj.resolve())]
         with self._cond:
             heapq.heappush(self._pending, (priority, self._sequence, cmd, source.parent, stamp,
-                                           text))
+                                           text, cached))
             self._sequence += 1
             self._cond.notify_all()
+
+    def _cached_object(self, source, text, level):
+        """The cache file of `source`'s object: a hash of the compiler, the flags
+        (not the include folder's path), the source and every header beside it."""
+        folder = object_cache_dir()
+        if folder is None:
+            return None
+        if self._headers is None:
+            self._headers = b"".join(
+                h.name.encode() + b"\0" + h.read_bytes() + b"\0"
+                for h in sorted(Path(source.parent).glob("*.h")))
+        key = hashlib.sha256()
+        for part in (_compiler_identity(self.cc), *self.flags[:-1], *level, source.name):
+            key.update(part.encode() + b"\0")
+        key.update(text + b"\0" + self._headers)
+        return folder / f"{source.stem}-{key.hexdigest()[:32]}.o"
 
     def _work(self):
         while True:
@@ -424,7 +479,7 @@ class _Compiler:
                     self._cond.wait()
                 if self._closed:
                     return
-                _, _, cmd, cwd, stamp, text = heapq.heappop(self._pending)
+                _, _, cmd, cwd, stamp, text, cached = heapq.heappop(self._pending)
                 t0 = time.perf_counter()
                 try:
                     proc = subprocess.Popen(cmd, cwd=cwd, stdout=subprocess.PIPE,
@@ -440,6 +495,8 @@ class _Compiler:
                 self.job_seconds += time.perf_counter() - t0
                 if proc.returncode == 0:
                     stamp.write_bytes(text)
+                    if cached is not None:
+                        _store(Path(cmd[-1]), cached)
                 elif not self._closed:
                     self._failure = self._failure or (cmd, err)
                 self._cond.notify_all()
@@ -476,6 +533,24 @@ class _Compiler:
             self._cond.notify_all()
         for thread in self._threads:
             thread.join()
+
+
+def _store(obj, cached):
+    """Copy an object into the cache: to a temporary name, then renamed, so that
+    concurrent builds never read half a file; a cache that cannot be written is
+    no error."""
+    try:
+        cached.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(suffix=".o", dir=cached.parent)
+        os.close(fd)
+        try:
+            shutil.copyfile(obj, tmp)
+            os.replace(tmp, cached)
+        except BaseException:
+            os.unlink(tmp)
+            raise
+    except OSError:
+        pass
 
 
 def compile_library(include_dir, sources, library, extra_cflags=None, object_dir=None):
