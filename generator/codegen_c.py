@@ -23,7 +23,7 @@ import sympy as sp
 from sympy.printing.c import C99CodePrinter
 
 from .schur_c import SchurSolve
-from .sensitivity import SensitivitySystem, sparse_jacobian
+from .sensitivity import Differentiator, SensitivitySystem, sparse_jacobian
 
 SINGULAR_PIVOT_TOLERANCE = 1e-14
 
@@ -411,11 +411,12 @@ def generate_model_meta_c(guid, nominals) -> str:
     return "\n".join(L) + "\n"
 
 
-def _directional(expr, symbols, directions):
-    """sum_i d expr / d symbols_i * directions_i, skipping absent symbols."""
+def _directional(expr, symbols, directions, diff):
+    """sum_i d expr / d symbols_i * directions_i, skipping absent symbols
+    (diff: a sensitivity.Differentiator)."""
     expr = sp.sympify(expr)
     present = expr.free_symbols
-    return sp.Add(*[sp.diff(expr, s) * d for s, d in zip(symbols, directions) if s in present])
+    return sp.Add(*[diff(expr, s) * d for s, d in zip(symbols, directions) if s in present])
 
 
 def _emit_state_jacobian(L, sens: SensitivitySystem, smap, a_b, factor, solver, blocks):
@@ -655,10 +656,11 @@ class _BlockCode:
         states) and tz (on the solved unknowns)."""
         x = self.sens.base.state_symbols
         z = list(self.sens.base.unknowns)
+        diff = Differentiator()
         for key in [k for k in self.entries if not k.startswith("K")]:
             tangents = []
             for r, c, e in self.entries[key]:
-                d = _directional(e, x, v0) + _directional(e, z, tz)
+                d = _directional(e, x, v0, diff) + _directional(e, z, tz, diff)
                 if d != 0:
                     tangents.append((r, c, d))
             self.entries["K" + key] = tangents
@@ -759,12 +761,13 @@ def _emit_constraint_functions(L, sens: SensitivitySystem, smap):
     n, m, ns, nb = len(q), len(cons.phi), len(sens.design_variables), len(base.states)
     phi = list(cons.phi)
     # Phi_q and psi = Phi_q dq + Phi_t, their q- and p-derivatives: structural nonzeros
-    phi_q = sparse_jacobian(phi, list(q))
+    diff = Differentiator()
+    phi_q = sparse_jacobian(phi, list(q), diff)
     psi = [sp.Add(*[e * dq[k] for (r, k), e in phi_q.items() if r == i]) + sp.diff(phi[i], t)
            for i in range(m)]
     design = [d.symbol for d in sens.design_variables]
-    entries = {"pq": phi_q, "vq": sparse_jacobian(psi, list(q)),
-               "pp": sparse_jacobian(phi, design), "vp": sparse_jacobian(psi, design)}
+    entries = {"pq": phi_q, "vq": sparse_jacobian(psi, list(q), diff),
+               "pp": sparse_jacobian(phi, design, diff), "vp": sparse_jacobian(psi, design, diff)}
 
     def names(key):
         return [(r, c, f"{key}_{k}") for k, (r, c) in enumerate(entries[key])]

@@ -25,6 +25,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import sympy as sp
+from sympy.core.function import ArgumentIndexError
 
 from .equations import FirstOrderSystem, OutputVariable, State
 from .errors import SelectionError
@@ -126,16 +127,70 @@ class JacobianBlocks:
         return [(r - lo, c, e) for (r, c), e in sorted(table.items()) if lo <= r < hi]
 
 
-def sparse_jacobian(rows, symbols) -> dict:
+class Differentiator:
+    """d expr / d symbol, the very expression sp.diff gives (the same rules,
+    applied the same way), with each subexpression's derivative remembered:
+    a model's equations share most of their subexpressions (the same sines,
+    cosines and products in many rows), which sp.diff differentiates again in
+    every row.  Add, Mul, Pow and the functions that use Function's chain rule
+    are differentiated here; anything else (Piecewise, Abs, ...) by sp.diff."""
+
+    def __init__(self):
+        self._memo = {}
+
+    def __call__(self, expr, s):
+        key = (expr, s)
+        out = self._memo.get(key)
+        if out is None:
+            out = self._memo[key] = self._derivative(expr, s)
+        return out
+
+    def _derivative(self, e, s):
+        if e == s:
+            return sp.S.One
+        if not e.args:
+            return sp.S.Zero            # another symbol, a number
+        kind = type(e)
+        if kind is sp.Add:              # Add._eval_derivative
+            return sp.Add(*[self(a, s) for a in e.args])
+        if kind is sp.Mul:              # Mul._eval_derivative_n_times, n = 1 (Leibniz)
+            args = e.args
+            ds = [self(a, s) for a in args]
+            return sp.Add(*[sp.Mul(*[ds[i] if j == i else a for j, a in enumerate(args)])
+                            for i in range(len(args)) if ds[i] != 0])
+        if kind is sp.Pow:              # Pow._eval_derivative
+            db, de = self(e.base, s), self(e.exp, s)
+            if db == 0 and de == 0:
+                return sp.S.Zero
+            return e * (de * sp.log(e.base) + db * e.exp / e.base)
+        if isinstance(e, sp.Function) and kind._eval_derivative is sp.Function._eval_derivative:
+            terms = []
+            for i, a in enumerate(e.args, 1):
+                da = self(a, s)
+                if da.is_zero:
+                    continue
+                try:
+                    df = e.fdiff(i)
+                except ArgumentIndexError:
+                    df = sp.Function.fdiff(e, i)
+                terms.append(df * da)
+            return sp.Add(*terms)
+        return sp.diff(e, s)
+
+
+def sparse_jacobian(rows, symbols, diff=None) -> dict:
     """{(row, column): d rows[row] / d symbols[column]}, structural nonzeros only:
     each row is differentiated only by the symbols it has, in index order (so
-    the same equations always give the same entries in the same order)."""
+    the same equations always give the same entries in the same order).
+    diff: a Differentiator to share (one is made otherwise)."""
+    diff = diff or Differentiator()
     out = {}
     for r, e in enumerate(rows):
-        present = sp.sympify(e).free_symbols
+        e = sp.sympify(e)
+        present = e.free_symbols
         for c, s in enumerate(symbols):
             if s in present:
-                d = sp.diff(e, s)
+                d = diff(e, s)
                 if d != 0:
                     out[(r, c)] = d
     return out
@@ -147,9 +202,11 @@ def jacobian_blocks(system: FirstOrderSystem, design_variables) -> JacobianBlock
     g = [s.derivative for s in system.states]
     h = [o.expr for o in system.outputs if o.differentiate]
     rows = [sp.sympify(e) for e in residual + g + h]
+    diff = Differentiator()
     return JacobianBlocks(rows, len(z), len(system.states), len(h),
-                          sparse_jacobian(rows, system.state_symbols), sparse_jacobian(rows, z),
-                          sparse_jacobian(rows, [d.symbol for d in design_variables]))
+                          sparse_jacobian(rows, system.state_symbols, diff),
+                          sparse_jacobian(rows, z, diff),
+                          sparse_jacobian(rows, [d.symbol for d in design_variables], diff))
 
 
 def _sparse_product(entries, vector):
