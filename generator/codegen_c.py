@@ -84,6 +84,7 @@ class _SymbolMap:
                 subs[d] = sp.Symbol(f"dz[{j * self.nz + k}]", real=True)
         subs[base.time] = sp.Symbol("t", real=True)
         self.subs = subs
+        self._memo = {}
         self.level = {}
         for k in base.unknowns:
             self.level[subs[k]] = 1
@@ -92,7 +93,14 @@ class _SymbolMap:
                 self.level[subs[d]] = 2
 
     def __call__(self, expr):
-        return sp.sympify(expr).xreplace(self.subs)
+        # remembered: the same equations and Jacobian entries are mapped for
+        # every function that uses them
+        out = self._memo.get(expr) if isinstance(expr, sp.Basic) else None
+        if out is None:
+            out = sp.sympify(expr).xreplace(self.subs)
+            if isinstance(expr, sp.Basic):
+                self._memo[expr] = out
+        return out
 
 
 def _cse(exprs, prefix):
