@@ -11,6 +11,22 @@ Pipeline (one module per step):
   loading.py                   model files: VARIANTS, Variant
   cli.py                       generate-fmu
 """
+import os as _os
+import sys as _sys
+
+# SymPy remembers its constructors' and assumptions' results in LRU caches of
+# $SYMPY_CACHE_SIZE entries (default 1000), read when sympy is imported; the
+# generator's three common-subexpression passes over one model's overlapping
+# expressions rebuild the same terms, which a cache of 1000 has forgotten by
+# then: 20000 takes a third off the maximal loader's C generation (~4 MB more
+# memory).  Only where sympy is not imported yet, and only for that import.
+if "sympy" not in _sys.modules and "SYMPY_CACHE_SIZE" not in _os.environ:
+    _os.environ["SYMPY_CACHE_SIZE"] = "20000"
+    try:
+        import sympy  # noqa: F401
+    finally:
+        del _os.environ["SYMPY_CACHE_SIZE"]
+
 from .errors import BuildError, GeneratorError, ModelDefinitionError, ProbeError, SelectionError
 from .model import LagrangianModel, Model, Parameter, quintic_blend
 from .multibody import MultibodyModel
