@@ -23,7 +23,7 @@ import sympy as sp
 from sympy.printing.c import C99CodePrinter
 
 from .schur_c import SchurSolve
-from .sensitivity import SensitivitySystem, sparse_jacobian
+from .sensitivity import Differentiator, SensitivitySystem, sparse_jacobian
 
 __all__ = ["ccode", "generate_model_sources", "generate_model_meta_c"]
 
@@ -108,6 +108,7 @@ class _SymbolMap:
                 subs[d] = sp.Symbol(f"dz[{j * self.nz + k}]", real=True)
         subs[base.time] = sp.Symbol("t", real=True)
         self.subs = subs
+        self._memo = {}
         self.level = {}
         for k in base.unknowns:
             self.level[subs[k]] = 1
@@ -116,7 +117,14 @@ class _SymbolMap:
                 self.level[subs[d]] = 2
 
     def __call__(self, expr):
-        return sp.sympify(expr).xreplace(self.subs)
+        # remembered: the same equations and Jacobian entries are mapped for
+        # every function that uses them
+        out = self._memo.get(expr) if isinstance(expr, sp.Basic) else None
+        if out is None:
+            out = sp.sympify(expr).xreplace(self.subs)
+            if isinstance(expr, sp.Basic):
+                self._memo[expr] = out
+        return out
 
 
 def _cse(exprs, prefix):
@@ -210,7 +218,8 @@ def _emit_staged(L, stages, level):
 DERIVATIVES_FILE = "model_derivatives.c"
 
 
-def generate_model_sources(sens: SensitivitySystem, model_identifier: str, guid: str) -> dict:
+def generate_model_sources(sens: SensitivitySystem, model_identifier: str, guid: str,
+                           emit=None) -> dict:
     """The C sources of one model: model.c, and its derivatives in a second file.
 
     Unless the model is in minimal form (no generated Jacobian), the second
@@ -227,6 +236,10 @@ def generate_model_sources(sens: SensitivitySystem, model_identifier: str, guid:
     guid : str
         The GUID written into the code (generator/build.py passes a
         placeholder; the real one is in model_meta.c).
+    emit : callable, optional
+        emit(name, text) is called with each file as soon as it is complete,
+        model.c first: the build compiles model.c while the derivatives are
+        generated.
 
     Returns
     -------
@@ -373,17 +386,10 @@ def generate_model_sources(sens: SensitivitySystem, model_identifier: str, guid:
         n_work, n_memory = _emit_minimal_form(L, sens, max(n_work, assembly_work,
                                                            nz * nz + nz + nz * ns))
     else:
-        # the derivatives file: what its functions' error messages and solves use
-        D = [line.replace("*/", f"\n * The exact state Jacobian and directional derivative. */")
-             if k == 2 else line for k, line in enumerate(head)]
-        table("char *const", "unknown_names", base.unknown_names, _c_string, D)
-        if getattr(base, "kkt_blocks", None):
-            table("char *const", "coordinate_names",
-                  [c.name for c in base.constraints.coordinates], _c_string, D)
-        D.append("")
-        D.extend(solver.file_scope_lines())
-        jac_work = _emit_state_jacobian(D, sens, smap, a_b, factor, solver, blocks)
-        tangent_work = _emit_directional_derivative(D, sens, smap, a_b, factor, solver, blocks)
+        # workspace of the derivatives file's functions (_emit_workspace: the
+        # common part, then zx; tz and tdz)
+        jac_work = nz * nz + nz + nz * ns + nz * len(base.states)
+        tangent_work = nz * nz + nz + nz * ns + nz + nz * ns
         L.append(f"/* in {DERIVATIVES_FILE} */")
         L.append(_STATE_JACOBIAN + ";")
         L.append(_DIRECTIONAL_DERIVATIVE + ";")
@@ -405,8 +411,25 @@ def generate_model_sources(sens: SensitivitySystem, model_identifier: str, guid:
     L.append(f"    {n_memory}, {'accept' if reduced or crossing else 'NULL'}")
     L.append("};")
     files = {"model.c": "\n".join(L) + "\n"}
+    if emit is not None:
+        emit("model.c", files["model.c"])
     if not reduced:
+        # the derivatives file: what its functions' error messages and solves use
+        D = [line.replace("*/", f"\n * The exact state Jacobian and directional derivative. */")
+             if k == 2 else line for k, line in enumerate(head)]
+        table("char *const", "unknown_names", base.unknown_names, _c_string, D)
+        if getattr(base, "kkt_blocks", None):
+            table("char *const", "coordinate_names",
+                  [c.name for c in base.constraints.coordinates], _c_string, D)
+        D.append("")
+        D.extend(solver.file_scope_lines())
+        sizes = (_emit_state_jacobian(D, sens, smap, a_b, factor, solver, blocks),
+                 _emit_directional_derivative(D, sens, smap, a_b, factor, solver, blocks))
+        if sizes != (jac_work, tangent_work):
+            raise AssertionError(f"workspace {sizes} != {(jac_work, tangent_work)}")
         files[DERIVATIVES_FILE] = "\n".join(D) + "\n"
+        if emit is not None:
+            emit(DERIVATIVES_FILE, files[DERIVATIVES_FILE])
     return files
 
 
@@ -454,11 +477,12 @@ def generate_model_meta_c(guid, nominals) -> str:
     return "\n".join(L) + "\n"
 
 
-def _directional(expr, symbols, directions):
-    """sum_i d expr / d symbols_i * directions_i, skipping absent symbols."""
+def _directional(expr, symbols, directions, diff):
+    """sum_i d expr / d symbols_i * directions_i, skipping absent symbols
+    (diff: a sensitivity.Differentiator)."""
     expr = sp.sympify(expr)
     present = expr.free_symbols
-    return sp.Add(*[sp.diff(expr, s) * d for s, d in zip(symbols, directions) if s in present])
+    return sp.Add(*[diff(expr, s) * d for s, d in zip(symbols, directions) if s in present])
 
 
 def _emit_state_jacobian(L, sens: SensitivitySystem, smap, a_b, factor, solver, blocks):
@@ -698,10 +722,11 @@ class _BlockCode:
         states) and tz (on the solved unknowns)."""
         x = self.sens.base.state_symbols
         z = list(self.sens.base.unknowns)
+        diff = Differentiator()
         for key in [k for k in self.entries if not k.startswith("K")]:
             tangents = []
             for r, c, e in self.entries[key]:
-                d = _directional(e, x, v0) + _directional(e, z, tz)
+                d = _directional(e, x, v0, diff) + _directional(e, z, tz, diff)
                 if d != 0:
                     tangents.append((r, c, d))
             self.entries["K" + key] = tangents
@@ -802,12 +827,13 @@ def _emit_constraint_functions(L, sens: SensitivitySystem, smap):
     n, m, ns, nb = len(q), len(cons.phi), len(sens.design_variables), len(base.states)
     phi = list(cons.phi)
     # Phi_q and psi = Phi_q dq + Phi_t, their q- and p-derivatives: structural nonzeros
-    phi_q = sparse_jacobian(phi, list(q))
+    diff = Differentiator()
+    phi_q = sparse_jacobian(phi, list(q), diff)
     psi = [sp.Add(*[e * dq[k] for (r, k), e in phi_q.items() if r == i]) + sp.diff(phi[i], t)
            for i in range(m)]
     design = [d.symbol for d in sens.design_variables]
-    entries = {"pq": phi_q, "vq": sparse_jacobian(psi, list(q)),
-               "pp": sparse_jacobian(phi, design), "vp": sparse_jacobian(psi, design)}
+    entries = {"pq": phi_q, "vq": sparse_jacobian(psi, list(q), diff),
+               "pp": sparse_jacobian(phi, design, diff), "vp": sparse_jacobian(psi, design, diff)}
 
     def names(key):
         return [(r, c, f"{key}_{k}") for k, (r, c) in enumerate(entries[key])]
