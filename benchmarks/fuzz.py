@@ -28,7 +28,7 @@ Every run is classified:
   crash            the process died (a signal), or an unexpected exception or a
                    traceback escaped
   hang             no answer within the time limit
-The last four are failures; tests/test_fuzz.py runs a small setting in the
+The last four are failures; tests/studies/test_fuzz.py runs a small setting in the
 suite and fails on any of them.
 
     python benchmarks/fuzz.py [--quick] [--output-dir DIR] [--seed N] [--budget S]

@@ -25,7 +25,7 @@ break naive implementations.
 Every outcome is checked, not just printed: "ok" means the FMU either simulated
 accurately (against a reference or an invariant) or stopped with an error that
 says what is wrong; silent garbage, crashes and hangs are failures.  The
-quick versions of these checks are the suite's tests/test_stress.py.
+quick versions of these checks are the suite's tests/studies/test_stress.py.
 
     python benchmarks/stress.py [--quick] [--output-dir DIR]
 """

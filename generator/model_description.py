@@ -36,7 +36,7 @@ def _num(v):
 
 
 # The Co-Simulation runtime variables, in the order of FMI2_CS_VARIABLES in
-# runtime/fmi2_instance.h (tests/test_cosimulation.py checks that they agree):
+# runtime/fmi2_instance.h (tests/runtime/test_cosimulation.py checks that they agree):
 # (name, type, causality, start or None, description).  "tolerance" is the
 # DefaultExperiment tolerance.
 CS_SOLVER_TYPE = "CoSimulationSolver"

@@ -40,25 +40,25 @@ class Plant:
     what: str
 
 
-INDEPENDENT = "tests/test_independent_checks.py"
+INDEPENDENT = "tests/generator/test_independent_checks.py"
 PLANTS = {
     "positivity": Plant(
         "generator/codegen_c.py",
         'cond, rule = f"p[{i}] > 0", "it must be positive (> 0)"',
         'cond, rule = f"p[{i}] > 1e-3", "it must be positive (> 0)"',
-        ["tests/test_stress.py", "-k", "extreme or heaviest"],
+        ["tests/studies/test_stress.py", "-k", "extreme or heaviest"],
         "the generated positivity check refuses p <= 1e-3 (item 6)"),
     "squared-error-reference": Plant(
         "optimizer/objectives.py",
         "return 2.0 * e * (traj[sens(self.a, p)] - traj[sens(self.b, p)])",
         "return 2.0 * e * traj[sens(self.a, p)]",
-        ["tests/test_variability_reference.py", "-k", "not without_the_reference"],
+        ["tests/optimizer/test_variability_reference.py", "-k", "not without_the_reference"],
         "SquaredError.sensitivity drops d(v1d)/dL"),
     "plot-unscaled-sensitivities": Plant(
         "optimizer/cli.py",
         "ax.plot(t, res[n] / scale, label=",
         "ax.plot(t, res[n], label=",
-        ["tests/test_cli.py::test_codesign_simulate_writes_results"],
+        ["tests/studies/test_cli.py::test_codesign_simulate_writes_results"],
         "codesign simulate's sensitivity panel plots them unscaled"),
     "nominals-not-in-c": Plant(
         "generator/build.py",

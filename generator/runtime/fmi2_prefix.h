@@ -16,7 +16,7 @@
  * Included by model_interface.h and solvers.h, hence by every runtime and
  * generated source before its first declaration.  A new function or object
  * with external linkage must be listed here (or be static):
- * tests/test_function_prefix.py checks the objects with nm.
+ * tests/runtime/test_function_prefix.py checks the objects with nm.
  */
 #ifndef FMI2_PREFIX_H
 #define FMI2_PREFIX_H

@@ -11,7 +11,7 @@
  * singular pose).  So the check is on the reciprocal condition number of
  * S~, estimated in the 1-norm from the factor in a few solves (Hager 1984,
  * Higham 1988, as LAPACK's dpocon): a lower bound on ||S~^-1||_1, in
- * practice within a factor 3 (tests/test_schur_solve.py).  The generated
+ * practice within a factor 3 (tests/generator/test_schur_solve.py).  The generated
  * kkt_factor calls it only where its cheap upper bound of ||S~^-1||_1 does
  * not already clear the configuration.
  */

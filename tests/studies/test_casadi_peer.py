@@ -12,7 +12,7 @@ import sympy as sp
 
 pytest.importorskip("casadi")
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 import casadi_peer  # noqa: E402

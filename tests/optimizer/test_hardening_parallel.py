@@ -80,7 +80,8 @@ def _nanny_init(self, tmp_path, n_workers=2):
     import subprocess
     from conftest import ROOT
     self.file = tmp_path / "scheduler.json"
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), str(ROOT / "tests")]))
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), str(ROOT / "tests"),
+                                                       str(ROOT / "tests" / "optimizer")]))
     self.scheduler = subprocess.Popen(
         [sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1",
          "--port", "0", "--no-dashboard", "--scheduler-file", str(self.file)],

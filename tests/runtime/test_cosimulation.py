@@ -20,7 +20,7 @@ from _common import scaled_error, signal_scales  # noqa: E402
 
 DORMAND_PRINCE, ROSENBROCK = 1, 2
 SOLVERS = {"DormandPrince": DORMAND_PRINCE, "Rosenbrock": ROSENBROCK}
-# the enumeration's items; DOP853 is tested in tests/test_dop853.py
+# the enumeration's items; DOP853 is tested in tests/runtime/test_dop853.py
 ENUMERATION = {**SOLVERS, "DOP853": 3}
 STATS = ["cs_steps", "cs_rejected_steps", "cs_rhs_evaluations", "cs_jacobian_evaluations"]
 

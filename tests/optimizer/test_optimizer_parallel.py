@@ -31,7 +31,8 @@ class Cluster:
 
     def __init__(self, tmp_path, n_workers=2):
         self.file = tmp_path / "scheduler.json"
-        env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), str(ROOT / "tests")]))
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), str(ROOT / "tests"),
+                                                           str(ROOT / "tests" / "optimizer")]))
         dask = [sys.executable, "-m", "distributed.cli.dask_scheduler"]
         self.scheduler = subprocess.Popen(
             dask + ["--host", "127.0.0.1", "--port", "0", "--no-dashboard",
