@@ -7,7 +7,10 @@
   3. a 32-sample sweep of L: serial vs the local process pool (2 workers), with
      the pool already started and including its start-up
 
-    python benchmarks/optimizer_overhead.py [--quick] [--output-dir DIR]
+    python benchmarks/optimizer_overhead.py [--quick] [--output-dir DIR] [--fmu FMU]
+
+--fmu: use this double slider FMU (lagrange-pd, all sensitivities) instead of
+generating one (the test suite passes the one its session has built).
 """
 from __future__ import annotations
 
@@ -48,14 +51,16 @@ def main(argv=None):
     parser.add_argument("--quick", action="store_true", help="smoke run (fewer repeats)")
     parser.add_argument("--output-dir", default="results/benchmarks/optimizer_overhead")
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--fmu", help="use this lagrange-pd FMU with all sensitivities "
+                                      "(else generate)")
     args = parser.parse_args(argv)
     out = Path(args.output_dir)
     out.mkdir(parents=True, exist_ok=True)
     repeats = 3 if args.quick else 20
     sweep_repeats = 1 if args.quick else 5
     with tempfile.TemporaryDirectory() as tmp:
-        fmu = str(generate_fmu(load_model("double_slider", "lagrange-pd"), sensitivities="all",
-                               output_dir=tmp).path)
+        fmu = args.fmu or str(generate_fmu(load_model("double_slider", "lagrange-pd"),
+                                           sensitivities="all", output_dir=tmp).path)
         # 1. per-evaluation overhead
         with FMURunner(fmu) as runner:
             t_runner = median_time(lambda: runner.simulate({"L": 1.1}, OUTPUTS,

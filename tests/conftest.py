@@ -1,11 +1,14 @@
 """Shared fixtures: FMUs of the shipped models, built once per test session."""
+import json
 import sys
 from pathlib import Path
 
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(Path(__file__).resolve().parent))   # reference_*.py
+# tests/ on sys.path from every subfolder: `from conftest import ...`, reference_*.py,
+# third_party/
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from generator.build import generate_fmu  # noqa: E402
 from generator.loading import load_model  # noqa: E402
@@ -13,7 +16,25 @@ from generator.loading import load_model  # noqa: E402
 DOUBLE_SLIDER = ROOT / "fmus" / "double_slider.py"
 
 
+def benchmark_common():
+    """benchmarks/_common.py as a module (its FMU cache's manifest format)."""
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        import _common
+    finally:
+        sys.path.remove(str(ROOT / "benchmarks"))
+    return _common
+
+
 class FMUFactory:
+    """The session's FMUs, one per (model file, variant, sensitivities).
+
+    The folder is also a cache of the benchmarks (`--fmu-cache`): every FMU
+    built here is entered in its manifest as benchmarks/_common.py's
+    `cached_fmu` writes it (with the hash of the generator's sources), so a
+    benchmark's smoke run reuses the session's FMUs instead of generating
+    them again."""
+
     def __init__(self, directory):
         self.directory = Path(directory)
         self.cache = {}
@@ -22,12 +43,28 @@ class FMUFactory:
         key = (str(model_file), variant, sensitivities)
         if key not in self.cache:
             model = load_model(model_file, variant)
-            self.cache[key] = generate_fmu(model, sensitivities=sensitivities,
-                                           output_dir=self.directory)
+            self.cache[key] = built = generate_fmu(model, sensitivities=sensitivities,
+                                                   output_dir=self.directory)
+            if isinstance(sensitivities, str):
+                self._enter_in_manifest(Path(model_file).name, variant, sensitivities, built)
         return self.cache[key]
+
+    def _enter_in_manifest(self, model_name, variant, sensitivities, built):
+        manifest_path = self.directory / "manifest.json"
+        manifest = json.loads(manifest_path.read_text()) if manifest_path.exists() else {}
+        manifest[f"{model_name}|{variant}|{sensitivities}"] = {
+            "file": built.path.name, "n_states": built.n_states,
+            "generator_hash": benchmark_common()._generator_hash()}
+        manifest_path.write_text(json.dumps(manifest, indent=1))
 
 
 @pytest.fixture(scope="session")
 def build_fmu(tmp_path_factory):
     """build_fmu(model_file, variant, sensitivities) -> BuildResult (cached)."""
     return FMUFactory(tmp_path_factory.mktemp("fmus"))
+
+
+@pytest.fixture(scope="session")
+def fmu_cache(build_fmu):
+    """The session's FMU folder, for a benchmark's --fmu-cache."""
+    return build_fmu.directory

@@ -1,6 +1,7 @@
 """Smoke tests of the benchmarks of issue 6: each runs with --quick into a
 temporary folder, exits 0, prints its table and writes results.json and its
-plots (conventions.md).  FMUs are shared through one cache folder."""
+plots (conventions.md).  FMUs are shared through one cache folder, the
+session's (conftest.py's build_fmu)."""
 import importlib
 import json
 import math
@@ -26,8 +27,10 @@ def benchmark(name):
 
 
 @pytest.fixture(scope="module")
-def cache(tmp_path_factory):
-    return tmp_path_factory.mktemp("bench_fmus")
+def cache(fmu_cache):
+    """The session's FMU folder: the benchmarks reuse the FMUs the suite has built
+    (and add the ones it has not)."""
+    return fmu_cache
 
 
 def run(script, out, cache, *extra):

@@ -3,13 +3,14 @@ import json
 import subprocess
 import sys
 
-from conftest import ROOT
+from conftest import DOUBLE_SLIDER, ROOT
 
 
-def test_optimizer_overhead_benchmark_quick(tmp_path):
+def test_optimizer_overhead_benchmark_quick(tmp_path, build_fmu):
+    fmu = build_fmu(DOUBLE_SLIDER, "lagrange-pd", "all").path      # the session's
     proc = subprocess.run([sys.executable, "benchmarks/optimizer_overhead.py", "--quick",
-                           "--output-dir", str(tmp_path)], capture_output=True, text=True,
-                          cwd=ROOT, timeout=300)
+                           "--output-dir", str(tmp_path), "--fmu", str(fmu)],
+                          capture_output=True, text=True, cwd=ROOT, timeout=300)
     assert proc.returncode == 0, proc.stderr
     row = json.loads((tmp_path / "results.json").read_text())["rows"][0]
     assert row["runner_ms"] > 0 and row["simulate_fmu_ms"] > 0 and row["cached_us"] > 0
