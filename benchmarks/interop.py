@@ -2,6 +2,7 @@
 found on this machine, compared with fmpy.
 
     python benchmarks/interop.py [--quick] [--output-dir DIR] [--results-file FILE]
+                                 [--fmu-cache DIR]
 
 The importers (none is required; a missing one is reported, not an error):
 
@@ -18,8 +19,11 @@ every 0.01 s; the result is compared with fmpy's CVode (Model Exchange, rtol
 FMU's states, and its cost J where it has one), each relative to its size.
 The table says per importer, FMU and interface: ok (with that difference),
 failed (with the tool's message), or missing.  --quick: the double slider's
-Lagrangian and multibody FMUs only.  Writes DIR/results.json, a plot, and
-with --results-file a Markdown record (command, date, machine, versions).
+Lagrangian and multibody FMUs only.  --fmu-cache DIR takes the FMUs from
+that cache folder (benchmarks/_common.py's cached_fmu; the test suite passes
+its session's), else each is generated into a temporary folder.  Writes
+DIR/results.json, a plot, and with --results-file a Markdown record
+(command, date, machine, versions).
 """
 from __future__ import annotations
 
@@ -160,6 +164,8 @@ def main(argv=None):
     parser.add_argument("--results-file", help="also write a Markdown record here")
     parser.add_argument("--timeout", type=float, default=300,
                         help="seconds allowed per importer run (default: %(default)s)")
+    parser.add_argument("--fmu-cache", help="folder of cached FMUs (default: generate each "
+                                            "into a temporary folder)")
     args = parser.parse_args(argv)
     out = Path(args.output_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -175,8 +181,13 @@ def main(argv=None):
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for model, variant in (QUICK if args.quick else FMUS):
-            fmu = generate_fmu(load_model(model, variant), sensitivities="all",
-                               output_dir=Path(tmp) / "fmus").path
+            if args.fmu_cache:
+                from _common import cached_fmu
+                fmu = cached_fmu(ROOT / "fmus" / f"{model}.py", variant, "all",
+                                 args.fmu_cache).path
+            else:
+                fmu = generate_fmu(load_model(model, variant), sensitivities="all",
+                                   output_dir=Path(tmp) / "fmus").path
             md = fmpy.read_model_description(str(fmu))
             stop = float(md.defaultExperiment.stopTime)
             names = compared_signals(md)

@@ -7,9 +7,10 @@ import sys
 from conftest import ROOT
 
 
-def test_interop_quick(tmp_path):
+def test_interop_quick(tmp_path, fmu_cache):
     proc = subprocess.run([sys.executable, "benchmarks/interop.py", "--quick", "--output-dir",
-                           str(tmp_path), "--results-file", str(tmp_path / "interop.md")],
+                           str(tmp_path), "--results-file", str(tmp_path / "interop.md"),
+                           "--fmu-cache", str(fmu_cache)],           # the session's FMUs
                           capture_output=True, text=True, cwd=ROOT, timeout=600)
     assert proc.returncode == 0, proc.stderr
     record = json.loads((tmp_path / "results.json").read_text())
