@@ -83,7 +83,7 @@ PLANTS = {
         '+ (["cs-rosenbrock"] if self.has_rosenbrock else [])',
         '+ ([] if self.has_rosenbrock else [])',
         [f"{INDEPENDENT}::test_auto_falls_back_to_rosenbrock_on_a_stiff_design",
-         "tests/test_failure_kinds.py::test_auto_takes_rosenbrock_on_a_stiff_design_and_is_right"],
+         "tests/runtime/test_failure_kinds.py::test_auto_takes_rosenbrock_on_a_stiff_design_and_is_right"],
         "auto goes from Dormand-Prince straight to Model Exchange"),
     "chain-damper-sign": Plant(
         "fmus/chain.py",
