@@ -99,7 +99,7 @@ def derivative_cost(path, calls=2000):
 
 def mechanism_rows(tmp, quick, tolerance, repeats):
     rows = []
-    for model_name, variant in MECHANISMS + ([] if quick else MECHANISMS_FULL):
+    for model_name, variant in MECHANISMS[:2] if quick else MECHANISMS + MECHANISMS_FULL:
         model = load_model(ROOT / "fmus" / f"{model_name}.py", variant)
         built = generate_fmu(model, sensitivities="all", output_dir=tmp)
         per_call, model_cost = derivative_cost(str(built.path))
@@ -210,7 +210,7 @@ def median_time(fn, repeats):
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--quick", action="store_true", help="smoke run (fewer repeats)")
+    parser.add_argument("--quick", action="store_true", help="smoke run (fewer repeats, two mechanisms, one variant)")
     parser.add_argument("--output-dir", default="results/benchmarks/pipeline")
     parser.add_argument("--tolerance", type=float, default=1e-8)
     parser.add_argument("--baseline", metavar="REF",
@@ -227,7 +227,8 @@ def main(argv=None):
     rows, mech = [], []
     with tempfile.TemporaryDirectory() as tmp:
         generation = generation_rows(tmp, args.quick, args.baseline, 3 if args.quick else 7)
-        for variant in [] if args.generation_only else ["lagrange-pd", "lagrange-generic"]:
+        variants = ["lagrange-pd"] if args.quick else ["lagrange-pd", "lagrange-generic"]
+        for variant in [] if args.generation_only else variants:
             for selection in ["none", "L", "all"]:
                 t0 = time.perf_counter()
                 model = load_model(MODEL, variant)
