@@ -91,6 +91,11 @@ QUICK = ["double_slider_lagrange_pd"]
 FULL = [m for m in MECHANISMS if m != "chain_n16"]
 SCIPY_METHODS = ["RK45", "DOP853", "Radau", "BDF", "LSODA"]
 TARGETS = [1e-4, 1e-6, 1e-8, 1e-10]
+# CasADi's C of the sensitivity ODE grows fast with the KKT unknowns: gcc -O2
+# compiles chain N = 4's (20 unknowns) in a minute and had not finished chain
+# N = 8's (40) after 10 minutes and 6 GB; beyond this the peer runs CasADi's
+# SX virtual machine, uncompiled (the record says which)
+JIT_MAX_UNKNOWNS = 24
 SLOW_RUN_S = 20.0     # a path whose single run takes longer is not tightened further
 
 
@@ -325,10 +330,11 @@ def run_casadi(mech, quick, cache):
         variant, x0, s0, columns = peer_start(mech, cache)
         # best: the Schur complement in SX for multibody models, else a symbolic
         # solve (SX) for few unknowns and a numeric one in MX beyond; compiled to C
-        # (not in --quick: a compilation takes 10-60 s)
-        peer = casadi_peer.CasadiPeer(load_model(ROOT / mech.model_file, variant),
-                                      x0, s0, form="best",
-                                      jit=not quick and casadi_peer.jit_available())
+        # (not in --quick: a compilation takes 10-60 s) up to JIT_MAX_UNKNOWNS
+        model = load_model(ROOT / mech.model_file, variant)
+        peer = casadi_peer.CasadiPeer(model, x0, s0, form="best")
+        if not quick and peer.nz <= JIT_MAX_UNKNOWNS and casadi_peer.jit_available():
+            peer = casadi_peer.CasadiPeer(model, x0, s0, form="best", jit=True)
         if peer.design_names != mech.design:
             raise ValueError(f"design variables differ: {peer.design_names} vs {mech.design}")
     except Exception as exc:   # a translation gap is a note, not a crash
