@@ -715,9 +715,21 @@ class FMURunner:
             self.check_variables(outputs)
         de = self.default_experiment
         stop = float(stop_time if stop_time is not None else self.stop_time_for(parameters))
+        if not (math.isfinite(stop) and stop > 0.0):
+            if stop_time is not None:
+                raise ValueError(f"stop_time = {stop_time!r} is not allowed: it must be a "
+                                 f"finite time after the start time 0")
+            # the stop-time parameter of this design: a bad point, as the FMU would say
+            raise InitializationError(
+                f"simulation of {self.path.name} failed before it started: parameter "
+                f"{self.stop_time_parameter} = {stop:g} is not allowed: it is the stop time, "
+                f"which must be finite and after the start time 0")
         rtol = next((r for r in (relative_tolerance, self.relative_tolerance) if r is not None),
                     float(de.tolerance) if de and de.tolerance else None)
         interval = output_interval or self.output_interval or stop / 500
+        if not (math.isfinite(interval) and interval > 0.0):
+            raise ValueError(f"output_interval = {interval!r} is not allowed: it must be a "
+                             f"positive, finite time in s")
         if path is not None:
             self._check_path(path)
         choice = path or self.path_choice

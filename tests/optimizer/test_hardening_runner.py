@@ -89,6 +89,21 @@ def test_budget_values_are_checked(crank):
         r.simulate({}, max_wall_time=float("nan"))
 
 
+@pytest.mark.parametrize("tf", [0.0, -0.0, -1.0, float("nan"), float("inf")])
+def test_a_stop_time_parameter_that_is_no_stop_time_is_a_bad_point(slider, tf):
+    """The stop-time parameter tf = 0 (found by the fuzz campaign: a division by
+    zero in the runner) is refused before the run, naming it, as a bad point."""
+    from optimizer import InitializationError
+    with FMURunner(slider, path="auto") as r:
+        with pytest.raises(InitializationError, match="parameter tf = .* is not allowed: it is "
+                                                      "the stop time"):
+            r.simulate({"tf": tf}, outputs=["J"])
+        with pytest.raises(ValueError, match="stop_time = 0.0 is not allowed"):
+            r.simulate({}, outputs=["J"], stop_time=0.0)
+        with pytest.raises(ValueError, match="output_interval = nan is not allowed"):
+            r.simulate({}, outputs=["J"], output_interval=float("nan"))
+
+
 # ---- tolerances ------------------------------------------------------------------------
 @pytest.mark.parametrize("value", [1e3, 0.0, -1e-6, 1.0, float("nan"), float("inf")])
 @pytest.mark.parametrize("path", ["me", "cs-dopri", "auto"])
