@@ -12,7 +12,8 @@
      runs it, the minimal one on fmpy's CVode: each stage's wall time,
      simulations and iterations
 
-    python benchmarks/loader_studies.py [--quick] [--output-dir DIR]
+    python benchmarks/loader_studies.py [--quick] [--output-dir DIR] [--forms maximal]
+                                        [--record]
 
 --quick skips the maximal form (its generation alone takes about a minute)
 and runs the chain with 2 iterations per solve and 4 samples.
@@ -37,6 +38,9 @@ import numpy as np  # noqa: E402
 from generator.build import generate_fmu  # noqa: E402
 from generator.loading import load_model  # noqa: E402
 from optimizer.study import load_study, run_study  # noqa: E402
+
+sys.path.insert(0, str(ROOT / "benchmarks"))
+import _common  # noqa: E402
 
 RTOL = 1e-8
 PIN_SENS = ["d(th7)/d(x_A)", "d(th7)/d(y_A)"]
@@ -86,7 +90,17 @@ def main(argv=None):
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--minimal-fmu", help="use this minimal-form FMU (else generate)")
     parser.add_argument("--maximal-fmu", help="use this maximal-form FMU (else generate)")
+    parser.add_argument("--forms", default="maximal,minimal",
+                        help="the forms whose chain runs (default: maximal,minimal; the "
+                             "minimal one on fmpy's CVode takes minutes)")
+    parser.add_argument("--record", action="store_true",
+                        help="also write benchmarks/results/loader_studies.md and .json")
     args = parser.parse_args(argv)
+    chain_forms = [f.strip() for f in args.forms.split(",") if f.strip()]
+    unknown = [f for f in chain_forms if f not in ("maximal", "minimal")]
+    if unknown:
+        parser.error(f"--forms: {', '.join(unknown)} unknown; allowed: maximal, minimal")
+    meta = _common.run_metadata(argv)
     out = Path(args.output_dir)
     out.mkdir(parents=True, exist_ok=True)
     repeats = 2 if args.quick else 10
@@ -128,7 +142,7 @@ def main(argv=None):
             overrides += ["stage.topt.sampling.samples=4", "stage.topt.refine_rounds=0"]
         chains = {}
         for form, extra in (("maximal", []), ("minimal", ['simulation.path="me"'])):
-            if form not in fmus:
+            if form not in fmus or form not in chain_forms:
                 continue
             spec = load_study(ROOT / "studies" / "loader.toml", overrides + extra)
             spec = dataclasses.replace(spec, stages=spec.stages[:4])
@@ -142,27 +156,37 @@ def main(argv=None):
                                            "iterations": e["iterations"], "cost": e["cost"]}
                                        for k, e in study.items()}}
 
-    print(f"loader, one simulation 0 .. 3 s with all sensitivities (6 design variables), "
-          f"CVode rtol {RTOL:g}, median of {repeats} warm runs")
-    print(f"{'form':10s}{'states':>8s}{'time ms':>10s}{'fmi2GetDerivatives':>20s}"
-          f"{'generation s':>14s}{'J(tf)':>18s}")
+    lines = []
+
+    def say(text=""):        # the printed report, also kept for the record
+        lines.append(text)
+        print(text)
+    say(f"loader, one simulation 0 .. 3 s with all sensitivities (6 design variables), "
+        f"CVode rtol {RTOL:g}, median of {repeats} warm runs")
+    say(f"{'form':10s}{'states':>8s}{'time ms':>10s}{'fmi2GetDerivatives':>20s}"
+        f"{'generation s':>14s}{'J(tf)':>18s}")
     for r in rows:
-        print(f"{r['form']:10s}{r['states']:8d}{r['time_s'] * 1e3:10.1f}"
-              f"{r['derivative_calls']:20d}{r['generation_s']:14.1f}{r['J']:18.10e}")
+        say(f"{r['form']:10s}{r['states']:8d}{r['time_s'] * 1e3:10.1f}"
+            f"{r['derivative_calls']:20d}{r['generation_s']:14.1f}{r['J']:18.10e}")
     if speedup:
-        print(f"minimal is {speedup:.2f} x faster; largest relative difference between the "
-              f"forms: " + ", ".join(f"{n} {d:.1e}" for n, d in diff.items()))
+        say(f"minimal is {speedup:.2f} x faster; largest relative difference between the "
+            f"forms: " + ", ".join(f"{n} {d:.1e}" for n, d in diff.items()))
     for form, chain in chains.items():
-        print(f"\nchapter 6 chain on the {form} form{' (quick)' if args.quick else ''}: "
-              f"{chain['wall_s']:.1f} s (FMU given, generation not included)")
-        print(f"{'stage':10s}{'wall s':>10s}{'simulations':>13s}{'iterations':>12s}"
-              f"{'cost J':>14s}")
+        say(f"\nchapter 6 chain on the {form} form{' (quick)' if args.quick else ''}: "
+            f"{chain['wall_s']:.1f} s (FMU given, generation not included)")
+        say(f"{'stage':10s}{'wall s':>10s}{'simulations':>13s}{'iterations':>12s}"
+            f"{'cost J':>14s}")
         for k, e in chain["stages"].items():
-            print(f"{k:10s}{e['wall_s']:10.1f}{e['simulations']:13d}{e['iterations']:12d}"
-                  f"{e['cost']:14.6e}")
-    (out / "results.json").write_text(json.dumps({"simulation": rows, "form_difference": diff,
-                                                  "minimal_speedup": speedup, "chains": chains},
-                                                 indent=2))
+            say(f"{k:10s}{e['wall_s']:10.1f}{e['simulations']:13d}{e['iterations']:12d}"
+                f"{e['cost']:14.6e}")
+    data = {"simulation": rows, "form_difference": diff, "minimal_speedup": speedup,
+            "chains": chains}
+    (out / "results.json").write_text(json.dumps(data, indent=2))
+    if args.record:
+        md, js = _common.write_record(
+            "loader_studies", "Loader benchmark: one simulation, and the chapter 6 chain",
+            meta, "```\n" + "\n".join(lines) + "\n```\n", data)
+        print(f"wrote {md} and {js}")
     png = _plot(rows, chains, out / "loader_studies.png")
     print(f"wrote {out / 'results.json'}, {png}")
     return 0
