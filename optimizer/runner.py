@@ -251,9 +251,10 @@ PATHS = ("me", "cs-dopri", "cs-rosenbrock", "cs-dop853", "cs", "auto")
 # the paths on this generator's embedded solvers: their cs_solver value
 EMBEDDED_SOLVERS = {"cs-dopri": 1, "cs-rosenbrock": 2, "cs-dop853": 3}
 # `auto` integrates with DOP853 instead of Dormand-Prince 5(4) at this relative
-# tolerance and below: where it needs fewer evaluations on every shipped mechanism
-# (benchmarks/work_precision.py: "DOP853 against Dormand-Prince"; the stability-
-# limited maximal loader is the last to cross over)
+# tolerance and below: where, at the same tolerance, it is the faster of the two on
+# every shipped mechanism (benchmarks/work_precision.py; the double slider and the
+# chains cross over by 1e-6, the stability-limited maximal loader between 1e-8
+# and 1e-10)
 AUTO_DOP853_BELOW = 1e-9
 # `auto` gives the explicit method this many step attempts; past them it takes
 # the Rosenbrock method if the explicit one detected stiffness, else it runs the
