@@ -720,7 +720,10 @@ class FMURunner:
             if stop_time is not None:
                 raise ValueError(f"stop_time = {stop_time!r} is not allowed: it must be a "
                                  f"finite time after the start time 0")
-            # the stop-time parameter of this design: a bad point, as the FMU would say
+            # the stop-time parameter of this design: a bad point.  The FMU judges
+            # the design first (its message names its own rule, e.g. tf > 0): an
+            # initialisation without integrating, to a stop time it can reach
+            self._refusal_at_initialization(parameters, rtol=relative_tolerance)
             raise InitializationError(
                 f"simulation of {self.path.name} failed before it started: parameter "
                 f"{self.stop_time_parameter} = {stop:g} is not allowed: it is the stop time, "
@@ -781,6 +784,15 @@ class FMURunner:
                     and "DOP853" in self.embedded_solver_names else "cs-dopri")
         return ([explicit] + (["cs-rosenbrock"] if self.has_rosenbrock else [])
                 + (["me"] if self.has_model_exchange else []))
+
+    def _refusal_at_initialization(self, parameters, rtol=None):
+        """Initialise the FMU with `parameters` and take one tiny step: raises its
+        SimulationError if it refuses the design, returns if it accepts it."""
+        path = "me" if self.has_model_exchange else ("cs-dopri" if self.has_embedded_solvers
+                                                     else "cs")
+        tiny = 1e-9 * (self.stop_time if math.isfinite(self.stop_time) and self.stop_time > 0
+                       else 1.0)
+        self._run(path, parameters, None, rtol, tiny, tiny, None, None)
 
     def _instance(self, interface):
         if interface == "me":

@@ -92,12 +92,12 @@ def test_budget_values_are_checked(crank):
 @pytest.mark.parametrize("tf", [0.0, -0.0, -1.0, float("nan"), float("inf")])
 def test_a_stop_time_parameter_that_is_no_stop_time_is_a_bad_point(slider, tf):
     """The stop-time parameter tf = 0 (found by the fuzz campaign: a division by
-    zero in the runner) is refused before the run, naming it, as a bad point."""
-    from optimizer import InitializationError
+    zero in the runner) is a bad point, refused by the FMU itself with its rule
+    (tf > 0 and finite), not a crash of the runner."""
     with FMURunner(slider, path="auto") as r:
-        with pytest.raises(InitializationError, match="parameter tf = .* is not allowed: it is "
-                                                      "the stop time"):
+        with pytest.raises(SimulationError, match=r"parameter tf = \S+ is not (allowed|finite)") as info:
             r.simulate({"tf": tf}, outputs=["J"])
+        assert any("tf" in m for _, m in info.value.log), info.value.log   # the FMU's words
         with pytest.raises(ValueError, match="stop_time = 0.0 is not allowed"):
             r.simulate({}, outputs=["J"], stop_time=0.0)
         with pytest.raises(ValueError, match="output_interval = nan is not allowed"):
