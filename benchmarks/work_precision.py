@@ -575,6 +575,20 @@ def print_floors(m):
         "at no error level both reach"))
 
 
+# per-run rows stay in DIR/results.json; the record keeps what its tables are made of
+RECORD_KEYS = ("name", "n_states", "n_base", "design", "stop", "points", "generation_s",
+               "ref_rtol", "ref_error", "floors", "evaluations_at_error", "crossover",
+               "ratios", "sens_accuracy", "sens_accuracy_embedded")
+
+
+def record_data(report):
+    """The record's JSON: each mechanism's summaries, without its per-run rows."""
+    data = {k: v for k, v in report.items() if k not in ("meta", "mechanisms")}
+    data["mechanisms"] = {name: {k: m[k] for k in RECORD_KEYS if k in m}
+                          for name, m in report["mechanisms"].items()}
+    return data
+
+
 def record_markdown(report):
     """The results file's tables: per mechanism the time over the floor, the RHS
     evaluations at matched error, the crossover of DOP853 and Dormand-Prince,
@@ -792,8 +806,7 @@ def main(argv=None):
     write_json(out / "results.json", report)
     if args.record:
         md, js = write_record("work_precision", "Work-precision benchmark", report["meta"],
-                              record_markdown(report),
-                              {k: v for k, v in report.items() if k != "meta"})
+                              record_markdown(report), record_data(report))
         print(f"wrote {md} and {js}")
     print(f"\nwrote {out / 'results.json'} and {len(names)} plot(s) in {out} "
           f"({report['wall_s']:.0f} s)")
