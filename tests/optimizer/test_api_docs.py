@@ -33,8 +33,9 @@ from conftest import DOUBLE_SLIDER, ROOT
 
 PACKAGES = [generator, optimizer]
 SOURCES = sorted(p for package in PACKAGES for p in (ROOT / package.__name__).rglob("*.py"))
-# words that describe a history, not the code (the project's standard)
-BANNED = re.compile(r"\b(this session|previously)\b|shared/", re.I)
+# a docstring describes the code as it is: no account of how it came to be (a
+# "this ... session" or an adverb of earlier times), no path outside the repository
+BANNED = re.compile(r"\bthis\s+session\b|\bprevious(?:ly)\b|shared/", re.I)
 SECTION = re.compile(r"^(\w[\w ]*)\n-{3,}$", re.M)
 
 
