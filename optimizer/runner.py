@@ -862,7 +862,8 @@ class FMURunner:
             function = getattr(what, "function", None)
         cls = SimulationError
         if function == "fmi2DoStep":
-            cls = _CS_FAILURE_ERRORS.get(self._cs_failure(), SimulationError)
+            # cs_failure: 0 (none) also for an FMU of another tool, which has none
+            cls = _CS_FAILURE_ERRORS.get(self._cs_value("cs_failure"), SimulationError)
         elif function is not None and function.startswith(_SETTING_CALLS):
             cls = InvalidSettingError
         elif function in _INITIALIZATION_CALLS:
@@ -874,11 +875,6 @@ class FMURunner:
                       if self._budget else "the run's budget is exhausted, ")
             return cls(f"simulation of {self.path.name} ({path}) failed: {budget}{what}", errors)
         return cls(f"simulation of {self.path.name} ({path}) failed ({what})", errors)
-
-    def _cs_failure(self):
-        """cs_failure of the Co-Simulation instance after a failed fmi2DoStep
-        (0 if the FMU has none: not one of this generator's)."""
-        return self._cs_value("cs_failure")
 
     def _cs_value(self, name):
         """An Integer, Enumeration or Boolean runtime variable of the

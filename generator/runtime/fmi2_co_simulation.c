@@ -155,17 +155,6 @@ static const char *solver_not_allowed(int solver)
 
 int fmi2_cs_available(void) { return 1; }
 
-/* the explicit method's stiffness detection (ode_stiff of solvers.h) */
-static int cs_stiff(const Fmi2CoSimulationData *cs)
-{
-    OdeHistory h;
-    OdeStatistics st;
-    h.stiff_steps = cs->stiff_steps;
-    st.steps = cs->steps;
-    st.stability_limited_steps = cs->stability_limited_steps;
-    return ode_stiff(&h, &st);
-}
-
 void fmi2_cs_set_defaults(Fmi2Instance *inst)
 {
     Fmi2CoSimulationData *cs = &inst->cs;
@@ -398,7 +387,8 @@ fmi2Status fmi2_cs_get_boolean(Fmi2Instance *inst, fmi2ValueReference vr,
     else if (k == CS_SENSITIVITY_COUPLING)
         *value = inst->cs.sensitivity_coupling ? fmi2True : fmi2False;
     else if (k == CS_STIFF)
-        *value = cs_stiff(&inst->cs) ? fmi2True : fmi2False;
+        *value = ode_stiff(inst->cs.stiff_steps, inst->cs.stability_limited_steps,
+                           inst->cs.steps) ? fmi2True : fmi2False;
     else
         return fmi2Error;
     return fmi2OK;
@@ -618,7 +608,8 @@ static int cs_budget(void *user, const OdeStatistics *stats, double t)
 {
     CsBudget *b = (CsBudget *)user;
     const Fmi2CoSimulationData *cs = &b->inst->cs;
-    const int stiff = ode_stiff(b->history, stats);
+    const int stiff = ode_stiff(b->history->stiff_steps, stats->stability_limited_steps,
+                                stats->steps);
     if (cs->max_total_steps > 0 &&
         (long)stats->steps + stats->rejected_steps >= (long)cs->max_total_steps) {
         log_message(b->inst, fmi2Error, LOG_STATUS_ERROR,

@@ -939,7 +939,7 @@ int ode_integrate(int method, const OdeSystem *sys, const OdeSettings *set,
         if (attempts >= set->max_steps) {
             /* what may help depends on the method in use, on what the model
              * offers and on whether the steps were stability-limited */
-            const int stiff = !rosenbrock && ode_stiff(history, stats);
+            const int stiff = !rosenbrock && ode_stiff(history->stiff_steps, stats->stability_limited_steps, stats->steps);
             const char *hint =
                 rosenbrock ? "the tolerance may be too tight (cs_rtol), the motion "
                              "too fast or unstable for this design, or the limit "

@@ -119,9 +119,9 @@ void ode_dense_evaluate(const OdeDense *dense, size_t n, double t, double *out);
 /* Stiff: the last steps were stability-limited (dopri5.f's test), or most of
  * the accepted steps so far were (at tight tolerances the local test flickers
  * while accuracy and stability limit the steps in turn). */
-#define ode_stiff(history, stats)                                              \
-    ((history)->stiff_steps >= ODE_STIFF_STEPS ||                              \
-     2L * (stats)->stability_limited_steps > (long)(stats)->steps)
+#define ode_stiff(stiff_steps, stability_limited_steps, steps)                 \
+    ((stiff_steps) >= ODE_STIFF_STEPS ||                                       \
+     2L * (stability_limited_steps) > (long)(steps))
 
 size_t ode_work_size(size_t n, size_t n_block);
 size_t ode_iwork_size(size_t n_block);
