@@ -188,6 +188,7 @@ def our_paths(quick, n_states):
     cs_tols = scipy_tols if quick else scipy_tols + [1e-11, 1e-12]
     paths += [("FMU Dormand-Prince (co-sim)", [(t, "cs-dopri") for t in cs_tols]),
               ("FMU DOP853 (co-sim)", [(t, "cs-dop853") for t in cs_tols]),
+              ("FMU Adams (co-sim)", [(t, "cs-adams") for t in cs_tols]),
               ("FMU Rosenbrock (co-sim)", [(t, "cs-rosenbrock") for t in cs_tols])]
     return paths
 
@@ -467,8 +468,10 @@ def print_mechanism(m, rows, ratio_rows, casadi_info):
 # every call).  Not the Rosenbrock method, whose count leaves out its Jacobians, LU
 # factorizations and directional derivatives, nor fmpy's CVode (not counted).
 FLOOR_PATHS = tuple(f"scipy {m}" for m in SCIPY_METHODS) + ("FMU Dormand-Prince (co-sim)",
-                                                            "FMU DOP853 (co-sim)")
-OURS = ("FMU Dormand-Prince (co-sim)", "FMU DOP853 (co-sim)", "FMU Rosenbrock (co-sim)")
+                                                            "FMU DOP853 (co-sim)",
+                                                            "FMU Adams (co-sim)")
+OURS = ("FMU Dormand-Prince (co-sim)", "FMU DOP853 (co-sim)", "FMU Adams (co-sim)",
+        "FMU Rosenbrock (co-sim)")
 
 
 def _front(rows, selection, path, value):

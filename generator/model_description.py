@@ -48,6 +48,9 @@ CS_SOLVER_ITEMS = [
                       "with the exact state Jacobian, for stiff cases"),
     ("DOP853", 3, "explicit Runge-Kutta DOP853 of Hairer (order 8, error estimators of "
                   "orders 5 and 3, dense output of order 7), for tight tolerances"),
+    ("Adams", 4, "Adams-Bashforth-Moulton PECE of variable order 1-12 and variable step "
+                 "(Shampine-Gordon), two right-hand sides per step and its own interpolant: "
+                 "the fewest right-hand sides on small non-stiff models"),
 ]
 # cs_failure: why the last fmi2DoStep failed (CS_FAILURE_* of runtime/fmi2_instance.h)
 CS_FAILURE_TYPE = "CoSimulationFailure"
@@ -75,7 +78,7 @@ CS_VARIABLES = [
     ("cs_initial_step", "Real", "parameter", 0.0,
      "Co-Simulation only: first internal step size (0: estimated)"),
     ("cs_solver", "Enumeration", "parameter", 1,
-     "Co-Simulation only: embedded solver (1 DormandPrince, 2 Rosenbrock, 3 DOP853)"),
+     "Co-Simulation only: embedded solver (1 DormandPrince, 2 Rosenbrock, 3 DOP853, 4 Adams)"),
     ("cs_max_steps", "Integer", "parameter", 100000,
      "Co-Simulation only: largest number of internal steps per fmi2DoStep (then an error)"),
     ("cs_sensitivity_error_control", "Boolean", "parameter", True,

@@ -247,9 +247,13 @@ def _quiet_fmpy_callbacks():
                 _saved_hook = None
 
 
-PATHS = ("me", "cs-dopri", "cs-rosenbrock", "cs-dop853", "cs", "auto")
+PATHS = ("me", "cs-dopri", "cs-rosenbrock", "cs-dop853", "cs-adams", "cs", "auto")
 # the paths on this generator's embedded solvers: their cs_solver value
-EMBEDDED_SOLVERS = {"cs-dopri": 1, "cs-rosenbrock": 2, "cs-dop853": 3}
+EMBEDDED_SOLVERS = {"cs-dopri": 1, "cs-rosenbrock": 2, "cs-dop853": 3, "cs-adams": 4}
+# each path's item of the FMU's cs_solver enumeration (an FMU generated before
+# a method existed does not list it)
+_EMBEDDED_SOLVER_ITEMS = {"cs-dopri": "DormandPrince", "cs-rosenbrock": "Rosenbrock",
+                          "cs-dop853": "DOP853", "cs-adams": "Adams"}
 # `auto` integrates with DOP853 instead of Dormand-Prince 5(4) at this relative
 # tolerance and below: where, at the same tolerance, it is the faster of the two on
 # every shipped mechanism (benchmarks/work_precision.py; the double slider and the
@@ -303,7 +307,7 @@ class FMURunner:
         The default of every run, 0 < value < 1 (None: the FMU's DefaultExperiment).
     output_interval : float, optional
         The default output interval in s (None: stop time / 500).
-    path : {"me", "cs-dopri", "cs-rosenbrock", "cs-dop853", "cs", "auto"}, optional
+    path : {"me", "cs-dopri", "cs-rosenbrock", "cs-dop853", "cs-adams", "cs", "auto"}, optional
         How to simulate (default "me"):
 
         - "me": Model Exchange, integrated by fmpy (`solver`);
@@ -311,6 +315,9 @@ class FMURunner:
         - "cs-rosenbrock": Co-Simulation, the FMU's embedded Rosenbrock-W (stiff problems);
         - "cs-dop853": Co-Simulation, the FMU's embedded DOP853 of order 8 (tight
           tolerances on non-stiff models);
+        - "cs-adams": Co-Simulation, the FMU's embedded Adams method of variable
+          order (the fewest right-hand sides on small non-stiff models; it does
+          not detect stiffness);
         - "cs": Co-Simulation with the FMU's own solver, for any FMU;
         - "auto": the fastest that meets the tolerance: cs-dopri (cs-dop853 at
           tolerances up to AUTO_DOP853_BELOW); if it detects stiffness
@@ -450,6 +457,12 @@ class FMURunner:
             raise ValueError(f"path {path!r}: {self.path.name} has no embedded solvers "
                              f"(no Co-Simulation interface with cs_solver); use 'me', 'cs' "
                              f"or 'auto'")
+        if (path in EMBEDDED_SOLVERS and self.embedded_solver_names
+                and _EMBEDDED_SOLVER_ITEMS[path] not in self.embedded_solver_names):
+            raise ValueError(f"path {path!r}: the cs_solver of {self.path.name} has no "
+                             f"{_EMBEDDED_SOLVER_ITEMS[path]} (it offers "
+                             f"{', '.join(self.embedded_solver_names)}; regenerate the FMU "
+                             f"for the others)")
         if path == "cs" and not self.has_co_simulation:
             raise ValueError(f"path 'cs': {self.path.name} has no Co-Simulation interface")
         if path == "me" and not self.has_model_exchange:
@@ -970,7 +983,7 @@ class FMURunner:
         plan = {"run": run, "address": ctypes.addressof(run), "names": names,
                 "sets": sets, "fills": [(g["values"], g["positions"], g["convert"]) for g in sets],
                 "gets": gets, "times": times, "real": real, "real_cols": real_cols,
-                "others": others, "table": real.view(dtype).reshape(-1),
+                "others": others, "table_dtype": dtype,
                 "result_dtype": np.dtype([("time", np.float64)] + [(n, np.float64) for n in names]),
                 "result_columns": ([(_columns(real_cols), real[:, 1:])] if real_cols else []) + [
                     (_columns(g["cols"]), t) for g, t in zip(gets[1 if real_cols else 0:], others)]}
@@ -1006,7 +1019,10 @@ class FMURunner:
         if failed != _CS_OK:
             self._raise_cs_failure(path, plan)
         if not plan["others"]:              # all Real: the table is the result
-            return plan["table"].copy()
+            # copied as plain doubles, then viewed: copying the structured view
+            # goes field by field (~12 us for 101 x 19 values, a sixth of a
+            # small model's run; this ~1 us)
+            return plan["real"].copy().view(plan["table_dtype"]).reshape(-1)
         return self._cs_result(plan)
 
     def _raise_cs_failure(self, path, plan):
@@ -1057,6 +1073,7 @@ class FMURunner:
                 "cs-dopri": "Co-Simulation, embedded Dormand-Prince 5(4)",
                 "cs-rosenbrock": "Co-Simulation, embedded Rosenbrock-W ROS34PW2",
                 "cs-dop853": "Co-Simulation, embedded DOP853",
+                "cs-adams": "Co-Simulation, embedded Adams (variable order)",
                 "cs": "Co-Simulation, the FMU's own solver",
                 None: "none yet"}[self.last_path]
 

@@ -12,7 +12,9 @@
  * fmi2ExitInitializationMode or after fmi2Reset):
  *   cs_solver            1 = Dormand-Prince 5(4) (default), 2 = Rosenbrock-W
  *                        ROS34PW2 with the exact state Jacobian, 3 = DOP853
- *                        (order 8: fewer steps at tight tolerances)
+ *                        (order 8: fewer steps at tight tolerances), 4 =
+ *                        Adams (variable order: the fewest right-hand sides
+ *                        on small models)
  *   cs_rtol              relative tolerance; default: the tolerance of
  *                        fmi2SetupExperiment if defined, else the model's
  *                        DefaultExperiment tolerance.  Set explicitly, it
@@ -142,8 +144,8 @@ static double wall_seconds(void)
 static const char *solver_not_allowed(int solver)
 {
     if (solver != CS_SOLVER_DORMAND_PRINCE && solver != CS_SOLVER_ROSENBROCK &&
-        solver != CS_SOLVER_DOP853)
-        return "it must be 1 (DormandPrince), 2 (Rosenbrock) or 3 (DOP853)";
+        solver != CS_SOLVER_DOP853 && solver != CS_SOLVER_ADAMS)
+        return "it must be 1 (DormandPrince), 2 (Rosenbrock), 3 (DOP853) or 4 (Adams)";
     if (solver == CS_SOLVER_ROSENBROCK &&
         (model_info.state_jacobian == NULL || model_info.n_model_states == 0 ||
          model_info.n_states % model_info.n_model_states != 0))
@@ -434,6 +436,7 @@ fmi2Status fmi2_cs_start(Fmi2Instance *inst, const char *function)
     cs->wall_used = 0.0;
     cs->stiff_steps = cs->nonstiff_steps = cs->stability_limited_steps = 0;
     cs->failure = CS_FAILURE_NONE;
+    memset(&cs->adams, 0, sizeof cs->adams); /* started = 0 */
     return fmi2OK;
 }
 
@@ -506,6 +509,9 @@ int fmi2_cs_valid_state(Fmi2Instance *inst, const Fmi2CoSimulationData *cs,
         CS_INVALID("the integrator's time %g or dense output interval "
                    "[%g, +%g] is not finite", cs->t_ahead, cs->dense_t_old,
                    cs->dense_h);
+    if (co_simulation && cs_state != NULL &&
+        (why = ode_adams_invalid(&cs->adams, cs_state + 2 * n, n)) != NULL)
+        CS_INVALID("the Adams method's history: %s", why);
     if (!cs->ahead)
         return 1;
     /* ahead: the integrator is at t_ahead >= time, and its last step's dense
@@ -528,16 +534,21 @@ int fmi2_cs_valid_state(Fmi2Instance *inst, const Fmi2CoSimulationData *cs,
         cs->t_ahead > stop_time + fmi2_stop_time_slack(stop_time, cs->dense_h))
         CS_INVALID("the embedded solver's time %.17g is past the stop time "
                    "%.17g", cs->t_ahead, stop_time);
-    /* its x (n) and dense output (ODE_DENSE_VECTORS n) are used, f (n) if f_ahead_valid */
+    /* its x (n), dense output (ODE_DENSE_VECTORS n) or Adams history, and the
+     * rest of its state are finite; f (n) if f_ahead_valid */
     for (i = 0; i < FMI2_CS_STATE_SIZE(n); ++i) {
         if (i >= n && i < 2 * n && !cs->f_ahead_valid)
             continue;
         if (!isfinite(cs_state[i]))
             CS_INVALID("the embedded solver's %s of %s is not finite (%g)",
                        i < n ? "state" : i < 2 * n ? "derivative"
-                                               : "dense output",
+                       : cs->solver == CS_SOLVER_ADAMS ? "divided difference"
+                                                       : "dense output",
                        model_info.state_names[i % n], cs_state[i]);
     }
+    if (cs->solver == CS_SOLVER_ADAMS && !cs->adams.started)
+        CS_INVALID("the Adams method is ahead of the FMU's time but has no "
+                   "history");
     return 1;
 }
 #undef CS_INVALID
@@ -583,6 +594,10 @@ static const char *stiffness_hint(const Fmi2CoSimulationData *cs, int stiff)
     if (cs->solver == CS_SOLVER_ROSENBROCK)
         return "the design may be unphysical (a fast or unstable motion) or the "
                "tolerance too tight (cs_rtol)";
+    if (cs->solver == CS_SOLVER_ADAMS)
+        return "the design may be unphysical (a fast or unstable motion), the "
+               "tolerance too tight (cs_rtol) or the problem stiff (the Adams "
+               "method does not detect stiffness; Dormand-Prince and DOP853 do)";
     if (!stiff)
         return "the design may be unphysical (a fast or unstable motion) or the "
                "tolerance too tight (cs_rtol); the explicit method's steps were "
@@ -771,13 +786,21 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
     f_valid = cs->f_ahead_valid;
     inst->outputs_valid = 0;
     status = ODE_OK;
-    if (n > 0 && t_end > t)
+    if (n > 0 && t_end > t && cs->solver == CS_SOLVER_ADAMS) {
+        status = ode_adams_integrate(&sys, &set, &t, t_end, t_limit, xa, fa,
+                                     &f_valid, &cs->adams, fa + n, &stats,
+                                     inst->cs_work);
+        /* its last step is the interval its history interpolates */
+        dense.h = cs->adams.h_old;
+        dense.t_old = t - dense.h;
+    } else if (n > 0 && t_end > t) {
         status = ode_integrate(cs->solver == CS_SOLVER_ROSENBROCK ? ODE_ROSENBROCK
                                : cs->solver == CS_SOLVER_DOP853  ? ODE_DOP853
                                                                  : ODE_DORMAND_PRINCE,
                                &sys, &set, &t, t_end, t_limit, xa, fa, &f_valid,
                                &history, &stats, &dense, inst->cs_work,
                                inst->cs_iwork);
+    }
     if (n == 0)
         t = t_end;
     cs->t_ahead = t;
@@ -812,7 +835,11 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
         inst->time = status == ODE_OK ? t_end : t;
         cs->ahead = 0;
     } else { /* ahead: the states at t_end from the last step's dense output */
-        ode_dense_evaluate(&dense, n, t_end, inst->r + inst->vr_states);
+        if (cs->solver == CS_SOLVER_ADAMS)
+            ode_adams_evaluate(&cs->adams, fa + n, n, t, xa, t_end,
+                               inst->r + inst->vr_states);
+        else
+            ode_dense_evaluate(&dense, n, t_end, inst->r + inst->vr_states);
         inst->derivatives_valid = 0;
         inst->time = t_end;
         cs->ahead = 1;

@@ -40,6 +40,7 @@
 #define fmi2FullName(name) FMI2_PREFIX_PASTE(FMI2_FUNCTION_PREFIX, name)
 #endif
 #include "model_interface.h"
+#include "solvers.h" /* OdeAdams: the Adams method's history is Co-Simulation data */
 
 /* ---- log categories ------------------------------------------------------
  * The categories this FMU declares in <LogCategories> of
@@ -131,6 +132,7 @@ typedef enum { FMI2_CS_VARIABLES(FMI2_CS_VARIABLE_ENUM_) CS_N_VARIABLES } CsVari
 #define CS_SOLVER_DORMAND_PRINCE 1
 #define CS_SOLVER_ROSENBROCK 2
 #define CS_SOLVER_DOP853 3
+#define CS_SOLVER_ADAMS 4
 
 /* Values of the cs_failure enumeration: why the last fmi2DoStep failed, so
  * that an importer can react without reading the message (which says more).
@@ -178,11 +180,17 @@ typedef struct Fmi2CoSimulationData {
     /* stiffness detection of the explicit methods (OdeHistory) */
     int stiff_steps, nonstiff_steps, stability_limited_steps;
     int failure; /* cs_failure: CS_FAILURE_* of the last fmi2DoStep */
+    /* the Adams method's history (its divided differences: in cs_state) */
+    OdeAdams adams;
 } Fmi2CoSimulationData;
 
 /* doubles of the integrator state of a Co-Simulation instance with n states:
- * x (n), f (n), dense-output coefficients (8 n, ODE_DENSE_VECTORS of solvers.h) */
-#define FMI2_CS_STATE_SIZE(n) (10 * (n))
+ * x (n), f (n), then the Runge-Kutta methods' dense-output coefficients (8 n,
+ * ODE_DENSE_VECTORS of solvers.h) or, in the same place, the Adams method's
+ * divided differences (ODE_ADAMS_COLUMNS n) */
+#define FMI2_CS_DENSE_SIZE(n)                                                  \
+    ((ODE_ADAMS_COLUMNS > ODE_DENSE_VECTORS ? ODE_ADAMS_COLUMNS : ODE_DENSE_VECTORS) * (n))
+#define FMI2_CS_STATE_SIZE(n) (2 * (n) + FMI2_CS_DENSE_SIZE(n))
 
 typedef struct Fmi2Instance {
     /* From fmi2Instantiate; copied so that the FMU does not depend on the

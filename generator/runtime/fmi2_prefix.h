@@ -65,6 +65,9 @@
 #define ode_dense_evaluate FMI2_PREFIXED(ode_dense_evaluate)
 #define ode_work_size FMI2_PREFIXED(ode_work_size)
 #define ode_iwork_size FMI2_PREFIXED(ode_iwork_size)
+#define ode_adams_integrate FMI2_PREFIXED(ode_adams_integrate)
+#define ode_adams_evaluate FMI2_PREFIXED(ode_adams_evaluate)
+#define ode_adams_invalid FMI2_PREFIXED(ode_adams_invalid)
 
 /* numerical helpers for generated code: dense_lu.c, kkt.c, assembly.c
  * (model_interface.h) */

@@ -1078,3 +1078,439 @@ int ode_integrate(int method, const OdeSystem *sys, const OdeSettings *set,
     }
     return ODE_OK;
 }
+
+/* ---- Adams-Bashforth-Moulton, variable order and step ----------------------
+ * Shampine & Gordon's STEP (1975) in PECE form: predict with the Adams-
+ * Bashforth formula of order k, evaluate, test the local error of the
+ * Adams-Moulton corrector of order k + 1 estimated from the difference,
+ * correct, evaluate.  Modified divided differences phi (column i = 1..k+2 at
+ * phi + (i - 1) n) make the formulas exact for variable steps; the order
+ * follows the error estimates at orders k - 2 .. k + 1 (as long as the step
+ * has been constant long enough for them to be meaningful), and the step
+ * doubles, stays, or shrinks by 0.5 to 0.9 -- changing it rarely keeps the
+ * constant-step coefficients.  STEP's 2-norm sums are max norms here (as in
+ * error_norm).  A non-finite stage rejects the step as an error would, with
+ * the step / 4. */
+
+/* |gamma*_k|, k = 1..13: the Adams-Moulton error constants (STEP's gstr) */
+static const double AB_GSTAR[ODE_ADAMS_MAX_ORDER + 2] = {
+    0.0, 0.5, 0.083333333333333333, 0.041666666666666667,
+    0.026388888888888889, 0.01875, 0.014269179894179894,
+    0.011367394179894180, 0.0093565365961199295, 0.0078925540123456790,
+    0.0067858499846347069, 0.0059240564123376623, 0.0052366932579502851,
+    0.0046774984070422650};
+
+#define AB_PHI(phi, n, i) ((phi) + (size_t)((i) - 1) * (n))
+
+/* STEP's block 1: the coefficients of this step's formulas (psi, alpha,
+ * beta, sig, v, g) from the step size h and the last ones. */
+static void adams_coefficients(OdeAdams *a, double h)
+{
+    const int k = a->k, kp1 = k + 1, kp2 = k + 2;
+    int i, iq, ns, nsp1;
+    double temp1;
+    if (h != a->h_old)
+        a->ns = 0;
+    if (a->ns <= a->k_old)
+        a->ns++;
+    ns = a->ns;
+    nsp1 = ns + 1;
+    if (k < ns)
+        return; /* a constant step for long enough: nothing changes */
+    a->beta[ns] = 1.0;
+    a->alpha[ns] = 1.0 / (double)ns;
+    temp1 = h * (double)ns;
+    a->sig[nsp1] = 1.0;
+    for (i = nsp1; i <= k; ++i) {
+        double temp2 = a->psi[i - 1];
+        a->psi[i - 1] = temp1;
+        a->beta[i] = a->beta[i - 1] * a->psi[i - 1] / temp2;
+        temp1 = temp2 + h;
+        a->alpha[i] = h / temp1;
+        a->sig[i + 1] = (double)i * a->alpha[i] * a->sig[i];
+    }
+    a->psi[k] = temp1;
+    if (ns <= 1) {
+        for (iq = 1; iq <= k; ++iq) {
+            a->v[iq] = 1.0 / (double)(iq * (iq + 1));
+            a->w[iq] = a->v[iq];
+        }
+    } else {
+        if (k > a->k_old) { /* the order was raised: the diagonal of v */
+            a->v[k] = 1.0 / (double)(k * kp1);
+            for (i = 1; i <= ns - 2; ++i)
+                a->v[k - i] -= a->alpha[i + 1] * a->v[k - i + 1];
+        }
+        for (iq = 1; iq <= kp1 - ns; ++iq) {
+            a->v[iq] -= a->alpha[ns] * a->v[iq + 1];
+            a->w[iq] = a->v[iq];
+        }
+        a->g[nsp1] = a->w[1];
+    }
+    for (i = ns + 2; i <= kp1; ++i) {
+        for (iq = 1; iq <= kp2 - i; ++iq)
+            a->w[iq] -= a->alpha[i - 1] * a->w[iq + 1];
+        a->g[i] = a->w[1];
+    }
+}
+
+/* STEP's block 3: undo the prediction of a rejected step (phi and psi back
+ * to the last accepted point). */
+static void adams_restore(OdeAdams *a, double *phi, size_t n, double h)
+{
+    int i;
+    size_t l;
+    for (i = 1; i <= a->k; ++i) {
+        double *pi = AB_PHI(phi, n, i);
+        const double *pi1 = AB_PHI(phi, n, i + 1), r = 1.0 / a->beta[i];
+        for (l = 0; l < n; ++l)
+            pi[l] = r * (pi[l] - pi1[l]);
+    }
+    for (i = 2; i <= a->k; ++i)
+        a->psi[i - 1] = a->psi[i] - h;
+}
+
+void ode_adams_evaluate(const OdeAdams *a, const double *phi, size_t n,
+                        double t_now, const double *x, double t, double *out)
+{
+    /* INTRP: the interpolating polynomial of the last step, of order k_old.
+     * Called at every communication point: one division per order, 1/i
+     * from a table */
+    static const double inverse[ODE_ADAMS_MAX_ORDER + 2] = {
+        0.0, 1.0, 1.0 / 2, 1.0 / 3, 1.0 / 4, 1.0 / 5, 1.0 / 6, 1.0 / 7,
+        1.0 / 8, 1.0 / 9, 1.0 / 10, 1.0 / 11, 1.0 / 12, 1.0 / 13};
+    double g[ODE_ADAMS_MAX_ORDER + 2], w[ODE_ADAMS_MAX_ORDER + 2];
+    const double hi = t - t_now;
+    const int ki = a->k_old + 1;
+    double term = 0.0;
+    int i, j;
+    size_t l;
+    for (i = 1; i <= ki; ++i)
+        w[i] = inverse[i];
+    g[1] = 1.0;
+    for (j = 2; j <= ki; ++j) {
+        const double r = 1.0 / a->psi[j - 1], gamma = (hi + term) * r,
+                     eta = hi * r;
+        for (i = 1; i <= ki + 1 - j; ++i)
+            w[i] = gamma * w[i] - eta * w[i + 1];
+        g[j] = w[1];
+        term = a->psi[j - 1];
+    }
+    {
+        const double *pc = AB_PHI(phi, n, ki);
+        const double gk = hi * g[ki];
+        for (l = 0; l < n; ++l)
+            out[l] = gk * pc[l];
+    }
+    for (j = ki - 1; j >= 1; --j) {
+        const double *pc = AB_PHI(phi, n, j);
+        const double gj = hi * g[j];
+        for (l = 0; l < n; ++l)
+            out[l] += gj * pc[l];
+    }
+    for (l = 0; l < n; ++l)
+        out[l] += x[l];
+}
+
+const char *ode_adams_invalid(const OdeAdams *a, const double *phi, size_t n)
+{
+    int i;
+    size_t l;
+    if (a->started != 0 && a->started != 1)
+        return "its start flag is neither 0 nor 1";
+    if (!a->started)
+        return NULL;
+    if (!(a->k >= 1 && a->k <= ODE_ADAMS_MAX_ORDER && a->k_old >= 0 &&
+          a->k_old <= ODE_ADAMS_MAX_ORDER && a->ns >= 0 &&
+          a->ns <= ODE_ADAMS_MAX_ORDER + 1 && (a->phase1 == 0 || a->phase1 == 1)))
+        return "its order, step count or phase is out of range";
+    if (!(isfinite(a->h) && a->h > 0.0 && isfinite(a->h_old) && a->h_old >= 0.0 &&
+          (a->k_old == 0) == (a->h_old == 0.0)))
+        return "its step sizes are not positive and finite";
+    for (i = 1; i <= ODE_ADAMS_MAX_ORDER + 1; ++i) {
+        if (!(isfinite(a->psi[i]) && isfinite(a->alpha[i]) &&
+              isfinite(a->beta[i]) && isfinite(a->sig[i]) &&
+              isfinite(a->v[i]) && isfinite(a->w[i]) && isfinite(a->g[i])))
+            return "a coefficient is not finite";
+    }
+    for (i = 1; i <= a->k_old; ++i) {
+        if (!(a->psi[i] > 0.0))
+            return "its step-size sums psi are not positive";
+    }
+    for (l = 0; l < (size_t)(a->k + 2) * n; ++l) {
+        if (!isfinite(phi[l]))
+            return "a divided difference is not finite";
+    }
+    return NULL;
+}
+
+/* STEP's starting step: order 1, and a step whose Euler error the
+ * derivative's size suggests is within the tolerance (from h_max down). */
+static void adams_start(Integrator *it, OdeAdams *a, double *phi, const double *x,
+                        const double *f, double h_max)
+{
+    size_t i, n = it->sys->n;
+    double sum = 0.0, h = h_max;
+    for (i = 0; i < it->sys->n_error; ++i)
+        sum = fmax(sum, fabs(f[i]) / (atol_of(it, i) + it->set->rtol * fabs(x[i])));
+    if (1.0 < 16.0 * sum * h * h)
+        h = 0.25 * sqrt(1.0 / sum);
+    memcpy(AB_PHI(phi, n, 1), f, n * sizeof(double));
+    memset(AB_PHI(phi, n, 2), 0, n * sizeof(double));
+    memset(a, 0, sizeof *a);
+    a->started = 1;
+    a->k = 1;
+    a->k_old = 0;
+    a->ns = 0;
+    a->phase1 = 1;
+    a->h = h;
+    a->h_old = 0.0;
+    a->g[1] = 1.0;
+    a->g[2] = 0.5;
+    a->sig[1] = 1.0;
+}
+
+int ode_adams_integrate(const OdeSystem *sys, const OdeSettings *set, double *t,
+                        double t_end, double t_limit, double *x, double *f,
+                        int *f_valid, OdeAdams *a, double *phi,
+                        OdeStatistics *stats, double *work)
+{
+    const size_t n = sys->n, ne = sys->n_error;
+    /* work: predicted p, its derivative fp, corrected x1, its derivative f1,
+     * reciprocal error weights rw */
+    double *p = work, *fp = p + n, *x1 = fp + n, *f1 = x1 + n, *rw = f1 + n;
+    const double hmax = set->max_step > 0.0 ? set->max_step : INFINITY;
+    const double t0 = *t;
+    int attempts = 0, failures = 0, s;
+    Integrator it;
+    it.sys = sys;
+    it.set = set;
+    it.stats = stats;
+    it.bad = 0;
+    it.bad_index = 0;
+    it.h_lambda = -1.0;
+
+    if (!(t_end > *t))
+        return ODE_OK;
+    if (!(t_limit > t_end))
+        t_limit = t_end;
+    s = derivative_at(&it, *t, x, f, f_valid);
+    if (s != ODE_OK)
+        return s;
+    if (!a->started)
+        adams_start(&it, a, phi, x, f,
+                    fmin(set->initial_step > 0.0 ? set->initial_step : t_limit - *t, hmax));
+
+    while (*t < t_end) {
+        const int k = a->k, kp1 = k + 1, kp2 = k + 2;
+        const double remaining = t_limit - *t;
+        const double hmin = 16.0 * DBL_EPSILON * fmax(fabs(*t), fabs(t_limit));
+        const double wanted = fmin(a->h, hmax);
+        double h = wanted, t1, erk, erkm1 = 0.0, erkm2 = 0.0, err;
+        int knew = k, i, finite = 1;
+        size_t l;
+        if (1.01 * h >= remaining) /* no sliver of a step left over */
+            h = remaining;
+        if (h < hmin || h <= 0.0) {
+            if (it.bad)
+                sys->log(sys->user,
+                         "step size underflow at t=%.17g (h=%g): the "
+                         "derivative of %s is not finite for every step "
+                         "tried", *t, h, sys->names[it.bad_index]);
+            else
+                sys->log(sys->user,
+                         "step size underflow at t=%.17g (h=%g): the error "
+                         "estimate stays above the tolerance", *t, h);
+            return ODE_STEP_UNDERFLOW;
+        }
+        if (sys->budget != NULL && sys->budget(sys->budget_user, stats, *t)) {
+            a->h = h;
+            return ODE_BUDGET;
+        }
+        if (attempts >= set->max_steps) {
+            sys->log(sys->user,
+                     "%d steps (the limit per communication step, "
+                     "cs_max_steps) did not get from t=%.17g to t=%.17g: "
+                     "reached t=%.17g with step size %g; the tolerance may be "
+                     "too tight (cs_rtol), the motion too fast for this "
+                     "design, or the limit too low for this communication "
+                     "step (the Adams method does not detect stiffness: "
+                     "Dormand-Prince and DOP853 do)",
+                     set->max_steps, t0, t_end, *t, h);
+            a->h = h;
+            return ODE_STEP_LIMIT;
+        }
+        ++attempts;
+        for (l = 0; l < ne; ++l) /* reciprocal error weights */
+            rw[l] = 1.0 / (set->rtol * (set->atol_scale * sys->nominal[l] + fabs(x[l])));
+
+        adams_coefficients(a, h);
+        /* predict: phi to phi*, the Adams-Bashforth sum into p */
+        for (i = a->ns + 1; i <= k; ++i) {
+            double *pi = AB_PHI(phi, n, i);
+            for (l = 0; l < n; ++l)
+                pi[l] *= a->beta[i];
+        }
+        memcpy(AB_PHI(phi, n, kp2), AB_PHI(phi, n, kp1), n * sizeof(double));
+        memset(AB_PHI(phi, n, kp1), 0, n * sizeof(double));
+        memset(p, 0, n * sizeof(double));
+        for (i = k; i >= 1; --i) {
+            double *pi = AB_PHI(phi, n, i);
+            const double *pi1 = AB_PHI(phi, n, i + 1), gi = a->g[i];
+            for (l = 0; l < n; ++l) {
+                p[l] += gi * pi[l];
+                pi[l] += pi1[l];
+            }
+        }
+        for (l = 0; l < n; ++l)
+            p[l] = x[l] + h * p[l];
+        t1 = h == remaining ? t_limit : *t + h;
+        if (first_nonfinite(n, p, &it.bad_index)) {
+            s = ODE_NOT_FINITE;
+        } else {
+            s = rhs(&it, t1, p, fp);
+            if (s == ODE_MODEL_ERROR)
+                return s;
+        }
+        erk = 0.0;
+        err = INFINITY;
+        if (s == ODE_OK) {
+            /* the local errors at orders k, k - 1, k - 2 (as if the steps had
+             * been constant) from the corrector's difference fp - phi_1 */
+            const double *p1 = AB_PHI(phi, n, 1), *pk = AB_PHI(phi, n, k);
+            const double *pkm1 = k >= 2 ? AB_PHI(phi, n, k - 1) : NULL;
+            /* (comparisons, not fmax: a libm call per element; every value
+             * is finite here) */
+            for (l = 0; l < ne; ++l) {
+                const double d = fp[l] - p1[l], e0 = fabs(d) * rw[l];
+                if (e0 > erk)
+                    erk = e0;
+                if (k >= 2) {
+                    const double e1 = fabs(pk[l] + d) * rw[l];
+                    if (e1 > erkm1)
+                        erkm1 = e1;
+                }
+                if (k >= 3) {
+                    const double e2 = fabs(pkm1[l] + d) * rw[l];
+                    if (e2 > erkm2)
+                        erkm2 = e2;
+                }
+            }
+            if (k >= 3)
+                erkm2 = h * a->sig[k - 1] * AB_GSTAR[k - 2] * erkm2;
+            if (k >= 2)
+                erkm1 = h * a->sig[k] * AB_GSTAR[k - 1] * erkm1;
+            err = h * erk * (a->g[k] - a->g[kp1]);
+            erk = h * erk * a->sig[kp1] * AB_GSTAR[k];
+            if (k >= 3 && fmax(erkm1, erkm2) <= erk)
+                knew = k - 1;
+            else if (k == 2 && erkm1 <= 0.5 * erk)
+                knew = k - 1;
+        }
+        if (s == ODE_OK && err <= 1.0) {
+            /* correct and evaluate (into x1, f1: a non-finite result still
+             * rejects the step) */
+            const double *p1 = AB_PHI(phi, n, 1), gk1 = h * a->g[kp1];
+            for (l = 0; l < n; ++l)
+                x1[l] = p[l] + gk1 * (fp[l] - p1[l]);
+            if (first_nonfinite(n, x1, &it.bad_index)) {
+                s = ODE_NOT_FINITE;
+            } else {
+                s = rhs(&it, t1, x1, f1);
+                if (s == ODE_MODEL_ERROR)
+                    return s;
+            }
+        }
+        if (s != ODE_OK || err > 1.0) { /* rejected: STEP's block 3 */
+            double factor = 0.5;
+            it.bad = s != ODE_OK;
+            stats->rejected_steps++;
+            a->phase1 = 0;
+            adams_restore(a, phi, n, h);
+            if (it.bad) {
+                factor = 0.25;
+            } else if (++failures >= 3) {
+                /* from the third failure of a step on: order 1, and from the
+                 * fourth the step its error estimate asks for */
+                knew = 1;
+                if (failures > 3 && 0.5 < 0.25 * erk)
+                    factor = sqrt(0.5 / erk);
+            }
+            a->k = knew;
+            a->h = factor * h;
+            a->ns = 0;
+            continue;
+        }
+        it.bad = 0;
+        /* accepted: STEP's block 4 */
+        a->k_old = k;
+        a->h_old = h;
+        {
+            const double *p1 = AB_PHI(phi, n, 1);
+            double *pk1 = AB_PHI(phi, n, kp1), *pk2 = AB_PHI(phi, n, kp2);
+            for (l = 0; l < n; ++l) {
+                pk1[l] = f1[l] - p1[l];
+                pk2[l] = pk1[l] - pk2[l];
+            }
+            for (i = 1; i <= k; ++i) {
+                double *pi = AB_PHI(phi, n, i);
+                for (l = 0; l < n; ++l)
+                    pi[l] += pk1[l];
+            }
+        }
+        /* the order of the next step */
+        if (knew == k - 1 || k == ODE_ADAMS_MAX_ORDER)
+            a->phase1 = 0;
+        if (a->phase1) {
+            a->k = kp1;
+            erk = 0.0;
+        } else if (knew == k - 1) {
+            a->k = k - 1;
+            erk = erkm1;
+        } else if (kp1 <= a->ns) {
+            /* the error at order k + 1, reliable after k + 1 constant steps */
+            const double *pk2 = AB_PHI(phi, n, kp2);
+            double erkp1 = 0.0;
+            for (l = 0; l < ne; ++l) {
+                const double e = fabs(pk2[l]) * rw[l];
+                if (e > erkp1)
+                    erkp1 = e;
+            }
+            erkp1 = h * AB_GSTAR[kp1] * erkp1;
+            if (k > 1) {
+                if (erkm1 <= fmin(erk, erkp1)) {
+                    a->k = k - 1;
+                    erk = erkm1;
+                } else if (erkp1 < erk && k < ODE_ADAMS_MAX_ORDER) {
+                    a->k = kp1;
+                    erk = erkp1;
+                }
+            } else if (erkp1 < 0.5 * erk) {
+                a->k = kp1;
+                erk = erkp1;
+            }
+        }
+        /* the next step: double, keep, or shrink by 0.5 .. 0.9 */
+        if (a->phase1 || 0.5 >= erk * (double)(2L << a->k)) {
+            a->h = 2.0 * h;
+        } else if (0.5 >= erk) {
+            a->h = h;
+        } else {
+            const double r = pow(0.5 / erk, 1.0 / (double)(a->k + 1));
+            a->h = h * fmax(0.5, fmin(0.9, r));
+        }
+        /* clipped to the limit without the error asking for less: keep the
+         * step size (as the Runge-Kutta driver does) */
+        if (h < wanted && a->h >= h)
+            a->h = fmax(a->h, wanted);
+        failures = 0;
+        stats->steps++;
+        *t = t1;
+        memcpy(x, x1, n * sizeof(double));
+        memcpy(f, f1, n * sizeof(double));
+        *f_valid = 1;
+        if (sys->accept != NULL && sys->accept(sys->user, *t, x) != ODE_OK)
+            return ODE_MODEL_ERROR;
+    }
+    return ODE_OK;
+}

@@ -1,7 +1,7 @@
 /*
  * solvers.h -- the embedded ODE solvers of the Co-Simulation layer
- * (solvers.c): Dormand-Prince 5(4), the Rosenbrock-W method ROS34PW2 and
- * DOP853.
+ * (solvers.c): Dormand-Prince 5(4), the Rosenbrock-W method ROS34PW2,
+ * DOP853 and the variable-order Adams method.
  * Independent of FMI: the system is reached through callbacks, and all
  * memory is the caller's (sized by ode_work_size / ode_iwork_size and
  * allocated once).  Internal to the FMU (hidden visibility).
@@ -16,6 +16,7 @@
 #define ODE_DORMAND_PRINCE 1
 #define ODE_ROSENBROCK 2
 #define ODE_DOP853 3
+#define ODE_ADAMS 4 /* its own driver and history: ode_adams_integrate */
 
 /* Return codes of the callbacks and of ode_integrate. */
 #define ODE_OK 0
@@ -122,6 +123,49 @@ void ode_dense_evaluate(const OdeDense *dense, size_t n, double t, double *out);
 #define ode_stiff(stiff_steps, stability_limited_steps, steps)                 \
     ((stiff_steps) >= ODE_STIFF_STEPS ||                                       \
      2L * (stability_limited_steps) > (long)(steps))
+
+/* ---- the Adams method ------------------------------------------------------
+ * Variable-order (1 to 12), variable-step Adams-Bashforth-Moulton in PECE
+ * form on modified divided differences (Shampine & Gordon, "Computer
+ * solution of ordinary differential equations", 1975: their STEP and
+ * INTRP), with the max-norm error control of the other methods.  Two
+ * right-hand sides per step whatever the order, and its interpolant is the
+ * method's own polynomial (no extra right-hand sides): on small models at
+ * moderate tolerances it needs the fewest evaluations of all the methods
+ * here.  Its history -- the order, the step-size ratios and the divided
+ * differences phi (ODE_ADAMS_COLUMNS n doubles, the caller's) -- is part of
+ * the FMU state.  The coefficient arrays are indexed from 1, as in the
+ * published algorithm (index 0 unused). */
+#define ODE_ADAMS_MAX_ORDER 12
+#define ODE_ADAMS_COLUMNS (ODE_ADAMS_MAX_ORDER + 2)
+typedef struct OdeAdams {
+    int started; /* 0: the next step starts the method (order 1) */
+    int k, k_old; /* order of the next step, of the last accepted one */
+    int ns;       /* steps taken with the current step size */
+    int phase1;   /* start phase: order and step rise on every step */
+    double h, h_old; /* next step size, last accepted one */
+    double psi[ODE_ADAMS_MAX_ORDER + 2], alpha[ODE_ADAMS_MAX_ORDER + 2],
+        beta[ODE_ADAMS_MAX_ORDER + 2], sig[ODE_ADAMS_MAX_ORDER + 2],
+        v[ODE_ADAMS_MAX_ORDER + 2], w[ODE_ADAMS_MAX_ORDER + 2],
+        g[ODE_ADAMS_MAX_ORDER + 2];
+} OdeAdams;
+
+/* ode_integrate's contract with the Adams method: f must hold f(*t, x) on
+ * return (*f_valid = 1 on success: it is phi's first column), and instead of
+ * an OdeDense the history interpolates (ode_adams_evaluate).  adams->started
+ * = 0 starts it afresh from (*t, x). */
+int ode_adams_integrate(const OdeSystem *sys, const OdeSettings *settings,
+                        double *t, double t_end, double t_limit, double *x,
+                        double *f, int *f_valid, OdeAdams *adams, double *phi,
+                        OdeStatistics *stats, double *work);
+
+/* x at t (within the last accepted step, which ended at t_now in x) into out */
+void ode_adams_evaluate(const OdeAdams *adams, const double *phi, size_t n,
+                        double t_now, const double *x, double t, double *out);
+
+/* NULL if the history is one the method can continue from (a restored FMU
+ * state), else what is wrong with it */
+const char *ode_adams_invalid(const OdeAdams *adams, const double *phi, size_t n);
 
 size_t ode_work_size(size_t n, size_t n_block);
 size_t ode_iwork_size(size_t n_block);

@@ -20,8 +20,8 @@ from _common import scaled_error, signal_scales  # noqa: E402
 
 DORMAND_PRINCE, ROSENBROCK = 1, 2
 SOLVERS = {"DormandPrince": DORMAND_PRINCE, "Rosenbrock": ROSENBROCK}
-# the enumeration's items; DOP853 is tested in tests/runtime/test_dop853.py
-ENUMERATION = {**SOLVERS, "DOP853": 3}
+# the enumeration's items; DOP853 and Adams are tested in test_dop853.py and test_adams.py
+ENUMERATION = {**SOLVERS, "DOP853": 3, "Adams": 4}
 STATS = ["cs_steps", "cs_rejected_steps", "cs_rhs_evaluations", "cs_jacobian_evaluations"]
 
 
@@ -225,7 +225,7 @@ def test_tolerance_sources_and_bad_parameters(fmus):
     bad = [("setReal", "cs_rtol", -1.0, "parameter cs_rtol = -1 is not allowed"),
            ("setReal", "cs_atol_scale", float("nan"), "parameter cs_atol_scale = nan"),
            ("setReal", "cs_max_step", -0.5, "parameter cs_max_step = -0.5 is not allowed"),
-           ("setInteger", "cs_solver", 4, "parameter cs_solver = 4 is not allowed"),
+           ("setInteger", "cs_solver", 5, "parameter cs_solver = 5 is not allowed"),
            ("setInteger", "cs_max_steps", 0, "parameter cs_max_steps = 0 is not allowed"),
            ("setInteger", "cs_steps", 5, "cs_steps is not settable"),
            ("setReal", "cs_solver", 1.0, "cs_solver (value reference")]

@@ -22,8 +22,19 @@ from fmpy.fmi2 import FMU2Model, FMU2Slave
 
 from conftest import DOUBLE_SLIDER
 
-BLOB_VERSION = 6
+BLOB_VERSION = 7
 c_int, c_double = ctypes.c_int, ctypes.c_double
+
+
+ADAMS_SLOTS = 14      # ODE_ADAMS_MAX_ORDER + 2 coefficients per array (solvers.h)
+
+
+class AdamsData(ctypes.Structure):
+    """OdeAdams of solvers.h, field for field."""
+    _fields_ = [("started", c_int), ("k", c_int), ("k_old", c_int), ("ns", c_int),
+                ("phase1", c_int), ("h", c_double), ("h_old", c_double)] + [
+        (name, c_double * ADAMS_SLOTS)
+        for name in ("psi", "alpha", "beta", "sig", "v", "w", "g")]
 
 
 class CsData(ctypes.Structure):
@@ -39,7 +50,8 @@ class CsData(ctypes.Structure):
                 ("ahead", c_int), ("f_ahead_valid", c_int), ("t_ahead", c_double),
                 ("dense_t_old", c_double), ("dense_h", c_double),
                 ("stiff_steps", c_int), ("nonstiff_steps", c_int),
-                ("stability_limited_steps", c_int), ("failure", c_int)]
+                ("stability_limited_steps", c_int), ("failure", c_int),
+                ("adams", AdamsData)]
 
 
 STATES = {"Instantiated": 1, "InitializationMode": 2, "EventMode": 4,
@@ -242,7 +254,7 @@ CS_FIELD_MUTATIONS = [
     ("cs_atol_scale -1", _set("atol_scale", -1.0)), ("cs_atol_scale inf", _set("atol_scale", math.inf)),
     ("cs_max_step NaN", _set("max_step", NAN)), ("cs_max_step -1", _set("max_step", -1.0)),
     ("cs_initial_step -inf", _set("initial_step", -math.inf)),
-    ("cs_solver 0", _set("solver", 0)), ("cs_solver 4", _set("solver", 4)),
+    ("cs_solver 0", _set("solver", 0)), ("cs_solver 5", _set("solver", 5)),
     ("cs_max_steps 0", _set("max_steps", 0)),
     ("cs_sensitivity_error_control 2", _set("sensitivity_error_control", 2)),
     ("cs_interpolate -1", _set("interpolate", -1)),

@@ -1,0 +1,268 @@
+"""The embedded Adams method (cs_solver = 4, Shampine & Gordon's variable-order
+PECE): its global error against the exact solution of a pendulum, through its
+own interpolant and at steps that end on the communication points; fewer
+right-hand sides than DOP853 for the same error on the double slider; its
+sensitivities against finite differences of its own runs; its history in the
+FMU state (a restored state continues bit for bit, a forged one is refused);
+and a step failure that says what the method cannot tell."""
+import math
+
+import numpy as np
+import pytest
+from fmpy.fmi1 import FMICallException
+
+from conftest import DOUBLE_SLIDER
+from test_dop853 import STOP, exact, pendulum  # noqa: F401  (the pendulum and its exact solution)
+from test_fmi_interoperability import Loaded, run_cs
+from test_hardening_runtime import (Instance, _check_all_refused, _refusals,  # noqa: F401
+                                    isolated)
+from generator.build import generate_fmu
+from optimizer.runner import FMURunner
+
+ADAMS, DOP853 = 4, 3
+
+
+@pytest.fixture(scope="module")
+def pendulum_fmu(tmp_path_factory):
+    built = generate_fmu(pendulum(), "all", output_dir=tmp_path_factory.mktemp("pendulum"))
+    return Loaded(built.path, tmp_path_factory.mktemp("pendulum_x"))
+
+
+@pytest.fixture(scope="module")
+def slider_path(build_fmu):
+    return build_fmu(DOUBLE_SLIDER, "lagrange-pd", "all").path
+
+
+@pytest.fixture(scope="module")
+def slider(slider_path, tmp_path_factory):
+    return Loaded(slider_path, tmp_path_factory.mktemp("slider"))
+
+
+def pendulum_run(fmu, rtol, interpolate, grid):
+    """theta, dtheta at `grid` and (steps, right-hand sides) of an Adams run."""
+    inst = fmu.instance("CoSimulation")
+    inst.fmu.setupExperiment(startTime=0.0, stopTime=STOP)
+    inst.fmu.setInteger([fmu.vr["cs_solver"]], [ADAMS])
+    inst.fmu.setReal([fmu.vr["cs_rtol"]], [rtol])
+    inst.fmu.setBoolean([fmu.vr["cs_interpolate"]], [interpolate])
+    inst.fmu.enterInitializationMode()
+    inst.fmu.exitInitializationMode()
+    t, out = 0.0, []
+    for t_next in grid:
+        inst.doStep(t, t_next - t)
+        out.append(inst.getReal([fmu.vr["th"], fmu.vr["dth"]]))
+        t = t_next
+    stats = inst.getInteger([fmu.vr["cs_steps"], fmu.vr["cs_rhs_evaluations"]])
+    inst.freeInstance()
+    return np.array(out), stats
+
+
+@pytest.mark.parametrize("interpolate", [True, False])
+def test_global_error_follows_the_tolerance(pendulum_fmu, interpolate):
+    """The pendulum over 2 s, 40 communication points, rtol 1e-6 .. 1e-10: the
+    error against the exact solution (relative to 1 + |x|) stays within 10
+    tolerances and falls with it, from the interpolant (steps past the points)
+    as from steps that end on them.  (Ending on every point, the steps at
+    rtol 1e-6 are the grid's, not the tolerance's: that error is 60x below
+    it, so only the interpolating runs must fall by 30x per two decades.)"""
+    grid = np.linspace(0.05, STOP, 40)
+    ref = exact(grid)
+    errors = []
+    for rtol in (1e-6, 1e-8, 1e-10):
+        x, (steps, evals) = pendulum_run(pendulum_fmu, rtol, interpolate, grid)
+        err = np.max(np.abs(x - ref) / (1 + np.abs(ref)))
+        assert err < 10 * rtol, (rtol, err)
+        # PECE: two right-hand sides per accepted step, plus the first f and
+        # the rejected steps' predictions
+        assert evals >= 2 * steps, (steps, evals)
+        errors.append(err)
+    assert errors[0] > errors[1] > errors[2], errors
+    if interpolate:
+        assert errors[0] > 30 * errors[1] > 900 * errors[2], errors
+
+
+def test_fewer_right_hand_sides_than_dop853_for_the_same_error(slider_path):
+    """The double slider with all sensitivities, 101 output points, through the
+    optimiser's runner: at rtol 1e-6 and 1e-8 the Adams run's error (states
+    and sensitivities, against scipy's DOP853 at 1e-13 on the same FMU) is at
+    most twice DOP853's, with at most 3/4 of its right-hand sides."""
+    from optimizer.scipy_driver import ScipyFMUIntegrator
+    scipy = ScipyFMUIntegrator(slider_path)
+    names = scipy.state_names
+    grid = np.linspace(0.0, 2.0, 101)
+    ref = scipy.simulate(grid, method="DOP853", rtol=1e-13)
+    scipy.close()
+    scale = np.maximum(np.abs(ref).max(axis=0), 1e-3)
+    out = {}
+    for path in ("cs-adams", "cs-dop853"):
+        with FMURunner(slider_path, path=path) as runner:
+            for rtol in (1e-6, 1e-8):
+                res = runner.simulate(outputs=names + ["cs_rhs_evaluations"],
+                                      relative_tolerance=rtol, output_interval=0.02)
+                x = np.column_stack([res[n] for n in names])
+                out[path, rtol] = (np.max(np.abs(x - ref) / scale),
+                                   int(res["cs_rhs_evaluations"][-1]))
+            assert runner.last_path == path
+    for rtol in (1e-6, 1e-8):
+        (e_a, n_a), (e_d, n_d) = out["cs-adams", rtol], out["cs-dop853", rtol]
+        assert e_a < 2 * e_d and n_a < 0.75 * n_d, out
+
+
+def test_sensitivities_match_finite_differences(slider):
+    """Every sensitivity state of an Adams run at rtol 1e-10 against
+    Richardson-extrapolated central differences of the states of runs at p -+
+    1e-4 and 0.5e-4 of the design variable's range (at rtol 1e-12), at 20
+    points over 2 s."""
+    fmu = slider
+    base = [s.name for s in fmu.states if not s.name.startswith("d(")]
+    design = [v.name for v in fmu.md.modelVariables
+              if v.causality == "parameter" and v.min is not None and v.nominal is not None]
+
+    def run_at(rtol, params=None):
+        inst = fmu.instance("CoSimulation")
+        inst.fmu.setupExperiment(startTime=0.0, stopTime=2.0)
+        if params:
+            inst.fmu.setReal([fmu.vr[k] for k in params], list(params.values()))
+        inst.fmu.setInteger([fmu.vr["cs_solver"]], [ADAMS])
+        inst.fmu.setReal([fmu.vr["cs_rtol"]], [rtol])
+        inst.fmu.enterInitializationMode()
+        inst.fmu.exitInitializationMode()
+        rows, t = [], 0.0
+        for k in range(1, 21):
+            inst.doStep(t, 0.1)
+            t = 0.1 * k
+            rows.append(inst.getReal([fmu.vr[n] for n in base]
+                                     + [fmu.vr[f"d({n})/d({p})"] for p in design for n in base]))
+        inst.freeInstance()
+        return np.array(rows)
+
+    nb = len(base)
+    X = run_at(1e-10)
+    for j, p in enumerate(design):
+        var = fmu.var[p]
+        value, delta = float(var.start), 1e-4 * (float(var.max) - float(var.min))
+        central = [(run_at(1e-12, {p: value + d})[:, :nb] - run_at(1e-12, {p: value - d})[:, :nb])
+                   / (2 * d) for d in (delta, delta / 2)]
+        fd = (4 * central[1] - central[0]) / 3          # Richardson: O(delta^4)
+        S = X[:, nb * (j + 1):nb * (j + 2)]
+        scale = np.maximum(np.max(np.abs(fd), axis=0), 1e-6)
+        err = np.max(np.abs(S - fd) / scale)
+        assert err < 1e-8, (p, err)
+
+
+@pytest.mark.parametrize("stop_time", [None, 2.0])
+def test_fmu_state_round_trip_continues_bit_for_bit(slider, stop_time):
+    """Get/set and serialize/deserialize an FMU state mid-run: the Adams
+    method's order, step-size ratios and divided differences are part of it,
+    so the rest of the run repeats bit for bit, in the same instance and in a
+    fresh one; with a stop time the state is taken while the integrator is
+    ahead of the communication point (interpolating from its history)."""
+    fmu = slider
+    names = ["theta", "dtheta", "J", "d(J)/d(Kp)", "d(theta)/d(L)"]
+    a = fmu.instance("CoSimulation", "a")
+    a.start({"Kp": 120.0}, {"cs_solver": ADAMS}, stop_time)
+    run_cs(a, 0.0, 0.8, 8, names)
+    state = a.getFMUstate()
+    rest = run_cs(a, 0.8, 2.0, 12, names)
+    stats = a.getInteger([fmu.vr["cs_steps"], fmu.vr["cs_rhs_evaluations"]])
+    a.setFMUstate(state)
+    assert np.array_equal(run_cs(a, 0.8, 2.0, 12, names), rest)
+    assert a.getInteger([fmu.vr["cs_steps"], fmu.vr["cs_rhs_evaluations"]]) == stats
+    blob = a.serializeFMUstate(state)
+    a.freeFMUstate(state)
+    b = fmu.instance("CoSimulation", "b")
+    b.start()                       # Dormand-Prince, other parameters: all restored
+    restored = b.deSerializeFMUstate(blob)
+    b.setFMUstate(restored)
+    b.freeFMUstate(restored)
+    assert b.getInteger([fmu.vr["cs_solver"]]) == [ADAMS]
+    assert np.array_equal(run_cs(b, 0.8, 2.0, 12, names), rest)
+    for inst in (a, b):
+        inst.freeInstance()
+
+
+def _prepare_adams_ahead(inst):
+    """A Co-Simulation instance on the Adams method, ahead of its time."""
+    inst.fmu.setupExperiment(startTime=0.0, stopTime=2.0)
+    inst.fmu.setInteger([inst.vr["cs_solver"]], [ADAMS])
+    inst.fmu.enterInitializationMode()
+    inst.fmu.exitInitializationMode()
+    inst.fmu.doStep(0.0, 0.05)
+    inst.fmu.doStep(0.05, 0.05)
+
+
+def _adams(field, value):
+    def mutate(blob):
+        assert blob.cs.solver == ADAMS and blob.cs.adams.started == 1 and blob.cs.ahead == 1
+        setattr(blob.cs.adams, field, value)
+    return mutate
+
+
+def _adams_array(field, index, value):
+    def mutate(blob):
+        getattr(blob.cs.adams, field)[index] = value
+    return mutate
+
+
+def _phi(column, value):
+    """Divided difference `column` (1-based) of the first state: in the
+    integrator state after x and f, which follows the value-referenced reals."""
+    def mutate(blob):
+        n = blob.n_states
+        blob.r[blob.n_value_reals + 2 * n + (column - 1) * n] = value
+    return mutate
+
+
+ADAMS_MUTATIONS = [
+    ("started 2", _adams("started", 2)), ("k 0", _adams("k", 0)), ("k 13", _adams("k", 13)),
+    ("k_old -1", _adams("k_old", -1)), ("ns -1", _adams("ns", -1)),
+    ("phase1 3", _adams("phase1", 3)), ("h NaN", _adams("h", math.nan)),
+    ("h 0", _adams("h", 0.0)), ("h_old -1", _adams("h_old", -1.0)),
+    ("h_old 0 with an order", _adams("h_old", 0.0)),
+    ("psi NaN", _adams_array("psi", 1, math.nan)), ("psi 0", _adams_array("psi", 1, 0.0)),
+    ("g inf", _adams_array("g", 2, math.inf)), ("v NaN", _adams_array("v", 1, math.nan)),
+    ("phi_1 NaN", _phi(1, math.nan)), ("phi_2 inf", _phi(2, math.inf)),
+    ("no history though ahead", _adams("started", 0)),
+]
+
+
+def _with_layout(fmu_path, mutations):
+    """The mutations with the blob's layout attached (n states, value-referenced reals)."""
+    import fmpy
+    md = fmpy.read_model_description(str(fmu_path))
+    n = md.numberOfContinuousStates
+    n_value_reals = sum(1 for v in md.modelVariables
+                        if v.type == "Real" and not v.name.startswith("cs_"))
+
+    def attach(mutate):
+        def run(blob):
+            blob.n_states, blob.n_value_reals = n, n_value_reals
+            mutate(blob)
+        return run
+    return [(label, attach(m)) for label, m in mutations]
+
+
+def test_forged_adams_history_is_refused(slider_path):
+    """Every field of the Adams method's history and its divided differences,
+    forged into a serialized state (re-signed): refused with a message, in a
+    child process (a crash would not take the test run with it)."""
+    outcome, results = isolated(_refusals, slider_path, "cs", _prepare_adams_ahead,
+                                _with_layout(slider_path, ADAMS_MUTATIONS))
+    assert outcome == "ok", results
+    _check_all_refused(results)
+
+
+def test_a_step_failure_says_the_method_does_not_detect_stiffness(slider):
+    """cs_max_steps = 3: fmi2DoStep fails with cs_failure = step_limit (never
+    'stiff': the Adams method cannot tell) and a message that says so."""
+    fmu = slider
+    inst = fmu.instance("CoSimulation")
+    inst.start(None, {"cs_solver": ADAMS, "cs_max_steps": 3}, 2.0)
+    with pytest.raises(FMICallException):
+        inst.doStep(0.0, 1.0)
+    assert inst.getInteger([fmu.vr["cs_failure"]]) == [1]
+    assert inst.getBoolean([fmu.vr["cs_stiff"]]) == [False]
+    message = " ".join(m[2] for m in inst.messages)
+    assert "3 steps (the limit per communication step, cs_max_steps)" in message, message
+    assert "the Adams method does not detect stiffness" in message, message
+    inst.freeInstance()
