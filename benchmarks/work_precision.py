@@ -10,7 +10,7 @@ For each mechanism:
   our paths   fmpy CVode (rtol 1e-4 .. 1e-10), fmpy fixed-step Euler (a few
               steps; fmpy steps Euler from output point to output point, so
               its output interval is the step), scipy RK45, DOP853, Radau, BDF, LSODA through FMI,
-              the FMU's embedded Dormand-Prince, DOP853 and Rosenbrock (Co-Simulation); each on
+              the FMU's embedded Dormand-Prince, DOP853, Adams and Rosenbrock (Co-Simulation); each on
               the FMU with all sensitivities and on the one without
   peer        CasADi on the same symbolic equations (generator.closed_loop), in
               its best form (casadi_peer.py: the multibody KKT system through
@@ -42,7 +42,7 @@ below the reference's own is counted apart: it measures the reference).
 
 The floor: at each error target, the fewest right-hand-side evaluations any
 path of the benchmark needed to reach it (scipy's RK45, DOP853, Radau, BDF,
-LSODA through FMI and the FMU's Dormand-Prince and DOP853, interpolated on
+LSODA through FMI and the FMU's Dormand-Prince, DOP853 and Adams, interpolated on
 each path's work-precision front) times our C cost of one evaluation; our
 fastest path's time over it is printed per target, with the evaluations of
 every counted path at matched error and where DOP853 overtakes
@@ -602,7 +602,8 @@ def record_markdown(report):
            "divided by its size in the reference (scipy DOP853 at rtol 1e-13 on the same "
            "FMU); with sensitivities, the larger of the state and the sensitivity error.  "
            "Floor: the fewest RHS evaluations any path needed for the error (scipy RK45, "
-           "DOP853, Radau, BDF, LSODA through FMI and the FMU's Dormand-Prince and DOP853; "
+           "DOP853, Radau, BDF, LSODA through FMI and the FMU's Dormand-Prince, DOP853 and "
+           "Adams; "
            "their counts include every evaluation) times our C cost of one evaluation.\n"]
     out.append(f"## Time of our fastest path over the floor, states and sensitivities "
                f"(error {cols})\n")

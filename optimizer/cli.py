@@ -526,7 +526,9 @@ def main(argv=None):
     sim.add_argument("--path", choices=PATHS, default="auto",
                      help="how to simulate: auto (default: the FMU's embedded solvers, "
                           "Model Exchange if they fail), cs-dopri, cs-rosenbrock, cs-dop853 "
-                          "(order 8, for tight tolerances), cs (any FMU's own), or me "
+                          "(order 8, for tight tolerances), cs-adams (variable order, the "
+                          "fewest evaluations on small non-stiff models), cs (any FMU's "
+                          "own), or me "
                           "(fmpy's CVode)")
     sim.add_argument("--output-dir", default="results", metavar="DIR")
     sim.add_argument("--no-plot", action="store_true", help="skip the PNG")
@@ -569,6 +571,7 @@ def main(argv=None):
                     help="how the FMU is simulated: auto (the FMU's embedded Dormand-Prince, "
                          "on a step failure its Rosenbrock method, then Model Exchange), "
                          "cs-dopri, cs-rosenbrock, cs-dop853 (order 8, for tight tolerances), "
+                         "cs-adams (variable order, small non-stiff models), "
                          "cs (any FMU's own Co-Simulation), me "
                          "(fmpy's CVode); default: the study file's")
     st.add_argument("--max-iterations", type=int, default=None, metavar="N",

@@ -724,6 +724,33 @@ done:
 
 /* ---- driver ------------------------------------------------------------- */
 
+/* What both drivers do first: the integrator's context and f at the start. */
+static int driver_start(Integrator *it, const OdeSystem *sys, const OdeSettings *set,
+                        OdeStatistics *stats, double t, const double *x, double *f,
+                        int *f_valid)
+{
+    it->sys = sys;
+    it->set = set;
+    it->stats = stats;
+    it->bad = 0;
+    it->bad_index = 0;
+    it->h_lambda = -1.0;
+    return derivative_at(it, t, x, f, f_valid);
+}
+
+static void log_step_underflow(const Integrator *it, double t, double h)
+{
+    if (it->bad)
+        it->sys->log(it->sys->user,
+                     "step size underflow at t=%.17g (h=%g): the derivative of "
+                     "%s is not finite for every step tried", t, h,
+                     it->sys->names[it->bad_index]);
+    else
+        it->sys->log(it->sys->user,
+                     "step size underflow at t=%.17g (h=%g): the error "
+                     "estimate stays above the tolerance", t, h);
+}
+
 size_t ode_work_size(size_t n, size_t n_block)
 {
     /* all: x1, k7 (2n) first; then DOPRI: k2..k6, y, e (7n); ROS: u1..u4, y,
@@ -883,18 +910,12 @@ int ode_integrate(int method, const OdeSystem *sys, const OdeSettings *set,
     double h = history->h_next, t0 = *t;
     int attempts = 0, last_rejected = 0, jacobian_valid = 0, s;
     Integrator it;
-    it.sys = sys;
-    it.set = set;
-    it.stats = stats;
-    it.bad = 0;
-    it.bad_index = 0;
-    it.h_lambda = -1.0;
 
     if (!(t_end > *t))
         return ODE_OK;
     if (!(t_limit > t_end))
         t_limit = t_end;
-    s = derivative_at(&it, *t, x, f, f_valid);
+    s = driver_start(&it, sys, set, stats, *t, x, f, f_valid);
     if (s != ODE_OK)
         return s;
     if (!(h > 0.0)) {
@@ -920,15 +941,7 @@ int ode_integrate(int method, const OdeSystem *sys, const OdeSettings *set,
             last = 1;
         }
         if (h < hmin || h <= 0.0) {
-            if (it.bad)
-                sys->log(sys->user,
-                         "step size underflow at t=%.17g (h=%g): the "
-                         "derivative of %s is not finite for every step "
-                         "tried", *t, h, sys->names[it.bad_index]);
-            else
-                sys->log(sys->user,
-                         "step size underflow at t=%.17g (h=%g): the error "
-                         "estimate stays above the tolerance", *t, h);
+            log_step_underflow(&it, *t, h);
             history->h_next = wanted;
             return ODE_STEP_UNDERFLOW;
         }
@@ -1244,16 +1257,17 @@ const char *ode_adams_invalid(const OdeAdams *a, const double *phi, size_t n)
     return NULL;
 }
 
-/* STEP's starting step: order 1, and a step whose Euler error the
- * derivative's size suggests is within the tolerance (from h_max down). */
+/* STEP's starting step: order 1, and (unless the caller gives the first
+ * step, h_first > 0) a step whose Euler error the derivative's size suggests
+ * is within the tolerance, at most h_max. */
 static void adams_start(Integrator *it, OdeAdams *a, double *phi, const double *x,
-                        const double *f, double h_max)
+                        const double *f, double h_first, double h_max)
 {
     size_t i, n = it->sys->n;
-    double sum = 0.0, h = h_max;
+    double sum = 0.0, h = h_first > 0.0 ? fmin(h_first, h_max) : h_max;
     for (i = 0; i < it->sys->n_error; ++i)
         sum = fmax(sum, fabs(f[i]) / (atol_of(it, i) + it->set->rtol * fabs(x[i])));
-    if (1.0 < 16.0 * sum * h * h)
+    if (!(h_first > 0.0) && 1.0 < 16.0 * sum * h * h)
         h = 0.25 * sqrt(1.0 / sum);
     memcpy(AB_PHI(phi, n, 1), f, n * sizeof(double));
     memset(AB_PHI(phi, n, 2), 0, n * sizeof(double));
@@ -1283,23 +1297,16 @@ int ode_adams_integrate(const OdeSystem *sys, const OdeSettings *set, double *t,
     const double t0 = *t;
     int attempts = 0, failures = 0, s;
     Integrator it;
-    it.sys = sys;
-    it.set = set;
-    it.stats = stats;
-    it.bad = 0;
-    it.bad_index = 0;
-    it.h_lambda = -1.0;
 
     if (!(t_end > *t))
         return ODE_OK;
     if (!(t_limit > t_end))
         t_limit = t_end;
-    s = derivative_at(&it, *t, x, f, f_valid);
+    s = driver_start(&it, sys, set, stats, *t, x, f, f_valid);
     if (s != ODE_OK)
         return s;
     if (!a->started)
-        adams_start(&it, a, phi, x, f,
-                    fmin(set->initial_step > 0.0 ? set->initial_step : t_limit - *t, hmax));
+        adams_start(&it, a, phi, x, f, set->initial_step, fmin(t_limit - *t, hmax));
 
     while (*t < t_end) {
         const int k = a->k, kp1 = k + 1, kp2 = k + 2;
@@ -1307,20 +1314,12 @@ int ode_adams_integrate(const OdeSystem *sys, const OdeSettings *set, double *t,
         const double hmin = 16.0 * DBL_EPSILON * fmax(fabs(*t), fabs(t_limit));
         const double wanted = fmin(a->h, hmax);
         double h = wanted, t1, erk, erkm1 = 0.0, erkm2 = 0.0, err;
-        int knew = k, i, finite = 1;
+        int knew = k, i;
         size_t l;
         if (1.01 * h >= remaining) /* no sliver of a step left over */
             h = remaining;
         if (h < hmin || h <= 0.0) {
-            if (it.bad)
-                sys->log(sys->user,
-                         "step size underflow at t=%.17g (h=%g): the "
-                         "derivative of %s is not finite for every step "
-                         "tried", *t, h, sys->names[it.bad_index]);
-            else
-                sys->log(sys->user,
-                         "step size underflow at t=%.17g (h=%g): the error "
-                         "estimate stays above the tolerance", *t, h);
+            log_step_underflow(&it, *t, h);
             return ODE_STEP_UNDERFLOW;
         }
         if (sys->budget != NULL && sys->budget(sys->budget_user, stats, *t)) {
@@ -1380,20 +1379,21 @@ int ode_adams_integrate(const OdeSystem *sys, const OdeSettings *set, double *t,
             const double *p1 = AB_PHI(phi, n, 1), *pk = AB_PHI(phi, n, k);
             const double *pkm1 = k >= 2 ? AB_PHI(phi, n, k - 1) : NULL;
             /* (comparisons, not fmax: a libm call per element; every value
-             * is finite here) */
+             * is finite here; one loop per case, so that each vectorizes) */
             for (l = 0; l < ne; ++l) {
-                const double d = fp[l] - p1[l], e0 = fabs(d) * rw[l];
-                if (e0 > erk)
-                    erk = e0;
-                if (k >= 2) {
-                    const double e1 = fabs(pk[l] + d) * rw[l];
-                    if (e1 > erkm1)
-                        erkm1 = e1;
+                const double e0 = fabs(fp[l] - p1[l]) * rw[l];
+                erk = e0 > erk ? e0 : erk;
+            }
+            if (k >= 2) {
+                for (l = 0; l < ne; ++l) {
+                    const double e1 = fabs(pk[l] + fp[l] - p1[l]) * rw[l];
+                    erkm1 = e1 > erkm1 ? e1 : erkm1;
                 }
-                if (k >= 3) {
-                    const double e2 = fabs(pkm1[l] + d) * rw[l];
-                    if (e2 > erkm2)
-                        erkm2 = e2;
+            }
+            if (k >= 3) {
+                for (l = 0; l < ne; ++l) {
+                    const double e2 = fabs(pkm1[l] + fp[l] - p1[l]) * rw[l];
+                    erkm2 = e2 > erkm2 ? e2 : erkm2;
                 }
             }
             if (k >= 3)
@@ -1473,8 +1473,7 @@ int ode_adams_integrate(const OdeSystem *sys, const OdeSettings *set, double *t,
             double erkp1 = 0.0;
             for (l = 0; l < ne; ++l) {
                 const double e = fabs(pk2[l]) * rw[l];
-                if (e > erkp1)
-                    erkp1 = e;
+                erkp1 = e > erkp1 ? e : erkp1;
             }
             erkp1 = h * AB_GSTAR[kp1] * erkp1;
             if (k > 1) {

@@ -39,7 +39,7 @@ __all__ = ["parse_study", "load_study", "StudySpec", "StageSpec", "Integrand", "
            "stage_keys_reference", "reference_markdown", "key", "kind_name"]
 
 REQUIRED = object()
-PATHS = ("auto", "me", "cs-dopri", "cs-rosenbrock", "cs-dop853", "cs")
+PATHS = ("auto", "me", "cs-dopri", "cs-rosenbrock", "cs-dop853", "cs-adams", "cs")
 METHODS = ("SLSQP", "trust-constr")
 STAGE_TYPES = ("popt", "vopt", "sopt", "topt", "sampling", "pareto")
 # stages that optimise the design itself (global constraints apply to them)
@@ -400,7 +400,8 @@ class SimulationSpec(_Checked):
     """
     path: str = key(_one_of(*PATHS), "auto", "how the FMU is simulated: auto (the FMU's "
                     "embedded solvers, then Model Exchange), me (fmpy's CVode), cs-dopri, "
-                    "cs-rosenbrock, cs-dop853 (order 8, tight tolerances), cs (the FMU's own Co-Simulation, any FMU)")
+                    "cs-rosenbrock, cs-dop853 (order 8, tight tolerances), cs-adams (variable order, "
+                    "small non-stiff models), cs (the FMU's own Co-Simulation, any FMU)")
     relative_tolerance: object = key(_tolerance, None, "relative tolerance: a number, or "
                                      "{me = ..., cs = ...} by path (default: the FMU's)")
     output_interval: float = key(_positive, None, "output interval in s (default: stop "

@@ -22,7 +22,7 @@ from optimizer.study.spec import (ConstraintSpec, DesignVarSpec, Integrand, Mode
 @pytest.mark.parametrize("make, message", [
     (lambda: SimulationSpec(path="fast"),
      "SimulationSpec: key 'path' must be one of 'auto', 'me', 'cs-dopri', 'cs-rosenbrock', "
-     "'cs-dop853', 'cs', got 'fast'"),
+     "'cs-dop853', 'cs-adams', 'cs', got 'fast'"),
     (lambda: SimulationSpec(relative_tolerance={"me": 1e-8, "cvode": 1e-8}),
      "SimulationSpec: key 'relative_tolerance' table keys must be 'me' (Model Exchange) and "
      "'cs' (Co-Simulation), got cvode"),

@@ -2,9 +2,10 @@
 PECE): its global error against the exact solution of a pendulum, through its
 own interpolant and at steps that end on the communication points; fewer
 right-hand sides than DOP853 for the same error on the double slider; its
-sensitivities against finite differences of its own runs; its history in the
-FMU state (a restored state continues bit for bit, a forged one is refused);
-and a step failure that says what the method cannot tell."""
+sensitivities against finite differences of its own runs; a forged history in
+an FMU state refused (test_fmi_interoperability.py's round trips show a
+restored one continuing bit for bit); and a step failure that says what the
+method cannot tell."""
 import math
 
 import numpy as np
@@ -12,10 +13,9 @@ import pytest
 from fmpy.fmi1 import FMICallException
 
 from conftest import DOUBLE_SLIDER
-from test_dop853 import STOP, exact, pendulum  # noqa: F401  (the pendulum and its exact solution)
-from test_fmi_interoperability import Loaded, run_cs
-from test_hardening_runtime import (Instance, _check_all_refused, _refusals,  # noqa: F401
-                                    isolated)
+from test_dop853 import STOP, exact, pendulum, sensitivity_errors
+from test_fmi_interoperability import Loaded
+from test_hardening_runtime import _check_all_refused, _refusals, isolated
 from generator.build import generate_fmu
 from optimizer.runner import FMURunner
 
@@ -109,76 +109,12 @@ def test_fewer_right_hand_sides_than_dop853_for_the_same_error(slider_path):
 
 
 def test_sensitivities_match_finite_differences(slider):
-    """Every sensitivity state of an Adams run at rtol 1e-10 against
-    Richardson-extrapolated central differences of the states of runs at p -+
-    1e-4 and 0.5e-4 of the design variable's range (at rtol 1e-12), at 20
-    points over 2 s."""
-    fmu = slider
-    base = [s.name for s in fmu.states if not s.name.startswith("d(")]
-    design = [v.name for v in fmu.md.modelVariables
-              if v.causality == "parameter" and v.min is not None and v.nominal is not None]
-
-    def run_at(rtol, params=None):
-        inst = fmu.instance("CoSimulation")
-        inst.fmu.setupExperiment(startTime=0.0, stopTime=2.0)
-        if params:
-            inst.fmu.setReal([fmu.vr[k] for k in params], list(params.values()))
-        inst.fmu.setInteger([fmu.vr["cs_solver"]], [ADAMS])
-        inst.fmu.setReal([fmu.vr["cs_rtol"]], [rtol])
-        inst.fmu.enterInitializationMode()
-        inst.fmu.exitInitializationMode()
-        rows, t = [], 0.0
-        for k in range(1, 21):
-            inst.doStep(t, 0.1)
-            t = 0.1 * k
-            rows.append(inst.getReal([fmu.vr[n] for n in base]
-                                     + [fmu.vr[f"d({n})/d({p})"] for p in design for n in base]))
-        inst.freeInstance()
-        return np.array(rows)
-
-    nb = len(base)
-    X = run_at(1e-10)
-    for j, p in enumerate(design):
-        var = fmu.var[p]
-        value, delta = float(var.start), 1e-4 * (float(var.max) - float(var.min))
-        central = [(run_at(1e-12, {p: value + d})[:, :nb] - run_at(1e-12, {p: value - d})[:, :nb])
-                   / (2 * d) for d in (delta, delta / 2)]
-        fd = (4 * central[1] - central[0]) / 3          # Richardson: O(delta^4)
-        S = X[:, nb * (j + 1):nb * (j + 2)]
-        scale = np.maximum(np.max(np.abs(fd), axis=0), 1e-6)
-        err = np.max(np.abs(S - fd) / scale)
-        assert err < 1e-8, (p, err)
-
-
-@pytest.mark.parametrize("stop_time", [None, 2.0])
-def test_fmu_state_round_trip_continues_bit_for_bit(slider, stop_time):
-    """Get/set and serialize/deserialize an FMU state mid-run: the Adams
-    method's order, step-size ratios and divided differences are part of it,
-    so the rest of the run repeats bit for bit, in the same instance and in a
-    fresh one; with a stop time the state is taken while the integrator is
-    ahead of the communication point (interpolating from its history)."""
-    fmu = slider
-    names = ["theta", "dtheta", "J", "d(J)/d(Kp)", "d(theta)/d(L)"]
-    a = fmu.instance("CoSimulation", "a")
-    a.start({"Kp": 120.0}, {"cs_solver": ADAMS}, stop_time)
-    run_cs(a, 0.0, 0.8, 8, names)
-    state = a.getFMUstate()
-    rest = run_cs(a, 0.8, 2.0, 12, names)
-    stats = a.getInteger([fmu.vr["cs_steps"], fmu.vr["cs_rhs_evaluations"]])
-    a.setFMUstate(state)
-    assert np.array_equal(run_cs(a, 0.8, 2.0, 12, names), rest)
-    assert a.getInteger([fmu.vr["cs_steps"], fmu.vr["cs_rhs_evaluations"]]) == stats
-    blob = a.serializeFMUstate(state)
-    a.freeFMUstate(state)
-    b = fmu.instance("CoSimulation", "b")
-    b.start()                       # Dormand-Prince, other parameters: all restored
-    restored = b.deSerializeFMUstate(blob)
-    b.setFMUstate(restored)
-    b.freeFMUstate(restored)
-    assert b.getInteger([fmu.vr["cs_solver"]]) == [ADAMS]
-    assert np.array_equal(run_cs(b, 0.8, 2.0, 12, names), rest)
-    for inst in (a, b):
-        inst.freeInstance()
+    """Every sensitivity state of an Adams run at rtol 1e-10 on the double
+    slider against finite differences of its states (sensitivity_errors of
+    test_dop853.py).  Its history in the FMU state: test_fmi_interoperability's
+    round trips, which run it too."""
+    errors = sensitivity_errors(slider, ADAMS)
+    assert max(errors.values()) < 1e-8, errors
 
 
 def _prepare_adams_ahead(inst):
@@ -266,3 +202,42 @@ def test_a_step_failure_says_the_method_does_not_detect_stiffness(slider):
     assert "3 steps (the limit per communication step, cs_max_steps)" in message, message
     assert "the Adams method does not detect stiffness" in message, message
     inst.freeInstance()
+
+
+def test_the_step_limits_are_kept(pendulum_fmu):
+    """cs_max_step = 0.01 over 2 s: at least 200 accepted steps, and the run
+    as accurate as asked; cs_initial_step = 1e-3 is the first step as given
+    (one step to t = 1e-3 reaches it exactly, with 2 right-hand sides and the
+    one at the start)."""
+    fmu = pendulum_fmu
+    grid = np.linspace(0.05, STOP, 40)
+    inst = fmu.instance("CoSimulation")
+    inst.fmu.setupExperiment(startTime=0.0, stopTime=STOP)
+    inst.fmu.setInteger([fmu.vr["cs_solver"]], [ADAMS])
+    inst.fmu.setReal([fmu.vr["cs_rtol"], fmu.vr["cs_max_step"]], [1e-8, 0.01])
+    inst.fmu.enterInitializationMode()
+    inst.fmu.exitInitializationMode()
+    t, out = 0.0, []
+    for t_next in grid:
+        inst.doStep(t, t_next - t)
+        out.append(inst.getReal([fmu.vr["th"], fmu.vr["dth"]]))
+        t = t_next
+    assert inst.getInteger([fmu.vr["cs_steps"]])[0] >= 200
+    ref = exact(grid)
+    assert np.max(np.abs(np.array(out) - ref) / (1 + np.abs(ref))) < 10 * 1e-8
+    inst.freeInstance()
+
+    def first_steps(initial):
+        inst = fmu.instance("CoSimulation")
+        inst.fmu.setupExperiment(startTime=0.0)
+        inst.fmu.setInteger([fmu.vr["cs_solver"]], [ADAMS])
+        inst.fmu.setReal([fmu.vr["cs_rtol"], fmu.vr["cs_initial_step"]], [1e-4, initial])
+        inst.fmu.enterInitializationMode()
+        inst.fmu.exitInitializationMode()
+        inst.doStep(0.0, 2e-3)
+        stats = inst.getInteger([fmu.vr["cs_steps"], fmu.vr["cs_rhs_evaluations"]])
+        inst.freeInstance()
+        return stats
+
+    assert first_steps(2e-3) == [1, 3]
+    assert first_steps(0.0) == [2, 5]

@@ -142,12 +142,12 @@ def test_interpolated_and_stepped_communication_points_agree(pendulum_fmu):
     assert errors[True] < 10 * 1e-10 and errors[False] < 10 * 1e-10, errors
 
 
-def test_sensitivities_match_finite_differences(slider):
-    """The double slider (5 design variables): every sensitivity state of a
-    DOP853 run at rtol 1e-10 against Richardson-extrapolated central
-    differences of the states of runs at p -+ 1e-4 and 0.5e-4 of its range
-    (at rtol 1e-12), at 20 points over 2 s."""
-    fmu = slider
+def sensitivity_errors(fmu, solver):
+    """{design variable: the largest error of its sensitivity states} of a run
+    of `solver` at rtol 1e-10 on the double slider, against
+    Richardson-extrapolated central differences of the states of runs at p -+
+    1e-4 and 0.5e-4 of its range (at rtol 1e-12), at 20 points over 2 s, each
+    sensitivity scaled by its size."""
     base = [s.name for s in fmu.states if not s.name.startswith("d(")]
     design = [v.name for v in fmu.md.modelVariables
               if v.causality == "parameter" and v.min is not None and v.nominal is not None]
@@ -157,7 +157,7 @@ def test_sensitivities_match_finite_differences(slider):
         inst.setupExperiment(startTime=0.0, stopTime=2.0)
         if params:
             inst.setReal([fmu.vr[k] for k in params], list(params.values()))
-        inst.setInteger([fmu.vr["cs_solver"]], [DOP853])
+        inst.setInteger([fmu.vr["cs_solver"]], [solver])
         inst.setReal([fmu.vr["cs_rtol"]], [rtol])
         inst.enterInitializationMode()
         inst.exitInitializationMode()
@@ -172,6 +172,7 @@ def test_sensitivities_match_finite_differences(slider):
 
     nb = len(base)
     X = run_at(1e-10)
+    errors = {}
     for j, p in enumerate(design):
         var = fmu.var[p]
         value, delta = float(var.start), 1e-4 * (float(var.max) - float(var.min))
@@ -180,8 +181,15 @@ def test_sensitivities_match_finite_differences(slider):
         fd = (4 * central[1] - central[0]) / 3          # Richardson: O(delta^4)
         S = X[:, nb * (j + 1):nb * (j + 2)]
         scale = np.maximum(np.max(np.abs(fd), axis=0), 1e-6)
-        err = np.max(np.abs(S - fd) / scale)
-        assert err < 1e-8, (p, err)          # measured 6e-11 .. 1.2e-10
+        errors[p] = float(np.max(np.abs(S - fd) / scale))
+    return errors
+
+
+def test_sensitivities_match_finite_differences(slider):
+    """The double slider (5 design variables): every sensitivity state of a
+    DOP853 run at rtol 1e-10 against finite differences (sensitivity_errors)."""
+    errors = sensitivity_errors(slider, DOP853)
+    assert max(errors.values()) < 1e-8, errors          # measured 6e-11 .. 1.2e-10
 
 
 @pytest.mark.parametrize("stop_time", [None, 2.0])

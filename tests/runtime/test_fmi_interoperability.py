@@ -369,12 +369,13 @@ def test_two_instances_are_independent(loaded):
         inst.freeInstance()
 
 
-@pytest.mark.parametrize("solver", [1, 2])
+@pytest.mark.parametrize("solver", [1, 2, 4])
 @pytest.mark.parametrize("stop_time", [None, 2.0])
 def test_fmu_state_round_trips_reproduce_the_trajectory(loaded, solver, stop_time):
     """Co-Simulation: get/set and serialize/deserialize an FMU state mid-run;
     continuing from it (in the same or a fresh instance) reproduces the rest of
-    the trajectory bit for bit, including the solver's step-size history.  With
+    the trajectory bit for bit, including the solver's step-size history (the
+    Adams method, 4: its order, step ratios and divided differences).  With
     a stop time the solver interpolates (cs_interpolate), so the state is taken
     while the integrator is ahead of the communication point."""
     fmu = loaded(DOUBLE_SLIDER, "lagrange-pd")
