@@ -396,6 +396,7 @@ class FMURunner:
         self._budget = None         # max_wall_time of the current run
         self._fresh = {"me": True, "cs": True}
         self._plans = {}            # Co-Simulation run plans by (inputs, outputs, grid)
+        self._checked = {}          # simulate's settings already checked (_repeat_key)
         self._addresses = None      # FMI function addresses of the Co-Simulation instance
         self.simulations = 0
 
@@ -715,8 +716,23 @@ class FMURunner:
         KeyError
             If a parameter or output is not a variable of the FMU.
         ValueError
-            If the tolerance, budget or path is not allowed.
+            If the tolerance, budget or path is not allowed, or an output is
+            named twice.
         """
+        repeat = self._repeat_key(parameters, outputs, relative_tolerance, stop_time,
+                                  output_interval, solver, step_size, path, max_wall_time)
+        checked = self._checked.get(repeat) if repeat is not None else None
+        if checked is not None:
+            # the same settings as an earlier run on an embedded solver, all
+            # checked then: straight to the run (on a small model the checks
+            # below cost a sixth of it)
+            candidate, rtol, stop, interval = checked
+            self.simulations += 1
+            self._budget = None
+            result = self._run(candidate, parameters or {}, outputs, rtol, stop, interval,
+                               None, None)
+            self.last_path = candidate
+            return result
         relative_tolerance = check_relative_tolerance(relative_tolerance)
         budget = self._budget = _check_budget(max_wall_time) or self.max_wall_time
         deadline = time.monotonic() + budget if budget else None
@@ -727,6 +743,10 @@ class FMURunner:
                            f"of {self.path.name}; parameters: {', '.join(self.parameters)}")
         if outputs is not None:
             self.check_variables(outputs)
+            repeated = sorted({n for n in outputs if list(outputs).count(n) > 1})
+            if repeated:
+                raise ValueError(f"outputs name {', '.join(repeated)} more than once: each "
+                                 f"variable can be recorded once")
         de = self.default_experiment
         stop = float(stop_time if stop_time is not None else self.stop_time_for(parameters))
         if not (math.isfinite(stop) and stop > 0.0):
@@ -785,7 +805,31 @@ class FMURunner:
                     raise
                 continue
             self.last_path = candidate
+            if repeat is not None and run_cap is None and candidate == choice:
+                if len(self._checked) > 32:
+                    self._checked.clear()
+                self._checked[repeat] = (candidate, rtol, stop, interval)
             return result
+
+    def _repeat_key(self, parameters, outputs, relative_tolerance, stop_time,
+                    output_interval, solver, step_size, path, max_wall_time):
+        """The key under which `simulate`'s checks of these settings are kept,
+        or None where they must be made every time: only a plain run on an
+        embedded solver (no budget, no fmpy solver or step, the stop time not
+        taken from a parameter's value) repeats them, and only the names of
+        the parameters and outputs matter then (their values are checked as
+        the FMU takes them)."""
+        choice = path or self.path_choice
+        if (choice not in EMBEDDED_SOLVERS or solver is not None or step_size is not None
+                or max_wall_time is not None or self._max_wall_time is not None
+                or (parameters and self.stop_time_parameter in parameters)):
+            return None
+        try:
+            return (choice, tuple(parameters) if parameters else (),
+                    None if outputs is None else tuple(outputs), relative_tolerance,
+                    self.relative_tolerance, stop_time, output_interval, self.output_interval)
+        except TypeError:          # an unhashable setting: the checks will say
+            return None
 
     def _auto_candidates(self, rtol):
         """The paths `auto` tries in order: the explicit embedded method for the

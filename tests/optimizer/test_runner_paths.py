@@ -19,7 +19,7 @@ def test_every_path_gives_the_same_states_and_sensitivities(fmu):
     with FMURunner(fmu) as r:
         ref = r.simulate(outputs=names, relative_tolerance=1e-12, output_interval=0.02)
     from optimizer.runner import AUTO_DOP853_BELOW
-    for path in ["me", "cs-dopri", "cs-rosenbrock", "cs-dop853", "auto"]:
+    for path in ["me", "cs-dopri", "cs-rosenbrock", "cs-dop853", "cs-adams", "auto"]:
         with FMURunner(fmu, path=path) as r:
             res = r.simulate(outputs=names, relative_tolerance=1e-8, output_interval=0.02)
             auto = "cs-dop853" if 1e-8 <= AUTO_DOP853_BELOW else "cs-dopri"
@@ -163,3 +163,39 @@ def test_the_c_run_fails_as_the_python_one(fmu, monkeypatch):
     assert "parameter L = -1 is not allowed" in init
     assert "(fmi2DoStep from t=0 returned status 3)" in step and "cs_max_steps" in step
     assert "invalid literal for int()" in value
+
+
+def test_a_repeated_run_is_checked_as_the_first(fmu):
+    """A run with the settings of an earlier one skips simulate's checks
+    (they were made then): its results are the first run's bit for bit, a
+    changed design gives the changed results, and what the checks would
+    refuse is still refused -- a value of the wrong type, a new unknown
+    name, a runner tolerance that changed in between."""
+    names = ["theta", "J", "d(J)/d(Kp)"]
+    with FMURunner(fmu, path="cs-adams") as r:
+        kw = dict(outputs=names, relative_tolerance=1e-8, output_interval=0.05)
+        first = r.simulate({"Kp": 120.0}, **kw)
+        again = r.simulate({"Kp": 120.0}, **kw)
+        assert np.array_equal(first.view(np.float64), again.view(np.float64))
+        other = r.simulate({"Kp": 130.0}, **kw)
+        assert other["J"][-1] != first["J"][-1]
+        with FMURunner(fmu, path="cs-adams") as fresh:
+            assert np.array_equal(fresh.simulate({"Kp": 130.0}, **kw).view(np.float64),
+                                  other.view(np.float64))
+        with pytest.raises(SimulationError):
+            r.simulate({"Kp": "fast"}, **kw)
+        with pytest.raises(KeyError, match="Kq is not a parameter"):
+            r.simulate({"Kq": 1.0}, **kw)
+        assert r.simulations == 4
+        r.relative_tolerance = 1e-4
+        loose = r.simulate({"Kp": 120.0}, outputs=names, output_interval=0.05)
+        r.relative_tolerance = 2.0       # (the FMU refuses it)
+        with pytest.raises(SimulationError, match="not a relative tolerance"):
+            r.simulate({"Kp": 120.0}, outputs=names, output_interval=0.05)
+        assert loose["J"][-1] != first["J"][-1]
+
+
+def test_an_output_named_twice_is_an_error(fmu):
+    with FMURunner(fmu, path="cs-dopri") as r, pytest.raises(
+            ValueError, match="outputs name J more than once"):
+        r.simulate(outputs=["theta", "J", "J"], output_interval=0.1)
