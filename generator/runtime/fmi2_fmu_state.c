@@ -113,6 +113,19 @@ static Snapshot *allocate_snapshot(Fmi2Instance *inst, const char *function)
     return s;
 }
 
+/* fmi2GetFMUstate and fmi2FreeFMUstate take the address of the importer's
+ * variable that holds the state.  An importer that passes the state itself
+ * (fmusim 0.0.39's fmi2FreeFMUstate does) would make us follow the state's
+ * first bytes as a pointer and crash: recognise the state by its magic
+ * number (the first bytes of an importer's pointer variable are an address,
+ * never it). */
+static int is_the_state_itself(const fmi2FMUstate *FMUstate)
+{
+    unsigned first;
+    memcpy(&first, (const void *)FMUstate, sizeof first);
+    return first == SNAPSHOT_MAGIC;
+}
+
 fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
 {
     Snapshot *s;
@@ -121,6 +134,13 @@ fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
     if (fmi2_null_argument(inst, "fmi2GetFMUstate", "FMUstate", FMUstate))
         return fmi2_finish(inst, fmi2Error);
 
+    if (is_the_state_itself(FMUstate)) {
+        log_message(inst, fmi2Error, LOG_STATUS_ERROR,
+                    "fmi2GetFMUstate: FMUstate is an FMU state, not the address "
+                    "of the variable that holds one (the argument the standard "
+                    "asks for)");
+        return fmi2_finish(inst, fmi2Error);
+    }
     /* A non-NULL *FMUstate is an earlier snapshot the standard lets us
      * overwrite in place. */
     s = (Snapshot *)*FMUstate;
@@ -166,7 +186,22 @@ fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
     Snapshot *s;
     BEGIN(c, fmi2FreeFMUstate)
     log_call(inst, "fmi2FreeFMUstate");
-    if (FMUstate == NULL || *FMUstate == NULL)
+    if (FMUstate == NULL)
+        return fmi2OK;
+    if (is_the_state_itself(FMUstate)) {
+        s = (Snapshot *)(void *)FMUstate;
+        if (!valid_snapshot(inst, "fmi2FreeFMUstate", s))
+            return fmi2_finish(inst, fmi2Error);
+        log_message(inst, fmi2Warning, LOG_STATUS_WARNING,
+                    "fmi2FreeFMUstate: FMUstate is an FMU state, not the address "
+                    "of the variable that holds one (the argument the standard "
+                    "asks for): freed it; the importer's variable still points "
+                    "to it and must not be used again");
+        s->magic = 0;
+        inst->functions.freeMemory(s);
+        return fmi2Warning;
+    }
+    if (*FMUstate == NULL)
         return fmi2OK;
     s = (Snapshot *)*FMUstate;
     if (!valid_snapshot(inst, "fmi2FreeFMUstate", s))

@@ -521,3 +521,36 @@ def test_set_integer_on_a_real_says_it_is_a_real(slider):
     with pytest.raises(FMICallException):
         inst.fmu.setInteger([inst.vr["L"]], [1])
     assert any("L (value reference" in m and "is a Real variable" in m for m in inst.log), inst.log
+
+
+def _state_passed_by_value(fmu_path):
+    """fmi2FreeFMUstate and fmi2GetFMUstate given the FMU state itself where
+    the standard asks for the address of the variable holding it (fmusim
+    0.0.39 calls fmi2FreeFMUstate so): their statuses and the log."""
+    inst = Instance(fmu_path, "cs")
+    inst.start()
+    inst.fmu.doStep(0.0, 0.1)
+    raw = {}
+    for name in ("fmi2GetFMUstate", "fmi2FreeFMUstate"):     # unchecked, as a C importer
+        raw[name] = getattr(inst.fmu.dll, name)
+        raw[name].argtypes, raw[name].restype = [ctypes.c_void_p, ctypes.c_void_p], ctypes.c_int
+    inst.fmu.setDebugLogging(True, [])     # warnings are logged only when asked for
+    state = inst.fmu.getFMUstate()
+    inst.log.clear()
+    got = raw["fmi2GetFMUstate"](inst.fmu.component, state)
+    get_log = list(inst.log)
+    inst.log.clear()
+    freed = raw["fmi2FreeFMUstate"](inst.fmu.component, state)
+    free_log = list(inst.log)
+    inst.fmu.reset()                    # the instance goes on
+    inst.start()
+    inst.fmu.doStep(0.0, 0.1)
+    return got, get_log, freed, free_log
+
+
+def test_a_state_passed_by_value_is_recognised_not_followed(slider):
+    outcome, result = isolated(_state_passed_by_value, slider)
+    assert outcome == "ok", result
+    got, get_log, freed, free_log = result
+    assert got == 3 and any("FMUstate is an FMU state, not the address" in m for m in get_log)
+    assert freed == 1 and any("freed it" in m for m in free_log), free_log   # fmi2Warning
