@@ -4,12 +4,13 @@ input, as an attacker or a careless user would use them.
   parameters  random (in the design box), extreme (0, +-1e-300 .. +-1e300) and
               non-finite parameter sets, and tolerances that are not relative
               tolerances, on every simulation path (me, cs-dopri, cs-rosenbrock,
-              auto); each run in a worker process with a time limit, under the
-              runner's budget (max_wall_time)
+              cs-dop853, cs-adams, auto); each run in a worker process with a
+              time limit, under the runner's budget (max_wall_time)
   calls       random FMI call sequences through fmpy's low-level API: legal and
               illegal orders, unknown value references, the wrong setter, NaN and
               infinite arguments, steps past the stop time, FMU states
-  states      serialized FMU states truncated, bit-flipped (with the checksum as
+  states      serialized FMU states (Co-Simulation: of Dormand-Prince,
+              DOP853 or Adams) truncated, bit-flipped (with the checksum as
               it was, or recomputed so that only the FMU's own checks stand),
               fields overwritten with NaN, or taken from another FMU
   files       corrupted .fmu files through `codesign simulate`: empty,
@@ -66,7 +67,7 @@ from _common import IsolatedSimulator, cached_fmu, write_json  # noqa: E402
 
 OUTCOMES = ("ok", "clear error", "unclear error", "silent nonfinite", "crash", "hang")
 FAILURES = ("unclear error", "silent nonfinite", "crash", "hang")
-PATHS = ("me", "cs-dopri", "cs-rosenbrock", "auto")
+PATHS = ("me", "cs-dopri", "cs-rosenbrock", "cs-dop853", "cs-adams", "auto")
 # the FMUs of the campaign: (model file, variant, sensitivities)
 MODELS = {
     "double_slider_lagrange_pd": ("fmus/double_slider.py", "lagrange-pd", "all"),
@@ -372,8 +373,11 @@ def _call_menu(f, rng, clock, p_bad=0.3):
     return rng.choice(menu)
 
 
-def _legal_start(f):
+def _legal_start(f, solver=None):
     f.fmu.setupExperiment(startTime=0.0, stopTime=2.0)
+    if solver is not None:         # an embedded solver (cs_solver) of a Co-Simulation instance
+        f.fmu.setInteger([next(v.valueReference for v in f.md.modelVariables
+                               if v.name == "cs_solver")], [solver])
     f.fmu.enterInitializationMode()
     f.fmu.exitInitializationMode()
     if f.kind == "me":
@@ -458,7 +462,9 @@ def state_case(case):
     rng = random.Random(seed)
     f = _Fmu(path, kind)
     try:
-        _legal_start(f)
+        # Co-Simulation: the state of one of the explicit methods (their
+        # histories differ: Dormand-Prince, DOP853, Adams)
+        _legal_start(f, rng.choice((1, 3, 4)) if kind == "cs" else None)
         steps = rng.randint(0, 4) if kind == "cs" else 0
         for k in range(steps):
             f.fmu.doStep(0.05 * k, 0.05)
