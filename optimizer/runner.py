@@ -721,22 +721,68 @@ class FMURunner:
         """
         repeat = self._repeat_key(parameters, outputs, relative_tolerance, stop_time,
                                   output_interval, solver, step_size, path, max_wall_time)
-        checked = self._checked.get(repeat) if repeat is not None else None
-        if checked is not None:
-            # the same settings as an earlier run on an embedded solver, all
-            # checked then: straight to the run (on a small model the checks
-            # below cost a sixth of it)
-            candidate, rtol, stop, interval = checked
+        settings = self._checked.get(repeat) if repeat is not None else None
+        if settings is None:
+            settings = self._check_settings(parameters, outputs, relative_tolerance,
+                                            stop_time, output_interval, solver, path,
+                                            max_wall_time)
+            if repeat is not None:      # the same settings again skip the checks
+                if len(self._checked) > 32:      # (a sixth of a small model's run)
+                    self._checked.clear()
+                self._checked[repeat] = settings
+        choice, rtol, stop, interval, budget = settings
+        self._budget = budget
+        parameters = parameters or {}
+        if budget is None and choice in EMBEDDED_SOLVERS:
+            # one embedded solver and no budget: nothing to fall back on or watch
             self.simulations += 1
-            self._budget = None
-            result = self._run(candidate, parameters or {}, outputs, rtol, stop, interval,
-                               None, None)
+            result = self._run(choice, parameters, outputs, rtol, stop, interval, solver,
+                               step_size)
+            self.last_path = choice
+            return result
+        deadline = time.monotonic() + budget if budget else None
+        candidates = self._auto_candidates(rtol) if choice == "auto" else [choice]
+        self.simulations += 1
+        # auto caps the explicit method's steps, so that a stiff design costs it
+        # little before the implicit method takes over
+        user_cap = int(parameters.get("cs_max_total_steps") or 0)
+        cap = (AUTO_EXPLICIT_STEPS if choice == "auto" and len(candidates) > 1
+               and candidates[0] in ("cs-dopri", "cs-dop853") and "cs_stiff" in self.variables
+               and not 0 < user_cap <= AUTO_EXPLICIT_STEPS else None)
+        while True:
+            candidate = candidates.pop(0)
+            run_cap, cap = cap, None       # the first attempt only
+            try:
+                result = self._run(candidate, dict(parameters, cs_max_total_steps=run_cap)
+                                   if run_cap else parameters, outputs, rtol, stop, interval,
+                                   solver, step_size, deadline, budget)
+            except SimulationBudgetError:
+                if not run_cap or (self._cs_value("cs_steps") + self._cs_value("cs_rejected_steps")
+                                   < run_cap):
+                    raise            # the caller's budget: it covers every path
+                # auto's cap: stiff -> the implicit method, else the explicit one
+                # again without the cap
+                if not self._cs_value("cs_stiff"):
+                    candidates.insert(0, candidate)
+                continue
+            except (StiffnessError, StepLimitError, StepSizeError) as exc:
+                # other failures are the design's or the settings': only a solver
+                # that gave up leaves others to try
+                if not isinstance(exc, StiffnessError):   # an implicit method would
+                    candidates = [c for c in candidates if c != "cs-rosenbrock"]  # not help
+                if not candidates:
+                    raise
+                continue
             self.last_path = candidate
             return result
+
+    def _check_settings(self, parameters, outputs, relative_tolerance, stop_time,
+                        output_interval, solver, path, max_wall_time):
+        """`simulate`'s arguments checked and resolved: (path choice, rtol, stop
+        time, output interval, budget); raises what `simulate` documents."""
         relative_tolerance = check_relative_tolerance(relative_tolerance)
         budget = self._budget = _check_budget(max_wall_time) or self.max_wall_time
-        deadline = time.monotonic() + budget if budget else None
-        parameters = dict(parameters or {})
+        parameters = parameters or {}
         unknown = [n for n in parameters if n not in self.parameters]
         if unknown:
             raise KeyError(f"{', '.join(unknown)} {'is not a parameter' if len(unknown) == 1 else 'are not parameters'} "
@@ -772,64 +818,25 @@ class FMURunner:
         choice = path or self.path_choice
         if solver is not None and solver != "CVode":
             choice = "me"            # an explicit fmpy solver means Model Exchange
-        candidates = self._auto_candidates(rtol) if choice == "auto" else [choice]
-        self.simulations += 1
-        # auto caps the explicit method's steps, so that a stiff design costs it
-        # little before the implicit method takes over
-        user_cap = int(parameters.get("cs_max_total_steps") or 0)
-        cap = (AUTO_EXPLICIT_STEPS if choice == "auto" and len(candidates) > 1
-               and candidates[0] in ("cs-dopri", "cs-dop853") and "cs_stiff" in self.variables
-               and not 0 < user_cap <= AUTO_EXPLICIT_STEPS else None)
-        while True:
-            candidate = candidates.pop(0)
-            run_cap, cap = cap, None       # the first attempt only
-            try:
-                result = self._run(candidate, dict(parameters, cs_max_total_steps=run_cap)
-                                   if run_cap else parameters, outputs, rtol, stop, interval,
-                                   solver, step_size, deadline, budget)
-            except SimulationBudgetError:
-                if not run_cap or (self._cs_value("cs_steps") + self._cs_value("cs_rejected_steps")
-                                   < run_cap):
-                    raise            # the caller's budget: it covers every path
-                # auto's cap: stiff -> the implicit method, else the explicit one
-                # again without the cap
-                if not self._cs_value("cs_stiff"):
-                    candidates.insert(0, candidate)
-                continue
-            except (StiffnessError, StepLimitError, StepSizeError) as exc:
-                # other failures are the design's or the settings': only a solver
-                # that gave up leaves others to try
-                if not isinstance(exc, StiffnessError):   # an implicit method would
-                    candidates = [c for c in candidates if c != "cs-rosenbrock"]  # not help
-                if not candidates:
-                    raise
-                continue
-            self.last_path = candidate
-            if repeat is not None and run_cap is None and candidate == choice:
-                if len(self._checked) > 32:
-                    self._checked.clear()
-                self._checked[repeat] = (candidate, rtol, stop, interval)
-            return result
+        return choice, rtol, stop, interval, budget
 
     def _repeat_key(self, parameters, outputs, relative_tolerance, stop_time,
                     output_interval, solver, step_size, path, max_wall_time):
-        """The key under which `simulate`'s checks of these settings are kept,
-        or None where they must be made every time: only a plain run on an
-        embedded solver (no budget, no fmpy solver or step, the stop time not
-        taken from a parameter's value) repeats them, and only the names of
-        the parameters and outputs matter then (their values are checked as
-        the FMU takes them)."""
-        choice = path or self.path_choice
-        if (choice not in EMBEDDED_SOLVERS or solver is not None or step_size is not None
-                or max_wall_time is not None or self._max_wall_time is not None
-                or (parameters and self.stop_time_parameter in parameters)):
+        """The key under which `_check_settings`' result for these arguments is
+        kept, or None where the checks must be made every time (the stop time
+        taken from a parameter's value).  Only the names of the parameters and
+        outputs count: their values are checked as the FMU takes them."""
+        if parameters and self.stop_time_parameter in parameters:
             return None
         try:
-            return (choice, tuple(parameters) if parameters else (),
-                    None if outputs is None else tuple(outputs), relative_tolerance,
-                    self.relative_tolerance, stop_time, output_interval, self.output_interval)
-        except TypeError:          # an unhashable setting: the checks will say
+            key = (path or self.path_choice, tuple(parameters) if parameters else (),
+                   None if outputs is None else tuple(outputs), relative_tolerance,
+                   self.relative_tolerance, stop_time, output_interval, self.output_interval,
+                   solver, step_size, max_wall_time, self._max_wall_time)
+            hash(key)
+        except TypeError:          # an unhashable argument: the checks will say
             return None
+        return key
 
     def _auto_candidates(self, rtol):
         """The paths `auto` tries in order: the explicit embedded method for the

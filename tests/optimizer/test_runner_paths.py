@@ -195,6 +195,16 @@ def test_a_repeated_run_is_checked_as_the_first(fmu):
         assert loose["J"][-1] != first["J"][-1]
 
 
+def test_a_repeated_auto_run_still_falls_back(fmu):
+    """auto with settings it has checked before still tries its paths in turn:
+    the embedded solvers fail (cs_max_steps = 5), Model Exchange takes over,
+    the second time as the first."""
+    with FMURunner(fmu, path="auto") as r:
+        runs = [r.simulate({"cs_max_steps": 5}, outputs=["J"], relative_tolerance=1e-8,
+                           output_interval=1.0) for _ in range(2)]
+        assert r.last_path == "me" and runs[0]["J"][-1] == runs[1]["J"][-1] > 0
+
+
 def test_an_output_named_twice_is_an_error(fmu):
     with FMURunner(fmu, path="cs-dopri") as r, pytest.raises(
             ValueError, match="outputs name J more than once"):
