@@ -1378,8 +1378,8 @@ int ode_adams_integrate(const OdeSystem *sys, const OdeSettings *set, double *t,
              * been constant) from the corrector's difference fp - phi_1 */
             const double *p1 = AB_PHI(phi, n, 1), *pk = AB_PHI(phi, n, k);
             const double *pkm1 = k >= 2 ? AB_PHI(phi, n, k - 1) : NULL;
-            /* (comparisons, not fmax: a libm call per element; every value
-             * is finite here; one loop per case, so that each vectorizes) */
+            /* (comparisons, not fmax: that is a libm call per element;
+             * every value is finite here) */
             for (l = 0; l < ne; ++l) {
                 const double e0 = fabs(fp[l] - p1[l]) * rw[l];
                 erk = e0 > erk ? e0 : erk;
