@@ -38,12 +38,13 @@ def slider(slider_path, tmp_path_factory):
     return Loaded(slider_path, tmp_path_factory.mktemp("slider"))
 
 
-def pendulum_run(fmu, rtol, interpolate, grid):
-    """theta, dtheta at `grid` and (steps, right-hand sides) of an Adams run."""
+def pendulum_run(fmu, rtol, interpolate, grid, **reals):
+    """theta, dtheta at `grid` and (steps, right-hand sides) of an Adams run
+    (more cs_* Real parameters in `reals`)."""
     inst = fmu.instance("CoSimulation")
     inst.fmu.setupExperiment(startTime=0.0, stopTime=STOP)
     inst.fmu.setInteger([fmu.vr["cs_solver"]], [ADAMS])
-    inst.fmu.setReal([fmu.vr["cs_rtol"]], [rtol])
+    inst.fmu.setReal([fmu.vr[k] for k in ("cs_rtol", *reals)], [rtol, *reals.values()])
     inst.fmu.setBoolean([fmu.vr["cs_interpolate"]], [interpolate])
     inst.fmu.enterInitializationMode()
     inst.fmu.exitInitializationMode()
@@ -206,26 +207,15 @@ def test_a_step_failure_says_the_method_does_not_detect_stiffness(slider):
 
 def test_the_step_limits_are_kept(pendulum_fmu):
     """cs_max_step = 0.01 over 2 s: at least 200 accepted steps, and the run
-    as accurate as asked; cs_initial_step = 1e-3 is the first step as given
-    (one step to t = 1e-3 reaches it exactly, with 2 right-hand sides and the
-    one at the start)."""
+    as accurate as asked; cs_initial_step = 2e-3 at rtol 1e-4 is the first
+    step as given: one step to t = 2e-3 (2 right-hand sides and the one at
+    the start), where the method's own start (order 1 from ~8e-4) takes two."""
     fmu = pendulum_fmu
     grid = np.linspace(0.05, STOP, 40)
-    inst = fmu.instance("CoSimulation")
-    inst.fmu.setupExperiment(startTime=0.0, stopTime=STOP)
-    inst.fmu.setInteger([fmu.vr["cs_solver"]], [ADAMS])
-    inst.fmu.setReal([fmu.vr["cs_rtol"], fmu.vr["cs_max_step"]], [1e-8, 0.01])
-    inst.fmu.enterInitializationMode()
-    inst.fmu.exitInitializationMode()
-    t, out = 0.0, []
-    for t_next in grid:
-        inst.doStep(t, t_next - t)
-        out.append(inst.getReal([fmu.vr["th"], fmu.vr["dth"]]))
-        t = t_next
-    assert inst.getInteger([fmu.vr["cs_steps"]])[0] >= 200
+    x, (steps, _) = pendulum_run(fmu, 1e-8, True, grid, cs_max_step=0.01)
+    assert steps >= 200
     ref = exact(grid)
-    assert np.max(np.abs(np.array(out) - ref) / (1 + np.abs(ref))) < 10 * 1e-8
-    inst.freeInstance()
+    assert np.max(np.abs(x - ref) / (1 + np.abs(ref))) < 10 * 1e-8
 
     def first_steps(initial):
         inst = fmu.instance("CoSimulation")
