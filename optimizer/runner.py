@@ -8,6 +8,7 @@ the design as a bad point and go on.
 """
 from __future__ import annotations
 
+import collections
 import ctypes
 import math
 import shutil
@@ -733,13 +734,6 @@ class FMURunner:
         choice, rtol, stop, interval, budget = settings
         self._budget = budget
         parameters = parameters or {}
-        if budget is None and choice in EMBEDDED_SOLVERS:
-            # one embedded solver and no budget: nothing to fall back on or watch
-            self.simulations += 1
-            result = self._run(choice, parameters, outputs, rtol, stop, interval, solver,
-                               step_size)
-            self.last_path = choice
-            return result
         deadline = time.monotonic() + budget if budget else None
         candidates = self._auto_candidates(rtol) if choice == "auto" else [choice]
         self.simulations += 1
@@ -789,7 +783,7 @@ class FMURunner:
                            f"of {self.path.name}; parameters: {', '.join(self.parameters)}")
         if outputs is not None:
             self.check_variables(outputs)
-            repeated = sorted({n for n in outputs if list(outputs).count(n) > 1})
+            repeated = sorted(n for n, k in collections.Counter(outputs).items() if k > 1)
             if repeated:
                 raise ValueError(f"outputs name {', '.join(repeated)} more than once: each "
                                  f"variable can be recorded once")
