@@ -228,7 +228,9 @@ fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
  *   uint64   FNV-1a hash of all preceding bytes
  */
 #define BLOB_MAGIC "SYMFMI2S"
-#define BLOB_VERSION 7u /* 7: the Adams method (its history, 14 vectors); 6: DOP853, stiffness counts, cs_failure */
+/* 8: the Adams history's pending difference; 7: the Adams method (its
+ * history, 14 vectors); 6: DOP853, stiffness counts, cs_failure */
+#define BLOB_VERSION 8u
 #define BLOB_FIXED_SIZE                                                        \
     (8 + 4 + 4 + 8 + 4 + 4 + 4 * 8 + sizeof(Fmi2CoSimulationData) + 8)
 

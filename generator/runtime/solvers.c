@@ -76,6 +76,8 @@
  */
 #include <float.h>
 #include <math.h>
+#include <stdint.h>
+#include <stdlib.h>
 #include <string.h>
 
 #include "model_interface.h"
@@ -333,9 +335,28 @@ static double lambda_estimate(size_t nb, double h, const double *fa,
     return den > 0.0 ? fabs(h) * sqrt(num / den) : -1.0;
 }
 
+/* 1 if any of v is inf or NaN (an exponent field of all ones carries into
+ * the sign bit): integer operations without an early exit, so the loop
+ * vectorizes -- it runs on every stage of every step */
+static int any_nonfinite(size_t n, const double *v)
+{
+    const uint64_t exponent = UINT64_C(0x7ff0000000000000),
+                   carry = UINT64_C(0x0010000000000000);
+    uint64_t bad = 0;
+    size_t i;
+    for (i = 0; i < n; ++i) {
+        uint64_t bits;
+        memcpy(&bits, v + i, sizeof bits);
+        bad |= (bits & exponent) + carry;
+    }
+    return (int)(bad >> 63);
+}
+
 static int first_nonfinite(size_t n, const double *v, size_t *index)
 {
     size_t i;
+    if (!any_nonfinite(n, v))
+        return 0;
     for (i = 0; i < n; ++i) {
         if (!isfinite(v[i])) {
             *index = i;
@@ -1167,8 +1188,77 @@ static void adams_coefficients(OdeAdams *a, double h)
     }
 }
 
+/* One column of STEP's prediction, from the highest down: the column (plus
+ * the pending difference e, if any) scaled by beta, its term of the
+ * Adams-Bashforth sum p, and the predicted difference (plus the column above,
+ * already predicted).  On the last column (x given) p becomes the predicted
+ * solution x + h p.  The operations are STEP's, in its order, only fused. */
+static void adams_predict_column(size_t n, double *pi, const double *pi1,
+                                 const double *e, double beta, double g,
+                                 double *p, const double *x, double h)
+{
+    size_t l;
+    if (e != NULL && x != NULL) {
+        for (l = 0; l < n; ++l) {
+            const double q = (pi[l] + e[l]) * beta;
+            p[l] = x[l] + h * (p[l] + g * q);
+            pi[l] = q + pi1[l];
+        }
+    } else if (e != NULL) {
+        for (l = 0; l < n; ++l) {
+            const double q = (pi[l] + e[l]) * beta;
+            p[l] += g * q;
+            pi[l] = q + pi1[l];
+        }
+    } else if (x != NULL) {
+        for (l = 0; l < n; ++l) {
+            const double q = pi[l] * beta;
+            p[l] = x[l] + h * (p[l] + g * q);
+            pi[l] = q + pi1[l];
+        }
+    } else {
+        for (l = 0; l < n; ++l) {
+            const double q = pi[l] * beta;
+            p[l] += g * q;
+            pi[l] = q + pi1[l];
+        }
+    }
+}
+
+/* STEP's block 4 on an accepted step in one pass: the new differences
+ * (pk1 = f1 - phi_1, pk2 = pk1 - pk2), the new point taken into x, f and the
+ * reciprocal error weights rw, and the weighted differences |pk2| rw (at the
+ * old weights) into werr for the error estimate at order k + 1.  restrict:
+ * the arrays are distinct, which lets the loop vectorize. */
+static void adams_accept_pass(size_t n, size_t ne, const double *restrict p1,
+                              const double *restrict f1, const double *restrict x1,
+                              double *restrict pk1, double *restrict pk2,
+                              double *restrict x, double *restrict f,
+                              double *restrict rw, double *restrict werr,
+                              const double *restrict nominal, double rtol,
+                              double atol_scale)
+{
+    size_t l;
+    for (l = 0; l < ne; ++l) {
+        const double d = f1[l] - p1[l], d2 = d - pk2[l];
+        pk1[l] = d;
+        pk2[l] = d2;
+        werr[l] = fabs(d2) * rw[l];
+        x[l] = x1[l];
+        f[l] = f1[l];
+        rw[l] = 1.0 / (rtol * (atol_scale * nominal[l] + fabs(x1[l])));
+    }
+    for (l = ne; l < n; ++l) {
+        const double d = f1[l] - p1[l];
+        pk1[l] = d;
+        pk2[l] = d - pk2[l];
+        x[l] = x1[l];
+        f[l] = f1[l];
+    }
+}
+
 /* STEP's block 3: undo the prediction of a rejected step (phi and psi back
- * to the last accepted point). */
+ * to the last accepted point, any pending difference included). */
 static void adams_restore(OdeAdams *a, double *phi, size_t n, double h)
 {
     int i;
@@ -1181,6 +1271,40 @@ static void adams_restore(OdeAdams *a, double *phi, size_t n, double h)
     }
     for (i = 2; i <= a->k; ++i)
         a->psi[i - 1] = a->psi[i] - h;
+}
+
+/* out += c0 (c_j + e) + c1 (c_{j-1} + e) + ... for m = 1..4 columns from c_j
+ * = top down (each a column below the last; e NULL: none), added to out in
+ * that order: one pass over out for up to four columns */
+static void adams_interpolation_pass(size_t n, int m, double *restrict out,
+                                     const double *restrict top,
+                                     const double *restrict e, double c0,
+                                     double c1, double c2, double c3)
+{
+    const double *restrict q0 = top;
+    size_t l;
+    if (m == 4) {
+        const double *restrict q1 = top - n, *restrict q2 = top - 2 * n,
+                               *restrict q3 = top - 3 * n;
+        if (e != NULL) {
+            for (l = 0; l < n; ++l)
+                out[l] = (((out[l] + c0 * (q0[l] + e[l])) + c1 * (q1[l] + e[l])) +
+                          c2 * (q2[l] + e[l])) + c3 * (q3[l] + e[l]);
+        } else {
+            for (l = 0; l < n; ++l)
+                out[l] = (((out[l] + c0 * q0[l]) + c1 * q1[l]) + c2 * q2[l]) + c3 * q3[l];
+        }
+        return;
+    }
+    if (e != NULL) {
+        for (l = 0; l < n; ++l)
+            out[l] += c0 * (q0[l] + e[l]);
+    } else {
+        for (l = 0; l < n; ++l)
+            out[l] += c0 * q0[l];
+    }
+    if (m > 1) /* the rest one at a time (at most two more) */
+        adams_interpolation_pass(n, m - 1, out, top - n, e, c1, c2, c3, 0.0);
 }
 
 void ode_adams_evaluate(const OdeAdams *a, const double *phi, size_t n,
@@ -1204,8 +1328,16 @@ void ode_adams_evaluate(const OdeAdams *a, const double *phi, size_t n,
     for (j = 2; j <= ki; ++j) {
         const double r = 1.0 / a->psi[j - 1], gamma = (hi + term) * r,
                      eta = hi * r;
-        for (i = 1; i <= ki + 1 - j; ++i)
-            w[i] = gamma * w[i] - eta * w[i + 1];
+        /* w[i + 1] carried in a register: written as w[i] = gamma w[i] -
+         * eta w[i + 1], the loop vectorizes into loads that straddle the
+         * last pass's stores, which stalls on every pass (most of the cost
+         * of a communication point on a small model) */
+        double next = w[1];
+        for (i = 1; i <= ki + 1 - j; ++i) {
+            const double current = next;
+            next = w[i + 1];
+            w[i] = gamma * current - eta * next;
+        }
         g[j] = w[1];
         term = a->psi[j - 1];
     }
@@ -1215,11 +1347,18 @@ void ode_adams_evaluate(const OdeAdams *a, const double *phi, size_t n,
         for (l = 0; l < n; ++l)
             out[l] = gk * pc[l];
     }
-    for (j = ki - 1; j >= 1; --j) {
-        const double *pc = AB_PHI(phi, n, j);
-        const double gj = hi * g[j];
-        for (l = 0; l < n; ++l)
-            out[l] += gj * pc[l];
+    /* the columns from ki - 1 down, four to a pass over out (the sum in
+     * INTRP's order); with a pending difference, a column as STEP has it is
+     * the stored one plus column ki */
+    {
+        const double *e = a->pending ? AB_PHI(phi, n, ki) : NULL;
+        for (j = ki - 1; j >= 1; j -= 4) {
+            const int m = j >= 4 ? 4 : j;
+            adams_interpolation_pass(n, m, out, AB_PHI(phi, n, j), e, hi * g[j],
+                                     m > 1 ? hi * g[j - 1] : 0.0,
+                                     m > 2 ? hi * g[j - 2] : 0.0,
+                                     m > 3 ? hi * g[j - 3] : 0.0);
+        }
     }
     for (l = 0; l < n; ++l)
         out[l] += x[l];
@@ -1237,6 +1376,10 @@ const char *ode_adams_invalid(const OdeAdams *a, const double *phi, size_t n)
           a->k_old <= ODE_ADAMS_MAX_ORDER && a->ns >= 0 &&
           a->ns <= ODE_ADAMS_MAX_ORDER + 1 && (a->phase1 == 0 || a->phase1 == 1)))
         return "its order, step count or phase is out of range";
+    if (!(a->pending == 0 ||
+          (a->pending == 1 && a->k_old >= 1 && abs(a->k - a->k_old) <= 1)))
+        return "its pending-difference flag is neither 0 nor 1 after a step "
+               "(whose order is within one of the next)";
     if (!(isfinite(a->h) && a->h > 0.0 && isfinite(a->h_old) && a->h_old >= 0.0 &&
           (a->k_old == 0) == (a->h_old == 0.0)))
         return "its step sizes are not positive and finite";
@@ -1250,7 +1393,7 @@ const char *ode_adams_invalid(const OdeAdams *a, const double *phi, size_t n)
         if (!(a->psi[i] > 0.0))
             return "its step-size sums psi are not positive";
     }
-    for (l = 0; l < (size_t)(a->k + 2) * n; ++l) {
+    for (l = 0; l < (size_t)((a->k > a->k_old ? a->k : a->k_old) + 2) * n; ++l) {
         if (!isfinite(phi[l]))
             return "a divided difference is not finite";
     }
@@ -1296,6 +1439,7 @@ int ode_adams_integrate(const OdeSystem *sys, const OdeSettings *set, double *t,
     const double hmax = set->max_step > 0.0 ? set->max_step : INFINITY;
     const double t0 = *t;
     int attempts = 0, failures = 0, s;
+    size_t l;
     Integrator it;
 
     if (!(t_end > *t))
@@ -1307,15 +1451,17 @@ int ode_adams_integrate(const OdeSystem *sys, const OdeSettings *set, double *t,
         return s;
     if (!a->started)
         adams_start(&it, a, phi, x, f, set->initial_step, fmin(t_limit - *t, hmax));
+    /* reciprocal error weights at x (renewed with every accepted step) */
+    for (l = 0; l < ne; ++l)
+        rw[l] = 1.0 / (set->rtol * (set->atol_scale * sys->nominal[l] + fabs(x[l])));
 
     while (*t < t_end) {
         const int k = a->k, kp1 = k + 1, kp2 = k + 2;
         const double remaining = t_limit - *t;
         const double hmin = 16.0 * DBL_EPSILON * fmax(fabs(*t), fabs(t_limit));
         const double wanted = fmin(a->h, hmax);
-        double h = wanted, t1, erk, erkm1 = 0.0, erkm2 = 0.0, err;
+        double h = wanted, t1, erk, erkm1 = 0.0, erkm2 = 0.0, erkp1 = 0.0, err;
         int knew = k, i;
-        size_t l;
         if (1.01 * h >= remaining) /* no sliver of a step left over */
             h = remaining;
         if (h < hmin || h <= 0.0) {
@@ -1340,29 +1486,37 @@ int ode_adams_integrate(const OdeSystem *sys, const OdeSettings *set, double *t,
             return ODE_STEP_LIMIT;
         }
         ++attempts;
-        for (l = 0; l < ne; ++l) /* reciprocal error weights */
-            rw[l] = 1.0 / (set->rtol * (set->atol_scale * sys->nominal[l] + fabs(x[l])));
-
         adams_coefficients(a, h);
-        /* predict: phi to phi*, the Adams-Bashforth sum into p */
-        for (i = a->ns + 1; i <= k; ++i) {
-            double *pi = AB_PHI(phi, n, i);
-            for (l = 0; l < n; ++l)
-                pi[l] *= a->beta[i];
-        }
-        memcpy(AB_PHI(phi, n, kp2), AB_PHI(phi, n, kp1), n * sizeof(double));
-        memset(AB_PHI(phi, n, kp1), 0, n * sizeof(double));
-        memset(p, 0, n * sizeof(double));
-        for (i = k; i >= 1; --i) {
-            double *pi = AB_PHI(phi, n, i);
-            const double *pi1 = AB_PHI(phi, n, i + 1), gi = a->g[i];
-            for (l = 0; l < n; ++l) {
-                p[l] += gi * pi[l];
-                pi[l] += pi1[l];
+        /* predict: phi to phi*, the Adams-Bashforth sum into p, with the
+         * last accepted step's difference e (column k_old + 1) added to
+         * columns 1..k_old on the way (a->pending).  The order moves by at
+         * most one after a step.  With the order kept, e is column k + 1,
+         * which moves to k + 2; with it changed, its column is overwritten or
+         * reused, and fp (free until the evaluation) holds a copy. */
+        {
+            const double *e = NULL;
+            double *pk1 = AB_PHI(phi, n, kp1), *pk2 = AB_PHI(phi, n, kp2);
+            if (a->pending && k != a->k_old) {
+                memcpy(fp, AB_PHI(phi, n, a->k_old + 1), n * sizeof(double));
+                e = fp;
             }
+            if (e != NULL && kp1 <= a->k_old) { /* k = k_old - 1 */
+                for (l = 0; l < n; ++l)
+                    pk2[l] = pk1[l] + e[l];
+            } else {
+                memcpy(pk2, pk1, n * sizeof(double));
+            }
+            if (a->pending && k == a->k_old)
+                e = pk2;
+            memset(pk1, 0, n * sizeof(double));
+            memset(p, 0, n * sizeof(double));
+            for (i = k; i >= 1; --i)
+                adams_predict_column(n, AB_PHI(phi, n, i), AB_PHI(phi, n, i + 1),
+                                     i <= a->k_old ? e : NULL,
+                                     i > a->ns ? a->beta[i] : 1.0, a->g[i], p,
+                                     i == 1 ? x : NULL, h);
+            a->pending = 0;
         }
-        for (l = 0; l < n; ++l)
-            p[l] = x[l] + h * p[l];
         t1 = h == remaining ? t_limit : *t + h;
         if (first_nonfinite(n, p, &it.bad_index)) {
             s = ODE_NOT_FINITE;
@@ -1375,31 +1529,27 @@ int ode_adams_integrate(const OdeSystem *sys, const OdeSettings *set, double *t,
         err = INFINITY;
         if (s == ODE_OK) {
             /* the local errors at orders k, k - 1, k - 2 (as if the steps had
-             * been constant) from the corrector's difference fp - phi_1 */
+             * been constant) from the corrector's difference fp - phi_1, and
+             * the corrected solution x1 (kept if the step is accepted), in
+             * one pass; for k < 3 the unused sums run over column 1 */
             const double *p1 = AB_PHI(phi, n, 1), *pk = AB_PHI(phi, n, k);
-            const double *pkm1 = k >= 2 ? AB_PHI(phi, n, k - 1) : NULL;
+            const double *pkm1 = k >= 2 ? AB_PHI(phi, n, k - 1) : p1;
+            const double gk1 = h * a->g[kp1];
             /* (comparisons, not fmax: that is a libm call per element;
              * every value is finite here) */
             for (l = 0; l < ne; ++l) {
-                const double e0 = fabs(fp[l] - p1[l]) * rw[l];
+                const double e0 = fabs(fp[l] - p1[l]) * rw[l],
+                             e1 = fabs(pk[l] + fp[l] - p1[l]) * rw[l],
+                             e2 = fabs(pkm1[l] + fp[l] - p1[l]) * rw[l];
                 erk = e0 > erk ? e0 : erk;
+                erkm1 = e1 > erkm1 ? e1 : erkm1;
+                erkm2 = e2 > erkm2 ? e2 : erkm2;
+                x1[l] = p[l] + gk1 * (fp[l] - p1[l]);
             }
-            if (k >= 2) {
-                for (l = 0; l < ne; ++l) {
-                    const double e1 = fabs(pk[l] + fp[l] - p1[l]) * rw[l];
-                    erkm1 = e1 > erkm1 ? e1 : erkm1;
-                }
-            }
-            if (k >= 3) {
-                for (l = 0; l < ne; ++l) {
-                    const double e2 = fabs(pkm1[l] + fp[l] - p1[l]) * rw[l];
-                    erkm2 = e2 > erkm2 ? e2 : erkm2;
-                }
-            }
-            if (k >= 3)
-                erkm2 = h * a->sig[k - 1] * AB_GSTAR[k - 2] * erkm2;
-            if (k >= 2)
-                erkm1 = h * a->sig[k] * AB_GSTAR[k - 1] * erkm1;
+            for (l = ne; l < n; ++l)
+                x1[l] = p[l] + gk1 * (fp[l] - p1[l]);
+            erkm2 = k >= 3 ? h * a->sig[k - 1] * AB_GSTAR[k - 2] * erkm2 : 0.0;
+            erkm1 = k >= 2 ? h * a->sig[k] * AB_GSTAR[k - 1] * erkm1 : 0.0;
             err = h * erk * (a->g[k] - a->g[kp1]);
             erk = h * erk * a->sig[kp1] * AB_GSTAR[k];
             if (k >= 3 && fmax(erkm1, erkm2) <= erk)
@@ -1408,11 +1558,8 @@ int ode_adams_integrate(const OdeSystem *sys, const OdeSettings *set, double *t,
                 knew = k - 1;
         }
         if (s == ODE_OK && err <= 1.0) {
-            /* correct and evaluate (into x1, f1: a non-finite result still
+            /* evaluate at the corrected solution (a non-finite result still
              * rejects the step) */
-            const double *p1 = AB_PHI(phi, n, 1), gk1 = h * a->g[kp1];
-            for (l = 0; l < n; ++l)
-                x1[l] = p[l] + gk1 * (fp[l] - p1[l]);
             if (first_nonfinite(n, x1, &it.bad_index)) {
                 s = ODE_NOT_FINITE;
             } else {
@@ -1442,22 +1589,15 @@ int ode_adams_integrate(const OdeSystem *sys, const OdeSettings *set, double *t,
             continue;
         }
         it.bad = 0;
-        /* accepted: STEP's block 4 */
+        /* accepted: STEP's block 4 in one pass with taking the new point into
+         * x, f and the error weights, and the error at order k + 1; adding
+         * the difference to columns 1..k is left to the next prediction */
         a->k_old = k;
         a->h_old = h;
-        {
-            const double *p1 = AB_PHI(phi, n, 1);
-            double *pk1 = AB_PHI(phi, n, kp1), *pk2 = AB_PHI(phi, n, kp2);
-            for (l = 0; l < n; ++l) {
-                pk1[l] = f1[l] - p1[l];
-                pk2[l] = pk1[l] - pk2[l];
-            }
-            for (i = 1; i <= k; ++i) {
-                double *pi = AB_PHI(phi, n, i);
-                for (l = 0; l < n; ++l)
-                    pi[l] += pk1[l];
-            }
-        }
+        adams_accept_pass(n, ne, AB_PHI(phi, n, 1), f1, x1, AB_PHI(phi, n, kp1),
+                          AB_PHI(phi, n, kp2), x, f, rw, fp, sys->nominal, set->rtol,
+                          set->atol_scale);
+        a->pending = 1;
         /* the order of the next step */
         if (knew == k - 1 || k == ODE_ADAMS_MAX_ORDER)
             a->phase1 = 0;
@@ -1468,13 +1608,10 @@ int ode_adams_integrate(const OdeSystem *sys, const OdeSettings *set, double *t,
             a->k = k - 1;
             erk = erkm1;
         } else if (kp1 <= a->ns) {
-            /* the error at order k + 1, reliable after k + 1 constant steps */
-            const double *pk2 = AB_PHI(phi, n, kp2);
-            double erkp1 = 0.0;
-            for (l = 0; l < ne; ++l) {
-                const double e = fabs(pk2[l]) * rw[l];
-                erkp1 = e > erkp1 ? e : erkp1;
-            }
+            /* the error at order k + 1, reliable after k + 1 constant steps
+             * (the weighted differences are in fp) */
+            for (l = 0; l < ne; ++l)
+                erkp1 = fp[l] > erkp1 ? fp[l] : erkp1;
             erkp1 = h * AB_GSTAR[kp1] * erkp1;
             if (k > 1) {
                 if (erkm1 <= fmin(erk, erkp1)) {
@@ -1505,8 +1642,6 @@ int ode_adams_integrate(const OdeSystem *sys, const OdeSettings *set, double *t,
         failures = 0;
         stats->steps++;
         *t = t1;
-        memcpy(x, x1, n * sizeof(double));
-        memcpy(f, f1, n * sizeof(double));
         *f_valid = 1;
         if (sys->accept != NULL && sys->accept(sys->user, *t, x) != ODE_OK)
             return ODE_MODEL_ERROR;

@@ -143,6 +143,8 @@ typedef struct OdeAdams {
     int k, k_old; /* order of the next step, of the last accepted one */
     int ns;       /* steps taken with the current step size */
     int phase1;   /* start phase: order and step rise on every step */
+    int pending;  /* 1: columns 1..k_old still lack the last accepted step's
+                     difference (column k_old + 1); the next prediction adds it */
     double h, h_old; /* next step size, last accepted one */
     double psi[ODE_ADAMS_MAX_ORDER + 2], alpha[ODE_ADAMS_MAX_ORDER + 2],
         beta[ODE_ADAMS_MAX_ORDER + 2], sig[ODE_ADAMS_MAX_ORDER + 2],

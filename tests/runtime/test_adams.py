@@ -150,6 +150,15 @@ def _phi(column, value):
     return mutate
 
 
+def _pending_order_jump(blob):
+    """A pending difference with the next order two away from the last one's
+    (a step changes it by one at most: the difference's column would be
+    wrong)."""
+    adams = blob.cs.adams
+    adams.pending = 1
+    adams.k = adams.k_old + 2 if adams.k_old <= 10 else adams.k_old - 2
+
+
 ADAMS_MUTATIONS = [
     ("started 2", _adams("started", 2)), ("k 0", _adams("k", 0)), ("k 13", _adams("k", 13)),
     ("k_old -1", _adams("k_old", -1)), ("ns -1", _adams("ns", -1)),
@@ -160,6 +169,8 @@ ADAMS_MUTATIONS = [
     ("g inf", _adams_array("g", 2, math.inf)), ("v NaN", _adams_array("v", 1, math.nan)),
     ("phi_1 NaN", _phi(1, math.nan)), ("phi_2 inf", _phi(2, math.inf)),
     ("no history though ahead", _adams("started", 0)),
+    ("pending 2", _adams("pending", 2)),
+    ("pending with the order two away", _pending_order_jump),
 ]
 
 

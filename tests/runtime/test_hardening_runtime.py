@@ -22,7 +22,7 @@ from fmpy.fmi2 import FMU2Model, FMU2Slave
 
 from conftest import DOUBLE_SLIDER
 
-BLOB_VERSION = 7
+BLOB_VERSION = 8
 c_int, c_double = ctypes.c_int, ctypes.c_double
 
 
@@ -32,7 +32,7 @@ ADAMS_SLOTS = 14      # ODE_ADAMS_MAX_ORDER + 2 coefficients per array (solvers.
 class AdamsData(ctypes.Structure):
     """OdeAdams of solvers.h, field for field."""
     _fields_ = [("started", c_int), ("k", c_int), ("k_old", c_int), ("ns", c_int),
-                ("phase1", c_int), ("h", c_double), ("h_old", c_double)] + [
+                ("phase1", c_int), ("pending", c_int), ("h", c_double), ("h_old", c_double)] + [
         (name, c_double * ADAMS_SLOTS)
         for name in ("psi", "alpha", "beta", "sig", "v", "w", "g")]
 
