@@ -1182,8 +1182,14 @@ static void adams_coefficients(OdeAdams *a, double h)
         a->g[nsp1] = a->w[1];
     }
     for (i = ns + 2; i <= kp1; ++i) {
-        for (iq = 1; iq <= kp2 - i; ++iq)
-            a->w[iq] -= a->alpha[i - 1] * a->w[iq + 1];
+        /* w[iq + 1] carried in a register (see ode_adams_evaluate) */
+        const double alpha = a->alpha[i - 1];
+        double next = a->w[1];
+        for (iq = 1; iq <= kp2 - i; ++iq) {
+            const double current = next;
+            next = a->w[iq + 1];
+            a->w[iq] = current - alpha * next;
+        }
         a->g[i] = a->w[1];
     }
 }
@@ -1223,6 +1229,86 @@ static void adams_predict_column(size_t n, double *pi, const double *pi1,
             pi[l] = q + pi1[l];
         }
     }
+}
+
+/* adams_predict_column for two columns in one pass, upper (column i, above
+ * it pi1) then lower (i - 1), with the same pending difference e (or none)
+ * and neither the last: the per-element operations and their order are
+ * those of two calls, with p and e loaded once */
+static void adams_predict_pair(size_t n, double *restrict upper, double *restrict lower,
+                               const double *restrict pi1, const double *restrict e,
+                               double beta_upper, double g_upper, double beta_lower,
+                               double g_lower, double *restrict p)
+{
+    size_t l;
+    if (e != NULL) {
+        for (l = 0; l < n; ++l) {
+            const double qu = (upper[l] + e[l]) * beta_upper,
+                         ql = (lower[l] + e[l]) * beta_lower, u = qu + pi1[l];
+            p[l] = (p[l] + g_upper * qu) + g_lower * ql;
+            upper[l] = u;
+            lower[l] = ql + u;
+        }
+    } else {
+        for (l = 0; l < n; ++l) {
+            const double qu = upper[l] * beta_upper, ql = lower[l] * beta_lower,
+                         u = qu + pi1[l];
+            p[l] = (p[l] + g_upper * qu) + g_lower * ql;
+            upper[l] = u;
+            lower[l] = ql + u;
+        }
+    }
+}
+
+/* Max-norm loops over finite, non-negative values vectorize only if the
+ * compiler may take a comparison-and-select for a max instruction, which it
+ * does under "no NaN, no signed zero": true of these values, and a max is
+ * exact, so the results are the same bit for bit.  GCC only (a per-function
+ * option); other compilers run the same loops unvectorized. */
+#if defined(__GNUC__) && !defined(__clang__) && !defined(__INTEL_COMPILER)
+#define MAX_NORM_LOOP __attribute__((optimize("finite-math-only", "no-signed-zeros")))
+#else
+#define MAX_NORM_LOOP
+#endif
+
+/* the largest of v[0..n) (all finite, >= 0; 0 if none) */
+MAX_NORM_LOOP static double largest(size_t n, const double *v)
+{
+    double m = 0.0;
+    size_t l;
+    for (l = 0; l < n; ++l)
+        m = v[l] > m ? v[l] : m;
+    return m;
+}
+
+/* The local errors of a step at orders k, k - 1, k - 2 (as if the steps had
+ * been constant), unscaled, from the corrector's difference fp - p1 and the
+ * columns pk, pkm1 (max norms weighted by rw, into errors[0..2]), and the
+ * corrected solution x1 = p + gk1 (fp - p1): one pass. */
+MAX_NORM_LOOP static void adams_error_pass(size_t n, size_t ne, const double *restrict fp,
+                                           const double *restrict p1,
+                                           const double *restrict pk,
+                                           const double *restrict pkm1,
+                                           const double *restrict p,
+                                           const double *restrict rw, double gk1,
+                                           double *restrict x1, double *errors)
+{
+    double e0 = 0.0, e1 = 0.0, e2 = 0.0;
+    size_t l;
+    for (l = 0; l < ne; ++l) {
+        const double d0 = fabs(fp[l] - p1[l]) * rw[l],
+                     d1 = fabs(pk[l] + fp[l] - p1[l]) * rw[l],
+                     d2 = fabs(pkm1[l] + fp[l] - p1[l]) * rw[l];
+        e0 = d0 > e0 ? d0 : e0;
+        e1 = d1 > e1 ? d1 : e1;
+        e2 = d2 > e2 ? d2 : e2;
+        x1[l] = p[l] + gk1 * (fp[l] - p1[l]);
+    }
+    for (l = ne; l < n; ++l)
+        x1[l] = p[l] + gk1 * (fp[l] - p1[l]);
+    errors[0] = e0;
+    errors[1] = e1;
+    errors[2] = e2;
 }
 
 /* STEP's block 4 on an accepted step in one pass: the new differences
@@ -1510,11 +1596,21 @@ int ode_adams_integrate(const OdeSystem *sys, const OdeSettings *set, double *t,
                 e = pk2;
             memset(pk1, 0, n * sizeof(double));
             memset(p, 0, n * sizeof(double));
-            for (i = k; i >= 1; --i)
-                adams_predict_column(n, AB_PHI(phi, n, i), AB_PHI(phi, n, i + 1),
-                                     i <= a->k_old ? e : NULL,
-                                     i > a->ns ? a->beta[i] : 1.0, a->g[i], p,
-                                     i == 1 ? x : NULL, h);
+            for (i = k; i >= 1; --i) {
+                const double *ei = i <= a->k_old ? e : NULL;
+                if (i >= 3 && (i - 1 <= a->k_old ? e : NULL) == ei) {
+                    adams_predict_pair(n, AB_PHI(phi, n, i), AB_PHI(phi, n, i - 1),
+                                       AB_PHI(phi, n, i + 1), ei,
+                                       i > a->ns ? a->beta[i] : 1.0, a->g[i],
+                                       i - 1 > a->ns ? a->beta[i - 1] : 1.0, a->g[i - 1],
+                                       p);
+                    --i;
+                } else {
+                    adams_predict_column(n, AB_PHI(phi, n, i), AB_PHI(phi, n, i + 1), ei,
+                                         i > a->ns ? a->beta[i] : 1.0, a->g[i], p,
+                                         i == 1 ? x : NULL, h);
+                }
+            }
             a->pending = 0;
         }
         t1 = h == remaining ? t_limit : *t + h;
@@ -1534,20 +1630,11 @@ int ode_adams_integrate(const OdeSystem *sys, const OdeSettings *set, double *t,
              * one pass; for k < 3 the unused sums run over column 1 */
             const double *p1 = AB_PHI(phi, n, 1), *pk = AB_PHI(phi, n, k);
             const double *pkm1 = k >= 2 ? AB_PHI(phi, n, k - 1) : p1;
-            const double gk1 = h * a->g[kp1];
-            /* (comparisons, not fmax: that is a libm call per element;
-             * every value is finite here) */
-            for (l = 0; l < ne; ++l) {
-                const double e0 = fabs(fp[l] - p1[l]) * rw[l],
-                             e1 = fabs(pk[l] + fp[l] - p1[l]) * rw[l],
-                             e2 = fabs(pkm1[l] + fp[l] - p1[l]) * rw[l];
-                erk = e0 > erk ? e0 : erk;
-                erkm1 = e1 > erkm1 ? e1 : erkm1;
-                erkm2 = e2 > erkm2 ? e2 : erkm2;
-                x1[l] = p[l] + gk1 * (fp[l] - p1[l]);
-            }
-            for (l = ne; l < n; ++l)
-                x1[l] = p[l] + gk1 * (fp[l] - p1[l]);
+            double errors[3];
+            adams_error_pass(n, ne, fp, p1, pk, pkm1, p, rw, h * a->g[kp1], x1, errors);
+            erk = errors[0];
+            erkm1 = errors[1];
+            erkm2 = errors[2];
             erkm2 = k >= 3 ? h * a->sig[k - 1] * AB_GSTAR[k - 2] * erkm2 : 0.0;
             erkm1 = k >= 2 ? h * a->sig[k] * AB_GSTAR[k - 1] * erkm1 : 0.0;
             err = h * erk * (a->g[k] - a->g[kp1]);
@@ -1610,9 +1697,7 @@ int ode_adams_integrate(const OdeSystem *sys, const OdeSettings *set, double *t,
         } else if (kp1 <= a->ns) {
             /* the error at order k + 1, reliable after k + 1 constant steps
              * (the weighted differences are in fp) */
-            for (l = 0; l < ne; ++l)
-                erkp1 = fp[l] > erkp1 ? fp[l] : erkp1;
-            erkp1 = h * AB_GSTAR[kp1] * erkp1;
+            erkp1 = h * AB_GSTAR[kp1] * largest(ne, fp);
             if (k > 1) {
                 if (erkm1 <= fmin(erk, erkp1)) {
                     a->k = k - 1;
