@@ -1124,7 +1124,9 @@ int ode_integrate(int method, const OdeSystem *sys, const OdeSettings *set,
  * doubles, stays, or shrinks by 0.5 to 0.9 -- changing it rarely keeps the
  * constant-step coefficients.  STEP's 2-norm sums are max norms here (as in
  * error_norm).  A non-finite stage rejects the step as an error would, with
- * the step / 4. */
+ * the step / 4.  STEP's vector operations are done in its order but fused
+ * into few passes over the states (the helpers below say how): on small
+ * models they cost as much as the evaluations. */
 
 /* |gamma*_k|, k = 1..13: the Adams-Moulton error constants (STEP's gstr) */
 static const double AB_GSTAR[ODE_ADAMS_MAX_ORDER + 2] = {
