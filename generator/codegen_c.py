@@ -30,14 +30,30 @@ __all__ = ["ccode", "generate_model_sources", "generate_model_meta_c"]
 SINGULAR_PIVOT_TOLERANCE = 1e-14
 
 
+def _repeated_squaring(b, e):
+    """b**e (e >= 1) as C products by repeated squaring: the repeated factor
+    is the same expression, which the compiler evaluates once (b**5 is three
+    multiplications)."""
+    if e == 1:
+        return b
+    half = _repeated_squaring(b, e // 2)
+    return f"({half})*({half})" + (f"*{b}" if e % 2 else "")
+
+
 class _Printer(C99CodePrinter):
-    """C99 printer that writes small integer powers as products (faster than pow)."""
+    """C99 printer that writes integer powers as products (faster than pow)."""
 
     def _print_Pow(self, expr):
         base, exp = expr.base, expr.exp
         if exp.is_Integer and 2 <= abs(int(exp)) <= 4:
             b = self._print(base) if base.is_Atom else f"({self._print(base)})"
             prod = "*".join([b] * abs(int(exp)))
+            return f"({prod})" if exp > 0 else f"(1.0/({prod}))"
+        # up to 16 on a symbol or an array element (a quintic reference motion's
+        # t**5: pow was a quarter of an evaluation of the double slider); a
+        # compound base keeps pow rather than repeating its text
+        if exp.is_Integer and 5 <= abs(int(exp)) <= 16 and (base.is_Atom or base.is_Indexed):
+            prod = _repeated_squaring(self._print(base), abs(int(exp)))
             return f"({prod})" if exp > 0 else f"(1.0/({prod}))"
         if exp == -1:
             b = self._print(base) if base.is_Atom else f"({self._print(base)})"
