@@ -1313,6 +1313,12 @@ MAX_NORM_LOOP static void adams_error_pass(size_t n, size_t ne, const double *re
     errors[2] = e2;
 }
 
+/* The Adams method's reciprocal error weight of a state of size |x| */
+static double adams_weight(double rtol, double atol_scale, double nominal, double x)
+{
+    return 1.0 / (rtol * (atol_scale * nominal + fabs(x)));
+}
+
 /* STEP's block 4 on an accepted step in one pass: the new differences
  * (pk1 = f1 - phi_1, pk2 = pk1 - pk2), the new point taken into x, f and the
  * reciprocal error weights rw, and the weighted differences |pk2| rw (at the
@@ -1334,7 +1340,7 @@ static void adams_accept_pass(size_t n, size_t ne, const double *restrict p1,
         werr[l] = fabs(d2) * rw[l];
         x[l] = x1[l];
         f[l] = f1[l];
-        rw[l] = 1.0 / (rtol * (atol_scale * nominal[l] + fabs(x1[l])));
+        rw[l] = adams_weight(rtol, atol_scale, nominal[l], x1[l]);
     }
     for (l = ne; l < n; ++l) {
         const double d = f1[l] - p1[l];
@@ -1541,14 +1547,14 @@ int ode_adams_integrate(const OdeSystem *sys, const OdeSettings *set, double *t,
         adams_start(&it, a, phi, x, f, set->initial_step, fmin(t_limit - *t, hmax));
     /* reciprocal error weights at x (renewed with every accepted step) */
     for (l = 0; l < ne; ++l)
-        rw[l] = 1.0 / (set->rtol * (set->atol_scale * sys->nominal[l] + fabs(x[l])));
+        rw[l] = adams_weight(set->rtol, set->atol_scale, sys->nominal[l], x[l]);
 
     while (*t < t_end) {
         const int k = a->k, kp1 = k + 1, kp2 = k + 2;
         const double remaining = t_limit - *t;
         const double hmin = 16.0 * DBL_EPSILON * fmax(fabs(*t), fabs(t_limit));
         const double wanted = fmin(a->h, hmax);
-        double h = wanted, t1, erk, erkm1 = 0.0, erkm2 = 0.0, erkp1 = 0.0, err;
+        double h = wanted, t1, erk, erkm1 = 0.0, erkm2 = 0.0, err;
         int knew = k, i;
         if (1.01 * h >= remaining) /* no sliver of a step left over */
             h = remaining;
@@ -1600,6 +1606,8 @@ int ode_adams_integrate(const OdeSystem *sys, const OdeSettings *set, double *t,
             memset(p, 0, n * sizeof(double));
             for (i = k; i >= 1; --i) {
                 const double *ei = i <= a->k_old ? e : NULL;
+                /* two columns at once unless column 1 (p's last term) is one
+                 * of them or only the lower one takes e (i = k_old + 1) */
                 if (i >= 3 && (i - 1 <= a->k_old ? e : NULL) == ei) {
                     adams_predict_pair(n, AB_PHI(phi, n, i), AB_PHI(phi, n, i - 1),
                                        AB_PHI(phi, n, i + 1), ei,
@@ -1634,13 +1642,10 @@ int ode_adams_integrate(const OdeSystem *sys, const OdeSettings *set, double *t,
             const double *pkm1 = k >= 2 ? AB_PHI(phi, n, k - 1) : p1;
             double errors[3];
             adams_error_pass(n, ne, fp, p1, pk, pkm1, p, rw, h * a->g[kp1], x1, errors);
-            erk = errors[0];
-            erkm1 = errors[1];
-            erkm2 = errors[2];
-            erkm2 = k >= 3 ? h * a->sig[k - 1] * AB_GSTAR[k - 2] * erkm2 : 0.0;
-            erkm1 = k >= 2 ? h * a->sig[k] * AB_GSTAR[k - 1] * erkm1 : 0.0;
-            err = h * erk * (a->g[k] - a->g[kp1]);
-            erk = h * erk * a->sig[kp1] * AB_GSTAR[k];
+            erkm2 = k >= 3 ? h * a->sig[k - 1] * AB_GSTAR[k - 2] * errors[2] : 0.0;
+            erkm1 = k >= 2 ? h * a->sig[k] * AB_GSTAR[k - 1] * errors[1] : 0.0;
+            err = h * errors[0] * (a->g[k] - a->g[kp1]);
+            erk = h * errors[0] * a->sig[kp1] * AB_GSTAR[k];
             if (k >= 3 && fmax(erkm1, erkm2) <= erk)
                 knew = k - 1;
             else if (k == 2 && erkm1 <= 0.5 * erk)
@@ -1699,7 +1704,7 @@ int ode_adams_integrate(const OdeSystem *sys, const OdeSettings *set, double *t,
         } else if (kp1 <= a->ns) {
             /* the error at order k + 1, reliable after k + 1 constant steps
              * (the weighted differences are in fp) */
-            erkp1 = h * AB_GSTAR[kp1] * largest(ne, fp);
+            const double erkp1 = h * AB_GSTAR[kp1] * largest(ne, fp);
             if (k > 1) {
                 if (erkm1 <= fmin(erk, erkp1)) {
                     a->k = k - 1;
