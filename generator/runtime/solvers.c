@@ -83,6 +83,26 @@
 #include "model_interface.h"
 #include "solvers.h"
 
+/* The passes over all states (the stages, error norms, interpolants and the
+ * Adams method's differences; WIDE_CLONES below) are compiled twice, for
+ * x86-64's baseline SSE2 and for AVX2, and the loader picks the one the
+ * processor runs (GCC's function multiversioning, a local ifunc of glibc):
+ * they run twice as wide, 7-13 % of an Adams run on the double slider and
+ * the chain N = 8.  "avx2" enables neither FMA nor any reassociation, so
+ * every operation and its rounding are the baseline's: the results are the
+ * same bit for bit on every processor.  Elsewhere (other compilers, C
+ * libraries without ifunc, other processors), or with -DCODESIGN_NO_CLONES,
+ * the baseline build alone.  Only static functions are cloned: GCC gives a
+ * cloned global function a default-visibility symbol, which the FMU would
+ * export. */
+#if defined(__GNUC__) && !defined(__clang__) && !defined(__INTEL_COMPILER) && \
+    defined(__x86_64__) && defined(__linux__) && defined(__GLIBC__) &&         \
+    !defined(CODESIGN_NO_CLONES)
+#define WIDE_CLONES __attribute__((target_clones("avx2", "default")))
+#else
+#define WIDE_CLONES
+#endif
+
 /* ---- Dormand-Prince 5(4) ------------------------------------------------ */
 
 static const double DP_C2 = 1.0 / 5.0, DP_C3 = 3.0 / 10.0, DP_C4 = 4.0 / 5.0,
@@ -481,6 +501,7 @@ static double rejected_step(const Controller *c, double h, double err)
 
 /* t1: the step's end, t + h up to rounding (exactly t_end on the last step,
  * so that the FSAL derivative belongs to t_end). */
+WIDE_CLONES
 static int dopri_trial(Integrator *it, double t, double h, double t1, const double *x,
                        const double *k1, double *work, double *x1, double *k7,
                        double *err, int *finite)
@@ -527,6 +548,7 @@ done:
 
 /* DOP853: stages k2..k12 and y in work (12 n), the solution x1 and, if the
  * error is at most 1 (the step will be accepted), k13 = f(t1, x1). */
+WIDE_CLONES
 static int dop853_trial(Integrator *it, double t, double h, double t1,
                         const double *x, const double *k1, double *work,
                         double *x1, double *k13, double *err, int *finite)
@@ -665,6 +687,7 @@ static int time_derivative(Integrator *it, double t, const double *x,
 }
 
 /* ft: df/dt at (t, x), or NULL (autonomous) */
+WIDE_CLONES
 static int rosw_trial(Integrator *it, double t, double h, double t1, const double *x,
                       const double *f, const double *ft, const double *J,
                       double *work, int *piv, double *x1, double *err, int *finite)
@@ -782,14 +805,14 @@ size_t ode_work_size(size_t n, size_t n_block)
 
 size_t ode_iwork_size(size_t n_block) { return n_block + 1; }
 
-void ode_dense_evaluate(const OdeDense *d, size_t n, double t, double *out)
+/* out = the interpolant's polynomial at theta (theta1 = 1 - theta) */
+WIDE_CLONES
+static void dense_polynomial(size_t n, const double *c, double theta,
+                             double theta1, double *out)
 {
-    const double *c0 = d->c, *c1 = c0 + n, *c2 = c1 + n, *c3 = c2 + n,
+    const double *c0 = c, *c1 = c0 + n, *c2 = c1 + n, *c3 = c2 + n,
                  *c4 = c3 + n, *c5 = c4 + n, *c6 = c5 + n, *c7 = c6 + n;
-    double theta = d->h > 0.0 ? (t - d->t_old) / d->h : 1.0, theta1;
     size_t i;
-    theta = fmin(1.0, fmax(0.0, theta));
-    theta1 = 1.0 - theta;
     /* c5..c7 are 0 for the methods of lower order: the same value as their
      * 5-term form, bit for bit */
     for (i = 0; i < n; ++i)
@@ -803,9 +826,17 @@ void ode_dense_evaluate(const OdeDense *d, size_t n, double t, double *out)
                                                                           theta * c7[i]))))));
 }
 
+void ode_dense_evaluate(const OdeDense *d, size_t n, double t, double *out)
+{
+    double theta = d->h > 0.0 ? (t - d->t_old) / d->h : 1.0;
+    theta = fmin(1.0, fmax(0.0, theta));
+    dense_polynomial(n, d->c, theta, 1.0 - theta, out);
+}
+
 /* The interpolant of an accepted step from (t, x, f) to x1 over h.  DOPRI:
  * stages k2..k6 in `stages` (the trial's scratch), k7 = f(t + h, x1); the
  * Rosenbrock method completes c3 later (needs f at the new point). */
+WIDE_CLONES
 static void dense_start(OdeDense *d, int rosenbrock, size_t n, double t,
                         double h, const double *x, const double *x1,
                         const double *f, const double *stages,
@@ -836,6 +867,7 @@ static void dense_start(OdeDense *d, int rosenbrock, size_t n, double t,
  * (t, x, k1 = f) to (t + h, x1, k13): three more stages k14..k16 (into the
  * slots of k2..k4, which it does not need).  ODE_OK, ODE_MODEL_ERROR, or
  * ODE_FAILED (logged) if a stage is not finite. */
+WIDE_CLONES
 static int dop853_dense(Integrator *it, OdeDense *d, double t, double h,
                         const double *x, const double *x1, const double *k1,
                         double *stages, const double *k13)
@@ -905,10 +937,11 @@ static int dop853_dense(Integrator *it, OdeDense *d, double t, double h,
     return ODE_OK;
 }
 
-int ode_integrate(int method, const OdeSystem *sys, const OdeSettings *set,
-                  double *t, double t_end, double t_limit, double *x, double *f,
-                  int *f_valid, OdeHistory *history, OdeStatistics *stats,
-                  OdeDense *dense, double *work, int *iwork)
+WIDE_CLONES
+static int integrate_method(int method, const OdeSystem *sys, const OdeSettings *set,
+                            double *t, double t_end, double t_limit, double *x, double *f,
+                            int *f_valid, OdeHistory *history, OdeStatistics *stats,
+                            OdeDense *dense, double *work, int *iwork)
 {
     static const Controller dopri_control = {0.2 - 0.75 * 0.04, 0.04, 0.2, 10.0, 0.9};
     static const Controller rosw_control = {1.0 / 3.0 - 0.75 * 0.04, 0.04, 0.2,
@@ -1113,6 +1146,16 @@ int ode_integrate(int method, const OdeSystem *sys, const OdeSettings *set,
     return ODE_OK;
 }
 
+int ode_integrate(int method, const OdeSystem *sys, const OdeSettings *set,
+                  double *t, double t_end, double t_limit, double *x, double *f,
+                  int *f_valid, OdeHistory *history, OdeStatistics *stats,
+                  OdeDense *dense, double *work, int *iwork)
+{
+    /* the clones are static (WIDE_CLONES); this is the exported entry */
+    return integrate_method(method, sys, set, t, t_end, t_limit, x, f, f_valid,
+                            history, stats, dense, work, iwork);
+}
+
 /* ---- Adams-Bashforth-Moulton, variable order and step ----------------------
  * Shampine & Gordon's STEP (1975) in PECE form: predict with the Adams-
  * Bashforth formula of order k, evaluate, test the local error of the
@@ -1201,6 +1244,7 @@ static void adams_coefficients(OdeAdams *a, double h)
  * Adams-Bashforth sum p, and the predicted difference (plus the column above,
  * already predicted).  On the last column (x given) p becomes the predicted
  * solution x + h p.  The operations are STEP's, in its order, only fused. */
+WIDE_CLONES
 static void adams_predict_column(size_t n, double *pi, const double *pi1,
                                  const double *e, double beta, double g,
                                  double *p, const double *x, double h)
@@ -1237,6 +1281,7 @@ static void adams_predict_column(size_t n, double *pi, const double *pi1,
  * it pi1) then lower (i - 1), with the same pending difference e (or none)
  * and neither the last: the per-element operations and their order are
  * those of two calls, with p and e loaded once */
+WIDE_CLONES
 static void adams_predict_pair(size_t n, double *restrict upper, double *restrict lower,
                                const double *restrict pi1, const double *restrict e,
                                double beta_upper, double g_upper, double beta_lower,
@@ -1268,7 +1313,8 @@ static void adams_predict_pair(size_t n, double *restrict upper, double *restric
  * exact, so the results are the same bit for bit.  GCC only (a per-function
  * option); other compilers run the same loops unvectorized. */
 #if defined(__GNUC__) && !defined(__clang__) && !defined(__INTEL_COMPILER)
-#define MAX_NORM_LOOP __attribute__((optimize("finite-math-only", "no-signed-zeros")))
+#define MAX_NORM_LOOP \
+    WIDE_CLONES __attribute__((optimize("finite-math-only", "no-signed-zeros")))
 #else
 #define MAX_NORM_LOOP
 #endif
@@ -1324,6 +1370,7 @@ static double adams_weight(double rtol, double atol_scale, double nominal, doubl
  * reciprocal error weights rw, and the weighted differences |pk2| rw (at the
  * old weights) into werr for the error estimate at order k + 1.  restrict:
  * the arrays are distinct, which lets the loop vectorize. */
+WIDE_CLONES
 static void adams_accept_pass(size_t n, size_t ne, const double *restrict p1,
                               const double *restrict f1, const double *restrict x1,
                               double *restrict pk1, double *restrict pk2,
@@ -1370,6 +1417,7 @@ static void adams_restore(OdeAdams *a, double *phi, size_t n, double h)
 /* out += c0 (c_j + e) + c1 (c_{j-1} + e) + ... for m = 1..4 columns from c_j
  * = top down (each a column below the last; e NULL: none), added to out in
  * that order: one pass over out for up to four columns */
+WIDE_CLONES
 static void adams_interpolation_pass(size_t n, int m, double *restrict out,
                                      const double *restrict top,
                                      const double *restrict e, double c0,
@@ -1401,8 +1449,9 @@ static void adams_interpolation_pass(size_t n, int m, double *restrict out,
         adams_interpolation_pass(n, m - 1, out, top - n, e, c1, c2, c3, 0.0);
 }
 
-void ode_adams_evaluate(const OdeAdams *a, const double *phi, size_t n,
-                        double t_now, const double *x, double t, double *out)
+WIDE_CLONES
+static void adams_evaluate(const OdeAdams *a, const double *phi, size_t n,
+                           double t_now, const double *x, double t, double *out)
 {
     /* INTRP: the interpolating polynomial of the last step, of order k_old.
      * Called at every communication point: one division per order, 1/i
@@ -1456,6 +1505,12 @@ void ode_adams_evaluate(const OdeAdams *a, const double *phi, size_t n,
     }
     for (l = 0; l < n; ++l)
         out[l] += x[l];
+}
+
+void ode_adams_evaluate(const OdeAdams *a, const double *phi, size_t n,
+                        double t_now, const double *x, double t, double *out)
+{
+    adams_evaluate(a, phi, n, t_now, x, t, out);
 }
 
 const char *ode_adams_invalid(const OdeAdams *a, const double *phi, size_t n)
@@ -1521,10 +1576,11 @@ static void adams_start(Integrator *it, OdeAdams *a, double *phi, const double *
     a->sig[1] = 1.0;
 }
 
-int ode_adams_integrate(const OdeSystem *sys, const OdeSettings *set, double *t,
-                        double t_end, double t_limit, double *x, double *f,
-                        int *f_valid, OdeAdams *a, double *phi,
-                        OdeStatistics *stats, double *work)
+WIDE_CLONES
+static int adams_integrate(const OdeSystem *sys, const OdeSettings *set, double *t,
+                           double t_end, double t_limit, double *x, double *f,
+                           int *f_valid, OdeAdams *a, double *phi,
+                           OdeStatistics *stats, double *work)
 {
     const size_t n = sys->n, ne = sys->n_error;
     /* work: predicted p, its derivative fp, corrected x1, its derivative f1,
@@ -1739,4 +1795,13 @@ int ode_adams_integrate(const OdeSystem *sys, const OdeSettings *set, double *t,
             return ODE_MODEL_ERROR;
     }
     return ODE_OK;
+}
+
+int ode_adams_integrate(const OdeSystem *sys, const OdeSettings *set, double *t,
+                        double t_end, double t_limit, double *x, double *f,
+                        int *f_valid, OdeAdams *a, double *phi,
+                        OdeStatistics *stats, double *work)
+{
+    return adams_integrate(sys, set, t, t_end, t_limit, x, f, f_valid, a, phi,
+                           stats, work);
 }

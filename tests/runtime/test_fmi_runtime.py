@@ -218,8 +218,11 @@ def test_exports_full_fmi2_symbol_set(fmu_dir):
                           (MODEL_IDENTIFIER + fmpy.sharedLibraryExtension)))
     missing = [f for f in FMI2_FUNCTIONS if not hasattr(lib, f)]
     assert missing == []
-    # internals stay hidden
-    for internal in ("model_info", "log_message", "dense_lu_factor"):
+    # internals stay hidden (the solvers' too: their AVX2 clones must not
+    # give them exported symbols)
+    for internal in ("model_info", "log_message", "dense_lu_factor", "ode_integrate",
+                     "ode_adams_integrate", "ode_adams_evaluate", "ode_dense_evaluate",
+                     "dopri_trial", "adams_predict_pair"):
         assert not hasattr(lib, internal), internal
     lib.fmi2GetVersion.restype = ctypes.c_char_p
     lib.fmi2GetTypesPlatform.restype = ctypes.c_char_p
