@@ -1064,10 +1064,12 @@ class FMURunner:
         if failed != _CS_OK:
             self._raise_cs_failure(path, plan)
         if not plan["others"]:              # all Real: the table is the result
-            # copied as plain doubles, then viewed: copying the structured view
-            # goes field by field (~12 us for 101 x 19 values, a sixth of a
-            # small model's run; this ~1 us)
-            return plan["real"].copy().view(plan["table_dtype"]).reshape(-1)
+            # copied as plain doubles, then taken as the structured array's
+            # buffer: copying the structured view goes field by field (~12 us
+            # for 101 x 19 values, a sixth of a small model's run), and
+            # .view() checks the dtypes in Python (~1.5 us); this ~3 us
+            table = plan["real"].copy()
+            return np.ndarray((len(table),), plan["table_dtype"], buffer=table)
         return self._cs_result(plan)
 
     def _raise_cs_failure(self, path, plan):
@@ -1103,7 +1105,9 @@ class FMURunner:
         flat[:, 0] = plan["times"]
         for columns, table in plan["result_columns"]:
             flat[:, columns] = table
-        return flat.view(plan["result_dtype"]).reshape(-1)
+        # the buffer of the structured array, not .view(): that checks the
+        # dtypes in Python, ~5 us of ~9 for 101 x 20 values
+        return np.ndarray((len(real),), plan["result_dtype"], buffer=flat)
 
     def describe_last_path(self):
         """The last simulation's path in words.
