@@ -2,7 +2,7 @@
 
 - `cached_fmu`: build an FMU once into a cache folder and reuse it while it is
   newer than its model file and every generator source.
-- `median_time`: median wall time of warm runs.
+- `median_time`, `least_time`: the median or the least wall time of warm runs.
 - `scaled_error`: max error of a trajectory relative to each signal's scale.
 - `IsolatedSimulator`: simulations in a worker process with a timeout, so a
   crash or a hang of the FMU is caught and reported instead of killing the
@@ -93,11 +93,11 @@ def cached_fmu(model_file, variant, sensitivities="all", cache_dir="build/benchm
 
 
 # ---- timing ---------------------------------------------------------------------
-def median_time(fn, repeats=None, budget_s=2.0, max_repeats=7):
-    """Median wall time of warm runs of fn (one warm-up run first; its result is
-    returned).  Without `repeats`, as many runs as fit in `budget_s` (1..max);
-    a run under 10 ms gets up to 101 (7 samples of a ~0.1 ms run on a shared
-    machine scattered the median by +-50 %)."""
+def _warm_runs(fn, repeats, budget_s, max_repeats):
+    """(wall times of warm runs of fn, the warm-up run's result): without
+    `repeats`, as many runs as fit in `budget_s` (1..max); a run under 10 ms
+    gets up to 101 (7 samples of a ~0.1 ms run on a shared machine scattered
+    the median by +-50 %)."""
     t0 = time.perf_counter()
     result = fn()
     first = time.perf_counter() - t0
@@ -109,7 +109,22 @@ def median_time(fn, repeats=None, budget_s=2.0, max_repeats=7):
         t0 = time.perf_counter()
         fn()
         times.append(time.perf_counter() - t0)
+    return times, result
+
+
+def median_time(fn, repeats=None, budget_s=2.0, max_repeats=7):
+    """(median wall time of warm runs of fn, their number, the warm-up run's
+    result); the runs as `_warm_runs`."""
+    times, result = _warm_runs(fn, repeats, budget_s, max_repeats)
     return statistics.median(times), len(times), result
+
+
+def least_time(fn, repeats=None, budget_s=2.0, max_repeats=7):
+    """As `median_time`, with the least of the runs: the time of a run
+    undisturbed by the rest of a shared machine (what `timeit` recommends),
+    for comparisons with a cost measured the same way."""
+    times, result = _warm_runs(fn, repeats, budget_s, max_repeats)
+    return min(times), len(times), result
 
 
 # ---- errors -----------------------------------------------------------------------

@@ -30,8 +30,12 @@ separately.  Two scales, both reported:
               their absolute tolerance (atol_i = rtol * nominal_i), as CVODES
               scales a sensitivity's tolerance by its parameter's scale.
 The table's errors and the plots use "size"; the sens/state check and the
-CasADi ratios are printed in both.  Times are medians of warm runs (a run's own setup, such as
-fmpy's reset and initialisation, included; building CasADi functions not).
+CasADi ratios are printed in both.  Times are the least of warm runs, of
+every path alike (a run's own setup, such as fmpy's reset and
+initialisation, included; building CasADi functions not): the floor's cost
+of one evaluation is the least of its runs too, so a ratio compares
+undisturbed times (on a shared machine the median of a small model's runs
+moved by up to 2x from one run of the benchmark to the next).
 
 Reported: the table per mechanism, the ratio of each of our paths to CasADi's
 best mode at matched error (states: FMUs without sensitivities vs CasADi
@@ -64,7 +68,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import (ROOT, cached_fmu, fmt, median_time, run_metadata,  # noqa: E402
+from _common import (ROOT, cached_fmu, fmt, least_time, run_metadata,  # noqa: E402
                      scaled_error, signal_scales, time_at_error, write_json, write_record)
 
 from optimizer import FMURunner, SimulationError  # noqa: E402
@@ -260,7 +264,7 @@ def run_ours(mech, selection, quick):
                 if kind != "euler":
                     row["rtol"] = knob
                 try:
-                    t, n, res = median_time(fn)
+                    t, n, res = least_time(fn)
                 except SimulationError as exc:
                     row.update(failed=str(exc).splitlines()[0][:200])
                     rows.append(row)
@@ -365,7 +369,7 @@ def run_casadi(mech, quick, cache):
                     mech_fn = (lambda opts=opts, kw=kw: peer.simulate(mech.grid, plugin, opts, **kw))
                     mech_fn()             # builds (and caches) the functions
                     row["build_s"] = time.perf_counter() - tb
-                    t, n, (X, S) = median_time(mech_fn)
+                    t, n, (X, S) = least_time(mech_fn)
                 except Exception as exc:
                     row["failed"] = f"{type(exc).__name__}: {str(exc).splitlines()[0][:160]}"
                     rows.append(row)
@@ -604,7 +608,8 @@ def record_markdown(report):
            "Floor: the fewest RHS evaluations any path needed for the error (scipy RK45, "
            "DOP853, Radau, BDF, LSODA through FMI and the FMU's Dormand-Prince, DOP853 and "
            "Adams; "
-           "their counts include every evaluation) times our C cost of one evaluation.\n"]
+           "their counts include every evaluation) times our C cost of one evaluation.  "
+           "Times: the least of warm runs, for every path and for the C cost alike.\n"]
     out.append(f"## Time of our fastest path over the floor, states and sensitivities "
                f"(error {cols})\n")
     out.append(f"| mechanism | states | {cols} | floor set by |")
