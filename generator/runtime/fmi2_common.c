@@ -710,7 +710,8 @@ fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[],
                        size_t nvr, fmi2Real value[])
 {
     fmi2Status status = fmi2OK;
-    int need_states = 0, need_derivatives = 0, need_outputs = 0;
+    int need_states = 0, need_derivatives = 0, need_outputs = 0, runtime, model = 1;
+    fmi2ValueReference largest = 0;
     size_t i;
     BEGIN(c, fmi2GetReal)
     log_call(inst, "fmi2GetReal(nvr=%lu)", (unsigned long)nvr);
@@ -721,21 +722,33 @@ fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[],
         fmi2_null_argument(inst, "fmi2GetReal", "value[]", value))
         return fmi2_finish(inst, fmi2Error);
 
-    for (i = 0; i < nvr; ++i) {
-        if (vr[i] >= inst->n_reals) {
-            /* a runtime variable, or unknown (the Co-Simulation layer logs) */
-            fmi2Real dummy;
-            if (fmi2_cs_get_real(inst, vr[i], &dummy, "fmi2GetReal") == fmi2OK)
-                continue;
-            return fmi2_finish(inst, fmi2Error);
+    /* What must be up to date follows from the largest of the model's value
+     * references, as r holds parameters < states < derivatives < outputs:
+     * one pass (this call runs at every communication point) */
+    for (i = 0; i < nvr; ++i)
+        largest = vr[i] > largest ? vr[i] : largest;
+    runtime = largest >= inst->n_reals;
+    if (runtime) { /* the model's own among them decide, if any */
+        largest = 0;
+        model = 0;
+        for (i = 0; i < nvr; ++i) {
+            if (vr[i] >= inst->n_reals) {
+                /* a runtime variable, or unknown (the Co-Simulation layer logs) */
+                fmi2Real dummy;
+                if (fmi2_cs_get_real(inst, vr[i], &dummy, "fmi2GetReal") == fmi2OK)
+                    continue;
+                return fmi2_finish(inst, fmi2Error);
+            }
+            model = 1;
+            largest = vr[i] > largest ? vr[i] : largest;
         }
-        if (vr[i] >= inst->vr_outputs)
-            need_outputs = 1;
-        else if (vr[i] >= inst->vr_derivatives)
-            need_derivatives = 1;
-        else if (vr[i] >= inst->vr_states)
-            need_states = 1;
     }
+    if (model && largest >= inst->vr_outputs)
+        need_outputs = 1;
+    else if (model && largest >= inst->vr_derivatives)
+        need_derivatives = 1;
+    else if (model && largest >= inst->vr_states)
+        need_states = 1;
 
     /* In Error the values are for debugging only: do not evaluate again. */
     if (inst->state != STATE_ERROR) {
@@ -745,6 +758,11 @@ fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[],
             status = fmi2_ensure_initial_state(inst, "fmi2GetReal");
         if (status > fmi2Warning)
             return fmi2_finish(inst, status);
+    }
+    if (!runtime) {
+        for (i = 0; i < nvr; ++i)
+            value[i] = inst->r[vr[i]];
+        return status;
     }
     for (i = 0; i < nvr; ++i) {
         if (vr[i] >= inst->n_reals) {

@@ -2,6 +2,7 @@
 the embedded Dormand-Prince 5(4) and Rosenbrock-W (ROS34PW2) solvers, states
 and sensitivities against a tight Model Exchange reference, the stiff case,
 solver parameters, statistics and failures."""
+import ctypes
 import re
 import sys
 
@@ -291,3 +292,49 @@ def test_interpolation_steps_past_communication_points(fmus):
         assert err.max() < 20 * 1e-8, (interpolate, fmu.states[int(np.argmax(err))].name, err.max())
     assert steps[False] >= 500                       # one step at least per grid interval
     assert steps[True] * 2 < steps[False], steps
+
+
+def test_get_real_of_model_and_runtime_variables_in_one_call(fmus):
+    """fmi2GetReal with states, outputs and a runtime variable mixed, in any
+    order, gives each the value it has alone; an unknown value reference
+    among them fails the call."""
+    fmu = fmus("lagrange-pd", "none")
+    vr = fmu.vr
+    inst = fmu.instance("CoSimulation")
+    inst.fmu.setupExperiment(tolerance=1e-6, startTime=0.0)
+    inst.fmu.enterInitializationMode()
+    inst.fmu.exitInitializationMode()
+    inst.doStep(0.0, 0.3)
+    state, output = vr[fmu.states[0].name], vr["energy"]   # energy: not a state
+    alone = [inst.getReal([v])[0] for v in (state, output, vr["cs_rtol"])]
+    assert alone[2] == 1e-6 and alone[1] != 0.0
+    for order in ([0, 1, 2], [2, 1, 0], [1, 2, 0]):
+        vrs = [(state, output, vr["cs_rtol"])[k] for k in order]
+        assert inst.getReal(vrs) == [alone[k] for k in order]
+    with pytest.raises(FMICallException):
+        inst.getReal([state, 10 ** 6])
+    assert any("1000000" in m for s, c, m in inst.messages if s >= 3)
+    inst.freeInstance()
+
+    # Model Exchange: new states make the outputs and derivatives stale, and
+    # a call with a runtime variable among them still brings them up to date
+    inst = fmu.instance("ModelExchange")
+    inst.fmu.setupExperiment(startTime=0.0)
+    inst.fmu.enterInitializationMode()
+    inst.fmu.exitInitializationMode()
+    inst.fmu.enterContinuousTimeMode()
+    n = len(fmu.states)
+    x = np.array(inst.getReal([vr[s.name] for s in fmu.states]))
+    derivative = vr["der(" + fmu.states[0].name + ")"]
+    before = inst.getReal([output, derivative])
+    def set_states(values):
+        inst.fmu.setContinuousStates(values.ctypes.data_as(ctypes.POINTER(ctypes.c_double)), n)
+
+    for lead in ([], [vr["cs_rtol"]]):
+        for k, v in enumerate((output, derivative)):
+            set_states(x + 0.1)
+            after = inst.getReal(lead + [v])[-1]
+            set_states(x)
+            assert inst.getReal([output, derivative]) == before
+            assert after != before[k], (lead, v, before, after)
+    inst.freeInstance()
