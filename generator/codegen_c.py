@@ -335,14 +335,14 @@ def generate_model_sources(sens: SensitivitySystem, model_identifier: str, guid:
     # ---- initial state -------------------------------------------------
     cons = base.constraints
     if cons is not None:
-        assembly_work, assembly_iwork = _emit_constraint_functions(L, sens, smap)
+        assembly_work, assembly_iwork, phi_q_pattern = _emit_constraint_functions(L, sens, smap)
     else:
         assembly_work = assembly_iwork = 0
     # the maximal form checks at every accepted point that the mechanism did not
     # pass through a singular configuration since the last one
     crossing = cons is not None and not reduced and len(cons.phi) > 0
     if crossing:
-        _emit_crossing_check(L, len(cons.coordinates), len(cons.phi))
+        _emit_crossing_check(L, len(cons.coordinates), len(cons.phi), phi_q_pattern)
     t0 = sp.Symbol("t0", real=True)
     init = [smap(sp.sympify(s.initial).xreplace({base.time: t0})) for s in sens.states]
     init = [e.xreplace({sp.Symbol("t", real=True): t0}) for e in init]
@@ -598,7 +598,27 @@ def _crossing_memory(n, m):
     return m * n + 1
 
 
-def _emit_crossing_check(L, n, m):
+def _crossing_products(n, m, pattern):
+    """The C statements of C = Phi_q(t) Phi_q(t0)^T (m x m, Phi_q m x n with the
+    structural nonzeros `pattern`) as sums over the columns rows i and j share,
+    in increasing column order: the values of a loop over Phi_q(t)'s nonzeros
+    (a product with a structural zero adds a zero), without its branches and
+    strided reads, which were most of the check's cost at every accepted step
+    (chain N = 8)."""
+    columns = {}
+    for r, c in pattern:
+        columns.setdefault(r, set()).add(c)
+    lines = []
+    for i in range(m):
+        for j in range(m):
+            shared = sorted(columns.get(i, set()) & columns.get(j, set()))
+            if shared:
+                terms = " + ".join(f"phi_q[{i * n + c}]*old[{j * n + c}]" for c in shared)
+                lines.append(f"    C[{i * m + j}] = {terms};")
+    return lines
+
+
+def _emit_crossing_check(L, n, m, pattern):
     """accept() of the maximal multibody form: a singular configuration, where
     Phi_q loses rank, can lie between two evaluations of the derivatives, which
     then never see it (the KKT condition check fires only close to it: an
@@ -622,14 +642,9 @@ def _emit_crossing_check(L, n, m):
     L.append("    const double *old = ctx->memory;")
     L.append(f"    int *piv = ctx->iwork, *row = piv + {m}, info, negative = 0, worst = 0;")
     L.append("    constraint_phi(ctx->p, t, x, phi, phi_q);")
-    L.append("    /* C = Phi_q(t) Phi_q(t0)^T, over the nonzeros of Phi_q(t) */")
+    L.append("    /* C = Phi_q(t) Phi_q(t0)^T over the structural nonzeros the rows share */")
     L.append(f"    for (int k = 0; k < {m * m}; k++) C[k] = 0.0;")
-    L.append(f"    for (int i = 0; i < {m}; i++)")
-    L.append(f"        for (int c = 0; c < {n}; c++) {{")
-    L.append(f"            const double a = phi_q[i * {n} + c];")
-    L.append("            if (a == 0.0) continue;")
-    L.append(f"            for (int j = 0; j < {m}; j++) C[i * {m} + j] += a * old[j * {n} + c];")
-    L.append("        }")
+    L.extend(_crossing_products(n, m, pattern))
     L.append(f"    info = dense_lu_factor({m}, C, piv, 0.0);")
     L.append(f"    for (int k = 0; k < {m}; k++) row[k] = k;   /* which constraint row is where */")
     L.append(f"    for (int k = 0; k < (info < 0 ? {m} : info + 1); k++) {{")
@@ -834,7 +849,8 @@ class _BlockCode:
 
 def _emit_constraint_functions(L, sens: SensitivitySystem, smap):
     """Phi, Phi_q, the velocity constraints and their sensitivities, for
-    assemble_initial_state (runtime/assembly.c).  Returns the scratch sizes."""
+    assemble_initial_state (runtime/assembly.c).  Returns the scratch sizes
+    and Phi_q's structural nonzeros [(row, column)]."""
     base = sens.base
     cons = base.constraints
     t = base.time
@@ -919,7 +935,7 @@ def _emit_constraint_functions(L, sens: SensitivitySystem, smap):
     L.append("")
     work = m * (2 + n + m + max(ns, 1)) + n
     iwork = n + 2 * m
-    return work, iwork
+    return work, iwork, sorted(phi_q)
 
 
 # Newton iterations from the anchor (the pose of the last accepted point) before

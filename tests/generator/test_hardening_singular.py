@@ -41,7 +41,7 @@ def fmu(tmp_path_factory):
                         output_dir=tmp_path_factory.mktemp("fourbar")).path
 
 
-@pytest.mark.parametrize("path", ["me", "cs-dopri", "cs-rosenbrock"])
+@pytest.mark.parametrize("path", ["me", "cs-dopri", "cs-dop853", "cs-adams", "cs-rosenbrock"])
 def test_every_path_stops_at_the_singular_pose(fmu, path):
     with FMURunner(fmu, path=path) as r:
         # the crank reaches theta = 0 at t ~ 0.35 s and theta = -pi at t ~ 0.64 s
