@@ -418,6 +418,12 @@ static int derivative_at(Integrator *it, double t, const double *x, double *f,
     return ODE_OK;
 }
 
+/* max(a, b) for the error norms' per-state loops: fmax is a libm call there
+ * (its rule for a NaN keeps the compiler from a max instruction), two per
+ * state and step.  The same value as fmax(a, b) wherever a is not NaN: the
+ * norms' running maxima never are, and their states are finite. */
+static double larger(double a, double b) { return b > a ? b : a; }
+
 static double atol_of(const Integrator *it, size_t i)
 {
     return it->set->rtol * it->set->atol_scale * it->sys->nominal[i];
@@ -433,9 +439,8 @@ static double error_norm(const Integrator *it, const double *x, const double *x1
     size_t i, n = it->sys->n_error;
     double worst = 0.0;
     for (i = 0; i < n; ++i) {
-        double sk = atol_of(it, i) +
-                    it->set->rtol * fmax(fabs(x[i]), fabs(x1[i]));
-        worst = fmax(worst, fabs(e[i]) / sk);
+        double sk = atol_of(it, i) + it->set->rtol * larger(fabs(x[i]), fabs(x1[i]));
+        worst = larger(worst, fabs(e[i]) / sk);
     }
     return worst;
 }
@@ -609,14 +614,14 @@ static int dop853_trial(Integrator *it, double t, double h, double t1,
         goto done;
     }
     for (i = 0; i < ne; ++i) {
-        double sk = atol_of(it, i) + it->set->rtol * fmax(fabs(x[i]), fabs(x1[i]));
+        double sk = atol_of(it, i) + it->set->rtol * larger(fabs(x[i]), fabs(x1[i]));
         double e5 = (D8_E5_1 * k1[i] + D8_E5_6 * k6[i] + D8_E5_7 * k7[i] +
                      D8_E5_8 * k8[i] + D8_E5_9 * k9[i] + D8_E5_10 * k10[i] +
                      D8_E5_11 * k11[i] + D8_E5_12 * k12[i]) / sk;
         double e3 = (y[i] - D8_BHH_1 * k1[i] - D8_BHH_9 * k9[i] -
                      D8_BHH_12 * k12[i]) / sk;
-        err5 = fmax(err5, fabs(e5));
-        err3 = fmax(err3, fabs(e3));
+        err5 = larger(err5, fabs(e5));
+        err3 = larger(err3, fabs(e3));
     }
     /* dop853.f's combination of the two estimators' norms.  Combined per
      * state instead, a 3rd-order estimate passing through 0 makes the result
