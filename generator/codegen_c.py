@@ -618,6 +618,50 @@ def _crossing_products(n, m, pattern):
     return lines
 
 
+# the crossing check's LU without pivoting: a pivot below this share of its
+# diagonal (or not positive) hands the decision to the pivoted LU
+CROSSING_PIVOT_SHARE = 1e-3
+# ... and above this many elimination updates on C's pattern (a dense C of
+# about 30 constraints) the unpivoted LU is not written out
+CROSSING_MAX_UPDATES = 4000
+
+
+def _crossing_elimination(m, pattern):
+    """The statements of an LU of C without pivoting, in place, on C's
+    pattern (rows sharing a column of Phi_q) and its fill, that return 0 as
+    soon as a pivot is not above CROSSING_PIVOT_SHARE of its original
+    diagonal's size (so not positive either); None if a diagonal entry is
+    structurally zero or the elimination is larger than
+    CROSSING_MAX_UPDATES."""
+    columns = {}
+    for r, c in pattern:
+        columns.setdefault(r, set()).add(c)
+    filled = {(i, j) for i in range(m) for j in range(m)
+              if columns.get(i, set()) & columns.get(j, set())}
+    if any((k, k) not in filled for k in range(m)):
+        return None
+    steps, updates = [], 0
+    for k in range(m):
+        below = [i for i in range(k + 1, m) if (i, k) in filled]
+        right = [j for j in range(k + 1, m) if (k, j) in filled]
+        steps.append((k, below, right))
+        for i in below:
+            for j in right:
+                filled.add((i, j))
+        updates += len(below) * len(right)
+    if updates > CROSSING_MAX_UPDATES:
+        return None
+    lines = [f"    const double diagonal[{m}] = {{"
+             + ", ".join(f"C[{k * m + k}]" for k in range(m)) + "};", "    double l;"]
+    for k, below, right in steps:
+        lines.append(f"    if (!(C[{k * m + k}] > {CROSSING_PIVOT_SHARE!r} * fabs(diagonal[{k}]))) "
+                     f"return 0;")
+        for i in below:
+            lines.append(f"    l = C[{i * m + k}] / C[{k * m + k}];")
+            lines += [f"    C[{i * m + j}] -= l * C[{k * m + j}];" for j in right]
+    return lines
+
+
 def _emit_crossing_check(L, n, m, pattern):
     """accept() of the maximal multibody form: a singular configuration, where
     Phi_q loses rank, can lie between two evaluations of the derivatives, which
@@ -637,14 +681,37 @@ def _emit_crossing_check(L, n, m, pattern):
     L.append(f"    ctx->memory[{m * n}] = t;")
     L.append("}")
     L.append("")
+    L.append("/* C = Phi_q(t) Phi_q(t0)^T over the structural nonzeros the rows share */")
+    L.append("static void orientation_product(const double *phi_q, const double *old, "
+             "double *C) {")
+    L.append(f"    for (int k = 0; k < {m * m}; k++) C[k] = 0.0;")
+    L.extend(_crossing_products(n, m, pattern))
+    L.append("}")
+    L.append("")
+    elimination = _crossing_elimination(m, pattern)
+    if elimination is not None:
+        L.append("/* 1 if det C > 0 for certain: for a step's motion C is near Phi_q Phi_q^T,")
+        L.append(" * symmetric positive definite, and its LU without pivoting (on C's pattern,")
+        L.append(" * in place) has positive pivots, none small against its diagonal; 0 leaves")
+        L.append(" * the decision (and the message) to the pivoted LU */")
+        L.append("static int orientation_kept(double *C) {")
+        L.extend(elimination)
+        L.append("    return 1;")
+        L.append("}")
+        L.append("")
     L.append("static int accept(const ModelContext *ctx, double t, const double *x) {")
     L.append(f"    double *phi = ctx->work, *phi_q = phi + {m}, *C = phi_q + {m * n};")
     L.append("    const double *old = ctx->memory;")
     L.append(f"    int *piv = ctx->iwork, *row = piv + {m}, info, negative = 0, worst = 0;")
     L.append("    constraint_phi(ctx->p, t, x, phi, phi_q);")
-    L.append("    /* C = Phi_q(t) Phi_q(t0)^T over the structural nonzeros the rows share */")
-    L.append(f"    for (int k = 0; k < {m * m}; k++) C[k] = 0.0;")
-    L.extend(_crossing_products(n, m, pattern))
+    L.append("    orientation_product(phi_q, old, C);")
+    if elimination is not None:
+        L.append("    if (orientation_kept(C)) {   /* the usual case */")
+        L.append(f"        for (int k = 0; k < {m * n}; k++) ctx->memory[k] = phi_q[k];")
+        L.append(f"        ctx->memory[{m * n}] = t;")
+        L.append("        return MODEL_OK;")
+        L.append("    }")
+        L.append("    orientation_product(phi_q, old, C);   /* overwritten by the LU */")
     L.append(f"    info = dense_lu_factor({m}, C, piv, 0.0);")
     L.append(f"    for (int k = 0; k < {m}; k++) row[k] = k;   /* which constraint row is where */")
     L.append(f"    for (int k = 0; k < (info < 0 ? {m} : info + 1); k++) {{")
