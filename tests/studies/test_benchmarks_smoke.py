@@ -5,6 +5,7 @@ session's (conftest.py's build_fmu)."""
 import importlib
 import json
 import math
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -135,6 +136,34 @@ def test_stress_quick(tmp_path, cache):
                                                  for s in data["scenarios"]]
     assert [t.get_text() for t in ax.get_yticklabels()] == [n[:70] for n in names]
     assert ax.get_xscale() == "log" and ax.get_title() == "stress scenarios"
+
+
+@pytest.mark.skipif(shutil.which("valgrind") is None, reason="needs valgrind (callgrind)")
+def test_run_breakdown_quick(tmp_path, cache):
+    """The instruction breakdown of an Adams run: its evaluations are the ones
+    the same run through the runner counts, the categories add up to the run,
+    and the figure stacks them."""
+    from optimizer import FMURunner
+    out, data = run("run_breakdown.py", tmp_path, cache)
+    (row,) = data["rows"]
+    assert row["solver"] == "Adams" and "| double_slider_lagrange_pd | 18 | Adams |" in out
+    with FMURunner(row["fmu"], path="cs-adams") as runner:
+        res = runner.simulate(outputs=["cs_rhs_evaluations"], relative_tolerance=1e-8,
+                              output_interval=runner.stop_time / 100)
+    assert row["evaluations_per_run"] == int(res["cs_rhs_evaluations"][-1])
+    parts = row["parts_per_run"]
+    # the Lagrangian form has no step check (no constraints), every other part
+    assert parts["step checks"] == 0
+    assert all(parts[c] > 0 for c in parts if c != "step checks")
+    assert sum(parts.values()) == pytest.approx(row["instructions_per_run"], rel=1e-12)
+    assert sum(row["shares"].values()) == pytest.approx(1.0, rel=1e-12)
+    assert row["run_over_evaluations"] == pytest.approx(1 / row["shares"]["evaluations"])
+    assert row["instructions_per_evaluation"] == pytest.approx(
+        parts["evaluations"] / row["evaluations_per_run"])
+    assert (tmp_path / "run_breakdown.png").read_bytes()[:8] == PNG
+    (ax,) = benchmark("run_breakdown").figure(data["rows"]).axes
+    tops = [p.get_y() + p.get_height() for p in ax.patches]
+    assert max(tops) == pytest.approx(row["run_over_evaluations"])
 
 
 def test_derivative_cost_quick(tmp_path, cache):
