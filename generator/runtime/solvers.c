@@ -387,6 +387,7 @@ static int first_nonfinite(size_t n, const double *v, size_t *index)
 }
 
 /* ODE_OK, ODE_NOT_FINITE (remembered in it->bad_index) or ODE_MODEL_ERROR */
+WIDE_CLONES
 static int rhs(Integrator *it, double t, const double *x, double *dx)
 {
     int status;
