@@ -202,13 +202,19 @@ def test_rosenbrock_handles_the_stiff_case(fmus):
     assert dp["cs_jacobian_evaluations"] == 0
 
 
+def initialised(fmu, tolerance):
+    """A Co-Simulation instance of `fmu` set up with `tolerance`, initialised."""
+    inst = fmu.instance("CoSimulation")
+    inst.fmu.setupExperiment(tolerance=tolerance, startTime=0.0)
+    inst.fmu.enterInitializationMode()
+    inst.fmu.exitInitializationMode()
+    return inst
+
+
 def test_tolerance_sources_and_bad_parameters(fmus):
     fmu = fmus("lagrange-pd", "none")
     vr = fmu.vr
-    inst = fmu.instance("CoSimulation")
-    inst.fmu.setupExperiment(tolerance=1e-5, startTime=0.0)
-    inst.fmu.enterInitializationMode()
-    inst.fmu.exitInitializationMode()
+    inst = initialised(fmu, 1e-5)
     assert inst.getReal([vr["cs_rtol"]]) == [1e-5]      # from fmi2SetupExperiment
     inst.freeInstance()
     inst = fmu.instance("CoSimulation")
@@ -300,10 +306,7 @@ def test_get_real_of_model_and_runtime_variables_in_one_call(fmus):
     among them fails the call."""
     fmu = fmus("lagrange-pd", "none")
     vr = fmu.vr
-    inst = fmu.instance("CoSimulation")
-    inst.fmu.setupExperiment(tolerance=1e-6, startTime=0.0)
-    inst.fmu.enterInitializationMode()
-    inst.fmu.exitInitializationMode()
+    inst = initialised(fmu, 1e-6)
     inst.doStep(0.0, 0.3)
     state, output = vr[fmu.states[0].name], vr["energy"]   # energy: not a state
     alone = [inst.getReal([v])[0] for v in (state, output, vr["cs_rtol"])]
