@@ -48,7 +48,9 @@ The floor: at each error target, the fewest right-hand-side evaluations any
 path of the benchmark needed to reach it (scipy's RK45, DOP853, Radau, BDF,
 LSODA through FMI and the FMU's Dormand-Prince, DOP853 and Adams, interpolated on
 each path's work-precision front) times our C cost of one evaluation; our
-fastest path's time over it is printed per target, with the evaluations of
+fastest path's time over it is printed per target (our rows are timed in
+three rounds minutes apart, and the C cost is the least of measurements
+beside every row: a slow spell of a shared machine does not set either), with the evaluations of
 every counted path at matched error and where DOP853 overtakes
 Dormand-Prince.  (A path's time over its own evaluations is its "overhead".)
 --record writes these tables, and how the run was made, to
@@ -101,6 +103,8 @@ TARGETS = [1e-4, 1e-6, 1e-8, 1e-10]
 # SX virtual machine, uncompiled (the record says which)
 JIT_MAX_UNKNOWNS = 24
 SLOW_RUN_S = 20.0     # a path whose single run takes longer is not tightened further
+RETIMING_ROUNDS = 2   # later rounds of timing our rows (those under RETIMED_BELOW_S)
+RETIMED_BELOW_S = 0.25
 
 
 def log(msg):
@@ -197,24 +201,33 @@ def our_paths(quick, n_states):
     return paths
 
 
-def c_cost_per_evaluation(fmu_path):
-    """Seconds per fmi2SetTime + SetContinuousStates + GetDerivatives, timed in C
-    (benchmarks/derivative_cost.py's driver): the least of 5 runs of ~10 ms each,
-    since a floor is what an evaluation costs undisturbed (one 2000-evaluation run,
-    ~1 ms on a small model, once came out 2x high on this shared machine); None if
-    it cannot be built.  run_ours measures it before and after its runs and keeps
-    the lesser."""
-    import tempfile
-    try:
-        from derivative_cost import Driver
-        with tempfile.TemporaryDirectory() as tmp:
-            driver = Driver(fmu_path, tmp)
-            probe_ns = driver.time("eval", 2000)
-            n = max(2000, int(1e7 / max(probe_ns, 1.0)))
-            return min(driver.time("eval", n) for _ in range(7)) * 1e-9
-    except Exception as exc:   # a missing compiler etc.: report, do not stop the benchmark
-        log(f"  C cost per evaluation not measured ({exc})")
-        return None
+class CCost:
+    """Seconds per fmi2SetTime + SetContinuousStates + GetDerivatives of one
+    FMU, timed in C (benchmarks/derivative_cost.py's driver, compiled once):
+    the least of a few runs of ~10 ms each, since a floor is what an
+    evaluation costs undisturbed.  run_ours measures it beside every one of
+    its embedded-solver rows and keeps the least.  measure() is None if the
+    driver cannot be built (a missing compiler etc.)."""
+
+    def __init__(self, fmu_path):
+        import tempfile
+        self._tmp = tempfile.TemporaryDirectory()
+        self.driver, self.n = None, 2000
+        try:
+            from derivative_cost import Driver
+            self.driver = Driver(fmu_path, self._tmp.name)
+            probe_ns = self.driver.time("eval", 2000)
+            self.n = max(2000, int(1e7 / max(probe_ns, 1.0)))
+        except Exception as exc:   # report, do not stop the benchmark
+            log(f"  C cost per evaluation not measured ({exc})")
+
+    def measure(self, repeats=3):
+        if self.driver is None:
+            return None
+        return min(self.driver.time("eval", self.n) for _ in range(repeats)) * 1e-9
+
+    def close(self):
+        self._tmp.cleanup()
 
 
 def run_ours(mech, selection, quick):
@@ -225,6 +238,7 @@ def run_ours(mech, selection, quick):
     rows = []
     cs_runners = {}
     c_cost = None
+    retimed, costs = [], []          # our rows with their runs; C costs measured
     with FMURunner(fmu.path) as runner:
         for label, knobs in our_paths(quick, fmu.n_states):
             for knob, kind in knobs:
@@ -236,7 +250,7 @@ def run_ours(mech, selection, quick):
                             log(f"  {label}: {exc}")
                             break
                     if c_cost is None:
-                        c_cost = c_cost_per_evaluation(fmu.path)
+                        c_cost = CCost(fmu.path)
 
                     def fn(tol=knob, r=cs_runners[kind]):
                         return r.simulate(outputs=names + ["cs_rhs_evaluations"],
@@ -275,29 +289,37 @@ def run_ours(mech, selection, quick):
                 X = mech.on_grid(res, names) if res.dtype.names else res
                 row.update(time_s=t, runs=n, **mech.error_fields(X))
                 if kind.startswith("cs-"):
-                    evals = int(res["cs_rhs_evaluations"][-1])
-                    row["rhs_evaluations"] = evals
+                    row["rhs_evaluations"] = int(res["cs_rhs_evaluations"][-1])
+                    retimed.append((row, fn))
                     if c_cost:
-                        # over its own evaluations x their C cost: the overhead of
-                        # the path (the floor of the benchmark is floors() below)
-                        row.update(c_cost_s=c_cost, overhead=t / (evals * c_cost))
+                        costs.append(c_cost.measure())
                 elif kind not in ("cvode", "euler"):
                     row["rhs_evaluations"] = scipy.evaluations
                 rows.append(row)
                 if t > SLOW_RUN_S:
                     log(f"  {label}: {t:.1f} s per run, not tightened further")
                     break
+        # our short rows timed again in later rounds, keeping the least: a row's
+        # runs spread over minutes, not the two seconds a slow spell of the
+        # shared machine can cover (in one run a small model's rows came out
+        # 1.4x high)
+        for _ in range(RETIMING_ROUNDS):
+            for row, fn in retimed:
+                if row["time_s"] < RETIMED_BELOW_S:
+                    t, n, _ = least_time(fn, budget_s=0.5)
+                    row.update(time_s=min(row["time_s"], t), runs=row["runs"] + n)
+                if c_cost:
+                    costs.append(c_cost.measure())
     for r in cs_runners.values():
         r.close()
     if c_cost:
-        # once more after the runs: the lesser of the two is nearer the undisturbed
-        # cost on a shared machine (measured under load, one came out 2.5x high)
-        later = c_cost_per_evaluation(fmu.path)
-        if later and later < c_cost:
-            for row in rows:
-                if row.get("c_cost_s"):
-                    row["overhead"] *= row["c_cost_s"] / later
-                    row["c_cost_s"] = later
+        c_cost.close()
+    cost = min((c for c in costs if c), default=None)
+    if cost:
+        # over its own evaluations x their C cost: the overhead of the path (the
+        # floor of the benchmark is floors() below)
+        for row, _ in retimed:
+            row.update(c_cost_s=cost, overhead=row["time_s"] / (row["rhs_evaluations"] * cost))
     return rows
 
 
@@ -609,7 +631,8 @@ def record_markdown(report):
            "DOP853, Radau, BDF, LSODA through FMI and the FMU's Dormand-Prince, DOP853 and "
            "Adams; "
            "their counts include every evaluation) times our C cost of one evaluation.  "
-           "Times: the least of warm runs, for every path and for the C cost alike.\n"]
+           "Times: the least of warm runs, for every path and for the C cost alike (ours "
+           "in three rounds minutes apart, the C cost beside every one of our rows).\n"]
     out.append(f"## Time of our fastest path over the floor, states and sensitivities "
                f"(error {cols})\n")
     out.append(f"| mechanism | states | {cols} | floor set by |")
