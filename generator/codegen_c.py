@@ -22,6 +22,7 @@ from __future__ import annotations
 import sympy as sp
 from sympy.printing.c import C99CodePrinter
 
+from .elimination import threshold_lu_plan
 from .schur_c import SchurSolve
 from .sensitivity import Differentiator, SensitivitySystem, sparse_jacobian
 
@@ -335,9 +336,11 @@ def generate_model_sources(sens: SensitivitySystem, model_identifier: str, guid:
     # ---- initial state -------------------------------------------------
     cons = base.constraints
     if cons is not None:
-        assembly_work, assembly_iwork, phi_q_pattern = _emit_constraint_functions(L, sens, smap)
+        assembly_work, assembly_iwork, phi_q_pattern, sparse_lu = _emit_constraint_functions(
+            L, sens, smap)
     else:
         assembly_work = assembly_iwork = 0
+        sparse_lu = False
     # the maximal form checks at every accepted point that the mechanism did not
     # pass through a singular configuration since the last one
     crossing = cons is not None and not reduced and len(cons.phi) > 0
@@ -400,7 +403,7 @@ def generate_model_sources(sens: SensitivitySystem, model_identifier: str, guid:
         # generated Jacobian (yet); importers fall back to finite differences
         jac_work = tangent_work = 0
         n_work, n_memory = _emit_minimal_form(L, sens, max(n_work, assembly_work,
-                                                           nz * nz + nz + nz * ns))
+                                                           nz * nz + nz + nz * ns), sparse_lu)
     else:
         # workspace of the derivatives file's functions (_emit_workspace: the
         # common part, then zx; tz and tdz)
@@ -916,8 +919,9 @@ class _BlockCode:
 
 def _emit_constraint_functions(L, sens: SensitivitySystem, smap):
     """Phi, Phi_q, the velocity constraints and their sensitivities, for
-    assemble_initial_state (runtime/assembly.c).  Returns the scratch sizes
-    and Phi_q's structural nonzeros [(row, column)]."""
+    assemble_initial_state (runtime/assembly.c).  Returns the scratch sizes,
+    Phi_q's structural nonzeros [(row, column)] and whether the sparse LU of
+    its dependent columns was written (_emit_dependent_lu)."""
     base = sens.base
     cons = base.constraints
     t = base.time
@@ -990,6 +994,7 @@ def _emit_constraint_functions(L, sens: SensitivitySystem, smap):
         for lab in cons.coordinate_labels:
             L.append(f"    {_c_string(lab)},")
         L.append("};")
+    sparse = _emit_dependent_lu(L, n, m, cons, sorted(phi_q))
     L.append("static const ConstraintSystem constraint_system = {")
     L.append('    "initial assembly",')
     L.append(f"    {n}, {m}, {nb}, {ns}, constraint_row_labels,")
@@ -997,12 +1002,93 @@ def _emit_constraint_functions(L, sens: SensitivitySystem, smap):
     L.append(f"    {cons.tolerance!r}, {cons.max_iterations}, 0,")
     L.append("    constraint_phi, constraint_velocity, constraint_position_sensitivity,")
     L.append("    constraint_velocity_sensitivity, 0.0,")
-    L.append(f"    {'given_velocity, coordinate_labels' if given else 'NULL, NULL'}")
+    L.append(f"    {'given_velocity, coordinate_labels' if given else 'NULL, NULL'},")
+    L.append(f"    {DEPENDENT_LU if sparse else 'NULL, NULL'}")
     L.append("};")
     L.append("")
     work = m * (2 + n + m + max(ns, 1)) + n
     iwork = n + 2 * m
-    return work, iwork, sorted(phi_q)
+    return work, iwork, sorted(phi_q), sparse
+
+
+# the LU of B = Phi_q[:, dependent] on a pivot sequence fixed at generation time:
+# its pivots are chosen at the initial guess among those at least this share of
+# their column's largest entry (threshold pivoting, MA28's and UMFPACK's default)
+DEPENDENT_LU_THRESHOLD = 0.1
+# ... and at run time the fixed sequence is used where every pivot is at least
+# this share (MA48's default threshold: no multiplier above 100), the dense
+# pivoted LU elsewhere (at 0.1, 14 % of the loader's factorizations fell back)
+DEPENDENT_LU_RUN_THRESHOLD = 0.01
+# ... written out up to this many updates (beyond, the dense LU always)
+DEPENDENT_LU_MAX_UPDATES = 20000
+DEPENDENT_LU = "dependent_factor, dependent_solve"
+
+
+def _emit_dependent_lu(L, n, m, cons, pattern):
+    """dependent_factor and dependent_solve of ConstraintSystem: the LU of
+    B = Phi_q[:, dependent] written out on B's structural nonzeros and their
+    fill, for a fixed set of independent coordinates (the minimal form's),
+    whose Newton iteration, velocity and sensitivity solves factor B in
+    every evaluation.  False (nothing written) without a fixed set or a
+    numeric sample of Phi_q to choose the pivots from, or if B is too large
+    to write out."""
+    if not m or cons.independent is None or cons.jacobian_sample is None:
+        return False
+    dependent = [j for j in range(n) if j not in set(cons.independent)]
+    column = {c: k for k, c in enumerate(dependent)}
+    entries = [(r, column[c], r * n + c) for r, c in pattern if c in column]
+    sample = [[cons.jacobian_sample[r][c] for c in dependent] for r in range(m)]
+    plan = threshold_lu_plan(sample, [(r, k) for r, k, _ in entries], DEPENDENT_LU_THRESHOLD)
+    if plan is None or plan.updates > DEPENDENT_LU_MAX_UPDATES:
+        return False
+    row_pos = {r: k for k, r in enumerate(plan.rows)}
+    col_pos = {c: k for k, c in enumerate(plan.cols)}
+    at = {(row_pos[r], col_pos[k]): f"F[{row_pos[r] * m + col_pos[k]}]" for r, k, _ in entries}
+    factor = set()
+    for k, (below, right) in enumerate(plan.steps):
+        factor |= {(k, k)} | {(i, k) for i in below} | {(k, j) for j in right}
+        factor |= {(i, j) for i in below for j in right}
+    limit = 1.0 / DEPENDENT_LU_RUN_THRESHOLD
+    L.append(f"/* B = Phi_q[:, dependent] ({m} x {m}) factored in F (row-major, pivot")
+    L.append(" * positions) on its pattern and fill, in the pivot sequence chosen at the")
+    L.append(" * initial guess: 1 if every pivot is still one threshold pivoting accepts")
+    L.append(f" * (no multiplier above {limit:g}) and above 1e-12 of B's largest entry; 0")
+    L.append(" * hands the factorization to the dense pivoted LU (assembly.c) */")
+    L.append("static int dependent_factor(const double *phi_q, double *F) {")
+    L.append("    double amax = 0.0, a, l;")
+    for r, k, src in entries:
+        L.append(f"    {at[(row_pos[r], col_pos[k])]} = phi_q[{src}];")
+    for i, j in sorted(factor - set(at)):
+        L.append(f"    F[{i * m + j}] = 0.0;")
+    for name in at.values():
+        L.append(f"    a = fabs({name}); if (a > amax) amax = a; else if (a != a) return 0;")
+    for k, (below, right) in enumerate(plan.steps):
+        L.append(f"    if (!(fabs(F[{k * m + k}]) > 1e-12 * amax)) return 0;")
+        for i in below:
+            L.append(f"    l = F[{i * m + k}] / F[{k * m + k}];")
+            L.append(f"    if (!(fabs(l) <= {limit!r})) return 0;")
+            L.append(f"    F[{i * m + k}] = l;")
+            L += [f"    F[{i * m + j}] -= l * F[{k * m + j}];" for j in right]
+    L.append("    return 1;")
+    L.append("}")
+    L.append("")
+    L.append("/* count right-hand sides b (constraint rows, m apart) to B^-1 b (dependent")
+    L.append(" * coordinates), in place, with dependent_factor's F */")
+    L.append("static void dependent_solve(const double *F, double *b, int count) {")
+    L.append(f"    double y[{m}];")
+    L.append(f"    for (int c = 0; c < count; c++, b += {m}) {{")
+    L += [f"        y[{k}] = b[{r}];" for k, r in enumerate(plan.rows)]
+    for k, (below, _) in enumerate(plan.steps):
+        L += [f"        y[{i}] -= F[{i * m + k}] * y[{k}];" for i in below]
+    for k in reversed(range(m)):
+        _, right = plan.steps[k]
+        terms = "".join(f" - F[{k * m + j}] * y[{j}]" for j in right)
+        L.append(f"        y[{k}] = (y[{k}]{terms}) / F[{k * m + k}];")
+    L += [f"        b[{c}] = y[{k}];" for k, c in enumerate(plan.cols)]
+    L.append("    }")
+    L.append("}")
+    L.append("")
+    return True
 
 
 # Newton iterations from the anchor (the pose of the last accepted point) before
@@ -1016,7 +1102,7 @@ ANCHOR_ITERATIONS = 6
 ANCHOR_MAX_RESIDUAL = 1e-3
 
 
-def _emit_minimal_form(L, sens: SensitivitySystem, offset):
+def _emit_minimal_form(L, sens: SensitivitySystem, offset, sparse_lu):
     """Wrappers of the minimal-coordinate form around the full (maximal) code.
 
     The FMU states are the independent coordinates, their velocities, the
@@ -1056,7 +1142,8 @@ def _emit_minimal_form(L, sens: SensitivitySystem, offset):
         L.append(f"    {n}, {m}, {nb}, {ns}, constraint_row_labels, independent_coordinates,")
         L.append(f"    {cons.tolerance!r}, {iterations}, 1,")
         L.append("    constraint_phi, constraint_velocity, constraint_position_sensitivity,")
-        L.append(f"    constraint_velocity_sensitivity, {start!r}, NULL, NULL")
+        L.append(f"    constraint_velocity_sensitivity, {start!r}, NULL, NULL,")
+        L.append(f"    {DEPENDENT_LU if sparse_lu else 'NULL, NULL'}")
         L.append("};")
     L.append("")
     L.append("static void quiet_log(void *instance, const char *fmt, ...) {")

@@ -271,6 +271,11 @@ class ConstraintInfo:
         checked against the velocity constraints at initialisation.
     coordinate_labels : list of str
         Per coordinate, for messages: ``body 'rod' coordinate phi (phib)``.
+    jacobian_sample : list of list of float, optional
+        Phi_q (m x n) at the initial guess and the nominal parameters, where
+        `independent` is fixed: the generated code's sparse LU of the
+        dependent columns chooses its pivots from it.  None where it cannot
+        be evaluated (the dense pivoted LU is used then).
     """
 
     phi: sp.Matrix                 # rows of Phi(q, t, p) that remain after elimination
@@ -285,6 +290,7 @@ class ConstraintInfo:
     # dependent one is checked against the velocity constraints at initialisation
     given_velocities: list = field(default_factory=list)
     coordinate_labels: list = field(default_factory=list)   # "body 'rod' coordinate phi (phib)"
+    jacobian_sample: Optional[list] = None   # Phi_q at the guess, for the LU's pivots
 
 
 class MultibodyModel(Model):
@@ -1028,9 +1034,11 @@ def mechanical_part(model: MultibodyModel):
         independent = _choose_independent(model, Phi_q, q, inits, is_given)
     if m and any(is_given):
         _check_initial_velocities(model, Phi, q, inits, given, labels, independent)
+    sample = _jacobian_at_guess(model, Phi_q, q, inits) if independent is not None else None
     constraints = ConstraintInfo(Phi, coords, vels, [row.label for _, row in rows],
                                  independent, given_velocities=is_given,
-                                 coordinate_labels=labels)
+                                 coordinate_labels=labels,
+                                 jacobian_sample=None if sample is None else sample.tolist())
     # the Schur complement of M needs every diagonal entry nonzero (a body with
     # zero inertia on a moving angle keeps the general dense KKT solve)
     kkt_blocks = (n, m) if m and all(sp.sympify(mk) != 0 for mk in masses) else None
@@ -1194,6 +1202,20 @@ def _nominal_values(model):
     values = {p.symbol: p.value for p in model.parameters.values()}
     values[model.time] = model.start_time
     return values
+
+
+def _jacobian_at_guess(model, Phi_q, q, inits):
+    """Phi_q (numpy, m x n) at the initial guess and the nominal parameters; None
+    if it is not a finite number there (a guess the model leaves symbolic)."""
+    import numpy as np
+    values = _nominal_values(model)
+    try:
+        values.update({qi: float(sp.sympify(init).xreplace(values))
+                       for qi, init in zip(q, inits)})
+        J = np.array(Phi_q.xreplace(values).evalf(), dtype=float)
+    except (TypeError, ValueError):
+        return None
+    return J if np.all(np.isfinite(J)) else None
 
 
 def _choose_independent(model, Phi_q, q, inits, late):

@@ -58,13 +58,32 @@ static int choose_dependent(int n, int m, double *a, const int *late, int *dep, 
     return -1;
 }
 
-/* B = Phi_q[:, dep], factored; returns -1 or the failing row position. */
-static int factor_dependent(int n, int m, const double *phi_q, const int *dep, double *B, int *piv)
+/* The factors of B = Phi_q[:, dep]: the model's sparse LU where it has one
+ * and its pivot sequence is safe here (*sparse = 1), else the dense pivoted
+ * LU.  Returns -1 or the failing row position. */
+static int factor_dependent(const ConstraintSystem *cs, const double *phi_q, const int *dep,
+                            double *B, int *piv, int *sparse)
 {
+    const int n = cs->n, m = cs->m;
+    *sparse = cs->sparse_factor != NULL && cs->sparse_factor(phi_q, B);
+    if (*sparse)
+        return -1;
     for (int i = 0; i < m; i++)
         for (int k = 0; k < m; k++)
             B[i * m + k] = phi_q[i * n + dep[k]];
     return dense_lu_factor(m, B, piv, 1e-12);
+}
+
+/* count right-hand sides b (m apart) to B^-1 b with factor_dependent's factors */
+static void solve_dependent(const ConstraintSystem *cs, const double *B, const int *piv,
+                            int sparse, double *b, int count)
+{
+    if (sparse) {
+        cs->sparse_solve(B, b, count);
+        return;
+    }
+    for (int c = 0; c < count; c++)
+        dense_lu_solve(cs->m, B, piv, b + (size_t)c * cs->m);
 }
 
 static int worst_row(int m, const double *phi)
@@ -124,8 +143,11 @@ int assemble_initial_state(const ModelContext *ctx, const ConstraintSystem *cs, 
         }
     }
 
-    /* Newton on the dependent coordinates */
-    int converged = 0, iter, polished = 0;
+    /* Newton on the dependent coordinates (the velocity and sensitivity solves
+     * below factor B again at the final pose: the polishing step's factors,
+     * a step away, would leave noise of the Newton tolerance's size in the
+     * velocities, which the Adams method's high differences amplify) */
+    int converged = 0, iter, polished = 0, sparse = 0;
     for (iter = 0; iter <= cs->max_iterations; iter++) {
         int w = worst_row(m, phi);
         if (!isfinite(phi[w])) break;
@@ -134,7 +156,7 @@ int assemble_initial_state(const ModelContext *ctx, const ConstraintSystem *cs, 
             polished++;
         }
         if (iter == cs->max_iterations) break;
-        bad = factor_dependent(n, m, phi_q, dep, B, piv);
+        bad = factor_dependent(cs, phi_q, dep, B, piv, &sparse);
         if (bad >= 0) {
             ctx->log_error(ctx->instance,
                            "%s: Phi_q is singular for the dependent coordinates "
@@ -144,7 +166,7 @@ int assemble_initial_state(const ModelContext *ctx, const ConstraintSystem *cs, 
             return MODEL_ERROR;
         }
         for (int i = 0; i < m; i++) rhs[i] = -phi[i];
-        dense_lu_solve(m, B, piv, rhs);
+        solve_dependent(cs, B, piv, sparse, rhs, 1);
         for (int k = 0; k < m; k++) x[dep[k]] += rhs[k];
         cs->phi(p, t0, x, phi, phi_q);
     }
@@ -159,7 +181,7 @@ int assemble_initial_state(const ModelContext *ctx, const ConstraintSystem *cs, 
     }
 
     /* velocities: Phi_q dq = -Phi_t with the independent velocities held */
-    bad = factor_dependent(n, m, phi_q, dep, B, piv);
+    bad = factor_dependent(cs, phi_q, dep, B, piv, &sparse);
     if (bad >= 0) {
         ctx->log_error(ctx->instance, "%s: Phi_q is singular at the assembled "
                        "pose (t = %g) near %s", cs->what, t0, cs->row_labels[bad < m ? bad : 0]);
@@ -167,7 +189,7 @@ int assemble_initial_state(const ModelContext *ctx, const ConstraintSystem *cs, 
     }
     cs->velocity(p, t0, x, rhs);
     for (int i = 0; i < m; i++) rhs[i] = -rhs[i];
-    dense_lu_solve(m, B, piv, rhs);
+    solve_dependent(cs, B, piv, sparse, rhs, 1);
     if (cs->given_velocity != NULL) {
         /* a given dependent velocity is the guess, so the correction is its error */
         double vmax = 1.0;
@@ -192,20 +214,18 @@ int assemble_initial_state(const ModelContext *ctx, const ConstraintSystem *cs, 
 
     /* sensitivities: Phi_q q_p = -Phi_p, then the velocity level, same B */
     if (ns > 0) {
+        const size_t all = (size_t)m * ns;
         cs->position_sensitivity(p, t0, x, rhs);
-        for (int j = 0; j < ns; j++) {
-            double *r = rhs + (size_t)j * m;
-            for (int i = 0; i < m; i++) r[i] = -r[i];
-            dense_lu_solve(m, B, piv, r);
-            for (int k = 0; k < m; k++) x[(size_t)nb * (j + 1) + dep[k]] += r[k];
-        }
+        for (size_t i = 0; i < all; i++) rhs[i] = -rhs[i];
+        solve_dependent(cs, B, piv, sparse, rhs, ns);
+        for (int j = 0; j < ns; j++)
+            for (int k = 0; k < m; k++) x[(size_t)nb * (j + 1) + dep[k]] += rhs[(size_t)j * m + k];
         cs->velocity_sensitivity(p, t0, x, rhs);
-        for (int j = 0; j < ns; j++) {
-            double *r = rhs + (size_t)j * m;
-            for (int i = 0; i < m; i++) r[i] = -r[i];
-            dense_lu_solve(m, B, piv, r);
-            for (int k = 0; k < m; k++) x[(size_t)nb * (j + 1) + n + dep[k]] += r[k];
-        }
+        for (size_t i = 0; i < all; i++) rhs[i] = -rhs[i];
+        solve_dependent(cs, B, piv, sparse, rhs, ns);
+        for (int j = 0; j < ns; j++)
+            for (int k = 0; k < m; k++)
+                x[(size_t)nb * (j + 1) + n + dep[k]] += rhs[(size_t)j * m + k];
     }
     return MODEL_OK;
 }

@@ -167,6 +167,14 @@ typedef struct ConstraintSystem {
      * minimal form's evaluations, which hold the FMU's velocities. */
     const int *given_velocity;
     const char *const *coordinate_labels; /* n, for messages */
+    /* Optional (both NULL), with `independent`: the generated LU of B =
+     * Phi_q[:, dependent] (m x m) on its structural nonzeros, in a pivot
+     * sequence fixed at generation time.  sparse_factor writes it to F from
+     * Phi_q and returns 0 where that sequence is not safe (the dense pivoted
+     * LU is used then); sparse_solve turns count right-hand sides, m apart,
+     * into B^-1 b in place. */
+    int (*sparse_factor)(const double *phi_q, double *F);
+    void (*sparse_solve)(const double *F, double *b, int count);
 } ConstraintSystem;
 
 /* Doubles and ints of scratch that assemble_initial_state needs. */
