@@ -22,7 +22,7 @@ from __future__ import annotations
 import sympy as sp
 from sympy.printing.c import C99CodePrinter
 
-from .elimination import threshold_lu_plan
+from .elimination import minimum_degree_plan, threshold_lu_plan
 from .schur_c import SchurSolve
 from .sensitivity import Differentiator, SensitivitySystem, sparse_jacobian
 
@@ -635,14 +635,22 @@ def _crossing_elimination(m, pattern):
     soon as a pivot is not above CROSSING_PIVOT_SHARE of its original
     diagonal's size (so not positive either); None if a diagonal entry is
     structurally zero or the elimination is larger than
-    CROSSING_MAX_UPDATES."""
+    CROSSING_MAX_UPDATES.  The rows and columns are taken in a minimum-degree
+    order of C's (symmetric) pattern, which leaves det C as it is: on the
+    loader 379 updates instead of the natural order's 903."""
     columns = {}
     for r, c in pattern:
         columns.setdefault(r, set()).add(c)
-    filled = {(i, j) for i in range(m) for j in range(m)
-              if columns.get(i, set()) & columns.get(j, set())}
-    if any((k, k) not in filled for k in range(m)):
+    coupled = {(i, j) for i in range(m) for j in range(m)
+               if columns.get(i, set()) & columns.get(j, set())}
+    if any((k, k) not in coupled for k in range(m)):
         return None
+    order = minimum_degree_plan(m, coupled).order
+    position = {r: k for k, r in enumerate(order)}
+    filled = {(position[i], position[j]) for i, j in coupled}
+
+    def at(i, j):   # entry (i, j) of the reordered C, in C's storage
+        return f"C[{order[i] * m + order[j]}]"
     steps, updates = [], 0
     for k in range(m):
         below = [i for i in range(k + 1, m) if (i, k) in filled]
@@ -655,13 +663,13 @@ def _crossing_elimination(m, pattern):
     if updates > CROSSING_MAX_UPDATES:
         return None
     lines = [f"    const double diagonal[{m}] = {{"
-             + ", ".join(f"C[{k * m + k}]" for k in range(m)) + "};", "    double l;"]
+             + ", ".join(at(k, k) for k in range(m)) + "};", "    double l;"]
     for k, below, right in steps:
-        lines.append(f"    if (!(C[{k * m + k}] > {CROSSING_PIVOT_SHARE!r} * fabs(diagonal[{k}]))) "
+        lines.append(f"    if (!({at(k, k)} > {CROSSING_PIVOT_SHARE!r} * fabs(diagonal[{k}]))) "
                      f"return 0;")
         for i in below:
-            lines.append(f"    l = C[{i * m + k}] / C[{k * m + k}];")
-            lines += [f"    C[{i * m + j}] -= l * C[{k * m + j}];" for j in right]
+            lines.append(f"    l = {at(i, k)} / {at(k, k)};")
+            lines += [f"    {at(i, j)} -= l * {at(k, j)};" for j in right]
     return lines
 
 
