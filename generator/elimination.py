@@ -133,6 +133,7 @@ class LUPlan:
 
     @property
     def size(self):
+        """The order of the matrix."""
         return len(self.rows)
 
     @property
