@@ -645,31 +645,23 @@ def _crossing_elimination(m, pattern):
                if columns.get(i, set()) & columns.get(j, set())}
     if any((k, k) not in coupled for k in range(m)):
         return None
-    order = minimum_degree_plan(m, coupled).order
-    position = {r: k for k, r in enumerate(order)}
-    filled = {(position[i], position[j]) for i, j in coupled}
+    # C's pattern is symmetric, so its LU's fill is the Cholesky fill the plan
+    # gives: column k of L and row k of U are nonzero in the same positions
+    plan = minimum_degree_plan(m, coupled)
+    order = plan.order
+    if sum(len(c) ** 2 for c in plan.columns) > CROSSING_MAX_UPDATES:
+        return None
 
     def at(i, j):   # entry (i, j) of the reordered C, in C's storage
         return f"C[{order[i] * m + order[j]}]"
-    steps, updates = [], 0
-    for k in range(m):
-        below = [i for i in range(k + 1, m) if (i, k) in filled]
-        right = [j for j in range(k + 1, m) if (k, j) in filled]
-        steps.append((k, below, right))
-        for i in below:
-            for j in right:
-                filled.add((i, j))
-        updates += len(below) * len(right)
-    if updates > CROSSING_MAX_UPDATES:
-        return None
     lines = [f"    const double diagonal[{m}] = {{"
              + ", ".join(at(k, k) for k in range(m)) + "};", "    double l;"]
-    for k, below, right in steps:
+    for k, nonzero in enumerate(plan.columns):
         lines.append(f"    if (!({at(k, k)} > {CROSSING_PIVOT_SHARE!r} * fabs(diagonal[{k}]))) "
                      f"return 0;")
-        for i in below:
+        for i in nonzero:
             lines.append(f"    l = {at(i, k)} / {at(k, k)};")
-            lines += [f"    {at(i, j)} -= l * {at(k, j)};" for j in right]
+            lines += [f"    {at(i, j)} -= l * {at(k, j)};" for j in nonzero]
     return lines
 
 

@@ -1030,11 +1030,14 @@ def mechanical_part(model: MultibodyModel):
                 f"{n} coordinates and {m} constraint rows, so {n - m} degree"
                 f"{'' if n - m == 1 else 's'} of freedom")
     is_given = [v0 is not None for v0 in given]
+    # Phi_q at the initial guess: the minimal form's choice of independent
+    # coordinates, and the pivots of the generated LU of the dependent columns
+    sample = (_jacobian_at_guess(model, Phi_q, q, inits)
+              if model.form == "minimal" or independent is not None else None)
     if model.form == "minimal" and independent is None:
-        independent = _choose_independent(model, Phi_q, q, inits, is_given)
+        independent = _choose_independent(model, sample, is_given)
     if m and any(is_given):
         _check_initial_velocities(model, Phi, q, inits, given, labels, independent)
-    sample = _jacobian_at_guess(model, Phi_q, q, inits) if independent is not None else None
     constraints = ConstraintInfo(Phi, coords, vels, [row.label for _, row in rows],
                                  independent, given_velocities=is_given,
                                  coordinate_labels=labels,
@@ -1218,15 +1221,17 @@ def _jacobian_at_guess(model, Phi_q, q, inits):
     return J if np.all(np.isfinite(J)) else None
 
 
-def _choose_independent(model, Phi_q, q, inits, late):
+def _choose_independent(model, J, late):
     """Independent coordinates for the minimal form, by Gaussian elimination with
-    full pivoting of Phi_q at the initial guess (nominal parameters): the columns
-    that receive no pivot, preferring those whose initial velocity is given.  They
-    become the FMU's states, so they are fixed here."""
-    import numpy as np
-    values = _nominal_values(model)
-    values.update({qi: float(sp.sympify(init).xreplace(values)) for qi, init in zip(q, inits)})
-    J = np.array(Phi_q.xreplace(values).evalf(), dtype=float)
+    full pivoting of J = Phi_q at the initial guess (nominal parameters;
+    _jacobian_at_guess): the columns that receive no pivot, preferring those
+    whose initial velocity is given.  They become the FMU's states, so they are
+    fixed here."""
+    if J is None:
+        raise ModelDefinitionError(
+            f"model {model.name!r}: the minimal form cannot choose its independent "
+            f"coordinates: Phi_q is not a finite number at the initial guess with the "
+            f"nominal parameters (declare them with set_independent_coordinates)")
     dependent = _pivot_dependent(J, late)
     if dependent is None:     # _check_rank_at_nominal names the joint first, where it can
         raise ModelDefinitionError(
