@@ -252,9 +252,12 @@ def run_ours(mech, selection, quick):
                     if c_cost is None:
                         c_cost = CCost(fmu.path)
 
+                    # the states only, as a user's run records them; the count of
+                    # evaluations is read once afterwards (as an output it cost a
+                    # small model's run a tenth more)
                     def fn(tol=knob, r=cs_runners[kind]):
-                        return r.simulate(outputs=names + ["cs_rhs_evaluations"],
-                                          relative_tolerance=tol, output_interval=mech.interval)
+                        return r.simulate(outputs=names, relative_tolerance=tol,
+                                          output_interval=mech.interval)
                     knob_label = f"rtol {knob:g}"
                 elif kind == "cvode":
                     def fn(tol=knob):
@@ -289,7 +292,8 @@ def run_ours(mech, selection, quick):
                 X = mech.on_grid(res, names) if res.dtype.names else res
                 row.update(time_s=t, runs=n, **mech.error_fields(X))
                 if kind.startswith("cs-"):
-                    row["rhs_evaluations"] = int(res["cs_rhs_evaluations"][-1])
+                    row["rhs_evaluations"] = \
+                        cs_runners[kind].solver_statistics()["cs_rhs_evaluations"]
                     retimed.append((row, fn))
                     if c_cost:
                         costs.append(c_cost.measure())

@@ -248,6 +248,10 @@ def _quiet_fmpy_callbacks():
                 _saved_hook = None
 
 
+# the embedded solvers' counters that `FMURunner.solver_statistics` reads
+SOLVER_STATISTICS = ("cs_steps", "cs_rejected_steps", "cs_rhs_evaluations",
+                     "cs_jacobian_evaluations", "cs_lu_decompositions",
+                     "cs_stability_limited_steps")
 PATHS = ("me", "cs-dopri", "cs-rosenbrock", "cs-dop853", "cs-adams", "cs", "auto")
 # the paths on this generator's embedded solvers: their cs_solver value
 EMBEDDED_SOLVERS = {"cs-dopri": 1, "cs-rosenbrock": 2, "cs-dop853": 3, "cs-adams": 4}
@@ -394,6 +398,7 @@ class FMURunner:
         self.output_interval = output_interval
         self.path_choice = path
         self.last_path = None
+        self._last_interface = None   # of the last run tried (solver_statistics)
         self._budget = None         # max_wall_time of the current run
         self._fresh = {"me": True, "cs": True}
         self._plans = {}            # Co-Simulation run plans by (inputs, outputs, grid)
@@ -863,7 +868,7 @@ class FMURunner:
 
     def _run(self, path, parameters, outputs, rtol, stop, interval, solver, step_size,
              deadline=None, budget=None):
-        interface = "me" if path == "me" else "cs"
+        interface = self._last_interface = "me" if path == "me" else "cs"
         remaining = None
         if deadline is not None:
             remaining = deadline - time.monotonic()
@@ -1125,6 +1130,25 @@ class FMURunner:
                 "cs-adams": "Co-Simulation, embedded Adams (variable order)",
                 "cs": "Co-Simulation, the FMU's own solver",
                 None: "none yet"}[self.last_path]
+
+    def solver_statistics(self):
+        """The embedded solver's counters after the last simulation.
+
+        Read once after the run (one fmi2GetInteger each), so that a caller
+        who wants them need not record them at every output point.
+
+        Returns
+        -------
+        dict
+            {FMU variable name: value} for those of `SOLVER_STATISTICS` the FMU
+            has, counted since the last run's initialisation (a failed run's
+            too); empty if the last run was not through Co-Simulation, none has
+            run yet, or the FMU has no embedded solvers.
+        """
+        if self._last_interface != "cs" or not self.has_embedded_solvers:
+            return {}
+        return {name: self._cs_value(name) for name in SOLVER_STATISTICS
+                if name in self.variables}
 
     def close(self):
         """Free the FMU instances and remove the unzipped files (safe to call twice)."""

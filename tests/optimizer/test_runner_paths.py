@@ -209,3 +209,25 @@ def test_an_output_named_twice_is_an_error(fmu):
     with FMURunner(fmu, path="cs-dopri") as r, pytest.raises(
             ValueError, match="outputs name J more than once"):
         r.simulate(outputs=["theta", "J", "J"], output_interval=0.1)
+
+
+def test_solver_statistics_are_the_counters_the_fmu_records(fmu):
+    """solver_statistics() after a run reads the same counters as recording them
+    as outputs at every point (their last row); nothing before a run or after a
+    Model Exchange run; a failed run's own counters, not the last good run's."""
+    names = ["cs_steps", "cs_rejected_steps", "cs_rhs_evaluations"]
+    with FMURunner(fmu, path="cs-adams") as r:
+        assert r.solver_statistics() == {}
+        recorded = r.simulate(outputs=names, relative_tolerance=1e-8, output_interval=0.02)
+        stats = r.solver_statistics()
+        assert {n: int(recorded[n][-1]) for n in names} == {n: stats[n] for n in names}
+        assert stats["cs_rhs_evaluations"] > stats["cs_steps"] > 0
+        r.simulate(outputs=["J"], relative_tolerance=1e-4, output_interval=0.02)
+        assert r.solver_statistics()["cs_rhs_evaluations"] < stats["cs_rhs_evaluations"]
+        with pytest.raises(SimulationError):
+            r.simulate({"cs_max_steps": 2}, outputs=["J"], relative_tolerance=1e-10,
+                       output_interval=1.0)
+        failed = r.solver_statistics()
+        assert 0 < failed["cs_steps"] <= 2 < stats["cs_steps"]
+        r.simulate(outputs=["J"], relative_tolerance=1e-8, path="me")
+        assert r.solver_statistics() == {}
