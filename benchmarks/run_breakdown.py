@@ -27,7 +27,10 @@ not loading or instantiating the FMU):
 
 and `run / evaluations`, the run's instructions over its evaluations': what
 work_precision.py's time over the floor is for the path that sets the
-floor, without the noise.  Instructions are not cycles (a division or a
+floor, without the noise.  `a point / an evaluation`: the interpolation and
+the FMI layer per communication point over one evaluation's instructions,
+what recording one more output point costs (on a small model about as much
+as an evaluation, which a floor of evaluations alone does not count).  Instructions are not cycles (a division or a
 cache miss costs more than an addition), so the two differ somewhat.
 
     python benchmarks/run_breakdown.py [--quick] [--mechanisms a,b]
@@ -208,18 +211,23 @@ def breakdown(exe, fmu_path, path, rtol, points, runs, workdir):
             "instructions_per_evaluation": evaluation / runs / evaluations,
             "parts_per_run": {k: v / runs for k, v in parts.items()},
             "shares": {k: v / run for k, v in parts.items()},
-            "run_over_evaluations": run / evaluation}
+            "run_over_evaluations": run / evaluation,
+            # what recording one more output point costs, in evaluations (the
+            # run's setup and terminate included, spread over its points)
+            "point_over_evaluation": (parts["interpolation"] + parts["FMI layer"])
+            / points / (evaluation / evaluations)}
 
 
 def table(rows):
     head = (f"| mechanism | states | solver | evaluations | instructions / evaluation | "
-            + " | ".join(f"{c} %" for c in CATEGORIES) + " | run / evaluations |")
-    lines = [head, "|---|---|---|---|---|" + "---|" * len(CATEGORIES) + "---|"]
+            + " | ".join(f"{c} %" for c in CATEGORIES)
+            + " | run / evaluations | a point / an evaluation |")
+    lines = [head, "|---|---|---|---|---|" + "---|" * len(CATEGORIES) + "---|---|"]
     for r in rows:
         lines.append(f"| {r['mechanism']} | {r['n_states']} | {r['solver']} | "
                      f"{r['evaluations_per_run']} | {r['instructions_per_evaluation']:.0f} | "
                      + " | ".join(f"{100 * r['shares'][c]:.1f}" for c in CATEGORIES)
-                     + f" | {r['run_over_evaluations']:.2f} |")
+                     + f" | {r['run_over_evaluations']:.2f} | {r['point_over_evaluation']:.2f} |")
     return "\n".join(lines)
 
 
@@ -310,7 +318,9 @@ def main(argv=None):
         md = (f"Instructions counted by callgrind (the same from run to run), per run of "
               f"the states and all sensitivities at rtol {args.rtol:g} with {args.points} "
               f"output points; the categories as in `benchmarks/run_breakdown.py --help`.  "
-              f"`run / evaluations` is the run's instructions over its evaluations'.\n\n"
+              f"`run / evaluations` is the run's instructions over its evaluations'; "
+              f"`a point / an evaluation` the interpolation and FMI layer per communication "
+              f"point over one evaluation's instructions.\n\n"
               f"{text}\n")
         paths_written = write_record("run_breakdown", "Run breakdown", meta, md,
                                      {"settings": settings, "rows": rows})

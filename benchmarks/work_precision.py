@@ -49,8 +49,9 @@ path of the benchmark needed to reach it (scipy's RK45, DOP853, Radau, BDF,
 LSODA through FMI and the FMU's Dormand-Prince, DOP853 and Adams, interpolated on
 each path's work-precision front) times our C cost of one evaluation; our
 fastest path's time over it is printed per target (our rows are timed in
-three rounds minutes apart, and the C cost is the least of measurements
-beside every row: a slow spell of a shared machine does not set either), with the evaluations of
+three rounds, the last after the CasADi peer's runs on the mechanism, and
+the C cost is the least of measurements beside every round: a slow spell of a
+shared machine does not set either), with the evaluations of
 every counted path at matched error and where DOP853 overtakes
 Dormand-Prince.  (A path's time over its own evaluations is its "overhead".)
 --record writes these tables, and how the run was made, to
@@ -103,8 +104,7 @@ TARGETS = [1e-4, 1e-6, 1e-8, 1e-10]
 # SX virtual machine, uncompiled (the record says which)
 JIT_MAX_UNKNOWNS = 24
 SLOW_RUN_S = 20.0     # a path whose single run takes longer is not tightened further
-RETIMING_ROUNDS = 2   # later rounds of timing our rows (those under RETIMED_BELOW_S)
-RETIMED_BELOW_S = 0.25
+RETIMED_BELOW_S = 0.25   # our rows timed again later (Retimer) if a run is shorter
 
 
 def log(msg):
@@ -230,8 +230,41 @@ class CCost:
         self._tmp.cleanup()
 
 
+class Retimer:
+    """Our short rows of one FMU timed again in later rounds, keeping the least
+    of each: a row's runs spread over minutes, not the seconds a slow spell of
+    the shared machine can cover (in one run a small model's rows came out 1.4x
+    high, in another 1.6x at two tolerances), with the C cost measured beside
+    every round.  `finish` closes the FMU's runners and sets each row's
+    overhead, its time over its own evaluations x the least C cost."""
+
+    def __init__(self, retimed, costs, c_cost, runners):
+        self.retimed, self.costs, self.c_cost, self.runners = retimed, costs, c_cost, runners
+
+    def round(self):
+        for row, fn in self.retimed:
+            if row["time_s"] < RETIMED_BELOW_S:
+                t, n, _ = least_time(fn, budget_s=0.5)
+                row.update(time_s=min(row["time_s"], t), runs=row["runs"] + n)
+            if self.c_cost:
+                self.costs.append(self.c_cost.measure())
+
+    def finish(self):
+        for r in self.runners:
+            r.close()
+        if self.c_cost:
+            self.c_cost.close()
+        cost = min((c for c in self.costs if c), default=None)
+        if cost:
+            # the overhead of the path (the floor of the benchmark is floors() below)
+            for row, _ in self.retimed:
+                row.update(c_cost_s=cost,
+                           overhead=row["time_s"] / (row["rhs_evaluations"] * cost))
+
+
 def run_ours(mech, selection, quick):
-    """Every path of ours on one FMU; returns rows."""
+    """Every path of ours on one FMU; returns (rows, the Retimer of its
+    embedded-solver rows, which the caller runs again later and finishes)."""
     fmu = mech.fmu[selection]
     names = mech.names if selection == "all" else mech.base_names
     scipy = mech.scipy[selection]
@@ -303,28 +336,9 @@ def run_ours(mech, selection, quick):
                 if t > SLOW_RUN_S:
                     log(f"  {label}: {t:.1f} s per run, not tightened further")
                     break
-        # our short rows timed again in later rounds, keeping the least: a row's
-        # runs spread over minutes, not the two seconds a slow spell of the
-        # shared machine can cover (in one run a small model's rows came out
-        # 1.4x high)
-        for _ in range(RETIMING_ROUNDS):
-            for row, fn in retimed:
-                if row["time_s"] < RETIMED_BELOW_S:
-                    t, n, _ = least_time(fn, budget_s=0.5)
-                    row.update(time_s=min(row["time_s"], t), runs=row["runs"] + n)
-                if c_cost:
-                    costs.append(c_cost.measure())
-    for r in cs_runners.values():
-        r.close()
-    if c_cost:
-        c_cost.close()
-    cost = min((c for c in costs if c), default=None)
-    if cost:
-        # over its own evaluations x their C cost: the overhead of the path (the
-        # floor of the benchmark is floors() below)
-        for row, _ in retimed:
-            row.update(c_cost_s=cost, overhead=row["time_s"] / (row["rhs_evaluations"] * cost))
-    return rows
+    retimer = Retimer(retimed, costs, c_cost, list(cs_runners.values()))
+    retimer.round()            # the second round now, the third after the peer's runs
+    return rows, retimer
 
 
 def peer_start(mech, cache):
@@ -636,7 +650,8 @@ def record_markdown(report):
            "Adams; "
            "their counts include every evaluation) times our C cost of one evaluation.  "
            "Times: the least of warm runs, for every path and for the C cost alike (ours "
-           "in three rounds minutes apart, the C cost beside every one of our rows).\n"]
+           "in three rounds, the last after the CasADi peer's runs; the C cost beside every "
+           "round).\n"]
     out.append(f"## Time of our fastest path over the floor, states and sensitivities "
                f"(error {cols})\n")
     out.append(f"| mechanism | states | {cols} | floor set by |")
@@ -810,15 +825,21 @@ def main(argv=None):
                  ref_rtol=ref_rtol, check_rtol=check_rtol, ref_s=mech.ref_s,
                  ref_evaluations=mech.ref_evaluations, ref_error=list(mech.ref_error),
                  ref_error_nominal=list(mech.ref_errors["nominal"]))
-        rows = []
+        rows, retimers = [], []
         for sel in ("all", "none"):
             log(f"{name}: our paths on the FMU with sensitivities {sel} ...")
-            rows += run_ours(mech, sel, args.quick)
+            ours, retimer = run_ours(mech, sel, args.quick)
+            rows += ours
+            retimers.append(retimer)
         casadi_info = {}
         if use_casadi:
             log(f"{name}: CasADi peer ...")
             crow, casadi_info = run_casadi(mech, args.quick, cache)
             rows += crow
+        log(f"{name}: our short rows timed a third time ...")
+        for retimer in retimers:        # minutes after the first two rounds
+            retimer.round()
+            retimer.finish()
         ratio_rows = (ratios(rows) + ratios(rows, "nominal")) if use_casadi else []
         m.update(rows=rows, ratios=ratio_rows, casadi=casadi_info, floors=floors(rows),
                  evaluations_at_error=evaluations_at_error(rows), crossover=crossover(rows))

@@ -80,6 +80,11 @@ def test_work_precision_quick(tmp_path, cache):
     assert any(r["sens_error_nominal"] < 0.5 * r["sens_error"] for r in mech["rows"]
                if r.get("sens_error"))
     assert "sensitivities as accurate as states" in out
+    # the embedded solvers' rows: timed again after the peer, then their overhead
+    # (time over their own evaluations x the C cost of one) set
+    ours = [r for r in mech["rows"] if r["path"].startswith("FMU") and "time_s" in r]
+    assert ours and all(r["rhs_evaluations"] > 0 and r["overhead"] > 0.5 for r in ours)
+    assert all(r["c_cost_s"] == ours[0]["c_cost_s"] for r in ours if r["fmu"] == ours[0]["fmu"])
     png = tmp_path / "work_precision_double_slider_lagrange_pd.png"
     assert png.read_bytes()[:8] == PNG
     fig = benchmark("work_precision").figure(mech, mech["rows"])
@@ -160,6 +165,11 @@ def test_run_breakdown_quick(tmp_path, cache):
     assert row["run_over_evaluations"] == pytest.approx(1 / row["shares"]["evaluations"])
     assert row["instructions_per_evaluation"] == pytest.approx(
         parts["evaluations"] / row["evaluations_per_run"])
+    # per communication point (101 output points: 100 steps of the grid), in evaluations
+    per_point = (parts["interpolation"] + parts["FMI layer"]) / 100
+    assert row["point_over_evaluation"] == pytest.approx(
+        per_point / row["instructions_per_evaluation"])
+    assert f"| {row['point_over_evaluation']:.2f} |" in out
     assert (tmp_path / "run_breakdown.png").read_bytes()[:8] == PNG
     (ax,) = benchmark("run_breakdown").figure(data["rows"]).axes
     tops = [p.get_y() + p.get_height() for p in ax.patches]
