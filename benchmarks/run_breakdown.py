@@ -27,11 +27,12 @@ not loading or instantiating the FMU):
 
 and `run / evaluations`, the run's instructions over its evaluations': what
 work_precision.py's time over the floor is for the path that sets the
-floor, without the noise.  `a point / an evaluation`: the interpolation and
-the FMI layer per communication point over one evaluation's instructions,
-what recording one more output point costs (on a small model about as much
-as an evaluation, which a floor of evaluations alone does not count).  Instructions are not cycles (a division or a
+floor, without the noise; instructions are not cycles (a division or a
 cache miss costs more than an addition), so the two differ somewhat.
+`a point / an evaluation`: the interpolation and the FMI layer per
+communication point over one evaluation's instructions, what recording one
+more output point costs (on a small model about as much as an evaluation,
+which a floor of evaluations alone does not count).
 
     python benchmarks/run_breakdown.py [--quick] [--mechanisms a,b]
         [--rtol 1e-8] [--points 101] [--paths cs-adams,cs-dop853]

@@ -837,7 +837,7 @@ def main(argv=None):
             crow, casadi_info = run_casadi(mech, args.quick, cache)
             rows += crow
         log(f"{name}: our short rows timed a third time ...")
-        for retimer in retimers:        # minutes after the first two rounds
+        for retimer in retimers:        # after the peer's runs, not seconds later
             retimer.round()
             retimer.finish()
         ratio_rows = (ratios(rows) + ratios(rows, "nominal")) if use_casadi else []
