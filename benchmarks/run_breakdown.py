@@ -25,6 +25,9 @@ not loading or instantiating the FMU):
   FMI layer       the rest: fmi2DoStep's own checks and bookkeeping,
                   fmi2GetReal, reset, setup, initialisation, terminate
 
+(The driver also prints the least wall time of its runs, which
+fixed_costs.py reads; under callgrind it is meaningless and not used.)
+
 and `run / evaluations`, the run's instructions over its evaluations': what
 work_precision.py's time over the floor is for the path that sets the
 floor, without the noise; instructions are not cycles (a division or a
@@ -74,12 +77,17 @@ DRIVER_C = r"""
 #include <dlfcn.h>
 #include <stdio.h>
 #include <stdlib.h>
+#include <time.h>
 #include "fmi2FunctionTypes.h"
 
 static void logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Status status,
                    fmi2String category, fmi2String message, ...) {
     (void)env; (void)name; (void)category;
     if (status >= fmi2Error) fprintf(stderr, "FMU: %s\n", message);
+}
+static double now(void) {
+    struct timespec ts; clock_gettime(CLOCK_MONOTONIC, &ts);
+    return ts.tv_sec + 1e-9 * ts.tv_nsec;
 }
 #define SYM(T, name) T name = (T)dlsym(h, #name); if (!name) { fprintf(stderr, "no %s\n", #name); return 2; }
 
@@ -113,7 +121,9 @@ int main(int argc, char **argv) {
     double *y = malloc(nvr * sizeof *y);
     for (size_t i = 0; i < nvr; i++) vr[i] = (fmi2ValueReference)atol(argv[11 + i]);
     fmi2Integer evaluations = 0;
+    double least = -1.0;   /* the least wall time of a run (fixed_costs.py) */
     for (int r = 0; r < runs; r++) {
+        double start = now(), seconds;
         if ((r > 0 && fmi2Reset(c) > fmi2Warning) ||
             fmi2SetupExperiment(c, fmi2True, rtol, 0.0, fmi2True, stop) > fmi2Warning ||
             fmi2SetInteger(c, &solver_vr, 1, &solver) > fmi2Warning ||
@@ -133,8 +143,10 @@ int main(int argc, char **argv) {
             fmi2Terminate(c) > fmi2Warning) {
             fprintf(stderr, "terminating run %d failed\n", r); return 3;
         }
+        seconds = now() - start;
+        if (least < 0.0 || seconds < least) least = seconds;
     }
-    printf("{\"evaluations\": %d}\n", (int)evaluations);
+    printf("{\"evaluations\": %d, \"least_run_s\": %.9g}\n", (int)evaluations, least);
     fmi2FreeInstance(c);
     return 0;
 }
@@ -145,7 +157,8 @@ def compile_driver(workdir):
     from generator.build import find_c_compiler, fmi2_header_dir
     src, exe = Path(workdir) / "breakdown.c", Path(workdir) / "breakdown"
     src.write_text(DRIVER_C)
-    proc = subprocess.run([find_c_compiler(), "-O2", "-std=c99", f"-I{fmi2_header_dir()}",
+    proc = subprocess.run([find_c_compiler(), "-O2", "-std=c99", "-D_POSIX_C_SOURCE=199309L",
+                           f"-I{fmi2_header_dir()}",
                            str(src), "-o", str(exe), "-ldl"], capture_output=True, text=True)
     if proc.returncode:
         raise RuntimeError(f"compiling the C driver failed: {proc.stderr[-2000:]}")
@@ -170,24 +183,32 @@ def inclusive_counts(callgrind_out):
     return counts
 
 
-def breakdown(exe, fmu_path, path, rtol, points, runs, workdir):
-    """One (FMU, path): the instructions per run in each category, the run's
-    evaluations, and the run over its evaluations."""
+def driver_command(exe, fmu_path, path, rtol, points, runs, workdir):
+    """The C driver's command line for `runs` runs of one FMU on the embedded
+    solver `path` with `points` communication steps (the FMU unzipped into
+    `workdir`, once)."""
     import fmpy
     from generator.build import platform_folder, shared_library_suffix
     unzip = Path(workdir) / f"{Path(fmu_path).stem}_{path}"
-    fmpy.extract(str(fmu_path), unzipdir=str(unzip))
+    if not unzip.exists():
+        fmpy.extract(str(fmu_path), unzipdir=str(unzip))
     md = fmpy.read_model_description(str(unzip))
     by_name = {v.name: v for v in md.modelVariables}
     # the states' value references, as their derivatives name them
     states = [d.variable.derivative.valueReference for d in md.derivatives]
     so = unzip / "binaries" / platform_folder() / (md.coSimulation.modelIdentifier
                                                   + shared_library_suffix())
-    command = [str(exe), str(so), md.guid, (unzip / "resources").as_uri(),
-               str(by_name["cs_solver"].valueReference), str(EMBEDDED_SOLVERS[path]),
-               str(by_name["cs_rhs_evaluations"].valueReference), repr(rtol),
-               repr(float(md.defaultExperiment.stopTime)), str(points), str(runs),
-               *map(str, states)]
+    return [str(exe), str(so), md.guid, (unzip / "resources").as_uri(),
+            str(by_name["cs_solver"].valueReference), str(EMBEDDED_SOLVERS[path]),
+            str(by_name["cs_rhs_evaluations"].valueReference), repr(rtol),
+            repr(float(md.defaultExperiment.stopTime)), str(points), str(runs),
+            *map(str, states)]
+
+
+def breakdown(exe, fmu_path, path, rtol, points, runs, workdir):
+    """One (FMU, path): the instructions per run in each category, the run's
+    evaluations, and the run over its evaluations."""
+    command = driver_command(exe, fmu_path, path, rtol, points, runs, workdir)
     out = Path(workdir) / f"callgrind.{Path(fmu_path).stem}.{path}.out"
     proc = subprocess.run(["valgrind", "--tool=callgrind", f"--callgrind-out-file={out}",
                            *command], capture_output=True, text=True, timeout=3600)

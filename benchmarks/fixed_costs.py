@@ -1,0 +1,252 @@
+"""Fixed costs: what a Co-Simulation run costs besides its evaluations, in
+wall time.  work_precision.py's floor counts evaluations only (the fewest any
+method needed, times the C cost of one); this is what a run adds to them, so
+that its "time over the floor" can be read: a part no integration method can
+remove (the output grid and the call from Python) and the part that is the
+method's.
+
+Per mechanism (the FMU with all sensitivities), embedded solver and
+tolerance, four times taken side by side in rounds, the least of each:
+
+  evaluations   the run's right-hand-side evaluations x the C cost of one
+                (work_precision.py's: fmi2SetTime, fmi2SetContinuousStates,
+                fmi2GetDerivatives, timed in a loop in C)
+  C, 1 point    the run in C (run_breakdown.py's driver): fmi2Reset, setup,
+                the solver, initialisation, one fmi2DoStep to the stop time,
+                fmi2Terminate
+  C, N points   the same on the grid of N output points: N - 1 fmi2DoStep and
+                N fmi2GetReal of the states and sensitivities.  The solvers
+                step past communication points and interpolate there, so the
+                steps and evaluations are those of the 1-point run (checked:
+                `same steps`)
+  runner        the same run from Python, FMURunner.simulate of the states and
+                sensitivities, as work_precision.py times our paths
+
+and over the evaluations' time:
+
+  method        (C, 1 point - evaluations): the solver's work between
+                evaluations, its step checks, setup and initialisation
+  grid          (C, N points - C, 1 point): interpolation, fmi2DoStep and
+                fmi2GetReal at the N - 1 further points
+  call          (runner - C, N points): the runner's Python around cs_run
+  run           runner / evaluations
+
+`1 + grid + call` is the least a run on the grid from Python could take with
+no method work at all, in units of its own evaluations.
+
+    python benchmarks/fixed_costs.py [--quick] [--mechanisms a,b]
+        [--paths cs-adams,cs-dopri] [--rtols 1e-4,1e-8] [--points 101]
+        [--rounds 3] [--output-dir DIR] [--fmu-cache DIR] [--record]
+
+--record writes the table, and how the run was made, to
+benchmarks/results/fixed_costs.md (and .json).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import cached_fmu, least_time, run_metadata, write_json, write_record  # noqa: E402
+from run_breakdown import LABELS, compile_driver, driver_command  # noqa: E402
+from work_precision import CCost, FULL, MECHANISMS, QUICK  # noqa: E402
+
+from optimizer import FMURunner  # noqa: E402
+
+PATHS = ["cs-adams", "cs-dop853", "cs-dopri"]
+RTOLS = [1e-4, 1e-6, 1e-8, 1e-10]
+PARTS = ["method", "grid", "call"]
+C_RUN_S = 0.1     # about this long a call of the C driver (its runs' least is kept)
+
+
+def log(msg):
+    print(msg, file=sys.stderr, flush=True)
+
+
+class CRun:
+    """Runs of one FMU, path and tolerance in the C driver, 1 point and N."""
+
+    def __init__(self, exe, fmu_path, path, rtol, points, workdir):
+        self.args = (exe, fmu_path, path, rtol)
+        self.points, self.workdir = points, workdir
+        self.runs = {}
+        for steps in (1, points - 1):
+            self.runs[steps] = 3
+            seconds = self.least(steps)[1]
+            self.runs[steps] = max(3, min(2000, int(C_RUN_S / max(seconds, 1e-7))))
+
+    def least(self, steps):
+        """(evaluations, least seconds of a run) with `steps` communication steps."""
+        command = driver_command(*self.args, steps, self.runs[steps], self.workdir)
+        proc = subprocess.run(command, capture_output=True, text=True, timeout=600)
+        if proc.returncode:
+            raise RuntimeError(f"the C driver failed: {proc.stderr[-1000:]}")
+        out = json.loads(proc.stdout)
+        return out["evaluations"], out["least_run_s"]
+
+
+def measure(exe, fmu, path, rtol, points, rounds, c_cost, workdir):
+    """One row: the four times, each the least over `rounds` rounds side by side."""
+    import fmpy
+    c_run = CRun(exe, fmu.path, path, rtol, points, workdir)
+    # the states and sensitivities, the values the C driver reads
+    names = [d.variable.derivative.name
+             for d in fmpy.read_model_description(str(fmu.path)).derivatives]
+    with FMURunner(fmu.path, path=path) as runner:
+        interval = runner.stop_time / (points - 1)
+
+        def python_run():
+            return runner.simulate(outputs=names, relative_tolerance=rtol,
+                                   output_interval=interval)
+        python_run()
+        ev_runner = runner.solver_statistics()["cs_rhs_evaluations"]
+        best = dict(one=float("inf"), grid=float("inf"), runner=float("inf"),
+                    cost=float("inf"))
+        for _ in range(rounds):
+            ev_one, t_one = c_run.least(1)
+            ev_grid, t_grid = c_run.least(points - 1)
+            t_runner = least_time(python_run, budget_s=0.3)[0]
+            cost = c_cost.measure()
+            best = dict(one=min(best["one"], t_one), grid=min(best["grid"], t_grid),
+                        runner=min(best["runner"], t_runner), cost=min(best["cost"], cost))
+    evaluations_s = ev_grid * best["cost"]
+    parts = {"method": (best["one"] - evaluations_s) / evaluations_s,
+             "grid": (best["grid"] - best["one"]) / evaluations_s,
+             "call": (best["runner"] - best["grid"]) / evaluations_s}
+    return dict(path=path, solver=LABELS[path], rtol=rtol, evaluations=ev_grid,
+                same_steps=ev_one == ev_grid == ev_runner,
+                evaluations_one_point=ev_one, evaluations_runner=ev_runner,
+                c_cost_s=best["cost"], evaluations_s=evaluations_s,
+                c_one_point_s=best["one"], c_grid_s=best["grid"], runner_s=best["runner"],
+                parts=parts, run=best["runner"] / evaluations_s,
+                no_method=1.0 + parts["grid"] + parts["call"])
+
+
+def table(rows, points):
+    head = (f"| mechanism | states | solver | rtol | evaluations | evaluations, us | "
+            f"C, 1 point, us | C, {points} points, us | runner, us | method | grid | call | "
+            f"run | 1 + grid + call | same steps |")
+    lines = [head, "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(
+            f"| {r['mechanism']} | {r['n_states']} | {r['solver']} | {r['rtol']:g} | "
+            f"{r['evaluations']} | {r['evaluations_s'] * 1e6:.1f} | "
+            f"{r['c_one_point_s'] * 1e6:.1f} | {r['c_grid_s'] * 1e6:.1f} | "
+            f"{r['runner_s'] * 1e6:.1f} | "
+            + " | ".join(f"{r['parts'][p]:.2f}" for p in PARTS)
+            + f" | {r['run']:.2f} | {r['no_method']:.2f} | "
+            f"{'yes' if r['same_steps'] else 'no'} |")
+    return "\n".join(lines)
+
+
+def figure(rows):
+    """Stacked bars: each run's wall time over its evaluations', by part."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(max(6.0, 0.28 * len(rows) + 2), 4.5))
+    labels = [f"{r['mechanism']} {r['solver']} {r['rtol']:g}" for r in rows]
+    ax.bar(range(len(rows)), [1.0] * len(rows), label="evaluations")
+    bottom = [1.0] * len(rows)
+    for p in PARTS:
+        heights = [r["parts"][p] for r in rows]
+        ax.bar(range(len(rows)), heights, bottom=bottom, label=p)
+        bottom = [b + h for b, h in zip(bottom, heights)]
+    ax.axhline(1.5, color="k", lw=0.8, ls="--", label="1.5x the evaluations")
+    ax.set_xticks(range(len(rows)))
+    ax.set_xticklabels(labels, rotation=75, ha="right", fontsize=6)
+    ax.set_ylabel("wall time / the evaluations' time")
+    ax.set_title("What a Co-Simulation run costs besides its evaluations")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--quick", action="store_true",
+                        help="smoke run: the Lagrangian double slider, Adams, rtol 1e-4")
+    parser.add_argument("--mechanisms", help=f"comma list of {', '.join(MECHANISMS)}")
+    parser.add_argument("--paths", help=f"comma list of {', '.join(PATHS)} (default: all)")
+    parser.add_argument("--rtols", help="comma list of tolerances (default "
+                                        + ",".join(f"{r:g}" for r in RTOLS) + ")")
+    parser.add_argument("--points", type=int, default=101,
+                        help="output points of a run, the start included (default 101, "
+                             "as work_precision.py)")
+    parser.add_argument("--rounds", type=int, default=3,
+                        help="rounds of the four timings side by side (default 3)")
+    parser.add_argument("--output-dir", default="results/benchmarks/fixed_costs")
+    parser.add_argument("--fmu-cache", help="folder of cached FMUs (default OUTPUT/fmus)")
+    parser.add_argument("--record", action="store_true",
+                        help="write benchmarks/results/fixed_costs.md and .json")
+    args = parser.parse_args(argv)
+    names = ([n.strip() for n in args.mechanisms.split(",")] if args.mechanisms
+             else (QUICK if args.quick else FULL))
+    paths = ([p.strip() for p in args.paths.split(",")] if args.paths
+             else (["cs-adams"] if args.quick else PATHS))
+    for n in names:
+        if n not in MECHANISMS:
+            parser.error(f"--mechanisms: {n!r} is not one of {', '.join(MECHANISMS)}")
+    for p in paths:
+        if p not in LABELS:
+            parser.error(f"--paths: {p!r} is not one of {', '.join(PATHS)}")
+    try:
+        rtols = ([float(r) for r in args.rtols.split(",")] if args.rtols
+                 else ([1e-4] if args.quick else RTOLS))
+    except ValueError:
+        parser.error(f"--rtols {args.rtols!r}: a comma list of numbers, e.g. 1e-4,1e-8")
+    for r in rtols:
+        if not 0 < r < 1:
+            parser.error(f"--rtols: {r:g} must be in (0, 1)")
+    if args.points < 2 or args.rounds < 1:
+        parser.error("--points must be at least 2 and --rounds at least 1")
+    meta = run_metadata(argv)
+    out = Path(args.output_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    cache = Path(args.fmu_cache) if args.fmu_cache else out / "fmus"
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="fixed_costs_") as tmp:
+        exe = compile_driver(tmp)
+        for name in names:
+            model_file, variant = MECHANISMS[name]
+            fmu = cached_fmu(model_file, variant, "all", cache, log=log)
+            c_cost = CCost(fmu.path)
+            if c_cost.measure() is None:
+                raise RuntimeError(f"{name}: the C cost of an evaluation cannot be measured")
+            try:
+                for path in paths:
+                    for rtol in rtols:
+                        log(f"{name} {LABELS[path]} rtol {rtol:g} ...")
+                        row = measure(exe, fmu, path, rtol, args.points, args.rounds,
+                                      c_cost, tmp)
+                        rows.append(dict(mechanism=name, n_states=fmu.n_states, **row))
+            finally:
+                c_cost.close()
+    text = table(rows, args.points)
+    print(f"Wall time of a Co-Simulation run (states and all sensitivities, {args.points} "
+          f"points) and its parts, over its evaluations' time:\n")
+    print(text)
+    settings = dict(points=args.points, rounds=args.rounds, rtols=rtols, paths=paths)
+    write_json(out / "results.json", {"meta": meta, "settings": settings, "rows": rows})
+    fig = figure(rows)
+    fig.savefig(out / "fixed_costs.png", dpi=100)
+    print(f"\nwrote {out / 'results.json'} and {out / 'fixed_costs.png'}")
+    if args.record:
+        md = (f"Wall times, the least of {args.rounds} rounds taken side by side, of one "
+              f"run of the states and all sensitivities with {args.points} output points; "
+              f"`method`, `grid`, `call`, `run` and `1 + grid + call` are over the "
+              f"evaluations' time, as `benchmarks/fixed_costs.py --help` defines them.\n\n"
+              f"{text}\n")
+        paths_written = write_record("fixed_costs", "Fixed costs of a run", meta, md,
+                                     {"settings": settings, "rows": rows})
+        print(f"wrote {paths_written[0]} and {paths_written[1]}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
