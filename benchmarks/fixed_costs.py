@@ -22,17 +22,25 @@ tolerance, four times taken side by side in rounds, the least of each:
   runner        the same run from Python, FMURunner.simulate of the states and
                 sensitivities, as work_precision.py times our paths
 
-and over the evaluations' time:
+and over the evaluations' time E (the N-point run's evaluations x the C cost):
 
-  method        (C, 1 point - evaluations): the solver's work between
-                evaluations, its step checks, setup and initialisation
-  grid          (C, N points - C, 1 point): interpolation, fmi2DoStep and
-                fmi2GetReal at the N - 1 further points
-  call          (runner - C, N points): the runner's Python around cs_run
-  run           runner / evaluations
+  rest          (C, 1 point - its evaluations x the C cost) / E: the method's
+                own work between evaluations, the step checks, setup and
+                initialisation, less what an evaluation inside a run costs
+                below one in the C cost's loop (which goes through
+                fmi2SetTime and fmi2SetContinuousStates): negative where that
+                difference is the larger
+  grid          (C, N points - C, 1 point - the evaluations the points add) / E:
+                interpolation, fmi2DoStep and fmi2GetReal at the further
+                points.  Dormand-Prince and Adams add no evaluations for
+                them; DOP853 three per step that holds a point (its dense
+                output's stages), counted with the evaluations, as
+                work_precision.py counts them
+  call          (runner - C, N points) / E: the runner's Python around cs_run
+  run           runner / E = 1 + rest + grid + call
 
-`1 + grid + call` is the least a run on the grid from Python could take with
-no method work at all, in units of its own evaluations.
+`grid + call` is what recording the grid from Python costs however the
+integration is done, in units of the evaluations' time.
 
     python benchmarks/fixed_costs.py [--quick] [--mechanisms a,b]
         [--paths cs-adams,cs-dopri] [--rtols 1e-4,1e-8] [--points 101]
@@ -59,7 +67,7 @@ from optimizer import FMURunner  # noqa: E402
 
 PATHS = ["cs-adams", "cs-dop853", "cs-dopri"]
 RTOLS = [1e-4, 1e-6, 1e-8, 1e-10]
-PARTS = ["method", "grid", "call"]
+PARTS = ["rest", "grid", "call"]
 C_RUN_S = 0.1     # about this long a call of the C driver (its runs' least is kept)
 
 
@@ -113,33 +121,36 @@ def measure(exe, fmu, path, rtol, points, rounds, c_cost, workdir):
             cost = c_cost.measure()
             best = dict(one=min(best["one"], t_one), grid=min(best["grid"], t_grid),
                         runner=min(best["runner"], t_runner), cost=min(best["cost"], cost))
-    evaluations_s = ev_grid * best["cost"]
-    parts = {"method": (best["one"] - evaluations_s) / evaluations_s,
-             "grid": (best["grid"] - best["one"]) / evaluations_s,
+    if ev_runner != ev_grid:
+        raise RuntimeError(f"{fmu.path.name} {path} rtol {rtol:g}: the runner's run took "
+                           f"{ev_runner} evaluations, the C driver's {ev_grid}")
+    c = best["cost"]
+    evaluations_s = ev_grid * c
+    parts = {"rest": (best["one"] - ev_one * c) / evaluations_s,
+             "grid": (best["grid"] - best["one"] - (ev_grid - ev_one) * c) / evaluations_s,
              "call": (best["runner"] - best["grid"]) / evaluations_s}
     return dict(path=path, solver=LABELS[path], rtol=rtol, evaluations=ev_grid,
-                same_steps=ev_one == ev_grid == ev_runner,
-                evaluations_one_point=ev_one, evaluations_runner=ev_runner,
-                c_cost_s=best["cost"], evaluations_s=evaluations_s,
+                evaluations_one_point=ev_one, evaluations_for_points=ev_grid - ev_one,
+                c_cost_s=c, evaluations_s=evaluations_s,
                 c_one_point_s=best["one"], c_grid_s=best["grid"], runner_s=best["runner"],
                 parts=parts, run=best["runner"] / evaluations_s,
-                no_method=1.0 + parts["grid"] + parts["call"])
+                grid_and_call=parts["grid"] + parts["call"])
 
 
 def table(rows, points):
-    head = (f"| mechanism | states | solver | rtol | evaluations | evaluations, us | "
-            f"C, 1 point, us | C, {points} points, us | runner, us | method | grid | call | "
-            f"run | 1 + grid + call | same steps |")
+    head = (f"| mechanism | states | solver | rtol | evaluations | of them for the points | "
+            f"evaluations, us | C, 1 point, us | C, {points} points, us | runner, us | "
+            f"rest | grid | call | run | grid + call |")
     lines = [head, "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(
             f"| {r['mechanism']} | {r['n_states']} | {r['solver']} | {r['rtol']:g} | "
-            f"{r['evaluations']} | {r['evaluations_s'] * 1e6:.1f} | "
+            f"{r['evaluations']} | {r['evaluations_for_points']} | "
+            f"{r['evaluations_s'] * 1e6:.1f} | "
             f"{r['c_one_point_s'] * 1e6:.1f} | {r['c_grid_s'] * 1e6:.1f} | "
             f"{r['runner_s'] * 1e6:.1f} | "
             + " | ".join(f"{r['parts'][p]:.2f}" for p in PARTS)
-            + f" | {r['run']:.2f} | {r['no_method']:.2f} | "
-            f"{'yes' if r['same_steps'] else 'no'} |")
+            + f" | {r['run']:.2f} | {r['grid_and_call']:.2f} |")
     return "\n".join(lines)
 
 
@@ -150,9 +161,11 @@ def figure(rows):
     import matplotlib.pyplot as plt
     fig, ax = plt.subplots(figsize=(max(6.0, 0.28 * len(rows) + 2), 4.5))
     labels = [f"{r['mechanism']} {r['solver']} {r['rtol']:g}" for r in rows]
-    ax.bar(range(len(rows)), [1.0] * len(rows), label="evaluations")
-    bottom = [1.0] * len(rows)
-    for p in PARTS:
+    # the run in C with one point (its evaluations and the rest), then the
+    # grid and the call on top: each part's time over the evaluations'
+    bottom = [1.0 + r["parts"]["rest"] for r in rows]
+    ax.bar(range(len(rows)), bottom, label="evaluations and rest (C, 1 point)")
+    for p in ("grid", "call"):
         heights = [r["parts"][p] for r in rows]
         ax.bar(range(len(rows)), heights, bottom=bottom, label=p)
         bottom = [b + h for b, h in zip(bottom, heights)]
@@ -239,7 +252,7 @@ def main(argv=None):
     if args.record:
         md = (f"Wall times, the least of {args.rounds} rounds taken side by side, of one "
               f"run of the states and all sensitivities with {args.points} output points; "
-              f"`method`, `grid`, `call`, `run` and `1 + grid + call` are over the "
+              f"`rest`, `grid`, `call`, `run` and `grid + call` are over the "
               f"evaluations' time, as `benchmarks/fixed_costs.py --help` defines them.\n\n"
               f"{text}\n")
         paths_written = write_record("fixed_costs", "Fixed costs of a run", meta, md,

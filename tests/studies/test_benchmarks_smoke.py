@@ -178,20 +178,21 @@ def test_run_breakdown_quick(tmp_path, cache):
 
 def test_fixed_costs_quick(tmp_path, cache):
     """The wall-time split of an Adams run: the C runs with 1 and 101 points
-    and the runner's take the same steps, each adds time to the one before it
-    (the grid's points and the Python call are not free), and the parts add up
-    to the run."""
+    and the runner's take the same evaluations (Adams interpolates at the
+    points), each adds time to the one before it (the grid's points and the
+    Python call are not free), and the parts add up to the run."""
     out, data = run("fixed_costs.py", tmp_path, cache)
     (row,) = data["rows"]
     assert row["solver"] == "Adams" and row["rtol"] == 1e-4
-    assert row["same_steps"] and row["evaluations"] == row["evaluations_one_point"] \
-        == row["evaluations_runner"] > 0
+    assert row["evaluations"] == row["evaluations_one_point"] > 0
+    assert row["evaluations_for_points"] == 0
     assert row["evaluations_s"] == pytest.approx(row["evaluations"] * row["c_cost_s"])
-    assert row["evaluations_s"] < row["c_one_point_s"] < row["c_grid_s"] < row["runner_s"]
+    assert row["c_one_point_s"] < row["c_grid_s"] < row["runner_s"]
     parts = row["parts"]
+    assert parts["grid"] > 0 and parts["call"] > 0
     assert 1.0 + sum(parts.values()) == pytest.approx(row["run"])
-    assert row["no_method"] == pytest.approx(row["run"] - parts["method"])
-    assert f"| {row['run']:.2f} | {row['no_method']:.2f} | yes |" in out
+    assert row["grid_and_call"] == pytest.approx(parts["grid"] + parts["call"])
+    assert f"| {row['run']:.2f} | {row['grid_and_call']:.2f} |" in out
     assert (tmp_path / "fixed_costs.png").read_bytes()[:8] == PNG
     (ax,) = benchmark("fixed_costs").figure(data["rows"]).axes
     tops = [p.get_y() + p.get_height() for p in ax.patches]
