@@ -60,7 +60,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import cached_fmu, least_time, run_metadata, write_json, write_record  # noqa: E402
-from run_breakdown import LABELS, compile_driver, driver_command  # noqa: E402
+from run_breakdown import LABELS, DriverFMU, compile_driver  # noqa: E402
 from work_precision import CCost, FULL, MECHANISMS, QUICK  # noqa: E402
 
 from optimizer import FMURunner  # noqa: E402
@@ -79,8 +79,8 @@ class CRun:
     """Runs of one FMU, path and tolerance in the C driver, 1 point and N."""
 
     def __init__(self, exe, fmu_path, path, rtol, points, workdir):
-        self.args = (exe, fmu_path, path, rtol)
-        self.points, self.workdir = points, workdir
+        self.fmu = DriverFMU(fmu_path, Path(workdir) / f"{Path(fmu_path).stem}_{path}")
+        self.exe, self.path, self.rtol = exe, path, rtol
         self.runs = {}
         for steps in (1, points - 1):
             self.runs[steps] = 3
@@ -89,7 +89,7 @@ class CRun:
 
     def least(self, steps):
         """(evaluations, least seconds of a run) with `steps` communication steps."""
-        command = driver_command(*self.args, steps, self.runs[steps], self.workdir)
+        command = self.fmu.command(self.exe, self.path, self.rtol, steps, self.runs[steps])
         proc = subprocess.run(command, capture_output=True, text=True, timeout=600)
         if proc.returncode:
             raise RuntimeError(f"the C driver failed: {proc.stderr[-1000:]}")

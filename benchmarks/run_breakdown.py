@@ -183,32 +183,40 @@ def inclusive_counts(callgrind_out):
     return counts
 
 
-def driver_command(exe, fmu_path, path, rtol, points, runs, workdir):
-    """The C driver's command line for `runs` runs of one FMU on the embedded
-    solver `path` with `points` communication steps (the FMU unzipped into
-    `workdir`, once)."""
-    import fmpy
-    from generator.build import platform_folder, shared_library_suffix
-    unzip = Path(workdir) / f"{Path(fmu_path).stem}_{path}"
-    if not unzip.exists():
-        fmpy.extract(str(fmu_path), unzipdir=str(unzip))
-    md = fmpy.read_model_description(str(unzip))
-    by_name = {v.name: v for v in md.modelVariables}
-    # the states' value references, as their derivatives name them
-    states = [d.variable.derivative.valueReference for d in md.derivatives]
-    so = unzip / "binaries" / platform_folder() / (md.coSimulation.modelIdentifier
-                                                  + shared_library_suffix())
-    return [str(exe), str(so), md.guid, (unzip / "resources").as_uri(),
-            str(by_name["cs_solver"].valueReference), str(EMBEDDED_SOLVERS[path]),
-            str(by_name["cs_rhs_evaluations"].valueReference), repr(rtol),
-            repr(float(md.defaultExperiment.stopTime)), str(points), str(runs),
-            *map(str, states)]
+class DriverFMU:
+    """An FMU unzipped for the C driver (into `folder`, afresh): its binary and
+    the value references the driver's command line names."""
+
+    def __init__(self, fmu_path, folder):
+        import fmpy
+        from generator.build import platform_folder, shared_library_suffix
+        folder = Path(folder)
+        if folder.exists():
+            shutil.rmtree(folder)
+        fmpy.extract(str(fmu_path), unzipdir=str(folder))
+        md = fmpy.read_model_description(str(folder))
+        self.by_name = {v.name: v for v in md.modelVariables}
+        # the states' value references, as their derivatives name them
+        self.states = [d.variable.derivative.valueReference for d in md.derivatives]
+        self.so = folder / "binaries" / platform_folder() / (md.coSimulation.modelIdentifier
+                                                            + shared_library_suffix())
+        self.guid, self.resources = md.guid, (folder / "resources").as_uri()
+        self.stop = float(md.defaultExperiment.stopTime)
+
+    def command(self, exe, path, rtol, points, runs):
+        """The driver's command line: `runs` runs on the embedded solver `path`
+        with `points` communication steps."""
+        return [str(exe), str(self.so), self.guid, self.resources,
+                str(self.by_name["cs_solver"].valueReference), str(EMBEDDED_SOLVERS[path]),
+                str(self.by_name["cs_rhs_evaluations"].valueReference), repr(rtol),
+                repr(self.stop), str(points), str(runs), *map(str, self.states)]
 
 
 def breakdown(exe, fmu_path, path, rtol, points, runs, workdir):
     """One (FMU, path): the instructions per run in each category, the run's
     evaluations, and the run over its evaluations."""
-    command = driver_command(exe, fmu_path, path, rtol, points, runs, workdir)
+    command = DriverFMU(fmu_path, Path(workdir) / f"{Path(fmu_path).stem}_{path}").command(
+        exe, path, rtol, points, runs)
     out = Path(workdir) / f"callgrind.{Path(fmu_path).stem}.{path}.out"
     proc = subprocess.run(["valgrind", "--tool=callgrind", f"--callgrind-out-file={out}",
                            *command], capture_output=True, text=True, timeout=3600)

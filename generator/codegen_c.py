@@ -278,6 +278,8 @@ def generate_model_sources(sens: SensitivitySystem, model_identifier: str, guid:
             f" * {nz} solved unknowns, {ny} outputs. */",
             "#include <math.h>",
             "#include <stddef.h>",
+            "#include <stdint.h>",
+            "#include <string.h>",
             '#include "model_interface.h"',
             ""]
     L.extend(head)
@@ -344,8 +346,18 @@ def generate_model_sources(sens: SensitivitySystem, model_identifier: str, guid:
     # the maximal form checks at every accepted point that the mechanism did not
     # pass through a singular configuration since the last one
     crossing = cons is not None and not reduced and len(cons.phi) > 0
+    solver = _linear_solver(base, smap)
+    reuse = None
     if crossing:
-        _emit_crossing_check(L, len(cons.coordinates), len(cons.phi), phi_q_pattern)
+        # past every other use of the workspace (evaluate's, the derivatives
+        # file's, the assembly's and the check's own): evaluate's Phi_q
+        offset = max(nz * nz + nz + nz * ns, _state_jacobian_work(nz, ns, len(base.states)),
+                     _directional_work(nz, ns), assembly_work,
+                     _crossing_scratch(len(cons.coordinates), len(cons.phi)))
+        reuse = _PhiQReuse.of(solver, cons, smap, offset)
+        if reuse is not None:
+            n_work = max(n_work, offset + reuse.size)
+        _emit_crossing_check(L, len(cons.coordinates), len(cons.phi), phi_q_pattern, reuse)
     t0 = sp.Symbol("t0", real=True)
     init = [smap(sp.sympify(s.initial).xreplace({base.time: t0})) for s in sens.states]
     init = [e.xreplace({sp.Symbol("t", real=True): t0}) for e in init]
@@ -376,7 +388,6 @@ def generate_model_sources(sens: SensitivitySystem, model_identifier: str, guid:
     L.append("")
 
     # ---- evaluate: derivatives (and outputs) ---------------------------
-    solver = _linear_solver(base, smap)
     L.extend(solver.file_scope_lines())
     factor = solver.factor_lines()
     a_b = solver.matrix_targets + [(f"z[{k}]", smap(e)) for k, e in enumerate(base.system_rhs)]
@@ -385,7 +396,8 @@ def generate_model_sources(sens: SensitivitySystem, model_identifier: str, guid:
     L.append(f"static int evaluate{full_suffix}(const ModelContext *ctx, double t, const double *x,")
     L.append("                    double *dx, double *y) {")
     _emit_workspace(L, nz, ns, solver=solver)
-    _emit_staged(L, [(f"{base.system_matrix_name} and right-hand side", a_b, factor),
+    kept = reuse.store_lines() if reuse is not None else []
+    _emit_staged(L, [(f"{base.system_matrix_name} and right-hand side", a_b, kept + factor),
                      ("Jacobian blocks; sensitivity right-hand sides, same matrix",
                       blocks.targets(*blocks.SENSITIVITY_KEYS) if ns else [],
                       blocks.sensitivity_lines("x", "dz", solver)),
@@ -407,8 +419,8 @@ def generate_model_sources(sens: SensitivitySystem, model_identifier: str, guid:
     else:
         # workspace of the derivatives file's functions (_emit_workspace: the
         # common part, then zx; tz and tdz)
-        jac_work = nz * nz + nz + nz * ns + nz * len(base.states)
-        tangent_work = nz * nz + nz + nz * ns + nz + nz * ns
+        jac_work = _state_jacobian_work(nz, ns, len(base.states))
+        tangent_work = _directional_work(nz, ns)
         L.append(f"/* in {DERIVATIVES_FILE} */")
         L.append(_STATE_JACOBIAN + ";")
         L.append(_DIRECTIONAL_DERIVATIVE + ";")
@@ -595,6 +607,97 @@ def _emit_directional_derivative(L, sens: SensitivitySystem, smap, a_b, factor, 
     return size
 
 
+def _state_jacobian_work(nz, ns, nb):
+    """Workspace of model_state_jacobian (_emit_workspace's part, then zx)."""
+    return nz * nz + nz + nz * ns + nz * nb
+
+
+def _directional_work(nz, ns):
+    """Workspace of model_directional_derivative (_emit_workspace's part, tz, tdz)."""
+    return nz * nz + nz + nz * ns + nz + nz * ns
+
+
+def _crossing_scratch(n, m):
+    """Workspace of accept: Phi, Phi_q (m x n) and C (m x m)."""
+    return m + m * n + m * m
+
+
+class _PhiQReuse:
+    """Phi_q of the last evaluation, kept for the crossing check.
+
+    An accepted point is the point of the solver's last evaluation (the
+    Runge-Kutta methods' last stage, the Adams corrector's evaluation), and
+    evaluate has just computed Phi_q there for the KKT system: accept takes
+    it instead of computing it again (constraint_phi and its sines and
+    cosines, half of the check).  evaluate stores a mark (1.0, in case the
+    workspace starts zeroed), the inputs Phi_q's entries depend on (t, the
+    coordinates and parameters they use) and the entries; accept uses them
+    only if every input is the same bit for bit as its own, and else calls
+    constraint_phi, so the check is what it was whatever called evaluate
+    last (a Jacobian, outputs, a restored state, another point).  Built only
+    where the KKT system's Phi_q is the constraint functions' entry for entry
+    (the same SymPy expressions), which holds for the Schur-complement solve
+    of the maximal multibody form.
+    """
+
+    def __init__(self, offset, inputs, entries):
+        self.offset = offset
+        self.inputs = inputs          # C names of Phi_q's inputs: t, x[i], p[i]
+        self.entries = entries        # [(index in Phi_q row-major, index in Phi)]
+        self.size = 1 + len(inputs) + len(entries)
+
+    @classmethod
+    def of(cls, solver, cons, smap, offset):
+        """The reuse for this model, or None where the KKT system's Phi_q is not
+        the constraint functions' one (a dense KKT solve, other expressions)."""
+        if not isinstance(solver, SchurSolve):
+            return None
+        n = len(cons.coordinates)
+        phi_q = sparse_jacobian(list(cons.phi), list(cons.coordinates))
+        order = solver.plan.order
+        entries, inputs = [], set()
+        for position, (k, col, value) in enumerate(solver.phi):
+            row = order[k]
+            if phi_q.get((row, col)) != value:
+                return None
+            entries.append((row * n + col, position))
+            inputs |= smap(value).free_symbols
+        if len(entries) != len(phi_q):
+            return None
+        names = sorted((str(v) for v in inputs),
+                       key=lambda s: (s[0], int(s[2:-1]) if "[" in s else -1))
+        return cls(offset, names, entries)
+
+    def store_lines(self):
+        """evaluate's C: the mark, the inputs and Phi_q's entries (Phi)."""
+        first = 1 + len(self.inputs)
+        lines = ["    /* Phi_q here, for the crossing check at an accepted point (accept) */",
+                 f"    ctx->work[{self.offset}] = 1.0;"]
+        lines += [f"    ctx->work[{self.offset + 1 + i}] = {name};"
+                  for i, name in enumerate(self.inputs)]
+        lines.append(f"    for (int k = 0; k < {len(self.entries)}; k++) "
+                     f"ctx->work[{self.offset + first} + k] = Phi[k];")
+        return lines
+
+    def take_lines(self, m, n):
+        """accept's C: Phi_q from evaluate's store if its inputs are the same,
+        else from constraint_phi."""
+        first = self.offset + 1 + len(self.inputs)
+        same = " &&\n        ".join(
+            [f"seen[0] == 1.0"] + [f"same_bits(seen[{1 + i}], {name})"
+                                   for i, name in enumerate(self.inputs)])
+        lines = [f"    const double *seen = ctx->work + {self.offset};   "
+                 "/* evaluate's Phi_q at its last point */",
+                 f"    if ({same}) {{",
+                 f"        for (int k = 0; k < {m * n}; k++) phi_q[k] = 0.0;"]
+        lines += [f"        phi_q[{dense}] = seen[{first - self.offset + k}];"
+                  for dense, k in self.entries]
+        lines += ["    } else {",
+                  "        constraint_phi(p, t, x, phi, phi_q);",
+                  "    }"]
+        return lines
+
+
 def _crossing_memory(n, m):
     """Model memory of the crossing check: Phi_q (m x n) at the last accepted
     point, and its time."""
@@ -665,7 +768,7 @@ def _crossing_elimination(m, pattern):
     return lines
 
 
-def _emit_crossing_check(L, n, m, pattern):
+def _emit_crossing_check(L, n, m, pattern, reuse=None):
     """accept() of the maximal multibody form: a singular configuration, where
     Phi_q loses rank, can lie between two evaluations of the derivatives, which
     then never see it (the KKT condition check fires only close to it: an
@@ -674,7 +777,8 @@ def _emit_crossing_check(L, n, m, pattern):
     Phi_q(t0)^T) changes sign between accepted points t0, t1 exactly then
     (passing close does not), so a negative or vanishing determinant is an
     error.  Phi_q(t0) is model memory (part of the FMU state); the scratch is
-    assemble_initial_state's."""
+    assemble_initial_state's.  With `reuse` (_PhiQReuse), Phi_q(t1) is the last
+    evaluation's where that was at t1."""
     L.append(f"/* crossing check: memory = Phi_q ({m} x {n}) at the last accepted point, "
              f"then its time */")
     L.append("static void record_orientation(const ModelContext *ctx, double t, const double *x) {")
@@ -682,6 +786,8 @@ def _emit_crossing_check(L, n, m, pattern):
     L.append("    constraint_phi(ctx->p, t, x, phi, phi_q);")
     L.append(f"    for (int i = 0; i < {m * n}; i++) ctx->memory[i] = phi_q[i];")
     L.append(f"    ctx->memory[{m * n}] = t;")
+    if reuse is not None:   # defined even where the workspace is not zeroed
+        L.append(f"    ctx->work[{reuse.offset}] = 0.0;   /* no Phi_q of evaluate's kept yet */")
     L.append("}")
     L.append("")
     L.append("/* C = Phi_q(t) Phi_q(t0)^T over the structural nonzeros the rows share */")
@@ -702,11 +808,24 @@ def _emit_crossing_check(L, n, m, pattern):
         L.append("    return 1;")
         L.append("}")
         L.append("")
+    if reuse is not None:
+        L.append("/* a == b bit for bit (a sign of zero or a NaN included) */")
+        L.append("static int same_bits(double a, double b) {")
+        L.append("    uint64_t u, v;")
+        L.append("    memcpy(&u, &a, sizeof u);")
+        L.append("    memcpy(&v, &b, sizeof v);")
+        L.append("    return u == v;")
+        L.append("}")
+        L.append("")
     L.append("static int accept(const ModelContext *ctx, double t, const double *x) {")
+    L.append("    const double *p = ctx->p;")
     L.append(f"    double *phi = ctx->work, *phi_q = phi + {m}, *C = phi_q + {m * n};")
     L.append("    const double *old = ctx->memory;")
     L.append(f"    int *piv = ctx->iwork, *row = piv + {m}, info, negative = 0, worst = 0;")
-    L.append("    constraint_phi(ctx->p, t, x, phi, phi_q);")
+    if reuse is not None:
+        L.extend(reuse.take_lines(m, n))
+    else:
+        L.append("    constraint_phi(p, t, x, phi, phi_q);")
     L.append("    orientation_product(phi_q, old, C);")
     if elimination is not None:
         L.append("    if (orientation_kept(C)) {   /* the usual case */")
