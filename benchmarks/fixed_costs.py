@@ -6,7 +6,8 @@ remove (the output grid and the call from Python) and the part that is the
 method's.
 
 Per mechanism (the FMU with all sensitivities), embedded solver and
-tolerance, four times taken side by side in rounds, the least of each:
+tolerance, four times taken side by side in rounds, and the table measured
+in passes minutes apart, the least of each time kept:
 
   evaluations   the run's right-hand-side evaluations x the C cost of one
                 (work_precision.py's: fmi2SetTime, fmi2SetContinuousStates,
@@ -36,7 +37,9 @@ and over the evaluations' time E (the N-point run's evaluations x the C cost):
                 them; DOP853 three per step that holds a point (its dense
                 output's stages), counted with the evaluations, as
                 work_precision.py counts them
-  call          (runner - C, N points) / E: the runner's Python around cs_run
+  call          (runner - C, N points) / E: the runner's Python around cs_run;
+                on the large models the two processes' runs differ by a few
+                percent either way, so it can come out below 0 there
   run           runner / E = 1 + rest + grid + call
 
 `grid + call` is what recording the grid from Python costs however the
@@ -44,7 +47,7 @@ integration is done, in units of the evaluations' time.
 
     python benchmarks/fixed_costs.py [--quick] [--mechanisms a,b]
         [--paths cs-adams,cs-dopri] [--rtols 1e-4,1e-8] [--points 101]
-        [--rounds 3] [--output-dir DIR] [--fmu-cache DIR] [--record]
+        [--rounds 2] [--passes 2] [--output-dir DIR] [--fmu-cache DIR] [--record]
 
 --record writes the table, and how the run was made, to
 benchmarks/results/fixed_costs.md (and .json).
@@ -53,6 +56,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import subprocess
 import sys
 import tempfile
@@ -98,7 +102,8 @@ class CRun:
 
 
 def measure(exe, fmu, path, rtol, points, rounds, c_cost, workdir):
-    """One row: the four times, each the least over `rounds` rounds side by side."""
+    """The least of each of the four times over `rounds` rounds side by side,
+    and the runs' evaluations."""
     import fmpy
     c_run = CRun(exe, fmu.path, path, rtol, points, workdir)
     # the states and sensitivities, the values the C driver reads
@@ -112,28 +117,32 @@ def measure(exe, fmu, path, rtol, points, rounds, c_cost, workdir):
                                    output_interval=interval)
         python_run()
         ev_runner = runner.solver_statistics()["cs_rhs_evaluations"]
-        best = dict(one=float("inf"), grid=float("inf"), runner=float("inf"),
-                    cost=float("inf"))
+        best = dict(one=math.inf, grid=math.inf, runner=math.inf, cost=math.inf)
         for _ in range(rounds):
             ev_one, t_one = c_run.least(1)
             ev_grid, t_grid = c_run.least(points - 1)
             t_runner = least_time(python_run, budget_s=0.3)[0]
-            cost = c_cost.measure()
-            best = dict(one=min(best["one"], t_one), grid=min(best["grid"], t_grid),
-                        runner=min(best["runner"], t_runner), cost=min(best["cost"], cost))
+            times = dict(one=t_one, grid=t_grid, runner=t_runner, cost=c_cost.measure())
+            best = {k: min(best[k], times[k]) for k in best}
     if ev_runner != ev_grid:
         raise RuntimeError(f"{fmu.path.name} {path} rtol {rtol:g}: the runner's run took "
                            f"{ev_runner} evaluations, the C driver's {ev_grid}")
+    return dict(path=path, solver=LABELS[path], rtol=rtol, evaluations=ev_grid,
+                evaluations_one_point=ev_one, times=best)
+
+
+def derived(row):
+    """The row's parts over its evaluations' time, from its least times."""
+    best, ev_grid, ev_one = row["times"], row["evaluations"], row["evaluations_one_point"]
     c = best["cost"]
     evaluations_s = ev_grid * c
     parts = {"rest": (best["one"] - ev_one * c) / evaluations_s,
              "grid": (best["grid"] - best["one"] - (ev_grid - ev_one) * c) / evaluations_s,
              "call": (best["runner"] - best["grid"]) / evaluations_s}
-    return dict(path=path, solver=LABELS[path], rtol=rtol, evaluations=ev_grid,
-                evaluations_one_point=ev_one, evaluations_for_points=ev_grid - ev_one,
-                c_cost_s=c, evaluations_s=evaluations_s,
-                c_one_point_s=best["one"], c_grid_s=best["grid"], runner_s=best["runner"],
-                parts=parts, run=best["runner"] / evaluations_s,
+    return dict(evaluations_for_points=ev_grid - ev_one, c_cost_s=c,
+                evaluations_s=evaluations_s, c_one_point_s=best["one"],
+                c_grid_s=best["grid"], runner_s=best["runner"], parts=parts,
+                run=best["runner"] / evaluations_s,
                 grid_and_call=parts["grid"] + parts["call"])
 
 
@@ -191,8 +200,11 @@ def main(argv=None):
     parser.add_argument("--points", type=int, default=101,
                         help="output points of a run, the start included (default 101, "
                              "as work_precision.py)")
-    parser.add_argument("--rounds", type=int, default=3,
-                        help="rounds of the four timings side by side (default 3)")
+    parser.add_argument("--rounds", type=int, default=2,
+                        help="rounds of the four timings side by side, per pass (default 2)")
+    parser.add_argument("--passes", type=int,
+                        help="passes over all rows, the least of each time kept "
+                             "(default 2; --quick 1)")
     parser.add_argument("--output-dir", default="results/benchmarks/fixed_costs")
     parser.add_argument("--fmu-cache", help="folder of cached FMUs (default OUTPUT/fmus)")
     parser.add_argument("--record", action="store_true",
@@ -216,41 +228,55 @@ def main(argv=None):
     for r in rtols:
         if not 0 < r < 1:
             parser.error(f"--rtols: {r:g} must be in (0, 1)")
-    if args.points < 2 or args.rounds < 1:
-        parser.error("--points must be at least 2 and --rounds at least 1")
+    if args.passes is None:
+        args.passes = 1 if args.quick else 2
+    if args.points < 2 or args.rounds < 1 or args.passes < 1:
+        parser.error("--points must be at least 2, --rounds and --passes at least 1")
     meta = run_metadata(argv)
     out = Path(args.output_dir)
     out.mkdir(parents=True, exist_ok=True)
     cache = Path(args.fmu_cache) if args.fmu_cache else out / "fmus"
-    rows = []
+    rows = {}
     with tempfile.TemporaryDirectory(prefix="fixed_costs_") as tmp:
         exe = compile_driver(tmp)
-        for name in names:
-            model_file, variant = MECHANISMS[name]
-            fmu = cached_fmu(model_file, variant, "all", cache, log=log)
-            c_cost = CCost(fmu.path)
-            if c_cost.measure() is None:
-                raise RuntimeError(f"{name}: the C cost of an evaluation cannot be measured")
-            try:
-                for path in paths:
-                    for rtol in rtols:
-                        log(f"{name} {LABELS[path]} rtol {rtol:g} ...")
-                        row = measure(exe, fmu, path, rtol, args.points, args.rounds,
-                                      c_cost, tmp)
-                        rows.append(dict(mechanism=name, n_states=fmu.n_states, **row))
-            finally:
-                c_cost.close()
+        # passes over all rows, minutes apart: a slow spell of a shared machine
+        # covers seconds, so it sets none of a row's least times
+        for k in range(args.passes):
+            for name in names:
+                model_file, variant = MECHANISMS[name]
+                fmu = cached_fmu(model_file, variant, "all", cache, log=log)
+                c_cost = CCost(fmu.path)
+                if c_cost.measure() is None:
+                    raise RuntimeError(f"{name}: the C cost of an evaluation cannot be "
+                                       f"measured")
+                try:
+                    for path in paths:
+                        for rtol in rtols:
+                            log(f"pass {k + 1}/{args.passes}: {name} {LABELS[path]} "
+                                f"rtol {rtol:g} ...")
+                            row = measure(exe, fmu, path, rtol, args.points, args.rounds,
+                                          c_cost, tmp)
+                            key = (name, path, rtol)
+                            if key in rows:
+                                kept = rows[key]["times"]
+                                row["times"] = {t: min(kept[t], row["times"][t]) for t in kept}
+                            rows[key] = dict(mechanism=name, n_states=fmu.n_states, **row)
+                finally:
+                    c_cost.close()
+    rows = [dict(r, **derived(r)) for r in rows.values()]
     text = table(rows, args.points)
     print(f"Wall time of a Co-Simulation run (states and all sensitivities, {args.points} "
           f"points) and its parts, over its evaluations' time:\n")
     print(text)
-    settings = dict(points=args.points, rounds=args.rounds, rtols=rtols, paths=paths)
+    settings = dict(points=args.points, rounds=args.rounds, passes=args.passes, rtols=rtols,
+                    paths=paths)
     write_json(out / "results.json", {"meta": meta, "settings": settings, "rows": rows})
     fig = figure(rows)
     fig.savefig(out / "fixed_costs.png", dpi=100)
     print(f"\nwrote {out / 'results.json'} and {out / 'fixed_costs.png'}")
     if args.record:
-        md = (f"Wall times, the least of {args.rounds} rounds taken side by side, of one "
+        md = (f"Wall times, the least of {args.rounds} rounds taken side by side in each of "
+              f"{args.passes} passes over the table, of one "
               f"run of the states and all sensitivities with {args.points} output points; "
               f"`rest`, `grid`, `call`, `run` and `grid + call` are over the "
               f"evaluations' time, as `benchmarks/fixed_costs.py --help` defines them.\n\n"
