@@ -1,6 +1,7 @@
 """The crossing check of the maximal multibody form takes Phi_q from the last
 evaluation when that was at the accepted point (codegen_c._PhiQReuse), and
-computes it itself otherwise.  The generated model.c is driven here directly
+computes it itself otherwise (another point, other parameters), whatever
+else was computed in between (a state Jacobian at another point).  The generated model.c is driven here directly
 (its ModelInfo: initial_state, evaluate, accept) from a small C program, and
 the check's record of Phi_q (the model memory) is compared between the two
 ways of getting it: they must agree, a point that differs from the last
@@ -66,7 +67,8 @@ int main(int argc, char **argv) {
     size_t offset = (size_t)atol(argv[1]);
     int coordinate = atoi(argv[2]), parameter = atoi(argv[3]);
     Instance *a = instance(), *b = instance(), *c = instance(), *d = instance(),
-             *e = instance(), *f = instance(), *g = instance();
+             *e = instance(), *f = instance(), *g = instance(), *h = instance();
+    double *J = malloc(model_info.n_model_states * model_info.n_model_states * sizeof(double));
     size_t n = model_info.n_states;
     double *x1 = malloc(n * sizeof(double)), *x2 = malloc(n * sizeof(double));
     const double t1 = 0.01;
@@ -84,6 +86,11 @@ int main(int argc, char **argv) {
     accept(e, t1, x1, "parameter", 0);
     f->p[parameter] *= 1.01;
     accept(f, t1, x1, "parameter_computed", 0);
+    /* the state Jacobian assigns the KKT system too: at another point, after
+     * the evaluation, it must not change what accept finds at the evaluation's */
+    evaluate(h, t1, x1);
+    if (model_info.state_jacobian(&h->ctx, t1, x2, J) != MODEL_OK) exit(7);
+    accept(h, t1, x1, "after_jacobian", 0);
     /* the store is what accept takes: double its entries after the evaluation */
     evaluate(g, t1, x1);
     {
@@ -149,6 +156,9 @@ def test_stored_and_computed_phi_q_agree_and_other_points_compute_their_own(harn
     np.testing.assert_array_equal(m["moved"], m["moved_computed"])
     assert not np.allclose(m["moved"], m["stored"], rtol=1e-6, atol=0)
     np.testing.assert_array_equal(m["parameter"], m["parameter_computed"])
+    # a state Jacobian at another point in between leaves the evaluation's
+    # Phi_q as it was
+    np.testing.assert_allclose(m["after_jacobian"], m["computed"], rtol=1e-15, atol=1e-15)
     assert not np.allclose(m["parameter"], m["stored"], rtol=1e-6, atol=0)
     # the same point: the stored entries are the ones taken (doubled, so is the
     # record's Phi_q, its structural zeros aside)
