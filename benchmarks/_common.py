@@ -352,3 +352,16 @@ def write_record(name, title, meta, markdown, data, directory=RESULTS_DIR):
     (directory / f"{name}.md").write_text(f"# {title}\n\n{metadata_markdown(meta)}\n{markdown}")
     write_json(directory / f"{name}.json", {"meta": meta, **data})
     return directory / f"{name}.md", directory / f"{name}.json"
+
+
+def save_results(out, name, meta, data, fig, record=None):
+    """OUT/results.json (meta + data) and OUT/name.png (fig); with `record`
+    (title, markdown), also the record in benchmarks/results/ (write_record).
+    Says what it wrote."""
+    out = Path(out)
+    write_json(out / "results.json", {"meta": meta, **data})
+    fig.savefig(out / f"{name}.png", dpi=100)
+    print(f"\nwrote {out / 'results.json'} and {out / f'{name}.png'}")
+    if record is not None:
+        written = write_record(name, record[0], meta, record[1], data)
+        print(f"wrote {written[0]} and {written[1]}")

@@ -63,8 +63,8 @@ import tempfile
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import cached_fmu, least_time, run_metadata, write_json, write_record  # noqa: E402
-from run_breakdown import LABELS, DriverFMU, compile_driver  # noqa: E402
+from _common import cached_fmu, least_time, run_metadata, save_results  # noqa: E402
+from run_breakdown import LABELS, DriverFMU, compile_driver, stacked_bars  # noqa: E402
 from work_precision import CCost, FULL, MECHANISMS, QUICK  # noqa: E402
 
 from optimizer import FMURunner  # noqa: E402
@@ -164,28 +164,15 @@ def table(rows, points):
 
 
 def figure(rows):
-    """Stacked bars: each run's wall time over its evaluations', by part."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    fig, ax = plt.subplots(figsize=(max(6.0, 0.28 * len(rows) + 2), 4.5))
-    labels = [f"{r['mechanism']} {r['solver']} {r['rtol']:g}" for r in rows]
-    # the run in C with one point (its evaluations and the rest), then the
-    # grid and the call on top: each part's time over the evaluations'
-    bottom = [1.0 + r["parts"]["rest"] for r in rows]
-    ax.bar(range(len(rows)), bottom, label="evaluations and rest (C, 1 point)")
-    for p in ("grid", "call"):
-        heights = [r["parts"][p] for r in rows]
-        ax.bar(range(len(rows)), heights, bottom=bottom, label=p)
-        bottom = [b + h for b, h in zip(bottom, heights)]
-    ax.axhline(1.5, color="k", lw=0.8, ls="--", label="1.5x the evaluations")
-    ax.set_xticks(range(len(rows)))
-    ax.set_xticklabels(labels, rotation=75, ha="right", fontsize=6)
-    ax.set_ylabel("wall time / the evaluations' time")
-    ax.set_title("What a Co-Simulation run costs besides its evaluations")
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    return fig
+    """Stacked bars: each run's wall time over its evaluations', by part: the
+    run in C with one point (its evaluations and the rest), then the grid and
+    the call on top."""
+    return stacked_bars(
+        [f"{r['mechanism']} {r['solver']} {r['rtol']:g}" for r in rows],
+        [("evaluations and rest (C, 1 point)", [1.0 + r["parts"]["rest"] for r in rows])]
+        + [(p, [r["parts"][p] for r in rows]) for p in ("grid", "call")],
+        "wall time / the evaluations' time",
+        "What a Co-Simulation run costs besides its evaluations", rotation=75, fontsize=6)
 
 
 def main(argv=None):
@@ -270,20 +257,14 @@ def main(argv=None):
     print(text)
     settings = dict(points=args.points, rounds=args.rounds, passes=args.passes, rtols=rtols,
                     paths=paths)
-    write_json(out / "results.json", {"meta": meta, "settings": settings, "rows": rows})
-    fig = figure(rows)
-    fig.savefig(out / "fixed_costs.png", dpi=100)
-    print(f"\nwrote {out / 'results.json'} and {out / 'fixed_costs.png'}")
-    if args.record:
-        md = (f"Wall times, the least of {args.rounds} rounds taken side by side in each of "
-              f"{args.passes} passes over the table, of one "
-              f"run of the states and all sensitivities with {args.points} output points; "
-              f"`rest`, `grid`, `call`, `run` and `grid + call` are over the "
-              f"evaluations' time, as `benchmarks/fixed_costs.py --help` defines them.\n\n"
-              f"{text}\n")
-        paths_written = write_record("fixed_costs", "Fixed costs of a run", meta, md,
-                                     {"settings": settings, "rows": rows})
-        print(f"wrote {paths_written[0]} and {paths_written[1]}")
+    md = (f"Wall times, the least of {args.rounds} rounds taken side by side in each of "
+          f"{args.passes} passes over the table, of one "
+          f"run of the states and all sensitivities with {args.points} output points; "
+          f"`rest`, `grid`, `call`, `run` and `grid + call` are over the "
+          f"evaluations' time, as `benchmarks/fixed_costs.py --help` defines them.\n\n"
+          f"{text}\n")
+    save_results(out, "fixed_costs", meta, {"settings": settings, "rows": rows}, figure(rows),
+                 ("Fixed costs of a run", md) if args.record else None)
     return 0
 
 

@@ -56,7 +56,7 @@ import tempfile
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import cached_fmu, run_metadata, write_json, write_record  # noqa: E402
+from _common import cached_fmu, run_metadata, save_results  # noqa: E402
 from work_precision import FULL, MECHANISMS, QUICK  # noqa: E402
 
 from optimizer.runner import EMBEDDED_SOLVERS  # noqa: E402
@@ -261,26 +261,36 @@ def table(rows):
     return "\n".join(lines)
 
 
-def figure(rows):
-    """Stacked bars: each run's instructions over its evaluations', by category."""
+def stacked_bars(labels, layers, ylabel, title, rotation=60, fontsize=7):
+    """A figure of stacked bars, one per label: `layers` [(name, heights)] from
+    the bottom up, with a line at 1.5 (the issue's 1.5x of the floor)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    fig, ax = plt.subplots(figsize=(max(6.0, 0.5 * len(rows) + 2), 4.5))
-    labels = [f"{r['mechanism']}\n{r['solver']}" for r in rows]
-    bottom = [0.0] * len(rows)
-    for c in CATEGORIES:
-        heights = [r["parts_per_run"][c] / r["parts_per_run"]["evaluations"] for r in rows]
-        ax.bar(range(len(rows)), heights, bottom=bottom, label=c)
+    fig, ax = plt.subplots(figsize=(max(6.0, (0.5 if fontsize > 6 else 0.28) * len(labels) + 2),
+                                    4.5))
+    bottom = [0.0] * len(labels)
+    for name, heights in layers:
+        ax.bar(range(len(labels)), heights, bottom=bottom, label=name)
         bottom = [b + h for b, h in zip(bottom, heights)]
     ax.axhline(1.5, color="k", lw=0.8, ls="--", label="1.5x the evaluations")
-    ax.set_xticks(range(len(rows)))
-    ax.set_xticklabels(labels, rotation=60, ha="right", fontsize=7)
-    ax.set_ylabel("instructions / the evaluations' instructions")
-    ax.set_title("Where a Co-Simulation run's instructions go")
+    ax.set_xticks(range(len(labels)))
+    ax.set_xticklabels(labels, rotation=rotation, ha="right", fontsize=fontsize)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
     ax.legend(fontsize=7)
     fig.tight_layout()
     return fig
+
+
+def figure(rows):
+    """Stacked bars: each run's instructions over its evaluations', by category."""
+    return stacked_bars(
+        [f"{r['mechanism']}\n{r['solver']}" for r in rows],
+        [(c, [r["parts_per_run"][c] / r["parts_per_run"]["evaluations"] for r in rows])
+         for c in CATEGORIES],
+        "instructions / the evaluations' instructions",
+        "Where a Co-Simulation run's instructions go")
 
 
 def main(argv=None):
@@ -340,21 +350,15 @@ def main(argv=None):
           f"{args.rtol:g}, {args.points} points), by where they go:\n")
     print(text)
     settings = dict(rtol=args.rtol, points=args.points, runs=args.runs)
-    write_json(out / "results.json", {"meta": meta, "settings": settings, "rows": rows})
-    fig = figure(rows)
-    fig.savefig(out / "run_breakdown.png", dpi=100)
-    print(f"\nwrote {out / 'results.json'} and {out / 'run_breakdown.png'}")
-    if args.record:
-        md = (f"Instructions counted by callgrind (the same from run to run), per run of "
-              f"the states and all sensitivities at rtol {args.rtol:g} with {args.points} "
-              f"output points; the categories as in `benchmarks/run_breakdown.py --help`.  "
-              f"`run / evaluations` is the run's instructions over its evaluations'; "
-              f"`a point / an evaluation` the interpolation and FMI layer per communication "
-              f"point over one evaluation's instructions.\n\n"
-              f"{text}\n")
-        paths_written = write_record("run_breakdown", "Run breakdown", meta, md,
-                                     {"settings": settings, "rows": rows})
-        print(f"wrote {paths_written[0]} and {paths_written[1]}")
+    md = (f"Instructions counted by callgrind (the same from run to run), per run of "
+          f"the states and all sensitivities at rtol {args.rtol:g} with {args.points} "
+          f"output points; the categories as in `benchmarks/run_breakdown.py --help`.  "
+          f"`run / evaluations` is the run's instructions over its evaluations'; "
+          f"`a point / an evaluation` the interpolation and FMI layer per communication "
+          f"point over one evaluation's instructions.\n\n"
+          f"{text}\n")
+    save_results(out, "run_breakdown", meta, {"settings": settings, "rows": rows},
+                 figure(rows), ("Run breakdown", md) if args.record else None)
     return 0
 
 
