@@ -338,7 +338,7 @@ def generate_model_sources(sens: SensitivitySystem, model_identifier: str, guid:
     # ---- initial state -------------------------------------------------
     cons = base.constraints
     if cons is not None:
-        assembly_work, assembly_iwork, phi_q_pattern, sparse_lu = _emit_constraint_functions(
+        assembly_work, assembly_iwork, phi_q, sparse_lu = _emit_constraint_functions(
             L, sens, smap)
     else:
         assembly_work = assembly_iwork = 0
@@ -354,10 +354,10 @@ def generate_model_sources(sens: SensitivitySystem, model_identifier: str, guid:
         offset = max(nz * nz + nz + nz * ns, _state_jacobian_work(nz, ns, len(base.states)),
                      _directional_work(nz, ns), assembly_work,
                      _crossing_scratch(len(cons.coordinates), len(cons.phi)))
-        reuse = _PhiQReuse.of(solver, cons, smap, offset)
+        reuse = _PhiQReuse.of(solver, phi_q, len(cons.coordinates), smap, offset)
         if reuse is not None:
             n_work = max(n_work, offset + reuse.size)
-        _emit_crossing_check(L, len(cons.coordinates), len(cons.phi), phi_q_pattern, reuse)
+        _emit_crossing_check(L, len(cons.coordinates), len(cons.phi), sorted(phi_q), reuse)
     t0 = sp.Symbol("t0", real=True)
     init = [smap(sp.sympify(s.initial).xreplace({base.time: t0})) for s in sens.states]
     init = [e.xreplace({sp.Symbol("t", real=True): t0}) for e in init]
@@ -647,13 +647,12 @@ class _PhiQReuse:
         self.size = 1 + len(inputs) + len(entries)
 
     @classmethod
-    def of(cls, solver, cons, smap, offset):
+    def of(cls, solver, phi_q, n, smap, offset):
         """The reuse for this model, or None where the KKT system's Phi_q is not
-        the constraint functions' one (a dense KKT solve, other expressions)."""
+        the constraint functions' one, `phi_q` ({(row, column): entry}, n
+        coordinates): a dense KKT solve, other expressions."""
         if not isinstance(solver, SchurSolve):
             return None
-        n = len(cons.coordinates)
-        phi_q = sparse_jacobian(list(cons.phi), list(cons.coordinates))
         order = solver.plan.order
         entries, inputs = [], set()
         for position, (k, col, value) in enumerate(solver.phi):
@@ -1039,8 +1038,8 @@ class _BlockCode:
 def _emit_constraint_functions(L, sens: SensitivitySystem, smap):
     """Phi, Phi_q, the velocity constraints and their sensitivities, for
     assemble_initial_state (runtime/assembly.c).  Returns the scratch sizes,
-    Phi_q's structural nonzeros [(row, column)] and whether the sparse LU of
-    its dependent columns was written (_emit_dependent_lu)."""
+    Phi_q's structural nonzeros {(row, column): entry} and whether the sparse
+    LU of its dependent columns was written (_emit_dependent_lu)."""
     base = sens.base
     cons = base.constraints
     t = base.time
@@ -1127,7 +1126,7 @@ def _emit_constraint_functions(L, sens: SensitivitySystem, smap):
     L.append("")
     work = m * (2 + n + m + max(ns, 1)) + n
     iwork = n + 2 * m
-    return work, iwork, sorted(phi_q), sparse
+    return work, iwork, phi_q, sparse
 
 
 # the LU of B = Phi_q[:, dependent] on a pivot sequence fixed at generation time:
