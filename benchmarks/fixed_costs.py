@@ -172,7 +172,8 @@ def figure(rows):
         [("evaluations and rest (C, 1 point)", [1.0 + r["parts"]["rest"] for r in rows])]
         + [(p, [r["parts"][p] for r in rows]) for p in ("grid", "call")],
         "wall time / the evaluations' time",
-        "What a Co-Simulation run costs besides its evaluations", rotation=75, fontsize=6)
+        "What a Co-Simulation run costs besides its evaluations", rotation=75, fontsize=6,
+        inches_per_bar=0.28)
 
 
 def main(argv=None):

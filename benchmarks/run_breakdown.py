@@ -261,14 +261,13 @@ def table(rows):
     return "\n".join(lines)
 
 
-def stacked_bars(labels, layers, ylabel, title, rotation=60, fontsize=7):
+def stacked_bars(labels, layers, ylabel, title, rotation=60, fontsize=7, inches_per_bar=0.5):
     """A figure of stacked bars, one per label: `layers` [(name, heights)] from
     the bottom up, with a line at 1.5 (the issue's 1.5x of the floor)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    fig, ax = plt.subplots(figsize=(max(6.0, (0.5 if fontsize > 6 else 0.28) * len(labels) + 2),
-                                    4.5))
+    fig, ax = plt.subplots(figsize=(max(6.0, inches_per_bar * len(labels) + 2), 4.5))
     bottom = [0.0] * len(labels)
     for name, heights in layers:
         ax.bar(range(len(labels)), heights, bottom=bottom, label=name)
