@@ -59,8 +59,8 @@ def cached_fmu(model_file, variant, sensitivities="all", cache_dir="build/benchm
     only if it is missing, older than the model file or any generator source, or
     was built from other generator sources (content hash: a work tree edited
     while the FMU was built does not leave a stale FMU looking fresh)."""
-    from generator.build import generate_fmu
-    from generator.loading import load_model
+    from codesign.generator.build import generate_fmu
+    from codesign.generator.loading import load_model
     model_file = Path(model_file)
     if not model_file.is_absolute():
         model_file = ROOT / model_file
@@ -204,7 +204,7 @@ def write_json(path, data):
 def _worker(conn, fmu_path, outputs):
     """Loop: receive (parameters, kwargs), simulate, send back a summary."""
     sys.path.insert(0, str(ROOT))
-    from optimizer import FMURunner, SimulationError
+    from codesign.optimizer import FMURunner, SimulationError
     runner = FMURunner(fmu_path)
     conn.send(("ready", None))
     while True:
@@ -306,7 +306,7 @@ def run_metadata(argv=None):
         except Exception:       # an optional peer missing
             versions[module] = None
     try:
-        from generator.build import find_c_compiler
+        from codesign.generator.build import find_c_compiler
         cc = subprocess.run([find_c_compiler(), "--version"], capture_output=True, text=True)
         versions["cc"] = cc.stdout.splitlines()[0] if cc.stdout else None
     except Exception:

@@ -1,7 +1,7 @@
 """CasADi as a peer integrator on the project's own symbolic equations.
 
 The model is the same `FirstOrderSystem` the generator turns into C
-(`generator.closed_loop.build_system`): `A(x,t,p) z = b(x,t,p)`,
+(`codesign.generator.closed_loop.build_system`): `A(x,t,p) z = b(x,t,p)`,
 `dx/dt = g(x,z,t,p)`.  SymPy expressions are translated to CasADi SX by a
 small memoised converter and CasADi's integrators (CVODES, IDAS, fixed-step
 RK) integrate the result, in one of two forms:
@@ -181,7 +181,7 @@ def _combine(e, cache, fns):
 class CasadiPeer:
     """The project's closed-loop equations as a CasADi ODE.
 
-    model: a generator model (from `generator.loading.load_model`)
+    model: a generator model (from `codesign.generator.loading.load_model`)
     x0, s0: the FMU's initial model states and their sensitivities
             (n_states, and n_states x n_design, FMU order)
     parameters: FMU parameter values that differ from the model's start values
@@ -196,7 +196,7 @@ class CasadiPeer:
     def __init__(self, model, x0, s0, parameters=None, form="sx", linsol=None, jit=False):
         if ca is None:
             raise RuntimeError("casadi is not installed (pip install '.[bench]')")
-        from generator.closed_loop import build_system
+        from codesign.generator.closed_loop import build_system
         t_build = time.perf_counter()
         system = build_system(model)
         parameters = dict(parameters or {})
@@ -414,7 +414,7 @@ def kkt_solve_sx(system, b, convert):
     S mu = Phi M^-1 b1 - b2 and a = M^-1 (b1 - Phi^T mu).  (Without the
     C's scaling to a unit diagonal, which only serves its condition check.)
     `convert`: SymPy -> SX."""
-    from generator.elimination import minimum_degree_plan
+    from codesign.generator.elimination import minimum_degree_plan
     n, m = system.kkt_blocks
     A = system.system_matrix
     minv = [1.0 / convert(A[k, k]) for k in range(n)]

@@ -41,7 +41,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import cached_fmu, write_json  # noqa: E402
 from work_precision import MECHANISMS  # noqa: E402
 
-from optimizer import FMURunner  # noqa: E402
+from codesign.optimizer import FMURunner  # noqa: E402
 
 QUICK = ["double_slider_lagrange_pd"]
 FULL = [m for m in MECHANISMS if m != "chain_n16"]
@@ -134,7 +134,7 @@ class Driver:
 
     def __init__(self, fmu_path, workdir):
         import fmpy
-        from generator.build import fmi2_header_dir, platform_folder, shared_library_suffix
+        from codesign.generator.build import fmi2_header_dir, platform_folder, shared_library_suffix
         self.workdir = Path(workdir)
         self.exe = self.workdir / "driver"
         if not self.exe.exists():
@@ -200,7 +200,7 @@ class Driver:
 
 def python_costs(fmu_path, n):
     """ns per evaluation through fmpy's wrappers and bare ctypes; trivial-call overhead."""
-    from optimizer.scipy_driver import ScipyFMUIntegrator
+    from codesign.optimizer.scipy_driver import ScipyFMUIntegrator
     with ScipyFMUIntegrator(fmu_path) as s:
         s._initialise({}, 0.0, 1.0)
         fmu, comp, nx = s.fmu, s.fmu.component, s.nx

@@ -67,7 +67,7 @@ from _common import cached_fmu, least_time, run_metadata, save_results  # noqa: 
 from run_breakdown import LABELS, DriverFMU, compile_driver, stacked_bars  # noqa: E402
 from work_precision import CCost, FULL, MECHANISMS, QUICK  # noqa: E402
 
-from optimizer import FMURunner  # noqa: E402
+from codesign.optimizer import FMURunner  # noqa: E402
 
 PATHS = ["cs-adams", "cs-dop853", "cs-dopri"]
 RTOLS = [1e-4, 1e-6, 1e-8, 1e-10]

@@ -599,7 +599,7 @@ def cli_case(case):
     """`codesign simulate FILE` on a corrupted FMU, in this (forked) process with
     stderr captured: (outcome, detail)."""
     fmu, out_dir, path = case
-    from optimizer.cli import main
+    from codesign.optimizer.cli import main
     err = io.StringIO()
     fd_copy = os.dup(2)
     with open(os.devnull, "w") as null, contextlib.redirect_stderr(err), \

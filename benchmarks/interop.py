@@ -170,8 +170,8 @@ def main(argv=None):
     out = Path(args.output_dir)
     out.mkdir(parents=True, exist_ok=True)
     import fmpy
-    from generator.build import generate_fmu
-    from generator.loading import load_model
+    from codesign.generator.build import generate_fmu
+    from codesign.generator.loading import load_model
 
     tools = [(name, find(*exes), cmd, vargs) for name, exes, cmd, vargs in TOOLS]
     fmutool = find("fmutool")

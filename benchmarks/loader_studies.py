@@ -35,9 +35,9 @@ sys.path.insert(0, str(ROOT))
 import fmpy  # noqa: E402
 import numpy as np  # noqa: E402
 
-from generator.build import generate_fmu  # noqa: E402
-from generator.loading import load_model  # noqa: E402
-from optimizer.study import load_study, run_study  # noqa: E402
+from codesign.generator.build import generate_fmu  # noqa: E402
+from codesign.generator.loading import load_model  # noqa: E402
+from codesign.optimizer.study import load_study, run_study  # noqa: E402
 
 sys.path.insert(0, str(ROOT / "benchmarks"))
 import _common  # noqa: E402

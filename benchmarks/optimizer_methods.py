@@ -50,11 +50,11 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import ROOT, run_metadata, save_results  # noqa: E402
 
-from generator.errors import GeneratorError  # noqa: E402
-from optimizer.errors import OptimizerError  # noqa: E402
-from optimizer.runner import FMUFileError, SimulationError  # noqa: E402
-from optimizer.study import load_study, run_study  # noqa: E402
-from optimizer.study.spec import METHODS, OptimizerSpec, SamplingSpec  # noqa: E402
+from codesign.generator.errors import GeneratorError  # noqa: E402
+from codesign.optimizer.errors import OptimizerError  # noqa: E402
+from codesign.optimizer.runner import FMUFileError, SimulationError  # noqa: E402
+from codesign.optimizer.study import load_study, run_study  # noqa: E402
+from codesign.optimizer.study.spec import METHODS, OptimizerSpec, SamplingSpec  # noqa: E402
 
 STUDIES = {"double-slider": ROOT / "studies" / "double_slider.toml",
            "loader": ROOT / "studies" / "loader.toml",
@@ -147,7 +147,7 @@ def choose_methods(parser, text):
     if len(set(methods)) != len(methods) or not methods:
         parser.error(f"--methods {text!r}: name each method once, e.g. SLSQP,IPOPT")
     if "IPOPT" in methods:
-        from optimizer import ipopt_driver
+        from codesign.optimizer import ipopt_driver
         if not ipopt_driver.available():
             parser.error(f"--methods: {ipopt_driver.INSTALL_HINT}")
     return methods

@@ -29,12 +29,12 @@ import _common  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
 import fmpy  # noqa: E402
 import numpy as np  # noqa: E402
 
-from generator.build import generate_fmu  # noqa: E402
-from generator.loading import load_model  # noqa: E402
-from optimizer import FMURunner  # noqa: E402
-from optimizer.evaluation import Evaluator  # noqa: E402
-from optimizer.parallel import ProcessMap, SerialMap, sweep  # noqa: E402
-from optimizer.study import load_study, run_study  # noqa: E402
+from codesign.generator.build import generate_fmu  # noqa: E402
+from codesign.generator.loading import load_model  # noqa: E402
+from codesign.optimizer import FMURunner  # noqa: E402
+from codesign.optimizer.evaluation import Evaluator  # noqa: E402
+from codesign.optimizer.parallel import ProcessMap, SerialMap, sweep  # noqa: E402
+from codesign.optimizer.study import load_study, run_study  # noqa: E402
 
 RTOL = 1e-10
 OUTPUTS = ["J", "d(J)/d(L)", "d(J)/d(k)", "d(J)/d(c)", "d(J)/d(Kp)", "d(J)/d(Kd)"]

@@ -37,9 +37,9 @@ sys.path.insert(0, str(ROOT))
 import _common  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
 import fmpy  # noqa: E402
 
-from generator.build import generate_fmu  # noqa: E402
-from generator.loading import load_model  # noqa: E402
-from optimizer import FMURunner  # noqa: E402
+from codesign.generator.build import generate_fmu  # noqa: E402
+from codesign.generator.loading import load_model  # noqa: E402
+from codesign.optimizer import FMURunner  # noqa: E402
 
 MODEL = ROOT / "fmus" / "double_slider.py"
 # (model file, variant), all sensitivities; the slow ones only without --quick
@@ -58,9 +58,23 @@ _GENERATE = r"""
 import json, sys, time
 t0 = time.perf_counter()
 root, model, variant, out = sys.argv[1:5]
-sys.path.insert(0, root)
-from generator.build import generate_fmu
-from generator.loading import load_model
+import os, tempfile
+with open(os.path.join(root, "generator", "build.py")) as f:
+    namespaced = "from codesign.generator" in f.read()
+if namespaced:               # the tree's generator imported as codesign.generator, not the installed one
+    ns = tempfile.mkdtemp()
+    os.mkdir(os.path.join(ns, "codesign"))
+    os.symlink(os.path.join(root, "generator"), os.path.join(ns, "codesign", "generator"))
+    sys.path.insert(0, ns)
+    sys.meta_path[:] = [f for f in sys.meta_path if "editable" not in type(f).__module__]
+    from codesign.generator.build import generate_fmu
+    from codesign.generator.loading import load_model
+else:                        # an older tree, whose packages were top-level
+    sys.path.insert(0, root)
+    from generator.build import generate_fmu
+    from generator.loading import load_model
+assert os.path.realpath(sys.modules[generate_fmu.__module__].__file__).startswith(
+    os.path.realpath(root)), "imported a generator other than the one under " + root
 t1 = time.perf_counter()
 r = generate_fmu(load_model(root + "/fmus/" + model + ".py", variant), "all", output_dir=out)
 print(json.dumps(dict(path=str(r.path), import_s=t1 - t0, n_states=r.n_states,
@@ -72,7 +86,7 @@ def derivative_cost(path, calls=2000):
     """Seconds per fmi2GetDerivatives after new states (through ctypes), and the
     ctypes overhead of a call whose result is cached (subtracted: the model's cost)."""
     import numpy as np
-    from optimizer.scipy_driver import ScipyFMUIntegrator
+    from codesign.optimizer.scipy_driver import ScipyFMUIntegrator
     with ScipyFMUIntegrator(path) as s:
         x0 = s._initialise({}, 0.0, 1.0)
         rng = np.random.default_rng(0)

@@ -59,7 +59,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import cached_fmu, run_metadata, save_results  # noqa: E402
 from work_precision import FULL, MECHANISMS, QUICK  # noqa: E402
 
-from optimizer.runner import EMBEDDED_SOLVERS  # noqa: E402
+from codesign.optimizer.runner import EMBEDDED_SOLVERS  # noqa: E402
 
 PATHS = ["cs-adams", "cs-dop853", "cs-dopri"]
 LABELS = {"cs-adams": "Adams", "cs-dop853": "DOP853", "cs-dopri": "Dormand-Prince"}
@@ -154,7 +154,7 @@ int main(int argc, char **argv) {
 
 
 def compile_driver(workdir):
-    from generator.build import find_c_compiler, fmi2_header_dir
+    from codesign.generator.build import find_c_compiler, fmi2_header_dir
     src, exe = Path(workdir) / "breakdown.c", Path(workdir) / "breakdown"
     src.write_text(DRIVER_C)
     proc = subprocess.run([find_c_compiler(), "-O2", "-std=c99", "-D_POSIX_C_SOURCE=199309L",
@@ -189,7 +189,7 @@ class DriverFMU:
 
     def __init__(self, fmu_path, folder):
         import fmpy
-        from generator.build import platform_folder, shared_library_suffix
+        from codesign.generator.build import platform_folder, shared_library_suffix
         folder = Path(folder)
         if folder.exists():
             shutil.rmtree(folder)

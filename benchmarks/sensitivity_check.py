@@ -2,7 +2,7 @@
 defaults, and the four-bar study's wall time.
 
 1. For every shipped model variant with design variables (and the tutorial's
-   cart-pole), `optimizer.check.check_sensitivities` at the threshold 1e-5
+   cart-pole), `codesign.optimizer.check.check_sensitivities` at the threshold 1e-5
    - former: rtol 1e-10, relative step 1e-4, the outputs interpolated by the
      embedded solver (cs_interpolate = true), no point skipped (the size floor
      of a sensitivity without a nominal is today's in both);
@@ -51,8 +51,8 @@ def log(msg):
 
 def check(fmu, settings):
     """(worst difference, its signal and time, passes, points skipped, seconds)."""
-    from optimizer import FMURunner
-    from optimizer.check import check_sensitivities, passes
+    from codesign.optimizer import FMURunner
+    from codesign.optimizer.check import check_sensitivities, passes
     with FMURunner(fmu, path="auto") as runner:
         t0 = time.perf_counter()
         if settings == "former":
@@ -73,7 +73,7 @@ def check(fmu, settings):
 def study_rows(quick, fmu=None):
     """The four-bar study's stages: name, wall s, simulations, cost; and the whole."""
     import tempfile
-    from optimizer.study import load_study, run_study
+    from codesign.optimizer.study import load_study, run_study
     overrides = ["stage.pareto.margins=[0.1]", "stage.topt.sampling.samples=4"] if quick else []
     with tempfile.TemporaryDirectory(prefix="four_bar_study_") as tmp:
         t0 = time.perf_counter()

@@ -42,8 +42,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import IsolatedSimulator, cached_fmu, scaled_error, signal_scales, write_json  # noqa: E402
 
-from optimizer import FMURunner, SimulationError  # noqa: E402
-from optimizer.scipy_driver import ScipyFMUIntegrator  # noqa: E402
+from codesign.optimizer import FMURunner, SimulationError  # noqa: E402
+from codesign.optimizer.scipy_driver import ScipyFMUIntegrator  # noqa: E402
 
 DOUBLE_SLIDER = "fmus/double_slider.py"
 SLIDER_CRANK = "fmus/slider_crank.py"

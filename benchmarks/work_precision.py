@@ -12,7 +12,7 @@ For each mechanism:
               its output interval is the step), scipy RK45, DOP853, Radau, BDF, LSODA through FMI,
               the FMU's embedded Dormand-Prince, DOP853, Adams and Rosenbrock (Co-Simulation); each on
               the FMU with all sensitivities and on the one without
-  peer        CasADi on the same symbolic equations (generator.closed_loop), in
+  peer        CasADi on the same symbolic equations (codesign.generator.closed_loop), in
               its best form (casadi_peer.py: the multibody KKT system through
               the Schur complement in SX, compiled to C): cvodes BDF and Adams,
               idas, fixed-step rk4; with sensitivities: the integrator's forward
@@ -74,8 +74,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import (ROOT, cached_fmu, fmt, least_time, run_metadata,  # noqa: E402
                      scaled_error, signal_scales, time_at_error, write_json, write_record)
 
-from optimizer import FMURunner, SimulationError  # noqa: E402
-from optimizer.scipy_driver import ScipyFMUIntegrator  # noqa: E402
+from codesign.optimizer import FMURunner, SimulationError  # noqa: E402
+from codesign.optimizer.scipy_driver import ScipyFMUIntegrator  # noqa: E402
 
 import casadi_peer  # noqa: E402
 
@@ -367,7 +367,7 @@ def peer_start(mech, cache):
 
 def run_casadi(mech, quick, cache):
     """CasADi's modes on the same equations; returns (rows, info)."""
-    from generator.loading import load_model
+    from codesign.generator.loading import load_model
     info = {}
     rows = []
     t0 = time.perf_counter()

@@ -9,7 +9,7 @@ Variants ``n2``, ``n4``, ``n8``, ``n16`` (multibody maximal form).
 """
 import sympy as sp
 
-from generator import MultibodyModel, Variant
+from codesign.generator import MultibodyModel, Variant
 
 
 def chain(n):

@@ -10,7 +10,7 @@ Variants: VARIANTS at the end, each with its description
 """
 import sympy as sp
 
-from generator import (LagrangianModel, MultibodyModel, PDController, StateSpaceController,
+from codesign.generator import (LagrangianModel, MultibodyModel, PDController, StateSpaceController,
                        Variant, quintic_blend)
 
 DESCRIPTION = "Double slider (rod between a horizontal and a vertical slider), set A"

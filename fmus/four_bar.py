@@ -18,7 +18,7 @@ spring's k and c, and the coupler length L_coupler.
 """
 import sympy as sp
 
-from generator import MultibodyModel, PDController, Variant, quintic_blend
+from codesign.generator import MultibodyModel, PDController, Variant, quintic_blend
 
 DESCRIPTION = "Four-bar crank-rocker with a PD-controlled crank and a spring-damper on the rocker"
 PI = sp.pi.evalf(17)

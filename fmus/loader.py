@@ -14,7 +14,7 @@ import math
 
 import sympy as sp
 
-from generator import MultibodyModel, StateSpaceController, Variant, quintic_blend
+from codesign.generator import MultibodyModel, StateSpaceController, Variant, quintic_blend
 
 # Table: bodies at t = 0 (mass kg, inertia kg m^2, x0 m, y0 m, th0 rad); body 1 is the ground
 BODIES = {

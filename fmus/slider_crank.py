@@ -13,7 +13,7 @@ Kd in ``pd``.
 """
 import sympy as sp
 
-from generator import MultibodyModel, PDController, Variant
+from codesign.generator import MultibodyModel, PDController, Variant
 
 PI = sp.pi.evalf(17)
 

@@ -30,7 +30,7 @@ Examples
 A pendulum whose length is a design variable, and its FMU:
 
 >>> import sympy as sp
->>> from generator import LagrangianModel, generate_fmu
+>>> from codesign.generator import LagrangianModel, generate_fmu
 >>> m = LagrangianModel("pendulum", stop_time=2.0)
 >>> g = m.parameter("g", 9.81, unit="m/s2")
 >>> L = m.design_variable("L", 1.0, (0.5, 2.0), unit="m", positive=True)
@@ -73,7 +73,7 @@ __all__ = [
 
 
 def generate_fmu(model, sensitivities="all", output_dir="fmu-build", **kwargs):
-    """Generate, compile and zip one FMU of a model (`generator.build.generate_fmu`).
+    """Generate, compile and zip one FMU of a model (`codesign.generator.build.generate_fmu`).
 
     Parameters
     ----------
@@ -86,18 +86,18 @@ def generate_fmu(model, sensitivities="all", output_dir="fmu-build", **kwargs):
         Where to write the FMU; created if missing.
     **kwargs
         ``compile``, ``extra_cflags``, ``nominals``, as for
-        `generator.build.generate_fmu`.
+        `codesign.generator.build.generate_fmu`.
 
     Returns
     -------
-    generator.build.BuildResult
+    codesign.generator.build.BuildResult
         The result; its ``path`` is the .fmu written.
 
     Raises
     ------
     GeneratorError
         A `ModelDefinitionError`, `SelectionError` or `BuildError` (see
-        `generator.build.generate_fmu`).
+        `codesign.generator.build.generate_fmu`).
     """
     from .build import generate_fmu as _generate
     return _generate(model, sensitivities=sensitivities, output_dir=output_dir, **kwargs)

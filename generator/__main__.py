@@ -1,4 +1,4 @@
-"""python -m generator: the generate-fmu command."""
+"""python -m codesign.generator: the generate-fmu command."""
 import sys
 
 from .cli import main

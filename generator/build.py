@@ -10,7 +10,7 @@ build finds its tools and what it names the binary.
 
 Examples
 --------
->>> from generator.loading import load_model
+>>> from codesign.generator.loading import load_model
 >>> result = generate_fmu(load_model("double_slider", "lagrange-pd"),
 ...                       output_dir="fmu-build")        # doctest: +SKIP
 >>> result.path.name                                     # doctest: +SKIP

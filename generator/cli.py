@@ -1,6 +1,6 @@
 """generate-fmu: build one FMI 2.0 FMU (Model Exchange + Co-Simulation) from a model file.
 
-``python -m generator`` runs the same command.
+``python -m codesign.generator`` runs the same command.
 
 Examples
 --------
@@ -41,7 +41,7 @@ def version():
     Returns
     -------
     str
-        The version of ``codesign-fmi``, else `generator.build.VERSION`.
+        The version of ``codesign-fmi``, else `codesign.generator.build.VERSION`.
     """
     from importlib.metadata import PackageNotFoundError, version as installed
     try:

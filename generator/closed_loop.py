@@ -6,7 +6,7 @@ formulation shares and returns one `FirstOrderSystem`.
 
 Examples
 --------
->>> from generator import LagrangianModel
+>>> from codesign.generator import LagrangianModel
 >>> m = LagrangianModel("oscillator")
 >>> x, dx = m.coordinate("x", initial=1)
 >>> m.set_kinetic_energy(dx**2 / 2)

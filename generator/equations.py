@@ -9,8 +9,8 @@ evaluates without ever inverting a matrix symbolically:
 where z are the "solved unknowns": the accelerations of the Lagrangian form
 (A = M, the mass matrix) or accelerations and multipliers of the multibody
 form (A = the KKT matrix).  Outputs are h(x, z, t, p).
-`generator.closed_loop.build_system` builds it from a model;
-`generator.sensitivity.add_sensitivities` adds the sensitivity equations.
+`codesign.generator.closed_loop.build_system` builds it from a model;
+`codesign.generator.sensitivity.add_sensitivities` adds the sensitivity equations.
 """
 from __future__ import annotations
 

@@ -6,7 +6,7 @@ for any of them.
 
 Examples
 --------
->>> from generator import LagrangianModel, ModelDefinitionError
+>>> from codesign.generator import LagrangianModel, ModelDefinitionError
 >>> try:
 ...     LagrangianModel("2wheels")
 ... except ModelDefinitionError as error:

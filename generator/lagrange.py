@@ -5,7 +5,7 @@ With p = dT/d(dq):  d/dt p = M ddq + (dp/dq) dq + dp/dt, so
     M = d2T / d(dq)2,     f = Q_nc + dL/dq - (dp/dq) dq - dp/dt.
 
 M is kept as a matrix; the C code solves with it numerically.
-`generator.closed_loop.build_system` calls `mechanical_part` for a
+`codesign.generator.closed_loop.build_system` calls `mechanical_part` for a
 `LagrangianModel`.
 """
 from __future__ import annotations

@@ -78,7 +78,7 @@ class Variant:
 
     Examples
     --------
-    >>> from generator import LagrangianModel
+    >>> from codesign.generator import LagrangianModel
     >>> VARIANTS = {"small": Variant(lambda: LagrangianModel("small"), "the small one")}
     >>> VARIANTS["small"]().name, describe_variant(VARIANTS["small"])
     ('small', 'the small one')

@@ -4,14 +4,14 @@ A model is a set of named parameters (some of them design variables), a
 mechanical part (here: Lagrangian, with generalized coordinates and energies;
 the multibody layer adds bodies and joints), controller blocks, outputs and
 cost integrals.  Everything is a SymPy expression; nothing is evaluated or
-simplified here.  `generator.closed_loop` turns a model into equations.
+simplified here.  `codesign.generator.closed_loop` turns a model into equations.
 
 Examples
 --------
 A pendulum of length ``L`` whose length is a design variable:
 
 >>> import sympy as sp
->>> from generator import LagrangianModel
+>>> from codesign.generator import LagrangianModel
 >>> m = LagrangianModel("pendulum", "a point mass on a rod", stop_time=2.0)
 >>> g = m.parameter("g", 9.81, unit="m/s2")
 >>> L = m.design_variable("L", 1.0, (0.5, 2.0), unit="m", positive=True)
@@ -624,7 +624,7 @@ class LagrangianModel(Model):
     --------
     A mass on a spring, pushed by a constant force ``F``:
 
-    >>> from generator import LagrangianModel
+    >>> from codesign.generator import LagrangianModel
     >>> m = LagrangianModel("oscillator")
     >>> k = m.parameter("k", 4.0, unit="N/m", positive=True)
     >>> F = m.parameter("F", 1.0, unit="N")

@@ -188,16 +188,16 @@ def declared_variables(system, design_variables, *, co_simulation=True) -> list:
     coordinates; then ``d(x)/d(p)`` of each for every selected p), their
     ``der(...)``, the outputs (then ``d(y)/d(p)`` of every differentiated
     output), and the Co-Simulation runtime's variables.  It costs the
-    equations (`generator.closed_loop.build_system`) only: no sensitivity
+    equations (`codesign.generator.closed_loop.build_system`) only: no sensitivity
     equations, no C, no compilation.
 
     Parameters
     ----------
-    system : generator.equations.FirstOrderSystem
-        The model's equations (`generator.closed_loop.build_system`).
-    design_variables : list of generator.model.Parameter
+    system : codesign.generator.equations.FirstOrderSystem
+        The model's equations (`codesign.generator.closed_loop.build_system`).
+    design_variables : list of codesign.generator.model.Parameter
         The selected design variables
-        (`generator.sensitivity.select_design_variables`).
+        (`codesign.generator.sensitivity.select_design_variables`).
     co_simulation : bool, optional
         Include the Co-Simulation runtime's variables (default True, as
         every generated FMU has them).
@@ -208,9 +208,9 @@ def declared_variables(system, design_variables, *, co_simulation=True) -> list:
 
     Examples
     --------
-    >>> from generator import LagrangianModel
-    >>> from generator.closed_loop import build_system
-    >>> from generator.sensitivity import select_design_variables
+    >>> from codesign.generator import LagrangianModel
+    >>> from codesign.generator.closed_loop import build_system
+    >>> from codesign.generator.sensitivity import select_design_variables
     >>> m = LagrangianModel("oscillator")
     >>> k = m.design_variable("k", 4.0, (1.0, 10.0))
     >>> x, dx = m.coordinate("x", initial=1)
@@ -364,7 +364,7 @@ def write_model_description(sens: SensitivitySystem, model_identifier: str, guid
     directional_derivatives : bool
         Declare that the model provides directional derivatives (the
         generated code does).
-    non_smooth_times : sequence of generator.model.NonSmoothTime
+    non_smooth_times : sequence of codesign.generator.model.NonSmoothTime
         The model's non-smooth times (``model.non_smooth_times``), listed in
         the vendor annotation.
 

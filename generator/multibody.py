@@ -19,7 +19,7 @@ Examples
 --------
 A pendulum: a rod pinned to the ground at one end, under gravity.
 
->>> from generator import MultibodyModel
+>>> from codesign.generator import MultibodyModel
 >>> m = MultibodyModel("pendulum", stop_time=2.0)
 >>> L = m.design_variable("L", 1.0, (0.5, 2.0), unit="m", positive=True)
 >>> rod = m.body("rod", mass=1, inertia=L**2 / 12, x0=L / 2, y0=0)
@@ -188,7 +188,7 @@ class Joint:
 
     Examples
     --------
-    >>> from generator import MultibodyModel
+    >>> from codesign.generator import MultibodyModel
     >>> m = MultibodyModel("pendulum")
     >>> rod = m.body("rod", mass=1, inertia=0.1, x0=0.5, y0=0)
     >>> pin = m.revolute(m.ground, (0, 0), rod, (-0.5, 0), name="pin")
@@ -305,7 +305,7 @@ class MultibodyModel(Model):
     Parameters
     ----------
     name : str
-        The model's name (see `generator.model.Model`).
+        The model's name (see `codesign.generator.model.Model`).
     description : str
         The FMU's description.
     baumgarte : tuple of float

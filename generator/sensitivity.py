@@ -22,8 +22,8 @@ lists only.
 
 Examples
 --------
->>> from generator import LagrangianModel
->>> from generator.closed_loop import build_system
+>>> from codesign.generator import LagrangianModel
+>>> from codesign.generator.closed_loop import build_system
 >>> m = LagrangianModel("oscillator")
 >>> k = m.design_variable("k", 4.0, (1.0, 10.0), unit="N/m")
 >>> x, dx = m.coordinate("x", initial=1, unit="m")
@@ -351,7 +351,7 @@ def add_sensitivities(system: FirstOrderSystem, design_variables) -> Sensitivity
     Parameters
     ----------
     system : FirstOrderSystem
-        The model's equations (`generator.closed_loop.build_system`).
+        The model's equations (`codesign.generator.closed_loop.build_system`).
     design_variables : list of Parameter
         The design variables to differentiate by (`select_design_variables`).
 

@@ -14,7 +14,7 @@ differences (any FMI 2.0 FMU).
   study/           declared studies: a TOML file runs the chain (codesign study)
   errors.py        OptimizerError and its kinds; cli.py the command line
 
-    from optimizer import load_study, run_study
+    from codesign.optimizer import load_study, run_study
     results, wall_s, files, tables = run_study(load_study("studies/double_slider.toml"), "out")
 
 The names below are the package's API; each module's ``__all__`` lists its
@@ -26,8 +26,8 @@ Examples
 Generate the double slider's FMU (a few seconds), simulate it, and optimise
 two of its design variables:
 
->>> from generator.build import generate_fmu
->>> from generator.loading import load_model
+>>> from codesign.generator.build import generate_fmu
+>>> from codesign.generator.loading import load_model
 >>> built = generate_fmu(load_model("double_slider", "lagrange-pd"),
 ...                      output_dir="results/fmu")          # doctest: +SKIP
 >>> fmu_path = built.path                                   # doctest: +SKIP

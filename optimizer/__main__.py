@@ -1,4 +1,4 @@
-"""python -m optimizer: the codesign command."""
+"""python -m codesign.optimizer: the codesign command."""
 import sys
 
 from .cli import main

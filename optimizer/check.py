@@ -41,7 +41,7 @@ the differences are held to:
   s = 9.1e-4, about 3e-8 (the sensitivity outputs' own error, about 10
   rtol, is then the larger part).
 * **Non-smooth times.**  A model declares the times where an input or a
-  reference is not smooth (`generator.model.Model.non_smooth_time`; a
+  reference is not smooth (`codesign.generator.model.Model.non_smooth_time`; a
   `quintic_blend` reference its ends), and its FMU lists them as
   expressions of parameters (`declared_non_smooth_times`).  The output points
   within one output interval of such a time, wherever the time is for p and
@@ -154,7 +154,7 @@ def outputs_at_steps(runner, path=None):
 
     Parameters
     ----------
-    runner : optimizer.runner.FMURunner
+    runner : codesign.optimizer.runner.FMURunner
         The FMU's runner.
     path : str, optional
         The simulation path (default: the runner's).
@@ -206,7 +206,7 @@ def evaluate_time_expression(expression, values):
 
     Raises
     ------
-    optimizer.errors.OptimizerError
+    codesign.optimizer.errors.OptimizerError
         If the expression uses anything else, or cannot be evaluated.
 
     Examples
@@ -260,7 +260,7 @@ def declared_non_smooth_times(runner):
 
     Parameters
     ----------
-    runner : optimizer.runner.FMURunner
+    runner : codesign.optimizer.runner.FMURunner
         The FMU's runner.
 
     Returns
@@ -270,7 +270,7 @@ def declared_non_smooth_times(runner):
 
     Raises
     ------
-    optimizer.runner.FMUFileError
+    codesign.optimizer.runner.FMUFileError
         If an entry has no expression, or its value is not a number.
     """
     from .runner import FMUFileError
@@ -343,7 +343,7 @@ def sensitivity_pairs(runner, names=None):
 
     Parameters
     ----------
-    runner : optimizer.runner.FMURunner
+    runner : codesign.optimizer.runner.FMURunner
         The FMU's runner.
     names : collection of str, optional
         Only these parameters (default: every parameter with sensitivity outputs).
@@ -356,7 +356,7 @@ def sensitivity_pairs(runner, names=None):
 
     Examples
     --------
-    >>> from optimizer.runner import FMURunner
+    >>> from codesign.optimizer.runner import FMURunner
     >>> with FMURunner(fmu_path) as runner:
     ...     sorted(sensitivity_pairs(runner, ["L"])["L"])[:3]
     ['J', 'dtheta', 'energy']
@@ -412,7 +412,7 @@ def check_sensitivities(runner, parameters=None, *, names=None, step=None,
 
     Parameters
     ----------
-    runner : optimizer.runner.FMURunner
+    runner : codesign.optimizer.runner.FMURunner
         The FMU's runner.
     parameters : dict, optional
         The checked design, {parameter: value} (default: the start values).
@@ -445,13 +445,13 @@ def check_sensitivities(runner, parameters=None, *, names=None, step=None,
 
     Raises
     ------
-    optimizer.errors.OptimizerError
+    codesign.optimizer.errors.OptimizerError
         If the FMU has no sensitivity outputs to check (or none with respect
         to a name of `names`), or a step or tolerance is not a positive number.
 
     Examples
     --------
-    >>> from optimizer.runner import FMURunner
+    >>> from codesign.optimizer.runner import FMURunner
     >>> with FMURunner(fmu_path, path="auto") as runner:
     ...     reports = check_sensitivities(runner, {"L": 1.2}, names=["L", "k"])
     >>> [r.parameter for r in reports], passes(reports, 1e-5)

@@ -110,9 +110,9 @@ def check_command(args):
     """Run ``codesign check``: an FMU's sensitivity outputs against finite differences.
 
     The tolerance and the step default to the ones the threshold needs
-    (`optimizer.check.reference_tolerance`, `finite_difference_step`); both
+    (`codesign.optimizer.check.reference_tolerance`, `finite_difference_step`); both
     are printed.  A failed check prints what to try
-    (`optimizer.check.format_advice`).
+    (`codesign.optimizer.check.format_advice`).
 
     Parameters
     ----------
@@ -187,11 +187,11 @@ def simulate_command(args):
         If the tolerance or a ``--set`` is malformed.
     FileNotFoundError
         If an .fmu given does not exist.
-    optimizer.runner.SimulationError
+    codesign.optimizer.runner.SimulationError
         If the simulation fails.
     """
-    from generator.build import generate_fmu
-    from generator.loading import load_model
+    from codesign.generator.build import generate_fmu
+    from codesign.generator.loading import load_model
     from .runner import FMURunner, check_relative_tolerance
 
     check_relative_tolerance(args.tolerance, "--tolerance")
@@ -356,8 +356,8 @@ def shipped_studies():
     dict
         {short name: path}, e.g. {"double-slider": .../studies/double_slider.toml}.
     """
-    import studies
-    folder = Path(studies.__file__).parent
+    import codesign.studies
+    folder = Path(codesign.studies.__file__).parent
     return {p.stem.replace("_", "-"): p for p in sorted(folder.glob("*.toml"))}
 
 
@@ -376,7 +376,7 @@ def resolve_study(name):
 
     Raises
     ------
-    optimizer.errors.StudyFileError
+    codesign.optimizer.errors.StudyFileError
         If a .toml path does not exist, or the name is no shipped study.
 
     Examples
@@ -432,7 +432,7 @@ def study_command(args):
 
     Raises
     ------
-    optimizer.errors.OptimizerError
+    codesign.optimizer.errors.OptimizerError
         If the study file is malformed or a stage fails.
     ValueError
         If an option is out of range.
@@ -694,7 +694,7 @@ def main(argv=None):
         parser.print_help()
         return 1
 
-    from generator.errors import GeneratorError
+    from codesign.generator.errors import GeneratorError
     from .runner import FMUFileError, SimulationError
     out = Path(getattr(args, "output_dir", None) or ".")
     existed = {p for p in [out, *out.parents] if p.exists()}

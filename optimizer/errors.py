@@ -16,7 +16,7 @@ class OptimizerError(Exception):
 
     Catch this one type to handle every refusal of the optimiser (a wrongly
     declared problem, a malformed study file, a failed stage).  A failed
-    simulation is an `optimizer.runner.SimulationError` instead: a recoverable
+    simulation is an `codesign.optimizer.runner.SimulationError` instead: a recoverable
     failure that an optimiser treats as a bad point.
     """
 
@@ -24,8 +24,8 @@ class OptimizerError(Exception):
 class ProblemError(OptimizerError, ValueError):
     """A design problem is declared wrongly; the message names what and why.
 
-    Raised by `optimizer.problem.DesignProblem` and the builders of
-    `optimizer.formulations` when a variable, case, objective or constraint
+    Raised by `codesign.optimizer.problem.DesignProblem` and the builders of
+    `codesign.optimizer.formulations` when a variable, case, objective or constraint
     cannot be used (unknown name, bounds in the wrong order, missing outputs).
     """
 
@@ -35,11 +35,11 @@ class StudyFileError(OptimizerError, ValueError):
 
     Examples
     --------
-    >>> from optimizer.study import parse_study
+    >>> from codesign.optimizer.study import parse_study
     >>> parse_study("[model]\nfmu = 'x.fmu'\n", "my_study.toml")
     Traceback (most recent call last):
     ...
-    optimizer.errors.StudyFileError: my_study.toml: [design]: declare at least one design ...
+    codesign.optimizer.errors.StudyFileError: my_study.toml: [design]: declare at least one design ...
     """
 
 

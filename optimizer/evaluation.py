@@ -60,7 +60,7 @@ class Trajectory:
             The parameter values of the run.
         result : numpy.ndarray
             A structured array with the field "time" and one field per output (as
-            `optimizer.runner.FMURunner.simulate` and ``fmpy.simulate_fmu`` return).
+            `codesign.optimizer.runner.FMURunner.simulate` and ``fmpy.simulate_fmu`` return).
 
         Returns
         -------
@@ -80,7 +80,7 @@ class Evaluator:
 
     Parameters
     ----------
-    runner : optimizer.runner.FMURunner or str or pathlib.Path
+    runner : codesign.optimizer.runner.FMURunner or str or pathlib.Path
         The runner to simulate with, or the path of an .fmu (the evaluator
         then creates a runner on the optimiser's path and closes it in `close`).
     outputs : list of str
@@ -96,7 +96,7 @@ class Evaluator:
     cache_size : int, optional
         How many trajectories to keep; the least recently used go first (default 256).
     mapper : optional
-        A map of `optimizer.parallel` whose workers simulate the batches of
+        A map of `codesign.optimizer.parallel` whose workers simulate the batches of
         `trajectories` (None: one after the other, here).
     on_simulation : callable, optional
         Called with the evaluator after every simulation (progress reports).
@@ -184,7 +184,7 @@ class Evaluator:
 
         Raises
         ------
-        optimizer.runner.SimulationError
+        codesign.optimizer.runner.SimulationError
             If the design does not simulate (also when that failure is cached).
         """
         params = self._params(parameters)
@@ -214,7 +214,7 @@ class Evaluator:
         Returns
         -------
         list
-            A `Trajectory` per set, in order, or the `optimizer.runner.SimulationError`
+            A `Trajectory` per set, in order, or the `codesign.optimizer.runner.SimulationError`
             of a design that does not simulate (returned, not raised).
         """
         sets = [self._params(p) for p in parameter_sets]

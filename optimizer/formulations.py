@@ -13,7 +13,7 @@ The min-max problems bound their signal between the output times too
 (``continuous=True``, the default): one epigraph row per output interval,
 the largest (and for |.| the smallest) value there of the piecewise cubic
 through the samples -- Hermite with the recorded der() outputs where the
-FMU has them (`optimizer.peaks`, `optimizer.objectives`).  The number of rows
+FMU has them (`codesign.optimizer.peaks`, `codesign.optimizer.objectives`).  The number of rows
 is fixed by the output grid and each is continuous in the design, as SLSQP
 needs.  ``continuous=False`` gives the thesis's rows at the output times.
 """
@@ -53,7 +53,7 @@ def final_value_of(cost):
     Returns
     -------
     callable
-        ``response(case="nominal")`` returns an `optimizer.objectives.FinalValue`.
+        ``response(case="nominal")`` returns an `codesign.optimizer.objectives.FinalValue`.
 
     Examples
     --------
@@ -69,8 +69,8 @@ def tracking_problem(fmu, design_vars, *, cost="J", bounds=None, log=(), refs=No
 
     Parameters
     ----------
-    fmu : str or pathlib.Path or optimizer.runner.FMURunner
-        The FMU (see `optimizer.problem.DesignProblem`).
+    fmu : str or pathlib.Path or codesign.optimizer.runner.FMURunner
+        The FMU (see `codesign.optimizer.problem.DesignProblem`).
     design_vars : list of str
         The FMU parameters optimised.
     cost : str, optional
@@ -85,16 +85,16 @@ def tracking_problem(fmu, design_vars, *, cost="J", bounds=None, log=(), refs=No
         The problem's name (default "popt").
     cost_response : callable, optional
         ``cost_response(case)`` returns another cost response than the final
-        value of `cost`, e.g. an `optimizer.objectives.Integral`.
+        value of `cost`, e.g. an `codesign.optimizer.objectives.Integral`.
     **settings
-        Keyword arguments of `optimizer.problem.DesignProblem` (fixed,
+        Keyword arguments of `codesign.optimizer.problem.DesignProblem` (fixed,
         relative_tolerance, output_interval, stop_time, fd_step, gradients,
         mapper, ...).
 
     Returns
     -------
-    optimizer.problem.DesignProblem
-        The declared problem (call `setup`, or pass it to `optimizer.solve.solve`).
+    codesign.optimizer.problem.DesignProblem
+        The declared problem (call `setup`, or pass it to `codesign.optimizer.solve.solve`).
 
     Examples
     --------
@@ -147,8 +147,8 @@ def sensitivity_problem(fmu, design_vars, signals, *, cost="J", cost_limit, beta
 
     Parameters
     ----------
-    fmu : str or pathlib.Path or optimizer.runner.FMURunner
-        The FMU (see `optimizer.problem.DesignProblem`).
+    fmu : str or pathlib.Path or codesign.optimizer.runner.FMURunner
+        The FMU (see `codesign.optimizer.problem.DesignProblem`).
     design_vars : list of str
         The FMU parameters optimised.
     signals : list of (str, str)
@@ -173,13 +173,13 @@ def sensitivity_problem(fmu, design_vars, signals, *, cost="J", cost_limit, beta
     continuous : bool, optional
         Bound the signals between the output times (default True) or at them only.
     **settings
-        Keyword arguments of `optimizer.problem.DesignProblem` (fixed,
+        Keyword arguments of `codesign.optimizer.problem.DesignProblem` (fixed,
         relative_tolerance, output_interval, stop_time, fd_step, gradients,
         mapper, ...).
 
     Returns
     -------
-    optimizer.problem.DesignProblem
+    codesign.optimizer.problem.DesignProblem
 
     Examples
     --------
@@ -208,11 +208,11 @@ def variability_problem(fmu, design_vars, integrand, variations, *, cost="J", co
 
     Parameters
     ----------
-    fmu : str or pathlib.Path or optimizer.runner.FMURunner
-        The FMU (see `optimizer.problem.DesignProblem`).
+    fmu : str or pathlib.Path or codesign.optimizer.runner.FMURunner
+        The FMU (see `codesign.optimizer.problem.DesignProblem`).
     design_vars : list of str
         The FMU parameters optimised.
-    integrand : optimizer.objectives.Signal or Square or SquaredError
+    integrand : codesign.optimizer.objectives.Signal or Square or SquaredError
         The varied function.
     variations : dict
         {parameter: (lower, upper)}, lower <= 0 <= upper, in the parameter's unit.
@@ -237,13 +237,13 @@ def variability_problem(fmu, design_vars, integrand, variations, *, cost="J", co
     continuous : bool, optional
         Bound the variability between the output times (default True) or at them only.
     **settings
-        Keyword arguments of `optimizer.problem.DesignProblem` (fixed,
+        Keyword arguments of `codesign.optimizer.problem.DesignProblem` (fixed,
         relative_tolerance, output_interval, stop_time, fd_step, gradients,
         mapper, ...).
 
     Returns
     -------
-    optimizer.problem.DesignProblem
+    codesign.optimizer.problem.DesignProblem
     """
     make = partial(Variability, integrand, variations, bound=bound)
     sig = [(f"{make().describe()} <= beta", make, False)]
@@ -266,7 +266,7 @@ def tolerance_problem(fmu, nominal, toleranced, *, cost="J", nominal_cost, chang
 
     Parameters
     ----------
-    fmu : str or pathlib.Path or optimizer.runner.FMURunner
+    fmu : str or pathlib.Path or codesign.optimizer.runner.FMURunner
         The FMU.
     nominal : dict
         The nominal design, {parameter: value}.
@@ -299,17 +299,17 @@ def tolerance_problem(fmu, nominal, toleranced, *, cost="J", nominal_cost, chang
     name : str, optional
         The problem's name (default "topt").
     **settings
-        Keyword arguments of `optimizer.problem.DesignProblem` (fixed,
+        Keyword arguments of `codesign.optimizer.problem.DesignProblem` (fixed,
         relative_tolerance, output_interval, stop_time, fd_step, gradients,
         mapper, ...).
 
     Returns
     -------
-    optimizer.problem.DesignProblem
+    codesign.optimizer.problem.DesignProblem
 
     Raises
     ------
-    optimizer.errors.ProblemError
+    codesign.optimizer.errors.ProblemError
         If `objective` is unknown, a toleranced variable is not in `nominal`, a
         span is not positive, or a point is not one fraction in [0, 1] per
         toleranced variable.

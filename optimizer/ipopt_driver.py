@@ -110,7 +110,7 @@ def require():
 
     Raises
     ------
-    optimizer.errors.ProblemError
+    codesign.optimizer.errors.ProblemError
         If cyipopt is not installed (the message is `INSTALL_HINT`), or is
         built on an Ipopt older than `MINIMUM_IPOPT` (a system Ipopt).
     """
@@ -326,7 +326,7 @@ def minimize(fun, grad, z0, lo, hi, cons=None, cons_jac=None, *, maxiter, tol,
 
     Raises
     ------
-    optimizer.errors.ProblemError
+    codesign.optimizer.errors.ProblemError
         If cyipopt is not installed, or `cons` is given without `cons_jac`.
     ValueError
         If z0, lo and hi differ in length, or a function returns the wrong shape.

@@ -18,7 +18,7 @@ the bound variable beta of an epigraph, or a tolerance band.
 Signals sampled on the output grid (`Samples`, `SensitivitySamples`,
 `Variability`) can be read `continuous`: instead of one value per output
 time, the largest and the smallest value on every output interval of the
-piecewise cubic through the samples (`optimizer.peaks`), so that a peak
+piecewise cubic through the samples (`codesign.optimizer.peaks`), so that a peak
 between two output times counts.  There are always 2 (n - 1) such values
 for n output times (a fixed number of constraint rows, as SLSQP needs), each
 continuous and piecewise smooth in the design.  With `time_derivatives` the
@@ -68,14 +68,14 @@ def sens(var, p):
 
 
 def peak_abs_of(traj, name):
-    """The continuous peak of |name(t)| in a trajectory (`optimizer.peaks.peak_abs`).
+    """The continuous peak of |name(t)| in a trajectory (`codesign.optimizer.peaks.peak_abs`).
 
     Hermite where the trajectory also holds ``der(name)``, else the
-    four-point cubic (`optimizer.peaks`).
+    four-point cubic (`codesign.optimizer.peaks`).
 
     Parameters
     ----------
-    traj : optimizer.evaluation.Trajectory
+    traj : codesign.optimizer.evaluation.Trajectory
         A simulation that recorded `name`.
     name : str
         A state or output (e.g. a sensitivity output).
@@ -88,7 +88,7 @@ def peak_abs_of(traj, name):
     Examples
     --------
     >>> import numpy as np
-    >>> from optimizer.evaluation import Trajectory
+    >>> from codesign.optimizer.evaluation import Trajectory
     >>> t = np.linspace(0.0, 1.0, 7)
     >>> w = 2 * np.pi
     >>> traj = Trajectory({}, {"time": t, "y": np.sin(w * t - np.pi / 3),
@@ -109,7 +109,7 @@ def with_time_derivatives(make, variables):
         ``make(time_derivatives=...)`` returns the response (e.g. a
         ``functools.partial`` of `Samples` with ``continuous=True``).
     variables : collection of str
-        The FMU's variables (`optimizer.runner.FMURunner.variables`).
+        The FMU's variables (`codesign.optimizer.runner.FMURunner.variables`).
 
     Returns
     -------
@@ -173,7 +173,7 @@ class Response:
 
         Parameters
         ----------
-        traj : optimizer.evaluation.Trajectory
+        traj : codesign.optimizer.evaluation.Trajectory
             The simulation of the response's case.
         x : dict
             The design, {design variable: value} in physical units.
@@ -195,7 +195,7 @@ class Response:
 
         Parameters
         ----------
-        traj : optimizer.evaluation.Trajectory
+        traj : codesign.optimizer.evaluation.Trajectory
             The simulation of the response's case, with the sensitivity outputs.
         x : dict
             The design, {design variable: value}.
@@ -253,7 +253,7 @@ class FinalValue(Response):
     Examples
     --------
     >>> import numpy as np
-    >>> from optimizer.evaluation import Trajectory
+    >>> from codesign.optimizer.evaluation import Trajectory
     >>> t = np.linspace(0.0, 1.0, 5)
     >>> traj = Trajectory({}, {"time": t, "y": t**2, "d(y)/d(a)": 2 * t})
     >>> r = FinalValue("y")
@@ -288,7 +288,7 @@ class FinalValue(Response):
 
         Parameters
         ----------
-        traj : optimizer.evaluation.Trajectory
+        traj : codesign.optimizer.evaluation.Trajectory
             The simulation of the response's case.
         x : dict
             The design, {design variable: value} in physical units.
@@ -305,7 +305,7 @@ class FinalValue(Response):
 
         Parameters
         ----------
-        traj : optimizer.evaluation.Trajectory
+        traj : codesign.optimizer.evaluation.Trajectory
             The simulation of the response's case, with the sensitivity outputs.
         x : dict
             The design, {design variable: value}.
@@ -334,7 +334,7 @@ class _Sampled(Response):
 
     On the grid, the values are the samples.  Read continuous, they are the
     largest value of the piecewise cubic through the samples on every output
-    interval, then the smallest (`optimizer.peaks`): 2 (n - 1) values for n
+    interval, then the smallest (`codesign.optimizer.peaks`): 2 (n - 1) values for n
     output times, whatever the design.  Subclasses say which smooth series
     they sample (`series`).
     """
@@ -347,7 +347,7 @@ class _Sampled(Response):
 
         Parameters
         ----------
-        traj : optimizer.evaluation.Trajectory
+        traj : codesign.optimizer.evaluation.Trajectory
             The simulation of the response's case.
 
         Returns
@@ -367,11 +367,11 @@ class _Sampled(Response):
 
         Parameters
         ----------
-        traj : optimizer.evaluation.Trajectory
+        traj : codesign.optimizer.evaluation.Trajectory
             The simulation of the response's case.
         x : dict
             The design, {design variable: value} in physical units.
-        at : optimizer.evaluation.Trajectory, optional
+        at : codesign.optimizer.evaluation.Trajectory, optional
             Read `traj`'s interpolants where the extrema of this trajectory's are
             (the same times, by the same rules): a smooth function of the data,
             whose differences are the extrema's derivatives (envelope theorem:
@@ -432,7 +432,7 @@ class Samples(_Sampled):
     Examples
     --------
     >>> import numpy as np
-    >>> from optimizer.evaluation import Trajectory
+    >>> from codesign.optimizer.evaluation import Trajectory
     >>> t = np.linspace(0.0, 1.0, 5)
     >>> traj = Trajectory({}, {"time": t, "y": t**2, "d(y)/d(a)": 2 * t})
     >>> Samples("y", scale=2.0).value(traj, {})
@@ -475,7 +475,7 @@ class Samples(_Sampled):
 
         Parameters
         ----------
-        traj : optimizer.evaluation.Trajectory
+        traj : codesign.optimizer.evaluation.Trajectory
             The simulation of the response's case.
 
         Returns
@@ -491,11 +491,11 @@ class Samples(_Sampled):
 
         Parameters
         ----------
-        traj : optimizer.evaluation.Trajectory
+        traj : codesign.optimizer.evaluation.Trajectory
             The simulation of the response's case.
         x : dict
             The design, {design variable: value} in physical units.
-        at : optimizer.evaluation.Trajectory, optional
+        at : codesign.optimizer.evaluation.Trajectory, optional
             Read continuous: at the extrema of this trajectory's interpolants
             (`_Sampled.extrema`), as finite differences of the response do.
 
@@ -514,7 +514,7 @@ class Samples(_Sampled):
 
         Parameters
         ----------
-        traj : optimizer.evaluation.Trajectory
+        traj : codesign.optimizer.evaluation.Trajectory
             The simulation of the response's case, with the sensitivity outputs.
         x : dict
             The design, {design variable: value}.
@@ -544,7 +544,7 @@ class Samples(_Sampled):
 
         Parameters
         ----------
-        traj : optimizer.evaluation.Trajectory
+        traj : codesign.optimizer.evaluation.Trajectory
             The simulation of the response's case, with the sensitivity outputs.
         x : dict
             The design, {design variable: value}.
@@ -598,7 +598,7 @@ class SensitivitySamples(_Sampled):
     Examples
     --------
     >>> import numpy as np
-    >>> from optimizer.evaluation import Trajectory
+    >>> from codesign.optimizer.evaluation import Trajectory
     >>> t = np.linspace(0.0, 1.0, 5)
     >>> traj = Trajectory({}, {"time": t, "y": t**2, "d(y)/d(a)": 2 * t})
     >>> SensitivitySamples("y", "a").value(traj, {})
@@ -632,7 +632,7 @@ class SensitivitySamples(_Sampled):
 
         Parameters
         ----------
-        traj : optimizer.evaluation.Trajectory
+        traj : codesign.optimizer.evaluation.Trajectory
             The simulation of the response's case.
 
         Returns
@@ -650,11 +650,11 @@ class SensitivitySamples(_Sampled):
 
         Parameters
         ----------
-        traj : optimizer.evaluation.Trajectory
+        traj : codesign.optimizer.evaluation.Trajectory
             The simulation of the response's case.
         x : dict
             The design, {design variable: value} in physical units.
-        at : optimizer.evaluation.Trajectory, optional
+        at : codesign.optimizer.evaluation.Trajectory, optional
             Read continuous: at the extrema of this trajectory's interpolants
             (`_Sampled.extrema`), as finite differences of the response do.
 
@@ -695,7 +695,7 @@ class SquaredError:
     Examples
     --------
     >>> import numpy as np
-    >>> from optimizer.evaluation import Trajectory
+    >>> from codesign.optimizer.evaluation import Trajectory
     >>> traj = Trajectory({}, {"time": np.array([0.0, 1.0]), "v": np.array([1.0, 3.0]),
     ...                        "r": np.array([0.0, 1.0]), "d(v)/d(L)": np.array([0.0, 1.0]),
     ...                        "d(r)/d(L)": np.array([1.0, 0.5])})
@@ -727,7 +727,7 @@ class SquaredError:
 
         Parameters
         ----------
-        traj : optimizer.evaluation.Trajectory
+        traj : codesign.optimizer.evaluation.Trajectory
             A simulation that recorded `outputs`.
 
         Returns
@@ -742,7 +742,7 @@ class SquaredError:
 
         Parameters
         ----------
-        traj : optimizer.evaluation.Trajectory
+        traj : codesign.optimizer.evaluation.Trajectory
             A simulation that recorded `outputs([p])`.
         p : str
             The FMU parameter.
@@ -778,7 +778,7 @@ class SquaredError:
 
         Parameters
         ----------
-        traj : optimizer.evaluation.Trajectory
+        traj : codesign.optimizer.evaluation.Trajectory
             A simulation.
         p : str
             The FMU parameter.
@@ -815,7 +815,7 @@ class Signal:
     Examples
     --------
     >>> import numpy as np
-    >>> from optimizer.evaluation import Trajectory
+    >>> from codesign.optimizer.evaluation import Trajectory
     >>> t = np.linspace(0.0, 1.0, 5)
     >>> traj = Trajectory({}, {"time": t, "y": t**2, "d(y)/d(a)": 2 * t})
     >>> Signal("y").sensitivity(traj, "a")
@@ -845,7 +845,7 @@ class Signal:
 
         Parameters
         ----------
-        traj : optimizer.evaluation.Trajectory
+        traj : codesign.optimizer.evaluation.Trajectory
             A simulation that recorded `outputs`.
 
         Returns
@@ -860,7 +860,7 @@ class Signal:
 
         Parameters
         ----------
-        traj : optimizer.evaluation.Trajectory
+        traj : codesign.optimizer.evaluation.Trajectory
             A simulation that recorded `outputs([p])`.
         p : str
             The FMU parameter.
@@ -892,7 +892,7 @@ class Signal:
 
         Parameters
         ----------
-        traj : optimizer.evaluation.Trajectory
+        traj : codesign.optimizer.evaluation.Trajectory
             A simulation.
         p : str
             The FMU parameter.
@@ -925,7 +925,7 @@ def variability(traj, integrand, variations):
 
     Parameters
     ----------
-    traj : optimizer.evaluation.Trajectory
+    traj : codesign.optimizer.evaluation.Trajectory
         A simulation with the integrand's outputs and their sensitivities with
         respect to the varied parameters.
     integrand : Signal, Square or SquaredError
@@ -943,7 +943,7 @@ def variability(traj, integrand, variations):
     Examples
     --------
     >>> import numpy as np
-    >>> from optimizer.evaluation import Trajectory
+    >>> from codesign.optimizer.evaluation import Trajectory
     >>> t = np.linspace(0.0, 1.0, 5)
     >>> traj = Trajectory({}, {"time": t, "y": t**2, "d(y)/d(a)": 2 * t})
     >>> vu, vl = variability(traj, Signal("y"), {"a": (-0.1, 0.2)})
@@ -983,17 +983,17 @@ def variability_peak(traj, integrand, variations, bound="upper"):
 
     V^u is, at every time, the largest of the 2^n branches sum_i df/dp_i
     Delta p_i (`Variability`); each branch is a smooth signal, so the peak of
-    V^u is the largest of the branches' continuous peaks (`optimizer.peaks`):
+    V^u is the largest of the branches' continuous peaks (`codesign.optimizer.peaks`):
     Hermite where the trajectory holds the der() outputs the integrand's
     sensitivities need (`rate_outputs`), else the four-point cubic.  These
     are the values the rows of a continuous `Variability` bound.  Beyond
     `MAX_BRANCHED` varied parameters, the envelope itself is interpolated by
     the four-point cubic (its kinks, where a sensitivity changes sign, are
-    then read as `optimizer.peaks` reads kinks).
+    then read as `codesign.optimizer.peaks` reads kinks).
 
     Parameters
     ----------
-    traj : optimizer.evaluation.Trajectory
+    traj : codesign.optimizer.evaluation.Trajectory
         A simulation with the integrand's outputs and their sensitivities (and
         der() outputs, for the Hermite rule).
     integrand : Signal, Square or SquaredError
@@ -1011,7 +1011,7 @@ def variability_peak(traj, integrand, variations, bound="upper"):
     Examples
     --------
     >>> import numpy as np
-    >>> from optimizer.evaluation import Trajectory
+    >>> from codesign.optimizer.evaluation import Trajectory
     >>> t = np.linspace(0.0, 3.0, 4)
     >>> traj = Trajectory({}, {"time": t, "y": t, "d(y)/d(a)": t * (3.0 - t)})
     >>> round(variability_peak(traj, Signal("y"), {"a": (-0.1, 0.2)}), 12)   # 0.2 max(t (3 - t))
@@ -1036,7 +1036,7 @@ class Variability(_Sampled):
     ``-V^l <= beta`` (eq. 4.3, 4.5).  Second order: its gradient is taken by
     central differences of the exact sensitivity outputs.  Read `continuous`,
     each branch gives the largest value of its interpolant on every output
-    interval instead of its samples (`optimizer.peaks`), so the bound holds
+    interval instead of its samples (`codesign.optimizer.peaks`), so the bound holds
     between the output times too.
 
     Parameters
@@ -1067,7 +1067,7 @@ class Variability(_Sampled):
     Examples
     --------
     >>> import numpy as np
-    >>> from optimizer.evaluation import Trajectory
+    >>> from codesign.optimizer.evaluation import Trajectory
     >>> t = np.linspace(0.0, 1.0, 5)
     >>> traj = Trajectory({}, {"time": t, "y": t**2, "d(y)/d(a)": 2 * t})
     >>> v = Variability(Signal("y"), {"a": (-0.1, 0.2)})
@@ -1117,7 +1117,7 @@ class Variability(_Sampled):
 
         Parameters
         ----------
-        traj : optimizer.evaluation.Trajectory
+        traj : codesign.optimizer.evaluation.Trajectory
             The simulation of the response's case.
 
         Returns
@@ -1135,11 +1135,11 @@ class Variability(_Sampled):
 
         Parameters
         ----------
-        traj : optimizer.evaluation.Trajectory
+        traj : codesign.optimizer.evaluation.Trajectory
             The simulation of the response's case.
         x : dict
             The design, {design variable: value} in physical units.
-        at : optimizer.evaluation.Trajectory, optional
+        at : codesign.optimizer.evaluation.Trajectory, optional
             Read continuous: at the extrema of this trajectory's interpolants
             (`_Sampled.extrema`), as finite differences of the response do.
 
@@ -1157,7 +1157,7 @@ class Variability(_Sampled):
 
         Parameters
         ----------
-        traj : optimizer.evaluation.Trajectory
+        traj : codesign.optimizer.evaluation.Trajectory
             The simulation of the response's case.
 
         Returns
@@ -1200,7 +1200,7 @@ class Epigraph(Response):
     Examples
     --------
     >>> import numpy as np
-    >>> from optimizer.evaluation import Trajectory
+    >>> from codesign.optimizer.evaluation import Trajectory
     >>> t = np.linspace(0.0, 1.0, 5)
     >>> traj = Trajectory({}, {"time": t, "y": t**2, "d(y)/d(a)": 2 * t})
     >>> e = Epigraph(Samples("y"), "beta")
@@ -1250,11 +1250,11 @@ class Epigraph(Response):
 
         Parameters
         ----------
-        traj : optimizer.evaluation.Trajectory
+        traj : codesign.optimizer.evaluation.Trajectory
             The simulation of the response's case.
         x : dict
             The design, {design variable: value} in physical units.
-        at : optimizer.evaluation.Trajectory, optional
+        at : codesign.optimizer.evaluation.Trajectory, optional
             Read continuous: at the extrema of this trajectory's interpolants
             (`_Sampled.extrema`), as finite differences of the response do.
 
@@ -1272,7 +1272,7 @@ class Epigraph(Response):
 
         Parameters
         ----------
-        traj : optimizer.evaluation.Trajectory
+        traj : codesign.optimizer.evaluation.Trajectory
             The simulation of the response's case, with the sensitivity outputs.
         x : dict
             The design, {design variable: value}.
@@ -1407,7 +1407,7 @@ class Square:
     Examples
     --------
     >>> import numpy as np
-    >>> from optimizer.evaluation import Trajectory
+    >>> from codesign.optimizer.evaluation import Trajectory
     >>> t = np.linspace(0.0, 1.0, 5)
     >>> traj = Trajectory({}, {"time": t, "y": t**2, "d(y)/d(a)": 2 * t})
     >>> float(Square("y").sensitivity(traj, "a")[-1])    # 2 y dy/da at t = 1
@@ -1437,7 +1437,7 @@ class Square:
 
         Parameters
         ----------
-        traj : optimizer.evaluation.Trajectory
+        traj : codesign.optimizer.evaluation.Trajectory
             A simulation that recorded `outputs`.
 
         Returns
@@ -1452,7 +1452,7 @@ class Square:
 
         Parameters
         ----------
-        traj : optimizer.evaluation.Trajectory
+        traj : codesign.optimizer.evaluation.Trajectory
             A simulation that recorded `outputs([p])`.
         p : str
             The FMU parameter.
@@ -1484,7 +1484,7 @@ class Square:
 
         Parameters
         ----------
-        traj : optimizer.evaluation.Trajectory
+        traj : codesign.optimizer.evaluation.Trajectory
             A simulation.
         p : str
             The FMU parameter.
@@ -1526,7 +1526,7 @@ class Integral(Response):
     Examples
     --------
     >>> import numpy as np
-    >>> from optimizer.evaluation import Trajectory
+    >>> from codesign.optimizer.evaluation import Trajectory
     >>> t = np.linspace(0.0, 1.0, 5)
     >>> traj = Trajectory({}, {"time": t, "y": t**2, "d(y)/d(a)": 2 * t})
     >>> Integral(Signal("y")).value(traj, {})            # y = t^2 on 5 points
@@ -1559,7 +1559,7 @@ class Integral(Response):
 
         Parameters
         ----------
-        traj : optimizer.evaluation.Trajectory
+        traj : codesign.optimizer.evaluation.Trajectory
             The simulation of the response's case.
         x : dict
             The design, {design variable: value} in physical units.
@@ -1576,7 +1576,7 @@ class Integral(Response):
 
         Parameters
         ----------
-        traj : optimizer.evaluation.Trajectory
+        traj : codesign.optimizer.evaluation.Trajectory
             The simulation of the response's case, with the sensitivity outputs.
         x : dict
             The design, {design variable: value}.

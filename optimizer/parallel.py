@@ -51,7 +51,7 @@ def worker_runner(fmu, path=None, max_wall_time=None):
 
     Returns
     -------
-    optimizer.runner.FMURunner
+    codesign.optimizer.runner.FMURunner
         The same runner on every call with the same FMU, path and budget in
         this process and thread (a caller never changes a shared runner's
         settings: another budget is another runner).
@@ -105,7 +105,7 @@ class SerialMap:
         ----------
         task : callable
             A module-level (picklable) function ``task(runner, item)``, where
-            runner is the worker's `optimizer.runner.FMURunner` of the map's FMU.
+            runner is the worker's `codesign.optimizer.runner.FMURunner` of the map's FMU.
         items : iterable
             The items, each picklable.
 
@@ -208,7 +208,7 @@ class ProcessMap(SerialMap):
         ----------
         task : callable
             A module-level (picklable) function ``task(runner, item)``, where
-            runner is the worker's `optimizer.runner.FMURunner` of the map's FMU.
+            runner is the worker's `codesign.optimizer.runner.FMURunner` of the map's FMU.
         items : iterable
             The items, each picklable.
 
@@ -315,7 +315,7 @@ class DaskMap(SerialMap):
         ----------
         task : callable
             A module-level (picklable) function ``task(runner, item)``, where
-            runner is the worker's `optimizer.runner.FMURunner` of the map's FMU.
+            runner is the worker's `codesign.optimizer.runner.FMURunner` of the map's FMU.
         items : iterable
             The items, each picklable.
 
@@ -386,7 +386,7 @@ def final_values(runner, item):
 
     Parameters
     ----------
-    runner : optimizer.runner.FMURunner
+    runner : codesign.optimizer.runner.FMURunner
         The worker's runner.
     item : tuple
         (parameters, outputs, relative_tolerance) or (parameters, outputs,
@@ -418,7 +418,7 @@ def simulate_outputs(runner, item):
 
     Parameters
     ----------
-    runner : optimizer.runner.FMURunner
+    runner : codesign.optimizer.runner.FMURunner
         The worker's runner.
     item : tuple
         (parameters, outputs, relative_tolerance, stop_time, output_interval,

@@ -61,7 +61,7 @@ DEFAULT_FD_STEP = 1e-4      # until solve chooses one from the simulations' erro
 class ScreenedDesign(SimulationError):
     """A design refused by a screen before any simulation: a bad point, never simulated.
 
-    A subclass of `optimizer.runner.SimulationError`, so the solvers treat it as
+    A subclass of `codesign.optimizer.runner.SimulationError`, so the solvers treat it as
     a failed simulation.
     """
 
@@ -100,7 +100,7 @@ class DesignVariable:
     >>> DesignVariable("L", 2.5, 0.25, ref0=0.25, ref=2.5, parameter=True)
     Traceback (most recent call last):
     ...
-    optimizer.errors.ProblemError: design variable 'L': lower 2.5 > upper 0.25
+    codesign.optimizer.errors.ProblemError: design variable 'L': lower 2.5 > upper 0.25
     """
     name: str
     lower: float
@@ -244,7 +244,7 @@ class Objective:
     ----------
     name : str
         Its name in reports and in `Point.values`.
-    response : optimizer.objectives.Response
+    response : codesign.optimizer.objectives.Response
         The function minimised (its first value).
     ref : float or None
         The scale of the objective (None: its absolute value at the start).
@@ -267,7 +267,7 @@ class Constraint:
     ----------
     name : str
         Its name in reports and in `Point.values`.
-    response : optimizer.objectives.Response
+    response : codesign.optimizer.objectives.Response
         The constrained function.
     lower, upper : float or None
         The bounds (None: none on that side).
@@ -301,7 +301,7 @@ class Point:
     values : dict
         {response name: numpy.ndarray of values}.
     trajectories : dict
-        {case name: optimizer.evaluation.Trajectory} of the simulations read.
+        {case name: codesign.optimizer.evaluation.Trajectory} of the simulations read.
     jacobians : dict, optional
         {response name: d(values)/d(x)}, filled by `DesignProblem.jacobian`.
     differenced : set, optional
@@ -326,7 +326,7 @@ class DesignProblem:
 
     Parameters
     ----------
-    fmu : str or pathlib.Path or optimizer.runner.FMURunner
+    fmu : str or pathlib.Path or codesign.optimizer.runner.FMURunner
         The .fmu (the problem then creates a runner on the optimiser's path),
         or a runner to share (the problem's `close` closes it too).
     name : str, optional
@@ -343,15 +343,15 @@ class DesignProblem:
     fd_step : float, optional
         The step of the finite differences (second-order responses, and every
         response with ``gradients="fd"``), as a fraction of each design
-        variable's scale.  None (the default): chosen by `optimizer.solve.solve`
-        from the simulations' measured error (`optimizer.termination.fd_step_for`),
+        variable's scale.  None (the default): chosen by `codesign.optimizer.solve.solve`
+        from the simulations' measured error (`codesign.optimizer.termination.fd_step_for`),
         `DEFAULT_FD_STEP` until then.
     gradients : {"auto", "exact", "fd"}, optional
         "exact": the FMU's sensitivity outputs; "fd": central differences of
         simulations (any FMU); "auto" (default): exact when the FMU has every
         sensitivity output needed.
     mapper : optional
-        A map of `optimizer.parallel` that runs the independent simulations of
+        A map of `codesign.optimizer.parallel` that runs the independent simulations of
         one design (the cases, the steps of a gradient) in parallel.
     enforce_fmu_bounds : bool, optional
         Refuse bounds outside the FMU's min/max (default True).
@@ -360,13 +360,13 @@ class DesignProblem:
 
     Raises
     ------
-    optimizer.errors.ProblemError
+    codesign.optimizer.errors.ProblemError
         If a setting (`gradients`, `fd_step`, `relative_tolerance`,
         `output_interval`, `stop_time`) is not allowed; before the FMU is opened.
 
     Examples
     --------
-    >>> from optimizer.objectives import FinalValue
+    >>> from codesign.optimizer.objectives import FinalValue
     >>> p = (DesignProblem(fmu_path, name="popt")
     ...      .add_design_var("Kp").add_design_var("Kd")
     ...      .add_objective("J", FinalValue("J"))
@@ -452,7 +452,7 @@ class DesignProblem:
 
         Raises
         ------
-        optimizer.errors.ProblemError
+        codesign.optimizer.errors.ProblemError
             If the FMU has no Real parameter of that name, the name is declared
             twice, the bounds are not finite, are in the wrong order or leave the
             FMU's range (with `enforce_fmu_bounds`), or a log-scaled variable's
@@ -531,7 +531,7 @@ class DesignProblem:
 
         Raises
         ------
-        optimizer.errors.ProblemError
+        codesign.optimizer.errors.ProblemError
             If the name is declared twice or the bounds are not numbers or in the
             wrong order.
         """
@@ -581,7 +581,7 @@ class DesignProblem:
 
         Raises
         ------
-        optimizer.errors.ProblemError
+        codesign.optimizer.errors.ProblemError
             If a case of that name exists (`setup` checks the names it uses).
         """
         if name in self.cases:
@@ -596,7 +596,7 @@ class DesignProblem:
         ----------
         name : str
             Its name in reports and in `Point.values`.
-        response : optimizer.objectives.Response
+        response : codesign.optimizer.objectives.Response
             The function minimised.
         ref : float, optional
             The scale the solver divides it by (default: its absolute value at the
@@ -609,7 +609,7 @@ class DesignProblem:
 
         Raises
         ------
-        optimizer.errors.ProblemError
+        codesign.optimizer.errors.ProblemError
             If the problem has an objective already.
         """
         if self.objective is not None:
@@ -624,7 +624,7 @@ class DesignProblem:
         ----------
         name : str
             Its name in reports and in `Point.values`.
-        response : optimizer.objectives.Response
+        response : codesign.optimizer.objectives.Response
             The constrained function.
         lower, upper : float, optional
             The bounds in the response's unit; at least one.
@@ -639,7 +639,7 @@ class DesignProblem:
 
         Raises
         ------
-        optimizer.errors.ProblemError
+        codesign.optimizer.errors.ProblemError
             If no bound is given, lower > upper, or `ref` is 0 or not finite.
         """
         if not ref or not math.isfinite(ref):       # its size is the scale
@@ -674,7 +674,7 @@ class DesignProblem:
 
         Raises
         ------
-        optimizer.errors.ProblemError
+        codesign.optimizer.errors.ProblemError
             If there is no design variable or no objective, a case or response
             names an unknown parameter, variable or case, or the FMU lacks an
             output the problem needs (sensitivity outputs for exact gradients or
@@ -812,7 +812,7 @@ class DesignProblem:
 
         Raises
         ------
-        optimizer.errors.ProblemError
+        codesign.optimizer.errors.ProblemError
             If a name is unknown or a design variable has no value.
         """
         unknown = [n for n in design if n not in self.names]
@@ -834,7 +834,7 @@ class DesignProblem:
 
         Raises
         ------
-        optimizer.errors.ProblemError
+        codesign.optimizer.errors.ProblemError
             Naming the first variable outside its bounds.
         """
         for v, xi in zip(self.variables, x):
@@ -943,7 +943,7 @@ class DesignProblem:
         ------
         ScreenedDesign
             If a screen refuses the design.
-        optimizer.runner.SimulationError
+        codesign.optimizer.runner.SimulationError
             If a case's simulation fails.
         """
         if self.evaluator is None:
@@ -998,7 +998,7 @@ class DesignProblem:
 
         Raises
         ------
-        optimizer.runner.SimulationError
+        codesign.optimizer.runner.SimulationError
             If a simulation the gradient needs fails (a step past the FMU's
             min/max is taken one-sided instead).
         """

@@ -107,7 +107,7 @@ class ScipyFMUIntegrator:
 
         Raises
         ------
-        optimizer.runner.SimulationError
+        codesign.optimizer.runner.SimulationError
             If fmi2GetDerivatives fails.
         """
         self.evaluations += 1
@@ -152,7 +152,7 @@ class ScipyFMUIntegrator:
 
         Raises
         ------
-        optimizer.runner.SimulationError
+        codesign.optimizer.runner.SimulationError
             If the initialisation or the integration fails.
         """
         t_eval = np.asarray(t_eval, dtype=float)

@@ -108,13 +108,13 @@ class OptimizationResult:
     objective : float
         The objective there, in physical units.
     constraints : dict
-        `optimizer.problem.DesignProblem.constraint_report` there (<= 0: holds).
+        `codesign.optimizer.problem.DesignProblem.constraint_report` there (<= 0: holds).
     values : dict
         Every response's values there.
     status : str
         "converged", "infeasible", "iteration limit" or "stalled"
-        (`optimizer.termination.classify`).
-    termination : optimizer.termination.Termination
+        (`codesign.optimizer.termination.classify`).
+    termination : codesign.optimizer.termination.Termination
         The numbers the status was decided by.
     success : bool
         The status is "converged".
@@ -374,7 +374,7 @@ def check_method(method):
 
     Raises
     ------
-    optimizer.errors.ProblemError
+    codesign.optimizer.errors.ProblemError
         Naming the methods allowed, or how to install IPOPT's.
     """
     if method not in METHODS:
@@ -424,16 +424,16 @@ def solve(problem: DesignProblem, start, *, method="SLSQP", gradients="exact",
     The solver sees scaled variables and functions.  A design whose
     simulation fails is a bad point: a penalty for the objective and violated
     constraints, so the line search steps back; the failure is recorded.  The
-    end design's status is decided by `optimizer.termination.classify` (see
+    end design's status is decided by `codesign.optimizer.termination.classify` (see
     the module docstring); an infeasible end restarts once from the best
     strictly feasible iterate or from the least-violation design.
 
     Parameters
     ----------
-    problem : optimizer.problem.DesignProblem
+    problem : codesign.optimizer.problem.DesignProblem
         The problem (`setup` is called if needed).  With its ``fd_step`` None,
         the finite-difference step of its gradients is chosen from the error
-        of the start design's simulation (`optimizer.termination.fd_step_for`).
+        of the start design's simulation (`codesign.optimizer.termination.fd_step_for`).
     start : dict
         A start value for every design variable, within its bounds.
     method : {"SLSQP", "trust-constr", "IPOPT"}, optional
@@ -457,15 +457,15 @@ def solve(problem: DesignProblem, start, *, method="SLSQP", gradients="exact",
 
     Raises
     ------
-    optimizer.errors.ProblemError
+    codesign.optimizer.errors.ProblemError
         If `method` or `gradients` is unknown, IPOPT is asked for without
         cyipopt, or the start is incomplete or outside the bounds.
-    optimizer.runner.SimulationError
+    codesign.optimizer.runner.SimulationError
         If the start design does not simulate, or no design simulates after it.
 
     Examples
     --------
-    >>> from optimizer.formulations import tracking_problem
+    >>> from codesign.optimizer.formulations import tracking_problem
     >>> p = tracking_problem(fmu_path, ["L", "c"])
     >>> result = solve(p, {"L": 1.0, "c": 10.0})
     >>> result.status, round(result.design["L"], 9), f"{result.design['c']:.4g}"
@@ -643,11 +643,11 @@ def reference_jacobian(problem, x, name, step=1e-3):
 
     (4 D(h/2) - D(h)) / 3 of the response's values in the scaled variables,
     converted to physical units: an independent reference for
-    `optimizer.problem.DesignProblem.jacobian`.
+    `codesign.optimizer.problem.DesignProblem.jacobian`.
 
     Parameters
     ----------
-    problem : optimizer.problem.DesignProblem
+    problem : codesign.optimizer.problem.DesignProblem
         A set-up problem.
     x : array_like
         The physical design vector.
@@ -690,7 +690,7 @@ def check_gradients(problem: DesignProblem, x, *, step=1e-3):
 
     Parameters
     ----------
-    problem : optimizer.problem.DesignProblem
+    problem : codesign.optimizer.problem.DesignProblem
         A set-up problem.
     x : array_like
         The physical design vector.
@@ -704,7 +704,7 @@ def check_gradients(problem: DesignProblem, x, *, step=1e-3):
 
     Examples
     --------
-    >>> from optimizer.formulations import tracking_problem
+    >>> from codesign.optimizer.formulations import tracking_problem
     >>> p = tracking_problem(fmu_path, ["L", "Kp"])
     >>> [(c.name, c.kind, c.relative_error < 1e-5)
     ...  for c in check_gradients(p, p.vector({"L": 1.0, "Kp": 100.0}))]

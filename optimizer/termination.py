@@ -69,7 +69,7 @@ def scaled_bounds(problem):
 
     Parameters
     ----------
-    problem : optimizer.problem.DesignProblem
+    problem : codesign.optimizer.problem.DesignProblem
         A declared problem.
 
     Returns
@@ -140,7 +140,7 @@ def kkt(problem, x, start=None, *, active_tol=1e-6, jacobians=None) -> KKTReport
 
     Parameters
     ----------
-    problem : optimizer.problem.DesignProblem
+    problem : codesign.optimizer.problem.DesignProblem
         A set-up problem.
     x : array_like
         The physical design vector.
@@ -219,7 +219,7 @@ def effective_relative_tolerance(problem):
 
     Parameters
     ----------
-    problem : optimizer.problem.DesignProblem
+    problem : codesign.optimizer.problem.DesignProblem
         A problem.
 
     Returns
@@ -400,7 +400,7 @@ def measure_accuracy(problem, x, *, gradients=True, fd=None):
 
     Parameters
     ----------
-    problem : optimizer.problem.DesignProblem
+    problem : codesign.optimizer.problem.DesignProblem
         A set-up problem whose design x simulates.
     x : array_like
         The physical design vector.
@@ -416,7 +416,7 @@ def measure_accuracy(problem, x, *, gradients=True, fd=None):
 
     Raises
     ------
-    optimizer.runner.SimulationError
+    codesign.optimizer.runner.SimulationError
         If x does not simulate.
     """
     x = np.asarray(x, dtype=float)
@@ -493,9 +493,9 @@ def violated_constraints(problem, point, tol):
 
     Parameters
     ----------
-    problem : optimizer.problem.DesignProblem
+    problem : codesign.optimizer.problem.DesignProblem
         A set-up problem.
-    point : optimizer.problem.Point
+    point : codesign.optimizer.problem.Point
         A point from `evaluate`.
     tol : float
         The feasibility threshold in scaled units.
@@ -599,7 +599,7 @@ def classify(problem, x, accuracy, *, iteration_limit=False, solver_message="",
 
     Parameters
     ----------
-    problem : optimizer.problem.DesignProblem
+    problem : codesign.optimizer.problem.DesignProblem
         A set-up problem.
     x : array_like
         The physical design vector (it must simulate).

@@ -10,8 +10,8 @@ ROOT = Path(__file__).resolve().parent.parent
 # third_party/
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from generator.build import generate_fmu  # noqa: E402
-from generator.loading import load_model  # noqa: E402
+from codesign.generator.build import generate_fmu  # noqa: E402
+from codesign.generator.loading import load_model  # noqa: E402
 
 DOUBLE_SLIDER = ROOT / "fmus" / "double_slider.py"
 

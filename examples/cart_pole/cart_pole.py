@@ -6,7 +6,7 @@ designed together: a longer pole falls more slowly but is heavier to hold.
 """
 import sympy as sp
 
-from generator import LagrangianModel
+from codesign.generator import LagrangianModel
 
 
 def cart_pole():

@@ -31,7 +31,7 @@ def _cache_dirs():
 
 
 def _build(source, library):
-    from generator.build import find_c_compiler
+    from codesign.generator.build import find_c_compiler
     library.parent.mkdir(parents=True, exist_ok=True)
     # compile to a temporary name, then rename: concurrent first uses (process
     # pools) never load a half-written library

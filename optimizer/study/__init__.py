@@ -12,7 +12,7 @@
 
 Examples
 --------
->>> from optimizer.cli import resolve_study
+>>> from codesign.optimizer.cli import resolve_study
 >>> spec = load_study(resolve_study("double-slider"), ["stage.topt.sampling.samples=8"])
 >>> spec.stage("topt").sampling.samples
 8

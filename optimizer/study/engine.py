@@ -61,7 +61,7 @@ def obtain_fmu(spec, out, log, fmu=None):
 
     Parameters
     ----------
-    spec : optimizer.study.spec.StudySpec
+    spec : codesign.optimizer.study.spec.StudySpec
         The study.
     out : pathlib.Path
         The output folder; a generated FMU goes into ``out/fmu``.
@@ -77,7 +77,7 @@ def obtain_fmu(spec, out, log, fmu=None):
 
     Raises
     ------
-    optimizer.errors.StudyFileError
+    codesign.optimizer.errors.StudyFileError
         If the named .fmu does not exist.
     """
     if fmu is not None or spec.model.fmu is not None:
@@ -85,8 +85,8 @@ def obtain_fmu(spec, out, log, fmu=None):
         if not path.is_file():
             raise StudyFileError(f"{spec.path}: [model] fmu: {path} does not exist")
         return path
-    from generator.build import generate_fmu
-    from generator.loading import load_model
+    from codesign.generator.build import generate_fmu
+    from codesign.generator.loading import load_model
     m = spec.model
     model_file = spec.resolve(m.file)
     t0 = time.perf_counter()
@@ -103,7 +103,7 @@ def cost_sample(runner, item):
 
     Parameters
     ----------
-    runner : optimizer.runner.FMURunner
+    runner : codesign.optimizer.runner.FMURunner
         The worker's runner (unused: the item names the FMU).
     item : tuple
         (parameters, cost, settings, path, outputs, fmu, max_wall_time): the
@@ -160,13 +160,13 @@ class StudyContext:
 
     Parameters
     ----------
-    spec : optimizer.study.spec.StudySpec
+    spec : codesign.optimizer.study.spec.StudySpec
         The study.
     out : str or pathlib.Path
         The output folder.
     fmu : str or pathlib.Path
         The study's .fmu.
-    runner : optimizer.runner.FMURunner
+    runner : codesign.optimizer.runner.FMURunner
         A runner of it (owned by the caller).
     log : callable
         ``log(line)`` gets every line of the report.
@@ -185,14 +185,14 @@ class StudyContext:
     ----------
     results : dict
         {stage name: results.json entry} of the finished stages.
-    problems : optimizer.study.problems.StudyProblems
+    problems : codesign.optimizer.study.problems.StudyProblems
         The problems on the study's FMU.
     nominal : dict
         The nominal design.
 
     Raises
     ------
-    optimizer.errors.StudyFileError
+    codesign.optimizer.errors.StudyFileError
         If [metrics] or [report] name outputs the FMU does not have, or a
         panel's unit does not convert.
     """
@@ -244,7 +244,7 @@ class StudyContext:
 
         Parameters
         ----------
-        stage : optimizer.study.spec.StageSpec
+        stage : codesign.optimizer.study.spec.StageSpec
             The stage.
         """
         self._stage, self._stage_t0 = stage, time.perf_counter()
@@ -256,7 +256,7 @@ class StudyContext:
 
         Returns
         -------
-        optimizer.study.spec.SamplingSpec
+        codesign.optimizer.study.spec.SamplingSpec
             The defaults of the ``sampling`` table.
         """
         return SamplingSpec()
@@ -272,7 +272,7 @@ class StudyContext:
 
         Parameters
         ----------
-        stage : optimizer.study.spec.StageSpec or str
+        stage : codesign.optimizer.study.spec.StageSpec or str
             The stage, its name, or "nominal".
 
         Returns
@@ -291,7 +291,7 @@ class StudyContext:
 
         Parameters
         ----------
-        stage : optimizer.study.spec.StageSpec
+        stage : codesign.optimizer.study.spec.StageSpec
             The stage.
 
         Returns
@@ -371,7 +371,7 @@ class StudyContext:
 
         Raises
         ------
-        optimizer.errors.ProblemError
+        codesign.optimizer.errors.ProblemError
             Naming the missing outputs.
         """
         missing = self.runner.missing(outputs)
@@ -388,12 +388,12 @@ class StudyContext:
             The outputs recorded.
         settings : dict, optional
             The simulation settings (default: the study's).
-        runner : optimizer.runner.FMURunner, optional
+        runner : codesign.optimizer.runner.FMURunner, optional
             The runner (default: the study's).
 
         Returns
         -------
-        optimizer.evaluation.Evaluator
+        codesign.optimizer.evaluation.Evaluator
         """
         settings = settings or self.problems.settings()
         runner = runner or self.runner
@@ -417,11 +417,11 @@ class StudyContext:
 
         Returns
         -------
-        optimizer.evaluation.Trajectory
+        codesign.optimizer.evaluation.Trajectory
 
         Raises
         ------
-        optimizer.runner.SimulationError
+        codesign.optimizer.runner.SimulationError
             If the design does not simulate.
         """
         if outputs is None or set(outputs) <= set(self.inspect_outputs):
@@ -438,7 +438,7 @@ class StudyContext:
 
         Returns
         -------
-        optimizer.evaluation.Trajectory
+        codesign.optimizer.evaluation.Trajectory
         """
         settings = self.problems.settings()
         if self.spec.report.plot_interval:
@@ -468,7 +468,7 @@ class StudyContext:
             The design.
         settings : dict
             The simulation settings.
-        stage : optimizer.study.spec.StageSpec, optional
+        stage : codesign.optimizer.study.spec.StageSpec, optional
             The stage (its lean FMU; default: the study's FMU).
 
         Returns
@@ -490,7 +490,7 @@ class StudyContext:
             The simulation settings.
         outputs : sequence of str, optional
             Outputs reported besides the cost.
-        stage : optimizer.study.spec.StageSpec, optional
+        stage : codesign.optimizer.study.spec.StageSpec, optional
             The stage (its lean FMU; default: the study's FMU).
 
         Returns
@@ -512,7 +512,7 @@ class StudyContext:
             The designs.
         settings : dict
             The simulation settings.
-        stage : optimizer.study.spec.StageSpec, optional
+        stage : codesign.optimizer.study.spec.StageSpec, optional
             The stage (its lean FMU).
 
         Returns
@@ -532,7 +532,7 @@ class StudyContext:
 
         Parameters
         ----------
-        stage : optimizer.study.spec.StageSpec
+        stage : codesign.optimizer.study.spec.StageSpec
             The stage.
 
         Returns
@@ -559,20 +559,20 @@ class StudyContext:
 
         Parameters
         ----------
-        stage : optimizer.study.spec.StageSpec or None
+        stage : codesign.optimizer.study.spec.StageSpec or None
             The stage (None: the study's problems).
 
         Returns
         -------
-        optimizer.study.problems.StudyProblems
+        codesign.optimizer.study.problems.StudyProblems
         """
         need = None if stage is None else self.lean_sensitivities(stage)
         if need is None:
             return self.problems
         key = ",".join(need) or "none"
         if key not in self._lean:
-            from generator.build import generate_fmu
-            from generator.loading import load_model
+            from codesign.generator.build import generate_fmu
+            from codesign.generator.loading import load_model
             m = self.spec.model
             model_file = self.spec.resolve(m.file)
             t0 = time.perf_counter()
@@ -589,7 +589,7 @@ class StudyContext:
 
     @property
     def mapper(self):
-        """The study's parallel map (`optimizer.parallel.make_map`), created on first use."""
+        """The study's parallel map (`codesign.optimizer.parallel.make_map`), created on first use."""
         if self._mapper is None:
             from ..parallel import make_map
             self._mapper = make_map(self.fmu, workers=self._workers, scheduler=self._scheduler)
@@ -617,7 +617,7 @@ class StudyContext:
 
         Parameters
         ----------
-        stage : optimizer.study.spec.StageSpec
+        stage : codesign.optimizer.study.spec.StageSpec
             The stage.
 
         Returns
@@ -632,9 +632,9 @@ class StudyContext:
 
         Parameters
         ----------
-        stage : optimizer.study.spec.StageSpec
+        stage : codesign.optimizer.study.spec.StageSpec
             The stage.
-        problem : optimizer.problem.DesignProblem
+        problem : codesign.optimizer.problem.DesignProblem
             The problem.
         start : dict
             The start design.
@@ -643,7 +643,7 @@ class StudyContext:
 
         Returns
         -------
-        optimizer.solve.OptimizationResult
+        codesign.optimizer.solve.OptimizationResult
         """
         label = label or stage.name
 
@@ -677,7 +677,7 @@ class StudyContext:
 
         Parameters
         ----------
-        stage : optimizer.study.spec.StageSpec
+        stage : codesign.optimizer.study.spec.StageSpec
             The stage.
         entry : dict
             The stage's results entry.
@@ -718,8 +718,8 @@ def run_study(spec, output_dir, *, fmu=None, resume=False, log=print, progress=N
 
     Parameters
     ----------
-    spec : optimizer.study.spec.StudySpec
-        The study (`optimizer.study.spec.load_study`).
+    spec : codesign.optimizer.study.spec.StudySpec
+        The study (`codesign.optimizer.study.spec.load_study`).
     output_dir : str or pathlib.Path
         The output folder (created).
     fmu : str or pathlib.Path, optional
@@ -748,17 +748,17 @@ def run_study(spec, output_dir, *, fmu=None, resume=False, log=print, progress=N
 
     Raises
     ------
-    optimizer.errors.StageError
+    codesign.optimizer.errors.StageError
         If a stage fails (the finished ones are in results.json).
-    optimizer.errors.OptimizerError
+    codesign.optimizer.errors.OptimizerError
         If the output folder cannot be created, the nominal design does not
         simulate, or `resume` finds another study's results.
-    optimizer.errors.StudyFileError
+    codesign.optimizer.errors.StudyFileError
         If the study does not fit its FMU.
 
     Examples
     --------
-    >>> from optimizer.study.spec import parse_study
+    >>> from codesign.optimizer.study.spec import parse_study
     >>> spec = parse_study('''
     ... [model]
     ... fmu = "double_slider.fmu"

@@ -63,7 +63,7 @@ def resolve(reference, folder, where):
 
     Raises
     ------
-    optimizer.errors.StudyFileError
+    codesign.optimizer.errors.StudyFileError
         If the reference is malformed, the file or module does not exist or
         fails to import, or it has no callable of that name.
 
@@ -74,7 +74,7 @@ def resolve(reference, folder, where):
     >>> resolve("math:nothing", ".", "an example")
     Traceback (most recent call last):
     ...
-    optimizer.errors.StudyFileError: an example: 'math:nothing': math has no function 'nothing'
+    codesign.optimizer.errors.StudyFileError: an example: 'math:nothing': math has no function 'nothing'
     """
     target, sep, attr = str(reference).rpartition(":")
     if not sep or not target or not attr:

@@ -12,7 +12,7 @@ scaled design variable is within `SAME_DESIGN` and the objectives agree to
 `SAME_COST` relative.  The best optimum — the lowest objective among the
 converged ends, else among the feasible ones, else the least violation — is
 solved once more here, from itself, so that the stage's result is a whole
-`optimizer.solve.OptimizationResult` with its status.
+`codesign.optimizer.solve.OptimizationResult` with its status.
 """
 from __future__ import annotations
 
@@ -39,7 +39,7 @@ def halton_starts(problem, names, given, count, seed):
 
     Parameters
     ----------
-    problem : optimizer.problem.DesignProblem
+    problem : codesign.optimizer.problem.DesignProblem
         The stage's problem (its design variables' bounds and scaling).
     names : list of str
         The variables the starts vary (the others keep the given values).
@@ -123,7 +123,7 @@ def start_task(runner, item):
 
     Parameters
     ----------
-    runner : optimizer.runner.FMURunner
+    runner : codesign.optimizer.runner.FMURunner
         The worker's runner (the item names the FMU it uses).
     item : dict
         "spec", "stage", "fmu", "path", "kind" (popt, sopt, vopt), "base", "start",
@@ -176,11 +176,11 @@ def solve_from_starts(ctx, stage, problem, start, *, kind, base, cost_limit=None
 
     Parameters
     ----------
-    ctx : optimizer.study.engine.StudyContext
+    ctx : codesign.optimizer.study.engine.StudyContext
         The study's context.
-    stage : optimizer.study.spec.StageSpec
+    stage : codesign.optimizer.study.spec.StageSpec
         The stage.
-    problem : optimizer.problem.DesignProblem
+    problem : codesign.optimizer.problem.DesignProblem
         Its problem, set up.
     start : dict
         The given start (every design variable of the problem, beta included).
@@ -194,7 +194,7 @@ def solve_from_starts(ctx, stage, problem, start, *, kind, base, cost_limit=None
     Returns
     -------
     tuple
-        (result, entry): the stage's `optimizer.solve.OptimizationResult`, and
+        (result, entry): the stage's `codesign.optimizer.solve.OptimizationResult`, and
         None for one start, else the "multistart" fields of its results.json
         entry: "starts" (one summary per start), "local_optima", "best_start",
         "start_simulations".

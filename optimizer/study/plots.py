@@ -81,12 +81,12 @@ def check_units(ctx):
 
     Parameters
     ----------
-    ctx : optimizer.study.engine.StudyContext
+    ctx : codesign.optimizer.study.engine.StudyContext
         The study's context.
 
     Raises
     ------
-    optimizer.errors.StudyFileError
+    codesign.optimizer.errors.StudyFileError
         Naming the panel, the signal and both units.
     """
     for k, panel in enumerate(ctx.spec.report.plots):
@@ -154,12 +154,12 @@ def default_panels(ctx):
 
     Parameters
     ----------
-    ctx : optimizer.study.engine.StudyContext
+    ctx : codesign.optimizer.study.engine.StudyContext
         The study's context.
 
     Returns
     -------
-    list of optimizer.study.spec.PlotPanel
+    list of codesign.optimizer.study.spec.PlotPanel
     """
     from .spec import PlotPanel
     panels = [PlotPanel(title="cost", signals=(ctx.problems.cost_outputs()[0],))]
@@ -186,11 +186,11 @@ def design_figure(ctx, stage, tr, corners=()):
 
     Parameters
     ----------
-    ctx : optimizer.study.engine.StudyContext
+    ctx : codesign.optimizer.study.engine.StudyContext
         The study's context.
-    stage : optimizer.study.spec.StageSpec or str
+    stage : codesign.optimizer.study.spec.StageSpec or str
         The stage whose design it shows (for the title).
-    tr : optimizer.evaluation.Trajectory
+    tr : codesign.optimizer.evaluation.Trajectory
         The design's trajectory.
     corners : sequence of tuple, optional
         (offsets, trajectory) of the corners of a T-opt box, drawn dotted on
@@ -217,10 +217,10 @@ def comparison_figure(ctx, trajs):
 
     Parameters
     ----------
-    ctx : optimizer.study.engine.StudyContext
+    ctx : codesign.optimizer.study.engine.StudyContext
         The study's context.
     trajs : dict
-        {label: optimizer.evaluation.Trajectory}, the first the reference.
+        {label: codesign.optimizer.evaluation.Trajectory}, the first the reference.
 
     Returns
     -------
@@ -254,7 +254,7 @@ def pareto_figure(entry, ctx):
     ----------
     entry : dict
         The pareto stage's results entry.
-    ctx : optimizer.study.engine.StudyContext
+    ctx : codesign.optimizer.study.engine.StudyContext
         The study's context.
 
     Returns
@@ -306,7 +306,7 @@ def plot_pareto(path, entry, ctx):
         The file to write.
     entry : dict
         The pareto stage's results entry.
-    ctx : optimizer.study.engine.StudyContext
+    ctx : codesign.optimizer.study.engine.StudyContext
         The study's context.
 
     Returns
@@ -325,7 +325,7 @@ def plot_study(ctx):
 
     Parameters
     ----------
-    ctx : optimizer.study.engine.StudyContext
+    ctx : codesign.optimizer.study.engine.StudyContext
         The study's context.
 
     Returns

@@ -5,7 +5,7 @@
 Every stage's needs are checked when the study is loaded, against the
 FMU's variables: read from the .fmu's modelDescription.xml (``[model] fmu``
 or ``--fmu``), or, for ``[model] file``, planned from the model's equations
-without generating the FMU (`generator.model_description.declared_variables`:
+without generating the FMU (`codesign.generator.model_description.declared_variables`:
 the names it will declare, its sensitivities included).  Checked: the
 [design] and [fixed] names (parameters of the FMU), the bounds and start of
 every variable a stage optimises (finite, inside the FMU's min/max, positive
@@ -55,7 +55,7 @@ class FMUInterface:
     variables : dict
         {name: variable}: objects with ``name``, ``causality``, ``type``,
         ``start``, ``min``, ``max`` and ``nominal`` (fmpy's ``ScalarVariable``
-        or `generator.model_description.DeclaredVariable`).
+        or `codesign.generator.model_description.DeclaredVariable`).
     sensitivities : list of str or None, optional
         For a planned FMU, the design variables it will have sensitivities
         for (None for a read .fmu: its outputs say).
@@ -104,9 +104,9 @@ def read_fmu_interface(path):
 
     Raises
     ------
-    optimizer.runner.FMUFileError
-        If the file is not an FMU (as `optimizer.runner.FMURunner` says).
-    optimizer.errors.StudyFileError
+    codesign.optimizer.runner.FMUFileError
+        If the file is not an FMU (as `codesign.optimizer.runner.FMURunner` says).
+    codesign.optimizer.errors.StudyFileError
         If fmpy cannot read its model description but the runner can.
     """
     import fmpy
@@ -127,8 +127,8 @@ class _Plan:
     sensitivity selection (the lean FMUs of topt and sampling stages too)."""
 
     def __init__(self, spec):
-        from generator.closed_loop import build_system
-        from generator.loading import load_model
+        from codesign.generator.closed_loop import build_system
+        from codesign.generator.loading import load_model
         m = spec.model
         model_file = spec.resolve(m.file)      # as obtain_fmu finds it
         self.model = load_model(model_file if model_file.is_file() else m.file, m.variant)
@@ -137,8 +137,8 @@ class _Plan:
 
     def interface(self, names):
         """The FMU generated with the sensitivities of `names` (design variables)."""
-        from generator.build import model_identifier_for
-        from generator.model_description import declared_variables
+        from codesign.generator.build import model_identifier_for
+        from codesign.generator.model_description import declared_variables
         selected = [p for p in self.design if p.name in names]
         label = model_identifier_for(self.model.name, selected, self.design)
         variables = declared_variables(self.system, selected)
@@ -488,7 +488,7 @@ def check_study(spec, fmu=None, log=None):
 
     Parameters
     ----------
-    spec : optimizer.study.spec.StudySpec
+    spec : codesign.optimizer.study.spec.StudySpec
         The study.
     fmu : str or pathlib.Path, optional
         An .fmu that replaces the study file's model (``--fmu``).
@@ -503,18 +503,18 @@ def check_study(spec, fmu=None, log=None):
 
     Raises
     ------
-    optimizer.errors.StudyFileError
+    codesign.optimizer.errors.StudyFileError
         Listing every problem found, one per line, each naming the table or
         stage, the name and what is allowed (the closest name for an unknown
         one); or naming the .fmu that does not exist.
-    optimizer.runner.FMUFileError
+    codesign.optimizer.runner.FMUFileError
         If the .fmu is not an FMU.
-    generator.errors.GeneratorError
+    codesign.generator.errors.GeneratorError
         If the model file cannot be loaded (as generating the FMU would).
 
     Examples
     --------
-    >>> from optimizer.study.spec import parse_study
+    >>> from codesign.optimizer.study.spec import parse_study
     >>> spec = parse_study('''
     ... [model]
     ... fmu = "double_slider.fmu"
@@ -527,7 +527,7 @@ def check_study(spec, fmu=None, log=None):
     >>> check_study(spec, fmu=fmu_path)
     Traceback (most recent call last):
     ...
-    optimizer.errors.StudyFileError: mine.toml: [design] 'Kpp' is not a parameter of double_slider_lagrange_pd.fmu; did you mean 'Kp'?
+    codesign.optimizer.errors.StudyFileError: mine.toml: [design] 'Kpp' is not a parameter of double_slider_lagrange_pd.fmu; did you mean 'Kp'?
     """
     t0 = time.perf_counter()
     plan = None

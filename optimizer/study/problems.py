@@ -7,7 +7,7 @@ could not rebuild: the Pareto stage builds its problems in the workers with
 the same class.
 
 Peaks are read from the continuous trajectory, not from the output grid
-(`optimizer.peaks`): the metrics' max_sensitivity, max_variability and
+(`codesign.optimizer.peaks`): the metrics' max_sensitivity, max_variability and
 max_abs_<name>, and the ``peak`` constraints (one row per output interval:
 the largest and the smallest value there of the piecewise cubic through the
 samples, Hermite with the recorded der() outputs where the FMU has them).
@@ -31,20 +31,20 @@ __all__ = ["StudyProblems", "integrand_of"]
 
 
 def integrand_of(spec_integrand):
-    """The `optimizer.objectives` integrand of a study file's integrand table.
+    """The `codesign.optimizer.objectives` integrand of a study file's integrand table.
 
     Parameters
     ----------
-    spec_integrand : optimizer.study.spec.Integrand
+    spec_integrand : codesign.optimizer.study.spec.Integrand
         The parsed table.
 
     Returns
     -------
-    optimizer.objectives.Signal or Square or SquaredError
+    codesign.optimizer.objectives.Signal or Square or SquaredError
 
     Examples
     --------
-    >>> from optimizer.study.spec import Integrand
+    >>> from codesign.optimizer.study.spec import Integrand
     >>> integrand_of(Integrand("squared_error", ("v1", "v1d"))).describe()
     '(v1 - v1d)^2'
     """
@@ -58,15 +58,15 @@ class StudyProblems:
     r"""The design problems of a study's stages on one runner.
 
     It knows the study's design variables, cost, screens and constraints, and
-    builds each stage's `optimizer.problem.DesignProblem` with the builders of
-    `optimizer.formulations`.  It holds nothing a worker process could not
+    builds each stage's `codesign.optimizer.problem.DesignProblem` with the builders of
+    `codesign.optimizer.formulations`.  It holds nothing a worker process could not
     rebuild: the Pareto stage builds its problems in the workers with it.
 
     Parameters
     ----------
-    spec : optimizer.study.spec.StudySpec
+    spec : codesign.optimizer.study.spec.StudySpec
         The study.
-    runner : optimizer.runner.FMURunner
+    runner : codesign.optimizer.runner.FMURunner
         A runner of the study's FMU (or of a lean FMU of it).
     mapper : optional
         The map for the problems' simulations (with [parallel] simulations).
@@ -75,13 +75,13 @@ class StudyProblems:
 
     Raises
     ------
-    optimizer.errors.StudyFileError
+    codesign.optimizer.errors.StudyFileError
         If [design] or [fixed] names something that is not a parameter of the FMU.
 
     Examples
     --------
-    >>> from optimizer.runner import FMURunner
-    >>> from optimizer.study.spec import parse_study
+    >>> from codesign.optimizer.runner import FMURunner
+    >>> from codesign.optimizer.study.spec import parse_study
     >>> spec = parse_study("[model]\nfmu = 'x.fmu'\n[design]\nL = {}\nKp = { start = 200.0 }\n"
     ...                    "[[stage]]\nname = 'popt'\ntype = 'popt'\n", "study.toml")
     >>> with FMURunner(fmu_path, path="auto") as runner:
@@ -119,7 +119,7 @@ class StudyProblems:
 
         Raises
         ------
-        optimizer.errors.StudyFileError
+        codesign.optimizer.errors.StudyFileError
             If a variable has neither.
         """
         out = {}
@@ -172,7 +172,7 @@ class StudyProblems:
 
         Parameters
         ----------
-        traj : optimizer.evaluation.Trajectory
+        traj : codesign.optimizer.evaluation.Trajectory
             A simulation with the `cost_outputs`.
 
         Returns
@@ -188,7 +188,7 @@ class StudyProblems:
 
         Parameters
         ----------
-        vspec : optimizer.study.spec.VariabilitySpec
+        vspec : codesign.optimizer.study.spec.VariabilitySpec
             The variability (relative variations are fractions of the FMU's
             nominal of each parameter).
 
@@ -199,7 +199,7 @@ class StudyProblems:
 
         Raises
         ------
-        optimizer.errors.StudyFileError
+        codesign.optimizer.errors.StudyFileError
             If a varied name is not a parameter, or a relative variation's
             parameter has no nominal.
         """
@@ -224,7 +224,7 @@ class StudyProblems:
 
         Parameters
         ----------
-        stage : optimizer.study.spec.StageSpec, optional
+        stage : codesign.optimizer.study.spec.StageSpec, optional
             The stage (None: the study's settings).
 
         Returns
@@ -270,7 +270,7 @@ class StudyProblems:
 
         Parameters
         ----------
-        stage : optimizer.study.spec.StageSpec
+        stage : codesign.optimizer.study.spec.StageSpec
             The stage.
 
         Returns
@@ -319,7 +319,7 @@ class StudyProblems:
 
         Parameters
         ----------
-        stage : optimizer.study.spec.StageSpec
+        stage : codesign.optimizer.study.spec.StageSpec
             The stage.
         base : dict
             The start design: every design variable's value; those the stage does
@@ -327,7 +327,7 @@ class StudyProblems:
 
         Returns
         -------
-        optimizer.problem.DesignProblem
+        codesign.optimizer.problem.DesignProblem
             The declared problem, with the study's screens and constraints that
             apply to the stage.
         """
@@ -342,7 +342,7 @@ class StudyProblems:
 
         Parameters
         ----------
-        stage : optimizer.study.spec.StageSpec
+        stage : codesign.optimizer.study.spec.StageSpec
             The stage.
 
         Returns
@@ -356,12 +356,12 @@ class StudyProblems:
 
         Parameters
         ----------
-        stage : optimizer.study.spec.StageSpec
+        stage : codesign.optimizer.study.spec.StageSpec
             The stage.
 
         Returns
         -------
-        optimizer.study.spec.VariabilitySpec or None
+        codesign.optimizer.study.spec.VariabilitySpec or None
         """
         return stage.variability or self.spec.metrics.variability
 
@@ -370,7 +370,7 @@ class StudyProblems:
 
         Parameters
         ----------
-        stage : optimizer.study.spec.StageSpec
+        stage : codesign.optimizer.study.spec.StageSpec
             The stage.
         base : dict
             The start design: every design variable's value; those the stage does
@@ -382,7 +382,7 @@ class StudyProblems:
 
         Returns
         -------
-        optimizer.problem.DesignProblem
+        codesign.optimizer.problem.DesignProblem
             The declared problem, with the study's screens and constraints that
             apply to the stage.
         """
@@ -399,7 +399,7 @@ class StudyProblems:
 
         Parameters
         ----------
-        stage : optimizer.study.spec.StageSpec
+        stage : codesign.optimizer.study.spec.StageSpec
             The stage.
         base : dict
             The start design: every design variable's value; those the stage does
@@ -411,7 +411,7 @@ class StudyProblems:
 
         Returns
         -------
-        optimizer.problem.DesignProblem
+        codesign.optimizer.problem.DesignProblem
             The declared problem, with the study's screens and constraints that
             apply to the stage.
         """
@@ -430,7 +430,7 @@ class StudyProblems:
 
         Parameters
         ----------
-        stage : optimizer.study.spec.StageSpec
+        stage : codesign.optimizer.study.spec.StageSpec
             The stage.
         nominal : dict
             The full design at the centre of the box.
@@ -444,7 +444,7 @@ class StudyProblems:
 
         Returns
         -------
-        optimizer.problem.DesignProblem
+        codesign.optimizer.problem.DesignProblem
         """
         toleranced = list(stage.toleranced)
         n = len(toleranced)
@@ -462,7 +462,7 @@ class StudyProblems:
 
         Parameters
         ----------
-        stage : optimizer.study.spec.StageSpec
+        stage : codesign.optimizer.study.spec.StageSpec
             The stage.
         nominal : dict
             The design at the centre of the box.
@@ -483,7 +483,7 @@ class StudyProblems:
         """Outputs whose peaks are read, with the der() outputs the FMU has of them.
 
         With ``der(name)`` recorded, a peak is read by the Hermite rule
-        (`optimizer.peaks`); without, by the four-point cubic.
+        (`codesign.optimizer.peaks`); without, by the four-point cubic.
 
         Parameters
         ----------
@@ -502,7 +502,7 @@ class StudyProblems:
 
         Parameters
         ----------
-        vspec : optimizer.study.spec.VariabilitySpec
+        vspec : codesign.optimizer.study.spec.VariabilitySpec
             The variability.
 
         Returns
@@ -537,7 +537,7 @@ class StudyProblems:
 
         Parameters
         ----------
-        traj : optimizer.evaluation.Trajectory
+        traj : codesign.optimizer.evaluation.Trajectory
             The design's simulation, with the `metric_outputs`.
         design : dict
             The design (passed to the reported functions).
@@ -548,10 +548,10 @@ class StudyProblems:
             "J" (the cost), and as [metrics] asks: "max_sensitivity" and
             "peak_sensitivities", "max_variability", "max_abs_<name>", and each
             function's value under its name.  The peaks are those of the
-            continuous trajectory (`optimizer.peaks`); with any, also
+            continuous trajectory (`codesign.optimizer.peaks`); with any, also
             "peak_resolution", {signal: how much the continuous peak exceeds
             the largest sample, relative}, and "under_resolved", the signals
-            where that exceeds `optimizer.peaks.UNDER_RESOLVED` (5 %): their
+            where that exceeds `codesign.optimizer.peaks.UNDER_RESOLVED` (5 %): their
             peaks fall between the output times, and a finer output_interval
             is needed to trust them.
         """

@@ -21,12 +21,12 @@ def design_stages(ctx):
 
     Parameters
     ----------
-    ctx : optimizer.study.engine.StudyContext
+    ctx : codesign.optimizer.study.engine.StudyContext
         The study's context, with the finished stages' results.
 
     Returns
     -------
-    list of optimizer.study.spec.StageSpec
+    list of codesign.optimizer.study.spec.StageSpec
     """
     return [s for s in ctx.spec.stages if s.type in ("popt", "vopt", "sopt", "topt")
             and s.name in ctx.results]
@@ -37,7 +37,7 @@ def corner_designs(ctx, name):
 
     Parameters
     ----------
-    ctx : optimizer.study.engine.StudyContext
+    ctx : codesign.optimizer.study.engine.StudyContext
         The study's context, with the finished stages' results.
     name : str
         The topt stage's name.
@@ -89,7 +89,7 @@ def write_trajectories(ctx):
 
     Parameters
     ----------
-    ctx : optimizer.study.engine.StudyContext
+    ctx : codesign.optimizer.study.engine.StudyContext
         The study's context, with the finished stages' results.
 
     Returns
@@ -128,7 +128,7 @@ def table_rows(ctx):
 
     Parameters
     ----------
-    ctx : optimizer.study.engine.StudyContext
+    ctx : codesign.optimizer.study.engine.StudyContext
         The study's context, with the finished stages' results.
 
     Returns
@@ -168,7 +168,7 @@ def format_tables(ctx):
 
     Parameters
     ----------
-    ctx : optimizer.study.engine.StudyContext
+    ctx : codesign.optimizer.study.engine.StudyContext
         The study's context, with the finished stages' results.
 
     Returns
@@ -256,7 +256,7 @@ def write_pareto_csv(path, entry, spec):
         The file to write.
     entry : dict
         The pareto stage's results entry.
-    spec : optimizer.study.spec.StudySpec
+    spec : codesign.optimizer.study.spec.StudySpec
         The study (its design variables are the columns).
     """
     names = list(spec.design)

@@ -1003,7 +1003,7 @@ def parse_study(text, path, overrides=()):
 
     Raises
     ------
-    optimizer.errors.StudyFileError
+    codesign.optimizer.errors.StudyFileError
         Naming the file, the table and the key, for invalid TOML, an unknown
         key, a value of the wrong kind, a missing required key, or a reference
         to an undeclared stage or variable.
@@ -1027,7 +1027,7 @@ def parse_study(text, path, overrides=()):
     >>> parse_study(text.replace("upper = 2.0", "upper = 'two'"), "slider.toml")
     Traceback (most recent call last):
     ...
-    optimizer.errors.StudyFileError: slider.toml: [design] L: key 'upper' must be a number, ...
+    codesign.optimizer.errors.StudyFileError: slider.toml: [design] L: key 'upper' must be a number, ...
     """
     path = Path(path)
     try:
@@ -1232,12 +1232,12 @@ def load_study(path, overrides=()):
 
     Raises
     ------
-    optimizer.errors.StudyFileError
+    codesign.optimizer.errors.StudyFileError
         If the file does not exist or is malformed (see `parse_study`).
 
     Examples
     --------
-    >>> from optimizer.cli import resolve_study
+    >>> from codesign.optimizer.cli import resolve_study
     >>> spec = load_study(resolve_study("double-slider"))
     >>> spec.stages[0].type, spec.model.file
     ('popt', '../fmus/double_slider.py')

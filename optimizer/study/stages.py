@@ -37,7 +37,7 @@ def solver_entry(result, design, cost, metrics, problem, extra=None):
 
     Parameters
     ----------
-    result : optimizer.solve.OptimizationResult
+    result : codesign.optimizer.solve.OptimizationResult
         The solve's result.
     design : dict
         The full design found (every [design] variable).
@@ -45,7 +45,7 @@ def solver_entry(result, design, cost, metrics, problem, extra=None):
         Its cost.
     metrics : dict
         Its metrics (`StudyProblems.metrics`); all but "J" are added.
-    problem : optimizer.problem.DesignProblem
+    problem : codesign.optimizer.problem.DesignProblem
         The problem solved (its screens and gradient mode are reported).
     extra : dict, optional
         Further fields.
@@ -79,7 +79,7 @@ def status_fields(result):
 
     Parameters
     ----------
-    result : optimizer.solve.OptimizationResult
+    result : codesign.optimizer.solve.OptimizationResult
         The solve's result.
 
     Returns
@@ -130,13 +130,13 @@ def _start_of(ctx, stage, default):
 def peak_sensitivity(tr, signals):
     """The largest |d(v)/d(p)(t)| over the signals, between the output times too.
 
-    The continuous peak of each signal (`optimizer.objectives.peak_abs_of`):
+    The continuous peak of each signal (`codesign.optimizer.objectives.peak_abs_of`):
     Hermite where the trajectory holds ``der(d(v)/d(p))``, else the
-    four-point cubic (`optimizer.peaks`).
+    four-point cubic (`codesign.optimizer.peaks`).
 
     Parameters
     ----------
-    tr : optimizer.evaluation.Trajectory
+    tr : codesign.optimizer.evaluation.Trajectory
         A simulation with the sensitivity outputs.
     signals : list of (str, str)
         The (v, p) pairs.
@@ -152,16 +152,16 @@ def peak_variability(tr, problems, vspec, bound):
     """The largest V^u(t) (bound "upper") or -V^l(t) (bound "lower"), between the output times too.
 
     The largest of the branches' continuous peaks
-    (`optimizer.objectives.variability_peak`), the values a continuous V-opt
+    (`codesign.optimizer.objectives.variability_peak`), the values a continuous V-opt
     bounds.
 
     Parameters
     ----------
-    tr : optimizer.evaluation.Trajectory
+    tr : codesign.optimizer.evaluation.Trajectory
         A simulation with the integrand's outputs and sensitivities.
-    problems : optimizer.study.problems.StudyProblems
+    problems : codesign.optimizer.study.problems.StudyProblems
         The study's problems (they convert the variations to absolute units).
-    vspec : optimizer.study.spec.VariabilitySpec
+    vspec : codesign.optimizer.study.spec.VariabilitySpec
         The variability.
     bound : {"upper", "lower"}
         Which one.
@@ -204,9 +204,9 @@ def run_popt(ctx, stage):
 
     Parameters
     ----------
-    ctx : optimizer.study.engine.StudyContext
+    ctx : codesign.optimizer.study.engine.StudyContext
         The study's context: runner, problems, the earlier stages' results.
-    stage : optimizer.study.spec.StageSpec
+    stage : codesign.optimizer.study.spec.StageSpec
         The stage's declaration.
 
     Returns
@@ -280,9 +280,9 @@ def run_sopt(ctx, stage):
 
     Parameters
     ----------
-    ctx : optimizer.study.engine.StudyContext
+    ctx : codesign.optimizer.study.engine.StudyContext
         The study's context: runner, problems, the earlier stages' results.
-    stage : optimizer.study.spec.StageSpec
+    stage : codesign.optimizer.study.spec.StageSpec
         The stage's declaration.
 
     Returns
@@ -302,9 +302,9 @@ def run_vopt(ctx, stage):
 
     Parameters
     ----------
-    ctx : optimizer.study.engine.StudyContext
+    ctx : codesign.optimizer.study.engine.StudyContext
         The study's context: runner, problems, the earlier stages' results.
-    stage : optimizer.study.spec.StageSpec
+    stage : codesign.optimizer.study.spec.StageSpec
         The stage's declaration.
 
     Returns
@@ -460,9 +460,9 @@ def run_topt(ctx, stage):
 
     Parameters
     ----------
-    ctx : optimizer.study.engine.StudyContext
+    ctx : codesign.optimizer.study.engine.StudyContext
         The study's context: runner, problems, the earlier stages' results.
-    stage : optimizer.study.spec.StageSpec
+    stage : codesign.optimizer.study.spec.StageSpec
         The stage's declaration.
 
     Returns
@@ -579,9 +579,9 @@ def run_sampling(ctx, stage):
 
     Parameters
     ----------
-    ctx : optimizer.study.engine.StudyContext
+    ctx : codesign.optimizer.study.engine.StudyContext
         The study's context: runner, problems, the earlier stages' results.
-    stage : optimizer.study.spec.StageSpec
+    stage : codesign.optimizer.study.spec.StageSpec
         The stage's declaration.
 
     Returns
@@ -654,7 +654,7 @@ def pareto_point(runner, item):
 
     Parameters
     ----------
-    runner : optimizer.runner.FMURunner
+    runner : codesign.optimizer.runner.FMURunner
         The worker's runner (the item names the FMU it uses).
     item : dict
         "spec", "stage", "fmu", "path", "margin", "reference_cost", "base",
@@ -734,9 +734,9 @@ def run_pareto(ctx, stage):
 
     Parameters
     ----------
-    ctx : optimizer.study.engine.StudyContext
+    ctx : codesign.optimizer.study.engine.StudyContext
         The study's context: runner, problems, the earlier stages' results.
-    stage : optimizer.study.spec.StageSpec
+    stage : codesign.optimizer.study.spec.StageSpec
         The stage's declaration.
 
     Returns
@@ -747,7 +747,7 @@ def run_pareto(ctx, stage):
 
     Raises
     ------
-    optimizer.errors.StageError
+    codesign.optimizer.errors.StageError
         If no point of the front could be solved.
     """
     t0 = time.perf_counter()

@@ -8,9 +8,9 @@ import pytest
 import sympy as sp
 
 from conftest import DOUBLE_SLIDER, ROOT
-from generator import (LagrangianModel, ModelDefinitionError, PDController, SelectionError,
+from codesign.generator import (LagrangianModel, ModelDefinitionError, PDController, SelectionError,
                        generate_fmu)
-from optimizer import FMURunner, SimulationError
+from codesign.optimizer import FMURunner, SimulationError
 
 
 def _pendulum(extra_force=0, cost=None):
@@ -66,7 +66,7 @@ def test_unknown_sensitivity_name(tmp_path):
 
 def test_cli_reports_unknown_sensitivity_without_traceback(tmp_path):
     proc = subprocess.run(
-        [sys.executable, "-m", "generator.cli", str(DOUBLE_SLIDER), "--variant", "lagrange-pd",
+        [sys.executable, "-m", "codesign.generator.cli", str(DOUBLE_SLIDER), "--variant", "lagrange-pd",
          "--sensitivities", "L,bogus", "--output-dir", str(tmp_path)],
         capture_output=True, text=True, cwd=ROOT)
     assert proc.returncode != 0
@@ -76,7 +76,7 @@ def test_cli_reports_unknown_sensitivity_without_traceback(tmp_path):
 
 def test_cli_reports_unknown_variant(tmp_path):
     proc = subprocess.run(
-        [sys.executable, "-m", "generator.cli", str(DOUBLE_SLIDER), "--variant", "nope",
+        [sys.executable, "-m", "codesign.generator.cli", str(DOUBLE_SLIDER), "--variant", "nope",
          "--output-dir", str(tmp_path)], capture_output=True, text=True, cwd=ROOT)
     assert proc.returncode != 0 and "nope" in proc.stderr and "lagrange-pd" in proc.stderr
 

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from conftest import DOUBLE_SLIDER
-from generator import BuildError, generate_fmu
-from generator import build as build_module
-from generator.loading import load_model
+from codesign.generator import BuildError, generate_fmu
+from codesign.generator import build as build_module
+from codesign.generator.loading import load_model
 
 
 def test_fmpy_rebuilds_the_binary_from_the_listed_sources(build_fmu, tmp_path):

@@ -13,10 +13,10 @@ import pytest
 import sympy as sp
 
 from conftest import ROOT
-from generator import (Body, Coordinate, CostIntegral, Joint, LagrangianModel,
+from codesign.generator import (Body, Coordinate, CostIntegral, Joint, LagrangianModel,
                        ModelDefinitionError, MultibodyModel, Output, PDController)
-from generator.build import generate_fmu
-from generator.loading import load_model
+from codesign.generator.build import generate_fmu
+from codesign.generator.loading import load_model
 
 LOADER = ROOT / "fmus" / "loader.py"
 

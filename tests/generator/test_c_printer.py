@@ -10,7 +10,7 @@ from fractions import Fraction
 import pytest
 import sympy as sp
 
-from generator.codegen_c import ccode
+from codesign.generator.codegen_c import ccode
 
 t = sp.Symbol("t")
 

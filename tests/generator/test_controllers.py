@@ -2,7 +2,7 @@
 import pytest
 import sympy as sp
 
-from generator import ModelDefinitionError, StateSpaceController
+from codesign.generator import ModelDefinitionError, StateSpaceController
 
 s = sp.Symbol("s")
 

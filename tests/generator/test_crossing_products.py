@@ -6,7 +6,7 @@ import re
 import numpy as np
 import pytest
 
-from generator.codegen_c import _crossing_products
+from codesign.generator.codegen_c import _crossing_products
 
 
 @pytest.mark.parametrize("n, m, density, seed", [(24, 16, 0.15, 0), (5, 4, 0.6, 1),
@@ -59,7 +59,7 @@ def _run_elimination(lines, C):
 
 @pytest.mark.parametrize("seed", range(4))
 def test_the_unpivoted_lu_keeps_a_step_and_refuses_a_turn(seed):
-    from generator.codegen_c import _crossing_elimination
+    from codesign.generator.codegen_c import _crossing_elimination
     rng = np.random.default_rng(seed)
     m, n = 14, 20
     mask = rng.random((m, n)) < 0.15

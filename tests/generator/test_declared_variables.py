@@ -8,11 +8,11 @@ import fmpy
 import pytest
 
 from conftest import DOUBLE_SLIDER
-from generator.build import generate_fmu
-from generator.closed_loop import build_system
-from generator.loading import load_model
-from generator.model_description import declared_variables
-from generator.sensitivity import select_design_variables
+from codesign.generator.build import generate_fmu
+from codesign.generator.closed_loop import build_system
+from codesign.generator.loading import load_model
+from codesign.generator.model_description import declared_variables
+from codesign.generator.sensitivity import select_design_variables
 
 
 def _number(text):

@@ -10,9 +10,9 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from generator.build import find_c_compiler
-from generator.codegen_c import DEPENDENT_LU_RUN_THRESHOLD, _emit_dependent_lu
-from generator.elimination import threshold_lu_plan
+from codesign.generator.build import find_c_compiler
+from codesign.generator.codegen_c import DEPENDENT_LU_RUN_THRESHOLD, _emit_dependent_lu
+from codesign.generator.elimination import threshold_lu_plan
 
 
 def _random_sparse(m, rng, extra=2):

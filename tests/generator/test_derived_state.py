@@ -4,10 +4,10 @@ twice gives the same system (issue: derived state explicit)."""
 import copy
 
 from conftest import DOUBLE_SLIDER, ROOT
-from generator.closed_loop import build_system
-from generator.equations import MechanicalPart
-from generator.loading import load_model
-from generator import multibody
+from codesign.generator.closed_loop import build_system
+from codesign.generator.equations import MechanicalPart
+from codesign.generator.loading import load_model
+from codesign.generator import multibody
 
 
 def _fields(model):

@@ -6,7 +6,7 @@ import pytest
 
 import reference_double_slider as ref
 from conftest import DOUBLE_SLIDER
-from optimizer import FMURunner
+from codesign.optimizer import FMURunner
 
 TF = 2.0
 OUTPUT_INTERVAL = TF / 50          # 51 output times

@@ -5,7 +5,7 @@ where a natural order would not."""
 import numpy as np
 import pytest
 
-from generator.elimination import minimum_degree_plan
+from codesign.generator.elimination import minimum_degree_plan
 
 
 def _ldl_lower(S):

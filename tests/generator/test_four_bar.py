@@ -9,9 +9,9 @@ from fmpy.validation import validate_fmu
 from scipy.integrate import solve_ivp
 
 from conftest import ROOT
-from generator.loading import load_model
-from optimizer import FMURunner
-from optimizer.check import check_sensitivities, passes
+from codesign.generator.loading import load_model
+from codesign.optimizer import FMURunner
+from codesign.optimizer.check import check_sensitivities, passes
 
 FOUR_BAR = ROOT / "fmus" / "four_bar.py"
 # a design away from the nominal one (and a crank that does not start on the x axis),

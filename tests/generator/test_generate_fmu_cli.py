@@ -6,14 +6,14 @@ import re
 import subprocess
 import sys
 
-import generator
+from codesign import generator
 from conftest import ROOT
-from generator import build, cli
-from generator.loading import describe_variant, load_variants
+from codesign.generator import build, cli
+from codesign.generator.loading import describe_variant, load_variants
 
 
 def run(*args, cwd=ROOT):
-    return subprocess.run([sys.executable, "-m", "generator", *args], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "codesign.generator", *args], capture_output=True,
                           text=True, cwd=cwd, timeout=120)
 
 

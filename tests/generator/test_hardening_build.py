@@ -6,9 +6,9 @@ import fmpy
 import pytest
 
 from conftest import ROOT
-from generator import ProbeError, generate_fmu
-from generator.cli import main as generate_fmu_main
-from generator.loading import load_model
+from codesign.generator import ProbeError, generate_fmu
+from codesign.generator.cli import main as generate_fmu_main
+from codesign.generator.loading import load_model
 
 SLIDER_CRANK = ROOT / "fmus" / "slider_crank.py"
 
@@ -87,7 +87,7 @@ def test_output_folder_under_a_file(tmp_path, capsys):
 
 
 def test_a_failed_build_leaves_no_folder(tmp_path, capsys, monkeypatch):
-    from generator import build
+    from codesign.generator import build
     monkeypatch.setattr(build.shutil, "which", lambda name: None)   # no compiler
     monkeypatch.delenv("CC", raising=False)
     code, _, err = run_cli(capsys, SLIDER_CRANK, "--variant", "pd", "--sensitivities", "none",

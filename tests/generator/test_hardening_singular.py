@@ -9,8 +9,8 @@ import re
 import pytest
 import sympy as sp
 
-from generator import ModelDefinitionError, MultibodyModel, generate_fmu
-from optimizer import FMURunner, ModelEvaluationError
+from codesign.generator import ModelDefinitionError, MultibodyModel, generate_fmu
+from codesign.optimizer import FMURunner, ModelEvaluationError
 
 CRANK, COUPLER = 0.3, 1.0
 

@@ -17,11 +17,11 @@ from scipy.integrate import cumulative_trapezoid, solve_ivp
 
 import reference_double_slider as ref
 from conftest import DOUBLE_SLIDER, ROOT
-from generator import ModelDefinitionError, MultibodyModel
-from generator.build import generate_fmu
-from generator.loading import load_model
-from generator.units import canonical_name, normalize, parse
-from optimizer import FMURunner, SimulationError
+from codesign.generator import ModelDefinitionError, MultibodyModel
+from codesign.generator.build import generate_fmu
+from codesign.generator.loading import load_model
+from codesign.generator.units import canonical_name, normalize, parse
+from codesign.optimizer import FMURunner, SimulationError
 
 LOADER = ROOT / "fmus" / "loader.py"
 CHAIN = ROOT / "fmus" / "chain.py"

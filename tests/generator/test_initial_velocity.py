@@ -9,9 +9,9 @@ import pytest
 import sympy as sp
 
 from conftest import ROOT
-from generator import LagrangianModel, ModelDefinitionError, MultibodyModel, generate_fmu
-from generator.closed_loop import build_system
-from optimizer import FMURunner, SimulationError
+from codesign.generator import LagrangianModel, ModelDefinitionError, MultibodyModel, generate_fmu
+from codesign.generator.closed_loop import build_system
+from codesign.optimizer import FMURunner, SimulationError
 
 SLIDER_CRANK = ROOT / "fmus" / "slider_crank.py"
 PI = sp.pi.evalf(17)

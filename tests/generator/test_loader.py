@@ -4,8 +4,8 @@ import pytest
 from fmpy.validation import validate_fmu
 
 from conftest import ROOT
-from optimizer import FMURunner
-from optimizer.scipy_driver import ScipyFMUIntegrator
+from codesign.optimizer import FMURunner
+from codesign.optimizer.scipy_driver import ScipyFMUIntegrator
 
 LOADER = ROOT / "fmus" / "loader.py"
 THESIS_GAINS = dict(a1=31011.0, a2=1008.9, c1=3.594e11, c2=5.193e10)

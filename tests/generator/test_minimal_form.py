@@ -5,7 +5,7 @@ import pytest
 from fmpy.validation import validate_fmu
 
 from conftest import DOUBLE_SLIDER, ROOT
-from optimizer import FMURunner
+from codesign.optimizer import FMURunner
 
 SLIDER_CRANK = ROOT / "fmus" / "slider_crank.py"
 

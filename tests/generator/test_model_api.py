@@ -12,14 +12,14 @@ import pytest
 import sympy as sp
 
 from conftest import DOUBLE_SLIDER, ROOT
-from generator import (LagrangianModel, ModelDefinitionError, MultibodyModel,
+from codesign.generator import (LagrangianModel, ModelDefinitionError, MultibodyModel,
                        StateSpaceController, Variant, quintic_blend)
-from generator.closed_loop import build_system
-from generator.loading import describe_variant, load_model, load_variants, shipped_models
-from generator.model_description import write_model_description
-from generator.sensitivity import add_sensitivities, select_design_variables
-from generator.units import normalize
-from optimizer import FMURunner, SimulationError
+from codesign.generator.closed_loop import build_system
+from codesign.generator.loading import describe_variant, load_model, load_variants, shipped_models
+from codesign.generator.model_description import write_model_description
+from codesign.generator.sensitivity import add_sensitivities, select_design_variables
+from codesign.generator.units import normalize
+from codesign.optimizer import FMURunner, SimulationError
 
 SLIDER_CRANK = ROOT / "fmus" / "slider_crank.py"
 
@@ -253,7 +253,7 @@ def test_messages_use_the_right_article_and_number():
 def test_variant_descriptions(tmp_path):
     path = tmp_path / "variants.py"
     path.write_text(textwrap.dedent('''\
-        from generator import LagrangianModel, Variant
+        from codesign.generator import LagrangianModel, Variant
 
         def b():
             """A model whose docstring runs

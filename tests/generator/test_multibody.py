@@ -7,9 +7,9 @@ import sympy as sp
 from fmpy.validation import validate_fmu
 
 from conftest import DOUBLE_SLIDER, ROOT
-from generator import ModelDefinitionError, MultibodyModel, generate_fmu
-from optimizer import FMURunner, SimulationError
-from optimizer.scipy_driver import ScipyFMUIntegrator
+from codesign.generator import ModelDefinitionError, MultibodyModel, generate_fmu
+from codesign.optimizer import FMURunner, SimulationError
+from codesign.optimizer.scipy_driver import ScipyFMUIntegrator
 
 SLIDER_CRANK = ROOT / "fmus" / "slider_crank.py"
 TIGHT = 1e-12

@@ -17,12 +17,12 @@ import numpy as np
 import pytest
 from fmpy.fmi2 import FMU2Model
 
-import generator.codegen_c as codegen_c
+import codesign.generator.codegen_c as codegen_c
 from conftest import DOUBLE_SLIDER, ROOT
-from generator.build import generate_fmu
-from generator.closed_loop import build_system
-from generator.loading import load_model
-from generator.sensitivity import add_sensitivities, select_design_variables
+from codesign.generator.build import generate_fmu
+from codesign.generator.closed_loop import build_system
+from codesign.generator.loading import load_model
+from codesign.generator.sensitivity import add_sensitivities, select_design_variables
 
 CHAIN = ROOT / "fmus" / "chain.py"
 

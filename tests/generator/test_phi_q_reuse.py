@@ -15,9 +15,9 @@ import zipfile
 import numpy as np
 import pytest
 
-from generator import generate_fmu
-from generator.build import find_c_compiler
-from generator.loading import load_model
+from codesign.generator import generate_fmu
+from codesign.generator.build import find_c_compiler
+from codesign.generator.loading import load_model
 
 HARNESS = r"""
 #include <stdarg.h>

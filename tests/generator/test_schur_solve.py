@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from generator.codegen_c import ccode
-from generator.schur_c import KKT_MIN_RCOND, SchurSolve
+from codesign.generator.codegen_c import ccode
+from codesign.generator.schur_c import KKT_MIN_RCOND, SchurSolve
 
 RUNTIME = __import__("pathlib").Path(__file__).resolve().parents[2] / "generator" / "runtime"
 D_P = ctypes.POINTER(ctypes.c_double)

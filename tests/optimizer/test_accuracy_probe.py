@@ -4,10 +4,10 @@ without it, and it leaves the runner's account of the problem's own runs as it w
 import pytest
 
 from conftest import DOUBLE_SLIDER
-from optimizer import FMURunner
-from optimizer.formulations import tracking_problem
-from optimizer.solve import solve
-from optimizer.termination import FEASIBILITY_FLOOR, SAFETY, measure_accuracy
+from codesign.optimizer import FMURunner
+from codesign.optimizer.formulations import tracking_problem
+from codesign.optimizer.solve import solve
+from codesign.optimizer.termination import FEASIBILITY_FLOOR, SAFETY, measure_accuracy
 
 DESIGN = ["L", "k", "c", "Kp", "Kd"]
 

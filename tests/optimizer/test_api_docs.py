@@ -27,12 +27,12 @@ from pathlib import Path
 
 import pytest
 
-import generator
-import optimizer
+from codesign import generator
+from codesign import optimizer
 from conftest import DOUBLE_SLIDER, ROOT
 
 PACKAGES = [generator, optimizer]
-SOURCES = sorted(p for package in PACKAGES for p in (ROOT / package.__name__).rglob("*.py"))
+SOURCES = sorted(p for package in PACKAGES for p in Path(package.__file__).parent.rglob("*.py"))
 # a docstring describes the code as it is: no account of how it came to be (a
 # "this ... session" or an adverb of earlier times), no path outside the repository
 BANNED = re.compile(r"\bthis\s+session\b|\bprevious(?:ly)\b|shared/", re.I)
@@ -266,10 +266,10 @@ def test_each_module_has_a_curated_all():
 
 # what the README, the user guide and the model files import from each package
 ENTRY_POINTS = {
-    "generator": {"LagrangianModel", "MultibodyModel", "PDController", "StateSpaceController",
+    "codesign.generator": {"LagrangianModel", "MultibodyModel", "PDController", "StateSpaceController",
                   "Variant", "quintic_blend", "load_model", "generate_fmu",
                   "ModelDefinitionError"},
-    "optimizer": {"FMURunner", "SimulationError", "DesignProblem", "solve", "load_study",
+    "codesign.optimizer": {"FMURunner", "SimulationError", "DesignProblem", "solve", "load_study",
                   "run_study", "FinalValue"},
 }
 
@@ -309,7 +309,7 @@ def test_the_examples_run(name, fmu_path, tmp_path, monkeypatch):
 def test_every_builder_returns_the_problem(fmu_path):
     """The documented rule of DesignProblem: each add_* method returns the
     problem itself, so that declarations chain."""
-    from optimizer import DesignProblem, FinalValue, Samples
+    from codesign.optimizer import DesignProblem, FinalValue, Samples
     problem = DesignProblem(fmu_path)
     builders = sorted(n for n in dir(problem) if n.startswith("add_"))
     assert builders == ["add_auxiliary_var", "add_case", "add_constraint", "add_design_var",

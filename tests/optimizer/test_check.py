@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 from conftest import DOUBLE_SLIDER, ROOT
-from optimizer import FMURunner
-from optimizer.check import (NonSmoothTime, check_sensitivities, declared_non_smooth_times,
+from codesign.optimizer import FMURunner
+from codesign.optimizer.check import (NonSmoothTime, check_sensitivities, declared_non_smooth_times,
                              evaluate_time_expression, finite_difference_step, format_advice,
                              format_report, passes, reference_tolerance)
-from optimizer.errors import OptimizerError
+from codesign.optimizer.errors import OptimizerError
 
 FOUR_BAR = ROOT / "fmus" / "four_bar.py"
 
@@ -29,7 +29,7 @@ def four_bar(build_fmu):
 
 
 def run(*args):
-    return subprocess.run([sys.executable, "-m", "optimizer.cli", "check", *args],
+    return subprocess.run([sys.executable, "-m", "codesign.optimizer.cli", "check", *args],
                           capture_output=True, text=True, cwd=ROOT, timeout=300)
 
 

@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 
 from chain_case import CHAIN, cost, peak_sensitivity, write_study
-from optimizer.study import load_study, run_study
-from optimizer.study.stages import dominated_points
+from codesign.optimizer.study import load_study, run_study
+from codesign.optimizer.study.stages import dominated_points
 
 FRONT = """
     [[stage]]

@@ -6,9 +6,9 @@ do.  Checked on a signal known in closed form, s(t; p) = sin(3 t + p)."""
 import numpy as np
 import pytest
 
-from optimizer.evaluation import Trajectory
-from optimizer.objectives import Epigraph, SensitivitySamples
-from optimizer.peaks import PiecewiseCubic
+from codesign.optimizer.evaluation import Trajectory
+from codesign.optimizer.objectives import Epigraph, SensitivitySamples
+from codesign.optimizer.peaks import PiecewiseCubic
 
 T = np.linspace(0.0, 4.0, 9)                 # a coarse grid: the extrema lie between samples
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from conftest import DOUBLE_SLIDER
-from optimizer.parallel import DaskMap, ProcessMap, SerialMap, final_values
+from codesign.optimizer.parallel import DaskMap, ProcessMap, SerialMap, final_values
 
 cloudpickle.register_pickle_by_value(sys.modules[__name__])   # for the Dask workers
 L_VALUES = [float(v) for v in np.linspace(0.8, 1.2, 12)]

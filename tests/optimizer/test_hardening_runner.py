@@ -9,9 +9,9 @@ import zipfile
 import pytest
 
 from conftest import DOUBLE_SLIDER, ROOT
-from optimizer.cli import main as codesign
-from optimizer.parallel import final_values
-from optimizer.runner import FMUFileError, FMURunner, SimulationBudgetError, SimulationError
+from codesign.optimizer.cli import main as codesign
+from codesign.optimizer.parallel import final_values
+from codesign.optimizer.runner import FMUFileError, FMURunner, SimulationBudgetError, SimulationError
 
 SLIDER_CRANK = ROOT / "fmus" / "slider_crank.py"
 # the reproductions of the issue: minutes without a budget

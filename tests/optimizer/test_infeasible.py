@@ -18,7 +18,7 @@ import textwrap
 import pytest
 
 from conftest import ROOT
-from optimizer import DesignProblem, FinalValue, FMURunner, solve
+from codesign.optimizer import DesignProblem, FinalValue, FMURunner, solve
 from third_party.build import build_bouncing_ball_fmu
 
 G, H0, T = 9.81, 1.0, 1.0
@@ -98,7 +98,7 @@ def test_the_study_reports_an_infeasible_stage_and_exits_non_zero(ball, tmp_path
         type = "popt"
         """))
     out = tmp_path / "out"
-    proc = subprocess.run([sys.executable, "-m", "optimizer.cli", "study", str(study),
+    proc = subprocess.run([sys.executable, "-m", "codesign.optimizer.cli", "study", str(study),
                            "--output-dir", str(out)], capture_output=True, text=True, cwd=ROOT,
                           timeout=300)
     assert proc.returncode == 1, proc.stderr

@@ -31,9 +31,9 @@ import numpy as np
 import pytest
 
 from conftest import ROOT
-from optimizer import ipopt_driver
-from optimizer.errors import ProblemError
-from optimizer.ipopt_driver import minimize
+from codesign.optimizer import ipopt_driver
+from codesign.optimizer.errors import ProblemError
+from codesign.optimizer.ipopt_driver import minimize
 
 pytestmark = pytest.mark.skipif(not ipopt_driver.available(), reason="cyipopt not installed")
 
@@ -424,8 +424,8 @@ def oscillator(tmp_path_factory):
 
 @pytest.mark.parametrize("screened", [None, (2.3, 3.0)], ids=["plain", "bad band"])
 def test_popt_of_the_oscillator_reaches_the_closed_form_optimum(oscillator, screened):
-    from optimizer import DesignProblem, FinalValue
-    from optimizer.solve import _Scaled
+    from codesign.optimizer import DesignProblem, FinalValue
+    from codesign.optimizer.solve import _Scaled
 
     problem = (DesignProblem(oscillator, name="popt", fixed={"k": K})
                .add_design_var("c", 0.2, 10.0).add_objective("J", FinalValue("J")))

@@ -5,9 +5,9 @@ import textwrap
 
 import pytest
 
-from optimizer import ipopt_driver
-from optimizer.errors import StudyFileError
-from optimizer.study import load_study, parse_study, run_study
+from codesign.optimizer import ipopt_driver
+from codesign.optimizer.errors import StudyFileError
+from codesign.optimizer.study import load_study, parse_study, run_study
 from third_party.build import build_oscillator_fmu, oscillator_study_text
 
 K = 4.0

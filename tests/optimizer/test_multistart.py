@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from chain_case import CHAIN, cost, write_study
-from optimizer.errors import StudyFileError
-from optimizer.study import load_study, parse_study, run_study
+from codesign.optimizer.errors import StudyFileError
+from codesign.optimizer.study import load_study, parse_study, run_study
 
 
 def popt_stage(starts):

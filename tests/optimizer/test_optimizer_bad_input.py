@@ -6,10 +6,10 @@ import sys
 import pytest
 
 from conftest import DOUBLE_SLIDER, ROOT
-from optimizer import FMURunner, SimulationError
-from optimizer.formulations import tracking_problem
-from optimizer.problem import DesignProblem, ProblemError
-from optimizer.solve import solve
+from codesign.optimizer import FMURunner, SimulationError
+from codesign.optimizer.formulations import tracking_problem
+from codesign.optimizer.problem import DesignProblem, ProblemError
+from codesign.optimizer.solve import solve
 
 DESIGN = ["L", "k", "c", "Kp", "Kd"]
 NOMINAL = {"L": 1.0, "k": 100.0, "c": 10.0, "Kp": 100.0, "Kd": 10.0}
@@ -102,7 +102,7 @@ def test_failed_start_is_reported(fmu):
 
 
 def run(*args):
-    return subprocess.run([sys.executable, "-m", "optimizer.cli", *args], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "codesign.optimizer.cli", *args], capture_output=True,
                           text=True, cwd=ROOT)
 
 

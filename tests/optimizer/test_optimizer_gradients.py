@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 
 from conftest import DOUBLE_SLIDER
-from optimizer import FMURunner
-from optimizer.formulations import (sensitivity_problem, tolerance_problem, tolerance_start,
+from codesign.optimizer import FMURunner
+from codesign.optimizer.formulations import (sensitivity_problem, tolerance_problem, tolerance_start,
                                     tracking_problem, variability_problem)
-from optimizer.objectives import FinalValue, Samples, SquaredError, sens
-from optimizer.solve import check_gradients
+from codesign.optimizer.objectives import FinalValue, Samples, SquaredError, sens
+from codesign.optimizer.solve import check_gradients
 
 DESIGN = ["L", "k", "c", "Kp", "Kd"]
 POINT = {"L": 0.8, "k": 120.0, "c": 15.0, "Kp": 150.0, "Kd": 20.0}

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from conftest import DOUBLE_SLIDER, ROOT
-from optimizer.parallel import DaskMap, ProcessMap, SerialMap, final_values, sweep
+from codesign.optimizer.parallel import DaskMap, ProcessMap, SerialMap, final_values, sweep
 
 pytest.importorskip("distributed")
 # the slow task below is shipped to the workers by value, not by module name
@@ -116,7 +116,7 @@ def test_pool_workers_remove_their_unzipped_fmus(fmu, tmp_path):
 
 
 def test_a_runner_left_open_removes_its_folder_at_exit(fmu):
-    code = ("import sys; from optimizer import FMURunner; r = FMURunner(sys.argv[1]); "
+    code = ("import sys; from codesign.optimizer import FMURunner; r = FMURunner(sys.argv[1]); "
             "r.simulate(); print(r._tmp)")
     proc = subprocess.run([sys.executable, "-c", code, fmu], capture_output=True, text=True,
                           cwd=ROOT, timeout=120)

@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 
 from conftest import DOUBLE_SLIDER
-from optimizer import FMURunner
-from optimizer.formulations import tracking_problem
-from optimizer.solve import kkt, solve
+from codesign.optimizer import FMURunner
+from codesign.optimizer.formulations import tracking_problem
+from codesign.optimizer.solve import kkt, solve
 
 DESIGN = ["L", "k", "c", "Kp", "Kd"]
 KKT_TOL = 1e-6        # stationarity residual relative to the gradient at the start

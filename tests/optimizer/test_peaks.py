@@ -24,17 +24,17 @@ import numpy as np
 import pytest
 
 from conftest import DOUBLE_SLIDER
-from optimizer.evaluation import Trajectory
-from optimizer.formulations import BETA, sensitivity_problem
-from optimizer.objectives import (FinalValue, Samples, Signal, Square, SquaredError, peak_abs_of,
+from codesign.optimizer.evaluation import Trajectory
+from codesign.optimizer.formulations import BETA, sensitivity_problem
+from codesign.optimizer.objectives import (FinalValue, Samples, Signal, Square, SquaredError, peak_abs_of,
                                   sens, variability_peak, with_time_derivatives)
-from optimizer.peaks import (CUBIC_BOUND, HERMITE_BOUND, UNDER_RESOLVED, PiecewiseCubic, der,
+from codesign.optimizer.peaks import (CUBIC_BOUND, HERMITE_BOUND, UNDER_RESOLVED, PiecewiseCubic, der,
                              grid_shortfall, peak, peak_abs)
-from optimizer.problem import DesignProblem
-from optimizer.runner import FMURunner
-from optimizer.solve import check_gradients
-from optimizer.study.problems import StudyProblems
-from optimizer.study.spec import parse_study
+from codesign.optimizer.problem import DesignProblem
+from codesign.optimizer.runner import FMURunner
+from codesign.optimizer.solve import check_gradients
+from codesign.optimizer.study.problems import StudyProblems
+from codesign.optimizer.study.spec import parse_study
 from third_party.build import build_oscillator_fmu
 
 TOL = 1e-5            # the gradient checks' tolerance (as tests/optimizer/test_optimizer_gradients.py)

@@ -13,11 +13,11 @@ import textwrap
 import pytest
 
 from conftest import DOUBLE_SLIDER, ROOT
-from optimizer.cli import main as codesign_main
-from optimizer.errors import StudyFileError
-from optimizer.study import run_study
-from optimizer.study.preflight import check_study
-from optimizer.study.spec import load_study, parse_study
+from codesign.optimizer.cli import main as codesign_main
+from codesign.optimizer.errors import StudyFileError
+from codesign.optimizer.study import run_study
+from codesign.optimizer.study.preflight import check_study
+from codesign.optimizer.study.spec import load_study, parse_study
 from third_party.build import build_oscillator_fmu
 
 SLIDER = "double_slider_lagrange_pd"

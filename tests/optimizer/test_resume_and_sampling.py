@@ -16,14 +16,14 @@ import textwrap
 
 import pytest
 
-from optimizer.errors import OptimizerError
-from optimizer.study import run_study
-from optimizer.study.spec import parse_study
+from codesign.optimizer.errors import OptimizerError
+from codesign.optimizer.study import run_study
+from codesign.optimizer.study.spec import parse_study
 from third_party.build import build_oscillator_fmu, oscillator_study_text
 
 TINY_MODEL = '''\
 """A damped oscillator whose default stiffness the test changes."""
-from generator import LagrangianModel
+from codesign.generator import LagrangianModel
 
 
 def oscillator():

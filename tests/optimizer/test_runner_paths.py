@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from conftest import DOUBLE_SLIDER, ROOT
-from optimizer import FMURunner, SimulationError
+from codesign.optimizer import FMURunner, SimulationError
 
 
 @pytest.fixture(scope="module")
@@ -18,7 +18,7 @@ def test_every_path_gives_the_same_states_and_sensitivities(fmu):
     names = ["theta", "J", "d(theta)/d(L)", "d(J)/d(Kp)"]
     with FMURunner(fmu) as r:
         ref = r.simulate(outputs=names, relative_tolerance=1e-12, output_interval=0.02)
-    from optimizer.runner import AUTO_DOP853_BELOW
+    from codesign.optimizer.runner import AUTO_DOP853_BELOW
     for path in ["me", "cs-dopri", "cs-rosenbrock", "cs-dop853", "cs-adams", "auto"]:
         with FMURunner(fmu, path=path) as r:
             res = r.simulate(outputs=names, relative_tolerance=1e-8, output_interval=0.02)
@@ -51,9 +51,9 @@ def test_the_double_slider_study_default_is_accurate_where_it_matters(fmu):
     independent reference, scipy's DOP853 at rtol 1e-12 on the FMU's right-hand side,
     at a design like P-opt (stiff gains at their bounds, J ~ 1e-7): J to 1e-7 of
     itself and its gradient to 1e-6 of its largest scaled entry."""
-    from optimizer.runner import OPTIMISER_PATH
-    from optimizer.scipy_driver import ScipyFMUIntegrator
-    from optimizer.study.spec import load_study
+    from codesign.optimizer.runner import OPTIMISER_PATH
+    from codesign.optimizer.scipy_driver import ScipyFMUIntegrator
+    from codesign.optimizer.study.spec import load_study
     design = {"L": 0.25, "k": 56.13, "c": 61.26, "Kp": 500.0, "Kd": 500.0}
     names = ["J"] + [f"d(J)/d({p})" for p in design]
     with ScipyFMUIntegrator(fmu) as s:
@@ -77,7 +77,7 @@ def test_end_value_problems_take_one_communication_step(fmu):
     simulated with one communication step on the embedded solvers, and gets the
     same numbers as with a 500-point output grid (their steps do not depend on
     the grid: they interpolate)."""
-    from optimizer import formulations as F
+    from codesign.optimizer import formulations as F
     with FMURunner(fmu, path="cs-dopri") as r:
         p = F.tracking_problem(r, ["L", "Kp"], relative_tolerance=1e-8).setup()
         assert p.evaluator.output_interval == r.stop_time
@@ -95,7 +95,7 @@ def _run_both(fmu, monkeypatch, runs):
     """Each run of `runs` (simulate's arguments) on one runner with cs_run in C
     (compiled on first use), then on one with its Python twin: a result, or
     the SimulationError's text and log."""
-    from optimizer import native
+    from codesign.optimizer import native
     assert native.cs_run() is not None          # a C compiler is there (FMUs need it)
 
     def outcomes():

@@ -11,10 +11,10 @@ import textwrap
 import pytest
 
 from conftest import DOUBLE_SLIDER
-from optimizer import DesignProblem, FMURunner
-from optimizer.errors import ProblemError, StudyFileError
-from optimizer.problem import Constraint, DesignVariable, Objective
-from optimizer.study.spec import (ConstraintSpec, DesignVarSpec, Integrand, ModelSpec,
+from codesign.optimizer import DesignProblem, FMURunner
+from codesign.optimizer.errors import ProblemError, StudyFileError
+from codesign.optimizer.problem import Constraint, DesignVariable, Objective
+from codesign.optimizer.study.spec import (ConstraintSpec, DesignVarSpec, Integrand, ModelSpec,
                                   OptimizerSpec, SamplingSpec, SimulationSpec, StageSpec,
                                   parse_study)
 
@@ -54,7 +54,7 @@ def test_tables_are_frozen_and_replace_checks_again():
     with pytest.raises(StudyFileError, match="key 'output_interval' must be positive, got -1"):
         dataclasses.replace(sim, output_interval=-1.0)
     with pytest.raises(StudyFileError, match="key 'integrand' must be a table with exactly one"):
-        from optimizer.study.spec import CostSpec
+        from codesign.optimizer.study.spec import CostSpec
         CostSpec(kind="integral", integrand=Integrand("cube", ("y",)))
 
 

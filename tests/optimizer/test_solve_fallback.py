@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 
 from conftest import DOUBLE_SLIDER
-from optimizer import FMURunner
-from optimizer.formulations import sensitivity_problem, tracking_problem
-from optimizer.objectives import FinalValue
-from optimizer.solve import _Scaled, solve
+from codesign.optimizer import FMURunner
+from codesign.optimizer.formulations import sensitivity_problem, tracking_problem
+from codesign.optimizer.objectives import FinalValue
+from codesign.optimizer.solve import _Scaled, solve
 
 DESIGN = ["L", "k", "c", "Kp", "Kd"]
 

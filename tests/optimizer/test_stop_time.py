@@ -8,7 +8,7 @@ import sys
 import pytest
 
 from conftest import DOUBLE_SLIDER, ROOT
-from optimizer import FMURunner
+from codesign.optimizer import FMURunner
 
 
 @pytest.fixture(scope="module")
@@ -34,7 +34,7 @@ def test_setting_tf_sets_the_stop_time(fmu, path):
 
 
 def test_codesign_simulate_stops_at_tf(fmu, tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "optimizer.cli", "simulate", str(fmu),
+    proc = subprocess.run([sys.executable, "-m", "codesign.optimizer.cli", "simulate", str(fmu),
                            "--set", "tf=1.5", "--output-dir", str(tmp_path), "--no-plot"],
                           capture_output=True, text=True, cwd=ROOT, timeout=120)
     assert proc.returncode == 0, proc.stderr

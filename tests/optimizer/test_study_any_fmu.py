@@ -23,7 +23,7 @@ K = 4.0
 
 
 def run(*args, timeout=600):
-    return subprocess.run([sys.executable, "-m", "optimizer.cli", *args], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "codesign.optimizer.cli", *args], capture_output=True,
                           text=True, cwd=ROOT, timeout=timeout)
 
 

@@ -7,8 +7,8 @@ import textwrap
 import pytest
 
 from conftest import ROOT
-from optimizer.errors import StudyFileError
-from optimizer.study.spec import STAGE_KEYS, format_reference, load_study, parse_study
+from codesign.optimizer.errors import StudyFileError
+from codesign.optimizer.study.spec import STAGE_KEYS, format_reference, load_study, parse_study
 
 MINIMAL = """
 [model]
@@ -115,7 +115,7 @@ def test_reference_lists_every_declared_key():
 
 def test_cli_names_and_errors(tmp_path):
     def run(*args):
-        return subprocess.run([sys.executable, "-m", "optimizer.cli", "study", *args],
+        return subprocess.run([sys.executable, "-m", "codesign.optimizer.cli", "study", *args],
                               capture_output=True, text=True, cwd=ROOT, timeout=120)
     listed = run("--list")
     assert listed.returncode == 0
@@ -136,7 +136,7 @@ def test_a_study_that_cannot_start_leaves_no_folder(tmp_path):
     f = tmp_path / "s.toml"
     f.write_text(MINIMAL.replace('"x.fmu"', '"missing.fmu"'))
     out = tmp_path / "new" / "out"
-    proc = subprocess.run([sys.executable, "-m", "optimizer.cli", "study", str(f),
+    proc = subprocess.run([sys.executable, "-m", "codesign.optimizer.cli", "study", str(f),
                            "--output-dir", str(out)], capture_output=True, text=True, cwd=ROOT,
                           timeout=120)
     assert proc.returncode == 2 and "missing.fmu does not exist" in proc.stderr

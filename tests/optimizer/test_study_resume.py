@@ -18,7 +18,7 @@ QUICK = ["--override", "stage.pareto.margins=[0.05]", "--override", "stage.paret
 
 
 def command(fmu, out, *extra):
-    return [sys.executable, "-m", "optimizer.cli", "study", "double-slider", "--fmu", str(fmu),
+    return [sys.executable, "-m", "codesign.optimizer.cli", "study", "double-slider", "--fmu", str(fmu),
             "--output-dir", str(out), *QUICK, *extra]
 
 
@@ -82,7 +82,7 @@ upper = 1.0
 stages = ["sopt"]
 """)
     out = tmp_path / "out"
-    proc = subprocess.run([sys.executable, "-m", "optimizer.cli", "study", str(study), "--fmu",
+    proc = subprocess.run([sys.executable, "-m", "codesign.optimizer.cli", "study", str(study), "--fmu",
                            str(fmu), "--output-dir", str(out), *QUICK], cwd=ROOT,
                           capture_output=True, text=True, timeout=600)
     assert proc.returncode == 2

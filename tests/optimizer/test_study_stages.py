@@ -21,7 +21,7 @@ def J(c):
 
 
 def run(*args):
-    return subprocess.run([sys.executable, "-m", "optimizer.cli", *args], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "codesign.optimizer.cli", *args], capture_output=True,
                           text=True, cwd=ROOT, timeout=600)
 
 
@@ -119,9 +119,9 @@ def test_parallel_cases_and_differences_give_the_serial_numbers(build_fmu):
     of finite differences) through a process pool: the same values and
     gradients as one after the other."""
     import numpy as np
-    from optimizer import FMURunner
-    from optimizer import formulations as F
-    from optimizer.parallel import ProcessMap
+    from codesign.optimizer import FMURunner
+    from codesign.optimizer import formulations as F
+    from codesign.optimizer.parallel import ProcessMap
     fmu = build_fmu(DOUBLE_SLIDER, "lagrange-pd", "none").path
     design = {"L": 0.8, "k": 90.0, "c": 20.0, "Kp": 300.0, "Kd": 40.0}
     with FMURunner(fmu, path="cs-dopri") as runner, ProcessMap(fmu, workers=2) as pool:
@@ -146,7 +146,7 @@ def test_parallel_cases_and_differences_give_the_serial_numbers(build_fmu):
 def test_long_silences_get_progress_lines(tmp_path):
     """During a stage, a line says every heartbeat_s how far it is (here every
     simulation), without the solver's own iteration lines."""
-    from optimizer.study import load_study, run_study
+    from codesign.optimizer.study import load_study, run_study
     fmu = build_oscillator_fmu(tmp_path)
     study = tmp_path / "s.toml"
     study.write_text(textwrap.dedent(f"""\

@@ -24,9 +24,9 @@ import numpy as np
 import pytest
 
 from conftest import DOUBLE_SLIDER
-from optimizer import (DesignProblem, FinalValue, FMURunner, Signal, Square, SquaredError,
+from codesign.optimizer import (DesignProblem, FinalValue, FMURunner, Signal, Square, SquaredError,
                        Trajectory, Variability, variability)
-from optimizer.objectives import sens
+from codesign.optimizer.objectives import sens
 
 RTOL = 1e-12
 INTERVAL = 0.01                                  # s: 201 output times

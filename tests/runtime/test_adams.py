@@ -16,8 +16,8 @@ from conftest import DOUBLE_SLIDER
 from test_dop853 import STOP, exact, pendulum, sensitivity_errors
 from test_fmi_interoperability import Loaded
 from test_hardening_runtime import _check_all_refused, _refusals, isolated
-from generator.build import generate_fmu
-from optimizer.runner import FMURunner
+from codesign.generator.build import generate_fmu
+from codesign.optimizer.runner import FMURunner
 
 ADAMS, DOP853 = 4, 3
 
@@ -87,7 +87,7 @@ def test_fewer_right_hand_sides_than_dop853_for_the_same_error(slider_path):
     optimiser's runner: at rtol 1e-6 and 1e-8 the Adams run's error (states
     and sensitivities, against scipy's DOP853 at 1e-13 on the same FMU) is at
     most twice DOP853's, with at most 3/4 of its right-hand sides."""
-    from optimizer.scipy_driver import ScipyFMUIntegrator
+    from codesign.optimizer.scipy_driver import ScipyFMUIntegrator
     scipy = ScipyFMUIntegrator(slider_path)
     names = scipy.state_names
     grid = np.linspace(0.0, 2.0, 101)

@@ -13,7 +13,7 @@ from fmpy.fmi1 import FMICallException
 from fmpy.validation import validate_fmu
 
 from conftest import DOUBLE_SLIDER, ROOT
-from generator.model_description import CS_VARIABLES
+from codesign.generator.model_description import CS_VARIABLES
 from test_fmi_interoperability import Loaded
 
 sys.path.insert(0, str(ROOT / "benchmarks"))
@@ -139,10 +139,10 @@ def test_sensitivity_coupling_makes_the_sensitivities_more_accurate(build_fmu, t
 def test_time_dependence_is_detected(model, variant, time_dependent):
     """The double slider tracks a reference theta_d(t); the chain is autonomous.
     Only a time-dependent model pays the Rosenbrock method's df/dt evaluation."""
-    from generator.closed_loop import build_system
-    from generator.codegen_c import _depends_on_time
-    from generator.loading import load_model
-    from generator.sensitivity import add_sensitivities, select_design_variables
+    from codesign.generator.closed_loop import build_system
+    from codesign.generator.codegen_c import _depends_on_time
+    from codesign.generator.loading import load_model
+    from codesign.generator.sensitivity import add_sensitivities, select_design_variables
     system = build_system(load_model(ROOT / "fmus" / f"{model}.py", variant))
     sens = add_sensitivities(system, select_design_variables(system, "all"))
     assert _depends_on_time(sens) is time_dependent

@@ -10,8 +10,8 @@ import pytest
 import sympy as sp
 
 from conftest import DOUBLE_SLIDER
-from generator import LagrangianModel
-from generator.build import generate_fmu
+from codesign.generator import LagrangianModel
+from codesign.generator.build import generate_fmu
 from test_fmi_interoperability import Loaded, run_cs
 
 DOP853 = 3

@@ -14,9 +14,9 @@ from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave
 
 from conftest import DOUBLE_SLIDER, ROOT
-from optimizer import (FMURunner, InitializationError, InvalidSettingError,
+from codesign.optimizer import (FMURunner, InitializationError, InvalidSettingError,
                        SimulationBudgetError, StepLimitError, StiffnessError)
-from optimizer.scipy_driver import ScipyFMUIntegrator
+from codesign.optimizer.scipy_driver import ScipyFMUIntegrator
 
 STIFF = {"Kp": 1e9, "Kd": 1e7}
 FAILURES = {"none": 0, "step_limit": 1, "stiff": 2, "step_size": 3, "budget": 4, "model": 5,

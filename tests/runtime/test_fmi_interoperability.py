@@ -18,7 +18,7 @@ from fmpy.fmi2 import (FMU2Model, FMU2Slave, fmi2CallbackAllocateMemoryTYPE,
                        fmi2CallbackLoggerTYPE)
 
 from conftest import DOUBLE_SLIDER, ROOT
-from generator.loading import load_variants
+from codesign.generator.loading import load_variants
 
 SLIDER_CRANK = ROOT / "fmus" / "slider_crank.py"
 FOUR_BAR = ROOT / "fmus" / "four_bar.py"       # with its non-smooth times' annotation

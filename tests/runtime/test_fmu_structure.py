@@ -10,7 +10,7 @@ import pytest
 from fmpy.validation import validate_fmu
 
 from conftest import DOUBLE_SLIDER, ROOT
-from generator.loading import load_variants
+from codesign.generator.loading import load_variants
 
 VARIANTS = list(load_variants(DOUBLE_SLIDER))
 SELECTIONS = ["all", "none", "L"]
@@ -60,7 +60,7 @@ def test_state_nominals_and_model_structure(build_fmu):
 def _generate_in_subprocess(tmp, seed):
     env = dict(os.environ, PYTHONHASHSEED=str(seed))
     out = subprocess.run(
-        [sys.executable, "-m", "generator.cli", str(DOUBLE_SLIDER), "--variant",
+        [sys.executable, "-m", "codesign.generator.cli", str(DOUBLE_SLIDER), "--variant",
          "lagrange-generic", "--output-dir", str(tmp)],
         capture_output=True, text=True, env=env, cwd=ROOT, check=True)
     stage = tmp / "double_slider_lagrange_generic"

@@ -31,7 +31,7 @@ from fmpy.fmi2 import (FMU2Model, FMU2Slave, fmi2CallbackAllocateMemoryTYPE,
                        fmi2CallbackLoggerTYPE)
 
 from conftest import DOUBLE_SLIDER, ROOT
-from generator.build import SOURCE_LEVELS, find_c_compiler
+from codesign.generator.build import SOURCE_LEVELS, find_c_compiler
 
 SLIDER_CRANK = ROOT / "fmus" / "slider_crank.py"
 PREFIXES = {"a_": (DOUBLE_SLIDER, "lagrange-pd"), "b_": (SLIDER_CRANK, "pd")}

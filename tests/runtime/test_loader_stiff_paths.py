@@ -18,8 +18,8 @@ import numpy as np
 import pytest
 
 from conftest import ROOT
-from optimizer import FMURunner
-from optimizer.scipy_driver import ScipyFMUIntegrator
+from codesign.optimizer import FMURunner
+from codesign.optimizer.scipy_driver import ScipyFMUIntegrator
 
 sys.path.insert(0, str(ROOT / "benchmarks"))
 from _common import scaled_error, signal_scales  # noqa: E402

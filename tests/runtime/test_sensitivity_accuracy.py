@@ -22,8 +22,8 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from _common import scaled_error, signal_scales  # noqa: E402
 
-from optimizer import FMURunner  # noqa: E402
-from optimizer.scipy_driver import ScipyFMUIntegrator  # noqa: E402
+from codesign.optimizer import FMURunner  # noqa: E402
+from codesign.optimizer.scipy_driver import ScipyFMUIntegrator  # noqa: E402
 
 # against scipy on the same FMU's right-hand side: checks of the solvers, not of the model
 pytestmark = pytest.mark.solver_check

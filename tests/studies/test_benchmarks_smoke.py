@@ -148,7 +148,7 @@ def test_run_breakdown_quick(tmp_path, cache):
     """The instruction breakdown of an Adams run: its evaluations are the ones
     the same run through the runner counts, the categories add up to the run,
     and the figure stacks them."""
-    from optimizer import FMURunner
+    from codesign.optimizer import FMURunner
     out, data = run("run_breakdown.py", tmp_path, cache)
     (row,) = data["rows"]
     assert row["solver"] == "Adams" and "| double_slider_lagrange_pd | 18 | Adams |" in out

@@ -17,8 +17,8 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 import casadi_peer  # noqa: E402
 
-from generator.closed_loop import build_system  # noqa: E402
-from generator.loading import load_model  # noqa: E402
+from codesign.generator.closed_loop import build_system  # noqa: E402
+from codesign.generator.loading import load_model  # noqa: E402
 
 DOUBLE_SLIDER = ROOT / "fmus" / "double_slider.py"
 RTOL = 1e-10

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from conftest import DOUBLE_SLIDER, ROOT
-from optimizer import FMURunner
-from optimizer.cli import SHOWN, trajectories_figure
+from codesign.optimizer import FMURunner
+from codesign.optimizer.cli import SHOWN, trajectories_figure
 
 
 def run(*args):
@@ -18,7 +18,7 @@ def run(*args):
 
 
 def test_list_variants():
-    proc = run("-m", "generator.cli", str(DOUBLE_SLIDER), "--list-variants")
+    proc = run("-m", "codesign.generator.cli", str(DOUBLE_SLIDER), "--list-variants")
     assert proc.returncode == 0
     assert [line.split()[0] for line in proc.stdout.splitlines()] == \
         ["lagrange-pd", "lagrange-generic", "multibody-pd", "multibody-generic",
@@ -26,12 +26,12 @@ def test_list_variants():
 
 
 def test_help_teaches():
-    proc = run("-m", "generator.cli", "--help")
+    proc = run("-m", "codesign.generator.cli", "--help")
     assert proc.returncode == 0 and "--sensitivities" in proc.stdout and "examples" in proc.stdout
 
 
 def test_generate_fmu_prints_the_path(tmp_path):
-    proc = run("-m", "generator.cli", "double_slider", "--variant", "lagrange-pd",
+    proc = run("-m", "codesign.generator.cli", "double_slider", "--variant", "lagrange-pd",
                "--sensitivities", "none", "--output-dir", str(tmp_path))
     assert proc.returncode == 0, proc.stderr
     path = proc.stdout.strip()
@@ -49,7 +49,7 @@ def read_csv(path):
 
 
 def test_codesign_simulate_writes_results(tmp_path):
-    proc = run("-m", "optimizer.cli", "simulate", "double_slider", "--variant", "lagrange-pd",
+    proc = run("-m", "codesign.optimizer.cli", "simulate", "double_slider", "--variant", "lagrange-pd",
                "--sensitivities", "L", "--output-dir", str(tmp_path))
     assert proc.returncode == 0, proc.stderr
     summary = json.loads((tmp_path / "summary.json").read_text())

@@ -18,7 +18,7 @@ def test_python_m_runs_both_tools():
 
 
 def test_version():
-    proc = run("-m", "optimizer", "--version")
+    proc = run("-m", "codesign.optimizer", "--version")
     assert proc.returncode == 0 and proc.stdout.startswith("codesign ")
 
 
@@ -28,7 +28,7 @@ def test_a_closed_pipe_is_not_an_error():
     read, write = os.pipe()
     os.close(read)
     try:
-        proc = subprocess.run([sys.executable, "-m", "optimizer", "study", "--reference"],
+        proc = subprocess.run([sys.executable, "-m", "codesign.optimizer", "study", "--reference"],
                               stdout=write, stderr=subprocess.PIPE, text=True, cwd=ROOT,
                               timeout=120)
     finally:
@@ -39,8 +39,8 @@ def test_a_closed_pipe_is_not_an_error():
 def test_one_model_naming_scheme(tmp_path):
     """Shipped models by either spelling; a wrong name lists the right ones."""
     for name in ("double_slider", "double-slider"):
-        proc = run("-m", "generator", name, "--list-variants")
+        proc = run("-m", "codesign.generator", name, "--list-variants")
         assert proc.returncode == 0 and "lagrange-pd" in proc.stdout, proc.stderr
-    bad = run("-m", "optimizer", "simulate", "double-slidr", "--output-dir", str(tmp_path))
+    bad = run("-m", "codesign.optimizer", "simulate", "double-slidr", "--output-dir", str(tmp_path))
     assert bad.returncode == 2 and "double_slider, four_bar, loader" in bad.stderr
     assert "Traceback" not in bad.stderr

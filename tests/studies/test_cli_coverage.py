@@ -17,10 +17,10 @@ import numpy as np
 import pytest
 
 from conftest import DOUBLE_SLIDER, ROOT
-from generator.build import PROBE_FLOOR
-from generator.cli import main as generate_fmu_main
-from optimizer.cli import main as codesign_main
-from optimizer.parallel import ProcessMap, SerialMap, final_values
+from codesign.generator.build import PROBE_FLOOR
+from codesign.generator.cli import main as generate_fmu_main
+from codesign.optimizer.cli import main as codesign_main
+from codesign.optimizer.parallel import ProcessMap, SerialMap, final_values
 
 SLIDER = "double_slider_lagrange_pd"
 
@@ -147,7 +147,7 @@ def run_study(capsys, study, out, *options):
 @pytest.fixture(scope="module")
 def serial(study, tmp_path_factory):
     """The reference: the study on one worker, SLSQP."""
-    from optimizer.study import load_study, run_study as run
+    from codesign.optimizer.study import load_study, run_study as run
     results, *_ = run(load_study(study), tmp_path_factory.mktemp("serial"),
                       log=lambda line: None, workers=1)
     return results
@@ -200,7 +200,7 @@ def test_study_scheduler_address_that_is_malformed(study, tmp_path, address, mes
     """One line, at once, and the process ends: a Client that failed on such an
     address used to hold the exit for a minute."""
     t0 = time.perf_counter()
-    proc = subprocess.run([sys.executable, "-m", "optimizer.cli", "study", str(study),
+    proc = subprocess.run([sys.executable, "-m", "codesign.optimizer.cli", "study", str(study),
                            "--output-dir", str(tmp_path / "out"), "--quiet", "--scheduler",
                            address], capture_output=True, text=True, cwd=ROOT, timeout=300)
     assert proc.returncode == 2
@@ -279,7 +279,7 @@ def test_maps_report_a_design_that_does_not_simulate_in_its_place(fmu):
 
 
 def test_dask_map_with_a_failing_design_and_a_raising_task(fmu, cluster):
-    from optimizer.parallel import DaskMap
+    from codesign.optimizer.parallel import DaskMap
     with SerialMap(fmu) as serial:
         expected = serial.map(final_values, ITEMS)
     with DaskMap(fmu, cluster.scheduler_address, retries=0) as dask:

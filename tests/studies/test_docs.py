@@ -7,7 +7,7 @@ import re
 import pytest
 
 from conftest import ROOT
-from optimizer.study.spec import reference_markdown
+from codesign.optimizer.study.spec import reference_markdown
 
 DOCS = sorted((ROOT / "docs").rglob("*.md")) + [ROOT / "README.md"]
 BLOCK = re.compile(r"^```(\w+)([^\n]*)\n(.*?)^```", re.M | re.S)
@@ -18,7 +18,7 @@ def test_the_study_file_reference_is_generated_from_the_format():
     text = (ROOT / "docs" / "studies.md").read_text()
     section = text.split("<!-- reference:start -->\n", 1)[1].split("<!-- reference:end -->")[0]
     assert section == reference_markdown(), ("docs/studies.md's reference is out of date: "
-                                             "regenerate it from optimizer.study.spec."
+                                             "regenerate it from codesign.optimizer.study.spec."
                                              "reference_markdown()")
 
 

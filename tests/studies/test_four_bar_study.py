@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from conftest import ROOT
-from optimizer import FMURunner
+from codesign.optimizer import FMURunner
 
 pytestmark = pytest.mark.slow
 
@@ -21,7 +21,7 @@ SIGNAL = "d(theta_rocker)/d(L_coupler)"
 def study(build_fmu, tmp_path_factory):
     fmu = build_fmu(FOUR_BAR, "pd").path
     out = tmp_path_factory.mktemp("four-bar")
-    proc = subprocess.run([sys.executable, "-m", "optimizer.cli", "study", "four-bar", "--fmu",
+    proc = subprocess.run([sys.executable, "-m", "codesign.optimizer.cli", "study", "four-bar", "--fmu",
                            str(fmu), "--output-dir", str(out), "--workers", "2"],
                           capture_output=True, text=True, cwd=ROOT, timeout=900)
     assert proc.returncode == 0, proc.stderr

@@ -13,12 +13,12 @@ import numpy as np
 import pytest
 
 from conftest import ROOT
-from fmus import loader_stability as LS
-from optimizer import FMURunner
-from optimizer import formulations as F
-from optimizer.objectives import DesignFunction
-from optimizer.problem import ScreenedDesign, SimulationError
-from optimizer.solve import check_gradients, solve
+from codesign.fmus import loader_stability as LS
+from codesign.optimizer import FMURunner
+from codesign.optimizer import formulations as F
+from codesign.optimizer.objectives import DesignFunction
+from codesign.optimizer.problem import ScreenedDesign, SimulationError
+from codesign.optimizer.solve import check_gradients, solve
 
 pytestmark = pytest.mark.slow
 
@@ -40,7 +40,7 @@ def add_stability(problem, fixed, margin=0.0):
 
 
 def run(*args, timeout=600):
-    return subprocess.run([sys.executable, "-m", "optimizer.cli", *args], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "codesign.optimizer.cli", *args], capture_output=True,
                           text=True, cwd=ROOT, timeout=timeout)
 
 

@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 
 from conftest import DOUBLE_SLIDER, ROOT
-from optimizer import FMURunner
-from optimizer.evaluation import Trajectory
-from optimizer.objectives import SquaredError, peak_abs_of, variability_peak
-from optimizer.peaks import der
+from codesign.optimizer import FMURunner
+from codesign.optimizer.evaluation import Trajectory
+from codesign.optimizer.objectives import SquaredError, peak_abs_of, variability_peak
+from codesign.optimizer.peaks import der
 
 pytestmark = pytest.mark.slow
 
@@ -23,7 +23,7 @@ STAGES = ["popt", "vopt", "sopt", "topt", "pareto"]
 
 
 def run(*args):
-    return subprocess.run([sys.executable, "-m", "optimizer.cli", *args], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "codesign.optimizer.cli", *args], capture_output=True,
                           text=True, cwd=ROOT, timeout=900)
 
 

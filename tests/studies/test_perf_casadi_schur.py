@@ -17,7 +17,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import casadi_peer  # noqa: E402
 from test_casadi_peer import initial_state, scaled_difference  # noqa: E402
 
-from generator.loading import load_model  # noqa: E402
+from codesign.generator.loading import load_model  # noqa: E402
 
 RTOL = 1e-10
 

@@ -20,7 +20,7 @@ import stress  # noqa: E402
 from _common import IsolatedSimulator  # noqa: E402
 
 import reference_double_slider as ref  # noqa: E402
-from optimizer import FMURunner  # noqa: E402
+from codesign.optimizer import FMURunner  # noqa: E402
 
 hypothesis = pytest.importorskip("hypothesis")
 from hypothesis import HealthCheck, given, settings, strategies as st  # noqa: E402

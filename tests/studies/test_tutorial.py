@@ -1,7 +1,7 @@
 """The tutorial (docs/tutorial.md) as a test: its files are the files in
 examples/cart_pole/, its commands run as written (the console scripts
-`generate-fmu` and `codesign` as `python -m generator.cli` / `python -m
-optimizer.cli`, so that this checkout is what runs), and what it says it
+`generate-fmu` and `codesign` as `python -m codesign.generator.cli` / `python -m
+codesign.optimizer.cli`, so that this checkout is what runs), and what it says it
 writes is there and holds up against independent simulations."""
 import csv
 import json
@@ -22,7 +22,7 @@ pytestmark = pytest.mark.slow
 
 DOC = ROOT / "docs" / "tutorial.md"
 BLOCK = re.compile(r"^```(\w+)([^\n]*)\n(.*?)^```", re.M | re.S)
-SCRIPTS = {"generate-fmu": "generator.cli", "codesign": "optimizer.cli"}
+SCRIPTS = {"generate-fmu": "codesign.generator.cli", "codesign": "codesign.optimizer.cli"}
 
 
 def blocks():
@@ -138,10 +138,10 @@ def test_the_claims_hold_up(tutorial):
 def test_the_figures_show_the_data(tutorial):
     """The figures' content, from the functions that draw them: every panel has
     its curves (finite data), a title and axis labels with units."""
-    from optimizer import FMURunner
-    from optimizer.study import load_study
-    from optimizer.study.engine import StudyContext
-    from optimizer.study.plots import comparison_figure, design_figure, pareto_figure
+    from codesign.optimizer import FMURunner
+    from codesign.optimizer.study import load_study
+    from codesign.optimizer.study.engine import StudyContext
+    from codesign.optimizer.study.plots import comparison_figure, design_figure, pareto_figure
     work, _ = tutorial
     study = work / "tutorial" / "study"
     res = json.loads((study / "results.json").read_text())
