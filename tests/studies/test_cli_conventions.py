@@ -12,9 +12,25 @@ def run(*args, **kw):
 
 
 def test_python_m_runs_both_tools():
-    for module, prog in (("optimizer", "codesign"), ("generator", "generate-fmu")):
+    for module, prog in (("codesign.optimizer", "codesign"), ("codesign.generator", "generate-fmu")):
         proc = run("-m", module, "--help")
         assert proc.returncode == 0 and proc.stdout.startswith(f"usage: {prog}"), proc.stderr
+
+
+def test_a_users_folders_do_not_shadow_the_tools(tmp_path):
+    """A user's project with its own `studies/`, `optimizer/`, `generator/` or
+    `fmus/` packages (run from there, so they are first on sys.path): the tools
+    live under the `codesign` namespace and still find their shipped files."""
+    for name in ("studies", "optimizer", "generator", "fmus"):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "__init__.py").write_text("raise ImportError('the user package')\n")
+    listed = subprocess.run([sys.executable, "-m", "codesign.optimizer", "study", "--list"],
+                            capture_output=True, text=True, cwd=tmp_path, timeout=120)
+    assert listed.returncode == 0 and "double-slider" in listed.stdout, listed.stderr
+    variants = subprocess.run([sys.executable, "-m", "codesign.generator", "double_slider",
+                               "--list-variants"], capture_output=True, text=True, cwd=tmp_path,
+                              timeout=120)
+    assert variants.returncode == 0 and "lagrange-pd" in variants.stdout, variants.stderr
 
 
 def test_version():
