@@ -11,7 +11,9 @@ the order of `items`.
                                    worker are re-run by the scheduler
 - `make_map(fmu, workers=None, scheduler=None)` picks one of them
 
-A worker that dies (an FMU that crashes its process) loses no sweep: the
+A pool worker ends when the process that made the pool dies, even by
+``kill -9`` (`exit_with_parent`).  A worker that dies (an FMU that crashes
+its process) loses no sweep: the
 items it was running are run again on a fresh worker, up to `retries` more
 times each, and an item that kills its worker every time comes back as
 {"error": ...} in its place, the others with their results.
@@ -22,7 +24,10 @@ shared file system).
 from __future__ import annotations
 
 import os
+import signal
+import sys
 import threading
+import time
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
@@ -32,7 +37,7 @@ import numpy as np
 from .runner import FMURunner, SimulationError, OPTIMISER_PATH
 
 __all__ = ["SerialMap", "ProcessMap", "DaskMap", "make_map", "sweep", "final_values",
-           "simulate_outputs", "worker_runner", "lost_item"]
+           "simulate_outputs", "worker_runner", "lost_item", "exit_with_parent"]
 
 _local = threading.local()
 
@@ -63,6 +68,55 @@ def worker_runner(fmu, path=None, max_wall_time=None):
     if key not in cache:
         cache[key] = FMURunner(key[0], path=key[1], max_wall_time=max_wall_time)
     return cache[key]
+
+
+PARENT_POLL_S = 0.25        # how often a pool worker checks that its parent is alive
+_PR_SET_PDEATHSIG = 1       # linux/prctl.h
+
+
+def _exit_if_orphaned(parent):
+    if os.getppid() != parent:          # reparented: the study is gone
+        os._exit(1)
+
+
+def _watch_parent(parent):
+    while True:
+        _exit_if_orphaned(parent)
+        time.sleep(PARENT_POLL_S)
+
+
+def exit_with_parent(parent):
+    """Make this (worker) process end when its parent process dies, however it dies.
+
+    A worker of a study killed by ``kill -9`` would otherwise sleep forever,
+    reparented.  On Linux, ``prctl(PR_SET_PDEATHSIG)`` has the kernel send
+    SIGUSR1 at once; its handler checks that the parent process is really
+    gone (the signal also comes when only the parent's thread that started
+    the worker ends) and exits.  Everywhere, a daemon thread checks the
+    parent's pid every `PARENT_POLL_S` s and exits: it also acts while the
+    worker is inside the FMU's C code, where a Python signal handler waits.
+
+    Parameters
+    ----------
+    parent : int
+        The parent's pid (``os.getpid()`` in the parent).
+    """
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+            libc = ctypes.CDLL(None, use_errno=True)
+            signal.signal(signal.SIGUSR1, lambda signum, frame: _exit_if_orphaned(parent))
+            libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGUSR1), 0, 0, 0)
+        except (OSError, AttributeError, ValueError):
+            pass                        # the watchdog below still ends it
+    _exit_if_orphaned(parent)           # the parent may have died before the prctl
+    threading.Thread(target=_watch_parent, args=(parent,), daemon=True,
+                     name="codesign-parent-watchdog").start()
+
+
+def _init_worker(fmu, parent):
+    exit_with_parent(parent)
+    worker_runner(fmu)
 
 
 def _run(fmu, task, item):
@@ -187,8 +241,8 @@ class ProcessMap(SerialMap):
         self._pool = self._new_pool()
 
     def _new_pool(self):
-        return ProcessPoolExecutor(self.workers, initializer=worker_runner,
-                                   initargs=(self.fmu,))
+        return ProcessPoolExecutor(self.workers, initializer=_init_worker,
+                                   initargs=(self.fmu, os.getpid()))
 
     def _rebuild(self):
         self.lost_workers += 1
