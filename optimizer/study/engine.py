@@ -26,12 +26,15 @@ from ..evaluation import Evaluator
 from ..objectives import sens
 from ..runner import FMURunner, SimulationError
 from ..solve import solve
+from .folder import (DIGEST_KEY, StudyLock, entry_digest, kept_stages, read_results,
+                     write_results, write_text, writing)
 from .preflight import check_study
 from .problems import StudyProblems
 from .spec import STAGE_TITLES, SamplingSpec
 from .stages import STAGES
 
-__all__ = ["run_study", "StudyContext", "obtain_fmu", "cost_sample", "file_sha256"]
+__all__ = ["run_study", "StudyContext", "obtain_fmu", "cost_sample", "file_sha256",
+           "run_hashes", "describe_tolerance"]
 
 HEARTBEAT_S = 10.0          # a progress line at least this often during long silences
 
@@ -666,7 +669,7 @@ class StudyContext:
             The rows; the columns are every key, in order of first appearance.
         """
         keys = list(dict.fromkeys(k for r in rows for k in r))
-        with open(self.out / name, "w", newline="") as f:
+        with writing(self.out / name, newline="") as f:
             w = csv.DictWriter(f, fieldnames=keys)
             w.writeheader()
             for r in rows:
@@ -688,21 +691,86 @@ class StudyContext:
         plot_pareto(self.out / f"{stage.name}.png", entry, self)
 
 
-def _write_json(path, data):
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(data, indent=2))
-    os.replace(tmp, path)
+def describe_tolerance(runner, relative_tolerance):
+    """What the simulations' tolerance is, in words, on the runner's last path.
+
+    Parameters
+    ----------
+    runner : codesign.optimizer.runner.FMURunner
+        The runner, after a simulation.
+    relative_tolerance : float or None
+        The study's tolerance (None: none given).
+
+    Returns
+    -------
+    str
+        "at rtol 1e-08"; on an FMU's own Co-Simulation, which may or may not
+        use the tolerance it is given, "at the FMU's own step control (...)".
+    """
+    de = runner.model_description.defaultExperiment
+    rtol, whose = relative_tolerance, ""
+    if rtol is None and de is not None and de.tolerance:
+        rtol, whose = float(de.tolerance), " (the FMU's default experiment)"
+    if runner.last_path == "cs":
+        # fmi2SetupExperiment hands the tolerance over; nothing says the FMU uses it
+        given = (f"tolerance {rtol:g}{whose} passed to it, used only if its solver reads it"
+                 if rtol is not None else "no tolerance given")
+        return f"at the FMU's own step control ({given})"
+    if rtol is None:
+        return "at the solver's default tolerance (none given)"
+    return f"at rtol {rtol:g}{whose}"
 
 
-def _kept(old, spec, digest):
-    """The finished stages of an earlier run of the same study (a prefix)."""
-    kept = {}
-    for stage in spec.stages:
-        entry = old.get(stage.name)
-        if entry is None or entry.get("study", {}).get("hash") != digest:
-            break
-        kept[stage.name] = entry
-    return kept
+def _hook_files(spec):
+    """The Python files the study file names ("file.py:name"): their content decides results."""
+    found = []
+
+    def walk(value):
+        if isinstance(value, dict):
+            for v in value.values():
+                walk(v)
+        elif isinstance(value, list):
+            for v in value:
+                walk(v)
+        elif isinstance(value, str) and ".py:" in value:
+            found.append(spec.resolve(value.rsplit(":", 1)[0]))
+    walk(spec.raw)
+    return sorted(set(found))
+
+
+def run_hashes(spec, fmu_path, max_iterations=None):
+    """What a kept stage is checked against: the digests of what decides the results.
+
+    The study file after overrides (`StudySpec.content_hash`, which leaves out
+    [parallel]), the FMU's bytes, the Python files the study names, and the
+    run options that change results but are not in the file.  Workers, the
+    scheduler, the output and the verbosity do not change results and are
+    left out.
+
+    Parameters
+    ----------
+    spec : codesign.optimizer.study.spec.StudySpec
+        The study.
+    fmu_path : str or pathlib.Path
+        Its .fmu.
+    max_iterations : int, optional
+        The cap on every solve's iterations (``--max-iterations``).
+
+    Returns
+    -------
+    tuple
+        (hash, parts, run_options): the run's hash, {part: digest} and
+        {option: value}, as results.json's ``study`` table keeps them.
+    """
+    hooks = hashlib.sha256()
+    for path in _hook_files(spec):
+        hooks.update(str(path.name).encode())
+        hooks.update(file_sha256(path).encode() if path.is_file() else b"missing")
+    parts = {"study_file": spec.content_hash(), "fmu": file_sha256(fmu_path),
+             "hook_files": hooks.hexdigest()}
+    run_options = {"max_iterations": max_iterations}
+    digest = hashlib.sha256(json.dumps([parts, run_options], sort_keys=True).encode())
+    return digest.hexdigest(), parts, run_options
 
 
 def run_study(spec, output_dir, *, fmu=None, resume=False, log=print, progress=None,
@@ -783,6 +851,14 @@ def run_study(spec, output_dir, *, fmu=None, resume=False, log=print, progress=N
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise OptimizerError(f"cannot create the output folder {out}: {exc.strerror}") from None
+    # one study at a time in a folder: a second one is refused, naming the first
+    lock = StudyLock(out, spec.study.name, log)
+    try:
+        lock.acquire()
+    except BaseException:
+        if created is not None:
+            shutil.rmtree(created, ignore_errors=True)
+        raise
     try:
         return _run(spec, out, fmu, resume, log, progress, max_iterations, workers, scheduler,
                     heartbeat_s)
@@ -791,6 +867,8 @@ def run_study(spec, output_dir, *, fmu=None, resume=False, log=print, progress=N
         if created is not None and not (out / "results.json").exists():
             shutil.rmtree(created, ignore_errors=True)
         raise
+    finally:
+        lock.release()
 
 
 def _run(spec, out, fmu, resume, log, progress, max_iterations, workers, scheduler,
@@ -800,16 +878,12 @@ def _run(spec, out, fmu, resume, log, progress, max_iterations, workers, schedul
     # anything is generated or simulated: all problems in one StudyFileError (preflight.py)
     check_study(spec, fmu=fmu, log=log)
     fmu_path = obtain_fmu(spec, out, log, fmu)
-    digest = hashlib.sha256((spec.content_hash() + file_sha256(fmu_path)).encode()).hexdigest()
+    digest, hashes, run_options = run_hashes(spec, fmu_path, max_iterations)
     results_path = out / "results.json"
     kept = {}
-    if resume and results_path.is_file():
-        old = json.loads(results_path.read_text())
-        kept = _kept(old, spec, digest)
-        if not kept and old:
-            raise OptimizerError(f"--resume: {results_path} was written by another study or "
-                                 f"FMU (its hash differs); run without --resume, or use "
-                                 f"another --output-dir")
+    if resume:
+        kept = kept_stages(read_results(results_path), spec, digest, results_path, log,
+                           hashes=hashes, run_options=run_options)
     runner = FMURunner(fmu_path, path=spec.simulation.path,
                        max_wall_time=spec.simulation.max_wall_time)
     ctx = None
@@ -823,14 +897,16 @@ def _run(spec, out, fmu, resume, log, progress, max_iterations, workers, schedul
             m0 = ctx.metrics(ctx.nominal)
         except SimulationError as exc:
             raise OptimizerError(f"the nominal design does not simulate: {exc}") from None
-        ctx.log(f"simulating with {runner.describe_last_path()} at rtol "
-                f"{settings['relative_tolerance']} (--path, --tolerance); nominal design: "
-                f"{ctx.cost_label} {m0['J']:.6g}" + (
+        ctx.log(f"simulating with {runner.describe_last_path()} "
+                f"{describe_tolerance(runner, settings['relative_tolerance'])} (--path, "
+                f"--tolerance); nominal design: {ctx.cost_label} {m0['J']:.6g}" + (
                     f", peak sensitivity {m0['max_sensitivity']:.6g}"
                     if "max_sensitivity" in m0 else ""))
 
-        def meta():
-            return _meta(spec, ctx, fmu_path, digest, m0, time.perf_counter() - t0)
+        def save(wall=None):
+            meta = _meta(spec, ctx, fmu_path, (digest, hashes, run_options), m0,
+                         time.perf_counter() - t0 if wall is None else wall)
+            write_results(results_path, _with_meta(ctx.results, meta))
 
         for stage in spec.stages:
             if stage.name in kept:
@@ -841,27 +917,32 @@ def _run(spec, out, fmu, resume, log, progress, max_iterations, workers, schedul
             try:
                 entry = STAGES[stage.type](ctx, stage)
             except StageError:
-                _write_json(results_path, _with_meta(ctx.results, meta()))
+                if ctx.results:           # no results.json of {}: a study that failed at once
+                    save()
                 raise
             except Exception as exc:      # anything (a lost Dask scheduler too): keep the rest
-                _write_json(results_path, _with_meta(ctx.results, meta()))
+                if ctx.results:
+                    save()
                 text = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
-                raise StageError(stage.name, f"{text}; the {len(ctx.results)} finished "
-                                 f"stage(s) are in {results_path} (--resume continues)") \
-                    from exc
+                where = (f"; the {len(ctx.results)} finished stage(s) are in {results_path} "
+                         f"(--resume continues)" if ctx.results else "")
+                raise StageError(stage.name, f"{text}{where}") from exc
             ctx.results[stage.name] = entry
-            _write_json(results_path, _with_meta(ctx.results, meta()))
+            save()
         from .report import format_tables, table_rows, write_trajectories
         files = write_trajectories(ctx)
         tables = format_tables(ctx)
         for name, row in table_rows(ctx).items():
             ctx.results[name]["table"] = row
         wall = time.perf_counter() - t0
-        _write_json(results_path, _with_meta(ctx.results, _meta(spec, ctx, fmu_path, digest, m0,
-                                                                 wall)))
-        (out / "tables.txt").write_text(tables + "\n")
+        save(wall)
+        write_text(out / "tables.txt", tables + "\n")
         from .plots import plot_study
-        files += plot_study(ctx)
+        try:
+            files += plot_study(ctx)
+        except OSError as exc:
+            raise OptimizerError(f"cannot write the figures in {out}: "
+                                 f"{exc.strerror or exc}") from None
         return ctx.results, wall, files, tables
     finally:
         if ctx is not None:
@@ -872,13 +953,16 @@ def _run(spec, out, fmu, resume, log, progress, max_iterations, workers, schedul
 def _with_meta(results, meta):
     for entry in results.values():
         entry["study"] = meta
+        entry[DIGEST_KEY] = entry_digest(entry, meta["hash"])
     return results
 
 
-def _meta(spec, ctx, fmu_path, digest, m0, wall):
+def _meta(spec, ctx, fmu_path, hashed, m0, wall):
     settings = ctx.problems.settings()
+    digest, hashes, run_options = hashed
     meta = {"file": str(spec.path.resolve()), "name": spec.study.name, "title": spec.study.title,
-            "hash": digest, "fmu": str(Path(fmu_path).resolve()), "variant": spec.model.variant,
+            "hash": digest, "hashes": hashes, "run_options": run_options,
+            "fmu": str(Path(fmu_path).resolve()), "variant": spec.model.variant,
             "method": spec.optimizer.method,
             "relative_tolerance": settings["relative_tolerance"],
             "output_interval": settings["output_interval"], "path": ctx.runner.last_path,

@@ -9,6 +9,7 @@ import csv
 import numpy as np
 
 from ..objectives import variability
+from .folder import writing
 from .problems import integrand_of
 from .stages import at_fractions, corner_fractions
 
@@ -117,8 +118,9 @@ def write_trajectories(ctx):
                     cols.append(e[n])
                     header.append(f"{n}[{corner_tag(offsets)}]")
         path = ctx.out / f"trajectories_{stage.name}.csv"
-        np.savetxt(path, np.column_stack(cols), delimiter=",", comments="", fmt="%.12g",
-                   header=_csv_header(header))
+        with writing(path) as f:
+            np.savetxt(f, np.column_stack(cols), delimiter=",", comments="", fmt="%.12g",
+                       header=_csv_header(header))
         files.append(path)
     return files
 
@@ -262,7 +264,7 @@ def write_pareto_csv(path, entry, spec):
     names = list(spec.design)
     header = ["margin", "cost_limit", "cost", "relative_cost", entry["objective"], "status",
               "kkt_residual", "max_violation", "iterations", "simulations"] + names
-    with open(path, "w", newline="") as f:
+    with writing(path, newline="") as f:
         w = csv.writer(f)
         w.writerow(header)
         for p in entry["points"]:
