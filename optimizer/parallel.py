@@ -360,7 +360,11 @@ class DaskMap(SerialMap):
         self.address = address
         self.retries = retries
         self.client = Client(address, timeout=timeout, set_as_default=False)
-        self.workers = max(1, len(self.client.scheduler_info().get("workers", {})))
+
+    @property
+    def workers(self):
+        """The cluster's workers now (at least 1): workers join and leave while it runs."""
+        return max(1, len(self.client.nthreads()))
 
     def map(self, task, items):
         """Run the task on every item on the cluster; the results in the order of the items.

@@ -191,8 +191,8 @@ def _peak_variability(ctx, design, vspec, bound):
 # ---- P-opt ------------------------------------------------------------------------------
 
 def _relative_change(before, after):
-    """'12.34 % lower' (or higher: a start outside the constraints can cost less), or the
-    difference where the start's cost is 0."""
+    """'12.34 % lower' or 'higher' (a start outside the constraints can cost less, or have a
+    lower peak), or the difference where the value before is 0."""
     if before == 0:
         return f"{after - before:+.6g}"
     change = 100 * (1 - after / before)
@@ -266,7 +266,7 @@ def _min_max(ctx, stage, kind):
              f"cost_vs_{stage.reference}": m["J"] / ref_cost, f"{key}_before": before,
              f"{key}_of_stage": after, **(starts or {})}
     ctx.log(f"{ctx.title(stage)}: {what} {before:.6g} -> {after:.6g} "
-            f"({100 * (1 - after / before):.1f} % lower), {ctx.cost_label} {m['J']:.6g} "
+            f"({_relative_change(before, after)}), {ctx.cost_label} {m['J']:.6g} "
             f"({m['J'] / ref_cost:.4f} x {ctx.title(stage.reference)}), {result.iterations} "
             f"iterations, {result.simulations} simulations, {result.wall_s:.2f} s"
             f"{_verdict(result)}")
@@ -778,8 +778,12 @@ def run_pareto(ctx, stage):
         detail = f"peak {ctx.problems.variability_spec(stage).integrand.describe()} variability"
     else:
         detail = "sum of the tolerance bands of " + ", ".join(stage.toleranced)
+    # a wave solves one point per chain: no more workers than chains are busy
+    pool = ctx.mapper.workers
+    used = min(pool, len(chains))
     ctx.log(f"  {stage.name}: {len(margins)} margins in {len(chains)} warm-started chain(s) on "
-            f"{ctx.workers} worker(s)")
+            f"{used} worker(s)" + (f" (of {pool}: one point per chain at a time)"
+                                   if pool > used else ""))
     points = {}
     previous = {c: None for c in range(len(chains))}
     for wave in range(max(len(c) for c in chains)):
