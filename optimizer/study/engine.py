@@ -3,13 +3,16 @@
     results = run_study(load_study("studies/loader.toml"), "out/loader", resume=True)
 
 The FMU comes from the study file (an .fmu, or a model file generated into
-OUTPUT_DIR/fmu).  Every stage's entry is written to OUTPUT_DIR/results.json
-as soon as it is finished (atomically), each carrying the study's hash (the
-study file's content after overrides and the FMU's bytes): `resume=True`
-keeps the finished stages of an earlier run with the same hash and runs
-the rest.  A stage that fails leaves the finished ones on disk and raises
-`StageError` naming it.  At the end: trajectory CSVs, one figure per
-design, a comparison figure, the tables (tables.txt).
+OUTPUT_DIR/fmu).  One study at a time writes a folder (folder.py's lock).
+Every stage's entry is written to OUTPUT_DIR/results.json as soon as it is
+finished (atomically), each carrying the run's hash (`run_hashes`: the
+study file's content after overrides, the FMU's bytes, the Python files it
+names, the run options that change results) and its own digest:
+`resume=True` keeps the finished stages of an earlier run with the same
+hash, as they were written, and runs the rest.  A stage that fails leaves
+the finished ones on disk and raises `StageError` naming it.  At the end:
+trajectory CSVs, one figure per design, a comparison figure, the tables
+(tables.txt).
 """
 from __future__ import annotations
 
@@ -777,12 +780,15 @@ def run_study(spec, output_dir, *, fmu=None, resume=False, log=print, progress=N
               max_iterations=None, workers=None, scheduler=None, heartbeat_s=HEARTBEAT_S):
     """Run every stage of a study in order; results.json is written after each.
 
-    Each stage's entry goes to ``OUTPUT_DIR/results.json`` as soon as it is
-    finished, with the study's hash (of the file after overrides and of the
-    FMU): `resume` keeps the finished stages of an earlier run with the same
-    hash.  At the end come the trajectory CSVs, the tables (tables.txt) and
-    the figures.  A study that fails before its first stage's results leaves
-    no folder it created.
+    The output folder is locked while the study runs: another study (another
+    process) on it is refused.  Each stage's entry goes to
+    ``OUTPUT_DIR/results.json`` as soon as it is finished, with the run's hash
+    (`run_hashes`) and its own digest: `resume` keeps the finished stages of
+    an earlier run with the same hash whose entries are unchanged, and runs
+    the rest (a line says why a stage is not kept).  At the end come the
+    trajectory CSVs, the tables (tables.txt) and the figures.  A study that
+    fails before its first stage's results writes no results.json, and
+    leaves no folder it created.
 
     Parameters
     ----------
@@ -819,8 +825,10 @@ def run_study(spec, output_dir, *, fmu=None, resume=False, log=print, progress=N
     codesign.optimizer.errors.StageError
         If a stage fails (the finished ones are in results.json).
     codesign.optimizer.errors.OptimizerError
-        If the output folder cannot be created, the nominal design does not
-        simulate, or `resume` finds another study's results.
+        If the output folder cannot be created or another study is writing
+        it, the nominal design does not simulate, a file cannot be written
+        (naming it), or `resume` finds another study's results or a damaged
+        results.json (naming it).
     codesign.optimizer.errors.StudyFileError
         If the study does not fit its FMU.
 

@@ -317,3 +317,26 @@ def test_pool_workers_exit_when_their_parent_is_killed(oscillator):
     for p in left:                                       # do not leave them behind
         os.kill(p, signal.SIGKILL)
     assert not left, f"worker(s) {left} outlived their parent"
+
+
+def test_resume_refuses_the_stages_of_a_changed_python_file_the_study_names(oscillator,
+                                                                          tmp_path):
+    hook = tmp_path / "limits.py"
+    hook.write_text("def damping(design):\n    return design['c']\n")
+    text = oscillator_study_text(oscillator, K) + textwrap.dedent("""\
+        [[constraint]]
+        name = "c >= 0.3"
+        kind = "function"
+        function = "limits.py:damping"
+        lower = 0.3
+        """)
+    spec = parse_study(text, tmp_path / "hooked.toml")
+    out = tmp_path / "out"
+    first, _ = run(spec, out)
+    _, lines = run(spec, out, resume=True)
+    assert any(": kept from" in line for line in lines)           # unchanged: kept
+    hook.write_text("def damping(design):\n    return design['c'] - 1.0\n")   # another limit
+    with pytest.raises(OptimizerError, match="hash differs: the Python files it names"):
+        run(spec, out, resume=True)
+    assert json.loads((out / "results.json").read_text())["popt"]["wall_s"] == \
+        first["popt"]["wall_s"]                                    # refused, not overwritten
