@@ -35,6 +35,7 @@ from pathlib import Path
 from .closed_loop import build_system
 from .codegen_c import generate_model_meta_c, generate_model_sources
 from .errors import BuildError, ProbeError
+from .names import check_name
 from .model_description import write_model_description
 from .sensitivity import add_sensitivities, select_design_variables
 
@@ -246,6 +247,9 @@ def generate_fmu(model, sensitivities="all", output_dir="fmu-build", *, compile=
     nominals = nominals or model.nominals
     if nominals not in NOMINAL_MODES:
         raise BuildError(f"nominals {nominals!r} is unknown; allowed: {', '.join(NOMINAL_MODES)}")
+    # the name becomes the FMU's file, folder and binary: checked again, as it may
+    # have been set after the model was made
+    check_name(model.name, "model", reserved=False)
     timings = {}
     t0 = time.perf_counter()
     system = build_system(model)
@@ -379,7 +383,9 @@ def _write_fmu(sens, selected, identifier, generated, model_c, sources, config, 
                                       non_smooth_times=non_smooth_times)
         states = [s.nominal for s in sens.fmu_states]
         guid = content_guid(model_c, xml, repr(states), config, *runtime_text)
-        (stage / "modelDescription.xml").write_text(xml.replace(GUID_PLACEHOLDER, guid))
+        # the XML declares UTF-8: written so whatever the locale
+        (stage / "modelDescription.xml").write_text(xml.replace(GUID_PLACEHOLDER, guid),
+                                                    encoding="utf-8")
         meta = generate_model_meta_c(guid, states)
         (src / "model_meta.c").write_text(meta)
         if compile:

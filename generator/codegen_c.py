@@ -99,7 +99,24 @@ def ccode(expr):
 
 
 def _c_string(s):
-    return '"' + s.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    """A C string literal of any text, in plain ASCII: quotes and backslashes
+    escaped, '?' too (no trigraph under -std=c99), and every other character
+    outside printable ASCII (a newline, a control character, UTF-8 bytes) as
+    three-digit octal escapes, which never run into the next character.
+
+    >>> print(_c_string('pin\\n#error "x" ??/ \u00b0'))
+    "pin\\012#error \\"x\\" \\?\\?/ \\302\\260"
+    """
+    out = []
+    for byte in s.encode("utf-8"):
+        char = chr(byte)
+        if char in '"\\?':
+            out.append("\\" + char)
+        elif 0x20 <= byte < 0x7f:
+            out.append(char)
+        else:
+            out.append(f"\\{byte:03o}")
+    return '"' + "".join(out) + '"'
 
 
 def _c_double(v):

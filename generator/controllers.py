@@ -29,6 +29,7 @@ from typing import Optional
 import sympy as sp
 
 from .errors import ModelDefinitionError
+from .names import check_name, check_text
 
 __all__ = ["ControllerState", "PDController", "StateSpaceController"]
 
@@ -86,6 +87,7 @@ class PDController:
     """
 
     def __init__(self, name, *, kp, kd, error, error_rate):
+        check_name(name, "controller", reserved=False)
         self.name = name
         self.kp, self.kd = sp.sympify(kp), sp.sympify(kd)
         self.error, self.error_rate = sp.sympify(error), sp.sympify(error_rate)
@@ -188,6 +190,8 @@ class StateSpaceController:
 
     def __init__(self, name, *, inputs, A, B, C, D=None, structure="full",
                  state_names=None, initial=None, state_nominals=None, state_unit=None):
+        check_name(name, "controller", reserved=False)
+        check_text(state_unit, f"controller {name!r}: state unit")
         if structure not in STRUCTURES:
             raise ModelDefinitionError(
                 f"controller {name!r}: structure {structure!r} is unknown; "

@@ -61,14 +61,15 @@ def mechanical_part(model: LagrangianModel):
             "the kinetic energy is not quadratic in the velocities; Lagrange's equations "
             "need T = 1/2 dq^T M(q) dq (+ linear terms)")
 
-    accelerations = [sp.Symbol(f"dd{c.name}", real=True) for c in model.coordinates]
+    # internal symbols: a leading '_', which no declared name has (names.py)
+    accelerations = [sp.Symbol(f"_dd{c.name}", real=True) for c in model.coordinates]
     states = [State(c.name, c.symbol, c.initial, c.velocity, c.nominal, c.unit,
                     c.description or f"generalized coordinate {c.name}")
               for c in model.coordinates]
     states += [State(c.velocity_name, c.velocity, c.initial_velocity, a, c.velocity_nominal,
                      c.velocity_unit, f"velocity of {c.name}")
                for c, a in zip(model.coordinates, accelerations)]
-    return MechanicalPart(states, accelerations, [a.name for a in accelerations], M, f,
+    return MechanicalPart(states, accelerations, [f"dd{c.name}" for c in model.coordinates], M, f,
                           "mass matrix")
 
 

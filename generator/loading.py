@@ -6,6 +6,12 @@ description).  The generator's command line and the optimizer's study files
 name a model by its file (or the name of a shipped one, in ``fmus/``) and a
 variant.
 
+While a model file loads, and while its variant's function runs, the file's
+own folder comes first on ``sys.path``, as for ``python file.py``: it can
+import a module next to it.  Afterwards sys.path is as before and the
+modules imported from that folder are forgotten, so the next model file,
+with a sibling module of the same name, imports its own.
+
 Examples
 --------
 >>> "lagrange-pd" in load_variants("double_slider")
@@ -16,11 +22,14 @@ True
 """
 from __future__ import annotations
 
+import contextlib
 import importlib.util
 import sys
+import warnings
 from pathlib import Path
 
 from .errors import GeneratorError, ModelDefinitionError, SelectionError
+from .names import check_text
 
 __all__ = ["shipped_models", "Variant", "describe_variant", "load_variants", "load_model"]
 
@@ -91,6 +100,7 @@ class Variant:
         if not isinstance(description, str):
             raise ModelDefinitionError(
                 f"Variant: the description must be a string, got {description!r}")
+        check_text(description, "Variant: the description")
         self.function = function
         self.description = description
 
@@ -141,10 +151,16 @@ def load_variants(path_or_name) -> dict:
         line) or does not define a valid VARIANTS.
     """
     path = _resolve_model_path(path_or_name)
+    with _folder_importable(path.parent):
+        return _import_variants(path)
+
+
+def _import_variants(path):
+    """Execute the model file `path` (its folder importable) and check its VARIANTS."""
     module_name = f"_codesign_model_{path.stem}"
     spec = importlib.util.spec_from_file_location(module_name, path)
     module = importlib.util.module_from_spec(spec)
-    # the model file imports the generator; make the project root importable
+    # registered while it executes: what dataclasses and pickling look up
     sys.modules[module_name] = module
     try:
         spec.loader.exec_module(module)
@@ -187,26 +203,110 @@ def load_model(path_or_name, variant=None):
         If the file or the variant's function fails (the message says where),
         or the function does not return a model.
     """
-    variants = load_variants(path_or_name)
-    if variant is None:
-        variant = next(iter(variants))
-    if variant not in variants:
-        raise SelectionError(
-            f"variant {variant!r} is not defined in {path_or_name}; "
-            f"variants: {', '.join(variants)}")
-    try:
-        model = variants[variant]()
-    except GeneratorError:
-        raise
-    except Exception as exc:
-        raise ModelDefinitionError(
-            f"variant {variant!r} of {path_or_name}: {_describe(exc)}") from exc
-    from .model import Model
-    if not isinstance(model, Model):
-        raise ModelDefinitionError(
-            f"variant {variant!r} of {path_or_name} returned {_short_repr(model)}, not a "
-            f"model: its function must return a LagrangianModel or MultibodyModel")
+    path = _resolve_model_path(path_or_name)
+    # the folder stays importable while the variants' functions run: they may import
+    # a sibling module when called
+    with _folder_importable(path.parent):
+        variants = _import_variants(path)
+        if variant is None:
+            variant = next(iter(variants))
+        if variant not in variants:
+            raise SelectionError(
+                f"variant {variant!r} is not defined in {path_or_name}; "
+                f"variants: {', '.join(variants)}")
+        try:
+            model = variants[variant]()
+        except GeneratorError:
+            raise
+        except Exception as exc:
+            raise ModelDefinitionError(
+                f"variant {variant!r} of {path_or_name}: {_describe(exc)}") from exc
+        from .model import Model
+        if not isinstance(model, Model):
+            raise ModelDefinitionError(
+                f"variant {variant!r} of {path_or_name} returned {_short_repr(model)}, not a "
+                f"model: its function must return a LagrangianModel or MultibodyModel")
+        _check_distinct_name(model, variant, variants, path_or_name)
     return model
+
+
+def _check_distinct_name(model, variant, variants, where):
+    """The FMU is named after the model (its modelIdentifier and its file,
+    ``<name>.fmu``): two variants of one file that build models of the same name
+    would write the same FMU, one over the other.  The other variants' models are
+    built to compare (cheap: declarations only); one that fails is left for its
+    own build to report."""
+    from .model import Model
+    for other, entry in variants.items():
+        if other == variant:
+            continue
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                built = entry()
+        except Exception:
+            continue
+        if isinstance(built, Model) and built.name == model.name:
+            raise ModelDefinitionError(
+                f"variants {variant!r} and {other!r} of {where} both build a model named "
+                f"{model.name!r}: the FMU is named after its model ({model.name}.fmu), so one "
+                f"would overwrite the other; give each variant's model its own name "
+                f"(the shipped models use <file>_<variant>, such as "
+                f"{model.name}_{variant.replace('-', '_')})")
+
+
+def _sibling_modules(folder):
+    """The top-level module names a folder provides: its .py files and its packages."""
+    try:
+        entries = list(folder.iterdir())
+    except OSError:
+        return set()
+    return ({e.stem for e in entries if e.suffix == ".py" and e.is_file()}
+            | {e.name for e in entries if (e / "__init__.py").is_file()})
+
+
+def _inside(module, folder):
+    """Was `module` loaded from a file in `folder` (or below)?"""
+    file = getattr(module, "__file__", None)
+    if not file:
+        return False
+    try:
+        return Path(file).resolve().is_relative_to(folder)
+    except (OSError, ValueError):
+        return False
+
+
+@contextlib.contextmanager
+def _folder_importable(folder):
+    """A model file's folder first on sys.path while the file loads, as for
+    ``python file.py``; afterwards sys.path is as before, the modules imported from
+    the folder are forgotten, and a module of the same name as a sibling, imported
+    before from elsewhere, is back in place.  So two model files with sibling
+    modules of the same name each import their own."""
+    folder = Path(folder).resolve()
+    entry = str(folder)
+    names = _sibling_modules(folder)
+    # modules that a sibling shadows (the folder comes first), set aside meanwhile;
+    # the built-in ones cannot be shadowed
+    shadowed = {name: module for name, module in sys.modules.items()
+                if name.partition(".")[0] in names and name not in sys.builtin_module_names
+                and not _inside(module, folder)}
+    for name in shadowed:
+        del sys.modules[name]
+    before = set(sys.modules)
+    sys.path.insert(0, entry)
+    try:
+        yield
+    finally:
+        if entry in sys.path:
+            sys.path.remove(entry)
+        # only what this load imported from the folder (a package the folder
+        # belongs to, such as codesign.fmus, stays); the model file's own module,
+        # _codesign_model_<stem>, stays registered as before
+        for name in set(sys.modules) - before:
+            if not name.startswith("_codesign_model_") and _inside(sys.modules[name], folder):
+                del sys.modules[name]
+        sys.modules.update(shadowed)
 
 
 def _short_repr(value):

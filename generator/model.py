@@ -26,24 +26,21 @@ A pendulum of length ``L`` whose length is a design variable:
 from __future__ import annotations
 
 import math
-import re
 from dataclasses import dataclass
 from typing import Optional
 
 import sympy as sp
 
 from .errors import ModelDefinitionError
+from .names import check_name, check_text
 
 __all__ = ["Parameter", "Output", "CostIntegral", "Coordinate", "NonSmoothTime", "Model",
            "LagrangianModel", "quintic_blend", "NON_SMOOTH_TIME_FUNCTIONS"]
 
-_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
-
-
-def _check_name(name, what):
-    if not isinstance(name, str) or not _NAME.match(name):
-        raise ModelDefinitionError(
-            f"{what} name {name!r} is not allowed: use a letter followed by letters, digits or '_'")
+def _check_texts(what, **texts):
+    """Check the texts of one declaration (description, unit, ...): see `check_text`."""
+    for field, text in texts.items():
+        check_text(text, f"{what}: {field.replace('_', ' ')}")
 
 
 def _a(noun):
@@ -288,7 +285,8 @@ class Model:
 
     def __init__(self, name: str, description: str = "", *, start_time: float = 0.0,
                  stop_time: float = 1.0, tolerance: float = 1e-8):
-        _check_name(name, "model")
+        check_name(name, "model", reserved=False)
+        _check_texts(f"model {name!r}", description=description)
         self.name = name
         self.description = description
         self.time = sp.Symbol("t", real=True)
@@ -307,7 +305,8 @@ class Model:
 
     # ---- names ---------------------------------------------------------
     def _claim(self, name, what):
-        _check_name(name, what)
+        """Take `name` for `what`: a valid name, not reserved, not used by anything else."""
+        check_name(name, what)
         if name in self._names:
             raise ModelDefinitionError(
                 f"{what} name {name!r} is already used by {_a(self._names[name])}")
@@ -340,6 +339,8 @@ class Model:
             The symbol to write expressions with; the `Parameter` record is
             ``model.parameters[name]``.
         """
+        _check_texts(f"parameter {name!r}", unit=unit, description=description,
+                     display_unit=display_unit)
         self._claim(name, "parameter")
         try:
             value = float(value)
@@ -453,6 +454,7 @@ class Model:
         """
         if nominal is not None:
             nominal = _positive(nominal, f"output {name!r}: nominal")
+        _check_texts(f"output {name!r}", unit=unit, description=description)
         self._claim(name, "output")
         output = Output(name, _as_expr(expr, f"output {name!r}"), unit, description, nominal,
                         differentiate)
@@ -480,6 +482,7 @@ class Model:
         CostIntegral
             The cost integral declared.
         """
+        _check_texts(f"cost {name!r}", unit=unit, description=description)
         self._claim(name, "cost")
         if isinstance(integrand, (sp.MatrixBase, list, tuple)):
             shape = getattr(integrand, "shape", (len(integrand),))
@@ -507,6 +510,8 @@ class Model:
         """
         for state in controller.states:
             self._claim(state.name, "controller state")
+            _check_texts(f"controller state {state.name!r}", unit=state.unit,
+                         description=state.description)
         self.controllers.append(controller)
         return controller
 
@@ -551,6 +556,7 @@ class Model:
         t_on
         """
         expr = _as_expr(time, "non-smooth time")
+        _check_texts(f"non-smooth time {expr}", description=description)
         params = {p.symbol for p in self.parameters.values()}
         others = sorted(str(s) for s in expr.free_symbols if s not in params)
         if others:
@@ -673,6 +679,8 @@ class LagrangianModel(Model):
             ``q, dq = m.coordinate("q")``.
         """
         velocity = velocity or f"d{name}"
+        _check_texts(f"coordinate {name!r}", unit=unit, velocity_unit=velocity_unit,
+                     description=description)
         self._claim(name, "coordinate")
         self._claim(velocity, "velocity")
         q = sp.Symbol(name, real=True)

@@ -22,6 +22,8 @@ from xml.sax.saxutils import quoteattr
 import sympy as sp
 
 from . import units as unitlib
+from .errors import ModelDefinitionError
+from .names import forbidden_character
 from .sensitivity import SensitivitySystem, sensitivity_name
 
 GENERATION_TOOL = "codesign-fmi"
@@ -556,4 +558,21 @@ def write_model_description(sens: SensitivitySystem, model_identifier: str, guid
   </ModelStructure>
 </fmiModelDescription>
 """
+    _check_characters(xml, base.name)
     return xml
+
+
+def _check_characters(xml, model_name):
+    """Every text was checked where it entered the model (names.check_text); a text
+    changed afterwards (a record's description set by hand) is caught here, before
+    an FMU that no tool can read is written: XML 1.0 cannot carry control
+    characters, escaped or not."""
+    for line in xml.splitlines():
+        found = forbidden_character(line)
+        if found is not None:
+            char, _ = found
+            text = line.strip()
+            raise ModelDefinitionError(
+                f"model {model_name!r}: modelDescription.xml would contain the control "
+                f"character {char!r}, which XML cannot carry, in {text[:120]!r}; remove it "
+                f"from the model's names and texts")

@@ -40,11 +40,14 @@ import sympy as sp
 from .equations import MechanicalPart, State
 from .errors import ModelDefinitionError
 from .model import Model, Output, _as_expr
+from .names import check_name
 
 __all__ = ["Body", "ConstraintRow", "Joint", "ConstraintInfo", "MultibodyModel",
            "mechanical_part", "multibody_outputs"]
 
 AXES = ("x", "y", "phi")
+# the outputs of every multibody model besides the multipliers (multibody_outputs)
+MULTIBODY_OUTPUTS = ("constraint_norm", "constraint_velocity_norm")
 # a given dependent initial velocity disagrees with the velocity constraints when
 # they differ by more than this times max(1, the largest velocity given or solved);
 # the FMU uses the same rule (runtime/assembly.c)
@@ -356,11 +359,17 @@ class MultibodyModel(Model):
         self.gravity_field = None             # (g, direction) once gravity() is called
         self.multiplier_symbols = {}          # symbol -> constraint row (multiplier())
         self.joints: dict[str, Joint] = {}    # name -> the joint's handle
+        # springs whose free length is the distance at the declared initial pose:
+        # (label, length, free length)
+        self.default_free_lengths: list = []
         alpha, beta = baumgarte
         self.alpha = self.parameter("alpha", alpha, unit="1/s", nonnegative=True,
                                     description="Baumgarte damping of the constraint drift")
         self.beta = self.parameter("beta", beta, unit="1/s", nonnegative=True,
                                    description="Baumgarte stiffness of the constraint drift")
+        # the outputs every multibody FMU has (multibody_outputs)
+        for output in MULTIBODY_OUTPUTS:
+            self._claim(output, "multibody output")
         self.ground = self._add_body("ground", 0, 0, (0, 0, 0), ("x_ground", "y_ground", "phi_ground"),
                                      is_ground=True)
 
@@ -410,6 +419,7 @@ class MultibodyModel(Model):
         return body
 
     def _add_body(self, name, mass, inertia, initial, names, is_ground=False):
+        check_name(name, "body", reserved=False)
         if name in self.bodies:
             raise ModelDefinitionError(f"body {name!r} is defined twice")
         if is_ground:
@@ -438,12 +448,18 @@ class MultibodyModel(Model):
     def _joint(self, name, kind):
         if not name:
             name = f"{kind}{len(self.joints) + 1}"
+        check_name(name, "joint", reserved=False)
         if name in self.joints:
             raise ModelDefinitionError(f"joint name {name!r} is used twice")
         return name
 
     def _add_joint(self, name, kind, exprs=(), labels=()):
-        """Store the rows of a joint named by `_joint`; returns its handle."""
+        """Store the rows of a joint named by `_joint`; returns its handle.
+
+        Each row's multiplier is an FMU output ``lambda_<joint>_<row>``
+        (`multibody_outputs`): its name is claimed here."""
+        for lab in labels:
+            self._claim(f"lambda_{name}_{lab}", f"multiplier output of joint {name!r}")
         for e, lab in zip(exprs, labels):
             self.rows.append(ConstraintRow(e, name, kind, lab))
         joint = Joint(name, kind, tuple(labels), self)
@@ -762,7 +778,10 @@ class MultibodyModel(Model):
         c : expression
             The damping, in N.s/m.
         length0 : expression, optional
-            The unstretched length, in m; default the length at the initial pose.
+            The unstretched length, in m; default the length at the initial
+            pose, which must then be the assembled one: the equations check
+            that the declared poses satisfy the joints at the nominal design
+            and at each design variable's bounds (`mechanical_part`).
         """
         bi = self._body(body_i, "spring_damper")
         bj = self._body(body_j, "spring_damper")
@@ -770,6 +789,9 @@ class MultibodyModel(Model):
         length = sp.sqrt((d.T * d)[0])
         if length0 is None:
             length0 = length.xreplace(self._initial_substitution())
+            self.default_free_lengths.append(
+                (f"spring_damper {len(self.default_free_lengths) + 1} (between {bi.name!r} "
+                 f"and {bj.name!r})", length, length0))
         f = -k * (length - length0) - c * self.velocity_of(length)
         self.forces.append(("work", sp.Matrix([f]), sp.Matrix([length])))
 
@@ -1004,8 +1026,9 @@ def mechanical_part(model: MultibodyModel):
         A[n:, :n] = Phi_q
     b = sp.Matrix.vstack(Q, gamma_stab) if m else Q
 
-    accelerations = [sp.Symbol(f"dd{nm}", real=True) for nm in names]
-    multipliers = [sp.Symbol(f"mu_{k}", real=True) for k in range(m)]
+    # internal symbols: a leading '_', which no declared name has (names.py)
+    accelerations = [sp.Symbol(f"_dd{nm}", real=True) for nm in names]
+    multipliers = [sp.Symbol(f"_mu_{k}", real=True) for k in range(m)]
     states = [State(nm, s, init, v, mt[1], mt[0], f"coordinate {nm} of body {mt[3]}")
               for nm, s, init, v, mt in zip(names, coords, inits, vels, meta)]
     # a velocity not given starts at 0: kept for an independent coordinate, replaced
@@ -1013,7 +1036,7 @@ def mechanical_part(model: MultibodyModel):
     states += [State(vn, v, 0 if v0 is None else v0, a, mt[2], f"{mt[0]}/s",
                      f"velocity of {nm}")
                for vn, nm, v, a, mt, v0 in zip(vnames, names, vels, accelerations, meta, given)]
-    unknown_names = [a.name for a in accelerations] + [
+    unknown_names = [f"dd{nm}" for nm in names] + [
         f"the multiplier of {row.label}" for _, row in rows]
 
     independent = None
@@ -1038,6 +1061,8 @@ def mechanical_part(model: MultibodyModel):
         independent = _choose_independent(model, sample, is_given)
     if m and any(is_given):
         _check_initial_velocities(model, Phi, q, inits, given, labels, independent)
+    if m and model.default_free_lengths:
+        _check_default_free_lengths(model, Phi, q, inits, elim, is_given, independent)
     constraints = ConstraintInfo(Phi, coords, vels, [row.label for _, row in rows],
                                  independent, given_velocities=is_given,
                                  coordinate_labels=labels,
@@ -1098,10 +1123,10 @@ def multibody_outputs(part):
         then ``lambda_<joint>_<row>`` for each constraint row.
     """
     rows = [row for row, _ in part.multipliers]
-    out = [_norm_output("constraint_norm", rows, part.constraints.phi, "||Phi(q, t)||_2",
-                        False),
-           _norm_output("constraint_velocity_norm", rows, part.velocity_constraints,
-                        "||Phi_q dq + Phi_t||_2", True)]
+    position, velocity = MULTIBODY_OUTPUTS
+    out = [_norm_output(position, rows, part.constraints.phi, "||Phi(q, t)||_2", False),
+           _norm_output(velocity, rows, part.velocity_constraints, "||Phi_q dq + Phi_t||_2",
+                        True)]
     for row, mu in part.multipliers:
         # the multiplier is the generalized force conjugate to its row
         angle = _is_angle_row(row)
@@ -1240,6 +1265,95 @@ def _choose_independent(model, J, late):
     return [j for j in range(J.shape[1]) if j not in dependent]
 
 
+def _constraint_functions(Phi, q, params, t):
+    """Phi, Phi_q and Phi_t as one numpy function of (q, parameter values)."""
+    return sp.lambdify([list(q), params], [Phi, Phi.jacobian(q), Phi.diff(t)],
+                       modules="numpy")
+
+
+def _assemble(f, guess, args, independent, late):
+    """The initial assembly in Python, the same steps as runtime/assembly.c: Newton on
+    Phi = 0 over the dependent coordinates from `guess`, the independent ones held
+    (declared, or chosen by `_pivot_dependent` with the `late` coordinates last).
+    Returns (q, dependent, Phi, Phi_q, Phi_t) at the assembled pose, or None where
+    the guess is singular or Newton does not converge (the FMU reports those)."""
+    import numpy as np
+    n = len(guess)
+    _, J, _ = (np.array(a, dtype=float) for a in f(guess, args))
+    if independent is None:
+        dependent = _pivot_dependent(J, late)
+    else:
+        dependent = [j for j in range(n) if j not in independent]
+    if dependent is None:
+        return None
+    x = np.array(guess, dtype=float)
+    for _ in range(50):
+        phi, J, phi_t = (np.array(a, dtype=float) for a in f(x, args))
+        phi, phi_t = phi.ravel(), phi_t.ravel()
+        if not np.all(np.isfinite(phi)):
+            return None
+        if np.max(np.abs(phi)) <= 1e-12:
+            return x, dependent, phi, J, phi_t
+        try:
+            x[dependent] += np.linalg.solve(J[:, dependent], -phi)
+        except np.linalg.LinAlgError:
+            return None
+    return None
+
+
+# a default free length is refused when the declared and assembled distances
+# differ by more than this times max(1 m, the distance)
+FREE_LENGTH_MISMATCH = 1e-9
+
+
+def _design_points(model):
+    """(where, parameter values): the nominal design, then each design variable at
+    its lower and upper bound (the others nominal)."""
+    yield "at the nominal parameters", _nominal_values(model)
+    for p in model.design_variables:
+        for bound, value in zip(("lower", "upper"), p.bounds):
+            values = _nominal_values(model)
+            values[p.symbol] = value
+            yield f"at {p.name} = {value:g} (its {bound} bound)", values
+
+
+def _check_default_free_lengths(model, Phi, q, inits, elim, late, independent):
+    """A spring's default free length is its length at the declared initial pose; the
+    FMU starts from the assembled pose, so the two must agree, or the spring starts
+    preloaded.  Checked at the nominal design and at each design variable's bounds;
+    where the assembly does not converge in Python the FMU reports it at
+    initialisation."""
+    import numpy as np
+    params = list(_nominal_values(model))
+    f = _constraint_functions(Phi, q, params, model.time)
+    lengths = [(label, sp.lambdify([list(q), params], length.xreplace(elim), modules="numpy"),
+                sp.lambdify([params], length0, modules="numpy"))
+               for label, length, length0 in model.default_free_lengths]
+    problems = []
+    for where, values in _design_points(model):
+        args = [values[p] for p in params]
+        try:
+            guess = np.array([float(sp.sympify(e).xreplace(values)) for e in inits])
+        except (TypeError, ValueError):
+            return    # not numbers: check_symbols names what is undefined
+        assembled = _assemble(f, guess, args, independent, late)
+        if assembled is None:
+            continue
+        for label, length, length0 in lengths:
+            declared, actual = float(length0(args)), float(length(assembled[0], args))
+            if abs(declared - actual) > FREE_LENGTH_MISMATCH * max(1.0, abs(actual)):
+                problems.append(
+                    f"{label}: its free length defaults to its length at the initial pose, "
+                    f"but the declared pose is not the assembled one {where}: the length is "
+                    f"{declared:.10g} m at the declared pose and {actual:.10g} m at the "
+                    f"assembled one; declare initial poses that satisfy the joints, or give "
+                    f"length0")
+        if problems:
+            break     # the first design point that shows it is enough
+    if problems:
+        raise ModelDefinitionError(problems)
+
+
 def _check_initial_velocities(model, Phi, q, inits, given, labels, independent):
     """A dependent coordinate's initial velocity that is given must agree with the
     velocity constraints.  Decided here at the nominal parameters when the initial
@@ -1255,31 +1369,13 @@ def _check_initial_velocities(model, Phi, q, inits, given, labels, independent):
                       for e in given])
     except (TypeError, ValueError):
         return    # not numbers: check_symbols names what is undefined
-    Phi_q = Phi.jacobian(q)
-    f = sp.lambdify([list(q), params], [Phi, Phi_q, Phi.diff(t)], modules="numpy")
+    f = _constraint_functions(Phi, q, params, t)
     args = [values[p] for p in params]
     n = len(q)
-    phi, J, _ = (np.array(a, dtype=float) for a in f(guess, args))
-    if independent is None:
-        dependent = _pivot_dependent(J, [g is not None for g in given])
-    else:
-        dependent = [j for j in range(n) if j not in independent]
-    if dependent is None:
-        return    # singular at the guess: the rank check or the FMU reports it
-    x = guess.copy()
-    for _ in range(50):
-        phi, J, phi_t = (np.array(a, dtype=float) for a in f(x, args))
-        phi, phi_t = phi.ravel(), phi_t.ravel()
-        if not np.all(np.isfinite(phi)):
-            return
-        if np.max(np.abs(phi)) <= 1e-12:
-            break
-        try:
-            x[dependent] += np.linalg.solve(J[:, dependent], -phi)
-        except np.linalg.LinAlgError:
-            return
-    else:
-        return    # no assembly here: the FMU reports it at initialisation
+    assembled = _assemble(f, guess, args, independent, [g is not None for g in given])
+    if assembled is None:
+        return    # singular at the guess, or no assembly: the FMU reports it
+    x, dependent, phi, J, phi_t = assembled
     try:
         delta = np.linalg.solve(J[:, dependent], -(J @ v + phi_t))
     except np.linalg.LinAlgError:

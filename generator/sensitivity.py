@@ -382,8 +382,9 @@ def add_sensitivities(system: FirstOrderSystem, design_variables) -> Sensitivity
         return [sp.Add(*[t.get(r, zero) for t in terms]) for r in range(size)]
 
     for j, p in enumerate(design_variables):
-        S = [sp.Symbol(f"S_{i}_{j}", real=True) for i in range(nb)]
-        dz = [sp.Symbol(f"dz_{k}_{j}", real=True) for k in range(nz)]
+        # internal symbols: a leading '_', which no declared name has (names.py)
+        S = [sp.Symbol(f"_S_{i}_{j}", real=True) for i in range(nb)]
+        dz = [sp.Symbol(f"_dz_{k}_{j}", real=True) for k in range(nz)]
         dz_symbols.append(dz)
         dz_rhs.append(-sp.Matrix(column("r", S, None, j)))
         dS = column("g", S, dz, j)
