@@ -43,6 +43,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import ctypes
+import dataclasses
 import io
 import json
 import math
@@ -51,8 +52,13 @@ import os
 import platform
 import random
 import re
+import resource
+import shutil
+import signal
 import struct
+import subprocess
 import sys
+import tempfile
 import time
 import traceback
 import zipfile
@@ -63,10 +69,11 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import IsolatedSimulator, cached_fmu, write_json  # noqa: E402
+from _common import ROOT, IsolatedSimulator, cached_fmu, write_json  # noqa: E402
 
-OUTCOMES = ("ok", "clear error", "unclear error", "silent nonfinite", "crash", "hang")
-FAILURES = ("unclear error", "silent nonfinite", "crash", "hang")
+OUTCOMES = ("ok", "clear error", "unclear error", "silent nonfinite", "silent wrong", "lost",
+            "escaped", "crash", "hang")
+FAILURES = OUTCOMES[2:]
 PATHS = ("me", "cs-dopri", "cs-rosenbrock", "cs-dop853", "cs-adams", "auto")
 # the FMUs of the campaign: (model file, variant, sensitivities)
 MODELS = {
@@ -653,24 +660,875 @@ def files_campaign(fmus, rng, n_per_fmu, work_dir, timeout_s=60.0, log=None):
     return out
 
 
+# ---- commands in their own processes ------------------------------------------------
+MEMORY_LIMIT = 4 << 30     # address space of a command: a TiB allocation is a MemoryError
+
+
+def tool(*args):
+    """The argv of a command line of the project, run by this Python."""
+    modules = {"generate-fmu": "codesign.generator", "codesign": "codesign.optimizer.cli"}
+    return [sys.executable, "-m", modules[args[0]], *args[1:]]
+
+
+@dataclasses.dataclass
+class Ran:
+    """How a command ended: exit code (None: killed at its time limit), output, wall time."""
+    code: object
+    stdout: str
+    stderr: str
+    wall_s: float
+
+
+def _limits(memory_bytes):
+    def apply():
+        if memory_bytes:
+            resource.setrlimit(resource.RLIMIT_AS, (memory_bytes, memory_bytes))
+    return apply
+
+
+def _environment():
+    env = dict(os.environ, PYTHONUNBUFFERED="1", PYTHONDONTWRITEBYTECODE="1",
+               OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MPLBACKEND="Agg")
+    env.pop("CODESIGN_TRACEBACK", None)        # the user's view: no traceback on purpose
+    return env
+
+
+def start_command(argv, cwd, memory_bytes=MEMORY_LIMIT):
+    """Start argv in a session of its own (so that it and its workers can be found
+    and killed together), under a limit of its address space; its output goes to
+    anonymous files (a pipe nobody reads would block a long run)."""
+    out, err = tempfile.TemporaryFile(), tempfile.TemporaryFile()
+    proc = subprocess.Popen(argv, cwd=cwd, stdin=subprocess.DEVNULL, stdout=out, stderr=err,
+                            start_new_session=True, preexec_fn=_limits(memory_bytes),
+                            env=_environment())
+    proc.output_files = (out, err)
+    return proc
+
+
+def finish_command(proc, timeout_s, t0):
+    """Wait for a started command; at its time limit kill its whole session."""
+    try:
+        code = proc.wait(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        kill_session(proc.pid)
+        proc.wait()
+        code = None
+    kill_session(proc.pid)             # anything it left behind in its session
+    texts = []
+    for f in proc.output_files:
+        f.seek(0)
+        texts.append(f.read().decode("utf-8", "replace"))
+        f.close()
+    return Ran(code, texts[0], texts[1], time.perf_counter() - t0)
+
+
+def run_command(argv, cwd, timeout_s, memory_bytes=MEMORY_LIMIT):
+    """Run argv to its end or its time limit: a `Ran`."""
+    t0 = time.perf_counter()
+    return finish_command(start_command(argv, cwd, memory_bytes), timeout_s, t0)
+
+
+def _proc_stat(pid):
+    """(parent pid, session id) of a live process, else None."""
+    try:
+        text = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    fields = text[text.rindex(")") + 2:].split()
+    if fields[0] == "Z":               # a zombie has ended
+        return None
+    return int(fields[1]), int(fields[3])
+
+
+def session_processes(session):
+    """The live processes of a session (its leader's pid), from /proc."""
+    pids = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            stat = _proc_stat(int(entry.name))
+            if stat and stat[1] == session:
+                pids.append(int(entry.name))
+    return pids
+
+
+def children_of(pid):
+    return [p for p in session_processes(pid) if (_proc_stat(p) or (None,))[0] == pid]
+
+
+def kill_session(session):
+    """Kill the processes this campaign started (one session), by their pids."""
+    for pid in session_processes(session):
+        with contextlib.suppress(OSError):
+            os.kill(pid, signal.SIGKILL)
+
+
+def _cmdline(pid):
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(
+            "utf-8", "replace").strip()
+    except OSError:
+        return ""
+
+
+def _wants(text, names):
+    """The names (each a string, or a tuple of alternatives) that `text` does not contain."""
+    missing = []
+    for name in names:
+        alternatives = (name,) if isinstance(name, str) else name
+        if not any(a in text for a in alternatives):
+            missing.append(" or ".join(repr(a) for a in alternatives))
+    return missing
+
+
+def classify_refusal(ran, prefix, names):
+    """(outcome, detail) of a command that did not succeed, or None if it exited 0 or 1.
+
+    A clear error is exit 2 with exactly one line ``PREFIX ...`` on stderr (and
+    only its indented continuation lines, a list of problems) that contains every
+    one of `names`.  A traceback or a MemoryError anywhere, or death by a signal,
+    is a crash; no end within the time limit a hang."""
+    text = ran.stdout + ran.stderr
+    if ran.code is None:
+        return "hang", f"no end within its time limit ({ran.wall_s:.0f} s)"
+    if "Traceback (most recent call last)" in text or "MemoryError" in text:
+        return "crash", "a traceback: " + " | ".join(text.strip().splitlines()[-2:])
+    if ran.code < 0:
+        return "crash", f"killed by signal {-ran.code}"
+    if ran.code in (0, 1):
+        return None
+    lines = [ln for ln in ran.stderr.splitlines() if ln.strip()]
+    errors = [ln for ln in lines if ln.startswith(prefix)]
+    stray = [ln for ln in lines if not ln.startswith((prefix, " "))]
+    if ran.code != 2 or len(errors) != 1 or stray:
+        return "unclear error", (f"exit code {ran.code}, {len(errors)} error line(s), "
+                                 f"{len(lines)} stderr line(s): {ran.stderr.strip()[:200]!r}")
+    message = "\n".join(ln for ln in lines if ln.startswith((prefix, " ")))
+    missing = _wants(message, names)
+    if missing:
+        return "unclear error", f"does not name {', '.join(missing)}: {message[:200]!r}"
+    return "clear error", message[:300]
+
+
+def new_files(folder, before, allowed=()):
+    """Files under `folder` not in `before` and not under one of the `allowed` folders."""
+    allowed = [Path(a).resolve() for a in allowed]
+    out = []
+    for path in Path(folder).rglob("*"):
+        if path.is_dir() or path in before:
+            continue
+        real = path.resolve()
+        if not any(real == a or a in real.parents for a in allowed):
+            out.append(path)
+    return out
+
+
+def snapshot(folder):
+    return set(Path(folder).rglob("*"))
+
+
+# ---- model files through generate-fmu -----------------------------------------------
+MODEL_SLOTS = {"model": "fuzz_model", "model_description": "a damped oscillator",
+               "k": "k", "k_description": "stiffness", "c": "c", "q": "q", "dq": "dq",
+               "y": "y", "y_description": "twice the coordinate", "cost": "J",
+               "variant": "base"}
+
+
+def model_file_text(slots=None, head="", body="", tail=None):
+    """A 1-dof model file (a damped oscillator with a cost and an output), each name
+    and text from `slots` (else MODEL_SLOTS): repr() writes any string as a Python
+    literal, so a hostile name reaches the generator exactly as given."""
+    s = {**MODEL_SLOTS, **(slots or {})}
+    variants = f"VARIANTS = {{{s['variant']!r}: build}}\n" if tail is None else tail
+    return (f'"""A damped oscillator of the fuzz campaign."""\n'
+            f"from codesign.generator import LagrangianModel\n{head}\n\n"
+            f"def build():\n"
+            f"    m = LagrangianModel({s['model']!r}, {s['model_description']!r}, stop_time=2.0)\n"
+            f"    k = m.parameter({s['k']!r}, 4.0, description={s['k_description']!r})\n"
+            f"    c = m.design_variable({s['c']!r}, 0.5, (0.2, 10.0), description='damping')\n"
+            f"    q, dq = m.coordinate({s['q']!r}, velocity={s['dq']!r}, initial=1.0)\n"
+            f"    m.set_kinetic_energy(dq**2 / 2)\n"
+            f"    m.set_potential_energy(k * q**2 / 2)\n"
+            f"    m.add_generalized_force(q, -c * dq)\n"
+            f"    m.output({s['y']!r}, 2 * q, description={s['y_description']!r})\n"
+            f"    m.cost({s['cost']!r}, q**2)\n"
+            f"{body}"
+            f"    return m\n\n\n{variants}")
+
+
+def multibody_file_text(body="rod", joint="pin"):
+    """A 1-dof multibody model file (a pendulum: one body on a revolute joint), its
+    body and joint names given."""
+    return (f'"""A pendulum of the fuzz campaign."""\n'
+            f"from codesign.generator import MultibodyModel\n\n\n"
+            f"def build():\n"
+            f"    m = MultibodyModel('fuzz_pendulum', 'a pendulum', stop_time=1.0)\n"
+            f"    L = m.design_variable('L', 1.0, (0.5, 2.0), positive=True)\n"
+            f"    rod = m.body({body!r}, mass=1.0, inertia=L**2 / 12, x0=L / 2, y0=0, phi0=0)\n"
+            f"    m.revolute(m.ground, (0, 0), rod, (-L / 2, 0), name={joint!r})\n"
+            f"    m.gravity(9.81)\n"
+            f"    m.cost('J', rod.phi**2)\n"
+            f"    return m\n\n\nVARIANTS = {{'base': build}}\n")
+
+
+@dataclasses.dataclass
+class ModelCase:
+    """A model file for generate-fmu: its text, extra arguments, what a refusal
+    must name, and whether the model is valid (then it must build)."""
+    label: str
+    text: str
+    names: tuple = ()
+    args: tuple = ()
+    valid: bool = False
+    files: dict = dataclasses.field(default_factory=dict)   # sibling files
+
+
+def _name_case(slot, name, label=None, valid=False):
+    return ModelCase(label or f"{slot} name {name!r}", model_file_text({slot: name}),
+                     names=((repr(name), repr(name)[1:-1]),), valid=valid)
+
+
+def _text_case(slot, text, valid=False):
+    return ModelCase(f"{slot} {text!r}", model_file_text({slot: text}),
+                     names=("description" if "description" in slot else slot,), valid=valid)
+
+
+def model_cases():
+    """Every model case, the most telling first (a setting takes the first n)."""
+    raising = "    raise ValueError('boom in the model')\n"
+    return [
+        _name_case("k", "t", "parameter named t (the time symbol)"),
+        _text_case("k_description", "\x00nul"),
+        ModelCase("sibling-module import",
+                  model_file_text(head="from fuzz_helper import STIFFNESS\n").replace(
+                      "m.parameter('k', 4.0", "m.parameter('k', STIFFNESS"),
+                  valid=True, files={"fuzz_helper.py": "STIFFNESS = 4.0\n"}),
+        ModelCase("joint name 'pin\\n#error injected'",
+                  multibody_file_text(joint="pin\n#error injected"),
+                  names=((repr("pin\n#error injected"),),)),
+        _name_case("k", "k\n"),
+        ModelCase("body name 'rod\\n'", multibody_file_text(body="rod\n"),
+                  names=((repr("rod\n"),),)),
+        _name_case("q", "pin\n#error injected"),
+        ModelCase("syntax error", model_file_text().replace("def build():", "def build(:"),
+                  names=("model.py",)),
+        _name_case("k", "x"), _name_case("k", "J"), _name_case("k", "ddq"),
+        _name_case("k", "t0"), _name_case("k", "p"), _name_case("k", "z"),
+        _name_case("k", "dz"), _name_case("k", "dq"),
+        _name_case("k", "k\r"), _name_case("k", "k\x00"), _name_case("k", "k\x1b[31m"),
+        _name_case("k", 'k"'), _name_case("k", "k\\"), _name_case("k", "k*/"),
+        _name_case("k", "k\u00e4"), _name_case("k", "\u03ba"), _name_case("k", ""),
+        _name_case("k", " k"), _name_case("y", "y\n"), _name_case("cost", "J2\n"),
+        _name_case("dq", "dq */ x"),
+        _name_case("model", "fuzz\nmodel"), _name_case("model", "../escaped"),
+        _name_case("model", ""),
+        _text_case("model_description", "\x07bell"), _text_case("y_description", "\x1b[0m"),
+        _text_case("k_description", "ends */ int x;"),
+        _text_case("k_description", 'quotes " and \\ and <&>', valid=True),
+        _text_case("model_description", "D\u00e4mpfung \u03ba", valid=True),
+        ModelCase("duplicate parameter names", model_file_text({"c": "k"}), names=("'k'",)),
+        ModelCase("the model function raises", model_file_text(body=raising),
+                  names=("boom", ("'base'", "model.py"))),
+        ModelCase("returns the wrong type",
+                  model_file_text(body="    return 42\n"), names=(("'base'", "model.py"),)),
+        ModelCase("no VARIANTS", model_file_text(tail=""), names=("VARIANTS",)),
+        ModelCase("VARIANTS a list", model_file_text(tail="VARIANTS = [build]\n"),
+                  names=("VARIANTS",)),
+        ModelCase("unknown variant", model_file_text(), names=("'nope'",),
+                  args=("--variant", "nope")),
+    ]
+
+
+def _state_names(md):
+    return [d.variable.derivative.name for d in md.derivatives]
+
+
+def final_states(fmu):
+    """The final values of an FMU's states (in their order) from plain fmpy, Model Exchange."""
+    import fmpy
+    md = fmpy.read_model_description(str(fmu))
+    names = _state_names(md)
+    res = fmpy.simulate_fmu(str(fmu), fmi_type="ModelExchange", stop_time=2.0,
+                            output_interval=0.01, output=names)
+    return np.array([res[n][-1] for n in names])
+
+
+def model_case(case):
+    """generate-fmu on one model file, then the built FMU read and simulated with
+    plain fmpy: (outcome, detail)."""
+    model_case_, folder, reference, timeout_s = case
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "model.py").write_text(model_case_.text)
+    for name, text in model_case_.files.items():
+        (folder / name).write_text(text)
+    cwd = folder / "cwd"     # not the model's folder: `python -m` puts the cwd on sys.path
+    cwd.mkdir(exist_ok=True)
+    before = snapshot(folder)
+    out = folder / "out"
+    ran = run_command(tool("generate-fmu", str(folder / "model.py"), "--output-dir", str(out),
+                           *model_case_.args), cwd, timeout_s)
+    escaped = new_files(folder, before, allowed=[out])
+    if escaped:
+        return "escaped", f"wrote {escaped[0]} outside {out}"
+    refused = classify_refusal(ran, "generate-fmu: error: ", model_case_.names)
+    if refused is not None:
+        if refused[0] == "clear error" and model_case_.valid:
+            return "unclear error", "refused a valid model: " + refused[1]
+        return refused
+    if ran.code != 0:
+        return "unclear error", f"exit code {ran.code}: {ran.stderr.strip()[:200]!r}"
+    fmu = Path((ran.stdout.strip().splitlines() or [""])[-1])
+    if not fmu.is_file():
+        return "silent wrong", f"exit 0 but the printed FMU {fmu} does not exist"
+    try:
+        values = final_states(fmu)
+    except Exception as exc:      # an FMU that fmpy cannot open or simulate
+        return "silent wrong", f"built an FMU plain fmpy cannot use: {type(exc).__name__}: {exc}"
+    if not np.all(np.isfinite(values)):
+        return "silent nonfinite", "the built FMU's final states are not finite"
+    if reference is not None and (len(values) != len(reference) or not np.allclose(
+            values, reference, rtol=1e-6, atol=1e-9)):
+        return "silent wrong", (f"final states {np.array2string(values, precision=5)} differ "
+                                f"from the same model with plain names "
+                                f"{np.array2string(reference, precision=5)}")
+    return "ok", f"built {fmu.name}; final states as the reference's"
+
+
+def models_campaign(n_cases, work_dir, timeout_s=120.0, log=None):
+    """The first n model cases through generate-fmu; the oracle's reference is the
+    same model with plain names (built and simulated first)."""
+    work_dir = Path(work_dir)
+    base = ModelCase("reference", model_file_text(), valid=True)
+    (ref_outcome, ref_detail), = run_in_children(
+        _reference_case, [(base, work_dir / "reference", timeout_s)], timeout_s + 60)
+    if ref_outcome != "ok":
+        raise RuntimeError(f"the reference model does not build and simulate: {ref_detail}")
+    reference = np.array(json.loads(ref_detail))
+    chosen = model_cases()[:n_cases]
+    cases = [(c, work_dir / f"case{k}", reference if _same_structure(c) else None, timeout_s)
+             for k, c in enumerate(chosen)]
+    out = [record("models", "model file", c.label, outcome, detail)
+           for c, (outcome, detail) in zip(chosen, run_in_children(model_case, cases,
+                                                                    timeout_s + 60))]
+    if log:
+        log(f"  models: {len(out)} model files done")
+    return out
+
+
+def _same_structure(case):
+    """A case that changes only names and texts of the reference model: its FMU must
+    simulate as the reference does."""
+    return "LagrangianModel" in case.text and "raise" not in case.text and not case.args
+
+
+def _reference_case(case):
+    base, folder, timeout_s = case
+    outcome, detail = model_case((base, folder, None, timeout_s))
+    if outcome != "ok":
+        return outcome, detail
+    fmu = next((Path(folder) / "out").glob("*.fmu"))
+    return "ok", json.dumps(final_states(fmu).tolist())
+
+
+# ---- study files through `codesign study` --------------------------------------------
+def study_sections(fmu):
+    """The campaign's study (the oscillator: c in [0.2, 10], k fixed; a P-opt stage,
+    then a sampling stage around it) as {section: {key: TOML value text}}; stages
+    are sections "stage.0", "stage.1"."""
+    return {"study": {"name": '"fuzz"'},
+            "model": {"fmu": json.dumps(str(fmu))},
+            "simulation": {"path": '"me"', "relative_tolerance": "1e-10"},
+            "design": {"c": "{ lower = 0.2, upper = 10.0, start = 0.5 }"},
+            "fixed": {"k": "4.0"},
+            "stage.0": {"name": '"popt"', "type": '"popt"'},
+            "stage.1": {"name": '"check"', "type": '"sampling"', "around": '"popt"',
+                        "box": "{ c = 0.05 }", "sampling": "{ samples = 3 }"}}
+
+
+def study_text(sections):
+    """TOML text of `study_sections` after edits: a section of None is left out."""
+    lines = []
+    for section, keys in sections.items():
+        if keys is None:
+            continue
+        kind, _, index = section.partition(".")
+        lines.append(f"[[{kind}]]" if index else f"[{section}]")
+        lines += [f"{k} = {v}" for k, v in keys.items() if v is not None]
+    return "\n".join(lines) + "\n"
+
+
+def edited(sections, edits):
+    """A copy of `sections` with edits {(section, key): value text or None}; key None:
+    the whole section (a dict or None)."""
+    out = {s: dict(k) for s, k in sections.items()}
+    for (section, key), value in edits.items():
+        if key is None:
+            out[section] = value
+        else:
+            out.setdefault(section, {})[key] = value
+    return out
+
+
+@dataclasses.dataclass
+class StudyCase:
+    """A study file (edits of the campaign's study, or raw bytes), whether it is
+    only checked (--check) or run, and what a refusal must name."""
+    label: str
+    edits: dict = dataclasses.field(default_factory=dict)
+    names: tuple = ()
+    run: bool = False
+    raw: bytes = None       # bytes appended to the file (invalid UTF-8)
+
+
+def study_cases():
+    """The --check cases, then the run cases, each list the most telling first."""
+    C = StudyCase
+    checks = [
+        C("unknown top-level table", {("bogus", None): {"x": "1"}}, ("bogus",)),
+        C("unknown key [simulation]", {("simulation", "bogus"): "1"}, ("bogus",)),
+        C("unknown key in a design variable",
+          {("design", "c"): "{ lower = 0.2, upper = 10.0, bogus = 1 }"}, ("bogus",)),
+        C("unknown key of a stage", {("stage.0", "bogus"): "1"}, ("bogus",)),
+        C("relative_tolerance a string", {("simulation", "relative_tolerance"): '"x"'},
+          ("relative_tolerance",)),
+        C("output_interval a list", {("simulation", "output_interval"): "[1]"},
+          ("output_interval",)),
+        C("stop_time a boolean", {("simulation", "stop_time"): "true"}, ("stop_time",)),
+        C("design variable a number", {("design", "c"): "3"}, ("c",)),
+        C("stage type a number", {("stage.0", "type"): "5"}, ("type",)),
+        C("fixed value a string", {("fixed", "k"): '"four"'}, ("k",)),
+        C("relative_tolerance nan", {("simulation", "relative_tolerance"): "nan"},
+          ("relative_tolerance",)),
+        C("output_interval inf", {("simulation", "output_interval"): "inf"},
+          ("output_interval",)),
+        C("stop_time negative", {("simulation", "stop_time"): "-1.0"}, ("stop_time",)),
+        C("output_interval 1e-12", {("simulation", "output_interval"): "1e-12"},
+          ("output_interval",)),
+        C("stop_time 1e300", {("simulation", "stop_time"): "1e300"}, ("stop_time",)),
+        C("samples 1e12", {("stage.1", "sampling"): "{ samples = 1000000000000 }"},
+          ("samples",)),
+        C("lower bound nan", {("design", "c"): "{ lower = nan, upper = 10.0 }"}, ("lower",)),
+        C("start inf", {("design", "c"): "{ lower = 0.2, upper = 10.0, start = inf }"},
+          ("start",)),
+        C("fixed value inf", {("fixed", "k"): "inf"}, ("k",)),
+        C("max_wall_time negative", {("simulation", "max_wall_time"): "-1.0"},
+          ("max_wall_time",)),
+        C("maxiter 1e12 (a float)", {("optimizer", "maxiter"): "1e12"}, ("maxiter",)),
+        C("workers 0", {("parallel", "workers"): "0"}, ("workers",)),
+        C("box offset negative", {("stage.1", "box"): "{ c = -1.0 }"}, ("box",)),
+        C("invalid UTF-8", raw=b'\n# caf\xe9 \xff\xfe\n', names=("study.toml",)),
+        C("study name absolute path", {("study", "name"): '"/tmp/fuzz-escaped"'}, ("name",)),
+        C("unknown [cost] output", {("cost", "output"): '"nope"'}, ("[cost]", "nope")),
+        C("unknown [metrics] peak", {("metrics", "peaks"): '["nope"]'}, ("[metrics]", "nope")),
+        C("unknown [metrics] sensitivity", {("metrics", "sensitivities"): '[["nope", "c"]]'},
+          ("[metrics]", "nope")),
+        C("unknown [report] output", {("report", "outputs"): '["nope"]'}, ("[report]", "nope")),
+        C("unknown constraint output",
+          {("constraint.0", None): {"name": '"lim"', "kind": '"final"', "output": '"nope"',
+                                    "upper": "1.0"}}, ("constraint", "nope")),
+        C("unknown sampling output",
+          {("stage.1", "sampling"): '{ samples = 3, outputs = ["nope"] }'}, ("nope",)),
+        C("unknown design variable", {("design", "nope"): "{ lower = 0.0, upper = 1.0 }"},
+          ("nope",)),
+        C("screen function os:system",
+          {("screen.0", None): {"name": '"s"', "function": '"os:system"'}}, ("os:system",)),
+    ]
+    runs = [
+        C("the campaign's study", run=True),
+        C("equal bounds", {("design", "c"): "{ lower = 1.0, upper = 1.0, start = 1.0 }"},
+          ("c",), run=True),
+        C("study name ../../escaped", {("study", "name"): '"../../escaped"'}, ("name",),
+          run=True),
+        C("stage name ../../evil", {("stage.0", "name"): '"../../evil"', ("stage.1", None): None},
+          ("name",), run=True),
+        C("output_interval 1e-12", {("simulation", "output_interval"): "1e-12"},
+          ("output_interval",), run=True),
+        C("samples 1e12", {("stage.1", "sampling"): "{ samples = 1000000000000 }"},
+          ("samples",), run=True),
+        C("stop_time 1e300", {("simulation", "stop_time"): "1e300"}, ("stop_time",), run=True),
+        C("screen function os:system",
+          {("screen.0", None): {"name": '"s"', "function": '"os:system"'}}, ("os:system",),
+          run=True),
+        C("samples 1", {("stage.1", "sampling"): "{ samples = 1 }"}, ("samples",), run=True),
+    ]
+    return checks, runs
+
+
+def _write_study(case, folder, fmu):
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / "study.toml"
+    text = study_text(edited(study_sections(fmu), case.edits)).encode()
+    path.write_bytes(text + (case.raw or b""))
+    return path
+
+
+def study_case(case):
+    """`codesign study FILE --check`, or a short real run, on one study file."""
+    study, folder, fmu, timeout_s = case
+    path = _write_study(study, folder, fmu)
+    cwd = Path(folder) / "cwd"        # a real run writes results/<study name> here
+    cwd.mkdir(exist_ok=True)
+    before = snapshot(folder)
+    args = ["--check"] if not study.run else ["--max-iterations", "5", "--workers", "1"]
+    ran = run_command(tool("codesign", "study", str(path), *args), cwd, timeout_s)
+    escaped = new_files(folder, before, allowed=[cwd / "results"])
+    if escaped:
+        return "escaped", f"wrote {escaped[0]} outside {cwd / 'results'}"
+    refused = classify_refusal(ran, "codesign: error: ", study.names)
+    if refused is not None:
+        return refused
+    if study.run:
+        written = list((cwd / "results").rglob("results.json"))
+        if not written:
+            return "lost", f"exit {ran.code} but no results.json under {cwd / 'results'}"
+        return "ok", f"completed (exit {ran.code}) in {ran.wall_s:.1f} s"
+    return "ok", "the check passed"
+
+
+def studies_campaign(n_checks, n_runs, fmu, work_dir, timeout_s=60.0, log=None):
+    work_dir = Path(work_dir)
+    checks, runs = study_cases()
+    chosen = checks[:n_checks] + runs[:n_runs]
+    cases = [(c, work_dir / f"case{k}", fmu, timeout_s) for k, c in enumerate(chosen)]
+    out = [record("studies", "oscillator", ("run: " if c.run else "check: ") + c.label,
+                  outcome, detail)
+           for c, (outcome, detail) in zip(chosen, run_in_children(study_case, cases,
+                                                                    timeout_s + 30))]
+    if log:
+        log(f"  studies: {len(out)} study files done")
+    return out
+
+
+# ---- damaged results.json through --resume --------------------------------------------
+def _cut(text):
+    return text[:len(text) // 2]
+
+
+def _edit(path_in_json, value):
+    """A damage that sets one value of the results (a list of keys) and keeps its hash."""
+    def damage(text):
+        data = json.loads(text)
+        where = data
+        for key in path_in_json[:-1]:
+            where = where[key]
+        if value is _DELETE:
+            del where[path_in_json[-1]]
+        else:
+            where[path_in_json[-1]] = value
+        return json.dumps(data, indent=2)
+    return damage
+
+
+_DELETE = object()
+
+# label: (how the text of results.json is damaged, the stages whose content was changed)
+RESULTS_DAMAGES = {
+    "truncated": (_cut, ()),
+    "hand-edited cost, old hash": (_edit(["popt", "cost"], -1.0), ("popt",)),
+    "wrong shape []": (lambda text: "[]", ()),
+    "empty": (lambda text: "", ()),
+    "binary": (lambda text: "\x00\x89PNG\r\n\x1a\n\udcff", ()),
+    "wrong shape null": (lambda text: "null", ()),
+    'wrong shape "x"': (lambda text: '"x"', ()),
+    'wrong shape {"popt": 1}': (lambda text: '{"popt": 1}', ()),
+    'stage study "x"': (_edit(["popt", "study"], "x"), ()),
+    "stage without its design": (_edit(["popt", "design"], _DELETE), ("popt",)),
+    "design without c": (_edit(["popt", "design", "c"], _DELETE), ("popt",)),
+    "hand-edited design, old hash": (_edit(["popt", "design", "c"], 3.0), ("popt",)),
+    "second stage removed": (_edit(["check"], _DELETE), ()),
+    "second stage's numbers edited": (_edit(["check", "largest_relative_cost_change"], 0.0),
+                                      ("check",)),
+}
+
+
+def _write_damaged(path, text):
+    if "\udcff" in text:           # the binary case: bytes that are not UTF-8
+        path.write_bytes(text.encode("utf-8", "surrogateescape"))
+    else:
+        path.write_text(text)
+
+
+def results_case(case):
+    """A damaged results.json of a finished study, then `codesign study --resume`:
+    one error line naming the file, or every stage in the new results.json as the
+    undamaged run's (a damaged stage run again)."""
+    label, study_path, base_out, folder, timeout_s = case
+    damage, changed = RESULTS_DAMAGES[label]
+    folder = Path(folder)
+    out = folder / "out"
+    shutil.copytree(base_out, out)
+    good = json.loads((Path(base_out) / "results.json").read_text())
+    _write_damaged(out / "results.json", damage((Path(base_out) / "results.json").read_text()))
+    ran = run_command(tool("codesign", "study", str(study_path), "--output-dir", str(out),
+                           "--resume", "--workers", "1"), folder, timeout_s)
+    refused = classify_refusal(ran, "codesign: error: ", ("results.json",))
+    if refused is not None:
+        return refused
+    try:
+        now = json.loads((out / "results.json").read_text())
+    except (OSError, ValueError) as exc:
+        return "lost", f"exit {ran.code}; results.json unreadable after --resume: {exc}"
+    for stage, entry in good.items():
+        if not isinstance(now, dict) or not isinstance(now.get(stage), dict):
+            return "lost", f"stage {stage!r} missing from results.json after --resume"
+        if _numbers(now[stage]) != _numbers(entry):
+            return "silent wrong", (f"stage {stage!r} after --resume differs from the undamaged "
+                                    f"run's: {_numbers(now[stage])[:150]}")
+    return "ok", f"resumed (exit {ran.code})"
+
+
+def _numbers(entry):
+    """What a stage decided: its design, cost and samples (not its timing or log)."""
+    keys = ("design", "cost", "start_cost", "status", "points", "largest_relative_cost_change")
+    return json.dumps({k: entry.get(k) for k in keys}, sort_keys=True, default=str)
+
+
+def _base_run(study_path, out, timeout_s):
+    ran = run_command(tool("codesign", "study", str(study_path), "--output-dir", str(out),
+                           "--workers", "1"), Path(study_path).parent, timeout_s)
+    if ran.code not in (0, 1) or not (Path(out) / "results.json").is_file():
+        raise RuntimeError(f"the campaign's study does not run: exit {ran.code}, "
+                           f"{ran.stderr.strip()[-300:]}")
+    return ran
+
+
+def results_campaign(n_cases, fmu, work_dir, timeout_s=60.0, log=None):
+    work_dir = Path(work_dir)
+    study_path = _write_study(StudyCase("base"), work_dir, fmu)
+    base_out = work_dir / "base"
+    _base_run(study_path, base_out, timeout_s)
+    labels = list(RESULTS_DAMAGES)[:n_cases]
+    cases = [(label, study_path, base_out, work_dir / f"case{k}", timeout_s)
+             for k, label in enumerate(labels)]
+    out = [record("results", "oscillator", label, outcome, detail)
+           for label, (outcome, detail) in zip(labels, run_in_children(results_case, cases,
+                                                                       timeout_s + 30))]
+    if log:
+        log(f"  results: {len(out)} damaged results files done")
+    return out
+
+
+# ---- output folders: two studies at once, kill -9, unwritable --------------------------
+def _long_study(fmu, folder, name, k, samples, workers):
+    """The campaign's study with a longer sampling stage (so that it is still running
+    when the campaign interferes) in a pool of `workers`."""
+    sections = edited(study_sections(fmu), {
+        ("study", "name"): json.dumps(name), ("fixed", "k"): repr(float(k)),
+        ("stage.1", "sampling"): f"{{ samples = {samples} }}",
+        ("parallel", "workers"): str(workers)})
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"{name}.toml"
+    path.write_text(study_text(sections))
+    return path
+
+
+def _wait_for(condition, timeout_s, step_s=0.05):
+    end = time.perf_counter() + timeout_s
+    while time.perf_counter() < end:
+        if condition():
+            return True
+        time.sleep(step_s)
+    return False
+
+
+def _results(path):
+    try:
+        return json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def two_studies_case(fmu, folder, timeout_s):
+    """A second study into the folder of a running one: refused, or both intact."""
+    out = folder / "out"
+    first = _long_study(fmu, folder, "first", 4.0, 150, 1)
+    second = _long_study(fmu, folder, "second", 5.0, 3, 1)
+    t0 = time.perf_counter()
+    proc = start_command(tool("codesign", "study", str(first), "--output-dir", str(out)), folder)
+    _wait_for(lambda: (out / "results.json").is_file() or proc.poll() is not None, timeout_s)
+    running = proc.poll() is None
+    ran2 = run_command(tool("codesign", "study", str(second), "--output-dir", str(out)),
+                       folder, timeout_s)
+    ran1 = finish_command(proc, timeout_s, t0)
+    if not running:
+        return "crash", "the first study ended before the second started (the case is void)"
+    for ran in (ran1, ran2):
+        refused = classify_refusal(ran, "codesign: error: ", ())
+        if refused is not None and refused[0] != "clear error":
+            return refused
+    if ran1.code not in (0, 1):
+        return "lost", f"the first study failed: {ran1.stderr.strip()[:200]!r}"
+    final = _results(out / "results.json") or {}
+    names = {e.get("study", {}).get("name") for e in final.values() if isinstance(e, dict)}
+    if ran2.code in (0, 1):
+        return "lost", (f"both studies wrote {out} (exit {ran1.code} and {ran2.code}); "
+                        f"results.json holds only {sorted(map(str, names))}'s results")
+    refused = classify_refusal(ran2, "codesign: error: ", ("first",))
+    if refused[0] != "clear error":
+        return "unclear error", "the second study's refusal does not name the first: " + \
+            refused[1]
+    if names != {"first"} or set(final) != {"popt", "check"}:
+        return "lost", f"the first study's results.json holds {sorted(final)} of {names}"
+    return "clear error", refused[1]
+
+
+def kill_case(fmu, folder, timeout_s):
+    """kill -9 of a study in its pool stage, then --resume: no worker left alive, the
+    finished stage kept, every stage in the end."""
+    out = folder / "out"
+    study = _long_study(fmu, folder, "killed", 4.0, 400, 2)
+    t0 = time.perf_counter()
+    proc = start_command(tool("codesign", "study", str(study), "--output-dir", str(out)), folder)
+    workers = []
+
+    def pool_running():
+        workers[:] = children_of(proc.pid)
+        return ((out / "results.json").is_file() and len(workers) >= 2) or \
+            proc.poll() is not None
+    _wait_for(pool_running, timeout_s)
+    if proc.poll() is not None:
+        finish_command(proc, 1, t0)
+        return "crash", "the study ended before its pool was seen (the case is void)"
+    finished = _results(out / "results.json") or {}
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    for f in proc.output_files:
+        f.close()
+    _wait_for(lambda: not any(_proc_stat(p) for p in workers), 5.0)
+    orphans = [p for p in workers if _proc_stat(p)]
+    for pid in orphans:                  # the campaign's own processes: end them
+        with contextlib.suppress(OSError):
+            os.kill(pid, signal.SIGKILL)
+    if orphans:
+        return "hang", (f"{len(orphans)} worker(s) alive 5 s after kill -9 of the study "
+                        f"(parent pid now {(_proc_stat(orphans[0]) or ('?',))[0]}): "
+                        f"{_cmdline(orphans[0])[:120]}")
+    ran = run_command(tool("codesign", "study", str(study), "--output-dir", str(out),
+                           "--resume"), folder, timeout_s)
+    refused = classify_refusal(ran, "codesign: error: ", ())
+    if refused is not None:
+        return ("lost" if refused[0] == "clear error" else refused[0]), \
+            "--resume after kill -9 refused: " + refused[1]
+    final = _results(out / "results.json") or {}
+    for stage, entry in finished.items():
+        if stage not in final or final[stage].get("wall_s") != entry.get("wall_s"):
+            return "lost", f"stage {stage!r} finished before the kill was not kept by --resume"
+    if set(final) != {"popt", "check"}:
+        return "lost", f"results.json after --resume holds {sorted(final)}"
+    return "ok", f"no worker left; {sorted(finished)} kept; resumed in {ran.wall_s:.1f} s"
+
+
+def _read_only_folder(folder):
+    """A folder this process cannot write to: chmod 555, or for root (whom modes do
+    not stop) a folder of a read-only file system (sysfs); None if there is none."""
+    if os.geteuid() != 0:
+        ro = folder / "read-only"
+        ro.mkdir(parents=True, exist_ok=True)
+        ro.chmod(0o555)
+        return ro
+    candidate = Path("/sys/kernel")
+    if candidate.is_dir():
+        try:
+            (candidate / "results.json").open("x").close()
+        except OSError:
+            return candidate
+        (candidate / "results.json").unlink()
+    return None
+
+
+def unwritable_case(fmu, folder, timeout_s, where):
+    """A study into a read-only folder, a file, or a folder under a file: one error
+    line naming the path, and the file untouched."""
+    study = _write_study(StudyCase("base"), folder, fmu)
+    if where == "read-only folder":
+        out = _read_only_folder(folder)
+        if out is None:
+            return "ok", "no read-only folder on this machine (not tried)"
+        before = sorted(p.name for p in out.iterdir())
+    else:
+        blocker = folder / "a-file"
+        blocker.write_text("keep me\n")
+        out = blocker if where == "output path a file" else blocker / "sub"
+    ran = run_command(tool("codesign", "study", str(study), "--output-dir", str(out),
+                           "--workers", "1"), folder, timeout_s)
+    if where == "read-only folder":
+        if sorted(p.name for p in out.iterdir()) != before:
+            return "escaped", f"wrote into the read-only folder {out}"
+    elif (folder / "a-file").read_text() != "keep me\n":
+        return "lost", f"the file {folder / 'a-file'} was replaced"
+    refused = classify_refusal(ran, "codesign: error: ", (str(out),))
+    if refused is None:
+        return "silent wrong", f"exit {ran.code}: a study into {where} {out} 'succeeded'"
+    return refused
+
+
+FOLDER_CASES = ("two studies into one folder", "kill -9 then --resume", "read-only folder",
+                "output path a file", "output path under a file")
+
+
+def folders_campaign(n_cases, fmu, work_dir, timeout_s=90.0, log=None):
+    work_dir = Path(work_dir)
+    out = []
+    for k, label in enumerate(FOLDER_CASES[:n_cases]):
+        folder = work_dir / f"case{k}"
+        folder.mkdir(parents=True, exist_ok=True)
+        try:
+            if label == "two studies into one folder":
+                outcome, detail = two_studies_case(fmu, folder, timeout_s)
+            elif label == "kill -9 then --resume":
+                outcome, detail = kill_case(fmu, folder, timeout_s)
+            else:
+                outcome, detail = unwritable_case(fmu, folder, timeout_s, label)
+        except Exception:
+            outcome, detail = "crash", "the campaign's case failed: " + traceback.format_exc(
+                limit=2)
+        out.append(record("folders", "oscillator", label, outcome, detail))
+    if log:
+        log(f"  folders: {len(out)} cases done")
+    return out
+
+
+def oscillator_fmu(folder):
+    """The hand-written oscillator FMU of the tests (a C file, compiled in a second)."""
+    sys.path.insert(0, str(ROOT / "tests"))
+    try:
+        from third_party.build import build_oscillator_fmu
+    finally:
+        sys.path.remove(str(ROOT / "tests"))
+    return build_oscillator_fmu(folder)
+
+
 # ---- the campaign ---------------------------------------------------------------------
 SETTINGS = {
-    # runs per FMU of each campaign
-    "suite": {"parameters": 12, "calls": 8, "states": 12, "files": 4, "length": 20},
-    "quick": {"parameters": 20, "calls": 10, "states": 12, "files": 9, "length": 25},
-    "full": {"parameters": 200, "calls": 100, "states": 120, "files": 27, "length": 40},
+    # runs per FMU of each campaign (parameters, calls, states, files); cases of the
+    # campaigns of the command lines (models, studies checked, studies run, results, folders)
+    "suite": {"parameters": 12, "calls": 8, "states": 12, "files": 4, "length": 20,
+              "models": 3, "study_checks": 12, "study_runs": 2, "results": 3, "folders": 2},
+    "quick": {"parameters": 20, "calls": 10, "states": 12, "files": 9, "length": 25,
+              "models": 6, "study_checks": 33, "study_runs": 5, "results": 6, "folders": 5},
+    "full": {"parameters": 200, "calls": 100, "states": 120, "files": 27, "length": 40,
+             "models": 43, "study_checks": 33, "study_runs": 9, "results": 14, "folders": 5},
 }
 
 
 def campaign(fmus, setting, seed, work_dir, log=None, budget_s=2.0, timeout_s=30.0):
-    """All four campaigns; a list of records."""
+    """All campaigns; a list of records.  work_dir holds the corrupted FMUs, the model
+    files, study files and output folders of the command-line campaigns."""
     rng = random.Random(seed)
     s = SETTINGS[setting] if isinstance(setting, str) else setting
+    work_dir = Path(work_dir)
     rows = []
     rows += parameter_campaign(fmus, rng, s["parameters"], budget_s, timeout_s, log)
     rows += calls_campaign(fmus, rng, s["calls"], s["length"], timeout_s, log)
     rows += states_campaign(fmus, rng, s["states"], timeout_s, log)
-    rows += files_campaign(fmus, rng, s["files"], work_dir, 2 * timeout_s, log)
+    rows += files_campaign(fmus, rng, s["files"], work_dir / "corrupted", 2 * timeout_s, log)
+    rows += models_campaign(s["models"], work_dir / "models", log=log)
+    oscillator = oscillator_fmu(work_dir / "oscillator")
+    rows += studies_campaign(s["study_checks"], s["study_runs"], oscillator,
+                             work_dir / "studies", log=log)
+    rows += results_campaign(s["results"], oscillator, work_dir / "results", log=log)
+    rows += folders_campaign(s["folders"], oscillator, work_dir / "folders", log=log)
     return rows
 
 
@@ -728,7 +1586,9 @@ def main(argv=None):
             for name, (model, variant, sens) in MODELS.items()}
     setting = "quick" if args.quick else "full"
     t0 = time.perf_counter()
-    rows = campaign(fmus, setting, args.seed, out / "corrupted", log, budget_s=args.budget)
+    work = out / "work"
+    shutil.rmtree(work, ignore_errors=True)       # the cases of an earlier campaign
+    rows = campaign(fmus, setting, args.seed, work, log, budget_s=args.budget)
     wall = time.perf_counter() - t0
     table = counts(rows)
     print(format_table(table))
