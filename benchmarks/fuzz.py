@@ -728,6 +728,33 @@ def run_command(argv, cwd, timeout_s, memory_bytes=MEMORY_LIMIT):
     return finish_command(start_command(argv, cwd, memory_bytes), timeout_s, t0)
 
 
+def run_in_this_process(main, argv, cwd):
+    """main(argv) of a command line in this (forked) process, as its own process
+    would run it: its stdout and stderr captured, an exception that escapes it
+    printed as Python prints one (a traceback, exit code 1).  C-level output goes
+    nowhere.  Much faster than a new interpreter, for cases that simulate nothing."""
+    out, err = io.StringIO(), io.StringIO()
+    t0 = time.perf_counter()
+    here = os.getcwd()
+    fd_copy = os.dup(2)
+    with open(os.devnull, "w") as null, contextlib.redirect_stderr(err), \
+            contextlib.redirect_stdout(out):
+        os.dup2(null.fileno(), 2)
+        os.chdir(cwd)
+        try:
+            code = main(argv)
+        except SystemExit as exc:
+            code = exc.code if isinstance(exc.code, int) else 1
+        except BaseException:
+            err.write(traceback.format_exc())
+            code = 1
+        finally:
+            os.chdir(here)
+            os.dup2(fd_copy, 2)
+            os.close(fd_copy)
+    return Ran(code, out.getvalue(), err.getvalue(), time.perf_counter() - t0)
+
+
 def _proc_stat(pid):
     """(parent pid, session id) of a live process, else None."""
     try:
@@ -1094,9 +1121,9 @@ def study_cases():
         C("output_interval a list", {("simulation", "output_interval"): "[1]"},
           ("output_interval",)),
         C("stop_time a boolean", {("simulation", "stop_time"): "true"}, ("stop_time",)),
-        C("design variable a number", {("design", "c"): "3"}, ("c",)),
+        C("design variable a number", {("design", "c"): "3"}, ("[design] c",)),
         C("stage type a number", {("stage.0", "type"): "5"}, ("type",)),
-        C("fixed value a string", {("fixed", "k"): '"four"'}, ("k",)),
+        C("fixed value a string", {("fixed", "k"): '"four"'}, ("'k'",)),
         C("relative_tolerance nan", {("simulation", "relative_tolerance"): "nan"},
           ("relative_tolerance",)),
         C("output_interval inf", {("simulation", "output_interval"): "inf"},
@@ -1110,14 +1137,15 @@ def study_cases():
         C("lower bound nan", {("design", "c"): "{ lower = nan, upper = 10.0 }"}, ("lower",)),
         C("start inf", {("design", "c"): "{ lower = 0.2, upper = 10.0, start = inf }"},
           ("start",)),
-        C("fixed value inf", {("fixed", "k"): "inf"}, ("k",)),
+        C("fixed value inf", {("fixed", "k"): "inf"}, ("'k'",)),
         C("max_wall_time negative", {("simulation", "max_wall_time"): "-1.0"},
           ("max_wall_time",)),
         C("maxiter 1e12 (a float)", {("optimizer", "maxiter"): "1e12"}, ("maxiter",)),
         C("workers 0", {("parallel", "workers"): "0"}, ("workers",)),
         C("box offset negative", {("stage.1", "box"): "{ c = -1.0 }"}, ("box",)),
         C("invalid UTF-8", raw=b'\n# caf\xe9 \xff\xfe\n', names=("study.toml",)),
-        C("study name absolute path", {("study", "name"): '"/tmp/fuzz-escaped"'}, ("name",)),
+        C("study name absolute path", {("study", "name"): '"/tmp/fuzz-escaped"'},
+          ("name", "/tmp/fuzz-escaped")),
         C("unknown [cost] output", {("cost", "output"): '"nope"'}, ("[cost]", "nope")),
         C("unknown [metrics] peak", {("metrics", "peaks"): '["nope"]'}, ("[metrics]", "nope")),
         C("unknown [metrics] sensitivity", {("metrics", "sensitivities"): '[["nope", "c"]]'},
@@ -1135,20 +1163,20 @@ def study_cases():
     ]
     runs = [
         C("the campaign's study", run=True),
+        C("study name ../../escaped", {("study", "name"): '"../../escaped"'},
+          ("name", "../../escaped"), run=True),
         C("equal bounds", {("design", "c"): "{ lower = 1.0, upper = 1.0, start = 1.0 }"},
-          ("c",), run=True),
-        C("study name ../../escaped", {("study", "name"): '"../../escaped"'}, ("name",),
-          run=True),
-        C("stage name ../../evil", {("stage.0", "name"): '"../../evil"', ("stage.1", None): None},
-          ("name",), run=True),
-        C("output_interval 1e-12", {("simulation", "output_interval"): "1e-12"},
-          ("output_interval",), run=True),
-        C("samples 1e12", {("stage.1", "sampling"): "{ samples = 1000000000000 }"},
-          ("samples",), run=True),
-        C("stop_time 1e300", {("simulation", "stop_time"): "1e300"}, ("stop_time",), run=True),
+          ("[design] c",), run=True),
         C("screen function os:system",
           {("screen.0", None): {"name": '"s"', "function": '"os:system"'}}, ("os:system",),
           run=True),
+        C("stop_time 1e300", {("simulation", "stop_time"): "1e300"}, ("stop_time",), run=True),
+        C("stage name ../../evil", {("stage.0", "name"): '"../../evil"', ("stage.1", None): None},
+          ("name", "../../evil"), run=True),
+        C("samples 1e12", {("stage.1", "sampling"): "{ samples = 1000000000000 }"},
+          ("samples",), run=True),
+        C("output_interval 1e-12", {("simulation", "output_interval"): "1e-12"},
+          ("output_interval",), run=True),
         C("samples 1", {("stage.1", "sampling"): "{ samples = 1 }"}, ("samples",), run=True),
     ]
     return checks, runs
@@ -1170,8 +1198,12 @@ def study_case(case):
     cwd = Path(folder) / "cwd"        # a real run writes results/<study name> here
     cwd.mkdir(exist_ok=True)
     before = snapshot(folder)
-    args = ["--check"] if not study.run else ["--max-iterations", "5", "--workers", "1"]
-    ran = run_command(tool("codesign", "study", str(path), *args), cwd, timeout_s)
+    if study.run:
+        ran = run_command(tool("codesign", "study", str(path), "--workers", "1"), cwd,
+                          timeout_s)
+    else:
+        from codesign.optimizer.cli import main
+        ran = run_in_this_process(main, ["study", str(path), "--check"], cwd)
     escaped = new_files(folder, before, allowed=[cwd / "results"])
     if escaped:
         return "escaped", f"wrote {escaped[0]} outside {cwd / 'results'}"
@@ -1186,7 +1218,7 @@ def study_case(case):
     return "ok", "the check passed"
 
 
-def studies_campaign(n_checks, n_runs, fmu, work_dir, timeout_s=60.0, log=None):
+def studies_campaign(n_checks, n_runs, fmu, work_dir, timeout_s=30.0, log=None):
     work_dir = Path(work_dir)
     checks, runs = study_cases()
     chosen = checks[:n_checks] + runs[:n_runs]
@@ -1504,7 +1536,7 @@ SETTINGS = {
     # runs per FMU of each campaign (parameters, calls, states, files); cases of the
     # campaigns of the command lines (models, studies checked, studies run, results, folders)
     "suite": {"parameters": 12, "calls": 8, "states": 12, "files": 4, "length": 20,
-              "models": 3, "study_checks": 12, "study_runs": 2, "results": 3, "folders": 2},
+              "models": 3, "study_checks": 33, "study_runs": 2, "results": 3, "folders": 2},
     "quick": {"parameters": 20, "calls": 10, "states": 12, "files": 9, "length": 25,
               "models": 6, "study_checks": 33, "study_runs": 5, "results": 6, "folders": 5},
     "full": {"parameters": 200, "calls": 100, "states": 120, "files": 27, "length": 40,
