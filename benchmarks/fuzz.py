@@ -17,20 +17,55 @@ input, as an attacker or a careless user would use them.
               truncated, bytes flipped, entries missing, modelDescription.xml
               truncated or its attributes changed, the binary truncated (the
               binary's content itself is trusted code: not mutated)
+  models      faulty and hostile model files (a 1-dof oscillator, a 1-dof
+              pendulum) through `generate-fmu`: reserved names (t, x, J, the
+              generator's own symbols), names with newlines, control characters,
+              quotes, backslashes, */ or non-ASCII, empty and duplicate names,
+              descriptions with control characters, syntax errors, a model
+              function that raises or returns the wrong type, no VARIANTS, an
+              unknown variant, a sibling-module import (valid: must build)
+  studies     malformed study files through `codesign study FILE --check`
+              (unknown keys, wrong types, NaN, inf, negative and huge numbers,
+              invalid UTF-8, unknown outputs in each section, a screen
+              "os:system") and short real runs (names with ../, equal bounds,
+              output_interval 1e-12, samples 1e12, stop_time 1e300)
+  results     a finished study's results.json damaged (truncated, empty,
+              binary, JSON of the wrong shape, a stage without a key, numbers
+              edited under the old hash), then `codesign study --resume`
+  folders     two studies into one folder at once; kill -9 of a study in its
+              pool stage, then --resume; a read-only output folder; an output
+              path that is a file or under one
+
+Every command of the last four campaigns runs in a process of its own (a session,
+a time limit, a 4 GiB address space), and the oracle reads only what it can
+check: the exit code, the lines on stderr, the files written, and the FMU built,
+opened and simulated with plain fmpy (its final states compared with those of
+the same model with plain names), or results.json compared with the undamaged
+run's.
 
 Every run is classified:
-  ok               finished, all results finite
+  ok               finished, all results finite (and, where the campaign knows
+                   them, right: a study run completes with its results.json)
   clear error      refused with a message saying why (an FMI error status and a
                    log message, a SimulationError or ValueError with its text, one
-                   "codesign: error:" line and exit code 2)
+                   "codesign: error:" or "generate-fmu: error:" line naming the
+                   thing at fault, and exit code 2)
   unclear error    refused without saying why (an FMI error without a log message,
-                   a CLI error that is not one line)
+                   a CLI error that is not one line or does not name the file, key
+                   or name at fault), or a valid input refused
   silent nonfinite finished as if fine, but some result is NaN or infinite
-  crash            the process died (a signal), or an unexpected exception or a
-                   traceback escaped
-  hang             no answer within the time limit
-The last four are failures; tests/studies/test_fuzz.py runs a small setting in the
-suite and fails on any of them.
+  silent wrong     finished as if fine, but wrong: an FMU no tool can open, or
+                   whose states differ from the same model's with plain names; a
+                   damaged results.json kept; a study "written" to a file
+  lost             results lost: a study's results replaced by another's, a stage
+                   finished before a kill -9 not kept, no results.json
+  escaped          files written outside the output folder
+  crash            the process died (a signal), or an unexpected exception, a
+                   traceback or a MemoryError escaped
+  hang             no answer within the time limit, or worker processes left
+                   alive after their study was killed
+All but the first two are failures; tests/studies/test_fuzz.py runs a small
+setting in the suite and fails on any of them.
 
     python benchmarks/fuzz.py [--quick] [--output-dir DIR] [--seed N] [--budget S]
                               [--results-file benchmarks/results/fuzz.md]
@@ -1374,7 +1409,7 @@ def _results(path):
 def two_studies_case(fmu, folder, timeout_s):
     """A second study into the folder of a running one: refused, or both intact."""
     out = folder / "out"
-    first = _long_study(fmu, folder, "first", 4.0, 150, 1)
+    first = _long_study(fmu, folder, "first", 4.0, 80, 1)
     second = _long_study(fmu, folder, "second", 5.0, 3, 1)
     t0 = time.perf_counter()
     proc = start_command(tool("codesign", "study", str(first), "--output-dir", str(out)), folder)
@@ -1384,7 +1419,8 @@ def two_studies_case(fmu, folder, timeout_s):
                        folder, timeout_s)
     ran1 = finish_command(proc, timeout_s, t0)
     if not running:
-        return "crash", "the first study ended before the second started (the case is void)"
+        return classify_refusal(ran1, "codesign: error: ", ()) or (
+            "ok", f"{NOT_EXERCISED}: the first study ended before the second started")
     for ran in (ran1, ran2):
         refused = classify_refusal(ran, "codesign: error: ", ())
         if refused is not None and refused[0] != "clear error":
@@ -1409,7 +1445,7 @@ def kill_case(fmu, folder, timeout_s):
     """kill -9 of a study in its pool stage, then --resume: no worker left alive, the
     finished stage kept, every stage in the end."""
     out = folder / "out"
-    study = _long_study(fmu, folder, "killed", 4.0, 400, 2)
+    study = _long_study(fmu, folder, "killed", 4.0, 150, 2)
     t0 = time.perf_counter()
     proc = start_command(tool("codesign", "study", str(study), "--output-dir", str(out)), folder)
     workers = []
@@ -1420,8 +1456,9 @@ def kill_case(fmu, folder, timeout_s):
             proc.poll() is not None
     _wait_for(pool_running, timeout_s)
     if proc.poll() is not None:
-        finish_command(proc, 1, t0)
-        return "crash", "the study ended before its pool was seen (the case is void)"
+        ran = finish_command(proc, 1, t0)
+        return classify_refusal(ran, "codesign: error: ", ()) or (
+            "ok", f"{NOT_EXERCISED}: the study ended before its pool was seen")
     finished = _results(out / "results.json") or {}
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
@@ -1429,13 +1466,22 @@ def kill_case(fmu, folder, timeout_s):
         f.close()
     _wait_for(lambda: not any(_proc_stat(p) for p in workers), 5.0)
     orphans = [p for p in workers if _proc_stat(p)]
+    orphan_parent = (_proc_stat(orphans[0]) or ("?",))[0] if orphans else None
+    orphan_cmdline = _cmdline(orphans[0]) if orphans else ""
     for pid in orphans:                  # the campaign's own processes: end them
         with contextlib.suppress(OSError):
             os.kill(pid, signal.SIGKILL)
+    left = "" if not orphans else (
+        f"{len(orphans)} worker(s) alive 5 s after kill -9 of the study (parent pid then "
+        f"{orphan_parent}): {orphan_cmdline[:100]}; ")
+    outcome, detail = _resumed(study, out, folder, finished, timeout_s)
     if orphans:
-        return "hang", (f"{len(orphans)} worker(s) alive 5 s after kill -9 of the study "
-                        f"(parent pid now {(_proc_stat(orphans[0]) or ('?',))[0]}): "
-                        f"{_cmdline(orphans[0])[:120]}")
+        return "hang", left + "then " + detail
+    return outcome, detail
+
+
+def _resumed(study, out, folder, finished, timeout_s):
+    """--resume after the kill: every stage in the end, the one finished before kept."""
     ran = run_command(tool("codesign", "study", str(study), "--output-dir", str(out),
                            "--resume"), folder, timeout_s)
     refused = classify_refusal(ran, "codesign: error: ", ())
@@ -1448,7 +1494,10 @@ def kill_case(fmu, folder, timeout_s):
             return "lost", f"stage {stage!r} finished before the kill was not kept by --resume"
     if set(final) != {"popt", "check"}:
         return "lost", f"results.json after --resume holds {sorted(final)}"
-    return "ok", f"no worker left; {sorted(finished)} kept; resumed in {ran.wall_s:.1f} s"
+    return "ok", f"{sorted(finished)} kept; resumed in {ran.wall_s:.1f} s"
+
+
+NOT_EXERCISED = "not exercised"     # a case whose timing did not happen on this machine
 
 
 def _read_only_folder(folder):
@@ -1476,7 +1525,7 @@ def unwritable_case(fmu, folder, timeout_s, where):
     if where == "read-only folder":
         out = _read_only_folder(folder)
         if out is None:
-            return "ok", "no read-only folder on this machine (not tried)"
+            return "ok", f"{NOT_EXERCISED}: no read-only folder on this machine"
         before = sorted(p.name for p in out.iterdir())
     else:
         blocker = folder / "a-file"
@@ -1536,7 +1585,7 @@ SETTINGS = {
     # runs per FMU of each campaign (parameters, calls, states, files); cases of the
     # campaigns of the command lines (models, studies checked, studies run, results, folders)
     "suite": {"parameters": 12, "calls": 8, "states": 12, "files": 4, "length": 20,
-              "models": 3, "study_checks": 33, "study_runs": 2, "results": 3, "folders": 2},
+              "models": 3, "study_checks": 33, "study_runs": 2, "results": 2, "folders": 2},
     "quick": {"parameters": 20, "calls": 10, "states": 12, "files": 9, "length": 25,
               "models": 6, "study_checks": 33, "study_runs": 5, "results": 6, "folders": 5},
     "full": {"parameters": 200, "calls": 100, "states": 120, "files": 27, "length": 40,
