@@ -1647,7 +1647,7 @@ def _versions():
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--quick", action="store_true", help="a smaller campaign (~3 min)")
+    parser.add_argument("--quick", action="store_true", help="a smaller campaign (~5 min)")
     parser.add_argument("--output-dir", default="results/benchmarks/fuzz", metavar="DIR")
     parser.add_argument("--fmu-cache", help="folder of cached FMUs (default DIR/fmus)")
     parser.add_argument("--seed", type=int, default=2024)
