@@ -176,7 +176,7 @@ def _import_variants(path):
     if bad:
         raise ModelDefinitionError(
             f"model file {path}: VARIANTS[{', '.join(bad)}] is not a function returning a model "
-            f"or a generator.Variant(function, description)")
+            f"or a codesign.generator.Variant(function, description)")
     return variants
 
 

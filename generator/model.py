@@ -256,7 +256,7 @@ class Coordinate:
 class Model:
     """What every formulation shares: parameters, time, controllers, outputs, costs.
 
-    A base class: use `LagrangianModel` or `generator.MultibodyModel`, which
+    A base class: use `LagrangianModel` or `codesign.generator.MultibodyModel`, which
     add the mechanical part.
 
     Parameters
