@@ -438,6 +438,8 @@ class DesignProblem:
             A Real parameter of the FMU.
         lower, upper : float, optional
             The bounds in the parameter's unit (default: the FMU's min and max).
+            Equal bounds hold the variable at that value: `codesign.optimizer.solve.solve`
+            leaves it out of the solver's vector.
         ref, ref0 : float, optional
             The values that map to 1 and 0 in the solver's scaled variable
             (default: the bounds).
@@ -481,6 +483,10 @@ class DesignProblem:
             raise ProblemError(f"bounds [{lower:g}, {upper:g}] of {name!r} leave the FMU's "
                                f"range [{fmin:g}, {fmax:g}]")
         nominal = float(v.nominal) if v.nominal is not None else None
+        if log and lower == upper and lower > 0:
+            # held by equal bounds (solve leaves it out): any positive decade scales it
+            ref0 = lower if ref0 is None else ref0
+            ref = 10.0 * lower if ref is None else ref
         var = self._variable(name, lower, upper, ref, ref0, nominal, True)
         if log:
             var = dataclasses.replace(var, log=True)      # refused unless it can be log-scaled

@@ -39,7 +39,7 @@ from .termination import (KKTReport, Termination, classify, effective_relative_t
 # kkt, KKTReport and scaled_bounds live in termination.py; imported here for older callers
 __all__ = ["solve", "OptimizationResult", "Iteration", "BadPoint", "check_gradients",
            "reference_jacobian", "GradientCheck", "check_method", "METHODS",
-           "DEFAULT_TOLERANCES", "RUNS", "NoProgress"]
+           "DEFAULT_TOLERANCES", "RUNS", "NoProgress", "HELD_MESSAGE"]
 
 METHODS = ("SLSQP", "trust-constr", "IPOPT")
 # the solvers' own stopping tolerances on the scaled problem when none is given:
@@ -197,13 +197,23 @@ def _plain(value):
 
 
 class _Scaled:
-    """The problem as the solver sees it: z -> scaled f, c >= 0, and gradients."""
+    """The problem as the solver sees it: w -> scaled f, c >= 0, and gradients.
+
+    w holds the scaled values of the free variables only: a variable whose bounds
+    are equal (lower = upper) is held at that value and left out of the solver's
+    vector (SLSQP given no free variable returns no result to read, and a difference
+    across a zero-width bound divides by zero).  `full` and `free_part` convert
+    between w and the scaled vector z of every variable.
+    """
 
     def __init__(self, problem: DesignProblem, x0, gradients):
         self.p = problem
-        self.spans = problem.spans
         self.gradients = gradients
-        self.lo, self.hi = scaled_bounds(problem)
+        lo, hi = scaled_bounds(problem)
+        self.free = lo < hi
+        self._z_held = problem.scale(np.asarray(x0, dtype=float))
+        self.lo, self.hi = lo[self.free], hi[self.free]
+        self.spans = np.asarray(problem.spans)[self.free]
         self.fref = problem.objective_ref(x0)
         self.bad_points = []
         self._c_good = self._gf_good = self._jc_good = None   # at the last good point
@@ -211,8 +221,18 @@ class _Scaled:
         self.best = None            # (f, x) of the best strictly feasible point seen
         self.least = None           # (violation, x) of the least violating point seen
 
-    def _point(self, z):
-        x = self.p.unscale(np.asarray(z, dtype=float))
+    def full(self, w):
+        """The scaled vector of every variable: `w`, and the held ones at their value."""
+        z = self._z_held.copy()
+        z[self.free] = np.asarray(w, dtype=float)
+        return z
+
+    def free_part(self, z):
+        """The solver's vector w of a scaled vector z of every variable."""
+        return np.asarray(z, dtype=float)[self.free]
+
+    def _point(self, w):
+        x = self.p.unscale(self.full(w))
         try:
             point = self.p.evaluate(x)
         except SimulationError as exc:
@@ -245,30 +265,30 @@ class _Scaled:
         self._c_good = self.p.constraint_rows(point)
         return self._c_good
 
-    def gf(self, z):
+    def gf(self, w):
         if self.gradients == "fd":
-            return self._fd(z, self.f)
-        x = self.p.unscale(np.asarray(z, dtype=float))
+            return self._fd(w, self.f)
+        x = self.p.unscale(self.full(w))
         try:
             self._gf_good = (self.p.jacobian(x, self.p.objective.name)[0] * self.p.dxdz(x)
-                             / self.fref)
+                             / self.fref)[self.free]
         except SimulationError:
             # a gradient asked at a bad point: the last good one (the next trial decides)
             return self._gf_good if self._gf_good is not None else np.zeros(len(self.spans))
         return self._gf_good
 
-    def jc(self, z):
+    def jc(self, w):
         if self.gradients == "fd":
-            return self._fd(z, self.c)
-        x = self.p.unscale(np.asarray(z, dtype=float))
+            return self._fd(w, self.c)
+        x = self.p.unscale(self.full(w))
         try:
-            self._jc_good = self.p.constraint_jacobian_rows(x)
+            self._jc_good = self.p.constraint_jacobian_rows(x)[:, self.free]
         except SimulationError:
             return self._jc_good
         return self._jc_good
 
     def _fd(self, z, fun):
-        """Central differences in z (one-sided at a bound); values only."""
+        """Central differences in w (one-sided at a bound); values only."""
         z = np.asarray(z, dtype=float)
         cols = []
         for i in range(z.size):
@@ -283,7 +303,7 @@ class _Scaled:
 @dataclass
 class _Run:
     """What one run of a method returns: its end, and whether it ran out of iterations."""
-    z: np.ndarray
+    z: np.ndarray             # the solver's vector: the free variables, scaled
     message: str
     iterations: int
     iteration_limit: bool
@@ -319,6 +339,11 @@ def _run_ipopt(s, z0, maxiter, tol, callback):
                                 maxiter=maxiter, tol=tol, callback=callback)
     return _Run(np.asarray(res.x, dtype=float), str(res.message), int(res.nit),
                 bool(res.iteration_limit))
+
+
+# the solver's message of a solve whose every design variable has equal bounds
+HELD_MESSAGE = ("every design variable is held by equal bounds (lower = upper): nothing to "
+                "optimise")
 
 
 class NoProgress(StopIteration):
@@ -428,6 +453,10 @@ def solve(problem: DesignProblem, start, *, method="SLSQP", gradients="exact",
     the module docstring); an infeasible end restarts once from the best
     strictly feasible iterate or from the least-violation design.
 
+    A design variable with equal bounds (lower = upper) is held at that value:
+    the solver's vector leaves it out, and with every variable held the start is
+    judged without a run (`HELD_MESSAGE` is the solver's message).
+
     Parameters
     ----------
     problem : codesign.optimizer.problem.DesignProblem
@@ -506,8 +535,12 @@ def solve(problem: DesignProblem, start, *, method="SLSQP", gradients="exact",
                    else 10 * rtol if rtol else 1e-6)
     monitor = _Monitor(value_error)
 
-    def record(zk):
-        x = problem.unscale(np.asarray(zk, dtype=float))
+    def solver_vector(x):
+        """The solver's vector (the free variables, scaled) of a physical design."""
+        return s.free_part(problem.scale(x))
+
+    def record(wk):
+        x = problem.unscale(s.full(wk))
         note = ""
         try:
             point = problem.evaluate(x)
@@ -523,15 +556,15 @@ def solve(problem: DesignProblem, start, *, method="SLSQP", gradients="exact",
         history.append(it)
         if progress is not None:
             progress(it)
-        monitor(zk, f, viol, 10 * value_error)
+        monitor(wk, f, viol, 10 * value_error)
 
     lower = [v.lower for v in problem.variables]
     upper = [v.upper for v in problem.variables]
 
     def end_of(run):
         """The design a run ended on: its end if it simulates, else the best seen."""
-        x = np.clip(problem.unscale(run.z), lower, upper)
-        if s._point(problem.scale(x)) is not None:
+        x = np.clip(problem.unscale(s.full(run.z)), lower, upper)
+        if s._point(solver_vector(x)) is not None:
             return x
         if s.best is not None:
             return s.best[1]
@@ -547,47 +580,53 @@ def solve(problem: DesignProblem, start, *, method="SLSQP", gradients="exact",
         kw.setdefault("solver_message", run.message)
         return acc, classify(problem, x, acc, **kw)
 
-    def run_from(z):
-        """A run from z, its end design, accuracy and status; a stop by the monitor
+    def run_from(w):
+        """A run from w, its end design, accuracy and status; a stop by the monitor
         ends the run at the monitor's iterate."""
         monitor.reset()
-        try:
-            run = RUNS[method](s, z, maxiter, tol, record)
-        except NoProgress:                 # IPOPT's driver passes the stop on
-            run = None
+        if not s.free.any():               # every variable held: nothing to run
+            run = _Run(w, HELD_MESSAGE, 0, False)
+        else:
+            try:
+                run = RUNS[method](s, w, maxiter, tol, record)
+            except NoProgress:             # IPOPT's driver passes the stop on
+                run = None
         if monitor.stopped:
             run = _Run(monitor.last_z, monitor.stopped, len(monitor.values), False)
         count["iterations"] += run.iterations
         x = end_of(run)
         return (x, run, *judge(x, run))
 
-    x, run, acc, end = run_from(problem.scale(x0))
+    x, run, acc, end = run_from(solver_vector(x0))
     restarts = []
-    if end.max_violation > end.feasibility_threshold:
+    if end.max_violation > end.feasibility_threshold and not s.free.any():
+        # nothing can move: the start is the least violation there is
+        acc, end = judge(x, run, least_violation=True)
+    elif end.max_violation > end.feasibility_threshold:
         # an infeasible end: restart once, from the best feasible iterate if there is
         # one, else from the end of a search for the least violation
         least = False
         if s.best is not None:
-            z_restart = problem.scale(s.best[1])
+            w_restart = solver_vector(s.best[1])
             restarts.append("restarted from the best feasible design the solver saw")
         else:
             monitor.reset()
-            z_restart, n_least = _least_violation(s, problem.scale(x), maxiter, record)
+            w_restart, n_least = _least_violation(s, solver_vector(x), maxiter, record)
             count["iterations"] += n_least
-            x = np.clip(problem.unscale(z_restart), lower, upper)
+            x = np.clip(problem.unscale(s.full(w_restart)), lower, upper)
             acc, end = judge(x, run, least_violation=True, iteration_limit=False,
                              solver_message=f"least violation search after: {run.message}")
             least = end.status == "infeasible"
             restarts.append("searched for the least violation" + (
                 ": none feasible" if least else ", then restarted from a feasible design"))
         if not least:
-            x, run, acc, end = run_from(z_restart)
+            x, run, acc, end = run_from(w_restart)
             if end.max_violation > end.feasibility_threshold and s.best is not None:
                 x = s.best[1]
                 acc, end = judge(x, run)
                 end.reason = ("the solver ended on infeasible designs twice: the best "
                               "feasible design it saw is reported; " + end.reason)
-    if end.status == "stalled" and problem.fd_step is None and acc.fd_step:
+    if end.status == "stalled" and problem.fd_step is None and acc.fd_step and s.free.any():
         # the step was chosen from the error at the start, with an assumed curvature;
         # where the error and the truncation measured at the end ask for another one,
         # the differenced gradients were biased: polish once with it
@@ -598,7 +637,7 @@ def solve(problem: DesignProblem, start, *, method="SLSQP", gradients="exact",
             restarts.append(f"polished with the finite-difference step {step:.3g} that the "
                             f"error and the curvature measured at the end ask for (was "
                             f"{acc.fd_step:.3g})")
-            x, run, acc, end = run_from(problem.scale(x))
+            x, run, acc, end = run_from(solver_vector(x))
     point = problem.evaluate(x)
     feasible = end.max_violation <= end.feasibility_threshold
     return OptimizationResult(

@@ -303,7 +303,7 @@ class _Checker:
                 continue                    # check_names reports it
             v = params[n]
             start = d.start if d.start is not None else _number(v.start)
-            if start is None:
+            if start is None and not (d.lower is not None and d.lower == d.upper):
                 self.problem(f"[design] {n!r}:", f"{self.fmu.label} gives no start value; "
                                                  f"give start = ...")
             if n not in users:
@@ -326,6 +326,17 @@ class _Checker:
             if lower < fmin or upper > fmax:
                 self.problem(f"[design] {n!r}:", f"bounds [{lower:g}, {upper:g}] leave "
                                                  f"{self.fmu.label}'s range [{fmin:g}, {fmax:g}]")
+            if lower == upper:
+                # equal bounds hold the variable (as scipy's lb == ub): no start needed
+                if d.start is not None and d.start != lower:
+                    self.problem(f"[design] {n!r}:", f"lower = upper = {lower:g} holds it at "
+                                 f"{lower:g}, but start = {d.start:g}; remove start (or "
+                                 f"make it {lower:g}), or widen the bounds")
+                    continue
+                self.notes.append(f"[design] {n!r}: lower = upper = {lower:g}: held at "
+                                  f"{lower:g}, left out of the optimisation of "
+                                  f"{_quote_list(repr(s) for s in users[n])}")
+                continue
             if d.log:
                 refs = [r for r in (d.ref0, d.ref) if r is not None]
                 if lower <= 0 or any(r <= 0 for r in refs):

@@ -111,7 +111,9 @@ class StudyProblems:
         return list(self.spec.design)
 
     def nominal(self):
-        """The nominal design: the [design] start values, else the FMU's start values.
+        """The nominal design: the [design] starts, else the held values, else the FMU's.
+
+        A variable with equal bounds is held at their value (`held_value`).
 
         Returns
         -------
@@ -124,14 +126,38 @@ class StudyProblems:
         """
         out = {}
         for n, d in self.spec.design.items():
+            held = self.held_value(n)
             if d.start is not None:
                 out[n] = d.start
+            elif held is not None:
+                out[n] = held
             elif self.runner.parameters[n].start is not None:
                 out[n] = float(self.runner.parameters[n].start)
             else:
                 raise StudyFileError(f"{self.spec.path}: [design] {n}: the FMU gives no start "
                                      f"value; give start = ...")
         return out
+
+    def held_value(self, name):
+        """The value a design variable is held at by equal bounds (lower = upper), else None.
+
+        The bounds are the [design] table's, else the FMU's min and max; a stage's
+        solve leaves such a variable out of the solver's vector
+        (`codesign.optimizer.solve.solve`).
+
+        Parameters
+        ----------
+        name : str
+            A [design] variable.
+
+        Returns
+        -------
+        float or None
+        """
+        d, v = self.spec.design[name], self.runner.parameters[name]
+        lower = d.lower if d.lower is not None else (None if v.min is None else float(v.min))
+        upper = d.upper if d.upper is not None else (None if v.max is None else float(v.max))
+        return lower if lower is not None and lower == upper else None
 
     def cost_name(self):
         """The cost's label: the output's name, or ``integral of <integrand>``.
