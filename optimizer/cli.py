@@ -440,7 +440,7 @@ def study_command(args):
         If the ``--fmu`` given does not exist.
     """
     from .study import load_study, run_study
-    from .study.spec import format_reference, stage_keys_reference
+    from .study.spec import MAX_SAMPLES, MIN_SAMPLES, format_reference, stage_keys_reference
     if args.reference:
         print(_format_reference(format_reference(), stage_keys_reference()))
         return 0
@@ -451,8 +451,10 @@ def study_command(args):
     if args.name is None:
         raise StudyFileError("give a study file (.toml) or a shipped study name "
                              f"({', '.join(shipped_studies())}); see codesign study --help")
-    if args.samples is not None and args.samples < 2:
-        raise ValueError(f"--samples must be at least 2 (both band ends), got {args.samples}")
+    if args.samples is not None and not MIN_SAMPLES <= args.samples <= MAX_SAMPLES:
+        # the limits of a study file's `samples` (spec.py), which --samples overrides
+        raise ValueError(f"--samples must be from {MIN_SAMPLES} (both band ends) to "
+                         f"{MAX_SAMPLES} (each a simulation), got {args.samples}")
     if args.workers is not None and args.workers < 1:
         raise ValueError(f"--workers must be at least 1, got {args.workers}")
     if args.max_iterations is not None and args.max_iterations < 1:

@@ -9,7 +9,8 @@ without generating the FMU (`codesign.generator.model_description.declared_varia
 the names it will declare, its sensitivities included).  Checked: the
 [design] and [fixed] names (parameters of the FMU), the bounds and start of
 every variable a stage optimises (finite, inside the FMU's min/max, positive
-for log-scaled ones), the cost's outputs, the outputs [metrics], [report],
+for log-scaled ones; equal bounds hold a variable, a note), the output grids
+against the FMU's default stop time where the file gives none, the cost's outputs, the outputs [metrics], [report],
 [[constraint]] and the sampling stages name, the sensitivity outputs
 each stage reads (an S-opt's signals, a V-opt's integrand by the varied
 parameters, exact gradients where ``gradients = "exact"``; with ``"auto"``
@@ -34,7 +35,7 @@ from ..errors import StudyFileError
 from ..objectives import FinalValue, Integral, Samples, sens
 from . import hooks
 from .problems import integrand_of
-from .spec import DESIGN_STAGES
+from .spec import DESIGN_STAGES, MAX_STOP_TIME, time_grid_problem, time_grids
 
 __all__ = ["check_study", "PreflightReport", "FMUInterface", "read_fmu_interface"]
 
@@ -59,10 +60,14 @@ class FMUInterface:
     sensitivities : list of str or None, optional
         For a planned FMU, the design variables it will have sensitivities
         for (None for a read .fmu: its outputs say).
+    stop_time : float, optional
+        Its default stop time in s (the DefaultExperiment's; 1 s, as fmpy,
+        where it has none).
     """
     label: str
     variables: dict
     sensitivities: list = None
+    stop_time: float = 1.0
 
     @property
     def parameters(self):
@@ -119,7 +124,9 @@ def read_fmu_interface(path):
         FMURunner(path).close()
         text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise StudyFileError(f"{path}: not a readable FMU ({text})") from None
-    return FMUInterface(path.name, {v.name: v for v in md.modelVariables})
+    de = md.defaultExperiment
+    stop = float(de.stopTime) if de is not None and de.stopTime is not None else 1.0
+    return FMUInterface(path.name, {v.name: v for v in md.modelVariables}, stop_time=stop)
 
 
 class _Plan:
@@ -143,7 +150,8 @@ class _Plan:
         label = model_identifier_for(self.model.name, selected, self.design)
         variables = declared_variables(self.system, selected)
         return FMUInterface(label, {v.name: v for v in variables},
-                            sensitivities=[p.name for p in selected])
+                            sensitivities=[p.name for p in selected],
+                            stop_time=float(self.model.stop_time_value()))
 
 
 @dataclass
@@ -404,6 +412,25 @@ class _Checker:
             except StudyFileError as exc:
                 self.problems.append(str(exc))
 
+    def check_time_grids(self):
+        """The output grids fit the limits with the FMU's stop time, where the file gives
+        none (spec.py checks them against a stop time the file gives)."""
+        sim = self.spec.simulation
+        if sim.stop_time is not None:
+            return
+        stop = self.fmu.stop_time
+        if stop > MAX_STOP_TIME:
+            self.problem("[simulation]", f"{self.fmu.label}'s default stop time {stop:g} s is "
+                                         f"above {MAX_STOP_TIME:g} s; give stop_time = ...")
+            return
+        grids = [("[simulation]", "output_interval", sim.output_interval)] \
+            if sim.output_interval is not None else []
+        for where, what, interval in grids + time_grids(self.spec):
+            problem = time_grid_problem(stop, interval, what,
+                                        f"{self.fmu.label}'s default stop time")
+            if problem:
+                self.problem(f"{where}:", problem)
+
     # ---- the stages --------------------------------------------------------------------------
     def check_stages(self):
         spec = self.spec
@@ -559,6 +586,7 @@ def check_study(spec, fmu=None, log=None):
     checker.check_names()
     checker.check_bounds_and_starts()
     checker.check_outputs()
+    checker.check_time_grids()
     checker.check_stages()
     checker.check_functions()
     problems = list(dict.fromkeys(checker.problems))

@@ -36,7 +36,8 @@ __all__ = ["parse_study", "load_study", "StudySpec", "StageSpec", "Integrand", "
            "ModelSpec", "SimulationSpec", "DesignVarSpec", "CostSpec", "VariabilitySpec",
            "FunctionSpec", "MetricsSpec", "ScreenSpec", "ConstraintSpec", "OptimizerSpec",
            "ParallelSpec", "SamplingSpec", "PlotPanel", "ReportSpec", "format_reference",
-           "stage_keys_reference", "reference_markdown", "key", "kind_name"]
+           "stage_keys_reference", "reference_markdown", "key", "kind_name", "output_points",
+           "time_grid_problem", "time_grids", "LIMITS"]
 
 REQUIRED = object()
 PATHS = ("auto", "me", "cs-dopri", "cs-rosenbrock", "cs-dop853", "cs-adams", "cs")
@@ -99,17 +100,112 @@ def _at_least(convert, low, strict, words):
 _positive = _at_least(_number, 0.0, True, "positive")
 _nonnegative = _at_least(_number, 0.0, False, "zero or positive")
 _positive_integer = _at_least(_integer, 1, False, "at least 1")
+
+# ---- limits: what a study may ask for, checked when it is loaded -------------------------
+# (docs/studies.md#limits states them with these reasons)
 MAX_STARTS = 1000            # each start is a whole solve
+MAX_FRONT_POINTS = 1000      # each margin of a front is a whole solve
+MAX_REFINE_ROUNDS = 100      # each round is a whole solve of the box
+MIN_SAMPLES = 2              # a box is checked at both ends of a band at least
+MAX_SAMPLES = 100_000        # each sample is a simulation (at 10 ms, 17 min on one core)
+MAX_CORNERS = 1024           # 2^n corners of an n-variable box (n <= 10), each a
+#                              simulation per iteration and a row of the constraints
+MAX_OUTPUT_POINTS = 100_000  # a trajectory holds points x outputs x 8 bytes: 80 MB at 100
+#                              outputs (the default grid has 501 points)
+MAX_STOP_TIME = 1e9          # s, about 32 years: beyond it a stop time is a mistyped
+#                              exponent, which the integrator meets with its own error line
+LIMITS = {"starts": MAX_STARTS, "front points": MAX_FRONT_POINTS,
+          "refine rounds": MAX_REFINE_ROUNDS, "samples": MAX_SAMPLES, "corners": MAX_CORNERS,
+          "output points": MAX_OUTPUT_POINTS, "stop time": MAX_STOP_TIME}
 
 
-def _starts(v):
-    v = _positive_integer(v)
-    if v > MAX_STARTS:
-        raise _Bad(f"must be at most {MAX_STARTS} (each start is a whole solve), got {v}")
+def _integer_in(low, high, why):
+    """An integer from `low` to `high`; `why` says what each unit costs."""
+    def conv(v):
+        v = _integer(v)
+        if not low <= v <= high:
+            raise _Bad(f"must be an integer from {low} to {high} ({why}), got {v}")
+        return v
+    conv.kind = f"integer {low} to {high}"
+    return conv
+
+
+_starts = _integer_in(1, MAX_STARTS, "each start is a whole solve")
+_samples = _integer_in(MIN_SAMPLES, MAX_SAMPLES, "at least both ends of a band; each "
+                       "sample is a simulation")
+_refine_rounds = _integer_in(0, MAX_REFINE_ROUNDS, "each round is a whole solve of the box")
+_chains = _integer_in(1, MAX_FRONT_POINTS, "each chain solves its margins in turn")
+
+
+def _stop_time(v):
+    v = _positive(v)
+    if v > MAX_STOP_TIME:
+        raise _Bad(f"must be at most {MAX_STOP_TIME:g} s (a longer run is a mistyped "
+                   f"exponent), got {v:g}")
     return v
 
 
-_starts.kind = f"integer 1 to {MAX_STARTS}"
+_stop_time.kind = f"number > 0, at most {MAX_STOP_TIME:g}"
+
+
+def output_points(stop_time, interval):
+    """The number of output times of a simulation: 0, interval, ..., stop_time.
+
+    Parameters
+    ----------
+    stop_time : float
+        The stop time, in s.
+    interval : float
+        The output interval, in s.
+
+    Returns
+    -------
+    float
+        ``stop_time / interval + 1``, rounded up (a float: a mistyped interval
+        gives more points than an integer should hold).
+
+    Examples
+    --------
+    >>> output_points(3.0, 0.01), output_points(2.0, 1e-12)
+    (301.0, 2000000000001.0)
+    """
+    return float(math.ceil(stop_time / interval - 1e-9)) + 1.0
+
+
+def time_grid_problem(stop_time, interval, what="output_interval", stop_what="stop_time"):
+    """What is wrong with a time grid, or None: one to `MAX_OUTPUT_POINTS` - 1 intervals.
+
+    Parameters
+    ----------
+    stop_time : float
+        The stop time, in s.
+    interval : float
+        The output (or plot) interval, in s.
+    what : str, optional
+        The interval's key, for the message.
+    stop_what : str, optional
+        Where the stop time comes from, for the message.
+
+    Returns
+    -------
+    str or None
+
+    Examples
+    --------
+    >>> time_grid_problem(2.0, 0.01) is None
+    True
+    >>> time_grid_problem(2.0, 1e-12)
+    'output_interval = 1e-12 with stop_time = 2 gives 2e+12 output points; allowed: at most 100000 (a trajectory holds points x outputs x 8 bytes: 80 MB at 100 outputs)'
+    """
+    if interval > stop_time:
+        return (f"{what} = {interval:g} is longer than {stop_what} = {stop_time:g}; allowed: "
+                f"at most the stop time (one output interval)")
+    points = output_points(stop_time, interval)
+    if points > MAX_OUTPUT_POINTS:
+        return (f"{what} = {interval:g} with {stop_what} = {stop_time:g} gives {points:.3g} "
+                f"output points; allowed: at most {MAX_OUTPUT_POINTS} (a trajectory holds "
+                f"points x outputs x 8 bytes: 80 MB at 100 outputs)")
+    return None
 
 
 def _list_of(convert, what):
@@ -417,10 +513,15 @@ class SimulationSpec(_Checked):
                                      "{me = ..., cs = ...} by path (default: the FMU's)")
     output_interval: float = key(_positive, None, "output interval in s (default: stop "
                                  "time / 500)")
-    stop_time: float = key(_positive, None, "stop time in s (default: the FMU's "
+    stop_time: float = key(_stop_time, None, "stop time in s (default: the FMU's "
                            "DefaultExperiment)")
     max_wall_time: float = key(_positive, 60.0, "the budget of one simulation in s: a design "
                                "whose simulation takes longer is a bad point")
+
+    def _check(self):
+        if self.stop_time is not None and self.output_interval is not None:
+            return time_grid_problem(self.stop_time, self.output_interval)
+        return None
 
 
 @dataclass(frozen=True)
@@ -627,7 +728,8 @@ class SamplingSpec(_Checked):
     (``codesign study --reference`` prints them, `format_reference` returns them).
     The samples that check a box (topt and sampling stages).
     """
-    samples: int = key(_positive_integer, 32, "number of samples (corners included)")
+    samples: int = key(_samples, 32, "number of samples (corners included); a full grid "
+                       "of several variables has about samples^(1/n) points per axis, at least 2")
     method: str = key(_one_of("grid", "halton"), None, "grid: evenly spaced (one toleranced "
                       "variable) or a full grid; halton: the corners, the face centres, then "
                       "scrambled Halton points (default: grid for one variable, else halton)")
@@ -738,7 +840,7 @@ class StageSpec(_Checked):
                          "designs of these stages tolerate")
     current: dict = key(_table_of(_positive, "numbers"), {}, "topt: a given half-width per "
                         "variable whose largest cost change is reported (today's tolerances)")
-    refine_rounds: int = key(_integer, 0, "topt: re-solves with the worst failing samples "
+    refine_rounds: int = key(_refine_rounds, 0, "topt: re-solves with the worst failing samples "
                              "added as constraint points")
     slack: float = key(_nonnegative, 1e-5, "topt: samples within change x (1 + slack) pass "
                        "(the box's ends sit on the bound, to the solver's feasibility "
@@ -755,7 +857,7 @@ class StageSpec(_Checked):
                          "pareto: the cost margins of the front's points (at margin 0 only "
                          "the reference design is feasible when it is a popt of the same "
                          "variables)")
-    chains: int = key(_positive_integer, 2, "pareto: the margins are split into this many "
+    chains: int = key(_chains, 2, "pareto: the margins are split into this many "
                       "warm-started chains, solved in parallel")
     mark: tuple = key(_list_of(_string, "stage names"), None, "pareto: stages marked on the "
                       "front's plot (default: reference and every vopt/sopt stage)")
@@ -764,6 +866,9 @@ class StageSpec(_Checked):
     SIMULATION_KEYS = {"relative_tolerance": _tolerance, "output_interval": _positive}
 
     def _check(self):
+        if len(self.margins) > MAX_FRONT_POINTS:
+            return (f"key 'margins' has {len(self.margins)} margins; allowed: at most "
+                    f"{MAX_FRONT_POINTS} (each is a whole solve)")
         for k, value in self.simulation.items():
             if k not in self.SIMULATION_KEYS:
                 return (f"key 'simulation' may set relative_tolerance and output_interval, "
@@ -1107,8 +1212,82 @@ def parse_study(text, path, overrides=()):
                      constraints=constraints, optimizer=optimizer, parallel=parallel,
                      stages=tuple(stages), report=report)
     _check_references(r, spec)
+    _check_time_grids(r, spec)
+    _check_sample_counts(r, spec)
     _check_methods(r, spec)
     return spec
+
+
+def _check_time_grids(r, spec):
+    """Every output grid the file sets fits the limits, where the file gives the stop
+    time (preflight checks the others against the FMU's)."""
+    stop = spec.simulation.stop_time
+    if stop is None:
+        return
+    for where, what, interval in time_grids(spec):
+        problem = time_grid_problem(stop, interval, what)
+        if problem:
+            r.fail(where, problem)
+
+
+def time_grids(spec):
+    """The output grids a study sets besides [simulation]'s, for the limits' checks.
+
+    They are each stage's ``simulation.output_interval`` and [report]
+    ``plot_interval``.
+
+    Parameters
+    ----------
+    spec : StudySpec
+        The study.
+
+    Returns
+    -------
+    list of tuple
+        (where, key, interval) per grid, for messages.
+    """
+    grids = []
+    for stage in spec.stages:
+        interval = stage.simulation.get("output_interval")
+        if interval is not None:
+            grids.append((f"[[stage]] {stage.name!r}", "simulation.output_interval", interval))
+    if spec.report.plot_interval is not None:
+        grids.append(("[report]", "plot_interval", spec.report.plot_interval))
+    return grids
+
+
+def _box_dimensions(spec, stage):
+    """The number of variables of the box a topt or sampling stage samples."""
+    if stage.type == "topt":
+        return len(stage.toleranced or ())
+    if stage.box is not None:
+        return len(stage.box)
+    around = spec.stage(stage.around) if stage.around else None
+    return len(around.toleranced or ()) if around is not None else 0
+
+
+def _check_sample_counts(r, spec):
+    """The points a stage's sampling simulates, and a topt's corners, fit the limits: a
+    full grid of n variables has max(2, round(samples^(1/n)))^n points, whatever
+    `samples` says (as stages.sample_fractions builds it)."""
+    for stage in spec.stages:
+        where = f"[[stage]] {stage.name!r}"
+        n = _box_dimensions(spec, stage) if stage.type in ("topt", "sampling") else 0
+        if stage.type == "topt" and stage.corners and 2 ** n > MAX_CORNERS:
+            r.fail(where, f"corners = true on {n} toleranced variables constrains "
+                          f"2^{n} = {2 ** n} corners; allowed: at most {MAX_CORNERS} (each is "
+                          f"a simulation per iteration): give corners = false or fewer "
+                          f"toleranced variables")
+        if stage.sampling is None or n < 2:
+            continue
+        method = stage.sampling.method or "halton"
+        if method == "grid":
+            per = max(2, int(round(stage.sampling.samples ** (1.0 / n))))
+            if per ** n > MAX_SAMPLES:
+                r.fail(where, f"sampling method = \"grid\" on {n} variables with samples = "
+                              f"{stage.sampling.samples} is a grid of {per}^{n} = "
+                              f"{per ** n:.3g} points; allowed: at most {MAX_SAMPLES} (each a "
+                              f"simulation): give method = \"halton\" or fewer samples")
 
 
 def _check_methods(r, spec):
