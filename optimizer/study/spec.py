@@ -21,6 +21,7 @@ import dataclasses
 import hashlib
 import json
 import math
+import re
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -37,7 +38,7 @@ __all__ = ["parse_study", "load_study", "StudySpec", "StageSpec", "Integrand", "
            "FunctionSpec", "MetricsSpec", "ScreenSpec", "ConstraintSpec", "OptimizerSpec",
            "ParallelSpec", "SamplingSpec", "PlotPanel", "ReportSpec", "format_reference",
            "stage_keys_reference", "reference_markdown", "key", "kind_name", "output_points",
-           "time_grid_problem", "time_grids", "LIMITS"]
+           "time_grid_problem", "time_grids", "LIMITS", "safe_name_problem", "SAFE_NAME_RULE"]
 
 REQUIRED = object()
 PATHS = ("auto", "me", "cs-dopri", "cs-rosenbrock", "cs-dop853", "cs-adams", "cs")
@@ -64,6 +65,53 @@ def _string(v):
     if not isinstance(v, str):
         raise _Bad(f"must be a string, got {v!r} ({_type_name(v)})")
     return v
+
+
+_SAFE_NAME = re.compile(r"[A-Za-z0-9_.-]+")
+SAFE_NAME_RULE = ("letters, digits, '_', '.' and '-', not starting with '.' (it becomes a "
+                  "file name in the output folder)")
+
+
+def safe_name_problem(name):
+    """Why a name cannot become a file name in the output folder, or None.
+
+    Parameters
+    ----------
+    name : str
+        A study's or a stage's name.
+
+    Returns
+    -------
+    str or None
+
+    Examples
+    --------
+    >>> safe_name_problem("popt_int"), safe_name_problem("pareto-1.5")
+    (None, None)
+    >>> safe_name_problem("../../evil")
+    "must be letters, digits, '_', '.' and '-', not starting with '.' (it becomes a file name in the output folder), got '../../evil'"
+    """
+    if _SAFE_NAME.fullmatch(name) and not name.startswith("."):
+        return None
+    return f"must be {SAFE_NAME_RULE}, got {name!r}"
+
+
+def _file_name(v):
+    v = _string(v)
+    problem = safe_name_problem(v)
+    if problem:
+        raise _Bad(problem)
+    return v
+
+
+_file_name.kind = "name ([A-Za-z0-9_.-], not starting with '.')"
+
+
+def _file_name_or_empty(v):
+    return v if v == "" else _file_name(v)
+
+
+_file_name_or_empty.kind = _file_name.kind
 
 
 def _boolean(v):
@@ -464,7 +512,8 @@ class StudyInfo(_Checked):
     Each key is declared below with its kind, default and description
     (``codesign study --reference`` prints them, `format_reference` returns them).
     """
-    name: str = key(_string, "", "short name (default: the file's name)")
+    name: str = key(_file_name_or_empty, "", "short name (default: the file's name): the "
+                    "default output folder results/NAME")
     title: str = key(_string, "", "a line printed with the results and on the plots")
     description: str = key(_string, "", "what the study shows (free text)")
 
@@ -782,7 +831,8 @@ class StageSpec(_Checked):
     Each key is declared below with its kind, default and description;
     `stage_keys_reference` lists the keys of each type.
     """
-    name: str = key(_string, REQUIRED, "unique name: the stage's key in results.json")
+    name: str = key(_file_name, REQUIRED, "unique name: the stage's key in results.json and "
+                    "its files' names (trajectories_NAME.csv, NAME.png, ...)")
     type: str = key(_one_of(*STAGE_TYPES), REQUIRED, "popt, vopt, sopt, topt, sampling or "
                     "pareto")
     title: str = key(_string, None, "label in tables and plots (default: P-opt, V-opt, ...)")
@@ -1151,6 +1201,10 @@ def parse_study(text, path, overrides=()):
 
     info = section("study", StudyInfo)
     if not info.name:
+        if safe_name_problem(path.stem):
+            r.fail("[study]", f"the study's name defaults to the file's, {path.stem!r}, which "
+                              f"cannot be a file name: a name must be {SAFE_NAME_RULE}; give "
+                              f"name = \"...\"")
         info = dataclasses.replace(info, name=path.stem)
     model = section("model", ModelSpec)
     simulation = section("simulation", SimulationSpec)
