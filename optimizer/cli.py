@@ -200,7 +200,9 @@ def simulate_command(args):
     if str(args.model).endswith(".fmu"):
         fmu_path = Path(args.model)
         if not fmu_path.is_file():
-            raise FileNotFoundError(f"FMU {fmu_path} does not exist")
+            raise FileNotFoundError(f"FMU {fmu_path} " + ("is a folder, not an FMU file (an "
+                                    ".fmu is one zip archive)" if fmu_path.is_dir()
+                                    else "does not exist"))
         gen_s = 0.0
     else:
         model = load_model(args.model, args.variant)
@@ -387,7 +389,8 @@ def resolve_study(name):
     path = Path(name)
     if path.suffix == ".toml" or path.exists():
         if not path.is_file():
-            raise StudyFileError(f"study file {path} does not exist")
+            raise StudyFileError(f"study file {path} " + ("is a folder, not a file"
+                                                           if path.is_dir() else "does not exist"))
         return path
     shipped = shipped_studies()
     key = name.replace("_", "-")
@@ -453,14 +456,16 @@ def study_command(args):
                              f"({', '.join(shipped_studies())}); see codesign study --help")
     if args.samples is not None and not MIN_SAMPLES <= args.samples <= MAX_SAMPLES:
         # the limits of a study file's `samples` (spec.py), which --samples overrides
-        raise ValueError(f"--samples must be from {MIN_SAMPLES} (both band ends) to "
-                         f"{MAX_SAMPLES} (each a simulation), got {args.samples}")
+        raise ValueError(f"--samples must be at least {MIN_SAMPLES} (both band ends) and at "
+                         f"most {MAX_SAMPLES} (each a simulation), got {args.samples}")
     if args.workers is not None and args.workers < 1:
         raise ValueError(f"--workers must be at least 1, got {args.workers}")
     if args.max_iterations is not None and args.max_iterations < 1:
         raise ValueError(f"--max-iterations must be at least 1, got {args.max_iterations}")
     if args.fmu and not Path(args.fmu).is_file():
-        raise FileNotFoundError(f"--fmu {args.fmu} does not exist")
+        raise FileNotFoundError(f"--fmu {args.fmu} " + ("is a folder, not an FMU file (an .fmu "
+                                "is one zip archive)" if Path(args.fmu).is_dir()
+                                else "does not exist"))
     path = resolve_study(args.name)
     spec = load_study(path, overrides=_study_overrides(args, path))
     out = Path(args.output_dir or Path("results") / spec.study.name)

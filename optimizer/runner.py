@@ -383,7 +383,9 @@ class FMURunner:
         self.fmu = self._slave = None
         self.path = Path(fmu_path)
         if not self.path.is_file():
-            raise FileNotFoundError(f"FMU {self.path} does not exist")
+            raise FileNotFoundError(f"FMU {self.path} " + ("is a folder, not an FMU file (an "
+                                    ".fmu is one zip archive)" if self.path.is_dir()
+                                    else "does not exist"))
         if path not in PATHS:
             raise ValueError(f"path {path!r} is unknown; allowed: {', '.join(PATHS)}")
         relative_tolerance = check_relative_tolerance(relative_tolerance)

@@ -362,7 +362,8 @@ class _Checker:
 
     def check_outputs(self):
         spec = self.spec
-        self.names_exist("[cost]", _cost_outputs(spec))
+        self.names_exist("[cost] output:" if spec.cost.kind == "final" else "[cost] integrand:",
+                         _cost_outputs(spec))
         m = spec.metrics
         self.sensitivities_exist("[metrics] sensitivities:", [sens(v, p) for v, p in
                                                               m.sensitivities], "")
@@ -402,13 +403,16 @@ class _Checker:
 
     def check_functions(self):
         spec = self.spec
-        refs = [(s.function, f"[[screen]] {s.name!r}") for s in spec.screens]
-        refs += [(f.function, f"[metrics] function {f.name!r}") for f in spec.metrics.functions]
+        refs = [(s.function, f"[[screen]] {s.name!r}", s.options) for s in spec.screens]
+        refs += [(f.function, f"[metrics] function {f.name!r}", f.options)
+                 for f in spec.metrics.functions]
         for c in spec.constraints:
-            refs += [(r, f"[[constraint]] {c.name!r}") for r in (c.function, c.gradient) if r]
-        for ref, where in refs:
+            refs += [(r, f"[[constraint]] {c.name!r}", c.options)
+                     for r in (c.function, c.gradient) if r]
+        for ref, where, options in refs:
             try:
-                hooks.resolve(ref, spec.folder, where)
+                # each is called f(design, **options): its signature must take them
+                hooks.resolve(ref, spec.folder, where, options)
             except StudyFileError as exc:
                 self.problems.append(str(exc))
 
@@ -573,7 +577,9 @@ def check_study(spec, fmu=None, log=None):
         path = Path(fmu) if fmu is not None else spec.resolve(spec.model.fmu)
         if not path.is_file():
             what = "--fmu" if fmu is not None else "[model] fmu:"
-            raise StudyFileError(f"{spec.path}: {what} {path} does not exist")
+            why = ("is a folder, not an FMU file (an .fmu is one zip archive)" if path.is_dir()
+                   else "does not exist")
+            raise StudyFileError(f"{spec.path}: {what} {path} {why}")
         interface = read_fmu_interface(path)
     else:
         plan = _Plan(spec)

@@ -14,6 +14,7 @@ samples, Hermite with the recorded der() outputs where the FMU has them).
 """
 from __future__ import annotations
 
+import difflib
 from functools import partial
 
 import numpy as np
@@ -94,8 +95,20 @@ class StudyProblems:
         self.spec, self.runner = spec, runner
         self.mapper, self.on_simulation = mapper, on_simulation
         self._check_design()
+        self._check_cost()
 
     # ---- what the study declares, resolved against the FMU ---------------------------------
+    def _check_cost(self):
+        """The cost's outputs exist, named as [cost] names them (before any other table's
+        outputs are checked: the cost is what every stage reads)."""
+        c = self.spec.cost
+        key = "output" if c.kind == "final" else "integrand"
+        for n in self.runner.missing(self.cost_outputs()):
+            close = difflib.get_close_matches(n, list(self.runner.variables), n=1)
+            hint = f"; did you mean {close[0]!r}?" if close else ""
+            raise StudyFileError(f"{self.spec.path}: [cost] {key}: {n!r} is not a variable of "
+                                 f"{self.runner.path.name}{hint}")
+
     def _check_design(self):
         params = self.runner.parameters
         name = self.runner.path.name
@@ -314,8 +327,9 @@ class StudyProblems:
         spec = self.spec
         for s in spec.screens:
             if self._applies(s, stage):
-                fn = hooks.resolve(s.function, spec.folder, f"{spec.path}: [[screen]] {s.name!r}")
-                problem.add_screen(s.name, _Screen(fn, base, s.options))
+                where = f"{spec.path}: [[screen]] {s.name!r}"
+                fn = hooks.resolve(s.function, spec.folder, where, s.options)
+                problem.add_screen(s.name, _Screen(fn, base, s.options, s.function, where))
         for c in spec.constraints:
             if not self._applies(c, stage):
                 continue
@@ -323,8 +337,9 @@ class StudyProblems:
             ref = c.ref or max(abs(b) for b in bounds) or 1.0
             if c.kind == "function":
                 where = f"{spec.path}: [[constraint]] {c.name!r}"
-                fn = hooks.resolve(c.function, spec.folder, where)
-                grad = hooks.resolve(c.gradient, spec.folder, where) if c.gradient else None
+                fn = hooks.resolve(c.function, spec.folder, where, c.options)
+                grad = hooks.resolve(c.gradient, spec.folder, where, c.options) \
+                    if c.gradient else None
                 response = DesignFunction(fn, grad, base=base, options=c.options, label=c.name)
                 problem.add_constraint(c.name, response, lower=c.lower, upper=c.upper, ref=ref)
             elif c.kind == "final":
@@ -610,17 +625,20 @@ class StudyProblems:
                 out["under_resolved"] = coarse
         for f in spec.functions:
             fn = hooks.resolve(f.function, self.spec.folder,
-                               f"{self.spec.path}: [metrics] function {f.name!r}")
+                               f"{self.spec.path}: [metrics] function {f.name!r}", f.options)
             value = fn(dict(design), **f.options)
             out[f.name] = value.tolist() if isinstance(value, np.ndarray) else value
         return out
 
 
 class _Screen:
-    """A screen function applied to the full design (base updated with x)."""
+    """A screen function applied to the full design (base updated with x); one that
+    fails or returns no reason is a StudyFileError naming it (`hooks.call_screen`)."""
 
-    def __init__(self, function, base, options):
+    def __init__(self, function, base, options, reference, where):
         self.function, self.base, self.options = function, dict(base), dict(options)
+        self.reference, self.where = reference, where
 
     def __call__(self, x):
-        return self.function({**self.base, **x}, **self.options)
+        return hooks.call_screen(self.function, {**self.base, **x}, self.options,
+                                 self.reference, self.where)

@@ -1477,8 +1477,15 @@ def load_study(path, overrides=()):
     """
     path = Path(path)
     if not path.is_file():
-        raise StudyFileError(f"study file {path} does not exist")
-    return parse_study(path.read_text(), path, overrides)
+        raise StudyFileError(f"study file {path} " + ("is a folder, not a file" if path.is_dir()
+                                                       else "does not exist"))
+    data = path.read_bytes()
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise StudyFileError(f"{path}: not UTF-8 text: byte {exc.start} (0x{data[exc.start]:02x}) "
+                             f"does not decode ({exc.reason}); TOML files are UTF-8") from None
+    return parse_study(text, path, overrides)
 
 
 # ---- the reference of the format, from the declarations ------------------------------------

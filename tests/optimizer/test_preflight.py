@@ -119,7 +119,7 @@ def test_a_misspelt_cost_and_variation_are_refused(slider_fmu):
         variations = { LL = 0.01 }
         """ + POPT)
     assert problems(spec) == [
-        f"[cost] 'JJ' is not a variable of {SLIDER}.fmu; did you mean 'J'?",
+        f"[cost] output: 'JJ' is not a variable of {SLIDER}.fmu; did you mean 'J'?",
         f"[metrics.variability] variations: 'LL' is not a parameter of {SLIDER}.fmu; did you "
         f"mean 'L'?"]
 

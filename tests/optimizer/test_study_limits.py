@@ -128,7 +128,8 @@ def test_the_command_line_has_the_files_limits(capsys):
         status = codesign_main(["study", "double-slider", "--samples", str(samples), "--check"])
         err = capsys.readouterr().err
         assert status == 2
-        assert f"--samples must be from 2 (both band ends) to {MAX_SAMPLES}" in err, err
+        assert (f"--samples must be at least 2 (both band ends) and at most {MAX_SAMPLES} "
+                f"(each a simulation), got {samples}") in err, err
 
 
 def test_a_full_grid_is_counted_as_it_is_built():
