@@ -167,20 +167,23 @@ LIMITS = {"starts": MAX_STARTS, "front points": MAX_FRONT_POINTS,
           "output points": MAX_OUTPUT_POINTS, "stop time": MAX_STOP_TIME}
 
 
-def _integer_in(low, high, why):
-    """An integer from `low` to `high`; `why` says what each unit costs."""
+def _integer_in(low, high, why, low_why=""):
+    """An integer from `low` to `high`; `why` says what each unit costs, `low_why` why
+    fewer will not do."""
     def conv(v):
         v = _integer(v)
-        if not low <= v <= high:
-            raise _Bad(f"must be an integer from {low} to {high} ({why}), got {v}")
+        if v < low:
+            raise _Bad(f"must be at least {low}{f' ({low_why})' if low_why else ''}, got {v}")
+        if v > high:
+            raise _Bad(f"must be at most {high} ({why}), got {v}")
         return v
     conv.kind = f"integer {low} to {high}"
     return conv
 
 
 _starts = _integer_in(1, MAX_STARTS, "each start is a whole solve")
-_samples = _integer_in(MIN_SAMPLES, MAX_SAMPLES, "at least both ends of a band; each "
-                       "sample is a simulation")
+_samples = _integer_in(MIN_SAMPLES, MAX_SAMPLES, "each sample is a simulation",
+                       "both ends of a band")
 _refine_rounds = _integer_in(0, MAX_REFINE_ROUNDS, "each round is a whole solve of the box")
 _chains = _integer_in(1, MAX_FRONT_POINTS, "each chain solves its margins in turn")
 

@@ -114,9 +114,9 @@ toleranced = ["L"]
 
 @pytest.mark.parametrize("samples", [1, MAX_SAMPLES + 1, 10 ** 12])
 def test_samples_out_of_range_are_refused_in_the_file_and_as_an_override(samples):
-    expected = (f"limits.toml: [[stage]] 'topt' sampling: key 'samples' must be an integer "
-                f"from 2 to {MAX_SAMPLES} (at least both ends of a band; each sample is a "
-                f"simulation), got {samples}")
+    expected = f"limits.toml: [[stage]] 'topt' sampling: key 'samples' " + (
+        f"must be at least 2 (both ends of a band), got {samples}" if samples < 2 else
+        f"must be at most {MAX_SAMPLES} (each sample is a simulation), got {samples}")
     assert refused(HEAD + TOPT + f"sampling = {{ samples = {samples} }}\n") == expected
     assert refused(HEAD + TOPT, [f"stage.topt.sampling.samples={samples}"]) == expected
     parse(HEAD + TOPT + f"sampling = {{ samples = {MAX_SAMPLES} }}\n")
@@ -180,8 +180,9 @@ def test_a_front_refine_rounds_and_chains_are_limited():
     assert message == (f"limits.toml: [[stage]] 'front': key 'margins' has "
                        f"{MAX_FRONT_POINTS + 1} margins; allowed: at most {MAX_FRONT_POINTS} "
                        "(each is a whole solve)")
-    assert "key 'chains' must be an integer from 1 to 1000" in refused(front + "chains = 1001\n")
-    for rounds in (-1, 101):
-        assert (f"key 'refine_rounds' must be an integer from 0 to 100 (each round is a "
-                f"whole solve of the box), got {rounds}") in refused(
-            HEAD + TOPT + f"refine_rounds = {rounds}\n")
+    assert ("key 'chains' must be at most 1000 (each chain solves its margins in turn), got "
+            "1001") in refused(front + "chains = 1001\n")
+    assert "key 'refine_rounds' must be at least 0, got -1" in refused(
+        HEAD + TOPT + "refine_rounds = -1\n")
+    assert ("key 'refine_rounds' must be at most 100 (each round is a whole solve of the box), "
+            "got 101") in refused(HEAD + TOPT + "refine_rounds = 101\n")
