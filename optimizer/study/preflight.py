@@ -9,7 +9,8 @@ without generating the FMU (`codesign.generator.model_description.declared_varia
 the names it will declare, its sensitivities included).  Checked: the
 [design] and [fixed] names (parameters of the FMU), the bounds and start of
 every variable a stage optimises (finite, inside the FMU's min/max, positive
-for log-scaled ones), the cost's outputs, the outputs [metrics], [report],
+for log-scaled ones; equal bounds hold a variable, a note), the output grids
+against the FMU's default stop time where the file gives none, the cost's outputs, the outputs [metrics], [report],
 [[constraint]] and the sampling stages name, the sensitivity outputs
 each stage reads (an S-opt's signals, a V-opt's integrand by the varied
 parameters, exact gradients where ``gradients = "exact"``; with ``"auto"``
@@ -34,7 +35,7 @@ from ..errors import StudyFileError
 from ..objectives import FinalValue, Integral, Samples, sens
 from . import hooks
 from .problems import integrand_of
-from .spec import DESIGN_STAGES
+from .spec import DESIGN_STAGES, MAX_STOP_TIME, time_grid_problem, time_grids
 
 __all__ = ["check_study", "PreflightReport", "FMUInterface", "read_fmu_interface"]
 
@@ -59,10 +60,14 @@ class FMUInterface:
     sensitivities : list of str or None, optional
         For a planned FMU, the design variables it will have sensitivities
         for (None for a read .fmu: its outputs say).
+    stop_time : float, optional
+        Its default stop time in s (the DefaultExperiment's; 1 s, as fmpy,
+        where it has none).
     """
     label: str
     variables: dict
     sensitivities: list = None
+    stop_time: float = 1.0
 
     @property
     def parameters(self):
@@ -119,7 +124,9 @@ def read_fmu_interface(path):
         FMURunner(path).close()
         text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise StudyFileError(f"{path}: not a readable FMU ({text})") from None
-    return FMUInterface(path.name, {v.name: v for v in md.modelVariables})
+    de = md.defaultExperiment
+    stop = float(de.stopTime) if de is not None and de.stopTime is not None else 1.0
+    return FMUInterface(path.name, {v.name: v for v in md.modelVariables}, stop_time=stop)
 
 
 class _Plan:
@@ -143,7 +150,8 @@ class _Plan:
         label = model_identifier_for(self.model.name, selected, self.design)
         variables = declared_variables(self.system, selected)
         return FMUInterface(label, {v.name: v for v in variables},
-                            sensitivities=[p.name for p in selected])
+                            sensitivities=[p.name for p in selected],
+                            stop_time=float(self.model.stop_time_value()))
 
 
 @dataclass
@@ -303,7 +311,7 @@ class _Checker:
                 continue                    # check_names reports it
             v = params[n]
             start = d.start if d.start is not None else _number(v.start)
-            if start is None:
+            if start is None and not (d.lower is not None and d.lower == d.upper):
                 self.problem(f"[design] {n!r}:", f"{self.fmu.label} gives no start value; "
                                                  f"give start = ...")
             if n not in users:
@@ -326,6 +334,17 @@ class _Checker:
             if lower < fmin or upper > fmax:
                 self.problem(f"[design] {n!r}:", f"bounds [{lower:g}, {upper:g}] leave "
                                                  f"{self.fmu.label}'s range [{fmin:g}, {fmax:g}]")
+            if lower == upper:
+                # equal bounds hold the variable (as scipy's lb == ub): no start needed
+                if d.start is not None and d.start != lower:
+                    self.problem(f"[design] {n!r}:", f"lower = upper = {lower:g} holds it at "
+                                 f"{lower:g}, but start = {d.start:g}; remove start (or "
+                                 f"make it {lower:g}), or widen the bounds")
+                    continue
+                self.notes.append(f"[design] {n!r}: lower = upper = {lower:g}: held at "
+                                  f"{lower:g}, left out of the optimisation of "
+                                  f"{_quote_list(repr(s) for s in users[n])}")
+                continue
             if d.log:
                 refs = [r for r in (d.ref0, d.ref) if r is not None]
                 if lower <= 0 or any(r <= 0 for r in refs):
@@ -343,7 +362,8 @@ class _Checker:
 
     def check_outputs(self):
         spec = self.spec
-        self.names_exist("[cost]", _cost_outputs(spec))
+        self.names_exist("[cost] output:" if spec.cost.kind == "final" else "[cost] integrand:",
+                         _cost_outputs(spec))
         m = spec.metrics
         self.sensitivities_exist("[metrics] sensitivities:", [sens(v, p) for v, p in
                                                               m.sensitivities], "")
@@ -383,15 +403,37 @@ class _Checker:
 
     def check_functions(self):
         spec = self.spec
-        refs = [(s.function, f"[[screen]] {s.name!r}") for s in spec.screens]
-        refs += [(f.function, f"[metrics] function {f.name!r}") for f in spec.metrics.functions]
+        refs = [(s.function, f"[[screen]] {s.name!r}", s.options) for s in spec.screens]
+        refs += [(f.function, f"[metrics] function {f.name!r}", f.options)
+                 for f in spec.metrics.functions]
         for c in spec.constraints:
-            refs += [(r, f"[[constraint]] {c.name!r}") for r in (c.function, c.gradient) if r]
-        for ref, where in refs:
+            refs += [(r, f"[[constraint]] {c.name!r}", c.options)
+                     for r in (c.function, c.gradient) if r]
+        for ref, where, options in refs:
             try:
-                hooks.resolve(ref, spec.folder, where)
+                # each is called f(design, **options): its signature must take them
+                hooks.resolve(ref, spec.folder, where, options)
             except StudyFileError as exc:
                 self.problems.append(str(exc))
+
+    def check_time_grids(self):
+        """The output grids fit the limits with the FMU's stop time, where the file gives
+        none (spec.py checks them against a stop time the file gives)."""
+        sim = self.spec.simulation
+        if sim.stop_time is not None:
+            return
+        stop = self.fmu.stop_time
+        if stop > MAX_STOP_TIME:
+            self.problem("[simulation]", f"{self.fmu.label}'s default stop time {stop:g} s is "
+                                         f"above {MAX_STOP_TIME:g} s; give stop_time = ...")
+            return
+        grids = [("[simulation]", "output_interval", sim.output_interval)] \
+            if sim.output_interval is not None else []
+        for where, what, interval in grids + time_grids(self.spec):
+            problem = time_grid_problem(stop, interval, what,
+                                        f"{self.fmu.label}'s default stop time")
+            if problem:
+                self.problem(f"{where}:", problem)
 
     # ---- the stages --------------------------------------------------------------------------
     def check_stages(self):
@@ -535,7 +577,9 @@ def check_study(spec, fmu=None, log=None):
         path = Path(fmu) if fmu is not None else spec.resolve(spec.model.fmu)
         if not path.is_file():
             what = "--fmu" if fmu is not None else "[model] fmu:"
-            raise StudyFileError(f"{spec.path}: {what} {path} does not exist")
+            why = ("is a folder, not an FMU file (an .fmu is one zip archive)" if path.is_dir()
+                   else "does not exist")
+            raise StudyFileError(f"{spec.path}: {what} {path} {why}")
         interface = read_fmu_interface(path)
     else:
         plan = _Plan(spec)
@@ -548,6 +592,7 @@ def check_study(spec, fmu=None, log=None):
     checker.check_names()
     checker.check_bounds_and_starts()
     checker.check_outputs()
+    checker.check_time_grids()
     checker.check_stages()
     checker.check_functions()
     problems = list(dict.fromkeys(checker.problems))
