@@ -11,6 +11,7 @@ from __future__ import annotations
 import collections
 import ctypes
 import math
+import numbers
 import shutil
 import sys
 import tempfile
@@ -27,7 +28,8 @@ from . import native
 __all__ = ["FMURunner", "SimulationError", "SimulationBudgetError", "StepLimitError",
            "StiffnessError", "StepSizeError", "ModelEvaluationError", "InitializationError",
            "InvalidSettingError", "FMUFileError", "check_relative_tolerance",
-           "extraction_folder", "as_array"]
+           "extraction_folder", "as_array", "integer_range", "check_integer_value",
+           "INT32_RANGE"]
 
 
 def extraction_folder(owner, prefix):
@@ -195,6 +197,98 @@ def check_relative_tolerance(value, what="relative_tolerance"):
         raise ValueError(f"{what} = {value!r} is not allowed: it must be a relative "
                          f"tolerance, 0 < {what} < 1 (e.g. 1e-8)")
     return rtol
+
+
+# fmi2Integer is a C int: 32 bits on every platform FMI 2.0 runs on
+INT32_RANGE = (-2**31, 2**31 - 1)
+
+
+def integer_range(variable):
+    """What an Integer or Enumeration variable may be set to.
+
+    Parameters
+    ----------
+    variable : fmpy.model_description.ScalarVariable
+        An Integer or Enumeration variable.
+
+    Returns
+    -------
+    tuple
+        (lowest, highest, items): the bounds, from the variable's (or its
+        declared type's) min and max where the modelDescription gives them,
+        else those of a 32-bit fmi2Integer; items is {value: name} of an
+        Enumeration's items (then the only values allowed), else None.
+    """
+    declared = getattr(variable, "declaredType", None)
+    lowest, highest = INT32_RANGE
+    for source in (declared, variable):
+        for attribute in ("min", "max"):
+            bound = getattr(source, attribute, None)
+            try:
+                bound = int(bound)
+            except (TypeError, ValueError):
+                continue
+            if attribute == "min":
+                lowest = max(lowest, bound)
+            else:
+                highest = min(highest, bound)
+    items = None
+    if variable.type == "Enumeration" and getattr(declared, "items", None):
+        items = {int(item.value): item.name for item in declared.items}
+    return lowest, highest, items
+
+
+def check_integer_value(name, value, allowed):
+    """Check a value for an Integer or Enumeration variable and return it as an int.
+
+    fmi2SetInteger takes a 32-bit int: without this check 2.9 would become 2
+    and 4294967298 would wrap to 2, silently another setting.
+
+    Parameters
+    ----------
+    name : str
+        The variable's name, for the message.
+    value : object
+        The value given: an int, or a float with an integral value.
+    allowed : tuple
+        `integer_range` of the variable.
+
+    Returns
+    -------
+    int
+
+    Raises
+    ------
+    ValueError
+        Naming the variable, the value and what is allowed: not a number, not
+        an integer (2.9, nan, inf), out of the range, or not an item.
+
+    Examples
+    --------
+    >>> check_integer_value("cs_max_steps", 5000.0, (1, 2**31 - 1, None))
+    5000
+    >>> check_integer_value("cs_solver", 2.9, (-2**31, 2**31 - 1, {1: "DormandPrince", 2: "Rosenbrock"}))
+    Traceback (most recent call last):
+    ...
+    ValueError: parameter cs_solver = 2.9 is not allowed: it must be one of 1 (DormandPrince), 2 (Rosenbrock)
+    """
+    lowest, highest, items = allowed
+    if items:
+        rule = "one of " + ", ".join(f"{v} ({n})" for v, n in sorted(items.items()))
+    else:
+        rule = f"an integer in {lowest}..{highest}"
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise ValueError(f"parameter {name} = {value!r} is not allowed: it is not a number; "
+                         f"it must be {rule}")
+    if isinstance(value, numbers.Integral):
+        integer = int(value)
+    elif math.isfinite(value) and float(value).is_integer():
+        integer = int(value)
+    else:
+        raise ValueError(f"parameter {name} = {value!r} is not allowed: it must be {rule}")
+    if not lowest <= integer <= highest or (items and integer not in items):
+        raise ValueError(f"parameter {name} = {value!r} is not allowed: it must be {rule}")
+    return integer
 
 
 def _check_budget(value, what="max_wall_time"):
@@ -439,6 +533,9 @@ class FMURunner:
         self.parameters = {v.name: v for v in self.model_description.modelVariables
                            if v.causality == "parameter"}
         self.stop_time_parameter = _stop_time_parameter(self.unzipdir, self.parameters)
+        # what each Integer and Enumeration parameter may be set to (simulate checks)
+        self._integer_parameters = {n: integer_range(v) for n, v in self.parameters.items()
+                                    if v.type in ("Integer", "Enumeration")}
         self.design_variables = {n: v for n, v in self.parameters.items()
                                  if v.min is not None and v.max is not None
                                  and v.nominal is not None}
@@ -726,6 +823,8 @@ class FMURunner:
             If the tolerance, budget or path is not allowed, or an output is
             named twice.
         """
+        if parameters and not self._integer_parameters.keys().isdisjoint(parameters):
+            parameters = self._with_checked_integers(parameters)
         repeat = self._repeat_key(parameters, outputs, relative_tolerance, stop_time,
                                   output_interval, solver, step_size, path, max_wall_time)
         settings = self._checked.get(repeat) if repeat is not None else None
@@ -775,6 +874,20 @@ class FMURunner:
                 continue
             self.last_path = candidate
             return result
+
+    def _with_checked_integers(self, parameters):
+        """`parameters` with the values of Integer and Enumeration parameters
+        checked and made ints, on every path: a value that fmi2SetInteger's
+        32-bit int would truncate or wrap is an InvalidSettingError instead."""
+        checked = dict(parameters)
+        for name, allowed in self._integer_parameters.items():
+            if name in checked:
+                try:
+                    checked[name] = check_integer_value(name, checked[name], allowed)
+                except ValueError as exc:
+                    raise InvalidSettingError(f"simulation of {self.path.name} failed before "
+                                              f"it started: {exc}") from None
+        return checked
 
     def _check_settings(self, parameters, outputs, relative_tolerance, stop_time,
                         output_interval, solver, path, max_wall_time):
