@@ -408,7 +408,8 @@ class FMURunner:
     output_interval : float, optional
         The default output interval in s (None: stop time / 500).
     path : {"me", "cs-dopri", "cs-rosenbrock", "cs-dop853", "cs-adams", "cs", "auto"}, optional
-        How to simulate (default "me"):
+        How to simulate (default None: "me" for an FMU with Model Exchange, else
+        "auto", which takes the FMU's Co-Simulation):
 
         - "me": Model Exchange, integrated by fmpy (`solver`);
         - "cs-dopri": Co-Simulation, the FMU's embedded Dormand-Prince 5(4), all in C;
@@ -473,12 +474,12 @@ class FMURunner:
     """
 
     def __init__(self, fmu_path, *, solver="CVode", relative_tolerance=None,
-                 output_interval=None, path="me", max_wall_time=None):
+                 output_interval=None, path=None, max_wall_time=None):
         self.fmu = self._slave = None
         self.path = Path(fmu_path)
         if not self.path.is_file():
             raise FileNotFoundError(f"FMU {self.path} does not exist")
-        if path not in PATHS:
+        if path is not None and path not in PATHS:
             raise ValueError(f"path {path!r} is unknown; allowed: {', '.join(PATHS)}")
         relative_tolerance = check_relative_tolerance(relative_tolerance)
         self._max_wall_time = _check_budget(max_wall_time)
@@ -491,7 +492,7 @@ class FMURunner:
         self.solver = solver
         self.relative_tolerance = relative_tolerance
         self.output_interval = output_interval
-        self.path_choice = path
+        self.path_choice = self._default_path(path)
         self.last_path = None
         self._last_interface = None   # of the last run tried (solver_statistics)
         self._budget = None         # max_wall_time of the current run
@@ -555,7 +556,17 @@ class FMURunner:
         else:
             self._slave = self._instantiate("CoSimulation")
 
+    def _default_path(self, path):
+        """The path `path=None` stands for: Model Exchange through fmpy where the
+        FMU has it (the former default, so that its results do not change), else
+        auto, which takes a Co-Simulation-only FMU's own solver (or the
+        generator's embedded ones)."""
+        if path is not None:
+            return path
+        return "me" if self.has_model_exchange else "auto"
+
     def _check_path(self, path):
+        path = self._default_path(path)
         if path not in PATHS:
             raise ValueError(f"path {path!r} is unknown; allowed: {', '.join(PATHS)}")
         if path in EMBEDDED_SOLVERS and not self.has_embedded_solvers:

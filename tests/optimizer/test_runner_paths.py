@@ -150,7 +150,7 @@ def test_the_c_run_fails_as_the_python_one(fmu, monkeypatch):
     runs = [(({"cs_max_steps": 0}, ["J"]), kw),                       # fmi2SetInteger
             (({"L": -1.0}, ["J"]), kw),                               # initialization
             (({"cs_max_steps": 5}, ["J"]), dict(kw, output_interval=1.0)),  # fmi2DoStep
-            (({"cs_max_steps": "x"}, ["J"]), kw),                     # not an integer
+            (({"L": "x"}, ["J"]), kw),                                # not a number
             (({}, ["J"]), kw)]
     in_c, in_python = _run_both(fmu, monkeypatch, runs)
     assert in_c[:-1] == in_python[:-1]
@@ -162,7 +162,7 @@ def test_the_c_run_fails_as_the_python_one(fmu, monkeypatch):
     assert "(fmi2ExitInitializationMode failed with status 3 (error).)" in init
     assert "parameter L = -1 is not allowed" in init
     assert "(fmi2DoStep from t=0 returned status 3)" in step and "cs_max_steps" in step
-    assert "invalid literal for int()" in value
+    assert "could not convert string to float: 'x'" in value
 
 
 def test_a_repeated_run_is_checked_as_the_first(fmu):
