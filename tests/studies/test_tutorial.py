@@ -2,7 +2,9 @@
 examples/cart_pole/, its commands run as written (the console scripts
 `generate-fmu` and `codesign` as `python -m codesign.generator.cli` / `python -m
 codesign.optimizer.cli`, so that this checkout is what runs), and what it says it
-writes is there and holds up against independent simulations."""
+writes is there and holds up against independent simulations.  What it says about
+itself holds too: the number of commands, and that they write only into the
+clone's gitignored results/ folder."""
 import csv
 import json
 import os
@@ -18,15 +20,41 @@ import pytest
 
 from conftest import ROOT
 
-pytestmark = pytest.mark.slow
-
 DOC = ROOT / "docs" / "tutorial.md"
 BLOCK = re.compile(r"^```(\w+)([^\n]*)\n(.*?)^```", re.M | re.S)
 SCRIPTS = {"generate-fmu": "codesign.generator.cli", "codesign": "codesign.optimizer.cli"}
+NUMBERS = {"two": 2, "three": 3, "four": 4, "five": 5, "six": 6, "seven": 7}
 
 
 def blocks():
     return [(lang, info.strip(), body) for lang, info, body in BLOCK.findall(DOC.read_text())]
+
+
+def commands():
+    """The command lines of the tutorial's sh blocks, in order, without comments."""
+    return [line.split("#", 1)[0].strip() for lang, _, body in blocks() if lang == "sh"
+            for line in body.splitlines() if line.split("#", 1)[0].strip()]
+
+
+def test_the_tutorial_counts_its_commands_right():
+    (count,) = re.findall(rf"run\s+({'|'.join(NUMBERS)})\s+commands", DOC.read_text())
+    assert NUMBERS[count] == len(commands()), (count, commands())
+
+
+def test_the_commands_write_only_into_the_ignored_results_folder():
+    """Every folder a command writes (--output-dir) is under results/, which the
+    repository's .gitignore ignores: running the tutorial in a clone leaves no
+    untracked files."""
+    assert "/results/" in (ROOT / ".gitignore").read_text().splitlines()
+    written = [argv[argv.index("--output-dir") + 1] for argv in map(shlex.split, commands())
+               if "--output-dir" in argv]
+    assert len(written) == 3
+    for folder in written:
+        assert folder.startswith("results/"), folder
+    for argv in map(shlex.split, commands()):      # what they read is shipped or written
+        for arg in argv[1:]:
+            if arg.endswith((".py", ".toml", ".fmu")):
+                assert arg.startswith(("examples/", "results/")), arg
 
 
 def test_the_files_shown_are_the_files_shipped():
@@ -44,36 +72,31 @@ def tutorial(tmp_path_factory):
     shutil.copytree(ROOT / "examples", work / "examples")
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     outputs = []
-    for lang, _, body in blocks():
-        if lang != "sh":
-            continue
-        for line in body.splitlines():
-            line = line.split("#", 1)[0].strip()
-            if not line:
-                continue
-            argv = shlex.split(line)
-            assert argv[0] in SCRIPTS, f"the tutorial runs {argv[0]!r}"
-            proc = subprocess.run([sys.executable, "-m", SCRIPTS[argv[0]], *argv[1:]],
-                                  cwd=work, env=env, capture_output=True, text=True,
-                                  timeout=600)
-            assert proc.returncode == 0, (line, proc.stderr)
-            outputs.append((line, proc.stdout))
+    for line in commands():
+        argv = shlex.split(line)
+        assert argv[0] in SCRIPTS, f"the tutorial runs {argv[0]!r}"
+        proc = subprocess.run([sys.executable, "-m", SCRIPTS[argv[0]], *argv[1:]],
+                              cwd=work, env=env, capture_output=True, text=True,
+                              timeout=600)
+        assert proc.returncode == 0, (line, proc.stderr)
+        outputs.append((line, proc.stdout))
     return work, outputs
 
 
+@pytest.mark.slow
 def test_every_command_ran_and_wrote_what_the_tutorial_says(tutorial):
     work, outputs = tutorial
     assert [line.split()[:2] for line, _ in outputs] == [
         ["generate-fmu", "examples/cart_pole/cart_pole.py"], ["codesign", "simulate"],
         ["codesign", "check"], ["codesign", "study"]]
-    fmu = work / "tutorial" / "fmu" / "cart_pole.fmu"
-    assert outputs[0][1].strip() == "tutorial/fmu/cart_pole.fmu"
+    fmu = work / "results" / "tutorial" / "fmu" / "cart_pole.fmu"
+    assert outputs[0][1].strip() == "results/tutorial/fmu/cart_pole.fmu"
     md = fmpy.read_model_description(str(fmu))
     assert md.numberOfContinuousStates == 30
     for name in ("trajectories.csv", "summary.json", "trajectories.png"):
-        assert (work / "tutorial" / "sim" / name).is_file()
+        assert (work / "results" / "tutorial" / "sim" / name).is_file()
     assert "all within the threshold" in outputs[2][1]
-    study = work / "tutorial" / "study"
+    study = work / "results" / "tutorial" / "study"
     for name in ("results.json", "tables.txt", "trajectories_popt.csv", "trajectories_sopt.csv",
                  "trajectories_topt.csv", "popt.png", "sopt.png", "topt.png", "comparison.png",
                  "pareto.csv", "pareto.png"):
@@ -91,9 +114,10 @@ def _simulate(fmu, design, outputs):
                              output=outputs, relative_tolerance=1e-11, output_interval=0.01)
 
 
+@pytest.mark.slow
 def test_the_claims_hold_up(tutorial):
     work, _ = tutorial
-    study = work / "tutorial" / "study"
+    study = work / "results" / "tutorial" / "study"
     res = json.loads((study / "results.json").read_text())
     fmu = res["popt"]["study"]["fmu"]
     outs = ["J", "u", "d(th)/d(l)"]
@@ -135,6 +159,7 @@ def test_the_claims_hold_up(tutorial):
     assert [float(r["margin"]) for r in rows] == [p["margin"] for p in pts]
 
 
+@pytest.mark.slow
 def test_the_figures_show_the_data(tutorial):
     """The figures' content, from the functions that draw them: every panel has
     its curves (finite data), a title and axis labels with units."""
@@ -143,7 +168,7 @@ def test_the_figures_show_the_data(tutorial):
     from codesign.optimizer.study.engine import StudyContext
     from codesign.optimizer.study.plots import comparison_figure, design_figure, pareto_figure
     work, _ = tutorial
-    study = work / "tutorial" / "study"
+    study = work / "results" / "tutorial" / "study"
     res = json.loads((study / "results.json").read_text())
     spec = load_study(work / "examples" / "cart_pole" / "cart_pole.toml")
     with FMURunner(res["popt"]["study"]["fmu"], path="auto") as runner:
