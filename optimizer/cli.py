@@ -23,8 +23,9 @@ import numpy as np
 
 from .errors import OptimizerError, StudyFileError
 from .runner import PATHS
+from .simulate_plots import MAX_PANELS, chosen_panels, default_panels, trajectories_figure
 
-__all__ = ["main", "trajectories_figure", "resolve_study", "shipped_studies", "version"]
+__all__ = ["main", "resolve_study", "shipped_studies", "version"]
 
 EPILOG = textwrap.dedent("""\
     examples:
@@ -184,7 +185,8 @@ def simulate_command(args):
     Raises
     ------
     ValueError
-        If the tolerance or a ``--set`` is malformed.
+        If the tolerance or a ``--set`` is malformed, or a ``--plot`` pattern
+        matches no variable (`codesign.optimizer.simulate_plots.PlotSelectionError`).
     FileNotFoundError
         If an .fmu given does not exist.
     codesign.optimizer.runner.SimulationError
@@ -195,6 +197,9 @@ def simulate_command(args):
     from .runner import FMURunner, check_relative_tolerance
 
     check_relative_tolerance(args.tolerance, "--tolerance")
+    if args.plot and args.no_plot:
+        raise ValueError("--plot and --no-plot exclude each other: --plot chooses the "
+                         "panels of the PNG that --no-plot skips")
     out = Path(args.output_dir)
     t0 = time.perf_counter()
     if str(args.model).endswith(".fmu"):
@@ -211,8 +216,12 @@ def simulate_command(args):
         print(f"generated {fmu_path} ({built.n_states} states, {built.n_outputs} outputs) "
               f"in {gen_s:.2f} s")
     with FMURunner(fmu_path, path=args.path) as runner:
-        names = [v.name for v in runner.model_description.modelVariables
-                 if v.causality == "output"]
+        md = runner.model_description
+        # checked before the run, so that a mistyped name costs no simulation
+        panels, left_out = ((chosen_panels(md, args.plot, fmu=fmu_path.name), []) if args.plot
+                            else default_panels(md))
+        names = [v.name for v in md.modelVariables if v.causality in ("output", "input")]
+        names += [n for p in panels for n in p.signals if n not in names]
         t1 = time.perf_counter()
         res = runner.simulate(_parse_assignments(args.set), outputs=names,
                               relative_tolerance=args.tolerance)
@@ -220,7 +229,6 @@ def simulate_command(args):
         design = {n: float(v.start) for n, v in runner.design_variables.items()}
         used = runner.describe_last_path()
         runner_units = {n: v.unit for n, v in runner.variables.items()}
-        states = [d.variable.derivative.name for d in runner.model_description.derivatives]
     _make_output_dir(out)
     _write_csv(out / "trajectories.csv", res)
     final = {n: float(res[n][-1]) for n in res.dtype.names if n != "time"}
@@ -239,12 +247,15 @@ def simulate_command(args):
     print(f"  ({f'{more} more signals and ' if more > 0 else ''}{n_sens} sensitivity outputs "
           f"d(v)/d(p) in trajectories.csv and summary.json)")
     if not args.no_plot:
-        png = _plot(res, runner_units, states, out / "trajectories.png", fmu_path.stem)
+        png = _plot(res, runner_units, panels, out / "trajectories.png", fmu_path.stem)
+        if left_out:
+            print(f"  the plot leaves out {len(left_out)} signals ({', '.join(left_out[:4])}"
+                  f"{', ...' if len(left_out) > 4 else ''}): --plot NAME ... chooses the panels")
         print(f"wrote {out / 'trajectories.csv'}, {out / 'summary.json'}, {png}")
     return 0
 
 
-SHOWN = 12            # signals printed and drawn by codesign simulate
+SHOWN = 12            # signals whose end values codesign simulate prints
 
 
 def _is_sensitivity(name):
@@ -280,72 +291,13 @@ def _write_csv(path, res):
     np.savetxt(path, data, delimiter=",", header=header, comments="", fmt="%.12g")
 
 
-def _plot(res, units, states, path, title):
+def _plot(res, units, panels, path, title):
     """Draw `trajectories_figure` into `path` (a PNG) and close it; returns the path."""
-    fig = trajectories_figure(res, units, states, title)     # selects the Agg backend
+    fig = trajectories_figure(res, units, panels, title)     # selects the Agg backend
     import matplotlib.pyplot as plt
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return path
-
-
-def trajectories_figure(res, units, states, title):
-    """The figure of codesign simulate: one panel per signal, and the sensitivities.
-
-    One panel per state and output (at most ``SHOWN - 1`` of them, the
-    sensitivity outputs and the FMU's ``cs_*`` status outputs left out), and
-    one of the sensitivities of the last state (a cost integral comes last),
-    each divided by its largest size.
-
-    Parameters
-    ----------
-    res : numpy.ndarray
-        A structured simulation result, "time" first (`FMURunner.simulate`).
-    units : dict
-        {variable: unit or None}, for the axis labels.
-    states : list of str
-        The FMU's states, in order.
-    title : str
-        The figure's title (followed by ": trajectories").
-
-    Returns
-    -------
-    matplotlib.figure.Figure
-        The figure; the caller saves and closes it.
-    """
-    import math
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    t = res["time"]
-    names = [n for n in res.dtype.names if n != "time" and not _is_sensitivity(n)
-             and not n.startswith("cs_")][:SHOWN - 1]
-    last = ([n for n in names if n in states] or names or [None])[-1]
-    sens = [n for n in res.dtype.names if last and n.startswith(f"d({last})/d(")]
-    panels = len(names) + (1 if sens else 0)
-    cols = 3 if panels > 4 else 2
-    rows = max(1, math.ceil(panels / cols))
-    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 2.8 * rows + 0.5),
-                             constrained_layout=True, squeeze=False)
-    fig.suptitle(f"{title}: trajectories")
-    flat = list(axes.flat)
-    for ax, n in zip(flat, names):
-        ax.plot(t, res[n])
-        ax.set(title=n, xlabel="t [s]", ylabel=units.get(n) or "")
-        ax.grid(True, alpha=0.3)
-    if sens:
-        ax = flat[len(names)]
-        for n in sens:
-            scale = float(np.max(np.abs(res[n]))) or 1.0
-            unit = units.get(n) or ""
-            ax.plot(t, res[n] / scale, label=f"{n} / {scale:.3g}" + (f" {unit}" if unit else ""))
-        ax.set(title=f"sensitivities of {last}, each over its largest size", xlabel="t [s]",
-               ylabel="1")
-        ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=7)
-    for ax in flat[panels:]:
-        ax.set_visible(False)
-    return fig
 
 
 def shipped_studies():
@@ -596,6 +548,15 @@ def main(argv=None):
                           "own), or me "
                           "(fmpy's CVode)")
     sim.add_argument("--output-dir", default="results", metavar="DIR")
+    sim.add_argument("--plot", nargs="+", metavar="NAME",
+                     help="the panels of trajectories.png, one per variable: names or glob "
+                          "patterns of outputs, inputs or local variables, e.g. --plot theta "
+                          "u 'd(J)/d(*)' 'lambda_*' (at most %d panels). Default: the cost "
+                          "integrals, the outputs the model declares, the inputs, then the "
+                          "coordinates (not velocities or sensitivity states), and one "
+                          "panel of the first cost's sensitivities, at most %d panels; the "
+                          "multibody diagnostics (constraint_norm, constraint_velocity_norm, "
+                          "lambda_*) only when named" % (MAX_PANELS, MAX_PANELS))
     sim.add_argument("--no-plot", action="store_true", help="skip the PNG")
     st = sub.add_parser("study", help="run a declared co-design study (a .toml study file "
                         "or a shipped one: double-slider, four-bar, loader)",

@@ -10,7 +10,7 @@ import pytest
 
 from conftest import DOUBLE_SLIDER, ROOT
 from codesign.optimizer import FMURunner
-from codesign.optimizer.cli import SHOWN, trajectories_figure
+from codesign.optimizer.simulate_plots import default_panels, trajectories_figure
 
 
 def run(*args):
@@ -61,20 +61,19 @@ def test_codesign_simulate_writes_results(tmp_path):
     assert res["J"][-1] == pytest.approx(summary["final_values"]["J"], rel=1e-10)
     with FMURunner(summary["fmu"]) as runner:
         units = {n: v.unit for n, v in runner.variables.items()}
-        states = [d.variable.derivative.name for d in runner.model_description.derivatives]
-    fig = trajectories_figure(res, units, states, "double slider")
+        panels, _ = default_panels(runner.model_description)
+    fig = trajectories_figure(res, units, panels, "double slider")
     axes = [a for a in fig.axes if a.get_visible()]
-    signals = [n for n in res.dtype.names[1:] if not n.startswith(("d(", "cs_"))]
-    assert signals[:3] == ["theta", "dtheta", "J"] and len(signals) < SHOWN
-    assert [a.get_title() for a in axes] == signals + ["sensitivities of J, each over its "
-                                                       "largest size"]
+    # the cost, the declared outputs, the coordinate (tests/studies/test_simulate_plots.py)
+    signals = ["J", "x1", "v1", "v1d", "thetad", "u", "energy", "theta"]
+    assert [a.get_title() for a in axes] == signals + ["d(J)/d(p), each scaled to 1"]
     for ax, name in zip(axes, signals):
         (line,) = ax.lines
         assert np.array_equal(line.get_xdata(), res["time"])
         assert np.array_equal(line.get_ydata(), res[name])          # the signal, unscaled
         assert np.all(np.isfinite(line.get_ydata()))
         assert ax.get_xlabel() == "t [s]" and ax.get_ylabel() == (units[name] or "")
-    assert axes[0].get_ylabel() == "rad" and axes[2].get_ylabel() == "m2/s"
+    assert axes[0].get_ylabel() == "m2/s" and axes[-2].get_ylabel() == "rad"
     (line,) = axes[-1].lines                                        # d(J)/d(L) / its size
     scale = np.max(np.abs(res["d(J)/d(L)"]))
     assert np.allclose(line.get_ydata(), res["d(J)/d(L)"] / scale, rtol=0, atol=1e-15)
