@@ -890,15 +890,23 @@ class FMURunner:
         """`parameters` with the values of Integer and Enumeration parameters
         checked and made ints, on every path: a value that fmi2SetInteger's
         32-bit int would truncate or wrap is an InvalidSettingError instead."""
-        checked = dict(parameters)
+        checked = None
         for name, allowed in self._integer_parameters.items():
-            if name in checked:
-                try:
-                    checked[name] = check_integer_value(name, checked[name], allowed)
-                except ValueError as exc:
-                    raise InvalidSettingError(f"simulation of {self.path.name} failed before "
-                                              f"it started: {exc}") from None
-        return checked
+            value = parameters.get(name)
+            if value is None and name not in parameters:
+                continue
+            lowest, highest, items = allowed
+            if type(value) is int and lowest <= value <= highest and (   # the usual case
+                    items is None or value in items):
+                continue
+            try:
+                value = check_integer_value(name, value, allowed)
+            except ValueError as exc:
+                raise InvalidSettingError(f"simulation of {self.path.name} failed before "
+                                          f"it started: {exc}") from None
+            checked = checked or dict(parameters)
+            checked[name] = value
+        return checked or parameters
 
     def _check_settings(self, parameters, outputs, relative_tolerance, stop_time,
                         output_interval, solver, path, max_wall_time):
