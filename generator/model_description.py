@@ -71,6 +71,8 @@ CS_FAILURE_ITEMS = [
                   "matrix"),
 ]
 ENUMERATION_TYPES = {"cs_solver": CS_SOLVER_TYPE, "cs_failure": CS_FAILURE_TYPE}
+# the smallest value of an Integer setting (the runtime refuses anything below it)
+INTEGER_MINIMA = {"cs_max_steps": 1, "cs_max_total_steps": 0}
 CS_VARIABLES = [
     ("cs_rtol", "Real", "parameter", "tolerance",
      "Co-Simulation only: relative tolerance of the embedded solver (default: the "
@@ -139,6 +141,8 @@ def _cs_variables_xml(first_vr, tolerance):
                 value = f" start={quoteattr(_num(start))}"
             else:
                 value = f' start="{int(start)}"'
+                if name in INTEGER_MINIMA:       # so that any importer can check the range
+                    value = f' min="{INTEGER_MINIMA[name]}"' + value
         else:
             head = 'causality="local" variability="discrete" initial="calculated"'
             value = ""

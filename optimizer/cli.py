@@ -580,8 +580,10 @@ def main(argv=None):
                     help="where results.json, CSV and PNG files go (default: "
                          "results/<study name>)")
     st.add_argument("--resume", action="store_true",
-                    help="keep the stages already in DIR/results.json (same study file and "
-                         "FMU, checked by a hash) and run the rest")
+                    help="keep the stages already in DIR/results.json and run the rest: "
+                         "only stages of the same study file (after --override), FMU, "
+                         "Python files it names and --max-iterations, unedited since "
+                         "written (each entry's digest); the log says why any is not kept")
     st.add_argument("--override", action="append", metavar="KEY=VALUE",
                     help="change one key of the study file for this run (repeatable), e.g. "
                          "stage.topt.samples=8 or simulation.relative_tolerance=1e-9; "

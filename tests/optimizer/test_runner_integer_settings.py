@@ -12,16 +12,19 @@ from codesign.optimizer.runner import (INT32_RANGE, InvalidSettingError, PATHS,
                                        SimulationBudgetError, check_integer_value,
                                        integer_range)
 
-INT32 = f"an integer in {INT32_RANGE[0]}..{INT32_RANGE[1]}"
+STEPS = f"an integer in 1..{INT32_RANGE[1]}"                # min="1" in modelDescription.xml
+BUDGET = f"an integer in 0..{INT32_RANGE[1]}"               # min="0"
 SOLVERS = "one of 1 (DormandPrince), 2 (Rosenbrock), 3 (DOP853), 4 (Adams)"
 # (parameter, value, what the message says is allowed); the wrapped values are
 # those a C int makes of them, each a valid setting that would run silently
-BAD = [("cs_max_total_steps", 4294967301, INT32),          # wraps to 5
-       ("cs_max_total_steps", float("nan"), INT32),
-       ("cs_max_total_steps", 2.5, INT32),
-       ("cs_max_steps", float("inf"), INT32),
-       ("cs_max_steps", -2**31 - 1, INT32),
-       ("cs_max_steps", "100", INT32),
+BAD = [("cs_max_total_steps", 4294967301, BUDGET),         # wraps to 5
+       ("cs_max_total_steps", float("nan"), BUDGET),
+       ("cs_max_total_steps", 2.5, BUDGET),
+       ("cs_max_total_steps", -1, BUDGET),
+       ("cs_max_steps", float("inf"), STEPS),
+       ("cs_max_steps", -2**31 - 1, STEPS),
+       ("cs_max_steps", 0, STEPS),
+       ("cs_max_steps", "100", STEPS),
        ("cs_solver", 2.9, SOLVERS),                          # truncates to 2
        ("cs_solver", 4294967298, SOLVERS),                   # wraps to 2
        ("cs_solver", 0, SOLVERS)]
@@ -65,8 +68,10 @@ def test_the_allowed_values_come_from_the_model_description(fmu):
     with FMURunner(fmu) as r:
         solver = integer_range(r.variables["cs_solver"])
         steps = integer_range(r.variables["cs_max_steps"])
+        budget = integer_range(r.variables["cs_max_total_steps"])
     assert solver[2] == {1: "DormandPrince", 2: "Rosenbrock", 3: "DOP853", 4: "Adams"}
-    assert steps == (-2**31, 2**31 - 1, None)          # no min/max declared: fmi2Integer's
+    assert steps == (1, 2**31 - 1, None)                # min declared, max: fmi2Integer's
+    assert budget == (0, 2**31 - 1, None)
 
 
 def test_declared_min_and_max_bound_the_range():
