@@ -251,7 +251,8 @@ def declared_variables(system, design_variables, *, co_simulation=True) -> list:
             if causality == "parameter":
                 start = float(system.tolerance if start == "tolerance" else start)
             out.append(DeclaredVariable(name, causality, typ,
-                                        start if causality == "parameter" else None))
+                                        start if causality == "parameter" else None,
+                                        min=INTEGER_MINIMA.get(name)))
     return out
 
 

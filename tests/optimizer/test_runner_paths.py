@@ -147,6 +147,13 @@ def test_the_c_run_fails_as_the_python_one(fmu, monkeypatch):
     which status) and the FMU's error messages, in C as in Python; the next
     run resets the instance and simulates."""
     kw = dict(relative_tolerance=1e-8)
+    # the runner refuses cs_max_steps = 0 itself, from the declared min="1"; without
+    # the declared minimum the value reaches the FMU, whose fmi2SetInteger refuses it
+    from codesign.optimizer import runner as runner_module
+    declared = runner_module.integer_range
+    monkeypatch.setattr(runner_module, "integer_range",
+                        lambda v: (runner_module.INT32_RANGE + (None,)) if v.name == "cs_max_steps"
+                        else declared(v))
     runs = [(({"cs_max_steps": 0}, ["J"]), kw),                       # fmi2SetInteger
             (({"L": -1.0}, ["J"]), kw),                               # initialization
             (({"cs_max_steps": 5}, ["J"]), dict(kw, output_interval=1.0)),  # fmi2DoStep
