@@ -29,7 +29,7 @@ from .errors import OptimizerError
 
 __all__ = ["AnimationError", "VisualDescription", "DesignMotion", "Scene", "read_visual",
            "parse_design", "scene_from_fmu", "scene_from_results", "motion_from_columns",
-           "declared_ghost", "write_animation", "VISUAL_FORMAT", "VISUAL_VERSION",
+           "declared_ghost", "write_animation", "visual_json", "VISUAL_FORMAT", "VISUAL_VERSION",
            "ANNOTATION_TOOL", "ELEMENT_TYPES"]
 
 VISUAL_FORMAT = "codesign-visual"
@@ -235,6 +235,29 @@ class VisualDescription:
         names += [e["angle"] for e in self.elements
                   if e["type"] == "block" and isinstance(e["angle"], str)]
         return list(dict.fromkeys(names))
+
+
+def visual_json(visual):
+    """A visual description as the format writes it (the inverse of `VisualDescription.parse`).
+
+    Parameters
+    ----------
+    visual : VisualDescription
+        The description.
+
+    Returns
+    -------
+    dict
+        The JSON object.
+    """
+    data = {"format": VISUAL_FORMAT, "version": VISUAL_VERSION, "model": visual.model,
+            "units": visual.units,
+            "points": {p: {"x": x, "y": y} for p, (x, y) in visual.points.items()},
+            "elements": [dict(e) for e in visual.elements],
+            "declared": {p: list(xy) for p, xy in visual.declared.items()}}
+    if visual.extent is not None:
+        data["extent"] = list(visual.extent)
+    return data
 
 
 def _visual_file_name(xml_text, where):
@@ -520,7 +543,10 @@ class Scene:
         return max(float(d.time[-1]) for d in self.designs + self.envelope)
 
     def bounds(self):
-        """The box holding every drawn point, every element's size and the suggested extent.
+        """The box holding every drawn point and every element's size.
+
+        The description's suggested extent is for the nominal design; the designs shown
+        may be smaller or larger, so the view follows their points.
 
         Returns
         -------
@@ -536,9 +562,6 @@ class Scene:
         for x, y in (self.ghost or {}).values():
             xs.append(x)
             ys.append(y)
-        if self.visual.extent:
-            xs += [self.visual.extent[0], self.visual.extent[2]]
-            ys += [self.visual.extent[1], self.visual.extent[3]]
         pad = max((max(e.get(k, 0.0) for k in ("width", "height", "radius"))
                    for e in self.visual.elements if e["type"] != "rod"), default=0.0)
         x0, x1, y0, y1 = min(xs) - pad, max(xs) + pad, min(ys) - pad, max(ys) + pad

@@ -219,14 +219,13 @@ def _draw_elements(ax, visual, pos, angle_of, colour, size, *, ghost=False, trac
             ax.add_patch(Polygon(corners, closed=True, fill=False, edgecolor=colour, lw=thin,
                                  linestyle=style["linestyle"]))
         elif kind in ("spring", "damper", "ground"):
-            if kind == "ground":
-                style = {**style, "color": GROUND_COLOUR}
+            line_style = {**style, "color": GROUND_COLOUR} if kind == "ground" else style
             lines = ([zigzag(pts[0], pts[1], 6, 0.015 * size)] if kind == "spring" else
                      damper_shape(pts[0], pts[1], 0.012 * size) if kind == "damper" else
                      ground_lines(pts, size))
             for line in lines:
                 xs, ys = zip(*line)
-                ax.plot(xs, ys, lw=thin, **style)
+                ax.plot(xs, ys, lw=thin, **line_style)
         elif kind == "path" and trace is not None:
             xs, ys = trace(e["point"])
             ax.plot(xs, ys, lw=0.6, color=colour, alpha=0.6)

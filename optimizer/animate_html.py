@@ -10,8 +10,10 @@ metres, y up through one ``scale(1,-1)`` group), so an element's attributes
 (a point marker's ``cx``/``cy``) are the trajectory's numbers.  The player
 exposes ``window.codesignPlayer``: ``seek(t)``, ``time()``, ``play()``,
 ``pause()``, ``setSpeed(s)``, ``show(design, visible)``, ``screenPoint(design,
-point)`` (client pixels of a drawn point), ``designs`` (labels), ``duration``
-and ``ready``.
+point)`` (client pixels of a drawn point), ``worldPoint(design, point)``,
+``times(design)`` (the kept output times), ``designs`` (labels), ``duration``
+and ``ready``.  A design keeps at most `MAX_SAMPLES` output times (every
+k-th row, so each kept one is exact).
 """
 from __future__ import annotations
 
@@ -21,7 +23,7 @@ import math
 
 import numpy as np
 
-__all__ = ["page_html", "player_html", "scene_data", "PALETTE", "ENVELOPE_COLOUR",
+__all__ = ["page_html", "player_html", "scene_data", "kept_samples", "MAX_SAMPLES", "PALETTE", "ENVELOPE_COLOUR",
            "GHOST_COLOUR", "SVG_WIDTH"]
 
 # the designs' colours, in order (matplotlib's tab10)
@@ -31,6 +33,7 @@ ENVELOPE_COLOUR = "#555555"         # when the envelope's design is not among th
 GHOST_COLOUR = "#999999"
 SVG_WIDTH = 960                      # pixels; the height follows the view's aspect ratio
 RESOLUTION = 1e-5                    # coordinates rounded to this fraction of the view's size
+MAX_SAMPLES = 601                    # output times kept per design (every k-th: exact rows)
 
 
 def _decimals(size, fraction=RESOLUTION):
@@ -41,15 +44,43 @@ def _rounded(values, decimals):
     return np.round(np.asarray(values, float), decimals).tolist()
 
 
+def kept_samples(n, most=MAX_SAMPLES):
+    """The output times a page keeps of n: every k-th, and the last (a page's size bound).
+
+    Parameters
+    ----------
+    n : int
+        The number of output times.
+    most : int, optional
+        The most kept (default `MAX_SAMPLES`).
+
+    Returns
+    -------
+    numpy.ndarray
+        The kept indices, increasing, the first and the last among them.
+
+    Examples
+    --------
+    >>> kept_samples(5, most=3).tolist()
+    [0, 2, 4]
+    """
+    stride = max(1, math.ceil((n - 1) / max(most - 1, 1)))
+    keep = np.arange(0, n, stride)
+    return keep if keep[-1] == n - 1 else np.append(keep, n - 1)
+
+
 def _motion_data(scene, motion, dxy, dt):
     v = scene.visual
+    keep = kept_samples(len(motion.time))
     xy = {}
     for p in v.points:
         x, y = motion.xy(v, p)
-        xy[p] = [_rounded(x, dxy), _rounded(y, dxy)]
-    angles = {e["angle"]: _rounded(motion.columns[e["angle"]], 6) for e in v.elements
+        # a fixed coordinate (the ground's) is one number, not one per output time
+        xy[p] = [_rounded(c[keep], dxy) if np.ptp(c) > 0 else _rounded(c[:1], dxy)
+                 for c in (x, y)]
+    angles = {e["angle"]: _rounded(motion.columns[e["angle"]][keep], 6) for e in v.elements
               if e["type"] == "block" and isinstance(e["angle"], str)}
-    return {"t": _rounded(motion.time, dt), "xy": xy, "angle": angles}
+    return {"t": _rounded(motion.time[keep], dt), "xy": xy, "angle": angles}
 
 
 def scene_data(scene):
@@ -332,7 +363,10 @@ PLAYER_JS = r"""
     while (hi - lo > 1) { const mid = (lo + hi) >> 1; if (time[mid] <= t) lo = mid; else hi = mid; }
     return [lo, (t - time[lo]) / (time[hi] - time[lo])];
   }
-  function sample(arr, i, f) { return f > 0 ? arr[i] + f * (arr[i + 1] - arr[i]) : arr[i]; }
+  function sample(arr, i, f) {
+    if (arr.length === 1) return arr[0];               // a fixed coordinate
+    return f > 0 ? arr[i] + f * (arr[i + 1] - arr[i]) : arr[i];
+  }
   function positions(m, t) {
     const [i, f] = locate(t, m.t), out = {};
     for (const p in m.xy) out[p] = [sample(m.xy[p][0], i, f), sample(m.xy[p][1], i, f)];
@@ -437,7 +471,8 @@ PLAYER_JS = r"""
       D.current = fr;
       const trace = function (p) {
         const x = D.m.xy[p][0], y = D.m.xy[p][1], out = [];
-        for (let k = 0; k <= fr.i; k++) out.push([x[k], y[k]]);
+        for (let k = 0; k <= fr.i; k++)
+          out.push([x.length === 1 ? x[0] : x[k], y.length === 1 ? y[0] : y[k]]);
         out.push(fr.pos[p]);
         return out;
       };
@@ -483,6 +518,7 @@ PLAYER_JS = r"""
   }
   function screenPoint(design, point) {
     const D = designs[which(design)];
+    if (!(point in D.current.pos)) throw new Error("no point " + point);
     const p = D.current.pos[point];
     const q = svg.createSVGPoint();
     q.x = p[0]; q.y = p[1];
@@ -498,6 +534,7 @@ PLAYER_JS = r"""
     setSpeed: function (s) { speed = Number(s); speedBox.value = String(s); },
     screenPoint: screenPoint, worldPoint: (d, p) => designs[which(d)].current.pos[p].slice(),
     designs: designs.map(D => D.m.label), duration: data.duration,
+    times: d => designs[which(d)].m.t.slice(),
     visible: d => designs[which(d)].visible, ready: true
   };
 })();

@@ -8,6 +8,8 @@ Subcommands:
              double-slider and loader ones, or your own): P-opt, V-opt, S-opt,
              T-opt with sampling, Pareto fronts; write results.json, CSV and PNG
   check      compare an FMU's sensitivity outputs with finite differences
+  animate    play a mechanism's motion (an FMU's designs, or a study's) in a
+             self-contained HTML page, or render it as a GIF or MP4
 """
 from __future__ import annotations
 
@@ -24,7 +26,8 @@ import numpy as np
 from .errors import OptimizerError, StudyFileError
 from .runner import PATHS
 
-__all__ = ["main", "trajectories_figure", "resolve_study", "shipped_studies", "version"]
+__all__ = ["main", "animate_command", "trajectories_figure", "resolve_study", "shipped_studies",
+           "version"]
 
 EPILOG = textwrap.dedent("""\
     examples:
@@ -32,6 +35,28 @@ EPILOG = textwrap.dedent("""\
       codesign simulate results/sim/fmu/double_slider_lagrange_pd.fmu --set L=1.2 --set Kp=200
       codesign study double-slider --output-dir results/double-slider
       codesign study my_study.toml --output-dir results/mine
+      codesign animate results/double-slider --output results/double-slider/motion.gif
+    """)
+
+ANIMATE_EPILOG = textwrap.dedent("""\
+    SOURCE is an .fmu with a visual description (every FMU generate-fmu builds
+    from a model with geometry) or a study's output folder (results.json and
+    its trajectories_<stage>.csv).
+
+    From an FMU, each --design is one parameter set, simulated and overlaid in
+    its own colour (none: the FMU's start values); --set applies to every
+    design.  From a study folder, the designs are its stages' (P-opt to
+    T-opt, the T-opt box's corners as the tolerance envelope); --design names
+    the stages to show.
+
+    The page plays the motion (play/pause, a time slider, the speed) with a
+    legend; it needs no network.  A .gif (Pillow) or .mp4 (ffmpeg) renders the
+    same frames through matplotlib.
+
+    examples:
+      codesign animate double_slider_lagrange_pd.fmu --design L=0.8 --design L=1.2,Kp=300
+      codesign animate results/double-slider --output motion.html
+      codesign animate results/loader --design popt --design topt --output loader.gif
     """)
 
 STUDY_EPILOG = textwrap.dedent("""\
@@ -104,6 +129,79 @@ def _parse_assignments(items):
         except ValueError:
             raise ValueError(f"--set {item!r}: {value!r} is not a number") from None
     return values
+
+
+def animate_command(args):
+    """Run ``codesign animate``: an FMU's designs or a study's, as a page, a GIF or an MP4.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed command line.
+
+    Returns
+    -------
+    int
+        The exit status, 0.
+
+    Raises
+    ------
+    codesign.optimizer.animate.AnimationError
+        If the source cannot be animated (no visual description, not a study folder, an
+        unknown stage or parameter, an empty parameter set), naming it.
+    FileNotFoundError
+        If the source does not exist.
+    """
+    from .animate import (AnimationError, parse_design, scene_from_fmu, scene_from_results,
+                          write_animation)
+    source = Path(args.source)
+    if not source.exists():
+        raise FileNotFoundError(f"SOURCE {source} does not exist (an .fmu or a study's output "
+                                f"folder)")
+    t0 = time.perf_counter()
+    if source.is_dir():
+        if args.set:
+            raise AnimationError(f"--set {args.set[0]!r}: a study folder's designs are its "
+                                 f"stages'; --set is for an .fmu")
+        stages = []
+        for d in args.design or []:
+            if "=" in d or not d.strip():
+                raise AnimationError(f"--design {d!r}: for a study folder, name a stage "
+                                     f"(NAME=VALUE sets are for an .fmu)")
+            stages.append(d.strip())
+        scene = scene_from_results(source, stages or None)
+        output = Path(args.output) if args.output else source / "animation.html"
+    else:
+        if source.suffix.lower() != ".fmu":
+            raise AnimationError(f"SOURCE {source}: not an .fmu nor a study's output folder")
+        common = {}
+        for item in args.set or []:
+            common.update(parse_design(item, "--set"))
+        designs = [parse_design(d) for d in args.design or []]
+        _check_tolerance(args.tolerance)
+        for what, value in (("--stop-time", args.stop_time),
+                            ("--output-interval", args.output_interval)):
+            if value is not None and not value > 0:
+                raise AnimationError(f"{what} {value:g}: must be positive (seconds)")
+        scene = scene_from_fmu(source, designs, common=common, stop_time=args.stop_time,
+                               output_interval=args.output_interval,
+                               relative_tolerance=args.tolerance, path=args.path)
+        output = Path(args.output) if args.output else Path(f"{source.stem}_motion.html")
+    written = write_animation(scene, output, fps=args.fps)
+    size = written.stat().st_size
+    print(f"wrote {written} ({size / 1e6:.2f} MB): {len(scene.designs)} design(s) "
+          f"({', '.join(d.label for d in scene.designs)}), 0 .. {scene.duration():g} s"
+          + (", with the tolerance envelope" if scene.envelope else "")
+          + (", the declared initial pose as a ghost" if scene.ghost else "")
+          + f", in {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
+def _check_tolerance(value):
+    """Check ``--tolerance`` (None: the FMU's own)."""
+    from .runner import check_relative_tolerance
+    if value is not None:
+        check_relative_tolerance(value, "--tolerance")
 
 
 def check_command(args):
@@ -491,7 +589,7 @@ def study_command(args):
         workers=args.workers, scheduler=args.scheduler)
     log("")
     log(tables)
-    log(f"\nstudy wall time {wall:.1f} s; wrote {out / 'results.json'}, tables.txt, "
+    log(f"\nstudy wall time {wall:.1f} s; wrote {out / 'results.json'}, tables.txt, report.html, "
         f"{sum(1 for f in files if f.suffix == '.csv')} CSV and "
         f"{sum(1 for f in files if f.suffix == '.png')} PNG files")
     unconverged = not_converged(results)
@@ -689,6 +787,31 @@ def main(argv=None):
                          "within [1e-13, 1e-6], 1e-8 at the default threshold)")
     ck.add_argument("--path", choices=PATHS, default="auto",
                     help="how to simulate (default: auto)")
+    an = sub.add_parser("animate", help="play a mechanism's motion (an FMU's designs or a "
+                        "study's) in a self-contained HTML page, or as a GIF or MP4",
+                        description="Animate a mechanism from its FMU's visual description: "
+                        "one or more designs overlaid, played in an HTML page with no network "
+                        "access, or rendered as a GIF or MP4.", epilog=ANIMATE_EPILOG,
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    an.add_argument("source", metavar="SOURCE", help="an .fmu, or a study's output folder")
+    an.add_argument("--design", action="append", metavar="SPEC",
+                    help="an .fmu: one design as NAME=VALUE[,NAME=VALUE...] (repeatable, one "
+                         "colour each); a study folder: a stage to show (repeatable)")
+    an.add_argument("--set", action="append", metavar="NAME=VALUE",
+                    help="a parameter value for every design of an .fmu (repeatable)")
+    an.add_argument("--output", metavar="FILE",
+                    help="FILE.html (default: <fmu>_motion.html, or DIR/animation.html for a "
+                         "study), FILE.gif or FILE.mp4")
+    an.add_argument("--stop-time", type=float, default=None, metavar="T",
+                    help="end of the simulations of an .fmu (default: the FMU's)")
+    an.add_argument("--output-interval", type=float, default=None, metavar="DT",
+                    help="time between the frames' data (default: the end time / 400)")
+    an.add_argument("--tolerance", type=float, default=None,
+                    help="relative tolerance of the simulations (default: the FMU's)")
+    an.add_argument("--path", choices=PATHS, default="auto", help="how to simulate "
+                    "(default: auto)")
+    an.add_argument("--fps", type=float, default=25,
+                    help="frames per second of a GIF or MP4 (default 25)")
     args = parser.parse_args(argv)
     if args.command is None:
         parser.print_help()
@@ -703,6 +826,8 @@ def main(argv=None):
             return study_command(args)
         if args.command == "check":
             return check_command(args)
+        if args.command == "animate":
+            return animate_command(args)
         return simulate_command(args)
     except BrokenPipeError:             # the reader went away (| head): not an error
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())

@@ -12,7 +12,7 @@ names, the run options that change results) and its own digest:
 hash, as they were written, and runs the rest.  A stage that fails leaves
 the finished ones on disk and raises `StageError` naming it.  At the end:
 trajectory CSVs, one figure per design, a comparison figure, the tables
-(tables.txt).
+(tables.txt), report.html (report_html.py).
 """
 from __future__ import annotations
 
@@ -221,6 +221,7 @@ class StudyContext:
         self._evaluators = {}
         self._lean = {}
         self.fmu_generated = False
+        self.visual, self.visual_problem = _read_visual(runner)
         self.inspect_outputs = self._inspect_outputs()
         from .plots import check_units
         check_units(self)
@@ -363,6 +364,8 @@ class StudyContext:
             raise StudyFileError(f"{self.spec.path}: [metrics]/[report] name output(s) "
                                  f"{', '.join(missing)} that {self.runner.path.name} does not "
                                  f"have{hint}")
+        if self.visual is not None:          # recorded for the animation (report.html)
+            names += self.visual.variables()
         return list(dict.fromkeys(names))
 
     def require(self, outputs, why):
@@ -694,6 +697,21 @@ class StudyContext:
         plot_pareto(self.out / f"{stage.name}.png", entry, self)
 
 
+def _read_visual(runner):
+    """(the FMU's visual description or None, why there is none): a drawing that cannot be
+    read costs the study its animation, not its results."""
+    from ..animate import AnimationError, read_visual
+    try:
+        visual = read_visual(runner.unzipdir)
+    except AnimationError as exc:
+        return None, str(exc)
+    missing = runner.missing(visual.variables()) if visual is not None else []
+    if missing:
+        return None, (f"{visual.source} names output(s) {', '.join(missing[:3])} that "
+                      f"{runner.path.name} does not have")
+    return visual, None
+
+
 def describe_tolerance(runner, relative_tolerance):
     """What the simulations' tolerance is, in words, on the runner's last path.
 
@@ -848,8 +866,8 @@ def run_study(spec, output_dir, *, fmu=None, resume=False, log=print, progress=N
     ...                                            log=lambda line: None)
     >>> results["popt"]["cost"] < results["popt"]["start_cost"]
     True
-    >>> sorted(f.name for f in files)
-    ['popt.png', 'trajectories_popt.csv']
+    >>> sorted(f.name for f in files if f.suffix in (".png", ".csv", ".html"))
+    ['popt.png', 'report.html', 'trajectories_popt.csv']
     """
     out = Path(output_dir)
     created = None if out.exists() else out      # the first folder this run creates
@@ -951,6 +969,8 @@ def _run(spec, out, fmu, resume, log, progress, max_iterations, workers, schedul
         except OSError as exc:
             raise OptimizerError(f"cannot write the figures in {out}: "
                                  f"{exc.strerror or exc}") from None
+        from .report_html import write_report_html
+        files += write_report_html(ctx, files, tables)
         return ctx.results, wall, files, tables
     finally:
         if ctx is not None:

@@ -101,7 +101,8 @@ def write_trajectories(ctx):
     files = []
     vspec = ctx.spec.metrics.variability
     shown = list(dict.fromkeys([ctx.problems.cost_outputs()[0]] + [
-        n for panel in ctx.spec.report.plots for n in panel.signals]))
+        n for panel in ctx.spec.report.plots for n in panel.signals]
+        + (ctx.visual.variables() if getattr(ctx, "visual", None) else [])))
     for stage in design_stages(ctx):
         tr = ctx.trajectory(ctx.results[stage.name]["design"])
         names = [n for n in ctx.inspect_outputs if n in tr]
