@@ -11,8 +11,8 @@ metres, y up through one ``scale(1,-1)`` group), so an element's attributes
 exposes ``window.codesignPlayer``: ``seek(t)``, ``time()``, ``play()``,
 ``pause()``, ``setSpeed(s)``, ``show(design, visible)``, ``screenPoint(design,
 point)`` (client pixels of a drawn point), ``worldPoint(design, point)``,
-``times(design)`` (the kept output times), ``designs`` (labels), ``duration``
-and ``ready``.  A design keeps at most `MAX_SAMPLES` output times (every
+``times(design)`` (the kept output times), ``designs`` (labels), ``duration``,
+``ready`` and ``readyAt`` (ms from the navigation's start to the first frame).  A design keeps at most `MAX_SAMPLES` output times (every
 k-th row, so each kept one is exact).
 """
 from __future__ import annotations
@@ -535,7 +535,8 @@ PLAYER_JS = r"""
     screenPoint: screenPoint, worldPoint: (d, p) => designs[which(d)].current.pos[p].slice(),
     designs: designs.map(D => D.m.label), duration: data.duration,
     times: d => designs[which(d)].m.t.slice(),
-    visible: d => designs[which(d)].visible, ready: true
+    visible: d => designs[which(d)].visible, ready: true,
+    readyAt: performance.now()          // ms since the navigation started (benchmarks/animate.py)
   };
 })();
 """

@@ -350,3 +350,21 @@ def test_a_study_on_a_foreign_fmu_says_why_its_page_has_no_animation(build_fmu, 
     assert "codesignPlayer" in page and 'class="cs-data"' not in page
     assert not (tmp_path / "out" / "visual.json").exists()
     assert (tmp_path / "out" / "popt.png") in files          # the time plots still work
+
+
+def test_the_animate_benchmark_prints_its_table(build_fmu, tmp_path):
+    import json
+    import subprocess
+    import sys
+    if chromium_executable() is None:
+        pytest.skip("no chromium found on PATH (apt-get install chromium)")
+    fmu = cases.visual_fmu(build_fmu(LOADER, "nominal", "none").path, tmp_path)
+    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "animate.py"), "--quick",
+                           "--output-dir", str(tmp_path / "bench"), "--fmu", str(fmu)],
+                          capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "page size" in proc.stdout and "first frame" in proc.stdout
+    data = json.loads((tmp_path / "bench" / "results.json").read_text())
+    assert data["page size"]["value"] == pytest.approx(
+        (tmp_path / "bench" / "loader.html").stat().st_size / 1e6)
+    assert data["first frame"]["value"] > 0
