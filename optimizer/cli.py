@@ -26,8 +26,7 @@ import numpy as np
 from .errors import OptimizerError, StudyFileError
 from .runner import PATHS
 
-__all__ = ["main", "animate_command", "trajectories_figure", "resolve_study", "shipped_studies",
-           "version"]
+__all__ = ["main", "trajectories_figure", "resolve_study", "shipped_studies", "version"]
 
 EPILOG = textwrap.dedent("""\
     examples:
