@@ -57,8 +57,28 @@ def _lagrange(name, description):
     m.set_potential_energy(V)
     m.add_force(-P["k"] * (x1 - L * sp.sin(theta0)) - P["c"] * v(x1), x1)
     apply_torque = lambda u: m.add_generalized_force(theta, u)  # noqa: E731
+    _draw(m, L, x1, y2)
     return m, P, dict(theta=theta, dtheta=dtheta, x1=x1, v1=v(x1), energy=T + V,
                       apply_torque=apply_torque)
+
+
+def _draw(m, L, x1, y2):
+    """The drawing of the Lagrangian form (the multibody form is drawn from its bodies):
+    the rod between the two sliders, their rails, and the spring and the damper from
+    slider 1 to a wall at x = 1.5 L (where the wall is does not change the force)."""
+    m.draw_point("slider1", (x1, 0))
+    m.draw_point("slider2", (0, y2))
+    m.draw_rod("rod", "slider2", "slider1", width=0.02)
+    m.draw_block("slider1", "slider1", width=0.12, height=0.06)
+    m.draw_block("slider2", "slider2", width=0.12, height=0.06, angle=PI / 2)
+    m.draw_circle("pin1", "slider1", radius=0.015)
+    m.draw_circle("pin2", "slider2", radius=0.015)
+    wall = 1.5 * L
+    m.draw_ground((-0.1 * L, 0), (wall, 0))                    # slider 1's rail
+    m.draw_ground((0, -0.1 * L), (0, 1.1 * L))                 # slider 2's rail
+    m.draw_ground((wall, -0.1 * L), (wall, 0.1 * L))           # the wall
+    m.draw_spring((x1, 0.02), (wall, 0.02))
+    m.draw_damper((x1, -0.02), (wall, -0.02))
 
 
 def _multibody(name, description, form="maximal"):

@@ -85,7 +85,7 @@ def generate_fmu(model, sensitivities="all", output_dir="fmu-build", **kwargs):
     output_dir : str or pathlib.Path
         Where to write the FMU; created if missing.
     **kwargs
-        ``compile``, ``extra_cflags``, ``nominals``, as for
+        ``compile``, ``extra_cflags``, ``nominals``, ``visual``, as for
         `codesign.generator.build.generate_fmu`.
 
     Returns

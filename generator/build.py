@@ -38,6 +38,7 @@ from .errors import BuildError, ProbeError
 from .names import check_name
 from .model_description import write_model_description
 from .sensitivity import add_sensitivities, select_design_variables
+from . import visual as visual_description
 
 __all__ = ["BuildResult", "generate_fmu", "find_c_compiler", "fmi2_header_dir",
            "platform_folder", "shared_library_suffix"]
@@ -82,6 +83,8 @@ class BuildResult:
         (and ``probe_s``).
     c_source_bytes : int
         The size of the generated C.
+    visual : bool
+        The FMU carries a visual description (``resources/visual.json``).
     """
     path: Path
     model_identifier: str
@@ -90,6 +93,7 @@ class BuildResult:
     design_variables: list
     timings: dict = field(default_factory=dict)   # seconds per stage
     c_source_bytes: int = 0
+    visual: bool = False
 
     @property
     def size_bytes(self):
@@ -198,7 +202,7 @@ PROBE_FLOOR = 1e-2
 
 
 def generate_fmu(model, sensitivities="all", output_dir="fmu-build", *, compile=True,
-                 extra_cflags=None, nominals=None) -> BuildResult:
+                 extra_cflags=None, nominals=None, visual=True) -> BuildResult:
     """Generate, compile and package one FMU.
 
     The model's equations, their sensitivities, the C code and the
@@ -226,6 +230,11 @@ def generate_fmu(model, sensitivities="all", output_dir="fmu-build", *, compile=
         design measures every state, and its nominal becomes max |x(t)|, at
         least PROBE_FLOOR (1e-2) of the declared one).  Default: the model's
         ``nominals`` attribute, else ``declared``.
+    visual : bool
+        True: a model with geometry (every multibody model, a Lagrangian one
+        that declares a drawing) gets its visual description,
+        ``resources/visual.json`` and the outputs ``visual.<point>.x/y`` it
+        draws from (`codesign.generator.visual`); False: neither.
 
     Returns
     -------
@@ -253,6 +262,11 @@ def generate_fmu(model, sensitivities="all", output_dir="fmu-build", *, compile=
     timings = {}
     t0 = time.perf_counter()
     system = build_system(model)
+    drawing = visual_description.describe(model) if visual else None
+    if drawing is not None:
+        # outputs without sensitivities, computed only where the outputs are
+        system.outputs += drawing.outputs()
+        system.check_symbols()
     selected = select_design_variables(system, sensitivities)
     identifier = model_identifier_for(model.name, selected,
                                       [p for p in system.parameters if p.is_design_variable])
@@ -277,7 +291,7 @@ def generate_fmu(model, sensitivities="all", output_dir="fmu-build", *, compile=
         try:
             return _write_fmu(sens, selected, identifier, generated, model_c, sources, config,
                               runtime_text, output_dir, workshop, nominals, timings,
-                              model.non_smooth_times)
+                              model.non_smooth_times, drawing)
         except BaseException:
             # a failed build leaves nothing behind in folders it created
             for folder in created:
@@ -356,7 +370,7 @@ def _make_output_dir(output_dir) -> list:
 
 
 def _write_fmu(sens, selected, identifier, generated, model_c, sources, config, runtime_text, output_dir,
-               workshop, nominals, timings, non_smooth_times):
+               workshop, nominals, timings, non_smooth_times, drawing):
     stage = output_dir / identifier
     if stage.exists():
         shutil.rmtree(stage)
@@ -375,14 +389,19 @@ def _write_fmu(sens, selected, identifier, generated, model_c, sources, config, 
     for f in FMI2_HEADERS:
         shutil.copyfile(headers / f, src / f)
     compile = workshop.compiler is not None
+    visual_json = drawing.to_json() if drawing is not None else ""
+    if drawing is not None:
+        (stage / "resources").mkdir()
+        (stage / "resources" / visual_description.FILE).write_text(visual_json, encoding="utf-8")
 
     def package():
         """XML and model_meta.c from the current nominals, link, zip."""
         xml = write_model_description(sens, identifier, GUID_PLACEHOLDER, sources, VERSION,
                                       directional_derivatives=not sens.is_reduced,
-                                      non_smooth_times=non_smooth_times)
+                                      non_smooth_times=non_smooth_times,
+                                      visual_file=visual_description.FILE if drawing else None)
         states = [s.nominal for s in sens.fmu_states]
-        guid = content_guid(model_c, xml, repr(states), config, *runtime_text)
+        guid = content_guid(model_c, xml, repr(states), config, visual_json, *runtime_text)
         # the XML declares UTF-8: written so whatever the locale
         (stage / "modelDescription.xml").write_text(xml.replace(GUID_PLACEHOLDER, guid),
                                                     encoding="utf-8")
@@ -413,7 +432,8 @@ def _write_fmu(sens, selected, identifier, generated, model_c, sources, config, 
         fmu_path = package()      # recompiles model_meta.c only
         timings["probe_s"] = time.perf_counter() - t3
     return BuildResult(fmu_path, identifier, len(sens.fmu_states), len(sens.outputs),
-                       [p.name for p in selected], timings, len(model_c.encode()))
+                       [p.name for p in selected], timings, len(model_c.encode()),
+                       drawing is not None)
 
 
 def _probe_nominals(stage, sens, fmu_path):

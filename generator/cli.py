@@ -79,6 +79,9 @@ def build_parser():
                              "'probe' = max |x(t)| of one simulation at the nominal design, "
                              "at least 1e-2 of the declared one "
                              "(default: the model's choice, else declared)")
+    parser.add_argument("--no-visual", action="store_true",
+                        help="leave out the visual description (resources/visual.json and the "
+                             "outputs visual.<point>.x/y it draws from)")
     parser.add_argument("--list-variants", action="store_true",
                         help="list the model file's variants, each with its description, in "
                              "the file's order, and exit")
@@ -114,7 +117,8 @@ def main(argv=None):
             return 0
         model = load_model(args.model, args.variant)
         result = generate_fmu(model, sensitivities=args.sensitivities,
-                              output_dir=args.output_dir, nominals=args.nominals)
+                              output_dir=args.output_dir, nominals=args.nominals,
+                              visual=not args.no_visual)
     except GeneratorError as exc:
         print(f"generate-fmu: error: {exc}", file=sys.stderr)
         return 2

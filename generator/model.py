@@ -33,6 +33,7 @@ import sympy as sp
 
 from .errors import ModelDefinitionError
 from .names import check_name, check_text
+from .visual import Drawing
 
 __all__ = ["Parameter", "Output", "CostIntegral", "Coordinate", "NonSmoothTime", "Model",
            "LagrangianModel", "quintic_blend", "NON_SMOOTH_TIME_FUNCTIONS"]
@@ -302,6 +303,8 @@ class Model:
         self.controllers: list = []
         self.non_smooth_times: list[NonSmoothTime] = []
         self._names: dict[str, str] = {}   # every name in the FMU -> what it is
+        # what to draw (the draw_* methods; generator/visual.py)
+        self.drawing = Drawing(f"model {name!r}")
 
     # ---- names ---------------------------------------------------------
     def _claim(self, name, what):
@@ -584,6 +587,141 @@ class Model:
         declared = NonSmoothTime(expr, description)
         self.non_smooth_times.append(declared)
         return declared
+
+    # ---- drawing ---------------------------------------------------------
+    # What the FMU's visual description (resources/visual.json) draws, from
+    # outputs visual.<point>.x/y computed in C.  A point is the name of one
+    # declared with draw_point, or an (x, y) pair of expressions of the
+    # coordinates, parameters and time, in m; a size is a number of metres
+    # (None: a default from the declared pose's size).  A multibody model is
+    # drawn from its bodies without these; what they declare is added.
+    def draw_point(self, name, position):
+        """Declare a named point of the drawing.
+
+        Parameters
+        ----------
+        name : str
+            Its name (a letter, then letters, digits or ``_``); the FMU
+            outputs ``visual.<name>.x`` and ``visual.<name>.y``.
+        position : 2-sequence of expressions
+            (x, y), in m: expressions of the coordinates, parameters and time.
+
+        Returns
+        -------
+        str
+            `name`, to pass to the other ``draw_*`` methods.
+
+        Examples
+        --------
+        >>> m = LagrangianModel("cart")
+        >>> x, dx = m.coordinate("x", unit="m")
+        >>> m.draw_point("cart", (x, 0))
+        'cart'
+        >>> m.draw_block("cart", "cart", width=0.3, height=0.15)
+        """
+        return self.drawing.point(name, position)
+
+    def draw_rod(self, body, from_, to, width=None):
+        """Draw a rod (a bar) between two points: a body of the mechanism.
+
+        A rod whose end points depend on a parameter follows the design: a
+        rod from ``(0, 0)`` to ``(L sin(theta), L cos(theta))`` has length L.
+
+        Parameters
+        ----------
+        body : str
+            The body's name, written in the JSON.
+        from_, to : str or 2-sequence
+            Its end points.
+        width : float, optional
+            Its width, in m.
+        """
+        self.drawing.rod(body, from_, to, width)
+
+    def draw_block(self, body, center, width=None, height=None, angle=0):
+        """Draw a block (a rectangle): a slider, a cart.
+
+        Parameters
+        ----------
+        body : str
+            The body's name.
+        center : str or 2-sequence
+            Its centre.
+        width, height : float, optional
+            Its size, in m, along its own axes.
+        angle : float or expression
+            Its rotation, in rad: a number, or an expression (then one more
+            output, ``visual.<body>.angle``).
+        """
+        self.drawing.block(body, center, width, height, angle)
+
+    def draw_circle(self, label, center, radius=None):
+        """Draw a circle: a pin, a point mass.
+
+        Parameters
+        ----------
+        label : str
+            What it is, written in the JSON.
+        center : str or 2-sequence
+            Its centre.
+        radius : float, optional
+            Its radius, in m.
+        """
+        self.drawing.circle(label, center, radius)
+
+    def draw_polygon(self, body, points):
+        """Draw a body's outline, a polygon through three or more points.
+
+        Parameters
+        ----------
+        body : str
+            The body's name.
+        points : list of str or 2-sequence
+            Its corners, in order.
+        """
+        self.drawing.polygon(body, points)
+
+    def draw_spring(self, from_, to):
+        """Draw a spring between two points.
+
+        Parameters
+        ----------
+        from_, to : str or 2-sequence
+            Its attachment points.
+        """
+        self.drawing.spring(from_, to)
+
+    def draw_damper(self, from_, to):
+        """Draw a damper between two points.
+
+        Parameters
+        ----------
+        from_, to : str or 2-sequence
+            Its attachment points.
+        """
+        self.drawing.damper(from_, to)
+
+    def draw_ground(self, *points):
+        """Draw the ground: a hatched line through two or more fixed points.
+
+        Parameters
+        ----------
+        *points : str or 2-sequence
+            The points, in order (expressions of parameters: they do not move).
+        """
+        self.drawing.ground(list(points))
+
+    def draw_path(self, point, label):
+        """Ask a player to trace a point's path (an end effector's).
+
+        Parameters
+        ----------
+        point : str or 2-sequence
+            The point.
+        label : str
+            What it is, written in the JSON.
+        """
+        self.drawing.path(point, label)
 
     # ---- helpers for the formulations ----------------------------------
     def state_symbols(self) -> list:

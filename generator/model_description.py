@@ -316,14 +316,15 @@ class _Dependencies:
         return sorted(params)
 
 
-def _vendor_annotations(base, parameters, non_smooth_times):
+def _vendor_annotations(base, parameters, non_smooth_times, visual_file=None):
     """This tool's annotations, in one <Experiment> element (FMI 2.0 allows one element
     per <Tool>): the parameter the stop time is (e.g. tf), so that an importer that
     knows it (FMURunner) stops where that parameter says; and the model's non-smooth
     times, as expressions of parameters (SymPy's printing: names, numbers,
     + - * / **, the functions of NON_SMOOTH_TIME_FUNCTIONS) with their values at the
     start values, so that a tool (codesign check) evaluates them at any design
-    without Python or SymPy."""
+    without Python or SymPy; and the visual description's file in resources/
+    (docs/fmu.md), inside the same element since the schema allows one."""
     lines = []
     if base.stop_time_parameter:
         lines.append(f'        <StopTime parameter={quoteattr(base.stop_time_parameter)}/>')
@@ -336,6 +337,10 @@ def _vendor_annotations(base, parameters, non_smooth_times):
                          f'value={quoteattr(_num(value))} '
                          f'description={quoteattr(n.description)}/>')
         lines.append("        </NonSmoothTimes>")
+    if visual_file:
+        from .visual import FORMAT, VERSION
+        lines.append(f'        <Visual file={quoteattr(visual_file)} format={quoteattr(FORMAT)} '
+                     f'version="{VERSION}"/>')
     if not lines:
         return ""
     return (f'  <VendorAnnotations>\n    <Tool name={quoteattr(GENERATION_TOOL)}>\n'
@@ -345,7 +350,8 @@ def _vendor_annotations(base, parameters, non_smooth_times):
 
 def write_model_description(sens: SensitivitySystem, model_identifier: str, guid: str,
                             source_files, version: str, *, co_simulation=True,
-                            directional_derivatives=True, non_smooth_times=()) -> str:
+                            directional_derivatives=True, non_smooth_times=(),
+                            visual_file=None) -> str:
     """The modelDescription.xml of a generated FMU, as text.
 
     Parameters
@@ -369,6 +375,9 @@ def write_model_description(sens: SensitivitySystem, model_identifier: str, guid
     non_smooth_times : sequence of codesign.generator.model.NonSmoothTime
         The model's non-smooth times (``model.non_smooth_times``), listed in
         the vendor annotation.
+    visual_file : str, optional
+        The visual description's file in ``resources/``, named in the vendor
+        annotation (``<Visual file=... format="codesign-visual" version="1"/>``).
 
     Returns
     -------
@@ -545,7 +554,7 @@ def write_model_description(sens: SensitivitySystem, model_identifier: str, guid
 {cats}
   </LogCategories>
   <DefaultExperiment startTime={quoteattr(_num(base.start_time))} stopTime={quoteattr(_num(stop))} tolerance={quoteattr(_num(base.tolerance))}/>
-{_vendor_annotations(base, base.parameters, non_smooth_times)}  <ModelVariables>
+{_vendor_annotations(base, base.parameters, non_smooth_times, visual_file)}  <ModelVariables>
 {chr(10).join(variables)}
   </ModelVariables>
   <ModelStructure>

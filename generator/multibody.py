@@ -42,7 +42,8 @@ from .errors import ModelDefinitionError
 from .model import Model, Output, _as_expr
 from .names import check_name
 
-__all__ = ["Body", "ConstraintRow", "Joint", "ConstraintInfo", "MultibodyModel",
+__all__ = ["Body", "ConstraintRow", "Joint", "ConstraintInfo", "JointGeometry", "SpringGeometry",
+           "MultibodyModel",
            "mechanical_part", "multibody_outputs"]
 
 AXES = ("x", "y", "phi")
@@ -245,6 +246,53 @@ class Joint:
 
 
 @dataclass
+class JointGeometry:
+    """Where a joint attaches, for the drawing of the model (generator/visual.py).
+
+    Parameters
+    ----------
+    name, kind : str
+        The joint's name and kind (``revolute``, ``translational``).
+    body_i, body_j : Body
+        Its two bodies.
+    point_i, point_j : tuple
+        The attachment points in each body's frame, in m.
+    axis : tuple, optional
+        A translational joint's sliding direction in body i's frame.
+    """
+
+    name: str
+    kind: str
+    body_i: "Body"
+    point_i: tuple
+    body_j: "Body"
+    point_j: tuple
+    axis: Optional[tuple] = None
+
+
+@dataclass
+class SpringGeometry:
+    """A spring-damper's attachment points and coefficients, for the drawing.
+
+    Parameters
+    ----------
+    body_i, body_j : Body
+        Its two bodies.
+    point_i, point_j : tuple
+        The attachment points in each body's frame, in m.
+    stiffness, damping : sympy.Expr
+        k and c (a spring, a damper is drawn for each that is not 0).
+    """
+
+    body_i: "Body"
+    point_i: tuple
+    body_j: "Body"
+    point_j: tuple
+    stiffness: sp.Expr
+    damping: sp.Expr
+
+
+@dataclass
 class ConstraintInfo:
     """The constraints as consistent initialisation needs them (generator/codegen_c.py).
 
@@ -362,6 +410,9 @@ class MultibodyModel(Model):
         # springs whose free length is the distance at the declared initial pose:
         # (label, length, free length)
         self.default_free_lengths: list = []
+        # where the joints and springs attach, for the drawing (generator/visual.py)
+        self.visual_joints: list[JointGeometry] = []
+        self.visual_springs: list[SpringGeometry] = []
         alpha, beta = baumgarte
         self.alpha = self.parameter("alpha", alpha, unit="1/s", nonnegative=True,
                                     description="Baumgarte damping of the constraint drift")
@@ -545,6 +596,7 @@ class MultibodyModel(Model):
         si = _vec2(point_i, f"revolute {name!r}: point on {bi.name}")
         sj = _vec2(point_j, f"revolute {name!r}: point on {bj.name}")
         d = bi.point(si) - bj.point(sj)
+        self.visual_joints.append(JointGeometry(name, "revolute", bi, tuple(si), bj, tuple(sj)))
         return self._add_joint(name, "revolute", d, ("x", "y"))
 
     def translational(self, body_i, body_j, *, axis=(1, 0), point_i=(0, 0), point_j=(0, 0),
@@ -579,6 +631,8 @@ class MultibodyModel(Model):
         n = _rotation(bi.phi) * normal_local
         d = bj.point(sj) - bi.point(si)
         rel0 = bi.initial[2] - bj.initial[2]
+        self.visual_joints.append(JointGeometry(name, "translational", bi, tuple(si), bj,
+                                                tuple(sj), tuple(a)))
         return self._add_joint(name, "translational",
                                sp.Matrix([bi.phi - bj.phi - rel0, (n.T * d)[0]]),
                                ("angle", "normal"))
@@ -785,7 +839,10 @@ class MultibodyModel(Model):
         """
         bi = self._body(body_i, "spring_damper")
         bj = self._body(body_j, "spring_damper")
-        d = bi.point(_vec2(point_i, "spring point")) - bj.point(_vec2(point_j, "spring point"))
+        si, sj = _vec2(point_i, "spring point"), _vec2(point_j, "spring point")
+        d = bi.point(si) - bj.point(sj)
+        self.visual_springs.append(SpringGeometry(bi, tuple(si), bj, tuple(sj), sp.sympify(k),
+                                                  sp.sympify(c)))
         length = sp.sqrt((d.T * d)[0])
         if length0 is None:
             length0 = length.xreplace(self._initial_substitution())

@@ -37,6 +37,15 @@ def cart_pole():
     u = kx * x + kdx * dx + kth * th + kdth * dth
     m.add_generalized_force(x, u)
 
+    # the drawing: the cart on its track, the pole from the cart's centre to its tip
+    m.draw_point("cart", (x, 0))
+    m.draw_point("tip", (x + l * sp.sin(th), l * sp.cos(th)))
+    m.draw_block("cart", "cart", width=0.3, height=0.15)
+    m.draw_rod("pole", "cart", "tip", width=0.03)
+    m.draw_circle("pivot", "cart", radius=0.02)
+    m.draw_ground((-1.0, -0.075), (1.0, -0.075))
+    m.draw_path("tip", "tip of the pole")
+
     m.output("u", u, unit="N", description="force on the cart")
     m.cost("J", x**2 + 10 * th**2 + 0.01 * u**2, description="regulation cost", nominal=0.1)
     return m
