@@ -24,6 +24,7 @@ from sympy.printing.c import C99CodePrinter
 
 from .elimination import minimum_degree_plan, threshold_lu_plan
 from .schur_c import SchurSolve
+from .visual import is_visual_output
 from .sensitivity import Differentiator, SensitivitySystem, sparse_jacobian
 
 __all__ = ["ccode", "generate_model_sources", "generate_model_meta_c"]
@@ -1016,10 +1017,19 @@ class _BlockCode:
             return
         sensitivities = bool(self.ns and self.nd)
         L.append(f"    if ({target} != NULL) {{")
+        # the drawing's points (generator/visual.py) in a CSE pass of their own: the
+        # other outputs' code is the same with and without them, to the bit
+        drawn = [(i, o) for i, o in enumerate(outputs) if is_visual_output(o.name)]
+        kept = [(i, o) for i, o in enumerate(outputs) if not is_visual_output(o.name)]
         red = self._emit_declared(L, ["hx", "hz", "hp"] if sensitivities else [],
-                                  [self.smap(o.expr) for o in outputs], "v")
-        for i, e in enumerate(red):
+                                  [self.smap(o.expr) for _, o in kept], "v")
+        for (i, _), e in zip(kept, red):
             L.append(f"        {target}[{i}] = {ccode(e)};")
+        if drawn:
+            rep, red = _cse([self.smap(o.expr) for _, o in drawn], "vis")
+            _emit_assignments(L, rep, indent="        ")
+            for (i, _), e in zip(drawn, red):
+                L.append(f"        {target}[{i}] = {ccode(e)};")
         if sensitivities:
             rows = _sum_rows(self.nd, _row_sums(self.names("hx"), "S"),
                              _row_sums(self.names("hz"), "d"))

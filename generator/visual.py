@@ -43,7 +43,7 @@ from .errors import ModelDefinitionError
 from .names import check_name, check_text
 
 __all__ = ["FORMAT", "VERSION", "FILE", "ELEMENT_TYPES", "Drawing", "VisualDescription",
-           "describe", "multibody_drawing", "point_output_names"]
+           "describe", "multibody_drawing", "point_output_names", "is_visual_output"]
 
 FORMAT = "codesign-visual"
 VERSION = 1
@@ -74,6 +74,29 @@ def point_output_names(point):
         ``("visual.<point>.x", "visual.<point>.y")``.
     """
     return f"{OUTPUT_PREFIX}{point}.x", f"{OUTPUT_PREFIX}{point}.y"
+
+
+def is_visual_output(name):
+    """Whether an FMU output is one of a visual description's (``visual.<point>.x``, ...).
+
+    No declared name has a dot, so the prefix is the drawing's alone.
+
+    Parameters
+    ----------
+    name : str
+        The output's name.
+
+    Returns
+    -------
+    bool
+        True for ``visual.<point>.x``, ``visual.<point>.y`` and ``visual.<body>.angle``.
+
+    Examples
+    --------
+    >>> is_visual_output("visual.slider1.x"), is_visual_output("x1")
+    (True, False)
+    """
+    return name.startswith(OUTPUT_PREFIX)
 
 
 def _size(value, what):
