@@ -248,26 +248,36 @@ def test_declared_pose_differs_from_the_assembled_one(tmp_path):
 
 # ---- without a visual description -------------------------------------------------------
 
-def test_no_visual_leaves_it_all_out_and_changes_nothing_else(build_fmu, tmp_path, capsys):
+def test_no_visual_leaves_it_all_out(tmp_path, capsys):
     """generate-fmu --no-visual: no resources/visual.json, no annotation, no visual.*
-    output; every other output and state is the same to the bit."""
+    output."""
     assert generate_fmu_main([str(DOUBLE_SLIDER), "--variant", "lagrange-pd", "--no-visual",
-                              "--output-dir", str(tmp_path)]) == 0
-    plain = tmp_path / "double_slider_lagrange_pd.fmu"
+                              "--sensitivities", "none", "--output-dir", str(tmp_path)]) == 0
+    plain = tmp_path / "double_slider_lagrange_pd_nosens.fmu"
     assert capsys.readouterr().out.strip() == str(plain)
     doc, root, node = read_visual(plain)
     assert doc is None and node is None
-    md_plain = fmpy.read_model_description(str(plain))
+    md = fmpy.read_model_description(str(plain))
+    assert not [v.name for v in md.modelVariables if "visual" in v.name]
+    assert [v.name for v in md.modelVariables if v.causality == "output"][-1] == "energy"
+
+
+@pytest.mark.parametrize("model_file, variant", [(DOUBLE_SLIDER, "lagrange-pd"),
+                                                 (CHAIN, "n2")])
+def test_the_drawing_changes_no_other_variable(build_fmu, tmp_path, model_file, variant):
+    """Every other output and state is the same to the bit with and without the drawing,
+    in both interfaces (the chain's outputs share subexpressions with its points)."""
+    plain = generate_fmu(load_model(model_file, variant), output_dir=tmp_path, visual=False)
+    drawn = build_fmu(model_file, variant)
+    assert plain.visual is False and drawn.visual is True
+    md_plain = fmpy.read_model_description(str(plain.path))
+    md = fmpy.read_model_description(str(drawn.path))
     plain_names = [v.name for v in md_plain.modelVariables]
-    assert not [n for n in plain_names if "visual" in n]
-    drawn = build_fmu(DOUBLE_SLIDER, "lagrange-pd").path
-    md = fmpy.read_model_description(str(drawn))
-    names = [v.name for v in md.modelVariables]
-    assert [n for n in names if not n.startswith("visual.")] == plain_names
+    assert [v.name for v in md.modelVariables if not v.name.startswith("visual.")] == plain_names
     compared = [v.name for v in md_plain.modelVariables if v.causality == "output"]
     for interface in ("CoSimulation", "ModelExchange"):
-        a = fmpy.simulate_fmu(str(drawn), output=compared, fmi_type=interface)
-        b = fmpy.simulate_fmu(str(plain), output=compared, fmi_type=interface)
+        a = fmpy.simulate_fmu(str(drawn.path), output=compared, fmi_type=interface)
+        b = fmpy.simulate_fmu(str(plain.path), output=compared, fmi_type=interface)
         for name in compared:
             np.testing.assert_array_equal(a[name], b[name], err_msg=f"{interface} {name}")
 
