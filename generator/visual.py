@@ -216,7 +216,17 @@ class Drawing:
         return 1 + sum(e["type"] == kind for e in self.elements)
 
     def rod(self, body, from_, to, width=None):
-        """A rod (a bar of constant width) between two points; see `Model.draw_rod`."""
+        """A rod (a bar of constant width) between two points (`Model.draw_rod`).
+
+        Parameters
+        ----------
+        body : str
+            The body's name.
+        from_, to : str or 2-sequence
+            Its end points: names, or (x, y) pairs.
+        width : float, optional
+            Its width, in m; None: the default.
+        """
         body = _label(body, "draw_rod: body")
         slug = self._slug(body)
         a = self._resolve(from_, f"{slug}_from", f"draw_rod {body!r}: from_")
@@ -225,7 +235,20 @@ class Drawing:
                               "width": _size(width, f"draw_rod {body!r}: width"), "body": body})
 
     def block(self, body, center, width=None, height=None, angle=0):
-        """A rectangle centred on a point; see `Model.draw_block`."""
+        """A rectangle centred on a point (`Model.draw_block`).
+
+        Parameters
+        ----------
+        body : str
+            The body's name.
+        center : str or 2-sequence
+            Its centre.
+        width, height : float, optional
+            Its size, in m; None: the default.
+        angle : float or expression
+            Its rotation, in rad; an expression becomes the output
+            ``visual.<body>.angle``.
+        """
         body = _label(body, "draw_block: body")
         c = self._resolve(center, self._slug(body), f"draw_block {body!r}: center")
         try:
@@ -252,7 +275,17 @@ class Drawing:
                               "body": body})
 
     def circle(self, label, center, radius=None):
-        """A circle (a pin, a point mass); see `Model.draw_circle`."""
+        """A circle, a pin or a point mass (`Model.draw_circle`).
+
+        Parameters
+        ----------
+        label : str
+            What it is.
+        center : str or 2-sequence
+            Its centre.
+        radius : float, optional
+            Its radius, in m; None: the default.
+        """
         label = _label(label, "draw_circle: label")
         c = self._resolve(center, self._slug(label), f"draw_circle {label!r}: center")
         self.elements.append({"type": "circle", "center": c,
@@ -260,7 +293,15 @@ class Drawing:
                               "label": label})
 
     def polygon(self, body, points):
-        """A body's outline through three or more points; see `Model.draw_polygon`."""
+        """A body's outline through three or more points (`Model.draw_polygon`).
+
+        Parameters
+        ----------
+        body : str
+            The body's name.
+        points : list of str or 2-sequence
+            Its corners, in order.
+        """
         body = _label(body, "draw_polygon: body")
         if isinstance(points, str) or not hasattr(points, "__len__") or len(points) < 3:
             raise ModelDefinitionError(
@@ -277,15 +318,33 @@ class Drawing:
         self.elements.append({"type": kind, "points": [a, b]})
 
     def spring(self, from_, to):
-        """A spring between two points; see `Model.draw_spring`."""
+        """A spring between two points (`Model.draw_spring`).
+
+        Parameters
+        ----------
+        from_, to : str or 2-sequence
+            Its attachment points.
+        """
         self._two_point("spring", from_, to)
 
     def damper(self, from_, to):
-        """A damper between two points; see `Model.draw_damper`."""
+        """A damper between two points (`Model.draw_damper`).
+
+        Parameters
+        ----------
+        from_, to : str or 2-sequence
+            Its attachment points.
+        """
         self._two_point("damper", from_, to)
 
     def ground(self, points):
-        """The ground, a hatched line through fixed points; see `Model.draw_ground`."""
+        """The ground, a hatched line through fixed points (`Model.draw_ground`).
+
+        Parameters
+        ----------
+        points : list of str or 2-sequence
+            Two or more points, in order.
+        """
         if isinstance(points, str) or not hasattr(points, "__len__") or len(points) < 2:
             raise ModelDefinitionError(
                 f"draw_ground: needs a list of two or more points, got {points!r}")
@@ -295,14 +354,35 @@ class Drawing:
         self.elements.append({"type": "ground", "points": names})
 
     def path(self, point, label):
-        """Trace a point's path; see `Model.draw_path`."""
+        """Trace a point's path (`Model.draw_path`).
+
+        Parameters
+        ----------
+        point : str or 2-sequence
+            The point.
+        label : str
+            What it is.
+        """
         label = _label(label, "draw_path: label")
         name = self._resolve(point, self._slug(label), f"draw_path {label!r}: point")
         self.elements.append({"type": "path", "point": name, "label": label})
 
     def extend(self, other):
-        """Append another drawing's points and elements (a model's own declarations
-        after its multibody drawing); a point of the same name and position is one."""
+        """Append another drawing's points and elements.
+
+        A multibody model's own declarations follow its bodies' drawing; a
+        point of the same name and position is one point.
+
+        Parameters
+        ----------
+        other : Drawing
+            The drawing appended.
+
+        Raises
+        ------
+        ModelDefinitionError
+            If a point of `other` has the name of another point here.
+        """
         for name, xy in other.points.items():
             if name in self.points and self.points[name] != xy:
                 raise ModelDefinitionError(
