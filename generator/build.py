@@ -261,12 +261,9 @@ def generate_fmu(model, sensitivities="all", output_dir="fmu-build", *, compile=
     check_name(model.name, "model", reserved=False)
     timings = {}
     t0 = time.perf_counter()
-    system = build_system(model)
+    # the drawing's outputs are the system's (build_system); its JSON goes into resources/
+    system = build_system(model, visual=visual)
     drawing = visual_description.describe(model) if visual else None
-    if drawing is not None:
-        # outputs without sensitivities, computed only where the outputs are
-        system.outputs += drawing.outputs()
-        system.check_symbols()
     selected = select_design_variables(system, sensitivities)
     identifier = model_identifier_for(model.name, selected,
                                       [p for p in system.parameters if p.is_design_variable])

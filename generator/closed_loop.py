@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import sympy as sp
 
-from . import lagrange, multibody
+from . import lagrange, multibody, visual as visual_description
 from .equations import FirstOrderSystem, OutputVariable, State
 from .errors import ModelDefinitionError
 
@@ -29,13 +29,17 @@ __all__ = ["build_system"]
 FORMULATIONS = {"lagrange": lagrange.mechanical_part, "multibody": multibody.mechanical_part}
 
 
-def build_system(model) -> FirstOrderSystem:
+def build_system(model, *, visual=True) -> FirstOrderSystem:
     """The closed-loop equations of a model: mechanics, controllers, costs and outputs.
 
     Parameters
     ----------
     model : LagrangianModel or MultibodyModel
         The model described.
+    visual : bool
+        Add the outputs of the model's drawing (``visual.<point>.x/y``, no
+        sensitivities; `codesign.generator.visual.describe`), as
+        `codesign.generator.build.generate_fmu` does by default.
 
     Returns
     -------
@@ -86,6 +90,9 @@ def build_system(model) -> FirstOrderSystem:
                 for st in (states[i], states[n + i]):
                     outputs.append(OutputVariable(st.name, st.symbol, st.nominal, st.unit,
                                                   st.description + " (dependent)"))
+    drawing = visual_description.describe(model) if visual else None
+    if drawing is not None:
+        outputs += drawing.outputs()
     system = FirstOrderSystem(
         name=model.name, description=model.description, formulation=model.formulation,
         time=model.time, parameters=list(model.parameters.values()), states=states,
