@@ -1037,6 +1037,21 @@ class _BlockCode:
                                                 [("S", "x", self.nb, 1), ("d", "dz", self.nz, 0)])
         L.append("    }")
 
+    def _emit_visual_tangents(self, L, target, outputs):
+        """dy of the drawing's outputs (generator/visual.py): positions of the model
+        states alone, so their own gradient along v, in a CSE pass of their own;
+        they have no sensitivity outputs, hence no rows in the blocks."""
+        states = [s.symbol for s in self.sens.base.states]
+        drawn = [(k, o) for k, o in enumerate(outputs) if is_visual_output(o.name)]
+        gradients = [[(i, g) for i, g in ((i, sp.diff(o.expr, x)) for i, x in enumerate(states))
+                      if g != 0] for _, o in drawn]
+        rep, red = _cse([self.smap(g) for row in gradients for _, g in row], "visd")
+        _emit_assignments(L, rep, indent="        ")
+        entries = iter(red)
+        for (k, _), row in zip(drawn, gradients):
+            terms = " + ".join(f"({ccode(next(entries))})*v[{i}]" for i, _ in row)
+            L.append(f"        {target}[{k}] = {terms or '0.0'};")
+
     def emit_output_tangents(self, L, target):
         """dy: the outputs' directional derivative (NAN where an output is not
         differentiable: a norm where it vanishes, which the FMI layer reports)."""
@@ -1051,7 +1066,9 @@ class _BlockCode:
                               _row_sums(self.names("hz"), "tz"))
         row = iter(range(self.nd))
         for k, o in enumerate(outputs):
-            L.append(f"        {target}[{k}] = {base_rows[next(row)] if o.differentiate else 'NAN'};")
+            if not is_visual_output(o.name):
+                L.append(f"        {target}[{k}] = {base_rows[next(row)] if o.differentiate else 'NAN'};")
+        self._emit_visual_tangents(L, target, outputs)
         if self.ns and self.nd:
             rows = _sum_rows(self.nd, _row_sums(self.names("Khx"), "S"),
                              _row_sums(self.names("Khz"), "d"), _row_sums(self.names("hx"), "vj"),

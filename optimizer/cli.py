@@ -230,7 +230,7 @@ def simulate_command(args):
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     print(f"simulated 0 .. {res['time'][-1]:g} s ({used}) in {sim_s * 1e3:.1f} ms, "
           f"{len(res)} output points")
-    signals = [n for n in final if not _is_sensitivity(n) and not n.startswith("cs_")]
+    signals = [n for n in final if not _is_sensitivity(n) and not n.startswith(("cs_", "visual."))]
     width = max((len(n) for n in signals[:SHOWN]), default=8)
     for n in signals[:SHOWN]:
         print(f"  {n:{width}s} at end: {final[n]: .6g}")
@@ -293,7 +293,8 @@ def trajectories_figure(res, units, states, title):
     """The figure of codesign simulate: one panel per signal, and the sensitivities.
 
     One panel per state and output (at most ``SHOWN - 1`` of them, the
-    sensitivity outputs and the FMU's ``cs_*`` status outputs left out), and
+    sensitivity outputs, the FMU's ``cs_*`` status outputs and its drawing's
+    ``visual.*`` left out), and
     one of the sensitivities of the last state (a cost integral comes last),
     each divided by its largest size.
 
@@ -319,7 +320,7 @@ def trajectories_figure(res, units, states, title):
     import matplotlib.pyplot as plt
     t = res["time"]
     names = [n for n in res.dtype.names if n != "time" and not _is_sensitivity(n)
-             and not n.startswith("cs_")][:SHOWN - 1]
+             and not n.startswith(("cs_", "visual."))][:SHOWN - 1]
     last = ([n for n in names if n in states] or names or [None])[-1]
     sens = [n for n in res.dtype.names if last and n.startswith(f"d({last})/d(")]
     panels = len(names) + (1 if sens else 0)

@@ -39,11 +39,13 @@ def loader_forms(build_fmu):
 def shared_signals(runners):
     """Variables both forms compute (coordinates, velocities, controller states, the
     cost, outputs, multipliers), without the constraint norms (the minimal form
-    holds them at its Newton tolerance, the maximal one to its Baumgarte drift)."""
+    holds them at its Newton tolerance, the maximal one to its Baumgarte drift) and
+    the drawing's points (they repeat the coordinates; a pin on the ground is zero to
+    the drift)."""
     a, b = (r.variables for r in runners.values())
     return [n for n, v in a.items() if n in b and v.causality in ("output", "local")
             and b[n].causality in ("output", "local")
-            and not n.startswith(("der(", "cs_", "constraint_"))]
+            and not n.startswith(("der(", "cs_", "constraint_", "visual."))]
 
 
 def largest_relative_difference(a, b, names):

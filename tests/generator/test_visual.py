@@ -338,3 +338,48 @@ def test_a_point_of_an_undeclared_symbol_is_named():
     with pytest.raises(ModelDefinitionError, match=r"visual point 'rod_to' \(x\) at the declared "
                        r"initial pose and the nominal parameters: it still depends on q"):
         describe(m)
+
+
+# ---- directional derivatives ------------------------------------------------------------
+
+@pytest.mark.parametrize("model_file, variant", [(DOUBLE_SLIDER, "lagrange-pd"),
+                                                 (FOUR_BAR, "pd")])
+def test_directional_derivatives_of_the_points_are_their_finite_differences(
+        build_fmu, model_file, variant):
+    """fmi2GetDirectionalDerivative of every visual output along a random state seed
+    against a central difference of the output itself (Model Exchange)."""
+    import ctypes
+    from fmpy.fmi2 import FMU2Model
+    path = build_fmu(model_file, variant).path
+    md = fmpy.read_model_description(str(path))
+    fmu = FMU2Model(guid=md.guid, unzipDirectory=fmpy.extract(str(path)),
+                    modelIdentifier=md.modelExchange.modelIdentifier, instanceName="visual")
+    fmu.instantiate()
+    try:
+        fmu.setupExperiment(startTime=0.0)
+        fmu.enterInitializationMode()
+        fmu.exitInitializationMode()
+        fmu.newDiscreteStates()
+        fmu.enterContinuousTimeMode()
+        nx = len(md.derivatives)
+        states = [d.variable.derivative.valueReference for d in md.derivatives]
+        drawn = [v.valueReference for v in md.modelVariables if v.name.startswith("visual.")]
+        x0 = (ctypes.c_double * nx)()
+        fmu.fmi2GetContinuousStates(fmu.component, x0, nx)
+        x0 = np.array(x0) + 0.05     # away from the initial pose's zeros
+        seed = np.random.default_rng(3).standard_normal(nx)
+
+        def outputs_at(x):
+            fmu.setTime(0.3)
+            fmu.setContinuousStates((ctypes.c_double * nx)(*x), nx)
+            return np.array(fmu.getReal(drawn))
+
+        h = 1e-6
+        fd = (outputs_at(x0 + h * seed) - outputs_at(x0 - h * seed)) / (2 * h)
+        outputs_at(x0)
+        dd = np.array(fmu.getDirectionalDerivative(drawn, states, list(seed)))
+        np.testing.assert_allclose(dd, fd, rtol=1e-7, atol=1e-8)
+        assert np.max(np.abs(dd)) > 0.1
+    finally:
+        fmu.terminate()
+        fmu.freeInstance()
