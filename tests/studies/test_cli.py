@@ -64,7 +64,7 @@ def test_codesign_simulate_writes_results(tmp_path):
         states = [d.variable.derivative.name for d in runner.model_description.derivatives]
     fig = trajectories_figure(res, units, states, "double slider")
     axes = [a for a in fig.axes if a.get_visible()]
-    signals = [n for n in res.dtype.names[1:] if not n.startswith(("d(", "cs_"))]
+    signals = [n for n in res.dtype.names[1:] if not n.startswith(("d(", "cs_", "visual."))]
     assert signals[:3] == ["theta", "dtheta", "J"] and len(signals) < SHOWN
     assert [a.get_title() for a in axes] == signals + ["sensitivities of J, each over its "
                                                        "largest size"]
