@@ -24,6 +24,7 @@ from sympy.printing.c import C99CodePrinter
 
 from .elimination import minimum_degree_plan, threshold_lu_plan
 from .schur_c import SchurSolve
+from .visual import is_visual_output
 from .sensitivity import Differentiator, SensitivitySystem, sparse_jacobian
 
 __all__ = ["ccode", "generate_model_sources", "generate_model_meta_c"]
@@ -1016,16 +1017,40 @@ class _BlockCode:
             return
         sensitivities = bool(self.ns and self.nd)
         L.append(f"    if ({target} != NULL) {{")
+        # the drawing's points (generator/visual.py) in a CSE pass of their own: the
+        # other outputs' code is the same with and without them, to the bit
+        drawn = [(i, o) for i, o in enumerate(outputs) if is_visual_output(o.name)]
+        kept = [(i, o) for i, o in enumerate(outputs) if not is_visual_output(o.name)]
         red = self._emit_declared(L, ["hx", "hz", "hp"] if sensitivities else [],
-                                  [self.smap(o.expr) for o in outputs], "v")
-        for i, e in enumerate(red):
+                                  [self.smap(o.expr) for _, o in kept], "v")
+        for (i, _), e in zip(kept, red):
             L.append(f"        {target}[{i}] = {ccode(e)};")
+        if drawn:
+            rep, red = _cse([self.smap(o.expr) for _, o in drawn], "vis")
+            _emit_assignments(L, rep, indent="        ")
+            for (i, _), e in zip(drawn, red):
+                L.append(f"        {target}[{i}] = {ccode(e)};")
         if sensitivities:
             rows = _sum_rows(self.nd, _row_sums(self.names("hx"), "S"),
                              _row_sums(self.names("hz"), "d"))
             L += self._sensitivity_output_lines(target, rows, "hp",
                                                 [("S", "x", self.nb, 1), ("d", "dz", self.nz, 0)])
         L.append("    }")
+
+    def _emit_visual_tangents(self, L, target, outputs):
+        """dy of the drawing's outputs (generator/visual.py): positions of the model
+        states alone, so their own gradient along v, in a CSE pass of their own;
+        they have no sensitivity outputs, hence no rows in the blocks."""
+        states = [s.symbol for s in self.sens.base.states]
+        drawn = [(k, o) for k, o in enumerate(outputs) if is_visual_output(o.name)]
+        gradients = [[(i, g) for i, g in ((i, sp.diff(o.expr, x)) for i, x in enumerate(states))
+                      if g != 0] for _, o in drawn]
+        rep, red = _cse([self.smap(g) for row in gradients for _, g in row], "visd")
+        _emit_assignments(L, rep, indent="        ")
+        entries = iter(red)
+        for (k, _), row in zip(drawn, gradients):
+            terms = " + ".join(f"({ccode(next(entries))})*v[{i}]" for i, _ in row)
+            L.append(f"        {target}[{k}] = {terms or '0.0'};")
 
     def emit_output_tangents(self, L, target):
         """dy: the outputs' directional derivative (NAN where an output is not
@@ -1041,7 +1066,9 @@ class _BlockCode:
                               _row_sums(self.names("hz"), "tz"))
         row = iter(range(self.nd))
         for k, o in enumerate(outputs):
-            L.append(f"        {target}[{k}] = {base_rows[next(row)] if o.differentiate else 'NAN'};")
+            if not is_visual_output(o.name):
+                L.append(f"        {target}[{k}] = {base_rows[next(row)] if o.differentiate else 'NAN'};")
+        self._emit_visual_tangents(L, target, outputs)
         if self.ns and self.nd:
             rows = _sum_rows(self.nd, _row_sums(self.names("Khx"), "S"),
                              _row_sums(self.names("Khz"), "d"), _row_sums(self.names("hx"), "vj"),

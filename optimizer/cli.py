@@ -337,7 +337,7 @@ def simulate_command(args):
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     print(f"simulated 0 .. {res['time'][-1]:g} s ({used}) in {sim_s * 1e3:.1f} ms, "
           f"{len(res)} output points")
-    signals = [n for n in final if not _is_sensitivity(n) and not n.startswith("cs_")]
+    signals = [n for n in final if not _is_sensitivity(n) and not n.startswith(("cs_", "visual."))]
     width = max((len(n) for n in signals[:SHOWN]), default=8)
     for n in signals[:SHOWN]:
         print(f"  {n:{width}s} at end: {final[n]: .6g}")

@@ -26,6 +26,8 @@ MAX_PANELS = 15
 # the outputs every multibody model of this generator gets (drift norms and
 # Lagrange multipliers, generator/multibody.py): diagnostics, drawn when asked
 DIAGNOSTICS = ("constraint_norm", "constraint_velocity_norm", "lambda_*")
+# the drawing's point coordinates (generator/visual.py): for `codesign animate`, drawn when asked
+DRAWING = "visual.*"
 # a title longer than this is wrapped (a panel is 4.2 in wide)
 TITLE_WIDTH = 34
 
@@ -145,7 +147,7 @@ def default_panels(model_description):
     outputs = [v.name for v in md.modelVariables if v.causality == "output"
                and v.name not in state_set and not _is_sensitivity(v.name)
                and not v.name.startswith("cs_")
-               and not any(fnmatch.fnmatchcase(v.name, d) for d in DIAGNOSTICS)]
+               and not any(fnmatch.fnmatchcase(v.name, d) for d in DIAGNOSTICS + (DRAWING,))]
     inputs = [v.name for v in md.modelVariables if v.causality == "input"]
     roles = classify_states(md)
     if roles is None:        # the roles cannot be told: the states only if nothing else
