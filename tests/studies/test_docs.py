@@ -51,3 +51,31 @@ def test_nothing_refers_to_material_outside_the_repository():
             if pattern.search(line):
                 offenders.append(f"{path.relative_to(ROOT)}:{k}")
     assert not offenders, offenders
+
+
+def test_the_tutorials_frame_is_built_from_the_fmu(tmp_path):
+    """docs/figures/cart_pole_frame.png is what docs/figures/make_figures.py draws
+    from the cart-pole's FMU today: rebuilt here, it differs from the shipped
+    picture in almost no pixel (a changed drawing, pose or motion moves many), and
+    the drawn points are the FMU's own (the pole's length from its parameter)."""
+    import importlib.util
+
+    import matplotlib.image as mpimg
+    import numpy as np
+    spec = importlib.util.spec_from_file_location("make_figures",
+                                                  ROOT / "docs" / "figures" / "make_figures.py")
+    make_figures = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(make_figures)
+    assert "figures/cart_pole_frame.png" in (ROOT / "docs" / "tutorial.md").read_text()
+    path, shown = make_figures.cart_pole_frame(tmp_path, tmp_path / "fmu")
+    rebuilt, shipped = mpimg.imread(path), mpimg.imread(ROOT / "docs" / "figures" /
+                                                        "cart_pole_frame.png")
+    assert rebuilt.shape == shipped.shape
+    differing = np.mean(np.any(np.abs(rebuilt - shipped) > 0.1, axis=-1))
+    assert differing < 0.005, f"{differing:.2%} of the pixels differ: rerun make_figures.py"
+    import fmpy
+    points = {p: np.array(xy) for (_, p), xy in shown.items()}
+    (fmu,) = (tmp_path / "fmu").glob("*.fmu")
+    pole = next(v for v in fmpy.read_model_description(str(fmu)).modelVariables if v.name == "l")
+    assert np.linalg.norm(points["tip"] - points["cart"]) == pytest.approx(float(pole.start),
+                                                                           rel=1e-9)
