@@ -14,6 +14,10 @@ interactive within 1 s of opening; ``codesign animate`` on the loader under 5 s.
   GIF                   a GIF of one design at 10 frames per second (not with --quick)
 
     python benchmarks/animate.py [--quick] [--output-dir DIR] [--fmu-cache DIR] [--fmu F]
+                                 [--record]
+
+--record also writes the table, and how the run was made (command, date, machine,
+commit), to benchmarks/results/animate.md and animate.json.
 """
 from __future__ import annotations
 
@@ -26,7 +30,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import ROOT, cached_fmu  # noqa: E402
+from _common import ROOT, cached_fmu, run_metadata, write_record  # noqa: E402
 
 LOADER = ROOT / "fmus" / "loader.py"
 # five loader designs: the nominal one and the pin A moved and the controller's a1 changed
@@ -77,7 +81,11 @@ def main(argv=None):
     ap.add_argument("--output-dir", default="results/benchmarks/animate", metavar="DIR")
     ap.add_argument("--fmu-cache", default="build/benchmarks", metavar="DIR")
     ap.add_argument("--fmu", help="an .fmu of the loader to use instead of the cached one")
+    ap.add_argument("--record", action="store_true",
+                    help="also write benchmarks/results/animate.md (the table, command, date, "
+                         "machine)")
     args = ap.parse_args(argv)
+    meta = run_metadata(argv)
     out = Path(args.output_dir)
     out.mkdir(parents=True, exist_ok=True)
     from codesign.optimizer.animate import read_visual
@@ -104,18 +112,24 @@ def main(argv=None):
         gif = out / "loader.gif"
         rows["GIF, 1 design, 10 fps"] = (_least(lambda: codesign(
             ["animate", str(fmu), "--output", str(gif), "--fps", "10"]), 1), "s")
-    print(f"\ncodesign animate on {fmu.name}: {len(DESIGNS)} designs over its 3 s")
+    heading = f"codesign animate on {fmu.name}: {len(DESIGNS)} designs over its 3 s"
+    print(f"\n{heading}")
     print(f"{'':24s}{'value':>10s}  {'unit':4s}{'target':>10s}")
+    table = ["| what | value | unit | target |", "|---|---:|---|---|"]
     for name, (value, unit) in rows.items():
         target = TARGETS.get(name)
         shown = f"{value:10.3f}" if value is not None else f"{'-':>10s}"
         print(f"{name:24s}{shown}  {unit if value is not None else '':4s}"
               f"{(f'< {target:g}' if target else ''):>10s}"
               + (f"  ({unit})" if value is None else ""))
-    (out / "results.json").write_text(json.dumps(
-        {k: {"value": v, "unit": u, "target": TARGETS.get(k)} for k, (v, u) in rows.items()},
-        indent=1))
+        table.append(f"| {name} | {shown.strip()} | {unit} | {f'< {target:g}' if target else ''} |")
+    data = {k: {"value": v, "unit": u, "target": TARGETS.get(k)} for k, (v, u) in rows.items()}
+    (out / "results.json").write_text(json.dumps({"meta": meta, "rows": data}, indent=1))
     print(f"wrote {out / 'results.json'}, {page}")
+    if args.record:
+        written = write_record("animate", "Animation: sizes and speed", meta,
+                               heading + "\n\n" + "\n".join(table) + "\n", {"rows": data})
+        print(f"wrote {written[0]}")
     return 0
 
 

@@ -380,3 +380,32 @@ def test_a_bad_results_folder_gets_one_line(tmp_path, what, needle):
     with pytest.raises(AnimationError) as err:
         scene_from_results(folder, stages)
     assert needle in str(err.value) and "\n" not in str(err.value)
+
+
+# ---- every shipped model ----------------------------------------------------------------------------
+SHIPPED = [(DOUBLE_SLIDER, "multibody-pd"), (LOADER, "nominal"),
+           (ROOT / "fmus" / "four_bar.py", "pd"), (ROOT / "fmus" / "slider_crank.py", "pd"),
+           (ROOT / "fmus" / "chain.py", "n2"), (CART_POLE, "state-feedback")]
+
+
+@pytest.mark.parametrize("model, variant", SHIPPED, ids=[f"{m.stem}-{v}" for m, v in SHIPPED])
+def test_every_shipped_model_animates_from_its_own_drawing(build_fmu, tmp_path, model, variant):
+    """`codesign animate` on each shipped model's FMU, with the drawing the
+    generator wrote (no hand-made one): the page holds every point of the
+    drawing, at the FMU's own start, and the mechanism moves."""
+    import fmpy
+    fmu = build_fmu(model, variant, "none").path
+    visual = read_visual(fmu)
+    assert visual is not None, f"{fmu.name} has no visual description"
+    out = tmp_path / "motion.html"
+    assert main(["animate", str(fmu), "--output", str(out)]) == 0
+    data = json.loads(out.read_text().split('class="cs-data">')[1].split("</script>")[0])
+    (design,) = data["designs"]
+    names = visual.variables()
+    ref = fmpy.simulate_fmu(str(fmu), output=names, stop_time=1e-9, output_interval=1e-9)
+    scene = scene_from_fmu(fmu)
+    (motion,) = scene.designs
+    for n in names:
+        assert motion.columns[n][0] == pytest.approx(ref[n][0], abs=1e-9), n
+    moved = max(float(np.ptp(motion.columns[n])) for n in names)
+    assert moved > 1e-3, f"nothing in {fmu.name}'s drawing moves ({moved:.2g} m)"

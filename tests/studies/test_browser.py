@@ -364,7 +364,7 @@ def test_the_animate_benchmark_prints_its_table(build_fmu, tmp_path):
                           capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "page size" in proc.stdout and "first frame" in proc.stdout
-    data = json.loads((tmp_path / "bench" / "results.json").read_text())
+    data = json.loads((tmp_path / "bench" / "results.json").read_text())["rows"]
     assert data["page size"]["value"] == pytest.approx(
         (tmp_path / "bench" / "loader.html").stat().st_size / 1e6)
     assert data["first frame"]["value"] > 0
