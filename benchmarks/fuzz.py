@@ -1598,7 +1598,7 @@ def campaign(fmus, setting, seed, work_dir, log=None, budget_s=2.0, timeout_s=30
     files, study files and output folders of the command-line campaigns."""
     rng = random.Random(seed)
     s = SETTINGS[setting] if isinstance(setting, str) else setting
-    work_dir = Path(work_dir)
+    work_dir = Path(work_dir).resolve()   # the command lines run in other folders
     rows = []
     rows += parameter_campaign(fmus, rng, s["parameters"], budget_s, timeout_s, log)
     rows += calls_campaign(fmus, rng, s["calls"], s["length"], timeout_s, log)
