@@ -396,6 +396,17 @@ class Model:
                     f"declare it with Model.parameter first or pass a new name")
         elif name in self.parameters:
             existing = self.parameters[name]
+            given = [k for k, v in (("nominal", nominal), ("unit", unit),
+                                    ("description", description), ("positive", positive),
+                                    ("nonnegative", nonnegative), ("display_unit", display_unit))
+                     if v not in (None, "", False)]
+            if given:     # a second declaration of the name, not a promotion: say so
+                raise ModelDefinitionError(
+                    f"design variable {name!r}: a parameter {name!r} is declared already "
+                    f"(value {existing.value:g}), and {', '.join(given)} would declare it "
+                    f"again; to make that parameter a design variable pass only its bounds "
+                    f"(design_variable({name!r}, bounds=...), or its symbol with a nominal), "
+                    f"else choose another name")
         if bounds is None or len(bounds) != 2:
             raise ModelDefinitionError(
                 f"design variable {getattr(name, 'name', name)!r}: bounds must be (lower, upper), got {bounds!r}")

@@ -68,3 +68,28 @@ def build_fmu(tmp_path_factory):
 def fmu_cache(build_fmu):
     """The session's FMU folder, for a benchmark's --fmu-cache."""
     return build_fmu.directory
+
+
+def check_study_report(folder, results):
+    """A finished study's report.html animates its designs: the page's data holds
+    each stage's design (the values results.json gives), every point of the
+    drawing, the T-opt envelope where there is a T-opt stage; visual.json is
+    next to it."""
+    import math
+    folder = Path(folder)
+    page = (folder / "report.html").read_text()
+    data = json.loads(page.split('class="cs-data">')[1].split("</script>")[0])
+    assert (folder / "visual.json").is_file()
+    assert len(data["points"]) >= 2 and data["elements"]
+    shown = [d["design"] for d in data["designs"]]
+    for name, entry in results.items():
+        design = entry.get("design") if isinstance(entry, dict) else None
+        if not design or "points" in entry:             # a front's points: hidden, checked apart
+            continue
+        assert any(all(math.isclose(d.get(k, math.nan), v, rel_tol=1e-7, abs_tol=1e-12)
+                       for k, v in design.items()) for d in shown), \
+            f"report.html does not show the design of {name}"
+    for d in data["designs"]:
+        assert set(d["xy"]) == set(data["points"]) and len(d["t"]) > 1, d["label"]
+    if any("tolerances" in e for e in results.values() if isinstance(e, dict)):
+        assert data["envelope"] and data["envelope"]["corners"]

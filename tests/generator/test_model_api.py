@@ -324,3 +324,21 @@ def test_the_step_limit_advice_fits_the_solver(build_fmu, variant, path, advice)
                                    "(the problem is not stiff)"))
     assert "step budget is exhausted" in str(exc.value) and budget in str(exc.value), \
         str(exc.value)
+
+
+def test_a_parameter_declared_again_as_a_design_variable_is_refused():
+    """parameter("k", 4.0) then design_variable("k", 0.5, ...): a second declaration
+    of k (the fuzz campaign's case: it built and silently ran k = 0.5 for both), not
+    a promotion.  Its symbol, or its name with bounds alone, still promotes it."""
+    m = LagrangianModel("twice")
+    k = m.parameter("k", 4.0)
+    with pytest.raises(ModelDefinitionError, match=r"design variable 'k': a parameter 'k' is "
+                                                   r"declared already \(value 4\), and nominal, "
+                                                   r"description would declare it again"):
+        m.design_variable("k", 0.5, (0.2, 10.0), description="damping")
+    assert not m.parameters["k"].is_design_variable and m.parameters["k"].value == 4.0
+    assert m.design_variable("k", bounds=(1.0, 10.0)) == k
+    assert m.parameters["k"].is_design_variable and m.parameters["k"].value == 4.0
+    other = LagrangianModel("by_symbol")
+    c = other.parameter("c", 0.1)
+    assert other.design_variable(c, 0.5, (0.0, 1.0)) == c and other.parameters["c"].value == 0.5

@@ -8,7 +8,7 @@ import sys
 import numpy as np
 import pytest
 
-from conftest import ROOT
+from conftest import ROOT, check_study_report
 from codesign.optimizer import FMURunner
 
 pytestmark = pytest.mark.slow
@@ -25,7 +25,7 @@ def study(build_fmu, tmp_path_factory):
                            str(fmu), "--output-dir", str(out), "--workers", "2"],
                           capture_output=True, text=True, cwd=ROOT, timeout=900)
     assert proc.returncode == 0, proc.stderr
-    return fmu, json.loads((out / "results.json").read_text())
+    return fmu, json.loads((out / "results.json").read_text()), out
 
 
 def _simulate(fmu, design, tolerance=1e-10):
@@ -36,8 +36,9 @@ def _simulate(fmu, design, tolerance=1e-10):
 
 
 def test_every_stage_converges_to_distinct_designs(study):
-    _, res = study
+    _, res, out = study
     assert list(res) == ["popt", "sopt", "topt", "pareto"]
+    check_study_report(out, res)        # its page shows the four-bar moving at each design
     for stage in ("popt", "sopt", "topt"):
         assert res[stage]["success"], (stage, res[stage]["message"])
     points = res["pareto"]["points"]
@@ -50,7 +51,7 @@ def test_every_stage_converges_to_distinct_designs(study):
 
 
 def test_the_designs_do_what_the_stages_claim(study):
-    fmu, res = study
+    fmu, res, _ = study
     start_cost, _ = _simulate(fmu, res["popt"]["start"])
     cost_p, peak_p = _simulate(fmu, res["popt"]["design"])
     assert cost_p < 0.05 * start_cost               # tracking 20x better than nominal

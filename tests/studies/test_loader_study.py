@@ -12,7 +12,7 @@ import sys
 import numpy as np
 import pytest
 
-from conftest import ROOT
+from conftest import ROOT, check_study_report
 from codesign.fmus import loader_stability as LS
 from codesign.optimizer import FMURunner
 from codesign.optimizer import formulations as F
@@ -134,6 +134,7 @@ def test_controller_state_nominals_fit_their_scale(loader_fmu):
 def test_results_layout(study):
     out, res, stdout = study
     assert list(res) == ["popt", "popt_int", "sopt_int", "topt", "pareto"]
+    check_study_report(out, res)
     for key, entry in res.items():
         assert ENTRY_KEYS <= set(entry), key
         assert entry["simulations"] > 0 and entry["wall_s"] > 0

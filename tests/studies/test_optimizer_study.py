@@ -10,7 +10,7 @@ import sys
 import numpy as np
 import pytest
 
-from conftest import DOUBLE_SLIDER, ROOT
+from conftest import DOUBLE_SLIDER, ROOT, check_study_report
 from codesign.optimizer import FMURunner
 from codesign.optimizer.evaluation import Trajectory
 from codesign.optimizer.objectives import SquaredError, peak_abs_of, variability_peak
@@ -40,6 +40,7 @@ def study(build_fmu, tmp_path_factory):
 def test_results_layout(study):
     _, out, res, stdout = study
     assert list(res) == STAGES
+    check_study_report(out, res)
     for key, entry in res.items():
         assert ENTRY_KEYS <= set(entry), key
         assert set(entry["design"]) == {"L", "k", "c", "Kp", "Kd"}

@@ -18,7 +18,7 @@ import fmpy
 import numpy as np
 import pytest
 
-from conftest import ROOT
+from conftest import ROOT, check_study_report
 
 DOC = ROOT / "docs" / "tutorial.md"
 BLOCK = re.compile(r"^```(\w+)([^\n]*)\n(.*?)^```", re.M | re.S)
@@ -103,6 +103,7 @@ def test_every_command_ran_and_wrote_what_the_tutorial_says(tutorial):
         assert (study / name).is_file(), name
     res = json.loads((study / "results.json").read_text())
     assert list(res) == ["popt", "sopt", "topt", "pareto"]
+    check_study_report(study, res)          # the page shows the cart-pole moving at each design
     # every stage and every Pareto point converged, by the project's own check
     assert [res[k]["status"] for k in res] == ["converged"] * 4, [res[k]["message"] for k in res]
     assert all(p["status"] == "converged" for p in res["pareto"]["points"])
