@@ -337,11 +337,13 @@ def simulate_command(args):
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     print(f"simulated 0 .. {res['time'][-1]:g} s ({used}) in {sim_s * 1e3:.1f} ms, "
           f"{len(res)} output points")
-    signals = [n for n in final if not _is_sensitivity(n) and not n.startswith(("cs_", "visual."))]
-    width = max((len(n) for n in signals[:SHOWN]), default=8)
-    for n in signals[:SHOWN]:
+    # the figure's signals (costs, declared outputs, inputs, coordinates; or --plot's), so
+    # that the table and the plot follow one rule (simulate_plots.default_panels)
+    shown = [n for p in panels if not p.normalised for n in p.signals][:SHOWN]
+    width = max((len(n) for n in shown), default=8)
+    for n in shown:
         print(f"  {n:{width}s} at end: {final[n]: .6g}")
-    more = len(signals) - SHOWN
+    more = sum(1 for n in final if n not in shown and not _is_sensitivity(n))
     n_sens = sum(1 for n in final if _is_sensitivity(n))
     print(f"  ({f'{more} more signals and ' if more > 0 else ''}{n_sens} sensitivity outputs "
           f"d(v)/d(p) in trajectories.csv and summary.json)")
