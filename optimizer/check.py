@@ -64,7 +64,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import OptimizerError
-from .objectives import sens
+from .objectives import sens, split_sens
 
 __all__ = ["check_sensitivities", "sensitivity_pairs", "ParameterCheck", "NonSmoothTime",
            "declared_non_smooth_times", "evaluate_time_expression", "reference_tolerance",
@@ -363,11 +363,9 @@ def sensitivity_pairs(runner, names=None):
     """
     pairs = {}
     for n in runner.variables:
-        if n.startswith("d(") and ")/d(" in n and n.endswith(")"):
-            v, p = n[2:-1].split(")/d(", 1)
-            if v in runner.variables and p in runner.parameters and (names is None
-                                                                       or p in names):
-                pairs.setdefault(p, []).append(v)
+        v, p = split_sens(n)
+        if v in runner.variables and p in runner.parameters and (names is None or p in names):
+            pairs.setdefault(p, []).append(v)
     return pairs
 
 

@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import OptimizerError, StudyFileError
+from .objectives import split_sens
 from .runner import PATHS
 from .simulate_plots import MAX_PANELS, chosen_panels, default_panels, trajectories_figure
 
@@ -343,8 +344,8 @@ def simulate_command(args):
     width = max((len(n) for n in shown), default=8)
     for n in shown:
         print(f"  {n:{width}s} at end: {final[n]: .6g}")
-    more = sum(1 for n in final if n not in shown and not _is_sensitivity(n))
-    n_sens = sum(1 for n in final if _is_sensitivity(n))
+    more = sum(1 for n in final if n not in shown and split_sens(n)[0] is None)
+    n_sens = sum(1 for n in final if split_sens(n)[0] is not None)
     print(f"  ({f'{more} more signals and ' if more > 0 else ''}{n_sens} sensitivity outputs "
           f"d(v)/d(p) in trajectories.csv and summary.json)")
     if not args.no_plot:
@@ -357,10 +358,6 @@ def simulate_command(args):
 
 
 SHOWN = 12            # signals whose end values codesign simulate prints
-
-
-def _is_sensitivity(name):
-    return name.startswith("d(") and ")/d(" in name
 
 
 def _make_output_dir(out):

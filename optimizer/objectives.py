@@ -41,7 +41,7 @@ from .peaks import PiecewiseCubic, der, peak, peak_abs
 
 __all__ = ["Response", "FinalValue", "Samples", "SensitivitySamples", "Epigraph", "Linear",
            "Integral", "Variability", "DesignFunction", "Signal", "Square", "SquaredError",
-           "variability", "sens", "peak_abs_of", "variability_peak", "with_time_derivatives"]
+           "variability", "sens", "split_sens", "peak_abs_of", "variability_peak", "with_time_derivatives"]
 
 
 def sens(var, p):
@@ -65,6 +65,34 @@ def sens(var, p):
     'd(theta)/d(L)'
     """
     return f"d({var})/d({p})"
+
+
+def split_sens(name):
+    """The variable and the parameter of a sensitivity output's name: `sens` read back.
+
+    Parameters
+    ----------
+    name : str
+        A variable name.
+
+    Returns
+    -------
+    tuple
+        ``(var, p)`` for ``"d(var)/d(p)"`` (`var` may itself be a sensitivity:
+        the parameter is what follows the last ``)/d(``, since a parameter's
+        name has no parentheses); ``(None, None)`` for any other name.
+
+    Examples
+    --------
+    >>> split_sens("d(theta)/d(L)")
+    ('theta', 'L')
+    >>> split_sens("theta")
+    (None, None)
+    """
+    if name.startswith("d(") and name.endswith(")") and ")/d(" in name:
+        var, _, p = name[2:-1].rpartition(")/d(")
+        return var, p
+    return None, None
 
 
 def peak_abs_of(traj, name):

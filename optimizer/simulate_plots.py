@@ -18,6 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .objectives import split_sens
+
 __all__ = ["Panel", "PlotSelectionError", "MAX_PANELS", "default_panels", "chosen_panels",
            "plottable_names", "classify_states", "trajectories_figure"]
 
@@ -55,10 +57,6 @@ class Panel:
     normalised: bool = False
 
 
-def _is_sensitivity(name):
-    return name.startswith("d(") and ")/d(" in name
-
-
 def classify_states(model_description):
     """The FMU's states by role, from the dependencies of their derivatives.
 
@@ -84,7 +82,7 @@ def classify_states(model_description):
     deps = {}
     for unknown in model_description.derivatives:
         state = unknown.variable.derivative.name
-        if _is_sensitivity(state):
+        if split_sens(state)[0] is not None:
             continue
         if unknown.dependencies is None:
             return None
@@ -145,14 +143,14 @@ def default_panels(model_description):
     states = [u.variable.derivative.name for u in md.derivatives]
     state_set = set(states)
     outputs = [v.name for v in md.modelVariables if v.causality == "output"
-               and v.name not in state_set and not _is_sensitivity(v.name)
+               and v.name not in state_set and split_sens(v.name)[0] is None
                and not v.name.startswith("cs_")
                and not any(fnmatch.fnmatchcase(v.name, d) for d in DIAGNOSTICS + (DRAWING,))]
     inputs = [v.name for v in md.modelVariables if v.causality == "input"]
     roles = classify_states(md)
     if roles is None:        # the roles cannot be told: the states only if nothing else
         costs = []
-        rest = [] if outputs or inputs else [s for s in states if not _is_sensitivity(s)]
+        rest = [] if outputs or inputs else [s for s in states if split_sens(s)[0] is None]
     else:
         costs, rest = roles["costs"], roles["coordinates"] + roles["others"]
     names = list(dict.fromkeys(costs + outputs + inputs + rest))

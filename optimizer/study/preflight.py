@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..errors import StudyFileError
-from ..objectives import FinalValue, Integral, Samples, sens
+from ..objectives import FinalValue, Integral, Samples, sens, split_sens
 from . import hooks
 from .problems import integrand_of
 from .spec import DESIGN_STAGES, MAX_STOP_TIME, time_grid_problem, time_grids
@@ -204,10 +204,10 @@ class _Checker:
         """Each name is a variable of the FMU (a state, an output or a parameter)."""
         fmu = fmu or self.fmu
         missing = fmu.missing(names)
-        self.sensitivities_exist(where, [n for n in missing if _split_sensitivity(n)[0]], "",
+        self.sensitivities_exist(where, [n for n in missing if split_sens(n)[0]], "",
                                  fmu)
         for n in missing:
-            if not _split_sensitivity(n)[0]:
+            if not split_sens(n)[0]:
                 self.problem(where, f"{n!r} is not a variable of {fmu.label}"
                                     f"{_suggest(n, fmu.variables)}")
 
@@ -216,7 +216,7 @@ class _Checker:
         fmu = fmu or self.fmu
         unselected, absent = [], []
         for n in fmu.missing(names):
-            v, p = _split_sensitivity(n)
+            v, p = split_sens(n)
             if v not in fmu.variables:
                 self.problem(where, f"{n} reads {v!r}, which is not a variable of "
                                     f"{fmu.label}{_suggest(v, fmu.variables)}")
@@ -231,12 +231,12 @@ class _Checker:
                 self.problem(where, f"needs {n}{why}, which {fmu.label} will not have: the "
                                     f"model does not differentiate {v!r}")
         if absent:
-            params = list(dict.fromkeys(_split_sensitivity(n)[1] for n in absent))
+            params = list(dict.fromkeys(split_sens(n)[1] for n in absent))
             self.problem(where, f"needs {_quote_list(absent)}{why}, which {fmu.label} does "
                                 f"not have (an FMU generated with the sensitivities of "
                                 f"{_quote_list(repr(p) for p in params)} has them)")
         if unselected:
-            params = list(dict.fromkeys(_split_sensitivity(n)[1] for n in unselected))
+            params = list(dict.fromkeys(split_sens(n)[1] for n in unselected))
             if fmu is self.fmu:
                 fix = (f"[model] sensitivities = {_selection(self.spec.model.sensitivities)} "
                        f"leaves out {_quote_list(repr(p) for p in params)} (add "
@@ -489,14 +489,6 @@ class _Checker:
                 self.notes.append(f"{stage.name}: gradients by finite differences: "
                                   f"{fmu.label} has no {_quote_list(lacking, 3)} "
                                   f"(gradients = \"auto\")")
-
-
-def _split_sensitivity(name):
-    """('v', 'p') of 'd(v)/d(p)', else (None, None)."""
-    if name.startswith("d(") and name.endswith(")") and ")/d(" in name:
-        v, _, p = name[2:-1].rpartition(")/d(")
-        return v, p
-    return None, None
 
 
 def _selection(value):
