@@ -1409,7 +1409,9 @@ def _results(path):
 def two_studies_case(fmu, folder, timeout_s):
     """A second study into the folder of a running one: refused, or both intact."""
     out = folder / "out"
-    first = _long_study(fmu, folder, "first", 4.0, 80, 1)
+    # the first's sampling stage outlasts the second's start (a new Python process)
+    # by seconds, also on a loaded machine
+    first = _long_study(fmu, folder, "first", 4.0, 1000, 1)
     second = _long_study(fmu, folder, "second", 5.0, 3, 1)
     t0 = time.perf_counter()
     proc = start_command(tool("codesign", "study", str(first), "--output-dir", str(out)), folder)
@@ -1417,6 +1419,7 @@ def two_studies_case(fmu, folder, timeout_s):
     running = proc.poll() is None
     ran2 = run_command(tool("codesign", "study", str(second), "--output-dir", str(out)),
                        folder, timeout_s)
+    overlapped = proc.poll() is None      # the first still ran when the second had ended
     ran1 = finish_command(proc, timeout_s, t0)
     if not running:
         return classify_refusal(ran1, "codesign: error: ", ()) or (
@@ -1429,6 +1432,8 @@ def two_studies_case(fmu, folder, timeout_s):
         return "lost", f"the first study failed: {ran1.stderr.strip()[:200]!r}"
     final = _results(out / "results.json") or {}
     names = {e.get("study", {}).get("name") for e in final.values() if isinstance(e, dict)}
+    if ran2.code in (0, 1) and not overlapped:     # one after the other: no conflict shown
+        return "ok", f"{NOT_EXERCISED}: the first study ended before the second did"
     if ran2.code in (0, 1):
         return "lost", (f"both studies wrote {out} (exit {ran1.code} and {ran2.code}); "
                         f"results.json holds only {sorted(map(str, names))}'s results")
