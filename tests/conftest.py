@@ -93,3 +93,24 @@ def check_study_report(folder, results):
         assert set(d["xy"]) == set(data["points"]) and len(d["t"]) > 1, d["label"]
     if any("tolerances" in e for e in results.values() if isinstance(e, dict)):
         assert data["envelope"] and data["envelope"]["corners"]
+
+
+@pytest.fixture(autouse=True)
+def _working_directory_kept():
+    """Each test starts in the folder the last one started in.  fmpy's library
+    loader changes into an FMU's binaries folder and stays there when loading
+    fails (fmpy/fmi1.py); a test that leaves it so would make every later test
+    run in a folder that its temporary directory's removal deletes.  Put back,
+    with a warning naming the test."""
+    import os
+    import warnings
+    before = os.getcwd()
+    yield
+    try:
+        now = os.getcwd()
+    except FileNotFoundError:
+        now = None
+    if now != before:
+        os.chdir(before)
+        warnings.warn(f"the test left the working directory at {now or 'a deleted folder'}; "
+                      f"put back to {before}")
